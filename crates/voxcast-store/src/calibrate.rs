@@ -1,0 +1,147 @@
+//! `voxcast calibrate`: measures the device once — random 4 KiB reads per second at a few queue
+//! depths, and streaming bandwidth — on a scratch file in the directory where stores will live.
+
+use std::fs::File;
+use std::os::unix::fs::FileExt;
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::device_model::DeviceProfile;
+use crate::error::{Result, StoreError};
+use crate::io::ReadFile;
+
+/// Calibration settings.
+#[derive(Debug, Clone)]
+pub struct CalibrateOptions {
+    /// Scratch file size; larger than any device cache in front of the disk is best.
+    pub file_bytes: u64,
+    pub depths: Vec<u32>,
+    /// Time spent per queue depth.
+    pub secs_per_depth: f64,
+    /// The queue depth the reader will use.
+    pub queue_depth: u32,
+}
+
+impl Default for CalibrateOptions {
+    fn default() -> Self {
+        CalibrateOptions { file_bytes: 1 << 30, depths: vec![1, 4, 8, 16], secs_per_depth: 0.5, queue_depth: 8 }
+    }
+}
+
+fn drop_from_page_cache(f: &File) {
+    use std::os::fd::AsRawFd;
+    // SAFETY: a plain syscall on an open descriptor.
+    unsafe {
+        libc::posix_fadvise(f.as_raw_fd(), 0, 0, libc::POSIX_FADV_DONTNEED);
+    }
+}
+
+fn splitmix(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Runs the calibration in `dir` and returns the profile (the scratch file is removed).
+pub fn calibrate(dir: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
+    if !dir.is_dir() {
+        return Err(StoreError::NotFound { path: dir.to_path_buf(), what: "calibration directory".into() });
+    }
+    let path = dir.join(format!(".voxcast-calibrate-{}", std::process::id()));
+    let result = run(&path, opts);
+    let _ = std::fs::remove_file(&path);
+    result.map(|mut p| {
+        p.measured_on = Some(dir.display().to_string());
+        p
+    })
+}
+
+fn run(path: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
+    let block = 4u64 << 20;
+    let size = (opts.file_bytes / block).max(4) * block;
+    {
+        let f = File::create(path).map_err(|e| StoreError::io(path, e))?;
+        let mut buf = vec![0u8; block as usize];
+        let mut state = 1u64;
+        for (i, b) in buf.iter_mut().enumerate() {
+            if i % 8 == 0 {
+                state = splitmix(&mut state);
+            }
+            *b = (state >> ((i % 8) * 8)) as u8;
+        }
+        let mut off = 0;
+        while off < size {
+            f.write_all_at(&buf, off).map_err(|e| StoreError::io(path, e))?;
+            off += block;
+        }
+        f.sync_all().map_err(|e| StoreError::io(path, e))?;
+        drop_from_page_cache(&f);
+    }
+    let rf = ReadFile::open(path, true)?;
+    let pages = size / 4096;
+    let mut reads_per_sec = Vec::new();
+    for &qd in &opts.depths {
+        let count = AtomicU64::new(0);
+        let deadline = Instant::now() + Duration::from_secs_f64(opts.secs_per_depth);
+        let t0 = Instant::now();
+        let failed = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..qd)
+                .map(|t| {
+                    let (rf, count) = (&rf, &count);
+                    s.spawn(move || -> Result<()> {
+                        let mut state = 0x1234_5678 ^ u64::from(t) << 32;
+                        while Instant::now() < deadline {
+                            let page = splitmix(&mut state) % pages;
+                            rf.read_at(page * 4096, 4096, path)?;
+                            count.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Ok(())
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join()).find(|r| !matches!(r, Ok(Ok(()))))
+        });
+        if let Some(r) = failed {
+            return Err(match r {
+                Ok(Err(e)) => e,
+                _ => StoreError::invalid("calibration thread failed"),
+            });
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        reads_per_sec.push((qd, count.load(Ordering::Relaxed) as f64 / secs));
+    }
+    // Streaming: 4 MiB reads, 4 in flight, over the whole file.
+    let next = AtomicU64::new(0);
+    let t0 = Instant::now();
+    std::thread::scope(|s| -> Result<()> {
+        let hs: Vec<_> = (0..4)
+            .map(|_| {
+                let (rf, next) = (&rf, &next);
+                s.spawn(move || -> Result<()> {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i * block >= size {
+                            return Ok(());
+                        }
+                        rf.read_at(i * block, block as usize, path)?;
+                    }
+                })
+            })
+            .collect();
+        for h in hs {
+            h.join().map_err(|_| StoreError::invalid("calibration thread failed"))??;
+        }
+        Ok(())
+    })?;
+    let bandwidth = size as f64 / t0.elapsed().as_secs_f64();
+    Ok(DeviceProfile {
+        source: if rf.direct { "calibrated".into() } else { "calibrated (buffered: O_DIRECT unsupported here)".into() },
+        bandwidth_bytes_per_sec: bandwidth,
+        reads_per_sec,
+        queue_depth: opts.queue_depth,
+        measured_on: None,
+    })
+}

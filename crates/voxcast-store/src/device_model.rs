@@ -1,0 +1,96 @@
+//! The device model the tuned layout optimises and every query reports against:
+//! `time ≈ bytes / bandwidth + reads / reads_per_sec(queue depth)` (see shared/notes on this disk).
+
+use serde::{Deserialize, Serialize};
+
+/// Measured (or default) characteristics of the storage device holding a store.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct DeviceProfile {
+    /// Where the numbers come from: `"calibrated"` or `"default"`.
+    pub source: String,
+    /// Sequential read bandwidth with large reads, bytes per second.
+    pub bandwidth_bytes_per_sec: f64,
+    /// `(queue depth, random 4 KiB reads per second at that depth)`, increasing depth.
+    pub reads_per_sec: Vec<(u32, f64)>,
+    /// The queue depth the reader uses (reads in flight).
+    pub queue_depth: u32,
+    /// Path the calibration was measured on, if any.
+    #[serde(default)]
+    pub measured_on: Option<String>,
+}
+
+impl Default for DeviceProfile {
+    /// The figures measured on this project's reference machine (fast flash behind KVM): 4 KiB
+    /// O_DIRECT at depth 1 ≈ 33 µs, ≈ 10–13 µs per read with 8 in flight, ≈ 2.2 GB/s streaming.
+    fn default() -> Self {
+        DeviceProfile {
+            source: "default".into(),
+            bandwidth_bytes_per_sec: 2.2e9,
+            reads_per_sec: vec![(1, 30_000.0), (4, 70_000.0), (8, 85_000.0), (16, 95_000.0)],
+            queue_depth: 8,
+            measured_on: None,
+        }
+    }
+}
+
+impl DeviceProfile {
+    /// Reads per second at queue depth `qd`, interpolated linearly between measured depths.
+    pub fn iops_at(&self, qd: u32) -> f64 {
+        let pts = &self.reads_per_sec;
+        match pts.len() {
+            0 => 10_000.0,
+            _ => {
+                if qd <= pts[0].0 {
+                    return pts[0].1;
+                }
+                for w in pts.windows(2) {
+                    let ((q0, r0), (q1, r1)) = (w[0], w[1]);
+                    if qd <= q1 {
+                        let t = f64::from(qd - q0) / f64::from((q1 - q0).max(1));
+                        return r0 + t * (r1 - r0);
+                    }
+                }
+                pts[pts.len() - 1].1
+            }
+        }
+    }
+
+    /// Modelled seconds for `reads` positioned reads moving `bytes` in total.
+    pub fn model_secs(&self, bytes: u64, reads: u64) -> f64 {
+        bytes as f64 / self.bandwidth_bytes_per_sec + reads as f64 / self.iops_at(self.queue_depth)
+    }
+}
+
+/// The dissertation's disk: one seek per contiguous run plus transfer (8 ms, 50 MB/s by default).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HddModel {
+    pub seek_secs: f64,
+    pub bandwidth_bytes_per_sec: f64,
+}
+
+impl Default for HddModel {
+    fn default() -> Self {
+        HddModel { seek_secs: 8e-3, bandwidth_bytes_per_sec: 50e6 }
+    }
+}
+
+impl HddModel {
+    pub fn model_secs(&self, bytes: u64, runs: u64) -> f64 {
+        runs as f64 * self.seek_secs + bytes as f64 / self.bandwidth_bytes_per_sec
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interpolates_iops() {
+        let p = DeviceProfile::default();
+        assert_eq!(p.iops_at(1), 30_000.0);
+        assert!((p.iops_at(6) - 77_500.0).abs() < 1e-6);
+        assert_eq!(p.iops_at(64), 95_000.0);
+        let t = p.model_secs(2_200_000, 85);
+        assert!((t - 0.002).abs() < 1e-9);
+    }
+}

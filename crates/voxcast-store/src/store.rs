@@ -1,0 +1,379 @@
+//! Opening a store and answering hyperslab queries: blocks needed → sorted in storage order →
+//! coalesced positioned reads (several in flight) → block cache → scattered into the output.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use voxcast_grid::shape::{c_linear, c_strides, for_each_coord, num_elements};
+use voxcast_grid::{AxisMap, AxisSelection};
+
+use crate::array_spec::ArraySpec;
+use crate::cache::{Block, BlockCache};
+use crate::device_model::{DeviceProfile, HddModel};
+use crate::dtype::DataType;
+use crate::error::{Result, StoreError};
+use crate::io::{IoPool, ReadFile};
+use crate::plan::{coalesce, count_runs, ByteRange, IoStats, ReadPolicy};
+use crate::strided::{copy_into_shared, AxisOffsets, SharedOut};
+use crate::zarr::metadata::{parse_array, parse_group, read_json, StoreMeta};
+use crate::zarr::shard_index::{self, EMPTY};
+
+/// How a store is read.
+#[derive(Debug, Clone)]
+pub struct ReadOptions {
+    /// Block cache budget in bytes (0 disables caching).
+    pub cache_bytes: u64,
+    /// Use O_DIRECT where the filesystem supports it.
+    pub direct: bool,
+    /// Reads in flight.
+    pub queue_depth: usize,
+    pub policy: ReadPolicy,
+    /// Device model used for `IoStats::modelled_secs`.
+    pub profile: DeviceProfile,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        ReadOptions { cache_bytes: 256 << 20, direct: true, queue_depth: 8, policy: ReadPolicy::default(), profile: DeviceProfile::default() }
+    }
+}
+
+#[derive(Debug)]
+struct Shard {
+    file: ReadFile,
+    path: PathBuf,
+    index: Vec<(u64, u64)>,
+    data_end: u64,
+}
+
+#[derive(Debug)]
+pub struct Store {
+    root: PathBuf,
+    meta: StoreMeta,
+    dtype: DataType,
+    arrays: Vec<ArraySpec>,
+    shards: Vec<Mutex<HashMap<Vec<u64>, Arc<Shard>>>>,
+    cache: BlockCache,
+    io: IoPool,
+    options: ReadOptions,
+    last_io: Mutex<IoStats>,
+}
+
+/// One needed chunk of one query.
+struct Job {
+    array: usize,
+    /// Index into the query's chunk-group product (per-axis group indices).
+    groups: Vec<usize>,
+    chunk_key: u64,
+    file: usize,
+    offset: u64,
+    len: u64,
+}
+
+/// Per-axis chunk groups of one array for one query: chunk index and the element offsets to copy.
+struct AxisGroups {
+    groups: Vec<(u64, AxisOffsets)>,
+}
+
+fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Result<()> {
+    let bad = |r: String| StoreError::metadata(path, r);
+    let field = num_elements(&meta.shape);
+    let mut total = 0u64;
+    let mut codes = std::collections::HashSet::new();
+    for a in arrays {
+        if a.ndim() != meta.shape.len() {
+            return Err(bad(format!("array {} has rank {}, the field {}", a.name, a.ndim(), meta.shape.len())));
+        }
+        for (ax, (m, &n)) in a.maps.iter().zip(&meta.shape).enumerate() {
+            if m.len(n) != a.shape[ax] {
+                return Err(bad(format!(
+                    "array {} has length {} along axis {ax}, its axis map implies {} for the field's {n}",
+                    a.name, a.shape[ax], m.len(n)
+                )));
+            }
+        }
+        let key: Vec<Option<(u64, bool)>> = a
+            .maps
+            .iter()
+            .map(|m| match *m {
+                AxisMap::Identity => None,
+                AxisMap::Residue { k, nonzero } => Some((k, nonzero)),
+            })
+            .collect();
+        if !codes.insert(key) {
+            return Err(bad(format!("array {} repeats another array's component", a.name)));
+        }
+        total += num_elements(&a.shape);
+    }
+    if total != field {
+        return Err(bad(format!("the arrays hold {total} voxels, the field has {field}")));
+    }
+    Ok(())
+}
+
+impl Store {
+    pub fn open(root: &Path, options: ReadOptions) -> Result<Store> {
+        if cfg!(target_endian = "big") {
+            return Err(StoreError::invalid("voxcast reads little-endian stores on little-endian hosts only"));
+        }
+        if !root.is_dir() {
+            return Err(StoreError::NotFound { path: root.to_path_buf(), what: "voxcast store directory".into() });
+        }
+        let gpath = root.join("zarr.json");
+        if !gpath.is_file() {
+            return Err(StoreError::metadata(root, "no zarr.json: not a Zarr v3 group (an interrupted conversion leaves none)"));
+        }
+        let meta = parse_group(&gpath, &read_json(&gpath)?)?;
+        let dtype = DataType::parse(&meta.dtype).map_err(|e| StoreError::metadata(&gpath, e.to_string()))?;
+        let mut arrays = Vec::new();
+        for name in &meta.arrays {
+            if name.contains("..") || name.starts_with('/') {
+                return Err(StoreError::metadata(&gpath, format!("array path {name:?} leaves the store")));
+            }
+            let apath = root.join(name).join("zarr.json");
+            let spec = parse_array(&apath, name, &read_json(&apath)?)?;
+            if spec.dtype != dtype {
+                return Err(StoreError::metadata(&apath, format!("dtype {} differs from the store's {}", spec.dtype.zarr_name(), meta.dtype)));
+            }
+            arrays.push(spec);
+        }
+        check_partition(&gpath, &meta, &arrays)?;
+        let shards = arrays.iter().map(|_| Mutex::new(HashMap::new())).collect();
+        Ok(Store {
+            root: root.to_path_buf(),
+            dtype,
+            shards,
+            cache: BlockCache::new(options.cache_bytes),
+            io: IoPool::new(options.queue_depth)?,
+            arrays,
+            meta,
+            options,
+            last_io: Mutex::new(IoStats::default()),
+        })
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+    pub fn meta(&self) -> &StoreMeta {
+        &self.meta
+    }
+    pub fn dtype(&self) -> DataType {
+        self.dtype
+    }
+    pub fn shape(&self) -> &[u64] {
+        &self.meta.shape
+    }
+    pub fn arrays(&self) -> &[ArraySpec] {
+        &self.arrays
+    }
+    pub fn options(&self) -> &ReadOptions {
+        &self.options
+    }
+    pub fn cache(&self) -> &BlockCache {
+        &self.cache
+    }
+    pub fn last_io(&self) -> IoStats {
+        self.last_io.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// Every shard file of the store (for cache control in benchmarks).
+    pub fn files(&self) -> Vec<PathBuf> {
+        let mut out = Vec::new();
+        for spec in &self.arrays {
+            for_each_coord(&spec.shard_grid(), |s| out.push(spec.shard_path(&self.root, s)));
+        }
+        out
+    }
+
+    fn shard(&self, array: usize, shard: &[u64]) -> Result<Arc<Shard>> {
+        let mut map = self.shards[array].lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(s) = map.get(shard) {
+            return Ok(s.clone());
+        }
+        let spec = &self.arrays[array];
+        let path = spec.shard_path(&self.root, shard);
+        let file = ReadFile::open(&path, self.options.direct)?;
+        let cps = spec.chunks_per_shard();
+        let ilen = shard_index::encoded_len(cps);
+        if file.len < ilen {
+            return Err(StoreError::corrupt(&path, format!("truncated: {} bytes, the shard index alone needs {ilen}", file.len)));
+        }
+        let data_end = file.len - ilen;
+        // The index is read through a buffered handle: O_DIRECT needs aligned offsets.
+        let plain = std::fs::File::open(&path).map_err(|e| StoreError::io(&path, e))?;
+        let mut raw = vec![0u8; ilen as usize];
+        std::os::unix::fs::FileExt::read_exact_at(&plain, &mut raw, data_end).map_err(|e| StoreError::io(&path, e))?;
+        let index = shard_index::decode(&raw, cps).map_err(|r| StoreError::corrupt(&path, r))?;
+        let cb = spec.chunk_bytes();
+        for (i, &(off, len)) in index.iter().enumerate() {
+            if (off, len) == (EMPTY, EMPTY) {
+                continue;
+            }
+            if len != cb {
+                return Err(StoreError::corrupt(&path, format!("chunk {i} is {len} bytes, uncompressed chunks are {cb}")));
+            }
+            if off.checked_add(len).is_none_or(|end| end > data_end) {
+                return Err(StoreError::corrupt(&path, format!("chunk {i} at [{off}, {off}+{len}) lies past the data ({data_end} bytes)")));
+            }
+        }
+        let s = Arc::new(Shard { file, path, index, data_end });
+        map.insert(shard.to_vec(), s.clone());
+        Ok(s)
+    }
+
+    /// Reads the hyperslab `sel` (one selection per field axis) into a C-order buffer of shape
+    /// `sel[i].len()`. Returns the bytes and the shape; [`Store::last_io`] holds the accounting.
+    pub fn read(&self, sel: &[AxisSelection]) -> Result<(Vec<u8>, Vec<u64>)> {
+        let t0 = Instant::now();
+        let shape = &self.meta.shape;
+        let n = shape.len();
+        if sel.len() != n {
+            return Err(StoreError::invalid(format!("selection has {} axes, the store {n}", sel.len())));
+        }
+        for (a, s) in sel.iter().enumerate() {
+            if s.step == 0 || s.start > s.stop || s.stop > shape[a] {
+                return Err(StoreError::OutOfRange(format!(
+                    "selection {}:{}:{} is outside axis {} ({}) of length {}",
+                    s.start, s.stop, s.step, a, self.meta.dims[a], shape[a]
+                )));
+            }
+        }
+        let out_shape: Vec<u64> = sel.iter().map(AxisSelection::len).collect();
+        let item = self.dtype.size();
+        let total = num_elements(&out_shape) as usize * item;
+        let mut out = vec![0u8; total];
+        let ostrides: Vec<usize> = c_strides(&out_shape).iter().map(|&s| s as usize * item).collect();
+        let mut stats = IoStats { payload_bytes: total as u64, ..Default::default() };
+
+        // 1. Blocks needed, per array.
+        let mut per_array: Vec<Vec<AxisGroups>> = Vec::with_capacity(self.arrays.len());
+        let mut jobs: Vec<Job> = Vec::new();
+        let mut cached: Vec<(usize, Vec<usize>, Block)> = Vec::new();
+        let mut files: Vec<Arc<Shard>> = Vec::new();
+        let mut file_ids: HashMap<(usize, Vec<u64>), usize> = HashMap::new();
+        for (ai, spec) in self.arrays.iter().enumerate() {
+            let cstrides: Vec<usize> = c_strides(&spec.chunk).iter().map(|&s| s as usize * item).collect();
+            let mut axes = Vec::with_capacity(n);
+            for a in 0..n {
+                let pairs = sel[a].restrict(&spec.maps[a], shape[a]);
+                let mut groups: Vec<(u64, AxisOffsets)> = Vec::new();
+                for (arr_i, o) in pairs {
+                    let g = arr_i / spec.chunk[a];
+                    if groups.last().is_none_or(|(lg, _)| *lg != g) {
+                        groups.push((g, AxisOffsets::default()));
+                    }
+                    if let Some((_, off)) = groups.last_mut() {
+                        off.src.push((arr_i - g * spec.chunk[a]) as usize * cstrides[a]);
+                        off.dst.push(o as usize * ostrides[a]);
+                    }
+                }
+                axes.push(AxisGroups { groups });
+            }
+            if axes.iter().any(|g| g.groups.is_empty()) {
+                per_array.push(axes);
+                continue;
+            }
+            let gshape: Vec<u64> = axes.iter().map(|g| g.groups.len() as u64).collect();
+            let cgrid = spec.chunk_grid();
+            let cb = spec.chunk_bytes();
+            let mut err = None;
+            for_each_coord(&gshape, |gc| {
+                if err.is_some() {
+                    return;
+                }
+                let groups: Vec<usize> = gc.iter().map(|&g| g as usize).collect();
+                let chunk: Vec<u64> = (0..n).map(|a| axes[a].groups[groups[a]].0).collect();
+                let key = c_linear(&chunk, &cgrid);
+                stats.chunks += 1;
+                stats.block_bytes += cb;
+                if let Some(b) = self.cache.get((ai as u32, key)) {
+                    stats.cache_hits += 1;
+                    cached.push((ai, groups, b));
+                    return;
+                }
+                let (shard, pos) = spec.locate_chunk(&chunk);
+                let fid = match file_ids.get(&(ai, shard.clone())) {
+                    Some(&id) => id,
+                    None => match self.shard(ai, &shard) {
+                        Ok(s) => {
+                            files.push(s);
+                            file_ids.insert((ai, shard), files.len() - 1);
+                            files.len() - 1
+                        }
+                        Err(e) => {
+                            err = Some(e);
+                            return;
+                        }
+                    },
+                };
+                let (off, len) = files[fid].index[pos as usize];
+                if (off, len) == (EMPTY, EMPTY) {
+                    return; // fill value: the output is already zero
+                }
+                jobs.push(Job { array: ai, groups, chunk_key: key, file: fid, offset: off, len });
+            });
+            if let Some(e) = err {
+                return Err(e);
+            }
+            per_array.push(axes);
+        }
+
+        // 2. Storage order, 3. coalesced reads.
+        jobs.sort_by_key(|j| (j.file, j.offset));
+        let ranges: Vec<ByteRange> = jobs.iter().map(|j| ByteRange { file: j.file, offset: j.offset, len: j.len }).collect();
+        stats.runs = count_runs(&ranges);
+        let direct_all = files.iter().all(|f| f.file.direct);
+        let mut policy = self.options.policy;
+        if !direct_all {
+            policy.align = 1;
+        }
+        let reads = coalesce(&ranges, &policy);
+        stats.requests = reads.len() as u64;
+        stats.bytes_read = reads.iter().map(|r| r.len).sum();
+
+        // 4. Read, cache, scatter — in flight together.
+        let shared = SharedOut::new(&mut out);
+        let use_cache = self.cache.budget() > 0;
+        let scatter = |array: usize, groups: &[usize], bytes: &[u8]| -> Result<()> {
+            let axes: Vec<&AxisOffsets> = (0..n).map(|a| &per_array[array][a].groups[groups[a]].1).collect();
+            // SAFETY: every output element belongs to exactly one (array, chunk), so concurrent
+            // scatters write disjoint bytes; `out` outlives the pool scope below.
+            let ok = unsafe { copy_into_shared(bytes, shared, &axes, item) };
+            if ok {
+                Ok(())
+            } else {
+                Err(StoreError::invalid(format!("internal: chunk of {} does not fit the query", self.arrays[array].name)))
+            }
+        };
+        self.io.pool.install(|| -> Result<()> {
+            reads.par_iter().try_for_each(|r| -> Result<()> {
+                let shard = &files[r.file];
+                let buf = Arc::new(shard.file.read_at(r.offset, r.len as usize, &shard.path)?);
+                for j in &jobs[r.first..r.last] {
+                    let start = (j.offset - r.offset) as usize;
+                    let end = start + j.len as usize;
+                    if j.offset + j.len > shard.data_end || end > buf.len() {
+                        return Err(StoreError::corrupt(&shard.path, "chunk extends past the end of the file"));
+                    }
+                    let block = Block { buf: buf.clone(), offset: start, len: j.len as usize };
+                    scatter(j.array, &j.groups, block.bytes())?;
+                    if use_cache {
+                        self.cache.insert((j.array as u32, j.chunk_key), block);
+                    }
+                }
+                Ok(())
+            })?;
+            cached.par_iter().try_for_each(|(a, g, b)| scatter(*a, g, b.bytes()))
+        })?;
+        stats.elapsed_secs = t0.elapsed().as_secs_f64();
+        stats.modelled_secs = Some(self.options.profile.model_secs(stats.bytes_read, stats.requests));
+        let uncached_bytes: u64 = jobs.iter().map(|j| j.len).sum();
+        stats.hdd_secs = HddModel::default().model_secs(uncached_bytes, stats.runs);
+        *self.last_io.lock().unwrap_or_else(|p| p.into_inner()) = stats;
+        Ok((out, out_shape))
+    }
+}

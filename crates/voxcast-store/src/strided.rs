@@ -1,0 +1,154 @@
+//! n-D strided copies between a chunk and a box of the field, driven by per-axis byte-offset lists.
+//! One routine serves the writer (field tile → chunk) and the reader (chunk → query output).
+
+/// Byte offsets, along one axis, of the elements to copy: `src[i]` in the source, `dst[i]` in the
+/// destination. Both lists have the same length.
+#[derive(Debug, Clone, Default)]
+pub struct AxisOffsets {
+    pub src: Vec<usize>,
+    pub dst: Vec<usize>,
+}
+
+impl AxisOffsets {
+    pub fn len(&self) -> usize {
+        self.src.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.src.is_empty()
+    }
+
+    fn contiguous(offsets: &[usize], item: usize) -> bool {
+        offsets.windows(2).all(|w| w[1] == w[0] + item)
+    }
+}
+
+/// Largest byte touched (exclusive) in source and destination, to check bounds once.
+fn extents(axes: &[&AxisOffsets], item: usize) -> (usize, usize) {
+    let mut s = item;
+    let mut d = item;
+    for a in axes {
+        s += a.src.iter().copied().max().unwrap_or(0);
+        d += a.dst.iter().copied().max().unwrap_or(0);
+    }
+    (s, d)
+}
+
+/// Copies every element of the outer product of `axes` from `src` to `dst`.
+///
+/// # Safety
+/// `src` must be valid for reads and `dst` for writes over the extents the offsets reach
+/// (checked by the safe callers), and no other thread may write the destination elements named.
+unsafe fn copy_raw(src: *const u8, dst: *mut u8, axes: &[&AxisOffsets], item: usize) {
+    let Some((last, outer)) = axes.split_last() else {
+        // SAFETY: the caller guarantees one element is in bounds at both pointers.
+        unsafe { std::ptr::copy_nonoverlapping(src, dst, item) };
+        return;
+    };
+    if outer.is_empty() {
+        let rows = AxisOffsets::contiguous(&last.src, item) && AxisOffsets::contiguous(&last.dst, item);
+        if rows && !last.is_empty() {
+            // SAFETY: contiguous runs inside the extents the caller checked.
+            unsafe { std::ptr::copy_nonoverlapping(src.add(last.src[0]), dst.add(last.dst[0]), last.len() * item) };
+            return;
+        }
+        match item {
+            1 => inner::<1>(src, dst, last),
+            2 => inner::<2>(src, dst, last),
+            4 => inner::<4>(src, dst, last),
+            8 => inner::<8>(src, dst, last),
+            _ => {
+                for (&s, &d) in last.src.iter().zip(&last.dst) {
+                    // SAFETY: offsets are inside the checked extents.
+                    unsafe { std::ptr::copy_nonoverlapping(src.add(s), dst.add(d), item) };
+                }
+            }
+        }
+        return;
+    }
+    let (first, rest) = axes.split_first().unwrap_or((last, &[]));
+    for (&s, &d) in first.src.iter().zip(&first.dst) {
+        // SAFETY: as above; the offsets compose within the checked extents.
+        unsafe { copy_raw(src.add(s), dst.add(d), rest, item) };
+    }
+
+    fn inner<const N: usize>(src: *const u8, dst: *mut u8, axis: &AxisOffsets) {
+        for (&s, &d) in axis.src.iter().zip(&axis.dst) {
+            // SAFETY: offsets are inside the extents checked by the safe callers.
+            unsafe { std::ptr::write_unaligned(dst.add(d) as *mut [u8; N], std::ptr::read_unaligned(src.add(s) as *const [u8; N])) };
+        }
+    }
+}
+
+/// Safe copy between slices. Returns `false` (copying nothing) if the offsets leave either slice.
+pub fn copy_nd(src: &[u8], dst: &mut [u8], axes: &[&AxisOffsets], item: usize) -> bool {
+    if axes.iter().any(|a| a.is_empty()) {
+        return true;
+    }
+    let (s, d) = extents(axes, item);
+    if s > src.len() || d > dst.len() {
+        return false;
+    }
+    // SAFETY: bounds checked above; `dst` is exclusively borrowed.
+    unsafe { copy_raw(src.as_ptr(), dst.as_mut_ptr(), axes, item) };
+    true
+}
+
+/// A destination shared by threads that write disjoint elements (the reader's output: every
+/// output element belongs to exactly one chunk of exactly one array).
+#[derive(Debug, Clone, Copy)]
+pub struct SharedOut {
+    ptr: *mut u8,
+    len: usize,
+}
+
+// SAFETY: writers touch disjoint elements (see `copy_into_shared`), and the buffer outlives them.
+unsafe impl Send for SharedOut {}
+// SAFETY: as above.
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    pub fn new(buf: &mut [u8]) -> Self {
+        SharedOut { ptr: buf.as_mut_ptr(), len: buf.len() }
+    }
+}
+
+/// Copies into a shared destination. Returns `false` if the offsets leave either buffer.
+///
+/// # Safety
+/// The caller guarantees that no other thread writes the destination elements named by `axes`
+/// concurrently and that the buffer behind `dst` is alive.
+pub unsafe fn copy_into_shared(src: &[u8], dst: SharedOut, axes: &[&AxisOffsets], item: usize) -> bool {
+    if axes.iter().any(|a| a.is_empty()) {
+        return true;
+    }
+    let (s, d) = extents(axes, item);
+    if s > src.len() || d > dst.len {
+        return false;
+    }
+    // SAFETY: bounds checked above; disjointness is the caller's contract.
+    unsafe { copy_raw(src.as_ptr(), dst.ptr, axes, item) };
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn copies_a_strided_box() {
+        // src 4x6 u16, take rows 1,3 and columns 0,2,4 into a dense 2x3.
+        let src: Vec<u8> = (0u16..24).flat_map(|v| v.to_ne_bytes()).collect();
+        let mut dst = vec![0u8; 12];
+        let axes = [
+            AxisOffsets { src: vec![12, 36], dst: vec![0, 6] },
+            AxisOffsets { src: vec![0, 4, 8], dst: vec![0, 2, 4] },
+        ];
+        let refs: Vec<&AxisOffsets> = axes.iter().collect();
+        assert!(copy_nd(&src, &mut dst, &refs, 2));
+        let got: Vec<u16> = dst.chunks(2).map(|c| u16::from_ne_bytes([c[0], c[1]])).collect();
+        assert_eq!(got, vec![6, 8, 10, 18, 20, 22]);
+        let bad = [AxisOffsets { src: vec![100], dst: vec![0] }];
+        assert!(!copy_nd(&src, &mut dst, &[&bad[0]], 2));
+    }
+}
