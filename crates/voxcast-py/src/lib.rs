@@ -1,1 +1,315 @@
+//! PyO3 bindings of voxcast: thin handles over the Rust store, writer and calibration. The Python
+//! package (`python/voxcast`) wraps these with the documented API; nothing here is public API.
+//!
+//! Copy rules: `NativeStore.read` allocates one numpy array and the reader scatters into it directly
+//! (no intermediate copy); `StoreWriter.write_tile` borrows the caller's C-contiguous array without
+//! copying. The GIL is released during I/O.
 
+use std::path::PathBuf;
+
+use numpy::{Element, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyFileExistsError, PyFileNotFoundError, PyIndexError, PyOSError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use voxcast_grid::AxisSelection;
+use voxcast_store::calibrate::{calibrate as run_calibration, CalibrateOptions};
+use voxcast_store::layout::{self, LayoutParams, PAGE_BYTES};
+use voxcast_store::{DataType, DeviceProfile, FieldInfo, ReadOptions, ReadPolicy, Store, StoreError, StoreWriter};
+
+pyo3::create_exception!(_native, VoxcastError, pyo3::exceptions::PyException, "Base class of voxcast's errors.");
+pyo3::create_exception!(_native, StoreFormatError, VoxcastError, "A store's metadata is missing, malformed or inconsistent.");
+pyo3::create_exception!(_native, CorruptStoreError, StoreFormatError, "A shard file is truncated or fails its checksum.");
+
+/// Maps each store error once, to the Python exception a user expects.
+fn to_py(e: StoreError) -> PyErr {
+    let msg = e.to_string();
+    match e {
+        StoreError::NotFound { .. } => PyFileNotFoundError::new_err(msg),
+        StoreError::Exists { .. } => PyFileExistsError::new_err(msg),
+        StoreError::Io { .. } => PyOSError::new_err(msg),
+        StoreError::Metadata { .. } => StoreFormatError::new_err(msg),
+        StoreError::Corrupt { .. } => CorruptStoreError::new_err(msg),
+        StoreError::InvalidArgument(_) => PyValueError::new_err(msg),
+        StoreError::OutOfRange(_) => PyIndexError::new_err(msg),
+        StoreError::Dtype(_) => PyTypeError::new_err(msg),
+    }
+}
+
+fn json_err(what: &str, e: serde_json::Error) -> PyErr {
+    PyValueError::new_err(format!("{what}: {e}"))
+}
+
+fn parse_profile(profile_json: Option<&str>) -> PyResult<DeviceProfile> {
+    match profile_json {
+        None => Ok(DeviceProfile::default()),
+        Some(s) => serde_json::from_str(s).map_err(|e| json_err("device profile", e)),
+    }
+}
+
+fn parse_layout(spec: &serde_json::Value, ndim: usize) -> PyResult<LayoutParams> {
+    let name = spec.get("name").and_then(|v| v.as_str()).unwrap_or("");
+    let k = spec.get("k").and_then(|v| v.as_u64()).unwrap_or(2);
+    let cell_bytes = spec.get("cell_bytes").and_then(|v| v.as_u64()).unwrap_or(PAGE_BYTES);
+    Ok(match name {
+        "lexicographic" => {
+            let priority = match spec.get("priority").and_then(|v| v.as_array()) {
+                Some(p) => p.iter().map(|x| x.as_u64().map(|x| x as usize)).collect::<Option<Vec<_>>>().ok_or_else(|| {
+                    PyValueError::new_err("lexicographic priority must be a list of axis indices")
+                })?,
+                None => (0..ndim).collect(),
+            };
+            LayoutParams::Lexicographic { priority }
+        }
+        "zorder" => LayoutParams::Zorder { cell_bytes },
+        "component" => LayoutParams::Component { k, cell_bytes },
+        "tuned" => {
+            let profile = match spec.get("profile") {
+                Some(p) if !p.is_null() => serde_json::from_value(p.clone()).map_err(|e| json_err("device profile", e))?,
+                _ => DeviceProfile::default(),
+            };
+            let max_cell_bytes = spec.get("max_cell_bytes").and_then(|v| v.as_u64()).unwrap_or(8 << 20);
+            LayoutParams::Tuned { k, profile, policy: ReadPolicy::default(), max_cell_bytes }
+        }
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown layout {other:?}; choose one of {}",
+                layout::LAYOUTS.join(", ")
+            )))
+        }
+    })
+}
+
+/// An open store (Rust side).
+#[pyclass(module = "voxcast._native", frozen)]
+struct NativeStore {
+    inner: Store,
+}
+
+fn selection(sel: Vec<(u64, u64, u64)>) -> Vec<AxisSelection> {
+    sel.into_iter().map(|(start, stop, step)| AxisSelection { start, stop, step }).collect()
+}
+
+fn read_typed<'py, T: Element>(py: Python<'py>, store: &Store, sel: &[AxisSelection]) -> PyResult<Bound<'py, PyAny>> {
+    let shape = store.selection_shape(sel).map_err(to_py)?;
+    let dims: Vec<usize> = shape.iter().map(|&s| s as usize).collect();
+    let arr = PyArrayDyn::<T>::zeros(py, dims, false);
+    {
+        // SAFETY: the array was just created here, is C-contiguous and nothing else references it.
+        let typed = unsafe { arr.as_slice_mut() }.map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let len = std::mem::size_of_val(typed);
+        // SAFETY: reinterpreting initialised elements as bytes; the reader writes whole elements.
+        let bytes = unsafe { std::slice::from_raw_parts_mut(typed.as_mut_ptr() as *mut u8, len) };
+        py.detach(|| store.read_into(sel, bytes)).map_err(to_py)?;
+    }
+    Ok(arr.into_any())
+}
+
+#[pymethods]
+impl NativeStore {
+    #[new]
+    #[pyo3(signature = (path, *, cache_bytes, direct, queue_depth, max_gap, max_read, profile_json=None))]
+    fn new(path: PathBuf, cache_bytes: u64, direct: bool, queue_depth: usize, max_gap: u64, max_read: u64, profile_json: Option<&str>) -> PyResult<Self> {
+        let options = ReadOptions {
+            cache_bytes,
+            direct,
+            queue_depth,
+            policy: ReadPolicy { max_gap, max_read: max_read.max(4096), align: 4096 },
+            profile: parse_profile(profile_json)?,
+        };
+        Ok(NativeStore { inner: Store::open(&path, options).map_err(to_py)? })
+    }
+
+    /// The group's voxcast attributes as JSON.
+    fn meta_json(&self) -> String {
+        serde_json::to_string(self.inner.meta()).unwrap_or_default()
+    }
+
+    /// The arrays (name, shape, chunk, shard, order) as JSON.
+    fn arrays_json(&self) -> String {
+        let v: Vec<serde_json::Value> = self
+            .inner
+            .arrays()
+            .iter()
+            .map(|a| {
+                serde_json::json!({
+                    "name": a.name, "shape": a.shape, "chunk": a.chunk, "shard_chunks": a.shard_chunks,
+                    "order": format!("{:?}", a.order), "code": a.code, "chunk_bytes": a.chunk_bytes(),
+                })
+            })
+            .collect();
+        serde_json::Value::Array(v).to_string()
+    }
+
+    /// Reads a hyperslab: one `(start, stop, step)` per axis, normalised (step ≥ 1).
+    fn read<'py>(&self, py: Python<'py>, sel: Vec<(u64, u64, u64)>) -> PyResult<Bound<'py, PyAny>> {
+        let sel = selection(sel);
+        let s = &self.inner;
+        match s.dtype() {
+            DataType::U8 => read_typed::<u8>(py, s, &sel),
+            DataType::U16 => read_typed::<u16>(py, s, &sel),
+            DataType::I16 => read_typed::<i16>(py, s, &sel),
+            DataType::F32 => read_typed::<f32>(py, s, &sel),
+            DataType::F64 => read_typed::<f64>(py, s, &sel),
+        }
+    }
+
+    fn last_io<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let io = self.inner.last_io();
+        let d = PyDict::new(py);
+        d.set_item("bytes_read", io.bytes_read)?;
+        d.set_item("requests", io.requests)?;
+        d.set_item("runs", io.runs)?;
+        d.set_item("payload_bytes", io.payload_bytes)?;
+        d.set_item("block_bytes", io.block_bytes)?;
+        d.set_item("chunks", io.chunks)?;
+        d.set_item("cache_hits", io.cache_hits)?;
+        d.set_item("elapsed_secs", io.elapsed_secs)?;
+        d.set_item("modelled_secs", io.modelled_secs)?;
+        d.set_item("hdd_secs", io.hdd_secs)?;
+        d.set_item("contiguity", io.contiguity())?;
+        d.set_item("effectiveness", io.effectiveness())?;
+        d.set_item("block_effectiveness", io.block_effectiveness())?;
+        Ok(d)
+    }
+
+    fn clear_cache(&self) {
+        self.inner.cache().clear();
+    }
+
+    /// `(entries, bytes, budget)` of the block cache.
+    fn cache_usage(&self) -> (usize, u64, u64) {
+        let (n, b) = self.inner.cache().usage();
+        (n, b, self.inner.cache().budget())
+    }
+
+    fn files(&self) -> Vec<PathBuf> {
+        self.inner.files()
+    }
+
+    /// Whether reads bypass the page cache (O_DIRECT), per the options and what the filesystem allows.
+    fn direct(&self) -> bool {
+        self.inner.options().direct
+    }
+}
+
+/// Streaming writer (Rust side).
+#[pyclass(module = "voxcast._native")]
+struct NativeWriter {
+    inner: Option<StoreWriter>,
+    dtype: DataType,
+}
+
+fn take_writer(w: &mut NativeWriter) -> PyResult<StoreWriter> {
+    w.inner.take().ok_or_else(|| PyValueError::new_err("this writer is already finished or aborted"))
+}
+
+fn plan_for(shape: &[u64], dtype: &str, layout_json: &str, memory: u64) -> PyResult<(DataType, layout::LayoutPlan)> {
+    let dtype = DataType::parse(dtype).map_err(to_py)?;
+    let spec: serde_json::Value = serde_json::from_str(layout_json).map_err(|e| json_err("layout", e))?;
+    let params = parse_layout(&spec, shape.len())?;
+    let plan = layout::plan(shape, dtype, &params, memory).map_err(to_py)?;
+    Ok((dtype, plan))
+}
+
+fn write_typed<T: Element + Copy>(py: Python<'_>, w: &StoreWriter, origin: &[u64], arr: &Bound<'_, PyAny>) -> PyResult<()> {
+    let ro: PyReadonlyArrayDyn<'_, T> = arr.extract()?;
+    let slice = ro.as_slice().map_err(|_| PyValueError::new_err("tile must be a C-contiguous array"))?;
+    let len = std::mem::size_of_val(slice);
+    // SAFETY: viewing initialised elements as bytes, read-only.
+    let bytes = unsafe { std::slice::from_raw_parts(slice.as_ptr() as *const u8, len) };
+    py.detach(|| w.write_tile(origin, bytes)).map_err(to_py)
+}
+
+#[pymethods]
+impl NativeWriter {
+    #[new]
+    #[pyo3(signature = (path, *, shape, dtype, dims, spacing, origin, layout_json, memory, overwrite, source=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        path: PathBuf,
+        shape: Vec<u64>,
+        dtype: &str,
+        dims: Vec<String>,
+        spacing: Vec<f64>,
+        origin: Vec<f64>,
+        layout_json: &str,
+        memory: u64,
+        overwrite: bool,
+        source: Option<String>,
+    ) -> PyResult<Self> {
+        let (dtype, plan) = plan_for(&shape, dtype, layout_json, memory)?;
+        let info = FieldInfo { shape, dtype, dims, spacing, origin, source };
+        let w = StoreWriter::create(&path, info, plan, memory, overwrite).map_err(to_py)?;
+        Ok(NativeWriter { inner: Some(w), dtype })
+    }
+
+    #[getter]
+    fn tile_shape(&self) -> PyResult<Vec<u64>> {
+        Ok(self.inner.as_ref().ok_or_else(|| PyValueError::new_err("writer closed"))?.tile_shape().to_vec())
+    }
+
+    fn write_tile(&self, py: Python<'_>, origin: Vec<u64>, tile: &Bound<'_, PyAny>) -> PyResult<()> {
+        let w = self.inner.as_ref().ok_or_else(|| PyValueError::new_err("writer closed"))?;
+        let arr = tile.cast::<PyUntypedArray>().map_err(|_| PyTypeError::new_err("tile must be a numpy array"))?;
+        let want = self.dtype.zarr_name();
+        let got = arr.dtype().to_string();
+        if got != want {
+            return Err(PyTypeError::new_err(format!("tile dtype is {got}, the store holds {want}")));
+        }
+        match self.dtype {
+            DataType::U8 => write_typed::<u8>(py, w, &origin, tile),
+            DataType::U16 => write_typed::<u16>(py, w, &origin, tile),
+            DataType::I16 => write_typed::<i16>(py, w, &origin, tile),
+            DataType::F32 => write_typed::<f32>(py, w, &origin, tile),
+            DataType::F64 => write_typed::<f64>(py, w, &origin, tile),
+        }
+    }
+
+    fn finish(&mut self, py: Python<'_>) -> PyResult<PathBuf> {
+        let w = take_writer(self)?;
+        py.detach(|| w.finish()).map_err(to_py)
+    }
+
+    fn abort(&mut self) {
+        if let Some(w) = self.inner.take() {
+            w.abort();
+        }
+    }
+}
+
+/// Plans a layout without writing: the layout description and arrays as JSON.
+#[pyfunction]
+fn plan_layout(shape: Vec<u64>, dtype: &str, layout_json: &str, memory: u64) -> PyResult<String> {
+    let (dtype, plan) = plan_for(&shape, dtype, layout_json, memory)?;
+    let tile = layout::tile_shape(&shape, dtype, &plan.arrays, memory);
+    Ok(serde_json::json!({"description": plan.description, "tile_shape": tile}).to_string())
+}
+
+/// Measures the device under `directory`; returns the profile as JSON.
+#[pyfunction]
+#[pyo3(signature = (directory, *, file_bytes, secs_per_depth, queue_depth))]
+fn calibrate(py: Python<'_>, directory: PathBuf, file_bytes: u64, secs_per_depth: f64, queue_depth: u32) -> PyResult<String> {
+    let opts = CalibrateOptions { file_bytes, secs_per_depth, queue_depth, ..Default::default() };
+    let p = py.detach(|| run_calibration(&directory, &opts)).map_err(to_py)?;
+    serde_json::to_string(&p).map_err(|e| json_err("profile", e))
+}
+
+/// The default device profile as JSON.
+#[pyfunction]
+fn default_profile() -> String {
+    serde_json::to_string(&DeviceProfile::default()).unwrap_or_default()
+}
+
+/// Registers the module's contents (called by the `voxcast._native` shim).
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<NativeStore>()?;
+    m.add_class::<NativeWriter>()?;
+    m.add_function(wrap_pyfunction!(plan_layout, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(default_profile, m)?)?;
+    m.add("LAYOUTS", layout::LAYOUTS.to_vec())?;
+    m.add("VoxcastError", m.py().get_type::<VoxcastError>())?;
+    m.add("StoreFormatError", m.py().get_type::<StoreFormatError>())?;
+    m.add("CorruptStoreError", m.py().get_type::<CorruptStoreError>())?;
+    Ok(())
+}

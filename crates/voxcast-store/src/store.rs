@@ -228,7 +228,14 @@ impl Store {
     /// Reads the hyperslab `sel` (one selection per field axis) into a C-order buffer of shape
     /// `sel[i].len()`. Returns the bytes and the shape; [`Store::last_io`] holds the accounting.
     pub fn read(&self, sel: &[AxisSelection]) -> Result<(Vec<u8>, Vec<u64>)> {
-        let t0 = Instant::now();
+        let shape = self.selection_shape(sel)?;
+        let mut out = vec![0u8; num_elements(&shape) as usize * self.dtype.size()];
+        self.read_into(sel, &mut out)?;
+        Ok((out, shape))
+    }
+
+    /// Output shape of `sel`, after checking it against the field.
+    pub fn selection_shape(&self, sel: &[AxisSelection]) -> Result<Vec<u64>> {
         let shape = &self.meta.shape;
         let n = shape.len();
         if sel.len() != n {
@@ -242,10 +249,20 @@ impl Store {
                 )));
             }
         }
-        let out_shape: Vec<u64> = sel.iter().map(AxisSelection::len).collect();
+        Ok(sel.iter().map(AxisSelection::len).collect())
+    }
+
+    /// Like [`Store::read`], into `out` (zero-filled, exactly the selection's size in bytes).
+    pub fn read_into(&self, sel: &[AxisSelection], out: &mut [u8]) -> Result<()> {
+        let t0 = Instant::now();
+        let out_shape = self.selection_shape(sel)?;
+        let shape = &self.meta.shape;
+        let n = shape.len();
         let item = self.dtype.size();
         let total = num_elements(&out_shape) as usize * item;
-        let mut out = vec![0u8; total];
+        if out.len() != total {
+            return Err(StoreError::invalid(format!("output buffer has {} bytes, the selection needs {total}", out.len())));
+        }
         let ostrides: Vec<usize> = c_strides(&out_shape).iter().map(|&s| s as usize * item).collect();
         let mut stats = IoStats { payload_bytes: total as u64, ..Default::default() };
 
@@ -336,7 +353,7 @@ impl Store {
         stats.bytes_read = reads.iter().map(|r| r.len).sum();
 
         // 4. Read, cache, scatter — in flight together.
-        let shared = SharedOut::new(&mut out);
+        let shared = SharedOut::new(out);
         let use_cache = self.cache.budget() > 0;
         let scatter = |array: usize, groups: &[usize], bytes: &[u8]| -> Result<()> {
             let axes: Vec<&AxisOffsets> = (0..n).map(|a| &per_array[array][a].groups[groups[a]].1).collect();
@@ -374,6 +391,6 @@ impl Store {
         let uncached_bytes: u64 = jobs.iter().map(|j| j.len).sum();
         stats.hdd_secs = HddModel::default().model_secs(uncached_bytes, stats.runs);
         *self.last_io.lock().unwrap_or_else(|p| p.into_inner()) = stats;
-        Ok((out, out_shape))
+        Ok(())
     }
 }

@@ -1,0 +1,32 @@
+"""voxcast: out-of-core exploration of 3-D and 4-D scalar fields stored as plain Zarr v3.
+
+>>> import voxcast
+>>> store = voxcast.convert("brain.nii.gz", "brain.zarr", layout="component", k=2)
+>>> xs = store.slice("x", 150)                     # full resolution, shape (Z, Y)
+>>> half = store.slice("z", 100, resolution="half")  # odd sub-lattice, one contiguous read
+>>> store.last_io.bytes_read, store.last_io.contiguity
+"""
+
+from __future__ import annotations
+
+from . import datasets, sources
+from .convert import LAYOUTS, convert, plan
+from .errors import CorruptStoreError, StoreFormatError, VoxcastError
+from .store import IoStats, Store, open
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "LAYOUTS",
+    "CorruptStoreError",
+    "IoStats",
+    "Store",
+    "StoreFormatError",
+    "VoxcastError",
+    "__version__",
+    "convert",
+    "datasets",
+    "open",
+    "plan",
+    "sources",
+]

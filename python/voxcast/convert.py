@@ -1,0 +1,197 @@
+"""Conversion of a field into a voxcast store, streamed in bounded memory.
+
+The source is read tile by tile (see :mod:`voxcast.sources`); each tile holds whole chunks of
+every array of the layout and is written straight to its final place. **Memory bound:** one tile
+of at most ``memory / 2`` bytes, plus one chunk per writer thread, plus whatever the source
+library holds for its own reads (e.g. one decompressed chunk). Tiles are full planes of the
+trailing axes when they fit, so raw, ``.npy`` and C-ordered sources are read sequentially.
+
+The store is built in a hidden temporary directory beside ``path`` and renamed into place when
+complete: a failed or interrupted conversion never leaves a store that opens as valid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _native
+from ._units import parse_bytes
+from .device import load_profile
+from .sources import Source, iter_boxes, open_source
+from .store import Store, _default_dims
+from .store import open as open_store
+
+DEFAULT_MEMORY = 1 << 30
+LAYOUTS: tuple[str, ...] = tuple(_native.LAYOUTS)
+
+
+def _layout_spec(
+    layout: str,
+    *,
+    k: int,
+    ndim: int,
+    dims: Sequence[str],
+    priority: Sequence[str | int] | None,
+    cell_bytes: int | None,
+    max_cell_bytes: int | None,
+    profile: dict[str, Any] | None,
+) -> dict[str, Any]:
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or int(k) < 2:
+        raise ValueError(f"k must be an integer of at least 2, got {k!r}")
+    spec: dict[str, Any] = {"name": layout, "k": int(k)}
+    if cell_bytes is not None:
+        spec["cell_bytes"] = parse_bytes(cell_bytes, "cell_bytes")
+    if layout == "lexicographic":
+        order = list(range(ndim)) if priority is None else list(priority)
+        resolved: list[int] = []
+        for p in order:
+            if isinstance(p, str):
+                if p not in dims:
+                    raise ValueError(f"priority names unknown axis {p!r}; axes are {list(dims)}")
+                resolved.append(list(dims).index(p))
+            else:
+                resolved.append(int(p))
+        if sorted(resolved) != list(range(ndim)):
+            raise ValueError(f"priority {order!r} must name each of the {ndim} axes once")
+        spec["priority"] = resolved
+    elif priority is not None:
+        raise ValueError("priority= applies to the lexicographic layout only")
+    if layout == "tuned":
+        spec["profile"] = profile if profile is not None else load_profile()
+        if max_cell_bytes is not None:
+            spec["max_cell_bytes"] = parse_bytes(max_cell_bytes, "max_cell_bytes")
+    return spec
+
+
+def plan(
+    shape: Sequence[int],
+    dtype: Any,
+    *,
+    layout: str = "component",
+    k: int = 2,
+    dims: Sequence[str] | None = None,
+    memory: int | str | None = None,
+    priority: Sequence[str | int] | None = None,
+    cell_bytes: int | None = None,
+    max_cell_bytes: int | str | None = None,
+    profile: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """What :func:`convert` would build for a field of ``shape``/``dtype``, without writing:
+    the arrays with their supercells, orders and shards, and the conversion tile shape."""
+    ndim = len(shape)
+    dims = tuple(dims) if dims is not None else _default_dims(ndim)
+    spec = _layout_spec(
+        layout, k=k, ndim=ndim, dims=dims, priority=priority, cell_bytes=cell_bytes,
+        max_cell_bytes=max_cell_bytes, profile=profile,
+    )
+    mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
+    return json.loads(
+        _native.plan_layout([int(s) for s in shape], np.dtype(dtype).name, json.dumps(spec), mem)
+    )
+
+
+def convert(
+    source: Any,
+    path: str | os.PathLike[str],
+    *,
+    layout: str = "component",
+    k: int = 2,
+    dims: Sequence[str] | None = None,
+    memory: int | str | None = None,
+    overwrite: bool = False,
+    spacing: Sequence[float] | None = None,
+    origin: Sequence[float] | None = None,
+    priority: Sequence[str | int] | None = None,
+    cell_bytes: int | None = None,
+    max_cell_bytes: int | str | None = None,
+    profile: dict[str, Any] | None = None,
+    progress: bool | None = None,
+    shape: Sequence[int] | None = None,
+    dtype: Any = None,
+    order: str = "C",
+    offset: int = 0,
+    dataset: str | None = None,
+    variable: str | None = None,
+) -> Store:
+    """Converts ``source`` into a voxcast store at ``path`` and opens it.
+
+    ``source``: a path (.npy, raw with ``shape``/``dtype``/``order``/``offset``, .nii/.nii.gz,
+    .nrrd/.nhdr, HDF5 with ``dataset``, a Zarr array, NetCDF with ``variable``, a TIFF stack or
+    a directory of TIFFs), a numpy/dask/xarray array, or a :class:`voxcast.sources.Source`.
+
+    ``layout``: one of :data:`voxcast.LAYOUTS` — ``"component"`` (the dissertation's layout with
+    parameter ``k``), ``"tuned"`` (the same components with supercells chosen by the device
+    model, see ``voxcast calibrate``), ``"zorder"`` (page-sized Morton supercells) or
+    ``"lexicographic"`` (``priority`` lists axes slowest first; default numpy order).
+
+    ``dims`` names the axes (default from the source, else ``("z","y","x")`` for 3-D and
+    ``("t","z","y","x")`` for 4-D). ``memory`` bounds conversion memory (default 1 GiB; see the
+    module docs for the exact bound). ``progress`` shows a bar (default: when stderr is a tty).
+    """
+    dst = Path(path).expanduser()
+    if dst.exists() and not overwrite:
+        raise FileExistsError(f"{dst}: already exists (pass overwrite=True to replace it)")
+    src: Source = open_source(
+        source, shape=shape, dtype=dtype, order=order, offset=offset, dataset=dataset,
+        variable=variable,
+    )
+    try:
+        ndim = len(src.shape)
+        if ndim < 1:
+            raise ValueError(f"{src.name}: a field needs at least one axis")
+        names = tuple(dims) if dims is not None else (src.dims or _default_dims(ndim))
+        if len(names) != ndim:
+            raise ValueError(f"dims {tuple(names)} has {len(names)} names for a {ndim}-D source")
+        sp = tuple(float(s) for s in (spacing or src.spacing or (1.0,) * ndim))
+        org = tuple(float(o) for o in (origin or src.origin or (0.0,) * ndim))
+        if len(sp) != ndim or len(org) != ndim:
+            raise ValueError(f"spacing and origin need {ndim} values each")
+        spec = _layout_spec(
+            layout, k=k, ndim=ndim, dims=names, priority=priority, cell_bytes=cell_bytes,
+            max_cell_bytes=max_cell_bytes, profile=profile,
+        )
+        mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
+        writer = _native.NativeWriter(
+            dst,
+            shape=[int(s) for s in src.shape],
+            dtype=src.dtype.name,
+            dims=list(names),
+            spacing=list(sp),
+            origin=list(org),
+            layout_json=json.dumps(spec),
+            memory=mem,
+            overwrite=bool(overwrite),
+            source=src.name,
+        )
+        try:
+            tile = [int(t) for t in writer.tile_shape]
+            boxes = list(iter_boxes(src.shape, tile))
+            show = sys.stderr.isatty() if progress is None else progress
+            bar = None
+            if show:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(total=src.nbytes, unit="B", unit_scale=True, desc=f"convert → {dst.name}")
+            for box in boxes:
+                data = np.ascontiguousarray(src.read(box))
+                writer.write_tile([b.start for b in box], data)
+                if bar is not None:
+                    bar.update(data.nbytes)
+            if bar is not None:
+                bar.close()
+            writer.finish()
+        except BaseException:
+            writer.abort()
+            raise
+    finally:
+        src.close()
+    return open_store(dst)

@@ -1,0 +1,457 @@
+"""Built-in example and test data, as :class:`~voxcast.sources.Source` objects or small
+NumPy arrays.  Nothing here writes a store.
+
+Axis order is NumPy C order throughout: ``(z, y, x)`` for volumes and ``(t, z, y, x)`` for
+time series; the last axis is the fastest-varying one.
+
+* :func:`mri_brain` -- the Colin27 "ch2" T1 MRI template from Debian's ``mricron-data``
+  package (a lazily read NIfTI file).
+* :func:`time_varying` -- an analytic, seeded 4-D field computed box by box on demand
+  (never materialised whole), usable at any size.
+* :func:`sphere`, :func:`ellipsoid`, :func:`torus`, :func:`marschner_lobb`,
+  :func:`marschner_lobb_uint8` -- small in-memory float32 (or uint8) volumes with known
+  analytic isosurfaces.
+
+Voxel coordinates: voxel ``(i0, i1, i2)`` sits at index position ``i``; the *centre* of an
+axis with ``n`` samples is at ``(n - 1) / 2``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .sources import Box, Source, open_source
+
+__all__ = [
+    "DATASETS",
+    "MRICRON_TEMPLATES",
+    "ellipsoid",
+    "marschner_lobb",
+    "marschner_lobb_uint8",
+    "mri_brain",
+    "mri_brain_path",
+    "sphere",
+    "time_varying",
+    "torus",
+]
+
+#: Where Debian/Ubuntu's ``mricron-data`` package installs its templates.
+MRICRON_TEMPLATES = Path("/usr/share/mricron/templates")
+
+_MRI_FILES = {
+    "ch2better": "ch2better.nii.gz",
+    "ch2": "ch2.nii.gz",
+    "ch2bet": "ch2bet.nii.gz",
+}
+
+#: name -> one-line description, for the command line's dataset listing.  Each name is
+#: also the name of the function in this module that produces the data set.
+DATASETS: dict[str, str] = {
+    "mri_brain": (
+        "Colin27 T1 MRI template (ch2better: 316x370x301 uint8 at 0.5 mm; 'ch2': 181x217x181 "
+        "at 1 mm) from the Debian mricron-data package, read lazily"
+    ),
+    "time_varying": (
+        "seeded analytic 4-D (t,z,y,x) field of merging Gaussian blobs and travelling waves: "
+        "calm, turbulent, calm phases; any size, computed box by box"
+    ),
+    "sphere": "distance to the centre in voxels (isosurface at level r: sphere of radius r)",
+    "ellipsoid": "sqrt(sum(((i - c) / r)^2)) (isosurface at level 1: ellipsoid with radii r)",
+    "torus": "distance to a core circle in the y-x plane (isosurface at level minor: a torus)",
+    "marschner_lobb": "Marschner-Lobb test signal on [-1, 1]^3, float32 in [0, 1]",
+    "marschner_lobb_uint8": "Marschner-Lobb test signal scaled to uint8 0..255",
+}
+
+
+# --------------------------------------------------------------------------------------
+# MRI
+# --------------------------------------------------------------------------------------
+
+
+def mri_brain_path(name: str = "ch2better") -> Path:
+    """Path of an mricron template: ``"ch2better"`` (301x370x316 voxels in NIfTI
+    ``(i, j, k)`` order, uint8, 0.5 mm), ``"ch2"`` (181x217x181, 1 mm) or ``"ch2bet"``
+    (``ch2`` brain-extracted).
+
+    Raises ValueError for an unknown name and FileNotFoundError (with the install hint
+    ``apt-get install mricron-data``) when the file is absent.
+    """
+    try:
+        fname = _MRI_FILES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown MRI template {name!r}; choose one of {', '.join(_MRI_FILES)}"
+        ) from None
+    path = MRICRON_TEMPLATES / fname
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"MRI template {path} not found; install it with: apt-get install mricron-data"
+        )
+    return path
+
+
+def mri_brain(name: str = "ch2better") -> Source:
+    """The mricron template ``name`` as a lazy NIfTI :class:`Source`.
+
+    Presented in voxcast order ``(z, y, x)`` = NIfTI ``(k, j, i)``: ``ch2better`` has shape
+    ``(316, 370, 301)``, dtype uint8, spacing ``(0.5, 0.5, 0.5)``.  Nothing is loaded until
+    boxes are read (the file is gzip-compressed, so each read decompresses sequentially).
+    """
+    return open_source(mri_brain_path(name))
+
+
+# --------------------------------------------------------------------------------------
+# the time-varying analytic field
+# --------------------------------------------------------------------------------------
+
+_CALM = 0.02  # activity level of the calm phases (relative to 1 in the turbulent phase)
+_T_ON, _T_OFF, _T_EDGE = 0.35, 0.65, 0.03  # turbulent phase in normalised time, edge width
+_HALF = np.float32(0.35)  # saturation constant of v = g / (g + _HALF)
+
+
+def _softplus(x: float) -> float:
+    return float(np.logaddexp(0.0, x))
+
+
+def _bump(tau: float) -> float:
+    """Smooth indicator of the turbulent phase (about 0 outside, 1 inside)."""
+    a = (tau - _T_ON) / _T_EDGE
+    b = (tau - _T_OFF) / _T_EDGE
+    return float(1.0 / (1.0 + math.exp(-a)) - 1.0 / (1.0 + math.exp(-b)))
+
+
+def _bump_integral(tau: float) -> float:
+    w = _T_EDGE
+    return w * (
+        _softplus((tau - _T_ON) / w)
+        - _softplus(-_T_ON / w)
+        - _softplus((tau - _T_OFF) / w)
+        + _softplus(-_T_OFF / w)
+    )
+
+
+def _warped_time(tau: float) -> float:
+    """Integral of the activity a(tau) = CALM + (1 - CALM) * bump(tau), normalised so that
+    s(0) = 0 and s(1) = 1: the "amount of motion" up to normalised time ``tau``."""
+
+    def integral(x: float) -> float:
+        return _CALM * x + (1.0 - _CALM) * _bump_integral(x)
+
+    return integral(tau) / integral(1.0)
+
+
+class _TimeVaryingSource(Source):
+    """See :func:`time_varying`."""
+
+    def __init__(self, shape: Sequence[int], seed: int, dtype: Any) -> None:
+        shp = tuple(int(n) for n in shape)
+        if len(shp) not in (3, 4) or any(n < 1 for n in shp):
+            raise ValueError(
+                f"time_varying: shape must be (t, z, y, x) or (z, y, x) with extents >= 1, "
+                f"got {tuple(shape)!r}"
+            )
+        out = np.dtype(dtype)
+        if out not in (
+            np.dtype(np.float32),
+            np.dtype(np.float64),
+            np.dtype(np.uint8),
+            np.dtype(np.uint16),
+        ):
+            raise TypeError(
+                f"time_varying: unsupported dtype {out}; choose float32, float64, uint8 or uint16"
+            )
+        dims = ("t", "z", "y", "x") if len(shp) == 4 else ("z", "y", "x")
+        super().__init__(
+            shp,
+            out,
+            name=f"time_varying(shape={shp}, seed={seed}, dtype={out})",
+            dims=dims,
+            spacing=(1.0,) * len(shp),
+            origin=(0.0,) * len(shp),
+        )
+        self._spatial = shp[-3:]
+        self._nt = shp[0] if len(shp) == 4 else 1
+        nmax = max(self._spatial)
+        # normalised coordinates: the longest axis spans (0, 1), all axes centred on 0.5
+        self._coords = [
+            0.5 + (np.arange(n, dtype=np.float64) + 0.5 - n / 2.0) / nmax for n in self._spatial
+        ]
+        self._extent = np.array([n / nmax for n in self._spatial])
+        rng = np.random.default_rng(seed)
+        self._pairs = []
+        for _ in range(3):
+            e1 = rng.normal(size=3)
+            e1 /= np.linalg.norm(e1)
+            e2 = rng.normal(size=3)
+            e2 -= e2.dot(e1) * e1
+            e2 /= np.linalg.norm(e2)
+            self._pairs.append(
+                {
+                    "freq": rng.uniform(0.5, 1.5, size=3),
+                    "phase": rng.uniform(0.0, 2 * np.pi, size=3),
+                    "e1": e1,
+                    "e2": e2,
+                    "theta0": rng.uniform(0.0, 2 * np.pi),
+                    "turns": rng.uniform(0.5, 1.5) * rng.choice([-1.0, 1.0]),
+                    "d0": rng.uniform(0.15, 0.22),
+                    "merge": rng.uniform(0.3, 0.7),
+                    "sigma": rng.uniform(0.05, 0.075, size=2),
+                }
+            )
+        self._calm_modes = [
+            {
+                "k": rng.integers(1, 4, size=3).astype(np.float64),
+                "omega": rng.uniform(0.5, 1.5, size=3) * rng.choice([-1.0, 1.0], size=3),
+                "phase": rng.uniform(0.0, 2 * np.pi, size=3),
+                "amp": 0.1,
+            }
+            for _ in range(2)
+        ]
+        self._turb_modes = [
+            {
+                "k": rng.integers(5, 10, size=3).astype(np.float64),
+                "omega": rng.uniform(4.0, 8.0, size=3) * rng.choice([-1.0, 1.0], size=3),
+                "phase": rng.uniform(0.0, 2 * np.pi, size=3),
+                "amp": 0.4,
+            }
+            for _ in range(4)
+        ]
+        self._env_centre = 0.5 + rng.uniform(-0.1, 0.1, size=3) * self._extent
+        self._env_sigma = 0.22
+
+    def _tau(self, t: int) -> float:
+        return t / (self._nt - 1) if self._nt > 1 else 0.0
+
+    def _terms(self, t: int) -> list[tuple[float, list[np.ndarray]]]:
+        """The separable terms of time step ``t``: ``(amplitude, [fz, fy, fx])`` with the
+        1-D factors over the *whole* axes (so every box sees bit-identical factors)."""
+        tau = self._tau(t)
+        s = _warped_time(tau)
+        ext = self._extent
+        u = self._coords
+        terms: list[tuple[float, list[np.ndarray]]] = []
+        for p in self._pairs:
+            centre = 0.5 + 0.22 * ext * np.sin(2 * np.pi * p["freq"] * s + p["phase"])
+            theta = p["theta0"] + 2 * np.pi * p["turns"] * s
+            direction = math.cos(theta) * p["e1"] + math.sin(theta) * p["e2"]
+            half = p["d0"] * (1.0 - math.exp(-(((s - p["merge"]) / 0.15) ** 2)))
+            breathe = 1.0 + 0.15 * math.sin(2 * np.pi * 3.0 * s + p["theta0"])
+            for sign, sigma in zip((1.0, -1.0), p["sigma"], strict=True):
+                pos = centre + sign * half * direction * ext
+                sig = sigma * breathe
+                factors = [
+                    np.exp(-((ua - pa) ** 2) / (2.0 * sig * sig)).astype(np.float32)
+                    for ua, pa in zip(u, pos, strict=True)
+                ]
+                terms.append((1.0, factors))
+        for m in self._calm_modes:
+            factors = [
+                np.cos(2 * np.pi * (m["k"][a] * u[a] - m["omega"][a] * s) + m["phase"][a]).astype(
+                    np.float32
+                )
+                for a in range(3)
+            ]
+            terms.append((m["amp"], factors))
+        strength = _bump(tau)
+        if strength > 1e-4:
+            env = [
+                np.exp(-((u[a] - self._env_centre[a]) ** 2) / (2.0 * self._env_sigma**2))
+                for a in range(3)
+            ]
+            for m in self._turb_modes:
+                factors = [
+                    (
+                        env[a]
+                        * np.cos(2 * np.pi * (m["k"][a] * u[a] - m["omega"][a] * s) + m["phase"][a])
+                    ).astype(np.float32)
+                    for a in range(3)
+                ]
+                terms.append((m["amp"] * strength, factors))
+        return terms
+
+    def _read(self, box: Box) -> np.ndarray:
+        tbox = box[0] if self.ndim == 4 else slice(0, 1)
+        zb, yb, xb = box[-3:]
+        sub = (zb.stop - zb.start, yb.stop - yb.start, xb.stop - xb.start)
+        out = np.empty((tbox.stop - tbox.start, *sub), dtype=self.dtype)
+        acc = np.empty(sub, dtype=np.float32)
+        tmp = np.empty(sub, dtype=np.float32)
+        for i, t in enumerate(range(tbox.start, tbox.stop)):
+            acc.fill(0.0)
+            for amp, (fz, fy, fx) in self._terms(t):
+                fzy = fz[zb][:, None] * (fy[yb] * np.float32(amp))[None, :]
+                np.multiply(fzy[:, :, None], fx[xb][None, None, :], out=tmp)
+                acc += tmp
+            np.maximum(acc, np.float32(0.0), out=acc)
+            np.add(acc, _HALF, out=tmp)
+            np.divide(acc, tmp, out=acc)  # v = g / (g + HALF), in [0, 1)
+            if self.dtype.kind == "u":
+                top = np.float32(np.iinfo(self.dtype).max)
+                np.multiply(acc, top, out=acc)
+                np.rint(acc, out=acc)
+                out[i] = acc
+            else:
+                out[i] = acc
+        return out if self.ndim == 4 else out[0]
+
+
+def time_varying(
+    shape: Sequence[int] = (20, 64, 64, 64), *, seed: int = 0, dtype: Any = "float32"
+) -> Source:
+    """A deterministic analytic 4-D field ``(t, z, y, x)`` with evolving structure.
+
+    Content: three pairs of Gaussian blobs whose pair centres drift on seeded Lissajous
+    paths while each pair orbits, approaches, merges (overlaps completely) and separates
+    again; two slow large-scale travelling waves; and, in the turbulent phase only, four
+    fast small-scale travelling waves confined to a Gaussian "jet" region near the centre.
+    Everything is a sum of separable terms ``fz(z) fy(y) fx(x)``, saturated as
+    ``v = g / (g + 0.35)`` with ``g = max(sum, 0)``, so float values lie in ``[0, 1)``.
+
+    Phases along normalised time ``tau = t / (nt - 1)``: calm and nearly static for
+    ``tau < 0.35`` (motion runs at 2 % speed), fast-changing turbulent for
+    ``0.35 < tau < 0.65`` (blobs move and merge, small-scale waves switch on), calm again
+    for ``tau > 0.65``.  The turbulent waves are spatially confined, so the field also has
+    calm and turbulent *regions*.
+
+    Coordinates are normalised by the longest spatial axis, so any (non-cubic) shape shows
+    the same structure at its own resolution; a 3-D ``shape`` gives the single time step
+    ``tau = 0``.  ``dtype`` float32 (default) or float64 give values in ``[0, 1)``; uint8
+    or uint16 scale ``[0, 1]`` to the full integer range (rounded).
+
+    Copy rules: nothing is precomputed; ``read(box)`` evaluates only that box (float32
+    arithmetic, memory about three times the box's spatial size per time step plus the
+    result), so 256^3 x 200 and beyond can be written box by box.  Reading a box twice, or
+    in pieces, gives bit-identical values.  dims ``("t", "z", "y", "x")`` (or
+    ``("z", "y", "x")``), spacing 1.0, origin 0.0.
+    """
+    return _TimeVaryingSource(shape, seed, dtype)
+
+
+# --------------------------------------------------------------------------------------
+# static volumes with analytic isosurfaces
+# --------------------------------------------------------------------------------------
+
+
+def _shape3(shape: Sequence[int], what: str) -> tuple[int, ...]:
+    shp = tuple(int(n) for n in shape)
+    if not shp or any(n < 1 for n in shp):
+        raise ValueError(f"{what}: shape must have extents >= 1, got {tuple(shape)!r}")
+    return shp
+
+
+def _offsets(shape: tuple[int, ...]) -> list[np.ndarray]:
+    """Broadcastable float64 arrays ``i - (n - 1) / 2`` for every axis."""
+    out = []
+    for axis, n in enumerate(shape):
+        view = [1] * len(shape)
+        view[axis] = n
+        out.append((np.arange(n, dtype=np.float64) - (n - 1) / 2.0).reshape(view))
+    return out
+
+
+def sphere(shape: Sequence[int] = (64, 64, 64), radius: float | None = None) -> np.ndarray:
+    """Distance (in voxels) of every voxel from the centre ``((n - 1) / 2, ...)``, float32.
+
+    The isosurface at level ``r`` is the sphere of radius ``r`` around the centre (area
+    ``4 pi r^2``, enclosed volume ``4/3 pi r^3`` in voxel units).  The values do not depend
+    on ``radius``: it is the level you intend to extract and is only checked to give a
+    sphere that lies entirely inside the grid (``0 < radius <= (min(shape) - 1) / 2``),
+    else ValueError.  Works for any number of axes.  The array is built in memory.
+    """
+    shp = _shape3(shape, "sphere")
+    if radius is not None:
+        limit = (min(shp) - 1) / 2.0
+        if not 0 < radius <= limit:
+            raise ValueError(
+                f"sphere: radius {radius} must be in (0, {limit}] to fit inside shape {shp}"
+            )
+    sq = sum(o * o for o in _offsets(shp))
+    return np.sqrt(sq).astype(np.float32)
+
+
+def ellipsoid(
+    shape: Sequence[int] = (64, 64, 64), radii: Sequence[float] | None = None
+) -> np.ndarray:
+    """``sqrt(sum(((i_a - c_a) / r_a)^2))`` per voxel, float32, centre ``c_a = (n_a - 1) / 2``.
+
+    The isosurface at level 1 is the axis-aligned ellipsoid with semi-axes ``radii``
+    (voxels, NumPy axis order); level ``L`` is the same ellipsoid scaled by ``L``.  Enclosed
+    volume at level 1: ``4/3 pi r0 r1 r2``.  Default radii: ``(n - 1) / 2`` times
+    ``0.9, 0.7, 0.5`` (cycled for other dimensionalities).  Built in memory.
+    """
+    shp = _shape3(shape, "ellipsoid")
+    if radii is None:
+        factors = (0.9, 0.7, 0.5)
+        radii = [max((n - 1) / 2.0, 0.5) * factors[a % 3] for a, n in enumerate(shp)]
+    r = [float(v) for v in radii]
+    if len(r) != len(shp) or any(not v > 0 for v in r):
+        raise ValueError(f"ellipsoid: radii {tuple(radii)!r} must be {len(shp)} positive numbers")
+    sq = sum((o / ra) ** 2 for o, ra in zip(_offsets(shp), r, strict=True))
+    return np.sqrt(sq).astype(np.float32)
+
+
+def torus(
+    shape: Sequence[int] = (64, 64, 64),
+    major: float | None = None,
+    minor: float | None = None,
+) -> np.ndarray:
+    """Distance (voxels) of every voxel from the torus' core circle, float32.
+
+    The core circle has radius ``major``, lies in the y-x plane ``z = (nz - 1) / 2`` and is
+    centred on the grid centre: ``value = sqrt((rho - major)^2 + dz^2)`` with
+    ``rho = sqrt(dy^2 + dx^2)``.  The isosurface at level ``minor`` is the torus with tube
+    radius ``minor`` (area ``4 pi^2 major minor``, volume ``2 pi^2 major minor^2``).  As for
+    :func:`sphere`, ``minor`` does not change the values; it is checked to give a torus
+    that fits (``0 < minor < major``, ``major + minor <= (min(ny, nx) - 1) / 2``,
+    ``minor <= (nz - 1) / 2``).  Defaults: ``major = 0.3 (min(ny, nx) - 1)``,
+    ``minor = major / 3``.  ``shape`` must be 3-D.  Built in memory.
+    """
+    shp = _shape3(shape, "torus")
+    if len(shp) != 3:
+        raise ValueError(f"torus: shape must be (z, y, x), got {shp!r}")
+    nz, ny, nx = shp
+    if major is None:
+        major = 0.3 * (min(ny, nx) - 1)
+    if minor is None:
+        minor = major / 3.0
+    if not 0 < minor < major:
+        raise ValueError(f"torus: need 0 < minor < major, got major={major}, minor={minor}")
+    if major + minor > (min(ny, nx) - 1) / 2.0 or minor > (nz - 1) / 2.0:
+        raise ValueError(f"torus: major={major}, minor={minor} do not fit inside shape {shp}")
+    dz, dy, dx = _offsets(shp)
+    rho = np.sqrt(dy * dy + dx * dx)
+    return np.sqrt((rho - major) ** 2 + dz * dz).astype(np.float32)
+
+
+def marschner_lobb(n: int = 64, *, f_m: float = 6.0, alpha: float = 0.25) -> np.ndarray:
+    """The Marschner-Lobb test signal (Marschner & Lobb, 1994) sampled at ``n^3``, float32.
+
+    ``rho(x, y, z) = (1 - sin(pi z / 2) + alpha (1 + cos(2 pi f_m cos(pi r / 2))))
+    / (2 (1 + alpha))`` with ``r = sqrt(x^2 + y^2)``, on ``[-1, 1]^3`` sampled at
+    ``-1 + 2 i / (n - 1)`` (both ends included).  Array axes are ``(z, y, x)``; values lie
+    in ``[0, 1]``; the usual isosurface is level 0.5.  Built in memory (float64 math, then
+    cast).
+    """
+    n = int(n)
+    if n < 2:
+        raise ValueError(f"marschner_lobb: n must be >= 2, got {n}")
+    c = np.linspace(-1.0, 1.0, n)
+    z = c[:, None, None]
+    y = c[None, :, None]
+    x = c[None, None, :]
+    r = np.sqrt(x * x + y * y)
+    rho_r = np.cos(2.0 * np.pi * f_m * np.cos(np.pi * r / 2.0))
+    v = (1.0 - np.sin(np.pi * z / 2.0) + alpha * (1.0 + rho_r)) / (2.0 * (1.0 + alpha))
+    return v.astype(np.float32)
+
+
+def marschner_lobb_uint8(n: int = 64, *, f_m: float = 6.0, alpha: float = 0.25) -> np.ndarray:
+    """:func:`marschner_lobb` scaled to ``0..255`` and rounded to uint8 (as commonly used
+    with VTK; the usual isosurface is then level 127.5)."""
+    v = marschner_lobb(n, f_m=f_m, alpha=alpha).astype(np.float64)
+    return np.rint(np.clip(v, 0.0, 1.0) * 255.0).astype(np.uint8)

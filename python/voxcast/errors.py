@@ -1,0 +1,13 @@
+"""voxcast's exception types.
+
+Every error names what failed and where. Besides these, voxcast raises the standard types a Python
+user expects: ``FileNotFoundError`` (missing store or source), ``FileExistsError`` (destination
+exists without ``overwrite=True``), ``ValueError`` (bad arguments, size mismatches), ``IndexError``
+(positions outside the field), ``TypeError`` (unsupported dtype or object).
+"""
+
+from __future__ import annotations
+
+from ._native import CorruptStoreError, StoreFormatError, VoxcastError
+
+__all__ = ["CorruptStoreError", "StoreFormatError", "VoxcastError"]

@@ -1,0 +1,1309 @@
+"""Uniform, lazy, box-by-box readers for the inputs of a voxcast conversion.
+
+voxcast converts a 3-D or 4-D scalar field, possibly larger than RAM, into its own store
+by reading the input one box at a time.  :func:`open_source` turns anything voxcast can
+convert -- a file path or an in-memory / lazy array object -- into a :class:`Source`,
+whose :meth:`Source.read` returns exactly one box as a NumPy array.
+
+Axis order
+----------
+Every source is presented in **NumPy C order**: the *last* axis is the fastest-varying one
+(``x``), the first is the slowest (``z`` for 3-D, ``t`` for 4-D).  Formats whose native
+index order is the other way round are transposed *logically* (no data are moved until a
+box is read):
+
+* NIfTI arrays are indexed ``(i, j, k[, t])`` with ``i`` fastest; they are presented with
+  shape ``(k, j, i)`` / ``(t, k, j, i)`` and dims ``("z", "y", "x")`` /
+  ``("t", "z", "y", "x")``.
+* NRRD lists its fastest axis first; the axes are reversed in the same way.
+* Raw files with ``order="F"`` have the *first* axis of ``shape`` fastest in the file; they
+  are presented with NumPy shape equal to ``shape`` (a transposed memory map).
+
+``spacing`` and ``origin`` always follow the presented (NumPy) axis order.
+
+Copy rules
+----------
+Opening a source reads only metadata (headers, chunk indices), except where noted: gzip /
+bzip2 / ASCII encoded NRRD files are decoded whole into memory when opened.
+:meth:`Source.read` loads only the requested box plus what the format forces on it: whole
+compressed chunks (Zarr, HDF5), whole TIFF strips/tiles or pages, or, for gzip-compressed
+NIfTI, sequential decompression of the stream up to the box.  The returned array is always
+a new, writeable, C-contiguous array of exactly :attr:`Source.dtype` in native byte order;
+it never aliases the source (in-memory NumPy inputs are copied box by box).
+
+Supported sample types are ``uint8``, ``uint16``, ``int16``, ``float32`` and ``float64``
+(any byte order on disk); anything else raises :class:`TypeError`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import os
+import re
+import sys
+import threading
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from types import ModuleType, TracebackType
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "SUPPORTED_DTYPES",
+    "ArraySource",
+    "Box",
+    "Source",
+    "iter_boxes",
+    "open_source",
+]
+
+#: The sample types a :class:`Source` may have (native byte order).
+SUPPORTED_DTYPES: tuple[np.dtype, ...] = tuple(
+    np.dtype(t) for t in ("uint8", "uint16", "int16", "float32", "float64")
+)
+
+Box = tuple[slice, ...]
+
+_RAW_SUFFIXES = (".raw", ".bin", ".dat", ".img")
+_NIFTI_SUFFIXES = (".nii", ".nii.gz", ".hdr")
+_NRRD_SUFFIXES = (".nrrd", ".nhdr")
+_HDF5_SUFFIXES = (".h5", ".hdf5", ".he5", ".hdf")
+_NETCDF_SUFFIXES = (".nc", ".nc4", ".cdf", ".netcdf")
+_TIFF_SUFFIXES = (".tif", ".tiff")
+_ZARR_MARKERS = ("zarr.json", ".zarray", ".zgroup")
+
+
+# --------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------
+
+
+def _import(module: str, package: str, what: str) -> ModuleType:
+    """Import an optional dependency, with an error message naming the pip package."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise ImportError(
+            f"reading {what} needs the optional package '{package}' (pip install {package})"
+        ) from exc
+
+
+def _supported_list() -> str:
+    return ", ".join(str(d) for d in SUPPORTED_DTYPES)
+
+
+def _check_dtype(dtype: Any, name: str) -> np.dtype:
+    """Return the native-byte-order form of ``dtype`` or raise TypeError naming ``name``."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError as exc:
+        raise TypeError(
+            f"{name}: unsupported dtype {dtype!r}; supported: {_supported_list()}"
+        ) from exc
+    native = dt.newbyteorder("=") if dt.byteorder not in ("=", "|") else dt
+    for ok in SUPPORTED_DTYPES:
+        if native == ok:
+            return ok
+    raise TypeError(f"{name}: unsupported dtype {dt}; supported: {_supported_list()}")
+
+
+def _as_shape(shape: Any, name: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(n) for n in shape)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: shape must be a sequence of integers, got {shape!r}") from exc
+    if any(n < 0 for n in out):
+        raise ValueError(f"{name}: invalid shape {shape!r}")
+    return out
+
+
+def _floats(values: Sequence[Any] | None) -> tuple[float, ...] | None:
+    if values is None:
+        return None
+    return tuple(float(v) for v in values)
+
+
+def _positive_or_one(values: Sequence[Any]) -> tuple[float, ...]:
+    """Replace NaN, zero, negative or infinite spacings by 1.0 (unknown spacing)."""
+    out = []
+    for v in values:
+        f = abs(float(v)) if v is not None else math.nan
+        out.append(f if math.isfinite(f) and f > 0 else 1.0)
+    return tuple(out)
+
+
+def _aligned_origin(
+    directions: np.ndarray, world_origin: Sequence[float]
+) -> list[float | None] | None:
+    """Per-axis origin for an axis-aligned direction matrix.
+
+    ``directions[a]`` is the world-space step along voxel axis ``a`` (a row of NaN for a
+    non-spatial axis, which gets ``None``).  Returns ``None`` when some spatial axis is not
+    aligned with a single world axis (an oblique grid has no per-axis origin).
+    """
+    out: list[float | None] = []
+    for row in np.asarray(directions, dtype=np.float64):
+        if not np.all(np.isfinite(row)):
+            out.append(None)
+            continue
+        nz = np.flatnonzero(row)
+        if nz.size != 1:
+            return None
+        out.append(float(world_origin[int(nz[0])]))
+    return out
+
+
+def _natural_key(name: str) -> list[Any]:
+    """Sort key that orders ``z2`` before ``z10``."""
+    return [
+        (0, int(t), "") if t.isdigit() else (1, 0, t.lower()) for t in re.split(r"(\d+)", name) if t
+    ]
+
+
+def iter_boxes(shape: Sequence[int], box_shape: Sequence[int | None]) -> Iterator[Box]:
+    """Yield the boxes of at most ``box_shape`` that tile ``shape``, in C order.
+
+    The last axis varies fastest.  Boxes at the upper edges are clipped to ``shape``.  A
+    ``None`` entry in ``box_shape`` means "the whole axis".  A shape with a zero extent
+    yields nothing.
+
+    >>> [tuple((s.start, s.stop) for s in b) for b in iter_boxes((3, 4), (2, 3))]
+    [((0, 2), (0, 3)), ((0, 2), (3, 4)), ((2, 3), (0, 3)), ((2, 3), (3, 4))]
+    """
+    shp = tuple(int(n) for n in shape)
+    if len(box_shape) != len(shp):
+        raise ValueError(
+            f"box_shape {tuple(box_shape)!r} has {len(box_shape)} axes but shape {shp!r} "
+            f"has {len(shp)}"
+        )
+    if any(n < 0 for n in shp):
+        raise ValueError(f"invalid shape {shp!r}")
+    steps = []
+    for n, b in zip(shp, box_shape, strict=True):
+        step = max(n, 1) if b is None else int(b)
+        if step < 1:
+            raise ValueError(f"box_shape entries must be >= 1, got {tuple(box_shape)!r}")
+        steps.append(step)
+    if any(n == 0 for n in shp):
+        return
+    counts = [-(-n // s) for n, s in zip(shp, steps, strict=True)]
+    for index in np.ndindex(*counts):
+        yield tuple(
+            slice(i * s, min((i + 1) * s, n)) for i, s, n in zip(index, steps, shp, strict=True)
+        )
+
+
+# --------------------------------------------------------------------------------------
+# the base class
+# --------------------------------------------------------------------------------------
+
+
+class Source:
+    """A read-only, box-addressable N-D array (usually 3-D ``(z, y, x)`` or 4-D
+    ``(t, z, y, x)``).
+
+    Attributes
+    ----------
+    shape:
+        Extents in NumPy (C) axis order; the last axis is the fastest-varying one.
+    dtype:
+        The sample type of every array :meth:`read` returns: one of
+        :data:`SUPPORTED_DTYPES`, native byte order.
+    dims:
+        Axis names when the format knows them (xarray / NetCDF dims, Zarr v3
+        ``dimension_names``, ``("z", "y", "x")`` for NIfTI and NRRD), else ``None``.
+    spacing:
+        Voxel spacing per axis (NumPy order) when the format records it, else ``None``.
+    origin:
+        Coordinate of the first voxel per axis (NumPy order) when known, else ``None``.
+    name:
+        Human-readable description used in error messages, e.g.
+        ``"NIfTI file /a/b.nii.gz"``.
+
+    Subclasses implement :meth:`_read`; :meth:`read` validates the box and normalises the
+    result (exact dtype, native byte order, C-contiguous, owning its memory).
+    """
+
+    shape: tuple[int, ...]
+    dtype: np.dtype
+    dims: tuple[str, ...] | None
+    spacing: tuple[float, ...] | None
+    origin: tuple[float, ...] | None
+    name: str
+
+    def __init__(
+        self,
+        shape: Sequence[int],
+        dtype: Any,
+        *,
+        name: str,
+        dims: Sequence[str] | None = None,
+        spacing: Sequence[float] | None = None,
+        origin: Sequence[float] | None = None,
+    ) -> None:
+        self.name = name
+        self.shape = _as_shape(shape, name)
+        self.dtype = _check_dtype(dtype, name)
+        self.dims = None if dims is None else tuple(str(d) for d in dims)
+        self.spacing = _floats(spacing)
+        self.origin = _floats(origin)
+        for label, value in (
+            ("dims", self.dims),
+            ("spacing", self.spacing),
+            ("origin", self.origin),
+        ):
+            if value is not None and len(value) != len(self.shape):
+                raise ValueError(
+                    f"{name}: {label} {value!r} does not match the {len(self.shape)} axes of "
+                    f"shape {self.shape!r}"
+                )
+        self._closed = False
+
+    # -- derived properties -----------------------------------------------------------
+
+    @property
+    def ndim(self) -> int:
+        """Number of axes."""
+        return len(self.shape)
+
+    @property
+    def size(self) -> int:
+        """Number of samples."""
+        return math.prod(self.shape)
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the whole field in bytes (as :attr:`dtype`)."""
+        return self.size * self.dtype.itemsize
+
+    @property
+    def full_box(self) -> Box:
+        """The box covering the whole field."""
+        return tuple(slice(0, n) for n in self.shape)
+
+    # -- reading -----------------------------------------------------------------------
+
+    def _normalize_box(self, box: Sequence[slice] | None) -> Box:
+        if box is None:
+            return self.full_box
+        if isinstance(box, slice):
+            box = (box,)
+        box = tuple(box)
+        if len(box) != self.ndim:
+            raise ValueError(
+                f"{self.name}: box has {len(box)} axes but the source has shape {self.shape!r}"
+            )
+        out = []
+        for axis, (s, n) in enumerate(zip(box, self.shape, strict=True)):
+            if not isinstance(s, slice):
+                raise TypeError(
+                    f"{self.name}: box entries must be slices, got {s!r} on axis {axis}"
+                )
+            if s.step not in (None, 1):
+                raise ValueError(
+                    f"{self.name}: box slices must have step 1, got {s!r} on axis {axis}"
+                )
+            start = 0 if s.start is None else int(s.start)
+            stop = n if s.stop is None else int(s.stop)
+            if not 0 <= start <= stop <= n:
+                raise ValueError(
+                    f"{self.name}: box {s!r} on axis {axis} is outside 0..{n} "
+                    f"(need 0 <= start <= stop <= {n})"
+                )
+            out.append(slice(start, stop))
+        return tuple(out)
+
+    def read(self, box: Sequence[slice] | None = None) -> np.ndarray:
+        """Read one box.
+
+        ``box`` holds one ``slice(start, stop)`` per axis (step ``None`` or 1, ``None``
+        bounds mean the axis ends, ``0 <= start <= stop <= shape``); ``None`` reads the
+        whole field (all of it is then loaded into memory).  Returns a new C-contiguous
+        array of :attr:`dtype` with shape ``stop - start`` per axis.  Only the box (plus the
+        format's inherent granularity) is read from the underlying storage.
+        """
+        if self._closed:
+            raise ValueError(f"{self.name}: read from a closed source")
+        nbox = self._normalize_box(box)
+        expected = tuple(s.stop - s.start for s in nbox)
+        if 0 in expected:
+            return np.empty(expected, dtype=self.dtype)
+        out = np.asarray(self._read(nbox))
+        if out.shape != expected:
+            raise RuntimeError(
+                f"{self.name}: internal error, read {nbox!r} gave shape {out.shape}, "
+                f"expected {expected}"
+            )
+        if (
+            out.dtype != self.dtype
+            or not out.flags.c_contiguous
+            or not out.flags.writeable
+            or out.base is not None
+        ):
+            out = np.array(out, dtype=self.dtype, order="C")
+        return out
+
+    def _read(self, box: Box) -> np.ndarray:
+        """Return the samples in ``box`` (validated, non-empty) as any array-like."""
+        raise NotImplementedError
+
+    # -- lifetime ----------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Release files held by the source.  Idempotent; reads afterwards fail."""
+        self._closed = True
+
+    def __enter__(self) -> Source:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        extra = ""
+        if self.dims is not None:
+            extra += f", dims={self.dims}"
+        if self.spacing is not None:
+            extra += f", spacing={self.spacing}"
+        return f"<{type(self).__name__} {self.name}: shape={self.shape}, dtype={self.dtype}{extra}>"
+
+
+# --------------------------------------------------------------------------------------
+# concrete sources
+# --------------------------------------------------------------------------------------
+
+
+class ArraySource(Source):
+    """A source over any object with ``shape``, ``dtype`` and NumPy-style slicing that
+    returns NumPy arrays: ndarray / memmap, Zarr array, h5py dataset, tifffile Zarr store.
+
+    Only ``array[box]`` is evaluated per read; for lazy arrays that is all that gets
+    loaded.  ``closer`` (if given) is called by :meth:`close` to release owned files.
+    """
+
+    def __init__(
+        self,
+        array: Any,
+        *,
+        name: str,
+        dims: Sequence[str] | None = None,
+        spacing: Sequence[float] | None = None,
+        origin: Sequence[float] | None = None,
+        dtype: Any = None,
+        closer: Any = None,
+    ) -> None:
+        super().__init__(
+            tuple(array.shape),
+            array.dtype if dtype is None else dtype,
+            name=name,
+            dims=dims,
+            spacing=spacing,
+            origin=origin,
+        )
+        self._array = array
+        self._closer = closer
+
+    def _read(self, box: Box) -> np.ndarray:
+        return np.asarray(self._array[box])
+
+    def close(self) -> None:
+        if not self._closed and self._closer is not None:
+            self._closer()
+        self._array = None
+        super().close()
+
+
+class _DaskSource(Source):
+    """A dask array; ``read`` computes ``array[box]`` only."""
+
+    def __init__(self, array: Any, *, name: str) -> None:
+        if any(isinstance(n, float) and math.isnan(n) for n in array.shape):
+            raise ValueError(f"{name}: dask array has unknown chunk sizes (shape {array.shape})")
+        super().__init__(array.shape, array.dtype, name=name)
+        self._array = array
+
+    def _read(self, box: Box) -> np.ndarray:
+        return np.asarray(self._array[box].compute())
+
+
+def _xarray_geometry(da: Any) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None]:
+    """Spacing/origin from evenly spaced 1-D numeric coordinates of a DataArray.
+
+    Axes without such a coordinate get spacing 1.0 and origin 0.0; if no axis has one,
+    both are ``None``.
+    """
+    spacing: list[float] = []
+    origin: list[float] = []
+    found = False
+    for dim in da.dims:
+        step, first = 1.0, 0.0
+        coord = da.coords[dim] if dim in da.coords else None
+        if coord is not None and coord.ndim == 1 and np.issubdtype(coord.dtype, np.number):
+            values = np.asarray(coord.values, dtype=np.float64)
+            if values.size == 1 and math.isfinite(values[0]):
+                first, found = float(values[0]), True
+            elif values.size >= 2:
+                diffs = np.diff(values)
+                if (
+                    np.all(np.isfinite(diffs))
+                    and diffs[0] != 0
+                    and np.allclose(diffs, diffs[0], rtol=1e-6, atol=0.0)
+                ):
+                    step, first, found = float(abs(diffs[0])), float(values[0]), True
+        spacing.append(step)
+        origin.append(first)
+    if not found:
+        return None, None
+    return tuple(spacing), tuple(origin)
+
+
+class _XarraySource(Source):
+    """An xarray DataArray (in memory, dask-backed or lazily backed by a file).
+
+    ``read`` evaluates ``data_array.variable[box]`` only.  ``owner`` (an opened Dataset)
+    is closed by :meth:`close`.
+    """
+
+    def __init__(self, da: Any, *, name: str, owner: Any = None) -> None:
+        spacing, origin = _xarray_geometry(da)
+        super().__init__(
+            da.shape,
+            da.dtype,
+            name=name,
+            dims=[str(d) for d in da.dims],
+            spacing=spacing,
+            origin=origin,
+        )
+        self._da = da
+        self._owner = owner
+
+    def _read(self, box: Box) -> np.ndarray:
+        return np.asarray(self._da.variable[box].values)
+
+    def close(self) -> None:
+        if not self._closed and self._owner is not None:
+            self._owner.close()
+        self._da = None
+        super().close()
+
+
+class _NiftiSource(Source):
+    """A NIfTI-1/2 (or Analyze) image read through nibabel's lazy ``dataobj`` proxy.
+
+    The NIfTI index order ``(i, j, k[, t])`` is reversed: the source has shape
+    ``(k, j, i)`` / ``(t, k, j, i)``.  ``read`` slices the proxy (only the box is read
+    from an uncompressed file; a ``.nii.gz`` stream is decompressed sequentially up to
+    the box) and transposes.  When ``scl_slope``/``scl_inter`` are not the identity, the
+    proxy returns scaled values (float64) and the source's dtype is ``float32``: values are
+    cast to float32.
+    """
+
+    def __init__(self, path: str) -> None:
+        nib = _import("nibabel", "nibabel", "NIfTI files")
+        name = f"NIfTI file {path}"
+        try:
+            img = nib.load(path)
+        except Exception as exc:
+            raise ValueError(f"{name}: cannot be read by nibabel: {exc}") from exc
+        proxy = img.dataobj
+        raw = np.dtype(img.get_data_dtype())
+        slope = getattr(proxy, "slope", 1.0)
+        inter = getattr(proxy, "inter", 0.0)
+        scaled = not (
+            (slope is None or float(slope) == 1.0) and (inter is None or float(inter) == 0.0)
+        )
+        if scaled:
+            dtype = np.dtype(np.float32)
+        else:
+            if raw.fields is not None:
+                raise TypeError(
+                    f"{name}: unsupported dtype {raw} (structured/RGB); "
+                    f"supported: {_supported_list()}"
+                )
+            dtype = raw
+        nshape = tuple(int(n) for n in img.shape)
+        ndim = len(nshape)
+        zooms = _positive_or_one(img.header.get_zooms()[:ndim])
+        dims: tuple[str, ...] | None = {3: ("z", "y", "x"), 4: ("t", "z", "y", "x")}.get(ndim)
+        origin: tuple[float, ...] | None = None
+        affine = img.affine
+        if affine is not None and ndim >= 3:
+            per_axis = _aligned_origin(np.asarray(affine)[:3, :3].T, np.asarray(affine)[:3, 3])
+            if per_axis is not None:
+                origin = tuple(0.0 if o is None else o for o in per_axis) + (0.0,) * (ndim - 3)
+                origin = origin[::-1]
+        super().__init__(
+            nshape[::-1], dtype, name=name, dims=dims, spacing=zooms[::-1], origin=origin
+        )
+        self._img = img
+        self._proxy = proxy
+
+    def _read(self, box: Box) -> np.ndarray:
+        return np.asarray(self._proxy[box[::-1]]).T
+
+    def close(self) -> None:
+        self._img = None
+        self._proxy = None
+        super().close()
+
+
+class _TiffZarrSource(Source):
+    """One TIFF image series read lazily through tifffile's Zarr store (strip/tile
+    granularity).  A single 2-D page is presented with a leading axis of length 1."""
+
+    def __init__(self, path: str, tif: Any, series: Any) -> None:
+        zarr = _import("zarr", "zarr", "TIFF files lazily")
+        store = series.aszarr(level=0)
+        arr = zarr.open_array(store, mode="r")
+        shape = tuple(arr.shape)
+        self._expand = len(shape) == 2
+        super().__init__(
+            (1, *shape) if self._expand else shape, arr.dtype, name=f"TIFF file {path}"
+        )
+        self._tif = tif
+        self._store = store
+        self._arr = arr
+
+    def _read(self, box: Box) -> np.ndarray:
+        if self._expand:
+            return np.asarray(self._arr[box[1:]])[None]
+        return np.asarray(self._arr[box])
+
+    def close(self) -> None:
+        if not self._closed:
+            self._store.close()
+            self._tif.close()
+        super().close()
+
+
+class _TiffPagesSource(Source):
+    """A stack of 2-D TIFF images (the series of one file, or one file per slice of a
+    directory); slice ``i`` along axis 0 is image ``i``.  ``read`` decodes only the images
+    in the box's axis-0 range, each one whole."""
+
+    def __init__(
+        self, name: str, shape: tuple[int, ...], dtype: np.dtype, loaders: list[Any], closer: Any
+    ) -> None:
+        super().__init__(shape, dtype, name=name)
+        self._loaders = loaders
+        self._closer = closer
+        self._lock = threading.Lock()
+
+    def _read(self, box: Box) -> np.ndarray:
+        out = np.empty(tuple(s.stop - s.start for s in box), dtype=self.dtype)
+        for i, z in enumerate(range(box[0].start, box[0].stop)):
+            with self._lock:
+                page = np.asarray(self._loaders[z]())
+            out[i] = page[box[1:]]
+        return out
+
+    def close(self) -> None:
+        if not self._closed and self._closer is not None:
+            self._closer()
+        self._loaders = []
+        super().close()
+
+
+# --------------------------------------------------------------------------------------
+# format openers
+# --------------------------------------------------------------------------------------
+
+
+def _open_npy(path: str) -> Source:
+    name = f"NumPy file {path}"
+    try:
+        arr = np.load(path, mmap_mode="r", allow_pickle=False)
+    except ValueError as exc:
+        raise TypeError(f"{name}: cannot be memory-mapped ({exc})") from exc
+    return ArraySource(arr, name=name)
+
+
+def _open_raw(path: str, shape: Any, dtype: Any, order: str, offset: int) -> Source:
+    name = f"raw file {path}"
+    if shape is None or dtype is None:
+        raise ValueError(f"raw file {path} needs shape= and dtype=")
+    shp = _as_shape(shape, name)
+    if not shp or any(n < 1 for n in shp):
+        raise ValueError(f"{name}: every extent of shape must be >= 1, got {shp!r}")
+    try:
+        file_dtype = np.dtype(dtype)
+    except TypeError as exc:
+        raise TypeError(
+            f"{name}: unsupported dtype {dtype!r}; supported: {_supported_list()}"
+        ) from exc
+    _check_dtype(file_dtype, name)
+    order_u = str(order).upper()
+    if order_u not in ("C", "F"):
+        raise ValueError(f"{name}: order must be 'C' or 'F', got {order!r}")
+    offset = int(offset)
+    if offset < 0:
+        raise ValueError(f"{name}: offset must be >= 0, got {offset}")
+    expected = offset + math.prod(shp) * file_dtype.itemsize
+    actual = os.path.getsize(path)
+    if actual != expected:
+        raise ValueError(
+            f"{name}: expected {expected} bytes ({offset} header bytes + {shp} x "
+            f"{file_dtype.itemsize}-byte {file_dtype}) but the file has {actual} bytes"
+        )
+    if order_u == "C":
+        mm = np.memmap(path, dtype=file_dtype, mode="r", offset=offset, shape=shp)
+    else:
+        mm = np.memmap(path, dtype=file_dtype, mode="r", offset=offset, shape=shp[::-1]).T
+    return ArraySource(mm, name=name)
+
+
+_NRRD_TYPES: dict[str, str] = {}
+for _names, _np in (
+    (("signed char", "int8", "int8_t"), "i1"),
+    (("uchar", "unsigned char", "uint8", "uint8_t"), "u1"),
+    (("short", "short int", "signed short", "signed short int", "int16", "int16_t"), "i2"),
+    (("ushort", "unsigned short", "unsigned short int", "uint16", "uint16_t"), "u2"),
+    (("int", "signed int", "int32", "int32_t"), "i4"),
+    (("uint", "unsigned int", "uint32", "uint32_t"), "u4"),
+    (
+        (
+            "longlong",
+            "long long",
+            "long long int",
+            "signed long long",
+            "signed long long int",
+            "int64",
+            "int64_t",
+        ),
+        "i8",
+    ),
+    (("ulonglong", "unsigned long long", "unsigned long long int", "uint64", "uint64_t"), "u8"),
+    (("float",), "f4"),
+    (("double",), "f8"),
+):
+    for _n in _names:
+        _NRRD_TYPES[_n] = _np
+
+
+def _nrrd_geometry(
+    header: dict[str, Any], ndim: int
+) -> tuple[tuple[str, ...] | None, tuple[float, ...] | None, tuple[float, ...] | None]:
+    """dims, spacing, origin of an NRRD header, in NRRD axis order (fastest first)."""
+    dims: tuple[str, ...] | None = None
+    labels = header.get("labels")
+    kinds = header.get("kinds")
+    if labels is not None and len(labels) == ndim and all(str(x).strip() for x in labels):
+        dims = tuple(str(x) for x in labels)
+    elif ndim == 3:
+        dims = ("x", "y", "z")
+    elif ndim == 4:
+        spatial = ("domain", "space")
+        if kinds is None or all(str(k).lower() in spatial for k in kinds[:3]):
+            dims = ("x", "y", "z", "t")
+    spacing: tuple[float, ...] | None = None
+    origin: tuple[float, ...] | None = None
+    directions = header.get("space directions")
+    if header.get("spacings") is not None:
+        spacing = _positive_or_one(list(header["spacings"]))
+    elif directions is not None:
+        dirs = np.asarray(directions, dtype=np.float64)
+        norms = [
+            float(np.linalg.norm(row)) if np.all(np.isfinite(row)) else math.nan for row in dirs
+        ]
+        spacing = _positive_or_one(norms)
+    if directions is not None and header.get("space origin") is not None:
+        per_axis = _aligned_origin(np.asarray(directions, dtype=np.float64), header["space origin"])
+        if per_axis is not None:
+            origin = tuple(0.0 if o is None else o for o in per_axis)
+    elif header.get("axis mins") is not None:
+        mins = [float(v) for v in header["axis mins"]]
+        origin = tuple(v if math.isfinite(v) else 0.0 for v in mins)
+    for v in (spacing, origin):
+        if v is not None and len(v) != ndim:
+            return dims, None, None
+    return dims, spacing, origin
+
+
+def _open_nrrd(path: str) -> Source:
+    nrrd = _import("nrrd", "pynrrd", "NRRD files")
+    name = f"NRRD file {path}"
+    with open(path, "rb") as fh:
+        try:
+            header = nrrd.read_header(fh)
+        except Exception as exc:
+            raise ValueError(f"{name}: invalid NRRD header: {exc}") from exc
+        header_end = fh.tell()
+        sizes = [int(n) for n in header["sizes"]]
+        ndim = len(sizes)
+        type_name = str(header.get("type", "")).strip().lower()
+        if type_name not in _NRRD_TYPES:
+            raise TypeError(
+                f"{name}: unsupported NRRD type {type_name!r}; supported: {_supported_list()}"
+            )
+        file_dtype = np.dtype(_NRRD_TYPES[type_name])
+        encoding = str(header.get("encoding", "")).strip().lower()
+        if file_dtype.itemsize > 1 and encoding not in ("ascii", "text", "txt"):
+            endian = str(header.get("endian", "")).strip().lower()
+            if endian not in ("little", "big"):
+                raise ValueError(f"{name}: multi-byte data need an 'endian' field")
+            file_dtype = file_dtype.newbyteorder("<" if endian == "little" else ">")
+        _check_dtype(file_dtype, name)
+        dims, spacing, origin = _nrrd_geometry(header, ndim)
+        geometry: dict[str, Any] = {
+            "dims": None if dims is None else dims[::-1],
+            "spacing": None if spacing is None else spacing[::-1],
+            "origin": None if origin is None else origin[::-1],
+        }
+        shape = tuple(sizes[::-1])
+
+        if encoding != "raw":
+            data = nrrd.read(path, index_order="C")[0]
+            return ArraySource(np.ascontiguousarray(data), name=name, **geometry)
+
+        data_file = header.get("data file", header.get("datafile"))
+        line_skip = int(header.get("line skip", header.get("lineskip", 0)))
+        byte_skip = int(header.get("byte skip", header.get("byteskip", 0)))
+        nbytes = math.prod(sizes) * file_dtype.itemsize
+        if data_file is None:
+            data_path = path
+            fh.seek(header_end)
+            for _ in range(line_skip):
+                fh.readline()
+            start = fh.tell()
+        else:
+            data_file = str(data_file).strip()
+            if data_file.upper().startswith("LIST") or " " in data_file:
+                raise ValueError(f"{name}: multi-file NRRD data ({data_file!r}) are not supported")
+            data_path = (
+                data_file
+                if os.path.isabs(data_file)
+                else os.path.join(os.path.dirname(path), data_file)
+            )
+            if not os.path.exists(data_path):
+                raise FileNotFoundError(f"{name}: data file {data_path} does not exist")
+            start = 0
+            if line_skip:
+                with open(data_path, "rb") as dfh:
+                    for _ in range(line_skip):
+                        dfh.readline()
+                    start = dfh.tell()
+    size = os.path.getsize(data_path)
+    if byte_skip == -1:
+        start = size - nbytes
+    elif byte_skip >= 0:
+        start += byte_skip
+    else:
+        raise ValueError(f"{name}: invalid byte skip {byte_skip}")
+    if start < 0 or start + nbytes > size:
+        raise ValueError(
+            f"{name}: data file {data_path} has {size} bytes, expected at least "
+            f"{max(start, 0) + nbytes} ({nbytes} data bytes at offset {max(start, 0)})"
+        )
+    mm = np.memmap(data_path, dtype=file_dtype, mode="r", offset=start, shape=shape)
+    return ArraySource(mm, name=name, **geometry)
+
+
+def _hdf5_datasets(h5py: ModuleType, group: Any) -> list[tuple[str, Any]]:
+    found: list[tuple[str, Any]] = []
+
+    def visit(name: str, obj: Any) -> None:
+        if isinstance(obj, h5py.Dataset):
+            found.append(("/" + name, obj))
+
+    group.visititems(visit)
+    return found
+
+
+def _describe(items: list[tuple[str, Any]]) -> str:
+    shown = [f"{n} {tuple(a.shape)}" for n, a in items[:20]]
+    more = f" ... ({len(items) - 20} more)" if len(items) > 20 else ""
+    return ", ".join(shown) + more if shown else "none"
+
+
+def _pick(items: list[tuple[str, Any]], what: str, name: str, param: str) -> tuple[str, Any]:
+    if len(items) == 1:
+        return items[0]
+    multi = [(n, a) for n, a in items if len(a.shape) >= 2]
+    if len(multi) == 1:
+        return multi[0]
+    raise ValueError(
+        f"{name} holds {len(items)} {what}s; choose one with {param}= "
+        f"(available: {_describe(items)})"
+    )
+
+
+def _h5_dims(ds: Any) -> tuple[str, ...] | None:
+    try:
+        labels = [str(d.label) for d in ds.dims]
+    except Exception:
+        return None
+    return tuple(labels) if labels and all(labels) else None
+
+
+def _open_hdf5_group(obj: Any, dataset: str | None, name: str, closer: Any) -> Source:
+    h5py = _import("h5py", "h5py", "HDF5 files")
+    try:
+        if isinstance(obj, h5py.Dataset):
+            ds, ds_name = obj, obj.name
+        elif dataset is not None:
+            target = obj.get(dataset)
+            if not isinstance(target, h5py.Dataset):
+                what = "is not a dataset" if target is not None else "does not exist"
+                raise ValueError(
+                    f"{name}: {dataset!r} {what} (available: {_describe(_hdf5_datasets(h5py, obj))})"
+                )
+            ds, ds_name = target, dataset
+        else:
+            ds_name, ds = _pick(_hdf5_datasets(h5py, obj), "dataset", name, "dataset")
+        return ArraySource(ds, name=f"{name} dataset {ds_name}", dims=_h5_dims(ds), closer=closer)
+    except BaseException:
+        if closer is not None:
+            closer()
+        raise
+
+
+def _open_hdf5(path: str, dataset: str | None) -> Source:
+    h5py = _import("h5py", "h5py", "HDF5 files")
+    name = f"HDF5 file {path}"
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise ValueError(f"{name}: cannot be opened by h5py: {exc}") from exc
+    return _open_hdf5_group(f, dataset, name, f.close)
+
+
+def _open_zarr_object(obj: Any, dataset: str | None, name: str) -> Source:
+    zarr = _import("zarr", "zarr", "Zarr arrays")
+    if isinstance(obj, zarr.Group):
+        arrays = [(k, v) for k, v in obj.members(max_depth=None) if isinstance(v, zarr.Array)]
+        if dataset is not None:
+            try:
+                target = obj[dataset.strip("/")]
+            except KeyError:
+                target = None
+            if not isinstance(target, zarr.Array):
+                what = "is not an array" if target is not None else "does not exist"
+                raise ValueError(f"{name}: {dataset!r} {what} (available: {_describe(arrays)})")
+            key, arr = dataset.strip("/"), target
+        else:
+            key, arr = _pick(arrays, "array", f"{name} (a group)", "dataset")
+        name = f"{name} array {key}"
+    else:
+        arr = obj
+    dims = None
+    names = getattr(getattr(arr, "metadata", None), "dimension_names", None)
+    if names is not None and len(names) == arr.ndim and all(n is not None for n in names):
+        dims = tuple(str(n) for n in names)
+    return ArraySource(arr, name=name, dims=dims)
+
+
+def _open_zarr(path: str, dataset: str | None) -> Source:
+    zarr = _import("zarr", "zarr", "Zarr stores")
+    name = f"Zarr store {path}"
+    try:
+        obj = zarr.open(store=path, mode="r")
+    except Exception as exc:
+        raise ValueError(f"{name}: cannot be opened by zarr: {exc}") from exc
+    return _open_zarr_object(obj, dataset, name)
+
+
+def _select_variable(ds: Any, variable: str | None, name: str) -> tuple[str, Any]:
+    if variable is not None:
+        if variable not in ds.variables:
+            raise ValueError(
+                f"{name}: no variable {variable!r} (available: {', '.join(map(str, ds.data_vars))})"
+            )
+        return variable, ds[variable]
+    candidates = [(str(k), v) for k, v in ds.data_vars.items() if v.ndim >= 2]
+    if len(candidates) != 1:
+        listing = ", ".join(f"{k} {v.dims}" for k, v in ds.data_vars.items()) or "none"
+        raise ValueError(
+            f"{name} has {len(candidates)} data variables with 2 or more dims; choose one "
+            f"with variable= (available: {listing})"
+        )
+    return candidates[0]
+
+
+def _open_netcdf(path: str, variable: str | None) -> Source:
+    xr = _import("xarray", "xarray", "NetCDF files")
+    name = f"NetCDF file {path}"
+    errors: list[str] = []
+    ds = None
+    for engine in ("h5netcdf", "netcdf4", "scipy"):
+        try:
+            ds = xr.open_dataset(path, engine=engine, chunks=None, cache=False)
+            break
+        except Exception as exc:  # engine missing or unable to read this flavour
+            errors.append(f"{engine}: {type(exc).__name__}: {exc}")
+    if ds is None:
+        raise ValueError(
+            f"{name}: no xarray engine could open it (install h5netcdf or netCDF4); "
+            + "; ".join(errors)
+        )
+    try:
+        var, da = _select_variable(ds, variable, name)
+        return _XarraySource(da, name=f"{name} variable {var}", owner=ds)
+    except BaseException:
+        ds.close()
+        raise
+
+
+def _open_tiff_file(path: str) -> Source:
+    tifffile = _import("tifffile", "tifffile", "TIFF files")
+    try:
+        tif = tifffile.TiffFile(path)
+    except Exception as exc:
+        raise ValueError(f"TIFF file {path}: cannot be read by tifffile: {exc}") from exc
+    try:
+        series = list(tif.series)
+        if not series:
+            raise ValueError(f"TIFF file {path}: holds no images")
+        if len(series) == 1:
+            try:
+                return _TiffZarrSource(path, tif, series[0])
+            except ImportError:
+                pass  # no zarr: fall back to whole-page reads
+        first = series[0]
+        if len(series) == 1:
+            pages = list(first.pages)
+            if first.ndim == 2:
+                items = [(0, first)]
+            elif (
+                first.ndim == 3
+                and len(pages) == first.shape[0]
+                and all(p is not None and tuple(p.shape) == tuple(first.shape[1:]) for p in pages)
+            ):
+                items = list(enumerate(pages))
+            else:
+                arr = first.asarray()
+                src = ArraySource(arr if arr.ndim >= 3 else arr[None], name=f"TIFF file {path}")
+                tif.close()
+                return src
+        else:
+            items = list(enumerate(series))
+        page_shape, dtype = tuple(items[0][1].shape), np.dtype(items[0][1].dtype)
+        if len(page_shape) != 2:
+            raise ValueError(
+                f"TIFF file {path}: image series 0 has shape {page_shape}; a multi-series file "
+                "must hold 2-D images"
+            )
+        for i, it in items:
+            if tuple(it.shape) != page_shape or np.dtype(it.dtype) != dtype:
+                raise ValueError(
+                    f"TIFF file {path}: page {i} has shape {tuple(it.shape)} and dtype "
+                    f"{np.dtype(it.dtype)}, expected {page_shape} and {dtype} like page 0"
+                )
+        loaders = [it.asarray for _, it in items]
+        return _TiffPagesSource(
+            f"TIFF file {path}", (len(items), *page_shape), dtype, loaders, tif.close
+        )
+    except BaseException:
+        tif.close()
+        raise
+
+
+def _open_tiff_dir(path: str, files: list[str]) -> Source:
+    tifffile = _import("tifffile", "tifffile", "TIFF stacks")
+    name = f"TIFF directory {path}"
+    shape: tuple[int, ...] | None = None
+    dtype: np.dtype | None = None
+    for f in files:
+        try:
+            with tifffile.TiffFile(f) as tif:
+                s = tif.series[0]
+                fshape, fdtype, nser = tuple(s.shape), np.dtype(s.dtype), len(tif.series)
+        except Exception as exc:
+            raise ValueError(f"{name}: file {f} cannot be read by tifffile: {exc}") from exc
+        while len(fshape) > 2 and fshape[0] == 1:
+            fshape = fshape[1:]
+        if shape is None:
+            if len(fshape) != 2 or nser != 1:
+                raise ValueError(
+                    f"{name}: file {f} holds an image of shape {fshape} ({nser} series); each "
+                    "file must hold one 2-D image"
+                )
+            shape, dtype = fshape, fdtype
+            _check_dtype(dtype, name)
+        elif fshape != shape or fdtype != dtype or nser != 1:
+            raise ValueError(
+                f"{name}: file {f} has shape {fshape} and dtype {fdtype} ({nser} series), "
+                f"expected {shape} and {dtype} like {files[0]}"
+            )
+    assert shape is not None and dtype is not None
+
+    def loader(f: str) -> Any:
+        return lambda: tifffile.imread(f).reshape(shape)
+
+    return _TiffPagesSource(name, (len(files), *shape), dtype, [loader(f) for f in files], None)
+
+
+# --------------------------------------------------------------------------------------
+# dispatch
+# --------------------------------------------------------------------------------------
+
+
+def _sniff(path: str) -> str | None:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError:
+        return None
+    if head.startswith(b"\x93NUMPY"):
+        return "npy"
+    if head.startswith(b"\x89HDF\r\n\x1a\n"):
+        return "hdf5"
+    if head[:3] == b"CDF" and head[3:4] in (b"\x01", b"\x02", b"\x05"):
+        return "netcdf"
+    if head.startswith(b"NRRD"):
+        return "nrrd"
+    if head[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+        return "tiff"
+    return None
+
+
+def _kind_of(path: str, raw_params: bool) -> str:
+    p = Path(path)
+    low = p.name.lower()
+    if p.is_dir():
+        if any((p / m).exists() for m in _ZARR_MARKERS) or low.endswith(".zarr"):
+            return "zarr"
+        return "tiffdir"
+    if low.endswith(".npy"):
+        return "npy"
+    if low.endswith(_NIFTI_SUFFIXES):
+        return "nifti"
+    if low.endswith(".img"):
+        return (
+            "nifti" if p.with_suffix(".hdr").exists() or p.with_suffix(".HDR").exists() else "raw"
+        )
+    if low.endswith(_RAW_SUFFIXES):
+        return "raw"
+    if low.endswith(_NRRD_SUFFIXES):
+        return "nrrd"
+    if low.endswith(_HDF5_SUFFIXES):
+        return "hdf5"
+    if low.endswith(_NETCDF_SUFFIXES):
+        return "netcdf"
+    if low.endswith(_TIFF_SUFFIXES):
+        return "tiff"
+    sniffed = _sniff(path)
+    if sniffed is not None:
+        return sniffed
+    if raw_params:
+        return "raw"
+    raise ValueError(
+        f"{path}: unrecognised file format (known: .npy, .raw/.bin/.dat/.img, .nii/.nii.gz, "
+        ".nrrd/.nhdr, .h5/.hdf5/.he5, .nc/.nc4/.cdf, .tif/.tiff, Zarr or TIFF directories); "
+        "for a headerless raw file pass shape= and dtype="
+    )
+
+
+_H5_PATH = re.compile(r"^(?P<file>.+\.(?:h5|hdf5|he5|hdf)):(?P<ds>.+)$", re.IGNORECASE)
+
+
+def _open_path(
+    source: str | os.PathLike[str],
+    *,
+    shape: Any,
+    dtype: Any,
+    order: str,
+    offset: int,
+    dataset: str | None,
+    variable: str | None,
+) -> tuple[Source, str]:
+    path = os.fspath(source)
+    if not isinstance(path, str):
+        path = os.fsdecode(path)
+    path = os.path.expanduser(path)
+    if not os.path.exists(path):
+        m = _H5_PATH.match(path)
+        if m and os.path.isfile(m.group("file")):
+            if dataset is not None and dataset != m.group("ds"):
+                raise ValueError(
+                    f"{path}: names dataset {m.group('ds')!r} but dataset={dataset!r} was passed"
+                )
+            path, dataset = m.group("file"), m.group("ds")
+        else:
+            raise FileNotFoundError(f"{path}: no such file or directory")
+    kind = _kind_of(path, shape is not None and dtype is not None)
+    if kind == "raw":
+        return _open_raw(path, shape, dtype, order, offset), kind
+    if kind == "npy":
+        return _open_npy(path), kind
+    if kind == "nifti":
+        return _NiftiSource(path), kind
+    if kind == "nrrd":
+        return _open_nrrd(path), kind
+    if kind == "hdf5":
+        return _open_hdf5(path, dataset), kind
+    if kind == "zarr":
+        return _open_zarr(path, dataset), kind
+    if kind == "netcdf":
+        return _open_netcdf(path, variable), kind
+    if kind == "tiff":
+        return _open_tiff_file(path), kind
+    files = sorted(
+        (
+            e.name
+            for e in os.scandir(path)
+            if e.is_file() and e.name.lower().endswith(_TIFF_SUFFIXES)
+        ),
+        key=_natural_key,
+    )
+    if not files:
+        raise ValueError(
+            f"directory {path}: neither a Zarr store (no zarr.json/.zarray/.zgroup) nor a "
+            "directory of .tif/.tiff files"
+        )
+    return _open_tiff_dir(path, [os.path.join(path, f) for f in files]), kind
+
+
+def _module_class(obj: Any, module: str, cls: str) -> bool:
+    """``isinstance(obj, module.cls)`` without importing ``module`` if it is not loaded."""
+    mod = sys.modules.get(module)
+    typ = getattr(mod, cls, None) if mod is not None else None
+    return isinstance(typ, type) and isinstance(obj, typ)
+
+
+def _open_object(source: Any, *, dataset: str | None, variable: str | None) -> tuple[Source, str]:
+    if isinstance(source, np.ndarray):
+        kind = "memmap" if isinstance(source, np.memmap) else "numpy"
+        name = f"NumPy {'memmap' if kind == 'memmap' else 'array'} {source.shape} {source.dtype}"
+        if source.dtype.fields is not None or source.ndim == 0:
+            raise TypeError(
+                f"{name}: unsupported dtype or 0-d array; supported: {_supported_list()}"
+            )
+        return ArraySource(source, name=name), kind
+    if _module_class(source, "dask.array", "Array"):
+        return _DaskSource(source, name=f"dask array {source.shape} {source.dtype}"), "dask"
+    if _module_class(source, "xarray", "DataArray"):
+        label = f" {source.name!r}" if source.name is not None else ""
+        return _XarraySource(source, name=f"xarray DataArray{label} {source.dims}"), "xarray"
+    if _module_class(source, "xarray", "Dataset"):
+        var, da = _select_variable(source, variable, "xarray Dataset")
+        return _XarraySource(da, name=f"xarray Dataset variable {var}"), "xarray-dataset"
+    if _module_class(source, "zarr", "Array") or _module_class(source, "zarr", "Group"):
+        label = getattr(source, "path", "") or getattr(getattr(source, "store", None), "root", "")
+        return _open_zarr_object(
+            source, dataset, f"Zarr {type(source).__name__} {label}".rstrip()
+        ), "zarr"
+    if _module_class(source, "h5py", "Dataset") or _module_class(source, "h5py", "Group"):
+        fname = getattr(getattr(source, "file", None), "filename", "?")
+        return _open_hdf5_group(source, dataset, f"HDF5 {fname}:{source.name}", None), "hdf5"
+    raise TypeError(
+        f"cannot open {type(source).__module__}.{type(source).__qualname__} as a source; "
+        "pass a path, a NumPy/dask/Zarr/h5py array, an xarray DataArray/Dataset or a Source"
+    )
+
+
+def open_source(
+    source: Any,
+    *,
+    shape: Sequence[int] | None = None,
+    dtype: Any = None,
+    order: str = "C",
+    offset: int = 0,
+    dataset: str | None = None,
+    variable: str | None = None,
+) -> Source:
+    """Open ``source`` as a :class:`Source` (lazily: only metadata are read).
+
+    ``source`` may be a :class:`Source` (returned as is), a NumPy array or memmap, a dask
+    array, an xarray DataArray, an xarray Dataset (with ``variable=``), a Zarr array or
+    group, an h5py dataset or group, or a path:
+
+    ==========================================  ===============================================
+    ``.npy``                                    memory-mapped with ``np.load(mmap_mode="r")``
+    ``.raw .bin .dat .img`` (``.img`` without   headerless raw: needs ``shape=`` and ``dtype=``
+    a ``.hdr``)                                 (``">u2"`` etc. for big-endian), ``order="C"``
+                                                or ``"F"`` (``F``: the first axis of ``shape``
+                                                is fastest in the file; presented with NumPy
+                                                shape == ``shape``), ``offset=`` header bytes.
+                                                The file size must be exactly ``offset +
+                                                prod(shape) * itemsize``.
+    ``.nii .nii.gz`` (and Analyze ``.hdr/.img``)  nibabel, axes reversed to ``(k, j, i)``
+    ``.nrrd .nhdr``                             raw encoding memory-mapped (attached or
+                                                detached data); gzip etc. loaded whole
+    ``.h5 .hdf5 .he5`` or ``file.h5:/path``     h5py; ``dataset=`` unless only one dataset
+    Zarr directory / ``.zarr``                  ``zarr.open`` read-only; ``dataset=`` in groups
+    ``.nc .nc4 .cdf``                           ``xarray.open_dataset(chunks=None)``;
+                                                ``variable=`` unless one variable with >= 2 dims
+    ``.tif .tiff``                              tifffile; pages stacked along axis 0
+    directory of ``.tif`` files                 one 2-D image per slice, natural name order
+    ==========================================  ===============================================
+
+    Files without a known extension are recognised by content (NumPy, HDF5, NetCDF-3,
+    NRRD, TIFF magic) or, if ``shape=`` and ``dtype=`` are given, read as raw.
+
+    For self-describing sources, ``shape=`` and ``dtype=`` (if given) are checks: a
+    mismatch raises ValueError.  ``order``/``offset`` apply to raw files only, ``dataset``
+    to HDF5/Zarr and ``variable`` to NetCDF/xarray Datasets; passing them elsewhere raises
+    ValueError.
+
+    Raises FileNotFoundError for missing paths, ValueError for missing parameters or
+    inconsistent sizes, TypeError for unsupported dtypes or object types, ImportError
+    (naming the pip package) when an optional reader library is missing.
+    """
+    if isinstance(source, Source):
+        src, kind = source, "source"
+    elif isinstance(source, (str, os.PathLike)):
+        src, kind = _open_path(
+            source,
+            shape=shape,
+            dtype=dtype,
+            order=order,
+            offset=offset,
+            dataset=dataset,
+            variable=variable,
+        )
+    else:
+        src, kind = _open_object(source, dataset=dataset, variable=variable)
+    try:
+        _check_params(
+            src,
+            kind,
+            shape=shape,
+            dtype=dtype,
+            order=order,
+            offset=offset,
+            dataset=dataset,
+            variable=variable,
+        )
+    except BaseException:
+        if src is not source:
+            src.close()
+        raise
+    return src
+
+
+def _check_params(
+    src: Source,
+    kind: str,
+    *,
+    shape: Any,
+    dtype: Any,
+    order: str,
+    offset: int,
+    dataset: str | None,
+    variable: str | None,
+) -> None:
+    if kind == "raw":
+        return
+    if str(order).upper() != "C" or int(offset) != 0:
+        raise ValueError(f"{src.name}: order= and offset= apply to raw files only")
+    if dataset is not None and kind not in ("hdf5", "zarr"):
+        hint = " (use variable= for NetCDF/xarray)" if kind in ("netcdf", "xarray-dataset") else ""
+        raise ValueError(f"{src.name}: dataset= applies to HDF5 and Zarr sources only{hint}")
+    if variable is not None and kind not in ("netcdf", "xarray-dataset"):
+        hint = " (use dataset= for HDF5/Zarr)" if kind in ("hdf5", "zarr") else ""
+        raise ValueError(
+            f"{src.name}: variable= applies to NetCDF files and xarray Datasets only{hint}"
+        )
+    if shape is not None and _as_shape(shape, src.name) != src.shape:
+        raise ValueError(f"{src.name}: has shape {src.shape}, but shape={tuple(shape)!r} was given")
+    if dtype is not None and _check_dtype(dtype, src.name) != src.dtype:
+        raise ValueError(
+            f"{src.name}: has dtype {src.dtype}, but dtype={np.dtype(dtype)} was given"
+        )

@@ -1,0 +1,343 @@
+"""The :class:`Store`: an open voxcast store and its queries.
+
+A store is a plain Zarr v3 group. Depending on the layout it holds one array (``data``) or one
+array per C-CODE component (``c000`` … ``c111``); the group attributes say how they interleave.
+All reads go through the Rust planner: blocks needed → sorted in storage order → coalesced
+positioned reads (several in flight, O_DIRECT where possible) → block cache → numpy array.
+
+Copy rules: every query returns a new, C-contiguous numpy array that the caller owns; nothing is
+a view into the cache.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _native
+from ._units import parse_bytes
+from .device import load_profile
+
+RESOLUTIONS = ("full", "half")
+
+
+@dataclass(frozen=True)
+class IoStats:
+    """I/O accounting of the last query (dissertation §3.2 measures).
+
+    ``contiguity`` is the average number of blocks read sequentially over the blocks needed,
+    i.e. ``1 / runs``; ``effectiveness`` is ``payload_bytes / bytes_read``;
+    ``block_effectiveness`` is ``payload_bytes / block_bytes`` (what Tables 3.1/3.2 analyse).
+    ``modelled_secs`` is the device model's estimate (bytes / bandwidth + requests / iops) and
+    ``hdd_secs`` the dissertation's disk (8 ms per run + 50 MB/s).
+    """
+
+    bytes_read: int
+    requests: int
+    runs: int
+    payload_bytes: int
+    block_bytes: int
+    chunks: int
+    cache_hits: int
+    elapsed_secs: float
+    modelled_secs: float | None
+    hdd_secs: float
+    contiguity: float
+    effectiveness: float
+    block_effectiveness: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def __add__(self, other: IoStats) -> IoStats:
+        runs = self.runs + other.runs
+        payload = self.payload_bytes + other.payload_bytes
+        read = self.bytes_read + other.bytes_read
+        block = self.block_bytes + other.block_bytes
+        modelled = (
+            None
+            if self.modelled_secs is None or other.modelled_secs is None
+            else self.modelled_secs + other.modelled_secs
+        )
+        return IoStats(
+            bytes_read=read,
+            requests=self.requests + other.requests,
+            runs=runs,
+            payload_bytes=payload,
+            block_bytes=block,
+            chunks=self.chunks + other.chunks,
+            cache_hits=self.cache_hits + other.cache_hits,
+            elapsed_secs=self.elapsed_secs + other.elapsed_secs,
+            modelled_secs=modelled,
+            hdd_secs=self.hdd_secs + other.hdd_secs,
+            contiguity=1.0 / runs if runs else 1.0,
+            effectiveness=payload / read if read else 1.0,
+            block_effectiveness=payload / block if block else 1.0,
+        )
+
+
+def _default_dims(ndim: int) -> tuple[str, ...]:
+    if ndim == 3:
+        return ("z", "y", "x")
+    if ndim == 4:
+        return ("t", "z", "y", "x")
+    if ndim == 2:
+        return ("y", "x")
+    return tuple(f"d{i}" for i in range(ndim))
+
+
+class Store:
+    """An open voxcast store. Create with :func:`voxcast.open` or :func:`voxcast.convert`.
+
+    Thread-safe: queries may run concurrently (each ``last_io`` then belongs to whichever query
+    finished last).
+    """
+
+    def __init__(self, native: Any, path: Path) -> None:
+        self._native = native
+        self.path = path
+        self._meta: dict[str, Any] = json.loads(native.meta_json())
+        self._arrays: list[dict[str, Any]] = json.loads(native.arrays_json())
+        self._last_io: IoStats | None = None
+
+    # -- description -------------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Field shape in numpy order."""
+        return tuple(int(s) for s in self._meta["shape"])
+
+    @property
+    def ndim(self) -> int:
+        return len(self._meta["shape"])
+
+    @property
+    def dims(self) -> tuple[str, ...]:
+        """Axis names in numpy order, e.g. ``("t", "z", "y", "x")``."""
+        return tuple(self._meta["dims"])
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(self._meta["dtype"])
+
+    @property
+    def layout(self) -> str:
+        """Layout name, one of :data:`voxcast.LAYOUTS`."""
+        return str(self._meta["layout"]["name"])
+
+    @property
+    def layout_params(self) -> dict[str, Any]:
+        """The layout's parameters as stored (k, cell sizes, orders, device profile for tuned)."""
+        return {k: v for k, v in self._meta["layout"].items() if k != "name"}
+
+    @property
+    def k(self) -> int | None:
+        """The component parameter k, or None for single-array layouts."""
+        k = self._meta["layout"].get("k")
+        return int(k) if k is not None else None
+
+    @property
+    def spacing(self) -> tuple[float, ...]:
+        return tuple(self._meta["spacing"])
+
+    @property
+    def origin(self) -> tuple[float, ...]:
+        return tuple(self._meta["origin"])
+
+    @property
+    def value_range(self) -> tuple[float, float] | None:
+        """(min, max) of the stored values, NaN ignored."""
+        r = self._meta.get("value_range")
+        return None if r is None else (float(r[0]), float(r[1]))
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        """The group's voxcast attributes (a copy)."""
+        return json.loads(json.dumps(self._meta))
+
+    @property
+    def arrays(self) -> list[dict[str, Any]]:
+        """The Zarr arrays of the store: name, shape, chunk, shards, order, component code."""
+        return [dict(a) for a in self._arrays]
+
+    @property
+    def nbytes(self) -> int:
+        return int(np.prod(self.shape)) * self.dtype.itemsize
+
+    def files(self) -> list[Path]:
+        """Every shard file (for cache control in benchmarks)."""
+        return [Path(p) for p in self._native.files()]
+
+    def clear_cache(self) -> None:
+        """Drops the block cache (the next query reads from storage)."""
+        self._native.clear_cache()
+
+    @property
+    def cache_info(self) -> dict[str, int]:
+        """Block cache ``entries``, ``bytes`` held and ``budget`` bytes."""
+        n, b, budget = self._native.cache_usage()
+        return {"entries": n, "bytes": b, "budget": budget}
+
+    @property
+    def last_io(self) -> IoStats | None:
+        """Accounting of the last query (None before the first)."""
+        return self._last_io
+
+    def __repr__(self) -> str:
+        dims = ", ".join(f"{d}={s}" for d, s in zip(self.dims, self.shape, strict=True))
+        return f"<voxcast.Store {str(self.path)!r} ({dims}) {self.dtype} layout={self.layout}>"
+
+    # -- queries -----------------------------------------------------------------------------
+    def axis_index(self, axis: str | int) -> int:
+        """Position of ``axis`` (a name from :attr:`dims` or an integer, negative allowed)."""
+        if isinstance(axis, str):
+            if axis not in self.dims:
+                raise ValueError(f"unknown axis {axis!r}: this store's axes are {list(self.dims)}")
+            return self.dims.index(axis)
+        if isinstance(axis, numbers.Integral) and not isinstance(axis, bool):
+            a = int(axis)
+            if not -self.ndim <= a < self.ndim:
+                raise ValueError(f"axis {a} does not exist: this store has {self.ndim} axes")
+            return a % self.ndim
+        raise TypeError(f"axis must be a name from {list(self.dims)} or an integer, got {axis!r}")
+
+    def _read(self, sel: list[tuple[int, int, int]]) -> np.ndarray:
+        out = self._native.read(sel)
+        self._last_io = IoStats(**self._native.last_io())
+        return out
+
+    def slice(self, axis: str | int, at: float, *, resolution: str = "full") -> np.ndarray:
+        """The (n−1)-D slice ``axis = at``, remaining axes in store order.
+
+        ``at`` on a grid value returns stored samples (fast when ``at ≡ 0 mod k`` in component
+        layouts, correct for any). A fractional ``at`` linearly interpolates the two
+        neighbouring slices (float32 output, float64 for float64 stores).
+
+        ``resolution="half"`` returns every other sample along each remaining axis: the
+        sub-lattice of **odd** indices ``1, 3, 5, …`` (``field[at, 1::2, 1::2]`` for a z-slice).
+        For ``k = 2`` and even ``at`` that is exactly the Type II component of ``axis``, read as
+        one contiguous run; other layouts and positions return the same sub-lattice from the
+        full data.
+        """
+        j = self.axis_index(axis)
+        if resolution not in RESOLUTIONS:
+            raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
+        if isinstance(at, bool) or not isinstance(at, numbers.Real):
+            raise TypeError(f"at must be a number, got {at!r}")
+        n = self.shape[j]
+        pos = float(at)
+        if not math.isfinite(pos) or pos < 0 or pos > n - 1:
+            raise IndexError(
+                f"at={at} is outside axis {self.dims[j]!r}, whose grid values run 0..{n - 1}"
+            )
+        sel: list[tuple[int, int, int]] = []
+        for a, size in enumerate(self.shape):
+            if a == j:
+                sel.append((0, 0, 1))
+            elif resolution == "half":
+                sel.append((1, size, 2) if size > 1 else (0, size, 1))
+            else:
+                sel.append((0, size, 1))
+        lo = math.floor(pos)
+        w = pos - lo
+        if w == 0.0:
+            sel[j] = (lo, lo + 1, 1)
+            return np.take(self._read(sel), 0, axis=j)
+        sel[j] = (lo, lo + 2, 1)
+        both = self._read(sel)
+        ftype = np.float64 if self.dtype == np.float64 else np.float32
+        a0 = np.take(both, 0, axis=j).astype(ftype)
+        a1 = np.take(both, 1, axis=j).astype(ftype)
+        return ((1.0 - w) * a0 + w * a1).astype(ftype, copy=False)
+
+    def __getitem__(self, key: Any) -> np.ndarray:
+        """Numpy-style basic indexing: integers (negative allowed), slices with any step, and
+        ``...``. Returns a new array, shaped as numpy would."""
+        if not isinstance(key, tuple):
+            key = (key,)
+        if sum(k is Ellipsis for k in key) > 1:
+            raise IndexError("an index can only have a single ellipsis ('...')")
+        if Ellipsis in key:
+            i = key.index(Ellipsis)
+            fill = self.ndim - (len(key) - 1)
+            key = key[:i] + (slice(None),) * fill + key[i + 1 :]
+        if len(key) > self.ndim:
+            raise IndexError(f"too many indices: the store has {self.ndim} axes")
+        key = key + (slice(None),) * (self.ndim - len(key))
+        sel: list[tuple[int, int, int]] = []
+        drop: list[int] = []
+        flip: list[int] = []
+        for a, (k, n) in enumerate(zip(key, self.shape, strict=True)):
+            if isinstance(k, numbers.Integral) and not isinstance(k, bool):
+                i = int(k)
+                if not -n <= i < n:
+                    raise IndexError(f"index {i} is out of bounds for axis {self.dims[a]!r} of size {n}")
+                i %= n
+                sel.append((i, i + 1, 1))
+                drop.append(a)
+            elif isinstance(k, slice):
+                start, stop, step = k.indices(n)
+                idx = range(start, stop, step)
+                if len(idx) == 0:
+                    sel.append((0, 0, 1))
+                elif step > 0:
+                    sel.append((idx[0], idx[-1] + 1, step))
+                else:
+                    sel.append((idx[-1], idx[0] + 1, -step))
+                    flip.append(a)
+            elif k is None:
+                raise TypeError("np.newaxis is not supported in store indexing; index the result")
+            else:
+                raise TypeError(
+                    f"unsupported index {k!r} for axis {self.dims[a]!r}: use integers, slices or ..."
+                )
+        out = self._read(sel)
+        if flip:
+            out = np.ascontiguousarray(np.flip(out, axis=tuple(flip)))
+        if drop:
+            out = out.reshape([s for a, s in enumerate(out.shape) if a not in drop])
+        return out
+
+    def read(self) -> np.ndarray:
+        """The whole field (beware of its size: see :attr:`nbytes`)."""
+        return self[...]
+
+
+def open(
+    path: str | os.PathLike[str],
+    *,
+    cache_bytes: int | str = "256M",
+    direct: bool = True,
+    queue_depth: int = 8,
+    max_gap: int | str = "64K",
+    max_read: int | str = "4M",
+    profile: dict[str, Any] | None = None,
+) -> Store:
+    """Opens a voxcast store.
+
+    ``cache_bytes`` is the block cache budget (0 disables it); ``direct`` uses O_DIRECT reads
+    where the filesystem allows (no page cache, no readahead); ``queue_depth`` reads are kept in
+    flight; byte ranges closer than ``max_gap`` merge into one read, reads are split at
+    ``max_read``. ``profile`` is the device model for :attr:`IoStats.modelled_secs` (default:
+    the calibrated profile, see :mod:`voxcast.device`).
+    """
+    p = Path(path).expanduser()
+    native = _native.NativeStore(
+        p,
+        cache_bytes=0 if cache_bytes in (0, "0") else parse_bytes(cache_bytes, "cache_bytes"),
+        direct=bool(direct),
+        queue_depth=int(queue_depth),
+        max_gap=0 if max_gap in (0, "0") else parse_bytes(max_gap, "max_gap"),
+        max_read=parse_bytes(max_read, "max_read"),
+        profile_json=json.dumps(profile if profile is not None else load_profile()),
+    )
+    return Store(native, p)
+
+
+__all__ = ["RESOLUTIONS", "IoStats", "Store", "_default_dims", "open"]

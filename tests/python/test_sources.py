@@ -1,0 +1,698 @@
+"""Tests for voxcast.sources: every input format against NumPy slicing of the original."""
+
+from __future__ import annotations
+
+import gzip
+import os
+import shutil
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from voxcast import sources
+from voxcast.sources import Source, iter_boxes, open_source
+
+RNG = np.random.default_rng(20240601)
+A3_U16 = RNG.integers(0, 65535, size=(5, 6, 7), dtype=np.uint16)
+A3_U8 = RNG.integers(0, 255, size=(4, 9, 5), dtype=np.uint8)
+A3_I16 = RNG.integers(-30000, 30000, size=(6, 5, 4), dtype=np.int16)
+A3_F32 = RNG.random((7, 5, 6), dtype=np.float32)
+A4_F32 = RNG.random((3, 4, 5, 6), dtype=np.float32)
+A4_F64 = RNG.random((2, 3, 4, 5))
+
+
+def box_strategy(shape: tuple[int, ...]) -> st.SearchStrategy[tuple[slice, ...]]:
+    """Random boxes (possibly empty) inside ``shape``."""
+
+    def axis(n: int) -> st.SearchStrategy[slice]:
+        return st.tuples(st.integers(0, n), st.integers(0, n)).map(
+            lambda ab: slice(min(ab), max(ab))
+        )
+
+    return st.tuples(*(axis(n) for n in shape))
+
+
+# --------------------------------------------------------------------------------------
+# building one small file / object of every format
+# --------------------------------------------------------------------------------------
+
+Opener = Callable[[], Source]
+
+
+def _nifti(path: Path, data_ijk: np.ndarray, zooms: tuple[float, ...], **kw: Any) -> None:
+    import nibabel as nib
+
+    affine = np.diag([*zooms[:3], 1.0])
+    affine[:3, 3] = [10.0, -20.0, 30.0]
+    img = nib.Nifti1Image(data_ijk, affine)
+    img.header.set_zooms(zooms)
+    for k, v in kw.items():
+        getattr(img, k)(v)
+    nib.save(img, str(path))
+
+
+def build_cases(root: Path) -> dict[str, tuple[Opener, np.ndarray]]:
+    """name -> (opener, expected array in voxcast order)."""
+    import dask.array as da
+    import h5py
+    import nibabel as nib
+    import nrrd
+    import tifffile
+    import xarray as xr
+    import zarr
+
+    cases: dict[str, tuple[Opener, np.ndarray]] = {}
+
+    def add(name: str, expected: np.ndarray, obj: Any, **kw: Any) -> None:
+        cases[name] = (lambda: open_source(obj, **kw), expected)
+
+    # in-memory objects
+    add("numpy", A3_U16, A3_U16)
+    add("numpy-fortran", A3_F32, np.asfortranarray(A3_F32))
+    strided = A4_F32[:, ::-1, :, ::2]
+    add("numpy-strided", strided, strided)
+    add("numpy-bigendian", A3_U16, A3_U16.astype(">u2"))
+    mm_path = root / "memmap.bin"
+    mm = np.memmap(mm_path, dtype=np.int16, mode="w+", shape=A3_I16.shape)
+    mm[:] = A3_I16
+    mm.flush()
+    add("memmap", A3_I16, np.memmap(mm_path, dtype=np.int16, mode="r", shape=A3_I16.shape))
+    add("dask", A4_F32, da.from_array(A4_F32, chunks=(2, 3, 2, 4)))
+    xda = xr.DataArray(A4_F64, dims=("t", "z", "y", "x"))
+    add("xarray", A4_F64, xda)
+    add("xarray-dataset", A3_U8, xr.Dataset({"v": (("z", "y", "x"), A3_U8)}), variable="v")
+
+    # .npy
+    np.save(root / "c.npy", A3_U16)
+    np.save(root / "f.npy", np.asfortranarray(A4_F32))
+    add("npy", A3_U16, root / "c.npy")
+    add("npy-fortran", A4_F32, str(root / "f.npy"))
+
+    # raw
+    A3_U16.tofile(root / "c.raw")
+    add("raw-c", A3_U16, root / "c.raw", shape=A3_U16.shape, dtype="uint16")
+    (root / "f.bin").write_bytes(A3_F32.tobytes(order="F"))
+    add("raw-f", A3_F32, root / "f.bin", shape=A3_F32.shape, dtype="float32", order="F")
+    (root / "be.dat").write_bytes(b"H" * 17 + A3_I16.astype(">i2").tobytes())
+    add("raw-bigendian", A3_I16, root / "be.dat", shape=A3_I16.shape, dtype=">i2", offset=17)
+    (root / "u8.img").write_bytes(A3_U8.tobytes())
+    add("raw-img", A3_U8, root / "u8.img", shape=A3_U8.shape, dtype=np.uint8)
+
+    # NIfTI: the file holds data_ijk; voxcast order is its transpose
+    _nifti(root / "a.nii", A3_U16.T, (2.0, 3.0, 4.0))
+    add("nifti", A3_U16, root / "a.nii")
+    _nifti(root / "b.nii.gz", A4_F32.T, (1.0, 1.5, 2.0, 0.5))
+    add("nifti-gz-4d", A4_F32, root / "b.nii.gz")
+    _nifti(root / "s.nii", (A3_F32 * 100).T, (1.0, 1.0, 1.0), set_data_dtype=np.uint8)
+    scaled = np.asarray(nib.load(root / "s.nii").get_fdata()).T.astype(np.float32)
+    add("nifti-scaled", scaled, root / "s.nii")
+    nib.save(nib.Nifti1Pair(A3_I16.T, np.eye(4)), str(root / "pair.img"))
+    add("analyze-pair", A3_I16, root / "pair.img")
+
+    # NRRD (index_order="C": pynrrd writes the C-order array with axes reversed)
+    nrrd.write(
+        str(root / "a.nrrd"),
+        A3_U16,
+        {"encoding": "raw", "spacings": [0.5, 1.0, 2.0]},
+        index_order="C",
+    )
+    add("nrrd-attached", A3_U16, root / "a.nrrd")
+    nrrd.write(
+        str(root / "d.nhdr"), A4_F32, {"encoding": "raw"}, detached_header=True, index_order="C"
+    )
+    add("nrrd-detached", A4_F32, root / "d.nhdr")
+    nrrd.write(str(root / "g.nrrd"), A3_I16, {"encoding": "gzip"}, index_order="C")
+    add("nrrd-gzip", A3_I16, root / "g.nrrd")
+    header = (
+        "NRRD0004\n# hand-written\ntype: short\ndimension: 3\n"
+        f"sizes: {A3_I16.shape[2]} {A3_I16.shape[1]} {A3_I16.shape[0]}\n"
+        "endian: big\nencoding: raw\nline skip: 1\nbyte skip: 3\n"
+        "space directions: (0.5,0,0) (0,0.25,0) (0,0,2)\nspace origin: (1,2,3)\n\n"
+    )
+    (root / "be.nrrd").write_bytes(
+        header.encode() + b"junk line\n" + b"xyz" + A3_I16.astype(">i2").tobytes()
+    )
+    add("nrrd-bigendian-skips", A3_I16, root / "be.nrrd")
+
+    # HDF5
+    with h5py.File(root / "one.h5", "w") as f:
+        f.create_dataset("grp/vol", data=A3_F32, chunks=(2, 3, 3), compression="gzip")
+    add("hdf5-single", A3_F32, root / "one.h5")
+    with h5py.File(root / "two.hdf5", "w") as f:
+        f.create_dataset("a", data=A3_U16)
+        f.create_dataset("b/c", data=A4_F32.astype(">f4"), chunks=(1, 2, 5, 6))
+    add("hdf5-dataset", A4_F32, root / "two.hdf5", dataset="/b/c")
+    add("hdf5-colon-syntax", A3_U16, f"{root / 'two.hdf5'}:/a")
+    h5 = h5py.File(root / "two.hdf5", "r")
+    add("h5py-object", A3_U16, h5["a"])
+
+    # Zarr v3
+    z = zarr.create_array(
+        store=root / "arr.zarr",
+        shape=A3_U16.shape,
+        chunks=(2, 4, 3),
+        dtype="uint16",
+        dimension_names=("z", "y", "x"),
+    )
+    z[:] = A3_U16
+    add("zarr-array", A3_U16, root / "arr.zarr")
+    add("zarr-object", A3_U16, zarr.open_array(root / "arr.zarr", mode="r"))
+    g = zarr.open_group(root / "grp", mode="w")  # no .zarr suffix: detected by zarr.json
+    g.create_array("levels/0", shape=A4_F32.shape, chunks=(1, 2, 5, 3), dtype="float32")[:] = A4_F32
+    g.create_array("other", shape=(3, 3), dtype="uint8")
+    add("zarr-group", A4_F32, root / "grp", dataset="levels/0")
+
+    # NetCDF
+    ds = xr.Dataset(
+        {"temp": (("t", "z", "y", "x"), A4_F32), "label": (("x",), np.arange(6.0))},
+        coords={"x": 10.0 + 0.5 * np.arange(6), "z": np.arange(4) * 2.0},
+    )
+    ds.to_netcdf(root / "a.nc", engine="h5netcdf")
+    add("netcdf4", A4_F32, root / "a.nc")
+    xr.Dataset({"v": (("z", "y", "x"), A3_I16)}).to_netcdf(
+        root / "n3.cdf", engine="scipy", format="NETCDF3_64BIT"
+    )
+    add("netcdf3", A3_I16, root / "n3.cdf")
+
+    # TIFF
+    tifffile.imwrite(root / "stack.tif", A3_U16)
+    add("tiff-multipage", A3_U16, root / "stack.tif")
+    for plane in A3_U8:
+        tifffile.imwrite(root / "appended.tiff", plane, append=True)
+    add("tiff-appended-pages", A3_U8, root / "appended.tiff")
+    tifffile.imwrite(root / "single.tif", A3_F32[0])
+    add("tiff-single-page", A3_F32[:1], root / "single.tif")
+    tdir = root / "tiffdir"
+    tdir.mkdir()
+    for i, plane in enumerate(A3_I16):
+        tifffile.imwrite(tdir / f"z{2 * i}.tif", plane)  # z0, z2, ..., z10
+    add("tiff-directory", A3_I16, tdir)
+
+    return cases
+
+
+@pytest.fixture(scope="module")
+def opened(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[dict[str, tuple[Source, np.ndarray]]]:
+    root = tmp_path_factory.mktemp("formats")
+    cases = build_cases(root)
+    out = {name: (opener(), expected) for name, (opener, expected) in cases.items()}
+    yield out
+    for src, _ in out.values():
+        src.close()
+
+
+CASE_NAMES = [
+    "numpy", "numpy-fortran", "numpy-strided", "numpy-bigendian", "memmap", "dask", "xarray",
+    "xarray-dataset", "npy", "npy-fortran", "raw-c", "raw-f", "raw-bigendian", "raw-img",
+    "nifti", "nifti-gz-4d", "nifti-scaled", "analyze-pair", "nrrd-attached", "nrrd-detached",
+    "nrrd-gzip", "nrrd-bigendian-skips", "hdf5-single", "hdf5-dataset", "hdf5-colon-syntax",
+    "h5py-object", "zarr-array", "zarr-object", "zarr-group", "netcdf4", "netcdf3",
+    "tiff-multipage", "tiff-appended-pages", "tiff-single-page", "tiff-directory",
+]  # fmt: skip
+
+
+def test_every_case_is_listed(tmp_path: Path) -> None:
+    assert sorted(build_cases(tmp_path)) == sorted(CASE_NAMES)
+
+
+@pytest.mark.parametrize("case", CASE_NAMES)
+def test_full_read(opened: dict[str, tuple[Source, np.ndarray]], case: str) -> None:
+    src, expected = opened[case]
+    assert isinstance(src, Source)
+    assert src.shape == expected.shape
+    assert src.dtype == expected.dtype.newbyteorder("=")
+    assert src.dtype.isnative
+    out = src.read(src.full_box)
+    assert out.dtype == src.dtype and out.flags.c_contiguous and out.flags.writeable
+    np.testing.assert_array_equal(out, expected)
+    assert src.name and isinstance(src.name, str)
+
+
+@pytest.mark.parametrize("case", CASE_NAMES)
+@settings(max_examples=12, deadline=None)
+@given(data=st.data())
+def test_random_boxes(
+    opened: dict[str, tuple[Source, np.ndarray]], case: str, data: st.DataObject
+) -> None:
+    src, expected = opened[case]
+    box = data.draw(box_strategy(src.shape))
+    out = src.read(box)
+    assert out.shape == tuple(s.stop - s.start for s in box)
+    assert out.dtype == src.dtype
+    assert out.flags.c_contiguous
+    np.testing.assert_array_equal(out, expected[box])
+
+
+# --------------------------------------------------------------------------------------
+# metadata
+# --------------------------------------------------------------------------------------
+
+
+def test_nifti_axis_reversal_and_geometry(tmp_path: Path) -> None:
+    import nibabel as nib
+
+    data_ijk = RNG.integers(0, 255, size=(7, 5, 3), dtype=np.uint8)
+    _nifti(tmp_path / "x.nii.gz", data_ijk, (2.0, 3.0, 4.0))
+    with open_source(tmp_path / "x.nii.gz") as src:
+        assert src.shape == (3, 5, 7)
+        assert src.dims == ("z", "y", "x")
+        assert src.spacing == (4.0, 3.0, 2.0)
+        assert src.origin == (30.0, -20.0, 10.0)
+        assert src.dtype == np.uint8
+        assert "NIfTI" in src.name and "x.nii.gz" in src.name
+        np.testing.assert_array_equal(src.read(), nib.load(tmp_path / "x.nii.gz").get_fdata().T)
+        np.testing.assert_array_equal(
+            src.read((slice(1, 3), slice(0, 2), slice(4, 7))), data_ijk[4:7, 0:2, 1:3].T
+        )
+
+
+def test_nifti_4d_dims(opened: dict[str, tuple[Source, np.ndarray]]) -> None:
+    src, _ = opened["nifti-gz-4d"]
+    assert src.dims == ("t", "z", "y", "x")
+    assert src.spacing == (0.5, 2.0, 1.5, 1.0)
+
+
+def test_nifti_scaled_is_float32(opened: dict[str, tuple[Source, np.ndarray]]) -> None:
+    assert opened["nifti-scaled"][0].dtype == np.float32
+
+
+def test_nrrd_geometry(opened: dict[str, tuple[Source, np.ndarray]]) -> None:
+    src, _ = opened["nrrd-attached"]
+    assert src.spacing == (2.0, 1.0, 0.5)  # NRRD lists the fastest axis (x) first
+    assert src.dims == ("z", "y", "x")
+    be, _ = opened["nrrd-bigendian-skips"]
+    assert be.spacing == (2.0, 0.25, 0.5)
+    assert be.origin == (3.0, 2.0, 1.0)
+    assert opened["nrrd-detached"][0].dims == ("t", "z", "y", "x")
+
+
+def test_xarray_and_netcdf_geometry(opened: dict[str, tuple[Source, np.ndarray]]) -> None:
+    nc, _ = opened["netcdf4"]
+    assert nc.dims == ("t", "z", "y", "x")
+    assert nc.spacing == (1.0, 2.0, 1.0, 0.5)
+    assert nc.origin == (0.0, 0.0, 0.0, 10.0)
+    assert "temp" in nc.name
+    xa, _ = opened["xarray"]
+    assert xa.dims == ("t", "z", "y", "x")
+    assert xa.spacing is None and xa.origin is None
+
+
+def test_uneven_coords_give_unit_spacing() -> None:
+    import xarray as xr
+
+    da = xr.DataArray(A3_F32, dims=("z", "y", "x"), coords={"z": [0.0, 1.0, 3.0, 4, 5, 6, 9]})
+    assert open_source(da).spacing is None
+    da = da.assign_coords(y=np.linspace(0.0, 1.0, 5))
+    assert open_source(da).spacing == (1.0, 0.25, 1.0)
+
+
+def test_zarr_and_other_dims(opened: dict[str, tuple[Source, np.ndarray]]) -> None:
+    assert opened["zarr-array"][0].dims == ("z", "y", "x")
+    assert opened["zarr-group"][0].dims is None
+    assert opened["npy"][0].dims is None
+    assert opened["raw-c"][0].spacing is None
+    assert "levels/0" in opened["zarr-group"][0].name
+
+
+# --------------------------------------------------------------------------------------
+# behaviour of Source / read
+# --------------------------------------------------------------------------------------
+
+
+def test_read_copies_numpy_input() -> None:
+    arr = A3_U16.copy()
+    src = open_source(arr)
+    out = src.read((slice(0, 5), slice(0, 6), slice(0, 7)))
+    out[0, 0, 0] += 1
+    assert arr[0, 0, 0] == A3_U16[0, 0, 0]
+    assert out.base is None
+
+
+def test_source_is_returned_as_is() -> None:
+    src = open_source(A3_U16)
+    assert open_source(src) is src
+
+
+def test_empty_and_none_bounds() -> None:
+    src = open_source(A3_F32)
+    assert src.read((slice(2, 2), slice(0, 5), slice(0, 6))).shape == (0, 5, 6)
+    np.testing.assert_array_equal(
+        src.read((slice(None), slice(1, None), slice(None, 3))), A3_F32[:, 1:, :3]
+    )
+    np.testing.assert_array_equal(src.read(), A3_F32)
+
+
+@pytest.mark.parametrize(
+    "box",
+    [
+        (slice(0, 1), slice(0, 1)),
+        (slice(0, 1), slice(0, 1), slice(0, 8)),
+        (slice(3, 2), slice(0, 1), slice(0, 1)),
+        (slice(-1, 2), slice(0, 1), slice(0, 1)),
+        (slice(0, 4, 2), slice(0, 1), slice(0, 1)),
+    ],
+)
+def test_bad_boxes(box: tuple[slice, ...]) -> None:
+    src = open_source(A3_U16)
+    with pytest.raises(ValueError, match="NumPy array"):
+        src.read(box)
+
+
+def test_box_entries_must_be_slices() -> None:
+    with pytest.raises(TypeError, match="slices"):
+        open_source(A3_U16).read((0, slice(0, 1), slice(0, 1)))  # type: ignore[arg-type]
+
+
+def test_context_manager_closes(tmp_path: Path) -> None:
+    np.save(tmp_path / "a.npy", A3_U8)
+    with open_source(tmp_path / "a.npy") as src:
+        assert src.read((slice(0, 1),) * 3).shape == (1, 1, 1)
+    with pytest.raises(ValueError, match="closed"):
+        src.read()
+    src.close()  # idempotent
+
+
+def test_repr_and_sizes() -> None:
+    src = open_source(A4_F32)
+    assert src.ndim == 4 and src.size == A4_F32.size and src.nbytes == A4_F32.nbytes
+    assert "shape=(3, 4, 5, 6)" in repr(src)
+
+
+def test_content_sniffing_and_raw_fallback(tmp_path: Path) -> None:
+    np.save(tmp_path / "a.npy", A3_U16)
+    shutil.copy(tmp_path / "a.npy", tmp_path / "a.data")
+    np.testing.assert_array_equal(open_source(tmp_path / "a.data").read(), A3_U16)
+    (tmp_path / "v.vol").write_bytes(A3_U8.tobytes())
+    src = open_source(tmp_path / "v.vol", shape=A3_U8.shape, dtype="u1")
+    np.testing.assert_array_equal(src.read(), A3_U8)
+    with pytest.raises(ValueError, match="unrecognised file format"):
+        open_source(tmp_path / "v.vol")
+
+
+def test_nrrd_gzip_detached(tmp_path: Path) -> None:
+    import nrrd
+
+    nrrd.write(
+        str(tmp_path / "g.nhdr"),
+        A3_F32,
+        {"encoding": "gzip"},
+        detached_header=True,
+        index_order="C",
+    )
+    np.testing.assert_array_equal(open_source(tmp_path / "g.nhdr").read(), A3_F32)
+
+
+def test_tiff_directory_natural_order(tmp_path: Path) -> None:
+    import tifffile
+
+    names = ["s1.tif", "s2.tif", "s10.tif", "s11.tiff", "s100.tif"]
+    planes = RNG.integers(0, 200, size=(len(names), 4, 3), dtype=np.uint8)
+    for name, plane in zip(names[::-1], planes[::-1], strict=True):
+        tifffile.imwrite(tmp_path / name, plane)
+    (tmp_path / "notes.txt").write_text("ignored")
+    src = open_source(tmp_path)
+    np.testing.assert_array_equal(src.read(), planes)
+
+
+def test_hdf5_picks_the_only_multidimensional_dataset(tmp_path: Path) -> None:
+    import h5py
+
+    with h5py.File(tmp_path / "a.h5", "w") as f:
+        f["x"] = np.arange(7.0)
+        f["vol"] = A3_U8
+    with open_source(tmp_path / "a.h5") as src:
+        np.testing.assert_array_equal(src.read(), A3_U8)
+
+
+# --------------------------------------------------------------------------------------
+# errors
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["missing.nii.gz", "missing.raw", "missing", "m.h5:/ds", "d.zarr"])
+def test_missing_path(tmp_path: Path, name: str) -> None:
+    with pytest.raises(FileNotFoundError, match=r"missing|m\.h5|d\.zarr"):
+        open_source(tmp_path / name)
+
+
+def test_missing_nrrd_data_file(tmp_path: Path) -> None:
+    import nrrd
+
+    nrrd.write(str(tmp_path / "d.nhdr"), A3_U8, {"encoding": "raw"}, detached_header=True)
+    for f in tmp_path.iterdir():
+        if f.suffix != ".nhdr":
+            f.unlink()
+    with pytest.raises(FileNotFoundError, match="data file"):
+        open_source(tmp_path / "d.nhdr")
+
+
+def test_raw_needs_shape_and_dtype(tmp_path: Path) -> None:
+    path = tmp_path / "x.raw"
+    path.write_bytes(bytes(10))
+    with pytest.raises(ValueError, match=r"raw file .*x\.raw needs shape= and dtype="):
+        open_source(path)
+    with pytest.raises(ValueError, match="needs shape= and dtype="):
+        open_source(path, shape=(10,))
+
+
+def test_raw_size_mismatch(tmp_path: Path) -> None:
+    path = tmp_path / "x.raw"
+    path.write_bytes(bytes(100))
+    with pytest.raises(ValueError, match=r"x\.raw.*expected 120 bytes.*has 100 bytes"):
+        open_source(path, shape=(2, 3, 5), dtype="<u2", offset=60)
+    with pytest.raises(ValueError, match=r"expected 90 bytes.*has 100 bytes"):
+        open_source(path, shape=(3, 3, 10), dtype="u1")
+
+
+def test_raw_bad_order(tmp_path: Path) -> None:
+    path = tmp_path / "x.raw"
+    path.write_bytes(bytes(8))
+    with pytest.raises(ValueError, match="order"):
+        open_source(path, shape=(2, 2, 2), dtype="u1", order="K")
+
+
+@pytest.mark.parametrize("dtype", ["int32", "uint32", "int8", "complex64", "bool", "float16"])
+def test_unsupported_dtype(tmp_path: Path, dtype: str) -> None:
+    arr = np.zeros((2, 3, 4), dtype=dtype)
+    with pytest.raises(
+        TypeError, match=r"unsupported dtype.*uint8, uint16, int16, float32, float64"
+    ):
+        open_source(arr)
+    arr.tofile(tmp_path / "x.raw")
+    with pytest.raises(TypeError, match=r"x\.raw.*unsupported dtype"):
+        open_source(tmp_path / "x.raw", shape=arr.shape, dtype=dtype)
+
+
+def test_unsupported_dtype_in_files(tmp_path: Path) -> None:
+    import h5py
+
+    _nifti(tmp_path / "i.nii", np.zeros((3, 4, 5), dtype=np.int32), (1.0, 1.0, 1.0))
+    with pytest.raises(TypeError, match=r"NIfTI file .*i\.nii.*int32"):
+        open_source(tmp_path / "i.nii")
+    with h5py.File(tmp_path / "i.h5", "w") as f:
+        f["v"] = np.zeros((2, 2, 2), dtype=np.int64)
+    with pytest.raises(TypeError, match=r"i\.h5.*int64"):
+        open_source(tmp_path / "i.h5")
+
+
+@pytest.mark.parametrize("obj", [[1, 2, 3], 3.0, {"a": 1}, object()])
+def test_unsupported_object(obj: Any) -> None:
+    with pytest.raises(TypeError, match="cannot open"):
+        open_source(obj)
+
+
+def test_ambiguous_hdf5(tmp_path: Path) -> None:
+    import h5py
+
+    with h5py.File(tmp_path / "two.h5", "w") as f:
+        f["first"] = A3_U8
+        f["grp/second"] = A3_U16
+    with pytest.raises(ValueError, match=r"two\.h5.*dataset=.*/first.*/grp/second"):
+        open_source(tmp_path / "two.h5")
+    with pytest.raises(ValueError, match=r"'/nope' does not exist"):
+        open_source(tmp_path / "two.h5", dataset="/nope")
+    with pytest.raises(ValueError, match="not a dataset"):
+        open_source(tmp_path / "two.h5", dataset="grp")
+
+
+def test_ambiguous_zarr_group_and_netcdf(tmp_path: Path) -> None:
+    import xarray as xr
+    import zarr
+
+    g = zarr.open_group(tmp_path / "g.zarr", mode="w")
+    g.create_array("a", shape=(2, 2, 2), dtype="uint8")
+    g.create_array("b", shape=(2, 2, 2), dtype="uint8")
+    with pytest.raises(ValueError, match=r"g\.zarr.*dataset="):
+        open_source(tmp_path / "g.zarr")
+    with pytest.raises(ValueError, match="does not exist"):
+        open_source(tmp_path / "g.zarr", dataset="c")
+    xr.Dataset({"p": (("z", "y", "x"), A3_F32), "q": (("z", "y", "x"), A3_F32)}).to_netcdf(
+        tmp_path / "a.nc", engine="h5netcdf"
+    )
+    with pytest.raises(ValueError, match=r"a\.nc.*variable="):
+        open_source(tmp_path / "a.nc")
+    with pytest.raises(ValueError, match="no variable 'r'"):
+        open_source(tmp_path / "a.nc", variable="r")
+    with open_source(tmp_path / "a.nc", variable="q") as src:
+        np.testing.assert_array_equal(src.read(), A3_F32)
+
+
+def test_mismatching_tiff_pages(tmp_path: Path) -> None:
+    import tifffile
+
+    d = tmp_path / "stack"
+    d.mkdir()
+    for i in range(3):
+        tifffile.imwrite(d / f"p{i}.tif", np.zeros((4, 5), dtype=np.uint8))
+    tifffile.imwrite(d / "p10.tif", np.zeros((4, 6), dtype=np.uint8))
+    tifffile.imwrite(d / "p11.tif", np.zeros((4, 7), dtype=np.uint8))
+    with pytest.raises(ValueError, match=r"p10\.tif has shape \(4, 6\)"):
+        open_source(d)
+    (d / "p10.tif").unlink()
+    (d / "p11.tif").unlink()
+    tifffile.imwrite(d / "p3.tif", np.zeros((4, 5), dtype=np.uint16))
+    with pytest.raises(ValueError, match=r"p3\.tif .*uint16"):
+        open_source(d)
+    f = tmp_path / "pages.tif"
+    tifffile.imwrite(f, np.zeros((4, 5), dtype=np.uint8), append=True)
+    tifffile.imwrite(f, np.zeros((4, 6), dtype=np.uint8), append=True)
+    with pytest.raises(ValueError, match=r"pages\.tif: page 1 has shape \(4, 6\)"):
+        open_source(f)
+
+
+def test_empty_directory(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="neither a Zarr store"):
+        open_source(tmp_path)
+
+
+def test_parameter_checks(tmp_path: Path) -> None:
+    import h5py
+
+    np.save(tmp_path / "a.npy", A3_U16)
+    with pytest.raises(ValueError, match="has shape"):
+        open_source(tmp_path / "a.npy", shape=(1, 2, 3))
+    with pytest.raises(ValueError, match="has dtype"):
+        open_source(tmp_path / "a.npy", dtype="float32")
+    assert open_source(tmp_path / "a.npy", shape=A3_U16.shape, dtype="<u2").shape == A3_U16.shape
+    with pytest.raises(ValueError, match="raw files only"):
+        open_source(tmp_path / "a.npy", offset=4)
+    with pytest.raises(ValueError, match="dataset= applies"):
+        open_source(A3_U16, dataset="x")
+    with h5py.File(tmp_path / "a.h5", "w") as f:
+        f["v"] = A3_U16
+    with pytest.raises(ValueError, match="use dataset="):
+        open_source(tmp_path / "a.h5", variable="v")
+    with pytest.raises(ValueError, match="names dataset"):
+        open_source(f"{tmp_path / 'a.h5'}:/v", dataset="/w")
+
+
+def test_missing_optional_library(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setitem(sys.modules, "nrrd", None)
+    (tmp_path / "a.nrrd").write_bytes(b"NRRD0004\n")
+    with pytest.raises(ImportError, match="pip install pynrrd"):
+        open_source(tmp_path / "a.nrrd")
+
+
+def test_corrupt_gzip_nifti(tmp_path: Path) -> None:
+    with gzip.open(tmp_path / "bad.nii.gz", "wb") as f:
+        f.write(b"not a nifti header")
+    with pytest.raises(ValueError, match=r"NIfTI file .*bad\.nii\.gz"):
+        open_source(tmp_path / "bad.nii.gz")
+
+
+# --------------------------------------------------------------------------------------
+# iter_boxes
+# --------------------------------------------------------------------------------------
+
+
+def test_iter_boxes_order_and_clipping() -> None:
+    boxes = [tuple((s.start, s.stop) for s in b) for b in iter_boxes((3, 4), (2, 3))]
+    assert boxes == [((0, 2), (0, 3)), ((0, 2), (3, 4)), ((2, 3), (0, 3)), ((2, 3), (3, 4))]
+    assert list(iter_boxes((2, 5), (None, 10))) == [(slice(0, 2), slice(0, 5))]
+    assert list(iter_boxes((0, 5), (1, 1))) == []
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    shape=st.lists(st.integers(1, 9), min_size=1, max_size=4).map(tuple),
+    data=st.data(),
+)
+def test_iter_boxes_cover_exactly_once(shape: tuple[int, ...], data: st.DataObject) -> None:
+    box_shape = data.draw(st.tuples(*(st.integers(1, 11) for _ in shape)))
+    count = np.zeros(shape, dtype=np.int32)
+    previous: tuple[int, ...] | None = None
+    for box in iter_boxes(shape, box_shape):
+        assert all(s.stop - s.start <= b for s, b in zip(box, box_shape, strict=True))
+        count[box] += 1
+        starts = tuple(s.start for s in box)
+        assert previous is None or starts > previous  # C order: lexicographic
+        previous = starts
+    assert (count == 1).all()
+
+
+def test_iter_boxes_errors() -> None:
+    with pytest.raises(ValueError, match="axes"):
+        list(iter_boxes((3, 4), (2,)))
+    with pytest.raises(ValueError, match=">= 1"):
+        list(iter_boxes((3, 4), (0, 2)))
+
+
+def test_box_by_box_copy_of_a_file(tmp_path: Path) -> None:
+    np.save(tmp_path / "a.npy", A4_F32)
+    with open_source(os.fspath(tmp_path / "a.npy")) as src:
+        out = np.zeros(src.shape, dtype=src.dtype)
+        for box in iter_boxes(src.shape, (2, 3, 2, 4)):
+            out[box] = src.read(box)
+    np.testing.assert_array_equal(out, A4_F32)
+    assert sources.SUPPORTED_DTYPES[0] == np.uint8
+
+
+def test_tiff_without_zarr_reads_pages(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import tifffile
+
+    tifffile.imwrite(tmp_path / "s.tif", A3_U16)
+    tifffile.imwrite(tmp_path / "one.tif", A3_U8[0])
+    monkeypatch.setitem(sys.modules, "zarr", None)
+    with open_source(tmp_path / "s.tif") as src:
+        assert src.shape == A3_U16.shape
+        box = (slice(1, 4), slice(2, 5), slice(0, 3))
+        np.testing.assert_array_equal(src.read(box), A3_U16[box])
+    with open_source(tmp_path / "one.tif") as src:
+        np.testing.assert_array_equal(src.read(), A3_U8[:1])
+
+
+def test_container_objects(tmp_path: Path) -> None:
+    import h5py
+    import xarray as xr
+    import zarr
+
+    with h5py.File(tmp_path / "a.h5", "w") as f:
+        f["x/y"] = A3_I16
+        f["z"] = A3_U8
+    with h5py.File(tmp_path / "a.h5", "r") as f:
+        src = open_source(f, dataset="x/y")
+        np.testing.assert_array_equal(src.read(), A3_I16)
+        src.close()  # does not close the caller's file
+        assert f["z"].shape == A3_U8.shape
+        with pytest.raises(ValueError, match="dataset="):
+            open_source(f)
+    g = zarr.open_group(tmp_path / "g.zarr", mode="w")
+    g.create_array("only", shape=A3_U8.shape, dtype="uint8")[:] = A3_U8
+    np.testing.assert_array_equal(open_source(g).read(), A3_U8)
+    ds = xr.Dataset({"v": (("z", "y", "x"), A3_F32), "w": (("x",), np.arange(6.0))})
+    np.testing.assert_array_equal(open_source(ds).read(), A3_F32)
+    assert open_source(ds).dims == ("z", "y", "x")
+
+
+def test_home_expansion(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("HOME", str(tmp_path))
+    np.save(tmp_path / "h.npy", A3_U8)
+    np.testing.assert_array_equal(open_source("~/h.npy").read(), A3_U8)
