@@ -36,7 +36,9 @@ class IoStats:
     i.e. ``1 / runs``; ``effectiveness`` is ``payload_bytes / bytes_read``;
     ``block_effectiveness`` is ``payload_bytes / block_bytes`` (what Tables 3.1/3.2 analyse).
     ``modelled_secs`` is the device model's estimate (bytes / bandwidth + requests / iops) and
-    ``hdd_secs`` the dissertation's disk (8 ms per run + 50 MB/s).
+    ``hdd_secs`` the dissertation's disk (8 ms per run + 50 MB/s). ``plan_secs`` is the part of
+    ``elapsed_secs`` spent planning before the first read; ``per_array`` breaks bytes, requests,
+    runs and chunks down by stored array (each component's contribution).
     """
 
     bytes_read: int
@@ -47,6 +49,8 @@ class IoStats:
     chunks: int
     cache_hits: int
     elapsed_secs: float
+    plan_secs: float
+    per_array: list[dict[str, Any]]
     modelled_secs: float | None
     hdd_secs: float
     contiguity: float
@@ -75,6 +79,8 @@ class IoStats:
             chunks=self.chunks + other.chunks,
             cache_hits=self.cache_hits + other.cache_hits,
             elapsed_secs=self.elapsed_secs + other.elapsed_secs,
+            plan_secs=self.plan_secs + other.plan_secs,
+            per_array=self.per_array + other.per_array,
             modelled_secs=modelled,
             hdd_secs=self.hdd_secs + other.hdd_secs,
             contiguity=1.0 / runs if runs else 1.0,
@@ -248,7 +254,9 @@ class Store:
         w = pos - lo
         if w == 0.0:
             sel[j] = (lo, lo + 1, 1)
-            return np.take(self._read(sel), 0, axis=j)
+            out = self._read(sel)
+            # The sliced axis has length 1: dropping it is a free reshape, not a copy.
+            return out.reshape(out.shape[:j] + out.shape[j + 1 :])
         sel[j] = (lo, lo + 2, 1)
         both = self._read(sel)
         ftype = np.float64 if self.dtype == np.float64 else np.float32
@@ -316,7 +324,7 @@ def open(
     direct: bool = True,
     queue_depth: int = 8,
     max_gap: int | str = "64K",
-    max_read: int | str = "4M",
+    max_read: int | str = "1M",
     profile: dict[str, Any] | None = None,
 ) -> Store:
     """Opens a voxcast store.

@@ -58,7 +58,9 @@ impl ComponentCode {
 
     /// The code as a bit string in axis order, e.g. `"010"`: used as the array name `c010`.
     pub fn label(&self) -> String {
-        (0..self.ndim).map(|a| if self.bit(a) { '1' } else { '0' }).collect()
+        (0..self.ndim)
+            .map(|a| if self.bit(a) { '1' } else { '0' })
+            .collect()
     }
 
     /// Parses [`ComponentCode::label`].
@@ -71,12 +73,20 @@ impl ComponentCode {
                 _ => return None,
             }
         }
-        Some(ComponentCode { bits, ndim: label.len() })
+        Some(ComponentCode {
+            bits,
+            ndim: label.len(),
+        })
     }
 
     /// Per-axis maps of this component for parameter `k`.
     pub fn axis_maps(&self, k: u64) -> Vec<AxisMap> {
-        (0..self.ndim).map(|a| AxisMap::Residue { k, nonzero: self.bit(a) }).collect()
+        (0..self.ndim)
+            .map(|a| AxisMap::Residue {
+                k,
+                nonzero: self.bit(a),
+            })
+            .collect()
     }
 }
 
@@ -173,7 +183,11 @@ mod tests {
         let p = [3u64, 2, 5];
         let bits: Vec<bool> = p.iter().map(|&i| i % 2 != 0).collect();
         let code = ComponentCode {
-            bits: bits.iter().enumerate().map(|(a, &b)| u32::from(b) << a).sum(),
+            bits: bits
+                .iter()
+                .enumerate()
+                .map(|(a, &b)| u32::from(b) << a)
+                .sum(),
             ndim: 3,
         };
         assert_eq!(code.label(), "101");
@@ -187,18 +201,33 @@ mod tests {
         let kinds: Vec<ComponentType> = ComponentCode::all(3).map(|c| c.kind()).collect();
         assert_eq!(kinds.iter().filter(|&&t| t == ComponentType::IV).count(), 1);
         assert_eq!(kinds.iter().filter(|&&t| t == ComponentType::II).count(), 3);
-        assert_eq!(kinds.iter().filter(|&&t| t == ComponentType::III).count(), 3);
+        assert_eq!(
+            kinds.iter().filter(|&&t| t == ComponentType::III).count(),
+            3
+        );
         assert_eq!(kinds.iter().filter(|&&t| t == ComponentType::I).count(), 1);
     }
 
     #[test]
     fn k2_zero_component_is_decimation() {
-        let m = AxisMap::Residue { k: 2, nonzero: false };
+        let m = AxisMap::Residue {
+            k: 2,
+            nonzero: false,
+        };
         assert_eq!(m.len(7), 4);
-        assert_eq!((0..4).map(|a| m.to_field(a)).collect::<Vec<_>>(), vec![0, 2, 4, 6]);
-        let o = AxisMap::Residue { k: 2, nonzero: true };
+        assert_eq!(
+            (0..4).map(|a| m.to_field(a)).collect::<Vec<_>>(),
+            vec![0, 2, 4, 6]
+        );
+        let o = AxisMap::Residue {
+            k: 2,
+            nonzero: true,
+        };
         assert_eq!(o.len(7), 3);
-        assert_eq!((0..3).map(|a| o.to_field(a)).collect::<Vec<_>>(), vec![1, 3, 5]);
+        assert_eq!(
+            (0..3).map(|a| o.to_field(a)).collect::<Vec<_>>(),
+            vec![1, 3, 5]
+        );
     }
 
     proptest! {

@@ -21,7 +21,9 @@ pub enum ChunkOrder {
 impl ChunkOrder {
     /// C order (axis 0 slowest), the order numpy and tensorstore use.
     pub fn c_order(ndim: usize) -> Self {
-        ChunkOrder::Lexicographic { priority: (0..ndim).collect() }
+        ChunkOrder::Lexicographic {
+            priority: (0..ndim).collect(),
+        }
     }
 
     /// Checks that a lexicographic priority is a permutation of `0..ndim`.
@@ -31,11 +33,15 @@ impl ChunkOrder {
             ChunkOrder::Lexicographic { priority } => {
                 let mut seen = vec![false; ndim];
                 if priority.len() != ndim {
-                    return Err(format!("priority {priority:?} must name each of {ndim} axes once"));
+                    return Err(format!(
+                        "priority {priority:?} must name each of {ndim} axes once"
+                    ));
                 }
                 for &a in priority {
                     if a >= ndim || seen[a] {
-                        return Err(format!("priority {priority:?} must name each of {ndim} axes once"));
+                        return Err(format!(
+                            "priority {priority:?} must name each of {ndim} axes once"
+                        ));
                     }
                     seen[a] = true;
                 }
@@ -128,16 +134,29 @@ mod tests {
     #[test]
     fn lexicographic_priority_puts_first_axis_slowest() {
         // priority [1, 0] on a 2x3 grid: axis 1 slowest.
-        let t = ChunkOrder::Lexicographic { priority: vec![1, 0] }.rank_table(&[2, 3]);
+        let t = ChunkOrder::Lexicographic {
+            priority: vec![1, 0],
+        }
+        .rank_table(&[2, 3]);
         // C-linear (0,0)(0,1)(0,2)(1,0)(1,1)(1,2) -> ranks 0,2,4,1,3,5
         assert_eq!(t, vec![0, 2, 4, 1, 3, 5]);
     }
 
     #[test]
     fn validate_rejects_bad_priority() {
-        assert!(ChunkOrder::Lexicographic { priority: vec![0, 0] }.validate(2).is_err());
-        assert!(ChunkOrder::Lexicographic { priority: vec![0] }.validate(2).is_err());
-        assert!(ChunkOrder::Lexicographic { priority: vec![1, 0] }.validate(2).is_ok());
+        assert!(ChunkOrder::Lexicographic {
+            priority: vec![0, 0]
+        }
+        .validate(2)
+        .is_err());
+        assert!(ChunkOrder::Lexicographic { priority: vec![0] }
+            .validate(2)
+            .is_err());
+        assert!(ChunkOrder::Lexicographic {
+            priority: vec![1, 0]
+        }
+        .validate(2)
+        .is_ok());
     }
 
     proptest! {

@@ -13,11 +13,19 @@ pub struct AxisSelection {
 
 impl AxisSelection {
     pub fn full(len: u64) -> Self {
-        AxisSelection { start: 0, stop: len, step: 1 }
+        AxisSelection {
+            start: 0,
+            stop: len,
+            step: 1,
+        }
     }
 
     pub fn single(index: u64) -> Self {
-        AxisSelection { start: index, stop: index + 1, step: 1 }
+        AxisSelection {
+            start: index,
+            stop: index + 1,
+            step: 1,
+        }
     }
 
     /// Number of selected indices.

@@ -23,7 +23,10 @@ pub fn c_strides(shape: &[u64]) -> Vec<u64> {
 /// C-order linear index of `coord` in `shape`.
 pub fn c_linear(coord: &[u64], shape: &[u64]) -> u64 {
     debug_assert_eq!(coord.len(), shape.len());
-    coord.iter().zip(shape).fold(0u64, |acc, (&c, &s)| acc * s + c)
+    coord
+        .iter()
+        .zip(shape)
+        .fold(0u64, |acc, (&c, &s)| acc * s + c)
 }
 
 /// Inverse of [`c_linear`].

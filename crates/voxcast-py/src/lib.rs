@@ -7,18 +7,39 @@
 
 use std::path::PathBuf;
 
-use numpy::{Element, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyFileExistsError, PyFileNotFoundError, PyIndexError, PyOSError, PyTypeError, PyValueError};
+use numpy::{
+    Element, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{
+    PyFileExistsError, PyFileNotFoundError, PyIndexError, PyOSError, PyTypeError, PyValueError,
+};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use voxcast_grid::AxisSelection;
 use voxcast_store::calibrate::{calibrate as run_calibration, CalibrateOptions};
 use voxcast_store::layout::{self, LayoutParams, PAGE_BYTES};
-use voxcast_store::{DataType, DeviceProfile, FieldInfo, ReadOptions, ReadPolicy, Store, StoreError, StoreWriter};
+use voxcast_store::{
+    DataType, DeviceProfile, FieldInfo, ReadOptions, ReadPolicy, Store, StoreError, StoreWriter,
+};
 
-pyo3::create_exception!(_native, VoxcastError, pyo3::exceptions::PyException, "Base class of voxcast's errors.");
-pyo3::create_exception!(_native, StoreFormatError, VoxcastError, "A store's metadata is missing, malformed or inconsistent.");
-pyo3::create_exception!(_native, CorruptStoreError, StoreFormatError, "A shard file is truncated or fails its checksum.");
+pyo3::create_exception!(
+    _native,
+    VoxcastError,
+    pyo3::exceptions::PyException,
+    "Base class of voxcast's errors."
+);
+pyo3::create_exception!(
+    _native,
+    StoreFormatError,
+    VoxcastError,
+    "A store's metadata is missing, malformed or inconsistent."
+);
+pyo3::create_exception!(
+    _native,
+    CorruptStoreError,
+    StoreFormatError,
+    "A shard file is truncated or fails its checksum."
+);
 
 /// Maps each store error once, to the Python exception a user expects.
 fn to_py(e: StoreError) -> PyErr {
@@ -49,13 +70,22 @@ fn parse_profile(profile_json: Option<&str>) -> PyResult<DeviceProfile> {
 fn parse_layout(spec: &serde_json::Value, ndim: usize) -> PyResult<LayoutParams> {
     let name = spec.get("name").and_then(|v| v.as_str()).unwrap_or("");
     let k = spec.get("k").and_then(|v| v.as_u64()).unwrap_or(2);
-    let cell_bytes = spec.get("cell_bytes").and_then(|v| v.as_u64()).unwrap_or(PAGE_BYTES);
+    let cell_bytes = spec
+        .get("cell_bytes")
+        .and_then(|v| v.as_u64())
+        .unwrap_or(PAGE_BYTES);
     Ok(match name {
         "lexicographic" => {
             let priority = match spec.get("priority").and_then(|v| v.as_array()) {
-                Some(p) => p.iter().map(|x| x.as_u64().map(|x| x as usize)).collect::<Option<Vec<_>>>().ok_or_else(|| {
-                    PyValueError::new_err("lexicographic priority must be a list of axis indices")
-                })?,
+                Some(p) => p
+                    .iter()
+                    .map(|x| x.as_u64().map(|x| x as usize))
+                    .collect::<Option<Vec<_>>>()
+                    .ok_or_else(|| {
+                        PyValueError::new_err(
+                            "lexicographic priority must be a list of axis indices",
+                        )
+                    })?,
                 None => (0..ndim).collect(),
             };
             LayoutParams::Lexicographic { priority }
@@ -64,11 +94,21 @@ fn parse_layout(spec: &serde_json::Value, ndim: usize) -> PyResult<LayoutParams>
         "component" => LayoutParams::Component { k, cell_bytes },
         "tuned" => {
             let profile = match spec.get("profile") {
-                Some(p) if !p.is_null() => serde_json::from_value(p.clone()).map_err(|e| json_err("device profile", e))?,
+                Some(p) if !p.is_null() => {
+                    serde_json::from_value(p.clone()).map_err(|e| json_err("device profile", e))?
+                }
                 _ => DeviceProfile::default(),
             };
-            let max_cell_bytes = spec.get("max_cell_bytes").and_then(|v| v.as_u64()).unwrap_or(8 << 20);
-            LayoutParams::Tuned { k, profile, policy: ReadPolicy::default(), max_cell_bytes }
+            let max_cell_bytes = spec
+                .get("max_cell_bytes")
+                .and_then(|v| v.as_u64())
+                .unwrap_or(8 << 20);
+            LayoutParams::Tuned {
+                k,
+                profile,
+                policy: ReadPolicy::default(),
+                max_cell_bytes,
+            }
         }
         other => {
             return Err(PyValueError::new_err(format!(
@@ -86,16 +126,23 @@ struct NativeStore {
 }
 
 fn selection(sel: Vec<(u64, u64, u64)>) -> Vec<AxisSelection> {
-    sel.into_iter().map(|(start, stop, step)| AxisSelection { start, stop, step }).collect()
+    sel.into_iter()
+        .map(|(start, stop, step)| AxisSelection { start, stop, step })
+        .collect()
 }
 
-fn read_typed<'py, T: Element>(py: Python<'py>, store: &Store, sel: &[AxisSelection]) -> PyResult<Bound<'py, PyAny>> {
+fn read_typed<'py, T: Element>(
+    py: Python<'py>,
+    store: &Store,
+    sel: &[AxisSelection],
+) -> PyResult<Bound<'py, PyAny>> {
     let shape = store.selection_shape(sel).map_err(to_py)?;
     let dims: Vec<usize> = shape.iter().map(|&s| s as usize).collect();
     let arr = PyArrayDyn::<T>::zeros(py, dims, false);
     {
         // SAFETY: the array was just created here, is C-contiguous and nothing else references it.
-        let typed = unsafe { arr.as_slice_mut() }.map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let typed =
+            unsafe { arr.as_slice_mut() }.map_err(|e| PyValueError::new_err(e.to_string()))?;
         let len = std::mem::size_of_val(typed);
         // SAFETY: reinterpreting initialised elements as bytes; the reader writes whole elements.
         let bytes = unsafe { std::slice::from_raw_parts_mut(typed.as_mut_ptr() as *mut u8, len) };
@@ -108,15 +155,29 @@ fn read_typed<'py, T: Element>(py: Python<'py>, store: &Store, sel: &[AxisSelect
 impl NativeStore {
     #[new]
     #[pyo3(signature = (path, *, cache_bytes, direct, queue_depth, max_gap, max_read, profile_json=None))]
-    fn new(path: PathBuf, cache_bytes: u64, direct: bool, queue_depth: usize, max_gap: u64, max_read: u64, profile_json: Option<&str>) -> PyResult<Self> {
+    fn new(
+        path: PathBuf,
+        cache_bytes: u64,
+        direct: bool,
+        queue_depth: usize,
+        max_gap: u64,
+        max_read: u64,
+        profile_json: Option<&str>,
+    ) -> PyResult<Self> {
         let options = ReadOptions {
             cache_bytes,
             direct,
             queue_depth,
-            policy: ReadPolicy { max_gap, max_read: max_read.max(4096), align: 4096 },
+            policy: ReadPolicy {
+                max_gap,
+                max_read: max_read.max(4096),
+                align: 4096,
+            },
             profile: parse_profile(profile_json)?,
         };
-        Ok(NativeStore { inner: Store::open(&path, options).map_err(to_py)? })
+        Ok(NativeStore {
+            inner: Store::open(&path, options).map_err(to_py)?,
+        })
     }
 
     /// The group's voxcast attributes as JSON.
@@ -164,6 +225,18 @@ impl NativeStore {
         d.set_item("chunks", io.chunks)?;
         d.set_item("cache_hits", io.cache_hits)?;
         d.set_item("elapsed_secs", io.elapsed_secs)?;
+        d.set_item("plan_secs", io.plan_secs)?;
+        let per = pyo3::types::PyList::empty(py);
+        for a in &io.per_array {
+            let e = PyDict::new(py);
+            e.set_item("name", &a.name)?;
+            e.set_item("bytes_read", a.bytes_read)?;
+            e.set_item("requests", a.requests)?;
+            e.set_item("runs", a.runs)?;
+            e.set_item("chunks", a.chunks)?;
+            per.append(e)?;
+        }
+        d.set_item("per_array", per)?;
         d.set_item("modelled_secs", io.modelled_secs)?;
         d.set_item("hdd_secs", io.hdd_secs)?;
         d.set_item("contiguity", io.contiguity())?;
@@ -200,20 +273,35 @@ struct NativeWriter {
 }
 
 fn take_writer(w: &mut NativeWriter) -> PyResult<StoreWriter> {
-    w.inner.take().ok_or_else(|| PyValueError::new_err("this writer is already finished or aborted"))
+    w.inner
+        .take()
+        .ok_or_else(|| PyValueError::new_err("this writer is already finished or aborted"))
 }
 
-fn plan_for(shape: &[u64], dtype: &str, layout_json: &str, memory: u64) -> PyResult<(DataType, layout::LayoutPlan)> {
+fn plan_for(
+    shape: &[u64],
+    dtype: &str,
+    layout_json: &str,
+    memory: u64,
+) -> PyResult<(DataType, layout::LayoutPlan)> {
     let dtype = DataType::parse(dtype).map_err(to_py)?;
-    let spec: serde_json::Value = serde_json::from_str(layout_json).map_err(|e| json_err("layout", e))?;
+    let spec: serde_json::Value =
+        serde_json::from_str(layout_json).map_err(|e| json_err("layout", e))?;
     let params = parse_layout(&spec, shape.len())?;
     let plan = layout::plan(shape, dtype, &params, memory).map_err(to_py)?;
     Ok((dtype, plan))
 }
 
-fn write_typed<T: Element + Copy>(py: Python<'_>, w: &StoreWriter, origin: &[u64], arr: &Bound<'_, PyAny>) -> PyResult<()> {
+fn write_typed<T: Element + Copy>(
+    py: Python<'_>,
+    w: &StoreWriter,
+    origin: &[u64],
+    arr: &Bound<'_, PyAny>,
+) -> PyResult<()> {
     let ro: PyReadonlyArrayDyn<'_, T> = arr.extract()?;
-    let slice = ro.as_slice().map_err(|_| PyValueError::new_err("tile must be a C-contiguous array"))?;
+    let slice = ro
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("tile must be a C-contiguous array"))?;
     let len = std::mem::size_of_val(slice);
     // SAFETY: viewing initialised elements as bytes, read-only.
     let bytes = unsafe { std::slice::from_raw_parts(slice.as_ptr() as *const u8, len) };
@@ -238,23 +326,50 @@ impl NativeWriter {
         source: Option<String>,
     ) -> PyResult<Self> {
         let (dtype, plan) = plan_for(&shape, dtype, layout_json, memory)?;
-        let info = FieldInfo { shape, dtype, dims, spacing, origin, source };
+        let info = FieldInfo {
+            shape,
+            dtype,
+            dims,
+            spacing,
+            origin,
+            source,
+        };
         let w = StoreWriter::create(&path, info, plan, memory, overwrite).map_err(to_py)?;
-        Ok(NativeWriter { inner: Some(w), dtype })
+        Ok(NativeWriter {
+            inner: Some(w),
+            dtype,
+        })
     }
 
     #[getter]
     fn tile_shape(&self) -> PyResult<Vec<u64>> {
-        Ok(self.inner.as_ref().ok_or_else(|| PyValueError::new_err("writer closed"))?.tile_shape().to_vec())
+        Ok(self
+            .inner
+            .as_ref()
+            .ok_or_else(|| PyValueError::new_err("writer closed"))?
+            .tile_shape()
+            .to_vec())
     }
 
-    fn write_tile(&self, py: Python<'_>, origin: Vec<u64>, tile: &Bound<'_, PyAny>) -> PyResult<()> {
-        let w = self.inner.as_ref().ok_or_else(|| PyValueError::new_err("writer closed"))?;
-        let arr = tile.cast::<PyUntypedArray>().map_err(|_| PyTypeError::new_err("tile must be a numpy array"))?;
+    fn write_tile(
+        &self,
+        py: Python<'_>,
+        origin: Vec<u64>,
+        tile: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let w = self
+            .inner
+            .as_ref()
+            .ok_or_else(|| PyValueError::new_err("writer closed"))?;
+        let arr = tile
+            .cast::<PyUntypedArray>()
+            .map_err(|_| PyTypeError::new_err("tile must be a numpy array"))?;
         let want = self.dtype.zarr_name();
         let got = arr.dtype().to_string();
         if got != want {
-            return Err(PyTypeError::new_err(format!("tile dtype is {got}, the store holds {want}")));
+            return Err(PyTypeError::new_err(format!(
+                "tile dtype is {got}, the store holds {want}"
+            )));
         }
         match self.dtype {
             DataType::U8 => write_typed::<u8>(py, w, &origin, tile),
@@ -281,16 +396,29 @@ impl NativeWriter {
 #[pyfunction]
 fn plan_layout(shape: Vec<u64>, dtype: &str, layout_json: &str, memory: u64) -> PyResult<String> {
     let (dtype, plan) = plan_for(&shape, dtype, layout_json, memory)?;
-    let tile = layout::tile_shape(&shape, dtype, &plan.arrays, memory);
+    let tile = layout::tile_shape(&shape, dtype, &plan.arrays, memory / 2);
     Ok(serde_json::json!({"description": plan.description, "tile_shape": tile}).to_string())
 }
 
 /// Measures the device under `directory`; returns the profile as JSON.
 #[pyfunction]
 #[pyo3(signature = (directory, *, file_bytes, secs_per_depth, queue_depth))]
-fn calibrate(py: Python<'_>, directory: PathBuf, file_bytes: u64, secs_per_depth: f64, queue_depth: u32) -> PyResult<String> {
-    let opts = CalibrateOptions { file_bytes, secs_per_depth, queue_depth, ..Default::default() };
-    let p = py.detach(|| run_calibration(&directory, &opts)).map_err(to_py)?;
+fn calibrate(
+    py: Python<'_>,
+    directory: PathBuf,
+    file_bytes: u64,
+    secs_per_depth: f64,
+    queue_depth: u32,
+) -> PyResult<String> {
+    let opts = CalibrateOptions {
+        file_bytes,
+        secs_per_depth,
+        queue_depth,
+        ..Default::default()
+    };
+    let p = py
+        .detach(|| run_calibration(&directory, &opts))
+        .map_err(to_py)?;
     serde_json::to_string(&p).map_err(|e| json_err("profile", e))
 }
 

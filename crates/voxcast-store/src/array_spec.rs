@@ -46,17 +46,29 @@ impl ArraySpec {
 
     /// Number of inner chunks along each axis of the whole array.
     pub fn chunk_grid(&self) -> Vec<u64> {
-        self.shape.iter().zip(&self.chunk).map(|(&s, &c)| div_ceil(s, c)).collect()
+        self.shape
+            .iter()
+            .zip(&self.chunk)
+            .map(|(&s, &c)| div_ceil(s, c))
+            .collect()
     }
 
     /// Number of shards along each axis.
     pub fn shard_grid(&self) -> Vec<u64> {
-        self.chunk_grid().iter().zip(&self.shard_chunks).map(|(&g, &s)| div_ceil(g, s)).collect()
+        self.chunk_grid()
+            .iter()
+            .zip(&self.shard_chunks)
+            .map(|(&g, &s)| div_ceil(g, s))
+            .collect()
     }
 
     /// Shard shape in elements (the Zarr `chunk_grid` chunk shape).
     pub fn shard_shape(&self) -> Vec<u64> {
-        self.chunk.iter().zip(&self.shard_chunks).map(|(&c, &s)| c * s).collect()
+        self.chunk
+            .iter()
+            .zip(&self.shard_chunks)
+            .map(|(&c, &s)| c * s)
+            .collect()
     }
 
     pub fn chunks_per_shard(&self) -> u64 {
@@ -92,8 +104,16 @@ impl ArraySpec {
     /// Splits a chunk coordinate into (shard coordinate, C-order index of the chunk inside its shard
     /// over the full shard shape — the shard index position).
     pub fn locate_chunk(&self, chunk: &[u64]) -> (Vec<u64>, u64) {
-        let shard: Vec<u64> = chunk.iter().zip(&self.shard_chunks).map(|(&c, &s)| c / s).collect();
-        let inner: Vec<u64> = chunk.iter().zip(&self.shard_chunks).map(|(&c, &s)| c % s).collect();
+        let shard: Vec<u64> = chunk
+            .iter()
+            .zip(&self.shard_chunks)
+            .map(|(&c, &s)| c / s)
+            .collect();
+        let inner: Vec<u64> = chunk
+            .iter()
+            .zip(&self.shard_chunks)
+            .map(|(&c, &s)| c % s)
+            .collect();
         (shard, c_linear(&inner, &self.shard_chunks))
     }
 
@@ -101,14 +121,26 @@ impl ArraySpec {
     pub fn validate(&self) -> Result<(), String> {
         let n = self.ndim();
         if self.chunk.len() != n || self.shard_chunks.len() != n || self.maps.len() != n {
-            return Err(format!("array {}: rank mismatch between shape, chunks, shards and maps", self.name));
+            return Err(format!(
+                "array {}: rank mismatch between shape, chunks, shards and maps",
+                self.name
+            ));
         }
         if self.chunk.contains(&0) || self.shard_chunks.contains(&0) {
-            return Err(format!("array {}: chunk and shard shapes must be positive", self.name));
+            return Err(format!(
+                "array {}: chunk and shard shapes must be positive",
+                self.name
+            ));
         }
-        self.order.validate(n).map_err(|e| format!("array {}: {e}", self.name))?;
+        self.order
+            .validate(n)
+            .map_err(|e| format!("array {}: {e}", self.name))?;
         if self.chunks_per_shard() > MAX_CHUNKS_PER_SHARD * 4 {
-            return Err(format!("array {}: {} chunks per shard is too many", self.name, self.chunks_per_shard()));
+            return Err(format!(
+                "array {}: {} chunks per shard is too many",
+                self.name,
+                self.chunks_per_shard()
+            ));
         }
         Ok(())
     }

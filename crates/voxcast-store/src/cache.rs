@@ -40,7 +40,10 @@ pub struct BlockCache {
 
 impl BlockCache {
     pub fn new(budget_bytes: u64) -> Self {
-        BlockCache { inner: Mutex::new(Inner::default()), budget: budget_bytes }
+        BlockCache {
+            inner: Mutex::new(Inner::default()),
+            budget: budget_bytes,
+        }
     }
 
     pub fn budget(&self) -> u64 {
@@ -64,12 +67,43 @@ impl BlockCache {
         Some(block.clone())
     }
 
-    pub fn insert(&self, key: BlockKey, block: Block) {
-        if block.len as u64 > self.budget {
-            return;
-        }
+    /// Looks up many chunks of one array under one lock.
+    pub fn get_many(&self, array: u32, keys: impl Iterator<Item = u64>) -> Vec<Option<Block>> {
         let mut g = self.lock();
         let inner = &mut *g;
+        if inner.map.is_empty() {
+            return Vec::new();
+        }
+        keys.map(|k| {
+            let key = (array, k);
+            inner.tick += 1;
+            let tick = inner.tick;
+            let (block, t) = inner.map.get_mut(&key)?;
+            inner.lru.remove(t);
+            *t = tick;
+            inner.lru.insert(tick, key);
+            Some(block.clone())
+        })
+        .collect()
+    }
+
+    /// Inserts many chunks under one lock.
+    pub fn insert_many(&self, blocks: Vec<(BlockKey, Block)>) {
+        let mut g = self.lock();
+        for (key, block) in blocks {
+            Self::insert_locked(&mut g, self.budget, key, block);
+        }
+    }
+
+    pub fn insert(&self, key: BlockKey, block: Block) {
+        let mut g = self.lock();
+        Self::insert_locked(&mut g, self.budget, key, block);
+    }
+
+    fn insert_locked(inner: &mut Inner, budget: u64, key: BlockKey, block: Block) {
+        if block.len as u64 > budget {
+            return;
+        }
         inner.tick += 1;
         let tick = inner.tick;
         if let Some((old, t)) = inner.map.remove(&key) {
@@ -79,8 +113,10 @@ impl BlockCache {
         inner.bytes += block.len as u64;
         inner.map.insert(key, (block, tick));
         inner.lru.insert(tick, key);
-        while inner.bytes > self.budget {
-            let Some((_, victim)) = inner.lru.pop_first() else { break };
+        while inner.bytes > budget {
+            let Some((_, victim)) = inner.lru.pop_first() else {
+                break;
+            };
             if let Some((b, _)) = inner.map.remove(&victim) {
                 inner.bytes -= b.len as u64;
             }
@@ -104,7 +140,11 @@ mod tests {
     use super::*;
 
     fn block(len: usize) -> Block {
-        Block { buf: Arc::new(AlignedBuf::new(len)), offset: 0, len }
+        Block {
+            buf: Arc::new(AlignedBuf::new(len)),
+            offset: 0,
+            len,
+        }
     }
 
     #[test]

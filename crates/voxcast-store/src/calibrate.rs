@@ -25,7 +25,12 @@ pub struct CalibrateOptions {
 
 impl Default for CalibrateOptions {
     fn default() -> Self {
-        CalibrateOptions { file_bytes: 1 << 30, depths: vec![1, 4, 8, 16], secs_per_depth: 0.5, queue_depth: 8 }
+        CalibrateOptions {
+            file_bytes: 1 << 30,
+            depths: vec![1, 4, 8, 16, 32],
+            secs_per_depth: 0.5,
+            queue_depth: 8,
+        }
     }
 }
 
@@ -48,7 +53,10 @@ fn splitmix(state: &mut u64) -> u64 {
 /// Runs the calibration in `dir` and returns the profile (the scratch file is removed).
 pub fn calibrate(dir: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
     if !dir.is_dir() {
-        return Err(StoreError::NotFound { path: dir.to_path_buf(), what: "calibration directory".into() });
+        return Err(StoreError::NotFound {
+            path: dir.to_path_buf(),
+            what: "calibration directory".into(),
+        });
     }
     let path = dir.join(format!(".voxcast-calibrate-{}", std::process::id()));
     let result = run(&path, opts);
@@ -74,7 +82,8 @@ fn run(path: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
         }
         let mut off = 0;
         while off < size {
-            f.write_all_at(&buf, off).map_err(|e| StoreError::io(path, e))?;
+            f.write_all_at(&buf, off)
+                .map_err(|e| StoreError::io(path, e))?;
             off += block;
         }
         f.sync_all().map_err(|e| StoreError::io(path, e))?;
@@ -102,7 +111,10 @@ fn run(path: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
                     })
                 })
                 .collect();
-            handles.into_iter().map(|h| h.join()).find(|r| !matches!(r, Ok(Ok(()))))
+            handles
+                .into_iter()
+                .map(|h| h.join())
+                .find(|r| !matches!(r, Ok(Ok(()))))
         });
         if let Some(r) = failed {
             return Err(match r {
@@ -132,13 +144,18 @@ fn run(path: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
             })
             .collect();
         for h in hs {
-            h.join().map_err(|_| StoreError::invalid("calibration thread failed"))??;
+            h.join()
+                .map_err(|_| StoreError::invalid("calibration thread failed"))??;
         }
         Ok(())
     })?;
     let bandwidth = size as f64 / t0.elapsed().as_secs_f64();
     Ok(DeviceProfile {
-        source: if rf.direct { "calibrated".into() } else { "calibrated (buffered: O_DIRECT unsupported here)".into() },
+        source: if rf.direct {
+            "calibrated".into()
+        } else {
+            "calibrated (buffered: O_DIRECT unsupported here)".into()
+        },
         bandwidth_bytes_per_sec: bandwidth,
         reads_per_sec,
         queue_depth: opts.queue_depth,

@@ -70,7 +70,10 @@ pub struct HddModel {
 
 impl Default for HddModel {
     fn default() -> Self {
-        HddModel { seek_secs: 8e-3, bandwidth_bytes_per_sec: 50e6 }
+        HddModel {
+            seek_secs: 8e-3,
+            bandwidth_bytes_per_sec: 50e6,
+        }
     }
 }
 

@@ -12,7 +12,13 @@ pub enum DataType {
 }
 
 impl DataType {
-    pub const ALL: [DataType; 5] = [DataType::U8, DataType::U16, DataType::I16, DataType::F32, DataType::F64];
+    pub const ALL: [DataType; 5] = [
+        DataType::U8,
+        DataType::U16,
+        DataType::I16,
+        DataType::F32,
+        DataType::F64,
+    ];
 
     /// The Zarr v3 `data_type` name (also numpy's dtype name).
     pub fn zarr_name(self) -> &'static str {
@@ -94,10 +100,16 @@ mod tests {
 
     #[test]
     fn value_range_ignores_nan() {
-        let v: Vec<u8> = [1.0f32, f32::NAN, -3.0, 2.5].iter().flat_map(|x| x.to_ne_bytes()).collect();
+        let v: Vec<u8> = [1.0f32, f32::NAN, -3.0, 2.5]
+            .iter()
+            .flat_map(|x| x.to_ne_bytes())
+            .collect();
         assert_eq!(DataType::F32.value_range(&v), Some((-3.0, 2.5)));
         let all_nan: Vec<u8> = [f32::NAN; 3].iter().flat_map(|x| x.to_ne_bytes()).collect();
         assert_eq!(DataType::F32.value_range(&all_nan), None);
-        assert_eq!(DataType::I16.value_range(&[0xff, 0xff, 5, 0]), Some((-1.0, 5.0)));
+        assert_eq!(
+            DataType::I16.value_range(&[0xff, 0xff, 5, 0]),
+            Some((-1.0, 5.0))
+        );
     }
 }

@@ -5,7 +5,10 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: not found ({what})")]
     NotFound { path: PathBuf, what: String },
     #[error("{path}: already exists (pass overwrite=True to replace it)")]
@@ -26,18 +29,27 @@ impl StoreError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         let path = path.into();
         if source.kind() == std::io::ErrorKind::NotFound {
-            StoreError::NotFound { path, what: source.to_string() }
+            StoreError::NotFound {
+                path,
+                what: source.to_string(),
+            }
         } else {
             StoreError::Io { path, source }
         }
     }
 
     pub fn metadata(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        StoreError::Metadata { path: path.into(), reason: reason.into() }
+        StoreError::Metadata {
+            path: path.into(),
+            reason: reason.into(),
+        }
     }
 
     pub fn corrupt(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        StoreError::Corrupt { path: path.into(), reason: reason.into() }
+        StoreError::Corrupt {
+            path: path.into(),
+            reason: reason.into(),
+        }
     }
 
     pub fn invalid(msg: impl Into<String>) -> Self {

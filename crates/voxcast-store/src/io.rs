@@ -8,22 +8,34 @@ use std::sync::Arc;
 
 use crate::error::{Result, StoreError};
 
-/// A read buffer whose data starts on a 4 KiB boundary (O_DIRECT needs aligned memory).
+/// A read buffer whose data starts on a 4 KiB boundary (O_DIRECT needs aligned memory). Buffers
+/// taken from a [`BufferPool`] go back to it when dropped, so steady reading does not fault in
+/// fresh pages for every query.
 #[derive(Debug)]
 pub struct AlignedBuf {
     storage: Vec<u8>,
     start: usize,
     len: usize,
+    pool: Option<Arc<BufferPool>>,
 }
 
 pub const ALIGN: usize = 4096;
 
 impl AlignedBuf {
+    /// A zeroed buffer outside any pool.
     pub fn new(len: usize) -> Self {
-        let storage = vec![0u8; len + ALIGN];
+        Self::from_storage(vec![0u8; len + ALIGN], len, None)
+    }
+
+    fn from_storage(storage: Vec<u8>, len: usize, pool: Option<Arc<BufferPool>>) -> Self {
         let addr = storage.as_ptr() as usize;
         let start = (ALIGN - addr % ALIGN) % ALIGN;
-        AlignedBuf { storage, start, len }
+        AlignedBuf {
+            storage,
+            start,
+            len,
+            pool,
+        }
     }
 
     pub fn as_slice(&self) -> &[u8] {
@@ -43,6 +55,55 @@ impl AlignedBuf {
     }
 }
 
+impl Drop for AlignedBuf {
+    fn drop(&mut self) {
+        if let Some(pool) = self.pool.take() {
+            pool.put(std::mem::take(&mut self.storage));
+        }
+    }
+}
+
+/// Recycles read buffers by power-of-two size class, holding at most `max_bytes` idle.
+#[derive(Debug)]
+pub struct BufferPool {
+    free: std::sync::Mutex<Vec<Vec<u8>>>,
+    max_bytes: usize,
+}
+
+impl BufferPool {
+    pub fn new(max_bytes: usize) -> Arc<Self> {
+        Arc::new(BufferPool {
+            free: std::sync::Mutex::new(Vec::new()),
+            max_bytes,
+        })
+    }
+
+    fn class(len: usize) -> usize {
+        (len + ALIGN).next_power_of_two().max(64 << 10)
+    }
+
+    /// A buffer of `len` bytes; its contents are unspecified (callers overwrite them).
+    pub fn take(self: &Arc<Self>, len: usize) -> AlignedBuf {
+        let class = Self::class(len);
+        let reused = {
+            let mut free = self.free.lock().unwrap_or_else(|p| p.into_inner());
+            free.iter()
+                .position(|v| v.len() == class)
+                .map(|i| free.swap_remove(i))
+        };
+        let storage = reused.unwrap_or_else(|| vec![0u8; class]);
+        AlignedBuf::from_storage(storage, len, Some(self.clone()))
+    }
+
+    fn put(&self, storage: Vec<u8>) {
+        let mut free = self.free.lock().unwrap_or_else(|p| p.into_inner());
+        let held: usize = free.iter().map(Vec::len).sum();
+        if held + storage.len() <= self.max_bytes {
+            free.push(storage);
+        }
+    }
+}
+
 /// A shard file opened for reading.
 #[derive(Debug)]
 pub struct ReadFile {
@@ -55,20 +116,38 @@ impl ReadFile {
     /// Opens `path`, with O_DIRECT when `direct` and the filesystem supports it.
     pub fn open(path: &Path, direct: bool) -> Result<ReadFile> {
         if direct {
-            if let Ok(file) = OpenOptions::new().read(true).custom_flags(libc::O_DIRECT).open(path) {
+            if let Ok(file) = OpenOptions::new()
+                .read(true)
+                .custom_flags(libc::O_DIRECT)
+                .open(path)
+            {
                 let len = file.metadata().map_err(|e| StoreError::io(path, e))?.len();
-                return Ok(ReadFile { file, direct: true, len });
+                return Ok(ReadFile {
+                    file,
+                    direct: true,
+                    len,
+                });
             }
         }
         let file = File::open(path).map_err(|e| StoreError::io(path, e))?;
         let len = file.metadata().map_err(|e| StoreError::io(path, e))?.len();
-        Ok(ReadFile { file, direct: false, len })
+        Ok(ReadFile {
+            file,
+            direct: false,
+            len,
+        })
     }
 
     /// Reads `[offset, offset + len)` into an aligned buffer; bytes past the end of the file read as 0
     /// (only alignment padding may fall there: the planner checked every chunk lies inside the file).
     pub fn read_at(&self, offset: u64, len: usize, path: &Path) -> Result<AlignedBuf> {
-        let mut buf = AlignedBuf::new(len);
+        self.read_into(AlignedBuf::new(len), offset, path)
+    }
+
+    /// Reads `[offset, offset + buf.len())` into `buf` (a pooled buffer); the tail past the end of
+    /// the file is zeroed.
+    pub fn read_into(&self, mut buf: AlignedBuf, offset: u64, path: &Path) -> Result<AlignedBuf> {
+        let len = buf.len();
         let mut done = 0usize;
         let dst = buf.as_mut_slice();
         while done < len {
@@ -79,6 +158,7 @@ impl ReadFile {
                 Err(e) => return Err(StoreError::io(path, e)),
             }
         }
+        dst[done..].fill(0);
         Ok(buf)
     }
 }
@@ -97,7 +177,12 @@ impl IoPool {
             .num_threads(queue_depth)
             .thread_name(|i| format!("voxcast-io-{i}"))
             .build()
-            .map_err(|e| StoreError::invalid(format!("cannot start {queue_depth} I/O threads: {e}")))?;
-        Ok(IoPool { pool: Arc::new(pool), queue_depth })
+            .map_err(|e| {
+                StoreError::invalid(format!("cannot start {queue_depth} I/O threads: {e}"))
+            })?;
+        Ok(IoPool {
+            pool: Arc::new(pool),
+            queue_depth,
+        })
     }
 }

@@ -9,7 +9,8 @@ use serde::Serialize;
 pub struct ReadPolicy {
     /// Ranges whose gap is at most this many bytes are read as one (the gap is read and discarded).
     pub max_gap: u64,
-    /// Longer merged ranges are split so several reads stay in flight.
+    /// Longer merged ranges are split so several reads stay in flight (1 MiB: a 10 MB span
+    /// becomes ten parallel reads).
     pub max_read: u64,
     /// Reads are widened to multiples of this (4096 for O_DIRECT, 1 for buffered reads).
     pub align: u64,
@@ -17,7 +18,11 @@ pub struct ReadPolicy {
 
 impl Default for ReadPolicy {
     fn default() -> Self {
-        ReadPolicy { max_gap: 64 << 10, max_read: 4 << 20, align: 4096 }
+        ReadPolicy {
+            max_gap: 64 << 10,
+            max_read: 1 << 20,
+            align: 4096,
+        }
     }
 }
 
@@ -64,15 +69,34 @@ pub fn coalesce(ranges: &[ByteRange], policy: &ReadPolicy) -> Vec<Read> {
         let hi = (r.offset + r.len).div_ceil(align) * align;
         if let Some(last) = reads.last_mut() {
             let end = last.offset + last.len;
-            if last.file == r.file && lo <= end + policy.max_gap && hi - last.offset <= policy.max_read.max(r.len) {
+            if last.file == r.file
+                && lo <= end + policy.max_gap
+                && hi - last.offset <= policy.max_read.max(r.len)
+            {
                 last.len = last.len.max(hi - last.offset);
                 last.last = i + 1;
                 continue;
             }
         }
-        reads.push(Read { file: r.file, offset: lo, len: hi - lo, first: i, last: i + 1 });
+        reads.push(Read {
+            file: r.file,
+            offset: lo,
+            len: hi - lo,
+            first: i,
+            last: i + 1,
+        });
     }
     reads
+}
+
+/// One array's share of a query's I/O (the components' contributions, as in Fig. 3.4).
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct ArrayIo {
+    pub name: String,
+    pub bytes_read: u64,
+    pub requests: u64,
+    pub runs: u64,
+    pub chunks: u64,
 }
 
 /// Per-query I/O accounting (dissertation §3.2 measures).
@@ -94,6 +118,10 @@ pub struct IoStats {
     pub cache_hits: u64,
     /// Wall time of the query.
     pub elapsed_secs: f64,
+    /// Of that, planning (blocks needed, index look-ups, coalescing) before the first read.
+    pub plan_secs: f64,
+    /// Per-array breakdown (arrays that were read from storage).
+    pub per_array: Vec<ArrayIo>,
     /// The device model's estimate from `bytes_read` and `requests`.
     pub modelled_secs: Option<f64>,
     /// The dissertation's disk model: one seek per run + `block_bytes` at 50 MB/s.
@@ -139,22 +167,41 @@ mod tests {
 
     #[test]
     fn merges_near_ranges_and_keeps_files_apart() {
-        let p = ReadPolicy { max_gap: 100, max_read: 1000, align: 1 };
-        let ranges = vec![r(0, 0, 50), r(0, 50, 50), r(0, 180, 20), r(0, 500, 10), r(1, 510, 10)];
+        let p = ReadPolicy {
+            max_gap: 100,
+            max_read: 1000,
+            align: 1,
+        };
+        let ranges = vec![
+            r(0, 0, 50),
+            r(0, 50, 50),
+            r(0, 180, 20),
+            r(0, 500, 10),
+            r(1, 510, 10),
+        ];
         assert_eq!(count_runs(&ranges), 4);
         let reads = coalesce(&ranges, &p);
         assert_eq!(reads.len(), 3);
-        assert_eq!((reads[0].offset, reads[0].len, reads[0].first, reads[0].last), (0, 200, 0, 3));
+        assert_eq!(
+            (reads[0].offset, reads[0].len, reads[0].first, reads[0].last),
+            (0, 200, 0, 3)
+        );
         assert_eq!((reads[1].offset, reads[1].len), (500, 10));
         assert_eq!(reads[2].file, 1);
     }
 
     #[test]
     fn splits_at_max_read_and_aligns() {
-        let p = ReadPolicy { max_gap: 0, max_read: 8192, align: 4096 };
+        let p = ReadPolicy {
+            max_gap: 0,
+            max_read: 8192,
+            align: 4096,
+        };
         let ranges: Vec<ByteRange> = (0..4).map(|i| r(0, 100 + i * 4096, 4096)).collect();
         let reads = coalesce(&ranges, &p);
-        assert!(reads.iter().all(|x| x.offset % 4096 == 0 && x.len % 4096 == 0 && x.len <= 8192 + 4096));
+        assert!(reads
+            .iter()
+            .all(|x| x.offset % 4096 == 0 && x.len % 4096 == 0 && x.len <= 8192 + 4096));
         let covered: usize = reads.iter().map(|x| x.last - x.first).sum();
         assert_eq!(covered, 4);
         for x in &reads {
@@ -166,7 +213,13 @@ mod tests {
 
     #[test]
     fn measures() {
-        let s = IoStats { bytes_read: 400, payload_bytes: 100, block_bytes: 200, runs: 4, ..Default::default() };
+        let s = IoStats {
+            bytes_read: 400,
+            payload_bytes: 100,
+            block_bytes: 200,
+            runs: 4,
+            ..Default::default()
+        };
         assert_eq!(s.contiguity(), 0.25);
         assert_eq!(s.effectiveness(), 0.25);
         assert_eq!(s.block_effectiveness(), 0.5);

@@ -17,16 +17,25 @@ use crate::writer::{FieldInfo, StoreWriter};
 
 fn params(name: &str, n: usize, k: u64) -> LayoutParams {
     match name {
-        "lexicographic" => LayoutParams::Lexicographic { priority: (0..n).rev().collect() },
+        "lexicographic" => LayoutParams::Lexicographic {
+            priority: (0..n).rev().collect(),
+        },
         "zorder" => LayoutParams::Zorder { cell_bytes: 64 },
         "component" => LayoutParams::Component { k, cell_bytes: 64 },
-        _ => LayoutParams::Tuned { k, profile: DeviceProfile::default(), policy: ReadPolicy::default(), max_cell_bytes: 4096 },
+        _ => LayoutParams::Tuned {
+            k,
+            profile: DeviceProfile::default(),
+            policy: ReadPolicy::default(),
+            max_cell_bytes: 4096,
+        },
     }
 }
 
 /// Field values: the C-order linear index, as u16 (wrapping).
 fn field(shape: &[u64]) -> Vec<u16> {
-    (0..num_elements(shape)).map(|i| (i % 65_521) as u16).collect()
+    (0..num_elements(shape))
+        .map(|i| (i % 65_521) as u16)
+        .collect()
 }
 
 fn convert(dir: &Path, shape: &[u64], p: &LayoutParams, memory: u64) -> std::path::PathBuf {
@@ -44,7 +53,11 @@ fn convert(dir: &Path, shape: &[u64], p: &LayoutParams, memory: u64) -> std::pat
     let path = dir.join("s.zarr");
     let w = StoreWriter::create(&path, info, plan, memory, true).expect("create");
     let tile = w.tile_shape().to_vec();
-    let tgrid: Vec<u64> = shape.iter().zip(&tile).map(|(&s, &t)| s.div_ceil(t)).collect();
+    let tgrid: Vec<u64> = shape
+        .iter()
+        .zip(&tile)
+        .map(|(&s, &t)| s.div_ceil(t))
+        .collect();
     for_each_coord(&tgrid, |t| {
         let origin: Vec<u64> = t.iter().zip(&tile).map(|(&i, &s)| i * s).collect();
         let tshape: Vec<u64> = (0..n).map(|a| tile[a].min(shape[a] - origin[a])).collect();
@@ -63,19 +76,34 @@ fn expected(shape: &[u64], sel: &[AxisSelection]) -> Vec<u16> {
     let oshape: Vec<u64> = sel.iter().map(|s| s.len()).collect();
     let mut out = Vec::new();
     for_each_coord(&oshape, |c| {
-        let g: Vec<u64> = c.iter().zip(sel).map(|(&o, s)| s.start + o * s.step).collect();
+        let g: Vec<u64> = c
+            .iter()
+            .zip(sel)
+            .map(|(&o, s)| s.start + o * s.step)
+            .collect();
         out.push(data[c_linear(&g, shape) as usize]);
     });
     out
 }
 
 fn as_u16(bytes: &[u8]) -> Vec<u16> {
-    bytes.chunks_exact(2).map(|c| u16::from_ne_bytes([c[0], c[1]])).collect()
+    bytes
+        .chunks_exact(2)
+        .map(|c| u16::from_ne_bytes([c[0], c[1]]))
+        .collect()
 }
 
 fn check_store(path: &Path, shape: &[u64], sels: &[Vec<AxisSelection>]) {
     for direct in [false, true] {
-        let store = Store::open(path, ReadOptions { direct, cache_bytes: 1 << 16, ..Default::default() }).expect("open");
+        let store = Store::open(
+            path,
+            ReadOptions {
+                direct,
+                cache_bytes: 1 << 16,
+                ..Default::default()
+            },
+        )
+        .expect("open");
         for sel in sels {
             for _pass in 0..2 {
                 let (bytes, oshape) = store.read(sel).expect("read");
@@ -92,7 +120,11 @@ fn sel_strategy(shape: Vec<u64>) -> impl Strategy<Value = Vec<AxisSelection>> {
         .map(|n| {
             (0..n, 1..=n, 1u64..4).prop_map(move |(a, len, step)| {
                 let stop = (a + len).min(n);
-                AxisSelection { start: a, stop, step }
+                AxisSelection {
+                    start: a,
+                    stop,
+                    step,
+                }
             })
         })
         .collect::<Vec<_>>()
@@ -114,7 +146,7 @@ proptest! {
         // Small memory budgets force several tiles.
         let p = params(name, n, k);
         let min = layout::min_tile_bytes(&shape, DataType::U16, &layout::plan(&shape, DataType::U16, &p, u64::MAX).expect("plan").arrays);
-        let path = convert(dir.path(), &shape, &p, min.max(64));
+        let path = convert(dir.path(), &shape, &p, (2 * min).max(64));
         // The whole field, single samples, and random hyperslabs.
         let mut sels = vec![shape.iter().map(|&s| AxisSelection::full(s)).collect::<Vec<_>>()];
         let mut s = seed;
@@ -139,7 +171,11 @@ fn every_array_is_listed_and_partitions_the_field() {
     let path = convert(dir.path(), &shape, &params("component", 3, 2), 1 << 20);
     let store = Store::open(&path, ReadOptions::default()).expect("open");
     assert_eq!(store.arrays().len(), 8);
-    let c000 = store.arrays().iter().find(|a| a.name == "c000").expect("c000");
+    let c000 = store
+        .arrays()
+        .iter()
+        .find(|a| a.name == "c000")
+        .expect("c000");
     assert_eq!(c000.shape, vec![4, 5, 5]);
     let _ = sel_strategy(vec![1]);
 }
@@ -151,7 +187,14 @@ fn existing_destination_needs_overwrite() {
     let p = params("zorder", 2, 2);
     let path = convert(dir.path(), &shape, &p, 1 << 20);
     let plan = layout::plan(&shape, DataType::U16, &p, 1 << 20).expect("plan");
-    let info = FieldInfo { shape: shape.to_vec(), dtype: DataType::U16, dims: vec!["y".into(), "x".into()], spacing: vec![1.0; 2], origin: vec![0.0; 2], source: None };
+    let info = FieldInfo {
+        shape: shape.to_vec(),
+        dtype: DataType::U16,
+        dims: vec!["y".into(), "x".into()],
+        spacing: vec![1.0; 2],
+        origin: vec![0.0; 2],
+        source: None,
+    };
     let e = StoreWriter::create(&path, info, plan, 1 << 20, false).expect_err("exists");
     assert!(matches!(e, StoreError::Exists { .. }), "{e}");
 }
@@ -162,7 +205,14 @@ fn unfinished_conversion_leaves_no_store() {
     let shape = [8u64, 8];
     let p = params("component", 2, 2);
     let plan = layout::plan(&shape, DataType::U16, &p, 1 << 20).expect("plan");
-    let info = FieldInfo { shape: shape.to_vec(), dtype: DataType::U16, dims: vec!["y".into(), "x".into()], spacing: vec![1.0; 2], origin: vec![0.0; 2], source: None };
+    let info = FieldInfo {
+        shape: shape.to_vec(),
+        dtype: DataType::U16,
+        dims: vec!["y".into(), "x".into()],
+        spacing: vec![1.0; 2],
+        origin: vec![0.0; 2],
+        source: None,
+    };
     let path = dir.path().join("s.zarr");
     let w = StoreWriter::create(&path, info, plan, 1 << 20, false).expect("create");
     // finish without tiles fails and removes the temporary directory
@@ -185,7 +235,10 @@ fn corrupted_index_and_truncated_shard_are_reported() {
     std::fs::write(&shard, &bytes).expect("write");
     let store = Store::open(&path, ReadOptions::default()).expect("open");
     let e = store.read(&full).expect_err("crc");
-    assert!(matches!(e, StoreError::Corrupt { .. }) && e.to_string().contains("checksum"), "{e}");
+    assert!(
+        matches!(e, StoreError::Corrupt { .. }) && e.to_string().contains("checksum"),
+        "{e}"
+    );
     // Truncate.
     std::fs::write(&shard, &bytes[..100]).expect("write");
     let store = Store::open(&path, ReadOptions::default()).expect("open");
@@ -216,10 +269,27 @@ fn half_resolution_type_ii_slice_is_one_run() {
     let dir = tempfile::tempdir().expect("tmp");
     let shape = [40u64, 50, 60];
     let path = convert(dir.path(), &shape, &params("tuned", 3, 2), 1 << 24);
-    let store = Store::open(&path, ReadOptions { cache_bytes: 0, ..Default::default() }).expect("open");
+    let store = Store::open(
+        &path,
+        ReadOptions {
+            cache_bytes: 0,
+            ..Default::default()
+        },
+    )
+    .expect("open");
     for axis in 0..3 {
         let sel: Vec<AxisSelection> = (0..3)
-            .map(|a| if a == axis { AxisSelection::single(10) } else { AxisSelection { start: 1, stop: shape[a], step: 2 } })
+            .map(|a| {
+                if a == axis {
+                    AxisSelection::single(10)
+                } else {
+                    AxisSelection {
+                        start: 1,
+                        stop: shape[a],
+                        step: 2,
+                    }
+                }
+            })
             .collect();
         let (bytes, _) = store.read(&sel).expect("read");
         assert_eq!(as_u16(&bytes), expected(&shape, &sel));

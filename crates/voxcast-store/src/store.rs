@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use rayon::prelude::*;
-use voxcast_grid::shape::{c_linear, c_strides, for_each_coord, num_elements};
+use voxcast_grid::shape::{c_strides, for_each_coord, num_elements};
 use voxcast_grid::{AxisMap, AxisSelection};
 
 use crate::array_spec::ArraySpec;
@@ -15,8 +15,8 @@ use crate::cache::{Block, BlockCache};
 use crate::device_model::{DeviceProfile, HddModel};
 use crate::dtype::DataType;
 use crate::error::{Result, StoreError};
-use crate::io::{IoPool, ReadFile};
-use crate::plan::{coalesce, count_runs, ByteRange, IoStats, ReadPolicy};
+use crate::io::{BufferPool, IoPool, ReadFile};
+use crate::plan::{coalesce, count_runs, ArrayIo, ByteRange, IoStats, ReadPolicy};
 use crate::strided::{copy_into_shared, AxisOffsets, SharedOut};
 use crate::zarr::metadata::{parse_array, parse_group, read_json, StoreMeta};
 use crate::zarr::shard_index::{self, EMPTY};
@@ -37,7 +37,13 @@ pub struct ReadOptions {
 
 impl Default for ReadOptions {
     fn default() -> Self {
-        ReadOptions { cache_bytes: 256 << 20, direct: true, queue_depth: 8, policy: ReadPolicy::default(), profile: DeviceProfile::default() }
+        ReadOptions {
+            cache_bytes: 256 << 20,
+            direct: true,
+            queue_depth: 8,
+            policy: ReadPolicy::default(),
+            profile: DeviceProfile::default(),
+        }
     }
 }
 
@@ -58,15 +64,26 @@ pub struct Store {
     shards: Vec<Mutex<HashMap<Vec<u64>, Arc<Shard>>>>,
     cache: BlockCache,
     io: IoPool,
+    buffers: Arc<BufferPool>,
     options: ReadOptions,
     last_io: Mutex<IoStats>,
 }
 
+/// Most axes a store may have (fixed-size per-chunk bookkeeping in queries).
+pub const MAX_DIMS: usize = 8;
+
+type GroupIdx = [u32; MAX_DIMS];
+
+static EMPTY_OFFSETS: AxisOffsets = AxisOffsets {
+    src: Vec::new(),
+    dst: Vec::new(),
+};
+
 /// One needed chunk of one query.
 struct Job {
     array: usize,
-    /// Index into the query's chunk-group product (per-axis group indices).
-    groups: Vec<usize>,
+    /// Per-axis indices into the query's chunk groups of this array.
+    groups: GroupIdx,
     chunk_key: u64,
     file: usize,
     offset: u64,
@@ -85,7 +102,12 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
     let mut codes = std::collections::HashSet::new();
     for a in arrays {
         if a.ndim() != meta.shape.len() {
-            return Err(bad(format!("array {} has rank {}, the field {}", a.name, a.ndim(), meta.shape.len())));
+            return Err(bad(format!(
+                "array {} has rank {}, the field {}",
+                a.name,
+                a.ndim(),
+                meta.shape.len()
+            )));
         }
         for (ax, (m, &n)) in a.maps.iter().zip(&meta.shape).enumerate() {
             if m.len(n) != a.shape[ax] {
@@ -104,12 +126,17 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
             })
             .collect();
         if !codes.insert(key) {
-            return Err(bad(format!("array {} repeats another array's component", a.name)));
+            return Err(bad(format!(
+                "array {} repeats another array's component",
+                a.name
+            )));
         }
         total += num_elements(&a.shape);
     }
     if total != field {
-        return Err(bad(format!("the arrays hold {total} voxels, the field has {field}")));
+        return Err(bad(format!(
+            "the arrays hold {total} voxels, the field has {field}"
+        )));
     }
     Ok(())
 }
@@ -117,28 +144,56 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
 impl Store {
     pub fn open(root: &Path, options: ReadOptions) -> Result<Store> {
         if cfg!(target_endian = "big") {
-            return Err(StoreError::invalid("voxcast reads little-endian stores on little-endian hosts only"));
+            return Err(StoreError::invalid(
+                "voxcast reads little-endian stores on little-endian hosts only",
+            ));
         }
         if !root.is_dir() {
-            return Err(StoreError::NotFound { path: root.to_path_buf(), what: "voxcast store directory".into() });
+            return Err(StoreError::NotFound {
+                path: root.to_path_buf(),
+                what: "voxcast store directory".into(),
+            });
         }
         let gpath = root.join("zarr.json");
         if !gpath.is_file() {
-            return Err(StoreError::metadata(root, "no zarr.json: not a Zarr v3 group (an interrupted conversion leaves none)"));
+            return Err(StoreError::metadata(
+                root,
+                "no zarr.json: not a Zarr v3 group (an interrupted conversion leaves none)",
+            ));
         }
         let meta = parse_group(&gpath, &read_json(&gpath)?)?;
-        let dtype = DataType::parse(&meta.dtype).map_err(|e| StoreError::metadata(&gpath, e.to_string()))?;
+        let dtype = DataType::parse(&meta.dtype)
+            .map_err(|e| StoreError::metadata(&gpath, e.to_string()))?;
         let mut arrays = Vec::new();
         for name in &meta.arrays {
             if name.contains("..") || name.starts_with('/') {
-                return Err(StoreError::metadata(&gpath, format!("array path {name:?} leaves the store")));
+                return Err(StoreError::metadata(
+                    &gpath,
+                    format!("array path {name:?} leaves the store"),
+                ));
             }
             let apath = root.join(name).join("zarr.json");
             let spec = parse_array(&apath, name, &read_json(&apath)?)?;
             if spec.dtype != dtype {
-                return Err(StoreError::metadata(&apath, format!("dtype {} differs from the store's {}", spec.dtype.zarr_name(), meta.dtype)));
+                return Err(StoreError::metadata(
+                    &apath,
+                    format!(
+                        "dtype {} differs from the store's {}",
+                        spec.dtype.zarr_name(),
+                        meta.dtype
+                    ),
+                ));
             }
             arrays.push(spec);
+        }
+        if meta.shape.len() > MAX_DIMS {
+            return Err(StoreError::metadata(
+                &gpath,
+                format!(
+                    "{} axes: voxcast reads at most {MAX_DIMS}",
+                    meta.shape.len()
+                ),
+            ));
         }
         check_partition(&gpath, &meta, &arrays)?;
         let shards = arrays.iter().map(|_| Mutex::new(HashMap::new())).collect();
@@ -148,6 +203,10 @@ impl Store {
             shards,
             cache: BlockCache::new(options.cache_bytes),
             io: IoPool::new(options.queue_depth)?,
+            // Enough idle buffers for a few queries' reads in flight.
+            buffers: BufferPool::new(
+                (options.queue_depth * options.policy.max_read as usize * 4).max(64 << 20),
+            ),
             arrays,
             meta,
             options,
@@ -177,14 +236,19 @@ impl Store {
         &self.cache
     }
     pub fn last_io(&self) -> IoStats {
-        self.last_io.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        self.last_io
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 
     /// Every shard file of the store (for cache control in benchmarks).
     pub fn files(&self) -> Vec<PathBuf> {
         let mut out = Vec::new();
         for spec in &self.arrays {
-            for_each_coord(&spec.shard_grid(), |s| out.push(spec.shard_path(&self.root, s)));
+            for_each_coord(&spec.shard_grid(), |s| {
+                out.push(spec.shard_path(&self.root, s))
+            });
         }
         out
     }
@@ -200,13 +264,20 @@ impl Store {
         let cps = spec.chunks_per_shard();
         let ilen = shard_index::encoded_len(cps);
         if file.len < ilen {
-            return Err(StoreError::corrupt(&path, format!("truncated: {} bytes, the shard index alone needs {ilen}", file.len)));
+            return Err(StoreError::corrupt(
+                &path,
+                format!(
+                    "truncated: {} bytes, the shard index alone needs {ilen}",
+                    file.len
+                ),
+            ));
         }
         let data_end = file.len - ilen;
         // The index is read through a buffered handle: O_DIRECT needs aligned offsets.
         let plain = std::fs::File::open(&path).map_err(|e| StoreError::io(&path, e))?;
         let mut raw = vec![0u8; ilen as usize];
-        std::os::unix::fs::FileExt::read_exact_at(&plain, &mut raw, data_end).map_err(|e| StoreError::io(&path, e))?;
+        std::os::unix::fs::FileExt::read_exact_at(&plain, &mut raw, data_end)
+            .map_err(|e| StoreError::io(&path, e))?;
         let index = shard_index::decode(&raw, cps).map_err(|r| StoreError::corrupt(&path, r))?;
         let cb = spec.chunk_bytes();
         for (i, &(off, len)) in index.iter().enumerate() {
@@ -214,13 +285,26 @@ impl Store {
                 continue;
             }
             if len != cb {
-                return Err(StoreError::corrupt(&path, format!("chunk {i} is {len} bytes, uncompressed chunks are {cb}")));
+                return Err(StoreError::corrupt(
+                    &path,
+                    format!("chunk {i} is {len} bytes, uncompressed chunks are {cb}"),
+                ));
             }
             if off.checked_add(len).is_none_or(|end| end > data_end) {
-                return Err(StoreError::corrupt(&path, format!("chunk {i} at [{off}, {off}+{len}) lies past the data ({data_end} bytes)")));
+                return Err(StoreError::corrupt(
+                    &path,
+                    format!(
+                        "chunk {i} at [{off}, {off}+{len}) lies past the data ({data_end} bytes)"
+                    ),
+                ));
             }
         }
-        let s = Arc::new(Shard { file, path, index, data_end });
+        let s = Arc::new(Shard {
+            file,
+            path,
+            index,
+            data_end,
+        });
         map.insert(shard.to_vec(), s.clone());
         Ok(s)
     }
@@ -239,7 +323,10 @@ impl Store {
         let shape = &self.meta.shape;
         let n = shape.len();
         if sel.len() != n {
-            return Err(StoreError::invalid(format!("selection has {} axes, the store {n}", sel.len())));
+            return Err(StoreError::invalid(format!(
+                "selection has {} axes, the store {n}",
+                sel.len()
+            )));
         }
         for (a, s) in sel.iter().enumerate() {
             if s.step == 0 || s.start > s.stop || s.stop > shape[a] {
@@ -261,19 +348,31 @@ impl Store {
         let item = self.dtype.size();
         let total = num_elements(&out_shape) as usize * item;
         if out.len() != total {
-            return Err(StoreError::invalid(format!("output buffer has {} bytes, the selection needs {total}", out.len())));
+            return Err(StoreError::invalid(format!(
+                "output buffer has {} bytes, the selection needs {total}",
+                out.len()
+            )));
         }
-        let ostrides: Vec<usize> = c_strides(&out_shape).iter().map(|&s| s as usize * item).collect();
-        let mut stats = IoStats { payload_bytes: total as u64, ..Default::default() };
+        let ostrides: Vec<usize> = c_strides(&out_shape)
+            .iter()
+            .map(|&s| s as usize * item)
+            .collect();
+        let mut stats = IoStats {
+            payload_bytes: total as u64,
+            ..Default::default()
+        };
 
         // 1. Blocks needed, per array.
+        let use_cache = self.cache.budget() > 0;
         let mut per_array: Vec<Vec<AxisGroups>> = Vec::with_capacity(self.arrays.len());
         let mut jobs: Vec<Job> = Vec::new();
-        let mut cached: Vec<(usize, Vec<usize>, Block)> = Vec::new();
+        let mut cached: Vec<(usize, GroupIdx, Block)> = Vec::new();
         let mut files: Vec<Arc<Shard>> = Vec::new();
-        let mut file_ids: HashMap<(usize, Vec<u64>), usize> = HashMap::new();
         for (ai, spec) in self.arrays.iter().enumerate() {
-            let cstrides: Vec<usize> = c_strides(&spec.chunk).iter().map(|&s| s as usize * item).collect();
+            let cstrides: Vec<usize> = c_strides(&spec.chunk)
+                .iter()
+                .map(|&s| s as usize * item)
+                .collect();
             let mut axes = Vec::with_capacity(n);
             for a in 0..n {
                 let pairs = sel[a].restrict(&spec.maps[a], shape[a]);
@@ -284,7 +383,8 @@ impl Store {
                         groups.push((g, AxisOffsets::default()));
                     }
                     if let Some((_, off)) = groups.last_mut() {
-                        off.src.push((arr_i - g * spec.chunk[a]) as usize * cstrides[a]);
+                        off.src
+                            .push((arr_i - g * spec.chunk[a]) as usize * cstrides[a]);
                         off.dst.push(o as usize * ostrides[a]);
                     }
                 }
@@ -294,54 +394,80 @@ impl Store {
                 per_array.push(axes);
                 continue;
             }
-            let gshape: Vec<u64> = axes.iter().map(|g| g.groups.len() as u64).collect();
             let cgrid = spec.chunk_grid();
+            let sgrid = spec.shard_grid();
             let cb = spec.chunk_bytes();
-            let mut err = None;
-            for_each_coord(&gshape, |gc| {
-                if err.is_some() {
-                    return;
+            // Enumerate the product of chunk groups with a stack odometer (no per-chunk allocation).
+            let mut needed: Vec<(GroupIdx, u64, u64, u64)> = Vec::new(); // groups, chunk key, shard, position
+            let mut gi: GroupIdx = [0; MAX_DIMS];
+            'product: loop {
+                let (mut key, mut shard, mut pos) = (0u64, 0u64, 0u64);
+                for a in 0..n {
+                    let c = axes[a].groups[gi[a] as usize].0;
+                    key = key * cgrid[a] + c;
+                    shard = shard * sgrid[a] + c / spec.shard_chunks[a];
+                    pos = pos * spec.shard_chunks[a] + c % spec.shard_chunks[a];
                 }
-                let groups: Vec<usize> = gc.iter().map(|&g| g as usize).collect();
-                let chunk: Vec<u64> = (0..n).map(|a| axes[a].groups[groups[a]].0).collect();
-                let key = c_linear(&chunk, &cgrid);
-                stats.chunks += 1;
-                stats.block_bytes += cb;
-                if let Some(b) = self.cache.get((ai as u32, key)) {
+                needed.push((gi, key, shard, pos));
+                for a in (0..n).rev() {
+                    gi[a] += 1;
+                    if (gi[a] as usize) < axes[a].groups.len() {
+                        continue 'product;
+                    }
+                    gi[a] = 0;
+                }
+                break;
+            }
+            stats.chunks += needed.len() as u64;
+            stats.block_bytes += needed.len() as u64 * cb;
+            let hits = if use_cache {
+                self.cache.get_many(ai as u32, needed.iter().map(|x| x.1))
+            } else {
+                Vec::new()
+            };
+            let mut shard_ids: HashMap<u64, usize> = HashMap::new();
+            for (i, &(groups, key, shard, pos)) in needed.iter().enumerate() {
+                if let Some(Some(b)) = hits.get(i) {
                     stats.cache_hits += 1;
-                    cached.push((ai, groups, b));
-                    return;
+                    cached.push((ai, groups, b.clone()));
+                    continue;
                 }
-                let (shard, pos) = spec.locate_chunk(&chunk);
-                let fid = match file_ids.get(&(ai, shard.clone())) {
+                let fid = match shard_ids.get(&shard) {
                     Some(&id) => id,
-                    None => match self.shard(ai, &shard) {
-                        Ok(s) => {
-                            files.push(s);
-                            file_ids.insert((ai, shard), files.len() - 1);
-                            files.len() - 1
-                        }
-                        Err(e) => {
-                            err = Some(e);
-                            return;
-                        }
-                    },
+                    None => {
+                        let mut coord = vec![0u64; n];
+                        voxcast_grid::shape::c_unlinear(shard, &sgrid, &mut coord);
+                        files.push(self.shard(ai, &coord)?);
+                        shard_ids.insert(shard, files.len() - 1);
+                        files.len() - 1
+                    }
                 };
                 let (off, len) = files[fid].index[pos as usize];
                 if (off, len) == (EMPTY, EMPTY) {
-                    return; // fill value: the output is already zero
+                    continue; // fill value: the output is already zero
                 }
-                jobs.push(Job { array: ai, groups, chunk_key: key, file: fid, offset: off, len });
-            });
-            if let Some(e) = err {
-                return Err(e);
+                jobs.push(Job {
+                    array: ai,
+                    groups,
+                    chunk_key: key,
+                    file: fid,
+                    offset: off,
+                    len,
+                });
             }
             per_array.push(axes);
         }
 
         // 2. Storage order, 3. coalesced reads.
-        jobs.sort_by_key(|j| (j.file, j.offset));
-        let ranges: Vec<ByteRange> = jobs.iter().map(|j| ByteRange { file: j.file, offset: j.offset, len: j.len }).collect();
+        jobs.sort_unstable_by_key(|j| (j.file, j.offset));
+        let ranges: Vec<ByteRange> = jobs
+            .iter()
+            .map(|j| ByteRange {
+                file: j.file,
+                offset: j.offset,
+                len: j.len,
+            })
+            .collect();
         stats.runs = count_runs(&ranges);
         let direct_all = files.iter().all(|f| f.file.direct);
         let mut policy = self.options.policy;
@@ -351,43 +477,103 @@ impl Store {
         let reads = coalesce(&ranges, &policy);
         stats.requests = reads.len() as u64;
         stats.bytes_read = reads.iter().map(|r| r.len).sum();
+        for (ai, spec) in self.arrays.iter().enumerate() {
+            let mut a = ArrayIo {
+                name: spec.name.clone(),
+                ..Default::default()
+            };
+            for r in reads.iter().filter(|r| jobs[r.first].array == ai) {
+                a.bytes_read += r.len;
+                a.requests += 1;
+            }
+            a.chunks = jobs.iter().filter(|j| j.array == ai).count() as u64;
+            a.runs = count_runs(
+                &ranges
+                    .iter()
+                    .zip(&jobs)
+                    .filter(|(_, j)| j.array == ai)
+                    .map(|(r, _)| *r)
+                    .collect::<Vec<_>>(),
+            );
+            if a.chunks > 0 {
+                stats.per_array.push(a);
+            }
+        }
+        stats.plan_secs = t0.elapsed().as_secs_f64();
 
         // 4. Read, cache, scatter — in flight together.
         let shared = SharedOut::new(out);
-        let use_cache = self.cache.budget() > 0;
-        let scatter = |array: usize, groups: &[usize], bytes: &[u8]| -> Result<()> {
-            let axes: Vec<&AxisOffsets> = (0..n).map(|a| &per_array[array][a].groups[groups[a]].1).collect();
+        let scatter = |array: usize, groups: &GroupIdx, bytes: &[u8]| -> Result<()> {
+            let mut axes: [&AxisOffsets; MAX_DIMS] = [&EMPTY_OFFSETS; MAX_DIMS];
+            for a in 0..n {
+                axes[a] = &per_array[array][a].groups[groups[a] as usize].1;
+            }
             // SAFETY: every output element belongs to exactly one (array, chunk), so concurrent
             // scatters write disjoint bytes; `out` outlives the pool scope below.
-            let ok = unsafe { copy_into_shared(bytes, shared, &axes, item) };
+            let ok = unsafe { copy_into_shared(bytes, shared, &axes[..n], item) };
             if ok {
                 Ok(())
             } else {
-                Err(StoreError::invalid(format!("internal: chunk of {} does not fit the query", self.arrays[array].name)))
+                Err(StoreError::invalid(format!(
+                    "internal: chunk of {} does not fit the query",
+                    self.arrays[array].name
+                )))
             }
         };
-        self.io.pool.install(|| -> Result<()> {
-            reads.par_iter().try_for_each(|r| -> Result<()> {
-                let shard = &files[r.file];
-                let buf = Arc::new(shard.file.read_at(r.offset, r.len as usize, &shard.path)?);
-                for j in &jobs[r.first..r.last] {
-                    let start = (j.offset - r.offset) as usize;
-                    let end = start + j.len as usize;
-                    if j.offset + j.len > shard.data_end || end > buf.len() {
-                        return Err(StoreError::corrupt(&shard.path, "chunk extends past the end of the file"));
-                    }
-                    let block = Block { buf: buf.clone(), offset: start, len: j.len as usize };
-                    scatter(j.array, &j.groups, block.bytes())?;
-                    if use_cache {
-                        self.cache.insert((j.array as u32, j.chunk_key), block);
-                    }
+        let read_one = |r: &crate::plan::Read| -> Result<()> {
+            let shard = &files[r.file];
+            let buf = Arc::new(shard.file.read_into(
+                self.buffers.take(r.len as usize),
+                r.offset,
+                &shard.path,
+            )?);
+            let mut fresh = Vec::with_capacity(if use_cache { r.last - r.first } else { 0 });
+            for j in &jobs[r.first..r.last] {
+                let start = (j.offset - r.offset) as usize;
+                let end = start + j.len as usize;
+                if j.offset + j.len > shard.data_end || end > buf.len() {
+                    return Err(StoreError::corrupt(
+                        &shard.path,
+                        "chunk extends past the end of the file",
+                    ));
                 }
-                Ok(())
+                scatter(j.array, &j.groups, &buf.as_slice()[start..end])?;
+                if use_cache {
+                    fresh.push((
+                        (j.array as u32, j.chunk_key),
+                        Block {
+                            buf: buf.clone(),
+                            offset: start,
+                            len: j.len as usize,
+                        },
+                    ));
+                }
+            }
+            if use_cache {
+                self.cache.insert_many(fresh);
+            }
+            Ok(())
+        };
+        if reads.len() + cached.len() <= 1 {
+            // One read: waking the pool costs more than it saves.
+            reads.iter().try_for_each(read_one)?;
+            cached
+                .iter()
+                .try_for_each(|(a, g, b)| scatter(*a, g, b.bytes()))?;
+        } else {
+            self.io.pool.install(|| -> Result<()> {
+                reads.par_iter().try_for_each(read_one)?;
+                cached
+                    .par_iter()
+                    .try_for_each(|(a, g, b)| scatter(*a, g, b.bytes()))
             })?;
-            cached.par_iter().try_for_each(|(a, g, b)| scatter(*a, g, b.bytes()))
-        })?;
+        }
         stats.elapsed_secs = t0.elapsed().as_secs_f64();
-        stats.modelled_secs = Some(self.options.profile.model_secs(stats.bytes_read, stats.requests));
+        stats.modelled_secs = Some(
+            self.options
+                .profile
+                .model_secs(stats.bytes_read, stats.requests),
+        );
         let uncached_bytes: u64 = jobs.iter().map(|j| j.len).sum();
         stats.hdd_secs = HddModel::default().model_secs(uncached_bytes, stats.runs);
         *self.last_io.lock().unwrap_or_else(|p| p.into_inner()) = stats;

@@ -2,7 +2,7 @@
 //! One routine serves the writer (field tile → chunk) and the reader (chunk → query output).
 
 /// Byte offsets, along one axis, of the elements to copy: `src[i]` in the source, `dst[i]` in the
-/// destination. Both lists have the same length.
+/// destination. Both lists have the same length and are strictly increasing.
 #[derive(Debug, Clone, Default)]
 pub struct AxisOffsets {
     pub src: Vec<usize>,
@@ -18,8 +18,13 @@ impl AxisOffsets {
         self.src.is_empty()
     }
 
+    /// Offsets are strictly increasing (every caller builds them from ascending indices), so
+    /// they are contiguous exactly when they span `len` elements.
     fn contiguous(offsets: &[usize], item: usize) -> bool {
-        offsets.windows(2).all(|w| w[1] == w[0] + item)
+        match (offsets.first(), offsets.last()) {
+            (Some(&a), Some(&b)) => b - a == (offsets.len() - 1) * item,
+            _ => false,
+        }
     }
 }
 
@@ -46,10 +51,17 @@ unsafe fn copy_raw(src: *const u8, dst: *mut u8, axes: &[&AxisOffsets], item: us
         return;
     };
     if outer.is_empty() {
-        let rows = AxisOffsets::contiguous(&last.src, item) && AxisOffsets::contiguous(&last.dst, item);
+        let rows =
+            AxisOffsets::contiguous(&last.src, item) && AxisOffsets::contiguous(&last.dst, item);
         if rows && !last.is_empty() {
             // SAFETY: contiguous runs inside the extents the caller checked.
-            unsafe { std::ptr::copy_nonoverlapping(src.add(last.src[0]), dst.add(last.dst[0]), last.len() * item) };
+            unsafe {
+                std::ptr::copy_nonoverlapping(
+                    src.add(last.src[0]),
+                    dst.add(last.dst[0]),
+                    last.len() * item,
+                )
+            };
             return;
         }
         match item {
@@ -75,9 +87,38 @@ unsafe fn copy_raw(src: *const u8, dst: *mut u8, axes: &[&AxisOffsets], item: us
     fn inner<const N: usize>(src: *const u8, dst: *mut u8, axis: &AxisOffsets) {
         for (&s, &d) in axis.src.iter().zip(&axis.dst) {
             // SAFETY: offsets are inside the extents checked by the safe callers.
-            unsafe { std::ptr::write_unaligned(dst.add(d) as *mut [u8; N], std::ptr::read_unaligned(src.add(s) as *const [u8; N])) };
+            unsafe {
+                std::ptr::write_unaligned(
+                    dst.add(d) as *mut [u8; N],
+                    std::ptr::read_unaligned(src.add(s) as *const [u8; N]),
+                )
+            };
         }
     }
+}
+
+/// Most axes a copy handles.
+const MAX_AXES: usize = 8;
+
+/// Folds single-element axes into base offsets so the innermost remaining axis is a real one
+/// (a slice's own axis has one element; iterating it innermost would copy element by element).
+fn fold<'a>(axes: &[&'a AxisOffsets]) -> (usize, usize, [&'a AxisOffsets; MAX_AXES], usize) {
+    static NONE: AxisOffsets = AxisOffsets {
+        src: Vec::new(),
+        dst: Vec::new(),
+    };
+    let mut kept: [&AxisOffsets; MAX_AXES] = [&NONE; MAX_AXES];
+    let (mut s, mut d, mut k) = (0usize, 0usize, 0usize);
+    for a in axes {
+        if a.len() == 1 {
+            s += a.src[0];
+            d += a.dst[0];
+        } else {
+            kept[k] = a;
+            k += 1;
+        }
+    }
+    (s, d, kept, k)
 }
 
 /// Safe copy between slices. Returns `false` (copying nothing) if the offsets leave either slice.
@@ -85,12 +126,24 @@ pub fn copy_nd(src: &[u8], dst: &mut [u8], axes: &[&AxisOffsets], item: usize) -
     if axes.iter().any(|a| a.is_empty()) {
         return true;
     }
+    if axes.len() > MAX_AXES {
+        return false;
+    }
     let (s, d) = extents(axes, item);
     if s > src.len() || d > dst.len() {
         return false;
     }
-    // SAFETY: bounds checked above; `dst` is exclusively borrowed.
-    unsafe { copy_raw(src.as_ptr(), dst.as_mut_ptr(), axes, item) };
+    let (bs, bd, kept, k) = fold(axes);
+    // SAFETY: bounds checked above (folding only moves offsets into the base); `dst` is
+    // exclusively borrowed.
+    unsafe {
+        copy_raw(
+            src.as_ptr().add(bs),
+            dst.as_mut_ptr().add(bd),
+            &kept[..k],
+            item,
+        )
+    };
     true
 }
 
@@ -109,7 +162,10 @@ unsafe impl Sync for SharedOut {}
 
 impl SharedOut {
     pub fn new(buf: &mut [u8]) -> Self {
-        SharedOut { ptr: buf.as_mut_ptr(), len: buf.len() }
+        SharedOut {
+            ptr: buf.as_mut_ptr(),
+            len: buf.len(),
+        }
     }
 }
 
@@ -118,16 +174,25 @@ impl SharedOut {
 /// # Safety
 /// The caller guarantees that no other thread writes the destination elements named by `axes`
 /// concurrently and that the buffer behind `dst` is alive.
-pub unsafe fn copy_into_shared(src: &[u8], dst: SharedOut, axes: &[&AxisOffsets], item: usize) -> bool {
+pub unsafe fn copy_into_shared(
+    src: &[u8],
+    dst: SharedOut,
+    axes: &[&AxisOffsets],
+    item: usize,
+) -> bool {
     if axes.iter().any(|a| a.is_empty()) {
         return true;
+    }
+    if axes.len() > MAX_AXES {
+        return false;
     }
     let (s, d) = extents(axes, item);
     if s > src.len() || d > dst.len {
         return false;
     }
+    let (bs, bd, kept, k) = fold(axes);
     // SAFETY: bounds checked above; disjointness is the caller's contract.
-    unsafe { copy_raw(src.as_ptr(), dst.ptr, axes, item) };
+    unsafe { copy_raw(src.as_ptr().add(bs), dst.ptr.add(bd), &kept[..k], item) };
     true
 }
 
@@ -136,19 +201,65 @@ mod tests {
     use super::*;
 
     #[test]
+    fn singleton_axes_fold_into_the_base() {
+        // src 3x1x4 u8 copied whole into a dst with a singleton middle axis at offset 100.
+        let src: Vec<u8> = (0..12).collect();
+        let mut dst = vec![0u8; 200];
+        let a0 = AxisOffsets {
+            src: vec![0, 4, 8],
+            dst: vec![0, 10, 20],
+        };
+        let a1 = AxisOffsets {
+            src: vec![0],
+            dst: vec![100],
+        };
+        let a2 = AxisOffsets {
+            src: vec![0, 1, 2, 3],
+            dst: vec![0, 1, 2, 3],
+        };
+        assert!(copy_nd(&src, &mut dst, &[&a0, &a1, &a2], 1));
+        assert_eq!(&dst[100..104], &[0, 1, 2, 3]);
+        assert_eq!(&dst[120..124], &[8, 9, 10, 11]);
+        // an all-singleton copy moves one element
+        let mut one = vec![0u8; 200];
+        assert!(copy_nd(
+            &src,
+            &mut one,
+            &[&AxisOffsets {
+                src: vec![5],
+                dst: vec![7]
+            }],
+            1
+        ));
+        assert_eq!(one[7], 5);
+    }
+
+    #[test]
     fn copies_a_strided_box() {
         // src 4x6 u16, take rows 1,3 and columns 0,2,4 into a dense 2x3.
         let src: Vec<u8> = (0u16..24).flat_map(|v| v.to_ne_bytes()).collect();
         let mut dst = vec![0u8; 12];
         let axes = [
-            AxisOffsets { src: vec![12, 36], dst: vec![0, 6] },
-            AxisOffsets { src: vec![0, 4, 8], dst: vec![0, 2, 4] },
+            AxisOffsets {
+                src: vec![12, 36],
+                dst: vec![0, 6],
+            },
+            AxisOffsets {
+                src: vec![0, 4, 8],
+                dst: vec![0, 2, 4],
+            },
         ];
         let refs: Vec<&AxisOffsets> = axes.iter().collect();
         assert!(copy_nd(&src, &mut dst, &refs, 2));
-        let got: Vec<u16> = dst.chunks(2).map(|c| u16::from_ne_bytes([c[0], c[1]])).collect();
+        let got: Vec<u16> = dst
+            .chunks(2)
+            .map(|c| u16::from_ne_bytes([c[0], c[1]]))
+            .collect();
         assert_eq!(got, vec![6, 8, 10, 18, 20, 22]);
-        let bad = [AxisOffsets { src: vec![100], dst: vec![0] }];
+        let bad = [AxisOffsets {
+            src: vec![100],
+            dst: vec![0],
+        }];
         assert!(!copy_nd(&src, &mut dst, &[&bad[0]], 2));
     }
 }

@@ -48,37 +48,74 @@ pub struct StoreWriter {
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     let f = File::create(path).map_err(|e| StoreError::io(path, e))?;
-    f.write_all_at(bytes, 0).map_err(|e| StoreError::io(path, e))?;
+    f.write_all_at(bytes, 0)
+        .map_err(|e| StoreError::io(path, e))?;
     f.sync_all().map_err(|e| StoreError::io(path, e))
 }
 
 impl StoreWriter {
     /// Starts a store at `path`. Fails if `path` exists and `overwrite` is false.
-    pub fn create(path: &Path, info: FieldInfo, plan: LayoutPlan, memory_bytes: u64, overwrite: bool) -> Result<StoreWriter> {
+    pub fn create(
+        path: &Path,
+        info: FieldInfo,
+        plan: LayoutPlan,
+        memory_bytes: u64,
+        overwrite: bool,
+    ) -> Result<StoreWriter> {
         let n = info.shape.len();
         if info.dims.len() != n || info.spacing.len() != n || info.origin.len() != n {
-            return Err(StoreError::invalid(format!("dims, spacing and origin need {n} entries for shape {:?}", info.shape)));
+            return Err(StoreError::invalid(format!(
+                "dims, spacing and origin need {n} entries for shape {:?}",
+                info.shape
+            )));
         }
         let mut seen = std::collections::HashSet::new();
-        if !info.dims.iter().all(|d| !d.is_empty() && seen.insert(d.clone())) {
-            return Err(StoreError::invalid(format!("dims {:?} must be distinct, non-empty names", info.dims)));
+        if !info
+            .dims
+            .iter()
+            .all(|d| !d.is_empty() && seen.insert(d.clone()))
+        {
+            return Err(StoreError::invalid(format!(
+                "dims {:?} must be distinct, non-empty names",
+                info.dims
+            )));
         }
         if path.exists() && !overwrite {
-            return Err(StoreError::Exists { path: path.to_path_buf() });
+            return Err(StoreError::Exists {
+                path: path.to_path_buf(),
+            });
         }
-        let name = path.file_name().ok_or_else(|| StoreError::invalid(format!("{}: not a valid store path", path.display())))?;
+        let name = path.file_name().ok_or_else(|| {
+            StoreError::invalid(format!("{}: not a valid store path", path.display()))
+        })?;
         let parent = match path.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
         };
         if !parent.is_dir() {
-            return Err(StoreError::NotFound { path: parent, what: "parent directory of the store".into() });
+            return Err(StoreError::NotFound {
+                path: parent,
+                what: "parent directory of the store".into(),
+            });
         }
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
-        let tmp_path = parent.join(format!(".{}.voxcast-tmp-{}-{nanos}", name.to_string_lossy(), std::process::id()));
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        let tmp_path = parent.join(format!(
+            ".{}.voxcast-tmp-{}-{nanos}",
+            name.to_string_lossy(),
+            std::process::id()
+        ));
         std::fs::create_dir(&tmp_path).map_err(|e| StoreError::io(&tmp_path, e))?;
-        let tile = layout::tile_shape(&info.shape, info.dtype, &plan.arrays, memory_bytes);
-        let tiles: u64 = info.shape.iter().zip(&tile).map(|(&s, &t)| s.div_ceil(t)).product();
+        // Half the budget for the tile: the source library may hold a copy while it is handed over.
+        let tile = layout::tile_shape(&info.shape, info.dtype, &plan.arrays, memory_bytes / 2);
+        let tiles: u64 = info
+            .shape
+            .iter()
+            .zip(&tile)
+            .map(|(&s, &t)| s.div_ceil(t))
+            .product();
         let w = StoreWriter {
             final_path: path.to_path_buf(),
             tmp_path,
@@ -107,7 +144,9 @@ impl StoreWriter {
     fn rank_table(&self, array: usize, extent: &[u64]) -> Arc<Vec<u64>> {
         let key = (array, extent.to_vec());
         let mut g = self.ranks.lock().unwrap_or_else(|p| p.into_inner());
-        g.entry(key).or_insert_with(|| Arc::new(self.plan.arrays[array].order.rank_table(extent))).clone()
+        g.entry(key)
+            .or_insert_with(|| Arc::new(self.plan.arrays[array].order.rank_table(extent)))
+            .clone()
     }
 
     fn create_shards(&self) -> Result<()> {
@@ -133,7 +172,8 @@ impl StoreWriter {
                     let data_len = num_elements(&extent) * cb;
                     let f = File::create(&path).map_err(|e| StoreError::io(&path, e))?;
                     f.set_len(data_len).map_err(|e| StoreError::io(&path, e))?;
-                    f.write_all_at(&shard_index::encode(&entries), data_len).map_err(|e| StoreError::io(&path, e))?;
+                    f.write_all_at(&shard_index::encode(&entries), data_len)
+                        .map_err(|e| StoreError::io(&path, e))?;
                     Ok(())
                 })();
             });
@@ -147,13 +187,18 @@ impl StoreWriter {
     pub fn write_tile(&self, origin: &[u64], data: &[u8]) -> Result<()> {
         let n = self.info.shape.len();
         if origin.len() != n {
-            return Err(StoreError::invalid(format!("tile origin {origin:?} must have {n} coordinates")));
+            return Err(StoreError::invalid(format!(
+                "tile origin {origin:?} must have {n} coordinates"
+            )));
         }
         let mut tshape = vec![0u64; n];
         let mut tindex = vec![0u64; n];
         for a in 0..n {
             if origin[a] % self.tile[a] != 0 || origin[a] >= self.info.shape[a] {
-                return Err(StoreError::invalid(format!("tile origin {origin:?} is not on the tile grid {:?}", self.tile)));
+                return Err(StoreError::invalid(format!(
+                    "tile origin {origin:?} is not on the tile grid {:?}",
+                    self.tile
+                )));
             }
             tshape[a] = self.tile[a].min(self.info.shape[a] - origin[a]);
             tindex[a] = origin[a] / self.tile[a];
@@ -167,7 +212,13 @@ impl StoreWriter {
                 self.info.dtype.zarr_name()
             )));
         }
-        let tgrid: Vec<u64> = self.info.shape.iter().zip(&self.tile).map(|(&s, &t)| s.div_ceil(t)).collect();
+        let tgrid: Vec<u64> = self
+            .info
+            .shape
+            .iter()
+            .zip(&self.tile)
+            .map(|(&s, &t)| s.div_ceil(t))
+            .collect();
         let tl = c_linear(&tindex, &tgrid) as usize;
 
         // Value range, in parallel slices.
@@ -182,7 +233,10 @@ impl StoreWriter {
             *g = Some(g.map_or((lo, hi), |(a, b)| (a.min(lo), b.max(hi))));
         }
 
-        let tstrides: Vec<usize> = c_strides(&tshape).iter().map(|&s| s as usize * item).collect();
+        let tstrides: Vec<usize> = c_strides(&tshape)
+            .iter()
+            .map(|&s| s as usize * item)
+            .collect();
         for (ai, spec) in self.plan.arrays.iter().enumerate() {
             self.write_array_tile(ai, spec, origin, &tshape, &tstrides, data)?;
         }
@@ -191,7 +245,15 @@ impl StoreWriter {
         Ok(())
     }
 
-    fn write_array_tile(&self, ai: usize, spec: &ArraySpec, origin: &[u64], tshape: &[u64], tstrides: &[usize], data: &[u8]) -> Result<()> {
+    fn write_array_tile(
+        &self,
+        ai: usize,
+        spec: &ArraySpec,
+        origin: &[u64],
+        tshape: &[u64],
+        tstrides: &[usize],
+        data: &[u8],
+    ) -> Result<()> {
         let n = spec.ndim();
         let item = spec.dtype.size();
         let cb = spec.chunk_bytes();
@@ -200,7 +262,9 @@ impl StoreWriter {
         for a in 0..n {
             let m = spec.maps[a];
             let lo = m.first_at_or_after(origin[a]).min(spec.shape[a]);
-            let hi = m.first_at_or_after(origin[a] + tshape[a]).min(spec.shape[a]);
+            let hi = m
+                .first_at_or_after(origin[a] + tshape[a])
+                .min(spec.shape[a]);
             if lo >= hi {
                 return Ok(());
             }
@@ -215,7 +279,9 @@ impl StoreWriter {
         }
         let mut chunks: Vec<Vec<u64>> = Vec::new();
         let gshape: Vec<u64> = groups.iter().map(|g| g.len() as u64).collect();
-        for_each_coord(&gshape, |c| chunks.push((0..n).map(|a| groups[a][c[a] as usize]).collect()));
+        for_each_coord(&gshape, |c| {
+            chunks.push((0..n).map(|a| groups[a][c[a] as usize]).collect())
+        });
 
         // Open each shard touched once.
         let mut shard_ids: HashMap<Vec<u64>, usize> = HashMap::new();
@@ -227,7 +293,10 @@ impl StoreWriter {
                 Some(&id) => id,
                 None => {
                     let path = spec.shard_path(&self.tmp_path, &shard);
-                    let f = OpenOptions::new().write(true).open(&path).map_err(|e| StoreError::io(&path, e))?;
+                    let f = OpenOptions::new()
+                        .write(true)
+                        .open(&path)
+                        .map_err(|e| StoreError::io(&path, e))?;
                     files.push((f, path, spec.shard_extent(&shard)));
                     shard_ids.insert(shard.clone(), files.len() - 1);
                     files.len() - 1
@@ -235,30 +304,45 @@ impl StoreWriter {
             };
             located.push((ch.clone(), shard, id));
         }
-        let cstrides: Vec<usize> = c_strides(&spec.chunk).iter().map(|&s| s as usize * item).collect();
-        located.par_iter().try_for_each(|(ch, shard, id)| -> Result<()> {
-            let mut axes = Vec::with_capacity(n);
-            for a in 0..n {
-                let m = spec.maps[a];
-                let a0 = ch[a] * spec.chunk[a];
-                let a1 = (a0 + spec.chunk[a]).min(spec.shape[a]);
-                let mut off = AxisOffsets::default();
-                for (local, ai_) in (a0..a1).enumerate() {
-                    off.src.push((m.to_field(ai_) - origin[a]) as usize * tstrides[a]);
-                    off.dst.push(local * cstrides[a]);
+        let cstrides: Vec<usize> = c_strides(&spec.chunk)
+            .iter()
+            .map(|&s| s as usize * item)
+            .collect();
+        located
+            .par_iter()
+            .try_for_each(|(ch, shard, id)| -> Result<()> {
+                let mut axes = Vec::with_capacity(n);
+                for a in 0..n {
+                    let m = spec.maps[a];
+                    let a0 = ch[a] * spec.chunk[a];
+                    let a1 = (a0 + spec.chunk[a]).min(spec.shape[a]);
+                    let mut off = AxisOffsets::default();
+                    for (local, ai_) in (a0..a1).enumerate() {
+                        off.src
+                            .push((m.to_field(ai_) - origin[a]) as usize * tstrides[a]);
+                        off.dst.push(local * cstrides[a]);
+                    }
+                    axes.push(off);
                 }
-                axes.push(off);
-            }
-            let mut buf = vec![0u8; cb as usize];
-            let refs: Vec<&AxisOffsets> = axes.iter().collect();
-            if !copy_nd(data, &mut buf, &refs, item) {
-                return Err(StoreError::invalid(format!("internal: chunk {ch:?} of {} leaves its tile", spec.name)));
-            }
-            let (file, path, extent) = &files[*id];
-            let local: Vec<u64> = ch.iter().zip(shard).zip(&spec.shard_chunks).map(|((&c, &s), &sc)| c - s * sc).collect();
-            let rank = self.rank_table(ai, extent)[c_linear(&local, extent) as usize];
-            file.write_all_at(&buf, rank * cb).map_err(|e| StoreError::io(path, e))
-        })
+                let mut buf = vec![0u8; cb as usize];
+                let refs: Vec<&AxisOffsets> = axes.iter().collect();
+                if !copy_nd(data, &mut buf, &refs, item) {
+                    return Err(StoreError::invalid(format!(
+                        "internal: chunk {ch:?} of {} leaves its tile",
+                        spec.name
+                    )));
+                }
+                let (file, path, extent) = &files[*id];
+                let local: Vec<u64> = ch
+                    .iter()
+                    .zip(shard)
+                    .zip(&spec.shard_chunks)
+                    .map(|((&c, &s), &sc)| c - s * sc)
+                    .collect();
+                let rank = self.rank_table(ai, extent)[c_linear(&local, extent) as usize];
+                file.write_all_at(&buf, rank * cb)
+                    .map_err(|e| StoreError::io(path, e))
+            })
     }
 
     /// Completes the store: checks every tile arrived, writes metadata, syncs, renames into place.
@@ -275,12 +359,19 @@ impl StoreWriter {
         for spec in &self.plan.arrays {
             let dir = self.tmp_path.join(&spec.name);
             let doc = array_json(spec, &self.info.dims);
-            write_file(&dir.join("zarr.json"), serde_json::to_string_pretty(&doc).unwrap_or_default().as_bytes())?;
+            write_file(
+                &dir.join("zarr.json"),
+                serde_json::to_string_pretty(&doc)
+                    .unwrap_or_default()
+                    .as_bytes(),
+            )?;
             let mut result = Ok(());
             for_each_coord(&spec.shard_grid(), |shard| {
                 if result.is_ok() {
                     let p = spec.shard_path(&self.tmp_path, shard);
-                    result = File::open(&p).and_then(|f| f.sync_all()).map_err(|e| StoreError::io(&p, e));
+                    result = File::open(&p)
+                        .and_then(|f| f.sync_all())
+                        .map_err(|e| StoreError::io(&p, e));
                 }
             });
             result?;
@@ -301,23 +392,40 @@ impl StoreWriter {
         };
         // The group document is written last: a directory without it is not a store.
         let doc = group_json(&meta);
-        write_file(&self.tmp_path.join("zarr.json"), serde_json::to_string_pretty(&doc).unwrap_or_default().as_bytes())?;
+        write_file(
+            &self.tmp_path.join("zarr.json"),
+            serde_json::to_string_pretty(&doc)
+                .unwrap_or_default()
+                .as_bytes(),
+        )?;
         let mut trash = None;
         if self.final_path.exists() {
             if !self.overwrite {
-                return Err(StoreError::Exists { path: self.final_path.clone() });
+                return Err(StoreError::Exists {
+                    path: self.final_path.clone(),
+                });
             }
             let t = self.tmp_path.with_extension("old");
-            std::fs::rename(&self.final_path, &t).map_err(|e| StoreError::io(&self.final_path, e))?;
+            std::fs::rename(&self.final_path, &t)
+                .map_err(|e| StoreError::io(&self.final_path, e))?;
             trash = Some(t);
         }
-        std::fs::rename(&self.tmp_path, &self.final_path).map_err(|e| StoreError::io(&self.final_path, e))?;
+        std::fs::rename(&self.tmp_path, &self.final_path)
+            .map_err(|e| StoreError::io(&self.final_path, e))?;
         self.finished = true;
         if let Some(t) = trash {
-            let _ = if t.is_dir() { std::fs::remove_dir_all(&t) } else { std::fs::remove_file(&t) };
+            let _ = if t.is_dir() {
+                std::fs::remove_dir_all(&t)
+            } else {
+                std::fs::remove_file(&t)
+            };
         }
         if let Some(parent) = self.final_path.parent() {
-            if let Ok(d) = File::open(if parent.as_os_str().is_empty() { Path::new(".") } else { parent }) {
+            if let Ok(d) = File::open(if parent.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                parent
+            }) {
                 let _ = d.sync_all();
             }
         }

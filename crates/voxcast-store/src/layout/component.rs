@@ -6,7 +6,10 @@ use serde_json::json;
 use voxcast_grid::component::ComponentType;
 use voxcast_grid::ChunkOrder;
 
-use super::{align_to_maps, component_arrays, default_shards, describe_arrays, interleave_text, page_cell, LayoutPlan};
+use super::{
+    align_to_maps, component_arrays, default_shards, describe_arrays, interleave_text, page_cell,
+    LayoutPlan,
+};
 use crate::array_spec::ArraySpec;
 use crate::dtype::DataType;
 
@@ -23,19 +26,30 @@ pub fn plan(shape: &[u64], dtype: DataType, k: u64, cell_bytes: u64) -> LayoutPl
                 let others: Vec<usize> = (0..n).filter(|&a| a != j).collect();
                 let mut priority = vec![j];
                 priority.extend(&others);
-                (page_cell(&cshape, &others, elements), ChunkOrder::Lexicographic { priority })
+                (
+                    page_cell(&cshape, &others, elements),
+                    ChunkOrder::Lexicographic { priority },
+                )
             }
             ComponentType::III => {
                 let mut priority = zeros.clone();
                 priority.extend(&ones);
-                (page_cell(&cshape, &(0..n).collect::<Vec<_>>(), elements), ChunkOrder::Lexicographic { priority })
+                (
+                    page_cell(&cshape, &(0..n).collect::<Vec<_>>(), elements),
+                    ChunkOrder::Lexicographic { priority },
+                )
             }
-            ComponentType::I | ComponentType::IV => {
-                (page_cell(&cshape, &(0..n).collect::<Vec<_>>(), elements), ChunkOrder::Morton)
-            }
+            ComponentType::I | ComponentType::IV => (
+                page_cell(&cshape, &(0..n).collect::<Vec<_>>(), elements),
+                ChunkOrder::Morton,
+            ),
         };
         align_to_maps(&mut chunk, &cshape, &maps);
-        let grid: Vec<u64> = cshape.iter().zip(&chunk).map(|(&s, &c)| s.div_ceil(c)).collect();
+        let grid: Vec<u64> = cshape
+            .iter()
+            .zip(&chunk)
+            .map(|(&s, &c)| s.div_ceil(c))
+            .collect();
         arrays.push(ArraySpec {
             name: format!("c{}", code.label()),
             dtype,

@@ -14,8 +14,14 @@ pub fn plan(shape: &[u64], dtype: DataType, priority: &[usize]) -> LayoutPlan {
     let fastest = priority[n - 1];
     let mut chunk = vec![1u64; n];
     chunk[fastest] = shape[fastest];
-    let order = ChunkOrder::Lexicographic { priority: priority.to_vec() };
-    let grid: Vec<u64> = shape.iter().zip(&chunk).map(|(&s, &c)| s.div_ceil(c)).collect();
+    let order = ChunkOrder::Lexicographic {
+        priority: priority.to_vec(),
+    };
+    let grid: Vec<u64> = shape
+        .iter()
+        .zip(&chunk)
+        .map(|(&s, &c)| s.div_ceil(c))
+        .collect();
     let spec = ArraySpec {
         name: "data".into(),
         dtype,

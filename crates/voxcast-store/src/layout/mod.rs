@@ -31,10 +31,22 @@ pub const PAGE_BYTES: u64 = 4096;
 /// A layout request, as the user gives it.
 #[derive(Debug, Clone)]
 pub enum LayoutParams {
-    Lexicographic { priority: Vec<usize> },
-    Zorder { cell_bytes: u64 },
-    Component { k: u64, cell_bytes: u64 },
-    Tuned { k: u64, profile: DeviceProfile, policy: ReadPolicy, max_cell_bytes: u64 },
+    Lexicographic {
+        priority: Vec<usize>,
+    },
+    Zorder {
+        cell_bytes: u64,
+    },
+    Component {
+        k: u64,
+        cell_bytes: u64,
+    },
+    Tuned {
+        k: u64,
+        profile: DeviceProfile,
+        policy: ReadPolicy,
+        max_cell_bytes: u64,
+    },
 }
 
 /// The outcome of planning: the arrays and the layout's description for the group attributes.
@@ -47,14 +59,25 @@ pub struct LayoutPlan {
 
 /// Plans the arrays of `params` for a field of `shape`/`dtype`, such that conversion needs at most
 /// `memory_bytes` for one tile of the input.
-pub fn plan(shape: &[u64], dtype: DataType, params: &LayoutParams, memory_bytes: u64) -> Result<LayoutPlan> {
+pub fn plan(
+    shape: &[u64],
+    dtype: DataType,
+    params: &LayoutParams,
+    memory_bytes: u64,
+) -> Result<LayoutPlan> {
     let n = shape.len();
     if n == 0 || shape.contains(&0) {
-        return Err(StoreError::invalid(format!("cannot store a field of shape {shape:?}: every axis needs at least one sample")));
+        return Err(StoreError::invalid(format!(
+            "cannot store a field of shape {shape:?}: every axis needs at least one sample"
+        )));
     }
     let plan = match params {
         LayoutParams::Lexicographic { priority } => {
-            ChunkOrder::Lexicographic { priority: priority.clone() }.validate(n).map_err(StoreError::invalid)?;
+            ChunkOrder::Lexicographic {
+                priority: priority.clone(),
+            }
+            .validate(n)
+            .map_err(StoreError::invalid)?;
             lexicographic::plan(shape, dtype, priority)
         }
         LayoutParams::Zorder { cell_bytes } => zorder::plan(shape, dtype, *cell_bytes),
@@ -62,15 +85,29 @@ pub fn plan(shape: &[u64], dtype: DataType, params: &LayoutParams, memory_bytes:
             check_k(*k)?;
             component::plan(shape, dtype, *k, *cell_bytes)
         }
-        LayoutParams::Tuned { k, profile, policy, max_cell_bytes } => {
+        LayoutParams::Tuned {
+            k,
+            profile,
+            policy,
+            max_cell_bytes,
+        } => {
             check_k(*k)?;
-            tuned::plan(shape, dtype, *k, profile, policy, *max_cell_bytes, memory_bytes)
+            tuned::plan(
+                shape,
+                dtype,
+                *k,
+                profile,
+                policy,
+                *max_cell_bytes,
+                memory_bytes,
+            )
         }
     };
-    let need = min_tile_bytes(shape, dtype, &plan.arrays);
+    // The writer spends half the budget on a tile (see `StoreWriter::create`).
+    let need = 2 * min_tile_bytes(shape, dtype, &plan.arrays);
     if need > memory_bytes {
         return Err(StoreError::invalid(format!(
-            "memory budget of {memory_bytes} bytes is too small for this layout: one conversion tile needs {need} bytes"
+            "memory budget of {memory_bytes} bytes is too small for this layout: conversion needs at least {need} bytes"
         )));
     }
     Ok(plan)
@@ -78,7 +115,9 @@ pub fn plan(shape: &[u64], dtype: DataType, params: &LayoutParams, memory_bytes:
 
 fn check_k(k: u64) -> Result<()> {
     if k < 2 {
-        return Err(StoreError::invalid(format!("k must be at least 2, got {k}")));
+        return Err(StoreError::invalid(format!(
+            "k must be at least 2, got {k}"
+        )));
     }
     Ok(())
 }
@@ -89,7 +128,12 @@ fn check_k(k: u64) -> Result<()> {
 pub fn page_cell(shape: &[u64], axes: &[usize], elements: u64) -> Vec<u64> {
     let mut cell = vec![1u64; shape.len()];
     let mut budget = elements.max(1);
-    let mut active: Vec<usize> = axes.iter().rev().copied().filter(|&a| shape[a] > 1).collect();
+    let mut active: Vec<usize> = axes
+        .iter()
+        .rev()
+        .copied()
+        .filter(|&a| shape[a] > 1)
+        .collect();
     while budget >= 2 && !active.is_empty() {
         let mut next = Vec::new();
         for &a in &active {
@@ -178,13 +222,24 @@ pub fn min_tile_bytes(shape: &[u64], dtype: DataType, arrays: &[ArraySpec]) -> u
 
 /// Tile shape for streaming conversion within `memory_bytes`: full trailing axes where possible,
 /// whole alignment periods elsewhere.
-pub fn tile_shape(shape: &[u64], dtype: DataType, arrays: &[ArraySpec], memory_bytes: u64) -> Vec<u64> {
+pub fn tile_shape(
+    shape: &[u64],
+    dtype: DataType,
+    arrays: &[ArraySpec],
+    memory_bytes: u64,
+) -> Vec<u64> {
     let align = tile_alignment(shape, arrays);
     let item = dtype.size() as u64;
     let mut tile = align.clone();
     // Grow trailing axes to the full extent first (contiguous source reads), then axis 0.
     for a in (0..shape.len()).rev() {
-        let others: u64 = tile.iter().enumerate().filter(|&(b, _)| b != a).map(|(_, &t)| t).product::<u64>() * item;
+        let others: u64 = tile
+            .iter()
+            .enumerate()
+            .filter(|&(b, _)| b != a)
+            .map(|(_, &t)| t)
+            .product::<u64>()
+            * item;
         let fit = (memory_bytes / others.max(1)) / align[a] * align[a];
         tile[a] = fit.clamp(align[a], shape[a].max(align[a])).min(shape[a]);
         if tile[a] < shape[a] {
@@ -195,7 +250,10 @@ pub fn tile_shape(shape: &[u64], dtype: DataType, arrays: &[ArraySpec], memory_b
 }
 
 /// Maps of a component array, its shape, and its label.
-pub fn component_arrays(shape: &[u64], k: u64) -> Vec<(voxcast_grid::ComponentCode, Vec<AxisMap>, Vec<u64>)> {
+pub fn component_arrays(
+    shape: &[u64],
+    k: u64,
+) -> Vec<(voxcast_grid::ComponentCode, Vec<AxisMap>, Vec<u64>)> {
     voxcast_grid::ComponentCode::all(shape.len())
         .map(|code| {
             let maps = code.axis_maps(k);
@@ -230,13 +288,22 @@ mod tests {
 
     #[test]
     fn page_cells() {
-        assert_eq!(page_cell(&[1000, 1000, 1000], &[0, 1, 2], 4096), vec![16, 16, 16]);
-        assert_eq!(page_cell(&[1000, 1000, 1000], &[1, 2], 4096), vec![1, 64, 64]);
+        assert_eq!(
+            page_cell(&[1000, 1000, 1000], &[0, 1, 2], 4096),
+            vec![16, 16, 16]
+        );
+        assert_eq!(
+            page_cell(&[1000, 1000, 1000], &[1, 2], 4096),
+            vec![1, 64, 64]
+        );
         // A short axis is covered whole and its bits move elsewhere.
         let c = page_cell(&[4, 1000, 1000], &[0, 1, 2], 4096);
         assert_eq!(c[0], 4);
         assert!(num_elements(&c) >= 4096 / 2 && num_elements(&c) <= 4096);
-        assert_eq!(page_cell(&[1000, 1000, 1000, 1000], &[0, 1, 2, 3], 4096), vec![8, 8, 8, 8]);
+        assert_eq!(
+            page_cell(&[1000, 1000, 1000, 1000], &[0, 1, 2, 3], 4096),
+            vec![8, 8, 8, 8]
+        );
     }
 
     #[test]

@@ -14,7 +14,10 @@ use voxcast_grid::component::ComponentType;
 use voxcast_grid::shape::num_elements;
 use voxcast_grid::{AxisMap, ChunkOrder};
 
-use super::{align_to_maps, component_arrays, default_shards, describe_arrays, interleave_text, page_cell, LayoutPlan, PAGE_BYTES};
+use super::{
+    align_to_maps, component_arrays, default_shards, describe_arrays, interleave_text, page_cell,
+    LayoutPlan, PAGE_BYTES,
+};
 use crate::array_spec::ArraySpec;
 use crate::device_model::DeviceProfile;
 use crate::dtype::DataType;
@@ -32,7 +35,11 @@ pub fn lexicographic_slice_cost(
     profile: &DeviceProfile,
     policy: &ReadPolicy,
 ) -> (u64, u64, f64) {
-    let grid: Vec<u64> = shape.iter().zip(cell).map(|(&s, &c)| s.div_ceil(c)).collect();
+    let grid: Vec<u64> = shape
+        .iter()
+        .zip(cell)
+        .map(|(&s, &c)| s.div_ceil(c))
+        .collect();
     let q = priority.iter().position(|&a| a == axis).unwrap_or(0);
     let run_chunks: u64 = priority[q + 1..].iter().map(|&a| grid[a]).product();
     let num_runs: u64 = priority[..q].iter().map(|&a| grid[a]).product();
@@ -42,7 +49,10 @@ pub fn lexicographic_slice_cost(
         let span = ((num_runs - 1) * grid[axis] + 1) * run_bytes;
         (span, span.div_ceil(policy.max_read).max(1))
     } else {
-        (num_runs * run_bytes, num_runs * run_bytes.div_ceil(policy.max_read).max(1))
+        (
+            num_runs * run_bytes,
+            num_runs * run_bytes.div_ceil(policy.max_read).max(1),
+        )
     };
     (bytes, reads, profile.model_secs(bytes, reads))
 }
@@ -92,27 +102,52 @@ struct Limits {
 
 fn fits(cell: &[u64], maps: &[AxisMap], cshape: &[u64], field_len0: u64, lim: &Limits) -> bool {
     let bytes = num_elements(cell) * lim.item;
-    let axis0 = if cell[0] >= cshape[0] { field_len0 } else { maps[0].field_alignment(cell[0]) };
+    let axis0 = if cell[0] >= cshape[0] {
+        field_len0
+    } else {
+        maps[0].field_alignment(cell[0])
+    };
     bytes <= lim.max_cell_bytes && (axis0 <= lim.max_axis0_field || cell[0] == 1)
 }
 
 /// Type II: 1 thick along `j`, as wide as the limits allow elsewhere, `j` slowest.
-fn type_ii_cell(cshape: &[u64], maps: &[AxisMap], j: usize, field_len0: u64, lim: &Limits) -> Vec<u64> {
+fn type_ii_cell(
+    cshape: &[u64],
+    maps: &[AxisMap],
+    j: usize,
+    field_len0: u64,
+    lim: &Limits,
+) -> Vec<u64> {
     let n = cshape.len();
     let mut cell = cshape.to_vec();
     cell[j] = 1;
     // Shrink the slowest other axis first: the run stays contiguous either way, but a narrower axis 0
     // keeps conversion tiles small.
     while !fits(&cell, maps, cshape, field_len0, lim) {
-        let Some(a) = (0..n).find(|&a| a != j && cell[a] > 1) else { break };
-        cell[a] = if cell[a].is_power_of_two() { cell[a] / 2 } else { cell[a].next_power_of_two() / 2 };
+        let Some(a) = (0..n).find(|&a| a != j && cell[a] > 1) else {
+            break;
+        };
+        cell[a] = if cell[a].is_power_of_two() {
+            cell[a] / 2
+        } else {
+            cell[a].next_power_of_two() / 2
+        };
     }
     align_to_maps(&mut cell, cshape, maps);
     cell
 }
 
-#[allow(clippy::too_many_arguments)]
-fn search_cell(
+/// One supercell choice of one component with its modelled slice time along every field axis
+/// (0 for the axes that do not need the component).
+#[derive(Debug, Clone)]
+struct Candidate {
+    cell: Vec<u64>,
+    priority: Vec<usize>,
+    secs: Vec<f64>,
+}
+
+/// Every admissible supercell and order of a Type III/IV component, with per-axis costs.
+fn candidates(
     cshape: &[u64],
     maps: &[AxisMap],
     zeros: &[usize],
@@ -120,7 +155,7 @@ fn search_cell(
     lim: &Limits,
     profile: &DeviceProfile,
     policy: &ReadPolicy,
-) -> (Vec<u64>, ChunkOrder, f64) {
+) -> Vec<Candidate> {
     let n = cshape.len();
     let ones: Vec<usize> = (0..n).filter(|a| !zeros.contains(a)).collect();
     let orders: Vec<Vec<usize>> = permutations(zeros)
@@ -132,20 +167,25 @@ fn search_cell(
         .collect();
     let choices: Vec<Vec<u64>> = (0..n).map(|a| extents(cshape[a], &maps[a])).collect();
     let min_bytes = PAGE_BYTES.min(num_elements(cshape) * lim.item);
-    let mut best: Option<(Vec<u64>, Vec<usize>, f64)> = None;
+    let mut out = Vec::new();
     let mut idx = vec![0usize; n];
     'outer: loop {
         let cell: Vec<u64> = (0..n).map(|a| choices[a][idx[a]]).collect();
         let bytes = num_elements(&cell) * lim.item;
         if bytes >= min_bytes && fits(&cell, maps, cshape, field_len0, lim) {
             for priority in &orders {
-                let cost: f64 = zeros
-                    .iter()
-                    .map(|&j| lexicographic_slice_cost(cshape, &cell, priority, j, bytes, profile, policy).2)
-                    .sum();
-                if best.as_ref().is_none_or(|b| cost < b.2) {
-                    best = Some((cell.clone(), priority.clone(), cost));
+                let mut secs = vec![0.0; n];
+                for &j in zeros {
+                    secs[j] = lexicographic_slice_cost(
+                        cshape, &cell, priority, j, bytes, profile, policy,
+                    )
+                    .2;
                 }
+                out.push(Candidate {
+                    cell: cell.clone(),
+                    priority: priority.clone(),
+                    secs,
+                });
             }
         }
         for a in (0..n).rev() {
@@ -157,14 +197,71 @@ fn search_cell(
         }
         break;
     }
-    match best {
-        Some((cell, priority, cost)) => (cell, ChunkOrder::Lexicographic { priority }, cost),
-        None => {
-            let mut cell = page_cell(cshape, &(0..n).collect::<Vec<_>>(), PAGE_BYTES / lim.item);
-            align_to_maps(&mut cell, cshape, maps);
-            (cell, ChunkOrder::Morton, f64::NAN)
+    // The descent only needs the good ones: keep the best by total time.
+    out.sort_by(|a, b| {
+        a.secs
+            .iter()
+            .sum::<f64>()
+            .total_cmp(&b.secs.iter().sum::<f64>())
+    });
+    out.truncate(MAX_CANDIDATES);
+    out
+}
+
+/// Candidates per component kept for the descent.
+const MAX_CANDIDATES: usize = 1500;
+
+/// The objective over whole slices: Σ_axes T_axis², T_axis = Σ of the components it needs. The
+/// square keeps every axis fast instead of trading one axis for the others.
+fn objective(totals: &[f64]) -> f64 {
+    totals.iter().map(|t| t * t).sum()
+}
+
+/// Picks one candidate per component minimising [`objective`], by coordinate descent from each
+/// component's own best (sum over its axes). `fixed` holds the per-axis time of everything else.
+fn choose(options: &[Vec<Candidate>], fixed: &[f64]) -> Vec<usize> {
+    let sum = |c: &Candidate| c.secs.iter().sum::<f64>();
+    let mut pick: Vec<usize> = options
+        .iter()
+        .map(|o| {
+            (0..o.len())
+                .min_by(|&a, &b| sum(&o[a]).total_cmp(&sum(&o[b])))
+                .unwrap_or(0)
+        })
+        .collect();
+    let totals = |pick: &[usize]| -> Vec<f64> {
+        let mut t = fixed.to_vec();
+        for (o, &p) in options.iter().zip(pick) {
+            if let Some(c) = o.get(p) {
+                for (tj, cj) in t.iter_mut().zip(&c.secs) {
+                    *tj += cj;
+                }
+            }
+        }
+        t
+    };
+    for _round in 0..16 {
+        let mut changed = false;
+        for i in 0..options.len() {
+            let mut best = (objective(&totals(&pick)), pick[i]);
+            for cand in 0..options[i].len() {
+                let mut trial = pick.clone();
+                trial[i] = cand;
+                let f = objective(&totals(&trial));
+                if f < best.0 - 1e-15 {
+                    best = (f, cand);
+                }
+            }
+            if best.1 != pick[i] {
+                pick[i] = best.1;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
         }
     }
+    pick
 }
 
 pub fn plan(
@@ -185,38 +282,93 @@ pub fn plan(
         // Half the budget for the tile; whole k-periods of planes.
         max_axis0_field: ((memory_bytes / 2) / plane_bytes.max(1)).max(k),
     };
-    let mut arrays = Vec::new();
-    let mut costs = serde_json::Map::new();
+    struct Pending {
+        code: voxcast_grid::ComponentCode,
+        maps: Vec<AxisMap>,
+        cshape: Vec<u64>,
+        chunk: Vec<u64>,
+        order: ChunkOrder,
+        option: Option<usize>,
+    }
+    let mut pending = Vec::new();
+    let mut options: Vec<Vec<Candidate>> = Vec::new();
+    let mut fixed = vec![0.0; n];
     for (code, maps, cshape) in component_arrays(shape, k) {
         let zeros = code.zero_axes();
-        let (chunk, order, cost) = match code.kind() {
+        let mut p = Pending {
+            code,
+            maps: maps.clone(),
+            cshape: cshape.clone(),
+            chunk: Vec::new(),
+            order: ChunkOrder::Morton,
+            option: None,
+        };
+        match code.kind() {
             ComponentType::II => {
                 let j = zeros[0];
                 let mut priority = vec![j];
                 priority.extend((0..n).filter(|&a| a != j));
-                (type_ii_cell(&cshape, &maps, j, shape[0], &lim), ChunkOrder::Lexicographic { priority }, f64::NAN)
+                p.chunk = type_ii_cell(&cshape, &maps, j, shape[0], &lim);
+                let bytes = num_elements(&p.chunk) * item;
+                fixed[j] += lexicographic_slice_cost(
+                    &cshape, &p.chunk, &priority, j, bytes, profile, policy,
+                )
+                .2;
+                p.order = ChunkOrder::Lexicographic { priority };
             }
             ComponentType::I => {
                 // Needed by no slice at α ≡ 0 mod k: general-purpose Morton cells of 16 pages.
-                let mut cell = page_cell(&cshape, &(0..n).collect::<Vec<_>>(), 16 * PAGE_BYTES / item);
+                let mut cell =
+                    page_cell(&cshape, &(0..n).collect::<Vec<_>>(), 16 * PAGE_BYTES / item);
                 align_to_maps(&mut cell, &cshape, &maps);
-                (cell, ChunkOrder::Morton, f64::NAN)
+                p.chunk = cell;
             }
-            ComponentType::III | ComponentType::IV => search_cell(&cshape, &maps, &zeros, shape[0], &lim, profile, policy),
-        };
-        if cost.is_finite() {
-            costs.insert(format!("c{}", code.label()), json!(cost));
+            ComponentType::III | ComponentType::IV => {
+                let c = candidates(&cshape, &maps, &zeros, shape[0], &lim, profile, policy);
+                if c.is_empty() {
+                    let mut cell =
+                        page_cell(&cshape, &(0..n).collect::<Vec<_>>(), PAGE_BYTES / item);
+                    align_to_maps(&mut cell, &cshape, &maps);
+                    p.chunk = cell;
+                } else {
+                    p.option = Some(options.len());
+                    options.push(c);
+                }
+            }
         }
-        let grid: Vec<u64> = cshape.iter().zip(&chunk).map(|(&s, &c)| s.div_ceil(c)).collect();
+        pending.push(p);
+    }
+    let pick = choose(&options, &fixed);
+    let mut totals = fixed.clone();
+    let mut arrays = Vec::new();
+    let mut costs = serde_json::Map::new();
+    for mut p in pending {
+        if let Some(o) = p.option {
+            let c = &options[o][pick[o]];
+            p.chunk = c.cell.clone();
+            p.order = ChunkOrder::Lexicographic {
+                priority: c.priority.clone(),
+            };
+            for (t, s) in totals.iter_mut().zip(&c.secs) {
+                *t += s;
+            }
+            costs.insert(format!("c{}", p.code.label()), json!(c.secs));
+        }
+        let grid: Vec<u64> = p
+            .cshape
+            .iter()
+            .zip(&p.chunk)
+            .map(|(&s, &c)| s.div_ceil(c))
+            .collect();
         arrays.push(ArraySpec {
-            name: format!("c{}", code.label()),
+            name: format!("c{}", p.code.label()),
             dtype,
-            shard_chunks: default_shards(&grid, &order),
-            shape: cshape,
-            chunk,
-            order,
-            maps,
-            code: Some(code.label()),
+            shard_chunks: default_shards(&grid, &p.order),
+            shape: p.cshape,
+            chunk: p.chunk,
+            order: p.order,
+            maps: p.maps,
+            code: Some(p.code.label()),
         });
     }
     LayoutPlan {
@@ -226,7 +378,8 @@ pub fn plan(
             "max_cell_bytes": max_cell_bytes,
             "device_profile": profile,
             "read_policy": {"max_gap": policy.max_gap, "max_read": policy.max_read, "align": policy.align},
-            "modelled_secs_per_component": costs,
+            "modelled_secs_per_component_and_axis": costs,
+            "modelled_slice_secs_per_axis": totals,
             "arrays": describe_arrays(&arrays),
         }),
         interleave: interleave_text(k),
@@ -245,25 +398,44 @@ mod tests {
         let shape = [40u64, 30, 50];
         let cell = [4u64, 8, 16];
         let profile = DeviceProfile::default();
-        let policy = ReadPolicy { max_gap: 3000, max_read: 1 << 30, align: 1 };
+        let policy = ReadPolicy {
+            max_gap: 3000,
+            max_read: 1 << 30,
+            align: 1,
+        };
         let cb = num_elements(&cell);
         for priority in permutations(&[0, 1, 2]) {
-            let order = ChunkOrder::Lexicographic { priority: priority.clone() };
-            let grid: Vec<u64> = shape.iter().zip(&cell).map(|(&s, &c)| s.div_ceil(c)).collect();
+            let order = ChunkOrder::Lexicographic {
+                priority: priority.clone(),
+            };
+            let grid: Vec<u64> = shape
+                .iter()
+                .zip(&cell)
+                .map(|(&s, &c)| s.div_ceil(c))
+                .collect();
             let table = order.rank_table(&grid);
             for axis in 0..3 {
                 let mut ranges = Vec::new();
                 voxcast_grid::shape::for_each_coord(&grid, |c| {
                     if c[axis] == 1 {
                         let r = table[voxcast_grid::shape::c_linear(c, &grid) as usize];
-                        ranges.push(ByteRange { file: 0, offset: r * cb, len: cb });
+                        ranges.push(ByteRange {
+                            file: 0,
+                            offset: r * cb,
+                            len: cb,
+                        });
                     }
                 });
                 ranges.sort();
                 let reads = coalesce(&ranges, &policy);
                 let bytes: u64 = reads.iter().map(|r| r.len).sum();
-                let (b, n, _) = lexicographic_slice_cost(&shape, &cell, &priority, axis, cb, &profile, &policy);
-                assert_eq!((b, n), (bytes, reads.len() as u64), "priority {priority:?} axis {axis}");
+                let (b, n, _) =
+                    lexicographic_slice_cost(&shape, &cell, &priority, axis, cb, &profile, &policy);
+                assert_eq!(
+                    (b, n),
+                    (bytes, reads.len() as u64),
+                    "priority {priority:?} axis {axis}"
+                );
             }
         }
     }
@@ -271,12 +443,21 @@ mod tests {
     #[test]
     fn tuned_plan_is_a_partition_with_contiguous_type_ii() {
         let shape = [80u64, 122, 204];
-        let p = plan(&shape, DataType::U8, 2, &DeviceProfile::default(), &ReadPolicy::default(), 8 << 20, 1 << 30);
+        let p = plan(
+            &shape,
+            DataType::U8,
+            2,
+            &DeviceProfile::default(),
+            &ReadPolicy::default(),
+            8 << 20,
+            1 << 30,
+        );
         assert_eq!(p.arrays.len(), 8);
         let total: u64 = p.arrays.iter().map(|a| num_elements(&a.shape)).sum();
         assert_eq!(total, num_elements(&shape));
         for a in &p.arrays {
-            let code = voxcast_grid::ComponentCode::from_label(a.code.as_deref().unwrap_or("")).unwrap_or(voxcast_grid::ComponentCode { bits: 0, ndim: 3 });
+            let code = voxcast_grid::ComponentCode::from_label(a.code.as_deref().unwrap_or(""))
+                .unwrap_or(voxcast_grid::ComponentCode { bits: 0, ndim: 3 });
             if code.kind() == ComponentType::II {
                 let j = code.zero_axes()[0];
                 assert_eq!(a.chunk[j], 1);

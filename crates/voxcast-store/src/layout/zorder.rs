@@ -11,7 +11,11 @@ pub fn plan(shape: &[u64], dtype: DataType, cell_bytes: u64) -> LayoutPlan {
     let n = shape.len();
     let axes: Vec<usize> = (0..n).collect();
     let chunk = page_cell(shape, &axes, (cell_bytes / dtype.size() as u64).max(1));
-    let grid: Vec<u64> = shape.iter().zip(&chunk).map(|(&s, &c)| s.div_ceil(c)).collect();
+    let grid: Vec<u64> = shape
+        .iter()
+        .zip(&chunk)
+        .map(|(&s, &c)| s.div_ceil(c))
+        .collect();
     let order = ChunkOrder::Morton;
     let spec = ArraySpec {
         name: "data".into(),

@@ -43,7 +43,9 @@ pub struct StoreMeta {
 fn order_json(order: &ChunkOrder) -> Value {
     match order {
         ChunkOrder::Morton => json!({"name": "morton"}),
-        ChunkOrder::Lexicographic { priority } => json!({"name": "lexicographic", "priority": priority}),
+        ChunkOrder::Lexicographic { priority } => {
+            json!({"name": "lexicographic", "priority": priority})
+        }
     }
 }
 
@@ -106,7 +108,8 @@ pub fn group_json(meta: &StoreMeta) -> Value {
 
 pub fn read_json(path: &Path) -> Result<Value> {
     let text = std::fs::read_to_string(path).map_err(|e| StoreError::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| StoreError::metadata(path, format!("not valid JSON: {e}")))
+    serde_json::from_str(&text)
+        .map_err(|e| StoreError::metadata(path, format!("not valid JSON: {e}")))
 }
 
 /// Parses the group `zarr.json` at `path`.
@@ -119,14 +122,23 @@ pub fn parse_group(path: &Path, doc: &Value) -> Result<StoreMeta> {
         .get("attributes")
         .and_then(|a| a.get("voxcast"))
         .ok_or_else(|| bad("no attributes.voxcast: this Zarr group is not a voxcast store"))?;
-    let meta: StoreMeta = serde_json::from_value(vox.clone())
-        .map_err(|e| bad(&format!("attributes.voxcast is incomplete or malformed: {e}")))?;
+    let meta: StoreMeta = serde_json::from_value(vox.clone()).map_err(|e| {
+        bad(&format!(
+            "attributes.voxcast is incomplete or malformed: {e}"
+        ))
+    })?;
     if meta.format_version != FORMAT_VERSION {
-        return Err(bad(&format!("format_version {} is not supported (this voxcast reads {FORMAT_VERSION})", meta.format_version)));
+        return Err(bad(&format!(
+            "format_version {} is not supported (this voxcast reads {FORMAT_VERSION})",
+            meta.format_version
+        )));
     }
     let n = meta.shape.len();
     if meta.dims.len() != n || meta.spacing.len() != n || meta.origin.len() != n {
-        return Err(bad(&format!("dims, spacing and origin must each have {n} entries like shape {:?}", meta.shape)));
+        return Err(bad(&format!(
+            "dims, spacing and origin must each have {n} entries like shape {:?}",
+            meta.shape
+        )));
     }
     if meta.arrays.is_empty() {
         return Err(bad("the store lists no arrays"));
@@ -141,7 +153,10 @@ fn as_u64_vec(v: Option<&Value>) -> Option<Vec<u64>> {
 
 fn is_bytes_le(codec: &Value) -> bool {
     codec.get("name") == Some(&json!("bytes"))
-        && codec.get("configuration").and_then(|c| c.get("endian")).map_or(true, |e| e == "little")
+        && codec
+            .get("configuration")
+            .and_then(|c| c.get("endian"))
+            .map_or(true, |e| e == "little")
 }
 
 /// Parses an array `zarr.json` that voxcast wrote (or one rewritten compatibly).
@@ -150,51 +165,90 @@ pub fn parse_array(path: &Path, name: &str, doc: &Value) -> Result<ArraySpec> {
     if doc.get("zarr_format") != Some(&json!(3)) || doc.get("node_type") != Some(&json!("array")) {
         return Err(bad("not a Zarr v3 array".into()));
     }
-    let shape = as_u64_vec(doc.get("shape")).ok_or_else(|| bad("shape missing or not a list of integers".into()))?;
+    let shape = as_u64_vec(doc.get("shape"))
+        .ok_or_else(|| bad("shape missing or not a list of integers".into()))?;
     let dtype = DataType::parse(doc.get("data_type").and_then(Value::as_str).unwrap_or("?"))
         .map_err(|e| bad(e.to_string()))?;
-    let grid = doc.get("chunk_grid").ok_or_else(|| bad("chunk_grid missing".into()))?;
+    let grid = doc
+        .get("chunk_grid")
+        .ok_or_else(|| bad("chunk_grid missing".into()))?;
     if grid.get("name") != Some(&json!("regular")) {
         return Err(bad("only the regular chunk grid is supported".into()));
     }
     let shard_shape = as_u64_vec(grid.get("configuration").and_then(|c| c.get("chunk_shape")))
         .ok_or_else(|| bad("chunk_grid.configuration.chunk_shape missing".into()))?;
     let key = doc.get("chunk_key_encoding");
-    let sep = key.and_then(|k| k.get("configuration")).and_then(|c| c.get("separator")).and_then(Value::as_str);
+    let sep = key
+        .and_then(|k| k.get("configuration"))
+        .and_then(|c| c.get("separator"))
+        .and_then(Value::as_str);
     if key.and_then(|k| k.get("name")) != Some(&json!("default")) || sep.unwrap_or("/") != "/" {
-        return Err(bad("only the default chunk key encoding with '/' is supported".into()));
+        return Err(bad(
+            "only the default chunk key encoding with '/' is supported".into(),
+        ));
     }
     let fill = doc.get("fill_value").and_then(Value::as_f64);
     if fill != Some(0.0) {
-        return Err(bad(format!("fill_value must be 0, found {:?}", doc.get("fill_value"))));
+        return Err(bad(format!(
+            "fill_value must be 0, found {:?}",
+            doc.get("fill_value")
+        )));
     }
-    let codecs = doc.get("codecs").and_then(Value::as_array).ok_or_else(|| bad("codecs missing".into()))?;
+    let codecs = doc
+        .get("codecs")
+        .and_then(Value::as_array)
+        .ok_or_else(|| bad("codecs missing".into()))?;
     let [shard] = codecs.as_slice() else {
         return Err(bad("expected exactly one codec, sharding_indexed".into()));
     };
     if shard.get("name") != Some(&json!("sharding_indexed")) {
         return Err(bad("the codec must be sharding_indexed".into()));
     }
-    let cfg = shard.get("configuration").ok_or_else(|| bad("sharding_indexed.configuration missing".into()))?;
-    let chunk = as_u64_vec(cfg.get("chunk_shape")).ok_or_else(|| bad("sharding chunk_shape missing".into()))?;
-    let inner = cfg.get("codecs").and_then(Value::as_array).cloned().unwrap_or_default();
+    let cfg = shard
+        .get("configuration")
+        .ok_or_else(|| bad("sharding_indexed.configuration missing".into()))?;
+    let chunk = as_u64_vec(cfg.get("chunk_shape"))
+        .ok_or_else(|| bad("sharding chunk_shape missing".into()))?;
+    let inner = cfg
+        .get("codecs")
+        .and_then(Value::as_array)
+        .cloned()
+        .unwrap_or_default();
     if inner.len() != 1 || !is_bytes_le(&inner[0]) {
-        return Err(bad("inner codecs must be [bytes little-endian] (uncompressed chunks)".into()));
+        return Err(bad(
+            "inner codecs must be [bytes little-endian] (uncompressed chunks)".into(),
+        ));
     }
-    let index = cfg.get("index_codecs").and_then(Value::as_array).cloned().unwrap_or_default();
-    if index.len() != 2 || !is_bytes_le(&index[0]) || index[1].get("name") != Some(&json!("crc32c")) {
-        return Err(bad("index_codecs must be [bytes little-endian, crc32c]".into()));
+    let index = cfg
+        .get("index_codecs")
+        .and_then(Value::as_array)
+        .cloned()
+        .unwrap_or_default();
+    if index.len() != 2 || !is_bytes_le(&index[0]) || index[1].get("name") != Some(&json!("crc32c"))
+    {
+        return Err(bad(
+            "index_codecs must be [bytes little-endian, crc32c]".into()
+        ));
     }
-    if cfg.get("index_location").and_then(Value::as_str).unwrap_or("end") != "end" {
+    if cfg
+        .get("index_location")
+        .and_then(Value::as_str)
+        .unwrap_or("end")
+        != "end"
+    {
         return Err(bad("index_location must be end".into()));
     }
     if chunk.len() != shape.len() || shard_shape.len() != shape.len() {
-        return Err(bad("shape, shard shape and chunk shape differ in rank".into()));
+        return Err(bad(
+            "shape, shard shape and chunk shape differ in rank".into()
+        ));
     }
     let mut shard_chunks = Vec::with_capacity(shape.len());
     for (&s, &c) in shard_shape.iter().zip(&chunk) {
         if c == 0 || s % c != 0 {
-            return Err(bad(format!("shard shape {shard_shape:?} is not a multiple of chunk shape {chunk:?}")));
+            return Err(bad(format!(
+                "shard shape {shard_shape:?} is not a multiple of chunk shape {chunk:?}"
+            )));
         }
         shard_chunks.push(s / c);
     }
@@ -202,29 +256,55 @@ pub fn parse_array(path: &Path, name: &str, doc: &Value) -> Result<ArraySpec> {
         .get("attributes")
         .and_then(|a| a.get("voxcast"))
         .ok_or_else(|| bad("attributes.voxcast missing".into()))?;
-    let order = match vox.get("chunk_order").and_then(|o| o.get("name")).and_then(Value::as_str) {
+    let order = match vox
+        .get("chunk_order")
+        .and_then(|o| o.get("name"))
+        .and_then(Value::as_str)
+    {
         Some("morton") => ChunkOrder::Morton,
         Some("lexicographic") => {
-            let p = as_u64_vec(vox["chunk_order"].get("priority")).ok_or_else(|| bad("chunk_order.priority missing".into()))?;
-            ChunkOrder::Lexicographic { priority: p.into_iter().map(|x| x as usize).collect() }
+            let p = as_u64_vec(vox["chunk_order"].get("priority"))
+                .ok_or_else(|| bad("chunk_order.priority missing".into()))?;
+            ChunkOrder::Lexicographic {
+                priority: p.into_iter().map(|x| x as usize).collect(),
+            }
         }
         other => return Err(bad(format!("unknown chunk_order {other:?}"))),
     };
-    let maps_v = vox.get("axis_maps").and_then(Value::as_array).ok_or_else(|| bad("axis_maps missing".into()))?;
+    let maps_v = vox
+        .get("axis_maps")
+        .and_then(Value::as_array)
+        .ok_or_else(|| bad("axis_maps missing".into()))?;
     let mut maps = Vec::with_capacity(maps_v.len());
     for m in maps_v {
         maps.push(match m.get("map").and_then(Value::as_str) {
             Some("identity") => AxisMap::Identity,
             Some("residue") => {
-                let k = m.get("k").and_then(Value::as_u64).filter(|&k| k >= 2).ok_or_else(|| bad("residue map needs k >= 2".into()))?;
-                let nonzero = m.get("nonzero").and_then(Value::as_bool).ok_or_else(|| bad("residue map needs nonzero".into()))?;
+                let k = m
+                    .get("k")
+                    .and_then(Value::as_u64)
+                    .filter(|&k| k >= 2)
+                    .ok_or_else(|| bad("residue map needs k >= 2".into()))?;
+                let nonzero = m
+                    .get("nonzero")
+                    .and_then(Value::as_bool)
+                    .ok_or_else(|| bad("residue map needs nonzero".into()))?;
                 AxisMap::Residue { k, nonzero }
             }
             other => return Err(bad(format!("unknown axis map {other:?}"))),
         });
     }
     let code = vox.get("code").and_then(Value::as_str).map(str::to_string);
-    let spec = ArraySpec { name: name.to_string(), dtype, shape, chunk, shard_chunks, order, maps, code };
+    let spec = ArraySpec {
+        name: name.to_string(),
+        dtype,
+        shape,
+        chunk,
+        shard_chunks,
+        order,
+        maps,
+        code,
+    };
     spec.validate().map_err(bad)?;
     Ok(spec)
 }

@@ -26,7 +26,10 @@ pub fn encode(entries: &[(u64, u64)]) -> Vec<u8> {
 pub fn decode(bytes: &[u8], num_chunks: u64) -> Result<Vec<(u64, u64)>, String> {
     let expected = encoded_len(num_chunks);
     if bytes.len() as u64 != expected {
-        return Err(format!("shard index is {} bytes, expected {expected}", bytes.len()));
+        return Err(format!(
+            "shard index is {} bytes, expected {expected}",
+            bytes.len()
+        ));
     }
     let (body, crc_bytes) = bytes.split_at(bytes.len() - 4);
     let mut crc = [0u8; 4];
@@ -34,7 +37,9 @@ pub fn decode(bytes: &[u8], num_chunks: u64) -> Result<Vec<(u64, u64)>, String> 
     let stored = u32::from_le_bytes(crc);
     let actual = crc32c::crc32c(body);
     if stored != actual {
-        return Err(format!("shard index checksum mismatch (crc32c stored {stored:#010x}, computed {actual:#010x})"));
+        return Err(format!(
+            "shard index checksum mismatch (crc32c stored {stored:#010x}, computed {actual:#010x})"
+        ));
     }
     let mut entries = Vec::with_capacity(num_chunks as usize);
     for pair in body.chunks_exact(16) {

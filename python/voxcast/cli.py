@@ -1,0 +1,258 @@
+"""The ``voxcast`` command line. Errors print one line ``voxcast: error: …`` and exit 1
+(usage errors exit 2)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ._units import format_bytes
+
+
+def _shape(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(s) for s in text.lower().replace(",", "x").split("x") if s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"shape {text!r} is not like 800x1216x2048") from None
+
+
+def _names(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(s) for s in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+
+
+def _at(text: str) -> float | int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--at {text!r} is not a number") from None
+    return int(v) if v.is_integer() else v
+
+
+def cmd_convert(a: argparse.Namespace) -> int:
+    import voxcast
+
+    priority: list[str | int] | None = None
+    if a.priority:
+        priority = [int(p) if p.isdigit() else p for p in _names(a.priority)]
+    store = voxcast.convert(
+        a.src,
+        a.dst,
+        layout=a.layout,
+        k=a.k,
+        dims=_names(a.dims) if a.dims else None,
+        memory=a.memory,
+        overwrite=a.overwrite,
+        spacing=a.spacing,
+        priority=priority,
+        progress=not a.no_progress,
+        shape=a.shape,
+        dtype=a.dtype,
+        order=a.order,
+        offset=a.offset,
+        dataset=a.dataset,
+        variable=a.variable,
+    )
+    print(f"wrote {store.path} ({format_bytes(store.nbytes)}, layout {store.layout})")
+    return 0
+
+
+def _info(store: Any) -> dict[str, Any]:
+    return {
+        "path": str(store.path),
+        "dims": list(store.dims),
+        "shape": list(store.shape),
+        "dtype": store.dtype.name,
+        "spacing": list(store.spacing),
+        "origin": list(store.origin),
+        "value_range": store.value_range,
+        "layout": store.layout,
+        "k": store.k,
+        "arrays": store.arrays,
+        "source": store.attrs.get("source"),
+    }
+
+
+def cmd_info(a: argparse.Namespace) -> int:
+    import voxcast
+
+    store = voxcast.open(a.store)
+    info = _info(store)
+    if a.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{info['path']}")
+    print("  shape      " + "  ".join(f"{d}={s}" for d, s in zip(info["dims"], info["shape"], strict=True)))
+    print(f"  dtype      {info['dtype']}   size {format_bytes(store.nbytes)}")
+    print(f"  spacing    {info['spacing']}   origin {info['origin']}")
+    print(f"  values     {info['value_range']}")
+    print(f"  layout     {info['layout']}" + (f" (k={info['k']})" if info["k"] else ""))
+    if info["source"]:
+        print(f"  source     {info['source']}")
+    print(f"  arrays     {len(info['arrays'])}")
+    for arr in info["arrays"]:
+        print(
+            f"    {arr['name']:<6} shape {arr['shape']} chunk {arr['chunk']} "
+            f"({format_bytes(arr['chunk_bytes'])}) order {arr['order']}"
+        )
+    return 0
+
+
+def cmd_slice(a: argparse.Namespace) -> int:
+    import voxcast
+
+    from .imaging import save_slice
+
+    store = voxcast.open(a.store)
+    data = store.slice(a.axis, a.at, resolution=a.resolution)
+    save_slice(
+        data, a.output, cmap=a.cmap, window=a.window, level=a.level, vmin=a.vmin, vmax=a.vmax
+    )
+    io = store.last_io
+    assert io is not None
+    print(
+        f"{a.output}: {a.axis}={a.at} {a.resolution} {tuple(data.shape)} in "
+        f"{io.elapsed_secs * 1e3:.2f} ms, read {format_bytes(io.bytes_read)} in {io.requests} "
+        f"requests (effectiveness {io.effectiveness:.2f}, contiguity {io.contiguity:.3g})"
+    )
+    return 0
+
+
+def cmd_calibrate(a: argparse.Namespace) -> int:
+    from .device import calibrate, profile_path
+
+    prof = calibrate(a.directory, file_bytes=a.size, secs_per_depth=a.seconds, save=not a.dry_run)
+    print(f"bandwidth {prof['bandwidth_bytes_per_sec'] / 1e9:.2f} GB/s ({prof['source']})")
+    for qd, rps in prof["reads_per_sec"]:
+        print(f"  queue depth {qd:>3}: {rps:>10.0f} reads/s of 4 KiB ({1e6 * qd / rps:.1f} µs each)")
+    if not a.dry_run:
+        print(f"saved {profile_path()}")
+    return 0
+
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    return run_demo(Path(a.out), quick=a.quick)
+
+
+def cmd_datasets(a: argparse.Namespace) -> int:
+    from .datasets import DATASETS
+
+    for name, desc in DATASETS.items():
+        print(f"{name:<22} {desc}")
+    return 0
+
+
+def cmd_bench(a: argparse.Namespace, rest: list[str]) -> int:
+    if a.which == "slicing":
+        from .bench import slicing
+
+        args = list(rest)
+        if a.json:
+            args += ["--json", a.json]
+        return int(slicing.main(args) or 0)
+    raise ValueError(f"unknown benchmark {a.which!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .convert import LAYOUTS
+
+    p = argparse.ArgumentParser(prog="voxcast", description="Out-of-core slicing of 3-D/4-D fields in Zarr v3.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("convert", help="convert a field into a voxcast store")
+    c.add_argument("src", help="input: .npy, raw, .nii[.gz], .nrrd, .h5, .zarr, .nc, .tif or a TIFF directory")
+    c.add_argument("dst", help="store directory to create")
+    c.add_argument("--layout", default="component", choices=LAYOUTS)
+    c.add_argument("--k", type=int, default=2, help="component parameter k (default 2)")
+    c.add_argument("--dims", help="axis names, comma-separated, numpy order (e.g. t,z,y,x)")
+    c.add_argument("--priority", help="lexicographic axis priority, slowest first (names or indices)")
+    c.add_argument("--memory", default=None, help="conversion memory budget, e.g. 512M (default 1G)")
+    c.add_argument("--spacing", type=_floats, help="voxel spacing per axis, comma-separated")
+    c.add_argument("--shape", type=_shape, help="raw input: shape in numpy order, e.g. 800x1216x2048")
+    c.add_argument("--dtype", help="raw input: dtype, e.g. uint8 or >u2")
+    c.add_argument("--order", default="C", choices=("C", "F"), help="raw input: C or F order")
+    c.add_argument("--offset", type=int, default=0, help="raw input: header bytes to skip")
+    c.add_argument("--dataset", help="HDF5/Zarr group: the array's path")
+    c.add_argument("--variable", help="NetCDF: the variable")
+    c.add_argument("--overwrite", action="store_true", help="replace an existing destination")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(fn=cmd_convert)
+
+    i = sub.add_parser("info", help="describe a store")
+    i.add_argument("store")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(fn=cmd_info)
+
+    s = sub.add_parser("slice", help="write an axis-aligned slice as PNG or .npy")
+    s.add_argument("store")
+    s.add_argument("--axis", required=True, help="axis name (x, y, z, t) or index")
+    s.add_argument("--at", required=True, type=_at, help="position; fractional values interpolate")
+    s.add_argument("--resolution", default="full", choices=("full", "half"))
+    s.add_argument("-o", "--output", required=True, help="out.png or out.npy")
+    s.add_argument("--cmap", default="gray", help="matplotlib colormap for PNG (default gray)")
+    s.add_argument("--window", type=float, help="display window width (with --level)")
+    s.add_argument("--level", type=float, help="display window centre (with --window)")
+    s.add_argument("--vmin", type=float)
+    s.add_argument("--vmax", type=float)
+    s.set_defaults(fn=cmd_slice)
+
+    cal = sub.add_parser("calibrate", help="measure this machine's disk for the tuned layout")
+    cal.add_argument("directory", nargs="?", default=".", help="where stores will live (default .)")
+    cal.add_argument("--size", default="1G", help="scratch file size (default 1G)")
+    cal.add_argument("--seconds", type=float, default=0.5, help="seconds per queue depth")
+    cal.add_argument("--dry-run", action="store_true", help="measure, do not save")
+    cal.set_defaults(fn=cmd_calibrate)
+
+    d = sub.add_parser("demo", help="build the default stores, slice them, print timings")
+    d.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
+    d.add_argument("--quick", action="store_true", help="smaller data (for tests)")
+    d.set_defaults(fn=cmd_demo)
+
+    ds = sub.add_parser("datasets", help="list the embedded datasets")
+    ds.set_defaults(fn=cmd_datasets)
+
+    b = sub.add_parser("bench", help="benchmarks (see `voxcast bench slicing --help`)")
+    b.add_argument("which", choices=("slicing",))
+    b.add_argument("--json", help="write results as JSON here")
+    b.set_defaults(fn=None)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if args.command != "bench" and rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    try:
+        if args.command == "bench":
+            return cmd_bench(args, rest)
+        return int(args.fn(args))
+    except KeyboardInterrupt:
+        print("voxcast: interrupted", file=sys.stderr)
+        return 130
+    except (OSError, ValueError, TypeError, IndexError, KeyError, ImportError) as exc:
+        print(f"voxcast: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:
+        from .errors import VoxcastError
+
+        if isinstance(exc, VoxcastError):
+            print(f"voxcast: error: {exc}", file=sys.stderr)
+            return 1
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""``voxcast demo``: builds the default stores, slices every axis at both resolutions, writes PNGs
+and prints timings and I/O figures.
+
+Default data: the MRI brain of Debian's ``mricron-data`` (when installed; 301×370×316 uint8) in
+the ``component`` layout and, for comparison, the ``zorder`` baseline; and a generated 4-D
+time-varying field (float32) in the ``component`` layout, sliced along t, z, y and x.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import datasets
+from ._units import format_bytes
+from .convert import convert
+from .imaging import save_slice
+from .store import Store
+
+
+def _middle_even(n: int) -> int:
+    m = (n - 1) // 2
+    return m - (m % 2)
+
+
+def _image_of(data: np.ndarray) -> np.ndarray:
+    """2-D view of a slice: itself, or the middle plane along its first axis."""
+    while data.ndim > 2:
+        data = data[data.shape[0] // 2]
+    return data
+
+
+def _build(src: object, path: Path, layout: str, label: str) -> tuple[Store, float]:
+    t0 = time.perf_counter()
+    store = convert(src, path, layout=layout, k=2, overwrite=True, progress=False)
+    secs = time.perf_counter() - t0
+    print(f"  built {label:<28} {format_bytes(store.nbytes):>10} in {secs:6.2f} s  → {path}")
+    return store, secs
+
+
+def _slice_table(name: str, store: Store, out: Path, baseline: Store | None, rows: list[str]) -> None:
+    for axis in store.dims:
+        at = _middle_even(store.shape[store.axis_index(axis)])
+        for res in ("full", "half"):
+            times = []
+            for _ in range(3):
+                store.clear_cache()
+                t0 = time.perf_counter()
+                data = store.slice(axis, at, resolution=res)
+                times.append(time.perf_counter() - t0)
+            io = store.last_io
+            assert io is not None
+            ms = 1e3 * float(np.median(times))
+            vs = ""
+            if baseline is not None:
+                btimes = []
+                for _ in range(3):
+                    baseline.clear_cache()
+                    t0 = time.perf_counter()
+                    baseline.slice(axis, at, resolution=res)
+                    btimes.append(time.perf_counter() - t0)
+                vs = f"{1e3 * float(np.median(btimes)) / ms:6.1f}×"
+            png = out / f"{name}-{axis}{at}-{res}.png"
+            save_slice(_image_of(data), png, cmap="gray" if name == "brain" else "magma")
+            rows.append(
+                f"{name:<8} {axis:>2}={at:<4} {res:<5} {'×'.join(map(str, data.shape)):>13} "
+                f"{ms:8.2f} {format_bytes(io.bytes_read):>10} {io.requests:>6} "
+                f"{io.effectiveness:6.2f} {io.contiguity:8.3g} {vs:>8}"
+            )
+
+
+def run_demo(out: Path, *, quick: bool = False) -> int:
+    """Runs the demo into ``out``; returns an exit code."""
+    out.mkdir(parents=True, exist_ok=True)
+    stores_dir = out / "stores"
+    shutil.rmtree(stores_dir, ignore_errors=True)
+    stores_dir.mkdir()
+    rows: list[str] = []
+    print("voxcast demo: building stores")
+    try:
+        brain = datasets.mri_brain()
+    except FileNotFoundError as exc:
+        print(f"  (MRI brain skipped: {exc})")
+        brain = None
+    if brain is not None:
+        src = brain
+        if quick:
+            src = np.ascontiguousarray(brain.read()[::2, ::2, ::2])
+        comp, _ = _build(src, stores_dir / "brain-component.zarr", "component", "MRI brain, component k=2")
+        zord, _ = _build(src, stores_dir / "brain-zorder.zarr", "zorder", "MRI brain, zorder")
+        brain.close()
+        _slice_table("brain", comp, out, zord, rows)
+    shape = (8, 32, 32, 32) if quick else (20, 64, 64, 64)
+    field = datasets.time_varying(shape, seed=0)
+    tv, _ = _build(field, stores_dir / "field4d-component.zarr", "component", f"4-D field {'×'.join(map(str, shape))}")
+    _slice_table("field4d", tv, out, None, rows)
+    print()
+    print("slices (block cache cleared before each read; median of 3; O_DIRECT reads where possible)")
+    print(
+        f"{'store':<8} {'slice':<7} {'res':<5} {'shape':>13} {'ms':>8} {'read':>10} {'reqs':>6} "
+        f"{'effect.':>6} {'contig.':>8} {'vs zorder':>8}"
+    )
+    for r in rows:
+        print(r)
+    print()
+    print(f"PNGs in {out}/ ; stores in {stores_dir}/ (try: voxcast info {stores_dir}/field4d-component.zarr)")
+    return 0

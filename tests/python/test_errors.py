@@ -1,0 +1,176 @@
+"""Every bad input gets a clear error naming what and where."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import voxcast
+from voxcast import sources
+
+
+@pytest.fixture()
+def small(tmp_path: Path) -> voxcast.Store:
+    arr = np.arange(6 * 7 * 8, dtype=np.uint8).reshape(6, 7, 8)
+    return voxcast.convert(arr, tmp_path / "s.zarr", layout="zorder", progress=False)
+
+
+def test_unknown_axis_and_out_of_range(small: voxcast.Store) -> None:
+    with pytest.raises(ValueError, match=r"unknown axis 'w'.*\['z', 'y', 'x'\]"):
+        small.slice("w", 0)
+    with pytest.raises(IndexError, match=r"at=7 is outside axis 'z'.*0\.\.5"):
+        small.slice("z", 7)
+    with pytest.raises(IndexError, match="outside"):
+        small.slice("x", -0.5)
+    with pytest.raises(ValueError, match="resolution"):
+        small.slice("x", 1, resolution="quarter")
+    with pytest.raises(TypeError, match="at must be a number"):
+        small.slice("x", "1")  # type: ignore[arg-type]
+    with pytest.raises(IndexError, match="out of bounds for axis 'y'"):
+        small[:, 7]
+    with pytest.raises(TypeError, match="unsupported index"):
+        small[[0, 1]]
+
+
+def test_destination_exists(tmp_path: Path, small: voxcast.Store) -> None:
+    arr = np.zeros((4, 4, 4), np.uint8)
+    with pytest.raises(FileExistsError, match=r"s\.zarr.*overwrite=True"):
+        voxcast.convert(arr, small.path, progress=False)
+    store = voxcast.convert(arr, small.path, overwrite=True, progress=False)
+    assert store.shape == (4, 4, 4)
+
+
+def test_unsupported_dtype_and_layout(tmp_path: Path) -> None:
+    with pytest.raises(TypeError, match="int64"):
+        voxcast.convert(np.zeros((3, 3), np.int64), tmp_path / "a.zarr", progress=False)
+    with pytest.raises(ValueError, match="unknown layout 'hilbert'"):
+        voxcast.convert(np.zeros((3, 3), np.uint8), tmp_path / "b.zarr", layout="hilbert", progress=False)
+    with pytest.raises(ValueError, match="k must be"):
+        voxcast.convert(np.zeros((3, 3), np.uint8), tmp_path / "c.zarr", k=1, progress=False)
+    with pytest.raises(ValueError, match="memory budget"):
+        voxcast.convert(np.zeros((64, 64, 64), np.uint8), tmp_path / "d.zarr", memory=1024, progress=False)
+    assert not any(tmp_path.iterdir())
+
+
+def test_raw_size_mismatch(tmp_path: Path) -> None:
+    raw = tmp_path / "v.raw"
+    raw.write_bytes(bytes(100))
+    with pytest.raises(ValueError, match=r"v\.raw.*1000.*100"):
+        voxcast.convert(raw, tmp_path / "r.zarr", shape=(10, 10, 10), dtype="uint8", progress=False)
+
+
+def test_missing_store_and_metadata(tmp_path: Path, small: voxcast.Store) -> None:
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        voxcast.open(tmp_path / "nowhere.zarr")
+    group = small.path / "zarr.json"
+    doc = json.loads(group.read_text())
+    del doc["attributes"]["voxcast"]["dims"]
+    group.write_text(json.dumps(doc))
+    with pytest.raises(voxcast.StoreFormatError, match=r"zarr\.json.*dims"):
+        voxcast.open(small.path)
+    group.write_text("{not json")
+    with pytest.raises(voxcast.StoreFormatError, match="not valid JSON"):
+        voxcast.open(small.path)
+    group.unlink()
+    with pytest.raises(voxcast.StoreFormatError, match="no zarr.json"):
+        voxcast.open(small.path)
+
+
+def test_inconsistent_array_metadata(tmp_path: Path) -> None:
+    store = voxcast.convert(np.zeros((6, 8, 10), np.uint8), tmp_path / "c.zarr", progress=False)
+    arr = store.path / "c010" / "zarr.json"
+    doc = json.loads(arr.read_text())
+    doc["shape"][0] += 1
+    arr.write_text(json.dumps(doc))
+    with pytest.raises(voxcast.StoreFormatError, match="c010.*axis 0"):
+        voxcast.open(store.path)
+
+
+def test_corrupted_and_truncated_shards(small: voxcast.Store) -> None:
+    shard = small.files()[0]
+    data = bytearray(shard.read_bytes())
+    data[-7] ^= 0xFF  # inside the index, before the crc
+    shard.write_bytes(bytes(data))
+    store = voxcast.open(small.path)
+    with pytest.raises(voxcast.CorruptStoreError, match=r"checksum"):
+        store.slice("z", 1)
+    shard.write_bytes(bytes(data[:50]))
+    store = voxcast.open(small.path)
+    with pytest.raises(voxcast.CorruptStoreError, match=r"truncated"):
+        store[...]
+
+
+class _Failing(sources.Source):
+    """A source that fails half-way through, like a dying disk or a Ctrl-C."""
+
+    def __init__(self) -> None:
+        super().__init__((40, 16, 16), np.dtype("uint8"), name="failing test source")
+        self.calls = 0
+
+    def _read(self, box: tuple[slice, ...]) -> np.ndarray:
+        self.calls += 1
+        if self.calls > 2:
+            raise OSError("simulated read failure")
+        return np.zeros(tuple(s.stop - s.start for s in box), np.uint8)
+
+
+def test_failed_conversion_leaves_nothing_valid(tmp_path: Path) -> None:
+    src = _Failing()
+    dst = tmp_path / "f.zarr"
+    with pytest.raises(OSError, match="simulated"):
+        voxcast.convert(src, dst, layout="zorder", memory=64 * 1024, progress=False)
+    assert src.calls == 3
+    assert not dst.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_killed_conversion_never_opens(tmp_path: Path) -> None:
+    # A conversion killed mid-way (SIGKILL: no cleanup runs) leaves only a hidden temporary
+    # directory; the destination does not exist and the temporary one is not a store.
+    script = f"""
+import os, numpy as np, voxcast
+from voxcast import sources
+class S(sources.Source):
+    def __init__(self):
+        super().__init__((64, 32, 32), np.dtype('uint8'), name='s')
+        self.n = 0
+    def _read(self, box):
+        self.n += 1
+        if self.n == 3:
+            os.kill(os.getpid(), 9)
+        return np.ones(tuple(b.stop - b.start for b in box), np.uint8)
+voxcast.convert(S(), {str(tmp_path / "k.zarr")!r}, layout='zorder', memory=64 * 1024, progress=False)
+"""
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True)
+    assert proc.returncode == -9
+    assert not (tmp_path / "k.zarr").exists()
+    leftovers = list(tmp_path.iterdir())
+    assert leftovers and all(p.name.startswith(".k.zarr.voxcast-tmp") for p in leftovers)
+    for p in leftovers:
+        with pytest.raises(voxcast.StoreFormatError):
+            voxcast.open(p)
+
+
+def test_memory_budget_bounds_source_reads(tmp_path: Path) -> None:
+    class Recording(sources.ArraySource):
+        biggest = 0
+
+        def _read(self, box: tuple[slice, ...]) -> np.ndarray:
+            out = super()._read(box)
+            Recording.biggest = max(Recording.biggest, out.nbytes)
+            return out
+
+    arr = np.random.default_rng(1).integers(0, 255, (64, 48, 80), dtype=np.uint8)
+    for layout in voxcast.LAYOUTS:
+        Recording.biggest = 0
+        budget = 128 * 1024
+        store = voxcast.convert(
+            Recording(arr, name="recording"), tmp_path / f"{layout}.zarr", layout=layout, memory=budget, progress=False
+        )
+        assert 0 < Recording.biggest <= budget // 2, (layout, Recording.biggest)
+        np.testing.assert_array_equal(store[...], arr)

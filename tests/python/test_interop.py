@@ -1,0 +1,69 @@
+"""Every array of every layout is plain Zarr v3: zarr-python and tensorstore read it correctly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import voxcast
+
+
+def _component_view(field: np.ndarray, code: str, k: int) -> np.ndarray:
+    """The field points of component ``code``, from numpy indexing alone."""
+    out = field
+    for axis, bit in enumerate(code):
+        idx = np.arange(field.shape[axis])
+        keep = idx % k == 0 if bit == "0" else idx % k != 0
+        out = np.compress(keep, out, axis=axis)
+    return out
+
+
+def _expected(store: voxcast.Store, field: np.ndarray, name: str) -> np.ndarray:
+    if name == "data":
+        return field
+    assert store.k is not None
+    return _component_view(field, name[1:], store.k)
+
+
+@pytest.mark.parametrize("layout", ["component", "tuned", "zorder", "lexicographic"])
+def test_zarr_python_reads_every_array(stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str) -> None:
+    import zarr
+
+    store = stores3[layout]
+    group = zarr.open_group(store.path, mode="r")
+    assert group.attrs["voxcast"]["layout"]["name"] == layout
+    names = [a["name"] for a in store.arrays]
+    assert sorted(names) == sorted(group.array_keys())
+    for name in names:
+        arr = group[name]
+        assert arr.metadata.zarr_format == 3
+        np.testing.assert_array_equal(arr[...], _expected(store, field3, name))
+        # a partial read exercises the shard index
+        np.testing.assert_array_equal(arr[1:3, ..., -2:], _expected(store, field3, name)[1:3, ..., -2:])
+
+
+@pytest.mark.parametrize("layout", ["component", "tuned", "zorder", "lexicographic"])
+def test_tensorstore_reads_every_array(stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str) -> None:
+    import tensorstore as ts
+
+    store = stores3[layout]
+    for a in store.arrays:
+        t = ts.open({"driver": "zarr3", "kvstore": {"driver": "file", "path": str(store.path / a["name"])}}, read=True).result()
+        assert list(t.domain.labels) == list(store.dims)
+        np.testing.assert_array_equal(t.read().result(), _expected(store, field3, a["name"]))
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_other_k_and_4d_interop(tmp_path_factory: pytest.TempPathFactory, k: int) -> None:
+    import tensorstore as ts
+    import zarr
+
+    rng = np.random.default_rng(k)
+    field = rng.standard_normal((5, 7, 6, 9)).astype(np.float32)
+    store = voxcast.convert(field, tmp_path_factory.mktemp("k") / "s.zarr", k=k, progress=False)
+    assert len(store.arrays) == 16
+    for a in store.arrays:
+        want = _expected(store, field, a["name"])
+        np.testing.assert_array_equal(zarr.open_array(store.path / a["name"], mode="r")[...], want)
+        t = ts.open({"driver": "zarr3", "kvstore": {"driver": "file", "path": str(store.path / a["name"])}}, read=True).result()
+        np.testing.assert_array_equal(t.read().result(), want)

@@ -1,0 +1,158 @@
+"""Store queries equal numpy's on the same data, for every layout, dtype, rank and k."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import voxcast
+
+DTYPES = ["uint8", "uint16", "int16", "float32", "float64"]
+
+
+def _random_field(rng: np.random.Generator, shape: tuple[int, ...], dtype: str) -> np.ndarray:
+    if np.dtype(dtype).kind == "f":
+        return rng.standard_normal(shape).astype(dtype)
+    info = np.iinfo(dtype)
+    return rng.integers(info.min, info.max, size=shape, endpoint=True, dtype=dtype)
+
+
+def test_layout_names() -> None:
+    assert set(voxcast.LAYOUTS) == {"component", "tuned", "zorder", "lexicographic"}
+
+
+@pytest.mark.parametrize("layout", ["component", "tuned", "zorder", "lexicographic"])
+def test_every_slice_of_every_axis(stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str) -> None:
+    store = stores3[layout]
+    assert store.shape == field3.shape
+    assert store.dims == ("z", "y", "x")
+    assert store.dtype == field3.dtype
+    assert store.layout == layout
+    for j, name in enumerate(store.dims):
+        for at in range(field3.shape[j]):
+            np.testing.assert_array_equal(store.slice(name, at), np.take(field3, at, axis=j))
+            half = store.slice(name, at, resolution="half")
+            np.testing.assert_array_equal(half, np.take(field3, at, axis=j)[1::2, 1::2])
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_random_fields_and_hyperslabs(tmp_path_factory: pytest.TempPathFactory, data: st.DataObject) -> None:
+    ndim = data.draw(st.integers(2, 4), label="ndim")
+    shape = tuple(data.draw(st.lists(st.integers(1, 11), min_size=ndim, max_size=ndim), label="shape"))
+    dtype = data.draw(st.sampled_from(DTYPES), label="dtype")
+    layout = data.draw(st.sampled_from(list(voxcast.LAYOUTS)), label="layout")
+    k = data.draw(st.integers(2, 4), label="k")
+    arr = _random_field(np.random.default_rng(data.draw(st.integers(0, 2**32 - 1))), shape, dtype)
+    path = tmp_path_factory.mktemp("h") / "s.zarr"
+    store = voxcast.convert(arr, path, layout=layout, k=k, progress=False)
+    np.testing.assert_array_equal(store[...], arr)
+    for _ in range(4):
+        key = []
+        for n in shape:
+            kind = data.draw(st.sampled_from(["int", "slice", "full"]))
+            if kind == "int":
+                key.append(data.draw(st.integers(-n, n - 1)))
+            elif kind == "slice":
+                start = data.draw(st.one_of(st.none(), st.integers(-n - 2, n + 2)))
+                stop = data.draw(st.one_of(st.none(), st.integers(-n - 2, n + 2)))
+                step = data.draw(st.sampled_from([None, 1, 2, 3, -1, -2]))
+                key.append(slice(start, stop, step))
+            else:
+                key.append(slice(None))
+        np.testing.assert_array_equal(store[tuple(key)], arr[tuple(key)])
+    axis = data.draw(st.integers(0, ndim - 1))
+    at = data.draw(st.integers(0, shape[axis] - 1))
+    np.testing.assert_array_equal(store.slice(axis, at), np.take(arr, at, axis=axis))
+
+
+def test_fractional_slice_interpolates(stores3: dict[str, voxcast.Store], field3: np.ndarray) -> None:
+    for store in stores3.values():
+        got = store.slice("y", 12.25)
+        ref = 0.75 * field3[:, 12, :].astype(np.float32) + 0.25 * field3[:, 13, :].astype(np.float32)
+        assert got.dtype == np.float32
+        np.testing.assert_allclose(got, ref, rtol=1e-6)
+        half = store.slice("x", 3.5, resolution="half")
+        ref = 0.5 * (field3[1::2, 1::2, 3].astype(np.float32) + field3[1::2, 1::2, 4].astype(np.float32))
+        np.testing.assert_allclose(half, ref, rtol=1e-6)
+        # the last grid value is allowed exactly
+        np.testing.assert_array_equal(store.slice("x", float(field3.shape[2] - 1)), field3[:, :, -1])
+
+
+def test_half_resolution_reads_one_contiguous_run(stores3: dict[str, voxcast.Store]) -> None:
+    for layout in ("component", "tuned"):
+        store = stores3[layout]
+        store.clear_cache()
+        for axis in ("x", "y", "z"):
+            store.slice(axis, 10, resolution="half")
+            io = store.last_io
+            assert io is not None
+            assert io.runs == 1, (layout, axis, io)
+            assert io.block_bytes == io.payload_bytes, (layout, axis, io)
+            assert io.contiguity == 1.0
+
+
+def test_io_accounting_is_consistent(stores3: dict[str, voxcast.Store]) -> None:
+    store = stores3["zorder"]
+    store.clear_cache()
+    store.slice("x", 5)
+    io = store.last_io
+    assert io is not None
+    assert io.payload_bytes == 21 * 34 * 2
+    assert io.bytes_read >= io.block_bytes >= io.payload_bytes
+    assert math.isclose(io.effectiveness, io.payload_bytes / io.bytes_read)
+    assert math.isclose(io.contiguity, 1 / io.runs)
+    assert io.requests <= io.runs
+    assert io.cache_hits == 0
+    store.slice("x", 5)
+    again = store.last_io
+    assert again is not None and again.cache_hits == again.chunks and again.bytes_read == 0
+
+
+def test_k2_zero_component_is_the_decimated_field(stores3: dict[str, voxcast.Store], field3: np.ndarray) -> None:
+    import zarr
+
+    store = stores3["component"]
+    c000 = zarr.open_array(store.path / "c000", mode="r")
+    np.testing.assert_array_equal(c000[...], field3[::2, ::2, ::2])
+
+
+def test_4d_defaults_and_time_slices(tmp_path: Path) -> None:
+    arr = np.arange(5 * 6 * 7 * 8, dtype=np.float32).reshape(5, 6, 7, 8)
+    store = voxcast.convert(arr, tmp_path / "t.zarr", progress=False)
+    assert store.dims == ("t", "z", "y", "x")
+    np.testing.assert_array_equal(store.slice("t", 2), arr[2])
+    np.testing.assert_allclose(store.slice("t", 2.5), 0.5 * (arr[2] + arr[3]))
+    np.testing.assert_array_equal(store.slice("t", 2, resolution="half"), arr[2, 1::2, 1::2, 1::2])
+    assert store.value_range == (0.0, float(arr.max()))
+
+
+def test_nan_is_stored_and_ignored_by_value_range(tmp_path: Path) -> None:
+    arr = np.ones((4, 5, 6), dtype=np.float32)
+    arr[1, 2, 3] = np.nan
+    arr[0, 0, 0] = -2
+    store = voxcast.convert(arr, tmp_path / "n.zarr", progress=False)
+    np.testing.assert_array_equal(store[...], arr)
+    assert store.value_range == (-2.0, 1.0)
+
+
+def test_custom_dims_and_spacing(tmp_path: Path) -> None:
+    arr = np.zeros((3, 4, 5), dtype=np.uint8)
+    store = voxcast.convert(arr, tmp_path / "d.zarr", dims=("a", "b", "c"), spacing=(2.0, 1.0, 0.5), progress=False)
+    assert store.dims == ("a", "b", "c")
+    assert store.spacing == (2.0, 1.0, 0.5)
+    assert store.slice("b", 1).shape == (3, 5)
+
+
+def test_lexicographic_priority_by_name(tmp_path: Path, field3: np.ndarray) -> None:
+    store = voxcast.convert(field3, tmp_path / "l.zarr", layout="lexicographic", priority=("x", "z", "y"), progress=False)
+    assert store.layout_params["priority"] == [2, 0, 1]
+    store.clear_cache()
+    store.slice("x", 4)
+    assert store.last_io is not None and store.last_io.runs == 1
+    np.testing.assert_array_equal(store.slice("x", 4), field3[:, :, 4])
