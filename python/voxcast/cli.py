@@ -28,7 +28,9 @@ def _floats(text: str) -> list[float]:
     try:
         return [float(s) for s in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of numbers"
+        ) from None
 
 
 def _at(text: str) -> float | int:
@@ -92,7 +94,10 @@ def cmd_info(a: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
         return 0
     print(f"{info['path']}")
-    print("  shape      " + "  ".join(f"{d}={s}" for d, s in zip(info["dims"], info["shape"], strict=True)))
+    print(
+        "  shape      "
+        + "  ".join(f"{d}={s}" for d, s in zip(info["dims"], info["shape"], strict=True))
+    )
     print(f"  dtype      {info['dtype']}   size {format_bytes(store.nbytes)}")
     print(f"  spacing    {info['spacing']}   origin {info['origin']}")
     print(f"  values     {info['value_range']}")
@@ -134,7 +139,9 @@ def cmd_calibrate(a: argparse.Namespace) -> int:
     prof = calibrate(a.directory, file_bytes=a.size, secs_per_depth=a.seconds, save=not a.dry_run)
     print(f"bandwidth {prof['bandwidth_bytes_per_sec'] / 1e9:.2f} GB/s ({prof['source']})")
     for qd, rps in prof["reads_per_sec"]:
-        print(f"  queue depth {qd:>3}: {rps:>10.0f} reads/s of 4 KiB ({1e6 * qd / rps:.1f} µs each)")
+        print(
+            f"  queue depth {qd:>3}: {rps:>10.0f} reads/s of 4 KiB ({1e6 * qd / rps:.1f} µs each)"
+        )
     if not a.dry_run:
         print(f"saved {profile_path()}")
     return 0
@@ -168,19 +175,29 @@ def cmd_bench(a: argparse.Namespace, rest: list[str]) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from .convert import LAYOUTS
 
-    p = argparse.ArgumentParser(prog="voxcast", description="Out-of-core slicing of 3-D/4-D fields in Zarr v3.")
+    p = argparse.ArgumentParser(
+        prog="voxcast", description="Out-of-core slicing of 3-D/4-D fields in Zarr v3."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("convert", help="convert a field into a voxcast store")
-    c.add_argument("src", help="input: .npy, raw, .nii[.gz], .nrrd, .h5, .zarr, .nc, .tif or a TIFF directory")
+    c.add_argument(
+        "src", help="input: .npy, raw, .nii[.gz], .nrrd, .h5, .zarr, .nc, .tif or a TIFF directory"
+    )
     c.add_argument("dst", help="store directory to create")
     c.add_argument("--layout", default="component", choices=LAYOUTS)
     c.add_argument("--k", type=int, default=2, help="component parameter k (default 2)")
     c.add_argument("--dims", help="axis names, comma-separated, numpy order (e.g. t,z,y,x)")
-    c.add_argument("--priority", help="lexicographic axis priority, slowest first (names or indices)")
-    c.add_argument("--memory", default=None, help="conversion memory budget, e.g. 512M (default 1G)")
+    c.add_argument(
+        "--priority", help="lexicographic axis priority, slowest first (names or indices)"
+    )
+    c.add_argument(
+        "--memory", default=None, help="conversion memory budget, e.g. 512M (default 1G)"
+    )
     c.add_argument("--spacing", type=_floats, help="voxel spacing per axis, comma-separated")
-    c.add_argument("--shape", type=_shape, help="raw input: shape in numpy order, e.g. 800x1216x2048")
+    c.add_argument(
+        "--shape", type=_shape, help="raw input: shape in numpy order, e.g. 800x1216x2048"
+    )
     c.add_argument("--dtype", help="raw input: dtype, e.g. uint8 or >u2")
     c.add_argument("--order", default="C", choices=("C", "F"), help="raw input: C or F order")
     c.add_argument("--offset", type=int, default=0, help="raw input: header bytes to skip")

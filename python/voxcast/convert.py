@@ -90,8 +90,14 @@ def plan(
     ndim = len(shape)
     dims = tuple(dims) if dims is not None else _default_dims(ndim)
     spec = _layout_spec(
-        layout, k=k, ndim=ndim, dims=dims, priority=priority, cell_bytes=cell_bytes,
-        max_cell_bytes=max_cell_bytes, profile=profile,
+        layout,
+        k=k,
+        ndim=ndim,
+        dims=dims,
+        priority=priority,
+        cell_bytes=cell_bytes,
+        max_cell_bytes=max_cell_bytes,
+        profile=profile,
     )
     mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
     return json.loads(
@@ -141,7 +147,12 @@ def convert(
     if dst.exists() and not overwrite:
         raise FileExistsError(f"{dst}: already exists (pass overwrite=True to replace it)")
     src: Source = open_source(
-        source, shape=shape, dtype=dtype, order=order, offset=offset, dataset=dataset,
+        source,
+        shape=shape,
+        dtype=dtype,
+        order=order,
+        offset=offset,
+        dataset=dataset,
         variable=variable,
     )
     try:
@@ -156,8 +167,14 @@ def convert(
         if len(sp) != ndim or len(org) != ndim:
             raise ValueError(f"spacing and origin need {ndim} values each")
         spec = _layout_spec(
-            layout, k=k, ndim=ndim, dims=names, priority=priority, cell_bytes=cell_bytes,
-            max_cell_bytes=max_cell_bytes, profile=profile,
+            layout,
+            k=k,
+            ndim=ndim,
+            dims=names,
+            priority=priority,
+            cell_bytes=cell_bytes,
+            max_cell_bytes=max_cell_bytes,
+            profile=profile,
         )
         mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
         writer = _native.NativeWriter(
@@ -180,7 +197,9 @@ def convert(
             if show:
                 from tqdm.auto import tqdm
 
-                bar = tqdm(total=src.nbytes, unit="B", unit_scale=True, desc=f"convert → {dst.name}")
+                bar = tqdm(
+                    total=src.nbytes, unit="B", unit_scale=True, desc=f"convert → {dst.name}"
+                )
             for box in boxes:
                 data = np.ascontiguousarray(src.read(box))
                 writer.write_tile([b.start for b in box], data)

@@ -41,7 +41,9 @@ def _build(src: object, path: Path, layout: str, label: str) -> tuple[Store, flo
     return store, secs
 
 
-def _slice_table(name: str, store: Store, out: Path, baseline: Store | None, rows: list[str]) -> None:
+def _slice_table(
+    name: str, store: Store, out: Path, baseline: Store | None, rows: list[str]
+) -> None:
     for axis in store.dims:
         at = _middle_even(store.shape[store.axis_index(axis)])
         for res in ("full", "half"):
@@ -89,16 +91,25 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         src = brain
         if quick:
             src = np.ascontiguousarray(brain.read()[::2, ::2, ::2])
-        comp, _ = _build(src, stores_dir / "brain-component.zarr", "component", "MRI brain, component k=2")
+        comp, _ = _build(
+            src, stores_dir / "brain-component.zarr", "component", "MRI brain, component k=2"
+        )
         zord, _ = _build(src, stores_dir / "brain-zorder.zarr", "zorder", "MRI brain, zorder")
         brain.close()
         _slice_table("brain", comp, out, zord, rows)
     shape = (8, 32, 32, 32) if quick else (20, 64, 64, 64)
     field = datasets.time_varying(shape, seed=0)
-    tv, _ = _build(field, stores_dir / "field4d-component.zarr", "component", f"4-D field {'×'.join(map(str, shape))}")
+    tv, _ = _build(
+        field,
+        stores_dir / "field4d-component.zarr",
+        "component",
+        f"4-D field {'×'.join(map(str, shape))}",
+    )
     _slice_table("field4d", tv, out, None, rows)
     print()
-    print("slices (block cache cleared before each read; median of 3; O_DIRECT reads where possible)")
+    print(
+        "slices (block cache cleared before each read; median of 3; O_DIRECT reads where possible)"
+    )
     print(
         f"{'store':<8} {'slice':<7} {'res':<5} {'shape':>13} {'ms':>8} {'read':>10} {'reqs':>6} "
         f"{'effect.':>6} {'contig.':>8} {'vs zorder':>8}"
@@ -106,5 +117,7 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
     for r in rows:
         print(r)
     print()
-    print(f"PNGs in {out}/ ; stores in {stores_dir}/ (try: voxcast info {stores_dir}/field4d-component.zarr)")
+    print(
+        f"PNGs in {out}/ ; stores in {stores_dir}/ (try: voxcast info {stores_dir}/field4d-component.zarr)"
+    )
     return 0

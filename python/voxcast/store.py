@@ -285,7 +285,9 @@ class Store:
             if isinstance(k, numbers.Integral) and not isinstance(k, bool):
                 i = int(k)
                 if not -n <= i < n:
-                    raise IndexError(f"index {i} is out of bounds for axis {self.dims[a]!r} of size {n}")
+                    raise IndexError(
+                        f"index {i} is out of bounds for axis {self.dims[a]!r} of size {n}"
+                    )
                 i %= n
                 sel.append((i, i + 1, 1))
                 drop.append(a)

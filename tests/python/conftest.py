@@ -17,7 +17,9 @@ def field3() -> np.ndarray:
 
 
 @pytest.fixture(scope="session")
-def stores3(tmp_path_factory: pytest.TempPathFactory, field3: np.ndarray) -> dict[str, voxcast.Store]:
+def stores3(
+    tmp_path_factory: pytest.TempPathFactory, field3: np.ndarray
+) -> dict[str, voxcast.Store]:
     root: Path = tmp_path_factory.mktemp("stores3")
     return {
         layout: voxcast.convert(field3, root / f"{layout}.zarr", layout=layout, progress=False)

@@ -13,7 +13,9 @@ from PIL import Image
 
 
 def run(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.run([sys.executable, "-m", "voxcast.cli", *args], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "voxcast.cli", *args], capture_output=True, text=True
+    )
     if check and proc.returncode != 0:
         raise AssertionError(f"voxcast {' '.join(args)} failed: {proc.stderr}")
     return proc
@@ -22,7 +24,9 @@ def run(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
 @pytest.fixture(scope="module")
 def npy(tmp_path_factory: pytest.TempPathFactory) -> Path:
     p = tmp_path_factory.mktemp("cli") / "v.npy"
-    arr = np.fromfunction(lambda t, z, y, x: (t + z + y + x) % 251, (6, 10, 12, 14), dtype=np.int64).astype(np.uint8)
+    arr = np.fromfunction(
+        lambda t, z, y, x: (t + z + y + x) % 251, (6, 10, 12, 14), dtype=np.int64
+    ).astype(np.uint8)
     np.save(p, arr)
     return p
 
@@ -35,10 +39,23 @@ def test_convert_info_slice(npy: Path, tmp_path: Path) -> None:
     assert info["dims"] == ["t", "z", "y", "x"] and info["shape"] == [6, 10, 12, 14]
     assert "c0000" in run("info", str(dst)).stdout
     arr = np.load(npy)
-    run("slice", str(dst), "--axis", "t", "--at", "2", "--resolution", "half", "-o", str(tmp_path / "t.npy"))
+    run(
+        "slice",
+        str(dst),
+        "--axis",
+        "t",
+        "--at",
+        "2",
+        "--resolution",
+        "half",
+        "-o",
+        str(tmp_path / "t.npy"),
+    )
     np.testing.assert_array_equal(np.load(tmp_path / "t.npy"), arr[2, 1::2, 1::2, 1::2])
     # PNG needs a 2-D slice: a 4-D store's slice is 3-D, so it is refused with a clear message
-    bad = run("slice", str(dst), "--axis", "t", "--at", "2", "-o", str(tmp_path / "t.png"), check=False)
+    bad = run(
+        "slice", str(dst), "--axis", "t", "--at", "2", "-o", str(tmp_path / "t.png"), check=False
+    )
     assert bad.returncode == 1 and bad.stderr.startswith("voxcast: error:") and "2-D" in bad.stderr
     assert not (tmp_path / "t.png").exists()
 
@@ -48,7 +65,22 @@ def test_png_with_window_level(tmp_path: Path) -> None:
     np.save(tmp_path / "v.npy", arr)
     run("convert", str(tmp_path / "v.npy"), str(tmp_path / "s.zarr"), "--no-progress")
     png = tmp_path / "x.png"
-    run("slice", str(tmp_path / "s.zarr"), "--axis", "x", "--at", "7.5", "-o", str(png), "--cmap", "viridis", "--window", "400", "--level", "500")
+    run(
+        "slice",
+        str(tmp_path / "s.zarr"),
+        "--axis",
+        "x",
+        "--at",
+        "7.5",
+        "-o",
+        str(png),
+        "--cmap",
+        "viridis",
+        "--window",
+        "400",
+        "--level",
+        "500",
+    )
     img = np.asarray(Image.open(png))
     assert img.shape == (20, 30, 3) and img.dtype == np.uint8
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 5
@@ -61,7 +93,10 @@ def test_png_with_window_level(tmp_path: Path) -> None:
         (["slice", "STORE", "--axis", "w", "--at", "0", "-o", "OUT.npy"], "unknown axis"),
         (["slice", "STORE", "--axis", "x", "--at", "99", "-o", "OUT.npy"], "outside axis"),
         (["convert", "NPY", "STORE", "--no-progress"], "already exists"),
-        (["convert", "RAW", "DST", "--shape", "4x4x4", "--dtype", "uint8", "--no-progress"], "bytes"),
+        (
+            ["convert", "RAW", "DST", "--shape", "4x4x4", "--dtype", "uint8", "--no-progress"],
+            "bytes",
+        ),
     ],
 )
 def test_errors_are_one_line(npy: Path, tmp_path: Path, args: list[str], needle: str) -> None:
@@ -69,11 +104,19 @@ def test_errors_are_one_line(npy: Path, tmp_path: Path, args: list[str], needle:
     run("convert", str(npy), str(store), "--no-progress")
     raw = tmp_path / "v.raw"
     raw.write_bytes(bytes(10))
-    subst = {"STORE": str(store), "NPY": str(npy), "OUT.npy": str(tmp_path / "o.npy"), "RAW": str(raw), "DST": str(tmp_path / "d.zarr")}
+    subst = {
+        "STORE": str(store),
+        "NPY": str(npy),
+        "OUT.npy": str(tmp_path / "o.npy"),
+        "RAW": str(raw),
+        "DST": str(tmp_path / "d.zarr"),
+    }
     proc = run(*[subst.get(a, a) for a in args], check=False)
     assert proc.returncode == 1, proc
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("voxcast: error:") and needle in lines[0], proc.stderr
+    assert len(lines) == 1 and lines[0].startswith("voxcast: error:") and needle in lines[0], (
+        proc.stderr
+    )
 
 
 def test_usage_error_exit_code() -> None:

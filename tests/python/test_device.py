@@ -50,7 +50,12 @@ def test_tuned_layout_depends_on_the_device() -> None:
 
 
 def test_store_reports_modelled_time(tmp_path: Path) -> None:
-    prof = dict(device.default_profile(), bandwidth_bytes_per_sec=1e9, reads_per_sec=[[8, 1e4]], queue_depth=8)
+    prof = dict(
+        device.default_profile(),
+        bandwidth_bytes_per_sec=1e9,
+        reads_per_sec=[[8, 1e4]],
+        queue_depth=8,
+    )
     store = voxcast.convert(np.zeros((32, 32, 32), np.uint8), tmp_path / "s.zarr", progress=False)
     store = voxcast.open(store.path, profile=prof, cache_bytes=0)
     store.slice("x", 4)

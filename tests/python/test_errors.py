@@ -49,11 +49,15 @@ def test_unsupported_dtype_and_layout(tmp_path: Path) -> None:
     with pytest.raises(TypeError, match="int64"):
         voxcast.convert(np.zeros((3, 3), np.int64), tmp_path / "a.zarr", progress=False)
     with pytest.raises(ValueError, match="unknown layout 'hilbert'"):
-        voxcast.convert(np.zeros((3, 3), np.uint8), tmp_path / "b.zarr", layout="hilbert", progress=False)
+        voxcast.convert(
+            np.zeros((3, 3), np.uint8), tmp_path / "b.zarr", layout="hilbert", progress=False
+        )
     with pytest.raises(ValueError, match="k must be"):
         voxcast.convert(np.zeros((3, 3), np.uint8), tmp_path / "c.zarr", k=1, progress=False)
     with pytest.raises(ValueError, match="memory budget"):
-        voxcast.convert(np.zeros((64, 64, 64), np.uint8), tmp_path / "d.zarr", memory=1024, progress=False)
+        voxcast.convert(
+            np.zeros((64, 64, 64), np.uint8), tmp_path / "d.zarr", memory=1024, progress=False
+        )
     assert not any(tmp_path.iterdir())
 
 
@@ -77,7 +81,7 @@ def test_missing_store_and_metadata(tmp_path: Path, small: voxcast.Store) -> Non
     with pytest.raises(voxcast.StoreFormatError, match="not valid JSON"):
         voxcast.open(small.path)
     group.unlink()
-    with pytest.raises(voxcast.StoreFormatError, match="no zarr.json"):
+    with pytest.raises(voxcast.StoreFormatError, match=r"no zarr\.json"):
         voxcast.open(small.path)
 
 
@@ -87,7 +91,7 @@ def test_inconsistent_array_metadata(tmp_path: Path) -> None:
     doc = json.loads(arr.read_text())
     doc["shape"][0] += 1
     arr.write_text(json.dumps(doc))
-    with pytest.raises(voxcast.StoreFormatError, match="c010.*axis 0"):
+    with pytest.raises(voxcast.StoreFormatError, match=r"c010.*axis 0"):
         voxcast.open(store.path)
 
 
@@ -99,7 +103,7 @@ def test_corrupted_and_truncated_shards(small: voxcast.Store) -> None:
     store = voxcast.open(small.path)
     with pytest.raises(voxcast.CorruptStoreError, match=r"checksum"):
         store.slice("z", 1)
-    shard.write_bytes(bytes(data[:50]))
+    shard.write_bytes(bytes(data[:10]))
     store = voxcast.open(small.path)
     with pytest.raises(voxcast.CorruptStoreError, match=r"truncated"):
         store[...]
@@ -123,7 +127,7 @@ def test_failed_conversion_leaves_nothing_valid(tmp_path: Path) -> None:
     src = _Failing()
     dst = tmp_path / "f.zarr"
     with pytest.raises(OSError, match="simulated"):
-        voxcast.convert(src, dst, layout="zorder", memory=64 * 1024, progress=False)
+        voxcast.convert(src, dst, layout="zorder", memory=8 * 1024, progress=False)
     assert src.calls == 3
     assert not dst.exists()
     assert list(tmp_path.iterdir()) == []
@@ -137,7 +141,7 @@ import os, numpy as np, voxcast
 from voxcast import sources
 class S(sources.Source):
     def __init__(self):
-        super().__init__((64, 32, 32), np.dtype('uint8'), name='s')
+        super().__init__((256, 32, 32), np.dtype('uint8'), name='s')
         self.n = 0
     def _read(self, box):
         self.n += 1
@@ -170,7 +174,11 @@ def test_memory_budget_bounds_source_reads(tmp_path: Path) -> None:
         Recording.biggest = 0
         budget = 128 * 1024
         store = voxcast.convert(
-            Recording(arr, name="recording"), tmp_path / f"{layout}.zarr", layout=layout, memory=budget, progress=False
+            Recording(arr, name="recording"),
+            tmp_path / f"{layout}.zarr",
+            layout=layout,
+            memory=budget,
+            progress=False,
         )
         assert 0 < Recording.biggest <= budget // 2, (layout, Recording.biggest)
         np.testing.assert_array_equal(store[...], arr)

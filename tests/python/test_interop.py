@@ -26,7 +26,9 @@ def _expected(store: voxcast.Store, field: np.ndarray, name: str) -> np.ndarray:
 
 
 @pytest.mark.parametrize("layout", ["component", "tuned", "zorder", "lexicographic"])
-def test_zarr_python_reads_every_array(stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str) -> None:
+def test_zarr_python_reads_every_array(
+    stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str
+) -> None:
     import zarr
 
     store = stores3[layout]
@@ -39,16 +41,23 @@ def test_zarr_python_reads_every_array(stores3: dict[str, voxcast.Store], field3
         assert arr.metadata.zarr_format == 3
         np.testing.assert_array_equal(arr[...], _expected(store, field3, name))
         # a partial read exercises the shard index
-        np.testing.assert_array_equal(arr[1:3, ..., -2:], _expected(store, field3, name)[1:3, ..., -2:])
+        np.testing.assert_array_equal(
+            arr[1:3, ..., -2:], _expected(store, field3, name)[1:3, ..., -2:]
+        )
 
 
 @pytest.mark.parametrize("layout", ["component", "tuned", "zorder", "lexicographic"])
-def test_tensorstore_reads_every_array(stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str) -> None:
+def test_tensorstore_reads_every_array(
+    stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str
+) -> None:
     import tensorstore as ts
 
     store = stores3[layout]
     for a in store.arrays:
-        t = ts.open({"driver": "zarr3", "kvstore": {"driver": "file", "path": str(store.path / a["name"])}}, read=True).result()
+        t = ts.open(
+            {"driver": "zarr3", "kvstore": {"driver": "file", "path": str(store.path / a["name"])}},
+            read=True,
+        ).result()
         assert list(t.domain.labels) == list(store.dims)
         np.testing.assert_array_equal(t.read().result(), _expected(store, field3, a["name"]))
 
@@ -65,5 +74,8 @@ def test_other_k_and_4d_interop(tmp_path_factory: pytest.TempPathFactory, k: int
     for a in store.arrays:
         want = _expected(store, field, a["name"])
         np.testing.assert_array_equal(zarr.open_array(store.path / a["name"], mode="r")[...], want)
-        t = ts.open({"driver": "zarr3", "kvstore": {"driver": "file", "path": str(store.path / a["name"])}}, read=True).result()
+        t = ts.open(
+            {"driver": "zarr3", "kvstore": {"driver": "file", "path": str(store.path / a["name"])}},
+            read=True,
+        ).result()
         np.testing.assert_array_equal(t.read().result(), want)

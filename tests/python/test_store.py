@@ -27,7 +27,9 @@ def test_layout_names() -> None:
 
 
 @pytest.mark.parametrize("layout", ["component", "tuned", "zorder", "lexicographic"])
-def test_every_slice_of_every_axis(stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str) -> None:
+def test_every_slice_of_every_axis(
+    stores3: dict[str, voxcast.Store], field3: np.ndarray, layout: str
+) -> None:
     store = stores3[layout]
     assert store.shape == field3.shape
     assert store.dims == ("z", "y", "x")
@@ -40,11 +42,17 @@ def test_every_slice_of_every_axis(stores3: dict[str, voxcast.Store], field3: np
             np.testing.assert_array_equal(half, np.take(field3, at, axis=j)[1::2, 1::2])
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(data=st.data())
-def test_random_fields_and_hyperslabs(tmp_path_factory: pytest.TempPathFactory, data: st.DataObject) -> None:
+def test_random_fields_and_hyperslabs(
+    tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
+) -> None:
     ndim = data.draw(st.integers(2, 4), label="ndim")
-    shape = tuple(data.draw(st.lists(st.integers(1, 11), min_size=ndim, max_size=ndim), label="shape"))
+    shape = tuple(
+        data.draw(st.lists(st.integers(1, 11), min_size=ndim, max_size=ndim), label="shape")
+    )
     dtype = data.draw(st.sampled_from(DTYPES), label="dtype")
     layout = data.draw(st.sampled_from(list(voxcast.LAYOUTS)), label="layout")
     k = data.draw(st.integers(2, 4), label="k")
@@ -71,17 +79,25 @@ def test_random_fields_and_hyperslabs(tmp_path_factory: pytest.TempPathFactory, 
     np.testing.assert_array_equal(store.slice(axis, at), np.take(arr, at, axis=axis))
 
 
-def test_fractional_slice_interpolates(stores3: dict[str, voxcast.Store], field3: np.ndarray) -> None:
+def test_fractional_slice_interpolates(
+    stores3: dict[str, voxcast.Store], field3: np.ndarray
+) -> None:
     for store in stores3.values():
         got = store.slice("y", 12.25)
-        ref = 0.75 * field3[:, 12, :].astype(np.float32) + 0.25 * field3[:, 13, :].astype(np.float32)
+        ref = 0.75 * field3[:, 12, :].astype(np.float32) + 0.25 * field3[:, 13, :].astype(
+            np.float32
+        )
         assert got.dtype == np.float32
         np.testing.assert_allclose(got, ref, rtol=1e-6)
         half = store.slice("x", 3.5, resolution="half")
-        ref = 0.5 * (field3[1::2, 1::2, 3].astype(np.float32) + field3[1::2, 1::2, 4].astype(np.float32))
+        ref = 0.5 * (
+            field3[1::2, 1::2, 3].astype(np.float32) + field3[1::2, 1::2, 4].astype(np.float32)
+        )
         np.testing.assert_allclose(half, ref, rtol=1e-6)
         # the last grid value is allowed exactly
-        np.testing.assert_array_equal(store.slice("x", float(field3.shape[2] - 1)), field3[:, :, -1])
+        np.testing.assert_array_equal(
+            store.slice("x", float(field3.shape[2] - 1)), field3[:, :, -1]
+        )
 
 
 def test_half_resolution_reads_one_contiguous_run(stores3: dict[str, voxcast.Store]) -> None:
@@ -114,7 +130,9 @@ def test_io_accounting_is_consistent(stores3: dict[str, voxcast.Store]) -> None:
     assert again is not None and again.cache_hits == again.chunks and again.bytes_read == 0
 
 
-def test_k2_zero_component_is_the_decimated_field(stores3: dict[str, voxcast.Store], field3: np.ndarray) -> None:
+def test_k2_zero_component_is_the_decimated_field(
+    stores3: dict[str, voxcast.Store], field3: np.ndarray
+) -> None:
     import zarr
 
     store = stores3["component"]
@@ -143,14 +161,22 @@ def test_nan_is_stored_and_ignored_by_value_range(tmp_path: Path) -> None:
 
 def test_custom_dims_and_spacing(tmp_path: Path) -> None:
     arr = np.zeros((3, 4, 5), dtype=np.uint8)
-    store = voxcast.convert(arr, tmp_path / "d.zarr", dims=("a", "b", "c"), spacing=(2.0, 1.0, 0.5), progress=False)
+    store = voxcast.convert(
+        arr, tmp_path / "d.zarr", dims=("a", "b", "c"), spacing=(2.0, 1.0, 0.5), progress=False
+    )
     assert store.dims == ("a", "b", "c")
     assert store.spacing == (2.0, 1.0, 0.5)
     assert store.slice("b", 1).shape == (3, 5)
 
 
 def test_lexicographic_priority_by_name(tmp_path: Path, field3: np.ndarray) -> None:
-    store = voxcast.convert(field3, tmp_path / "l.zarr", layout="lexicographic", priority=("x", "z", "y"), progress=False)
+    store = voxcast.convert(
+        field3,
+        tmp_path / "l.zarr",
+        layout="lexicographic",
+        priority=("x", "z", "y"),
+        progress=False,
+    )
     assert store.layout_params["priority"] == [2, 0, 1]
     store.clear_cache()
     store.slice("x", 4)

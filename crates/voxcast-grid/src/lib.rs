@@ -7,6 +7,8 @@
 //!   component for a given `k`, and the bijection between field and component coordinates.
 //! * [`selection`] — per-axis selections (`start:stop:step`) and their restriction to a component.
 
+#![cfg_attr(test, allow(clippy::unwrap_used))]
+
 pub mod component;
 pub mod order;
 pub mod selection;

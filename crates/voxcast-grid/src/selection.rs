@@ -63,7 +63,7 @@ impl AxisSelection {
                 if self.step == 1 || (a1.saturating_sub(a0)) < self.len() {
                     for a in a0..a1 {
                         let i = map.to_field(a);
-                        if (i - self.start) % self.step == 0 {
+                        if (i - self.start).is_multiple_of(self.step) {
                             out.push((a, (i - self.start) / self.step));
                         }
                     }

@@ -1,6 +1,8 @@
 //! voxcast's store layer: the Zarr v3 sharded container, the layouts, the streaming writer, the read
 //! planner with its block cache, and hyperslab queries. Slices are hyperslabs one sample thick.
 
+#![cfg_attr(test, allow(clippy::unwrap_used))]
+
 pub mod array_spec;
 pub mod cache;
 pub mod calibrate;

@@ -32,6 +32,9 @@ pub struct FieldInfo {
     pub source: Option<String>,
 }
 
+/// Rank tables by (array, in-bounds shard extent): edge shards have their own.
+type RankTables = HashMap<(usize, Vec<u64>), Arc<Vec<u64>>>;
+
 #[derive(Debug)]
 pub struct StoreWriter {
     final_path: PathBuf,
@@ -40,7 +43,7 @@ pub struct StoreWriter {
     plan: LayoutPlan,
     tile: Vec<u64>,
     overwrite: bool,
-    ranks: Mutex<HashMap<(usize, Vec<u64>), Arc<Vec<u64>>>>,
+    ranks: Mutex<RankTables>,
     range: Mutex<Option<(f64, f64)>>,
     tiles_done: Mutex<Vec<bool>>,
     finished: bool,
@@ -194,7 +197,7 @@ impl StoreWriter {
         let mut tshape = vec![0u64; n];
         let mut tindex = vec![0u64; n];
         for a in 0..n {
-            if origin[a] % self.tile[a] != 0 || origin[a] >= self.info.shape[a] {
+            if !origin[a].is_multiple_of(self.tile[a]) || origin[a] >= self.info.shape[a] {
                 return Err(StoreError::invalid(format!(
                     "tile origin {origin:?} is not on the tile grid {:?}",
                     self.tile
@@ -269,7 +272,7 @@ impl StoreWriter {
                 return Ok(());
             }
             let c = spec.chunk[a];
-            if lo % c != 0 || (hi % c != 0 && hi != spec.shape[a]) {
+            if !lo.is_multiple_of(c) || (!hi.is_multiple_of(c) && hi != spec.shape[a]) {
                 return Err(StoreError::invalid(format!(
                     "internal: tile at {origin:?} does not hold whole chunks of {} along axis {a}",
                     spec.name

@@ -71,7 +71,7 @@ pub fn plan(
             "cannot store a field of shape {shape:?}: every axis needs at least one sample"
         )));
     }
-    let plan = match params {
+    let mut plan = match params {
         LayoutParams::Lexicographic { priority } => {
             ChunkOrder::Lexicographic {
                 priority: priority.clone(),
@@ -103,7 +103,46 @@ pub fn plan(
             )
         }
     };
-    // The writer spends half the budget on a tile (see `StoreWriter::create`).
+    // The writer spends half the budget on a tile (see `StoreWriter::create`). Where supercells
+    // span so much of axis 0 that a tile would not fit, thin them along axis 0.
+    let step = |a: &ArraySpec| match a.maps[0] {
+        AxisMap::Residue { k, nonzero: true } if k > 2 => k - 1,
+        _ => 1,
+    };
+    let mut thinned = false;
+    while 2 * min_tile_bytes(shape, dtype, &plan.arrays) > memory_bytes {
+        let period = |a: &ArraySpec| {
+            if a.chunk[0] >= a.shape[0] {
+                shape[0]
+            } else {
+                a.maps[0].field_alignment(a.chunk[0])
+            }
+        };
+        let Some(widest) = plan
+            .arrays
+            .iter_mut()
+            .filter(|a| a.chunk[0] > step(a))
+            .max_by_key(|a| period(a))
+        else {
+            break;
+        };
+        let st = step(widest);
+        widest.chunk[0] = ((widest.chunk[0] / 2) / st).max(1) * st;
+        let grid: Vec<u64> = widest
+            .shape
+            .iter()
+            .zip(&widest.chunk)
+            .map(|(&s, &c)| s.div_ceil(c))
+            .collect();
+        widest.shard_chunks = default_shards(&grid, &widest.order);
+        thinned = true;
+    }
+    if thinned {
+        if let Some(obj) = plan.description.as_object_mut() {
+            obj.insert("arrays".into(), describe_arrays(&plan.arrays));
+            obj.insert("thinned_for_memory".into(), Value::Bool(true));
+        }
+    }
     let need = 2 * min_tile_bytes(shape, dtype, &plan.arrays);
     if need > memory_bytes {
         return Err(StoreError::invalid(format!(

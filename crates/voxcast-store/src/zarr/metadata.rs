@@ -156,7 +156,7 @@ fn is_bytes_le(codec: &Value) -> bool {
         && codec
             .get("configuration")
             .and_then(|c| c.get("endian"))
-            .map_or(true, |e| e == "little")
+            .is_none_or(|e| e == "little")
 }
 
 /// Parses an array `zarr.json` that voxcast wrote (or one rewritten compatibly).
