@@ -41,6 +41,16 @@ def _at(text: str) -> float | int:
     return int(v) if v.is_integer() else v
 
 
+def _k_arg(text: str) -> int | str | list[int]:
+    if text == "auto":
+        return text
+    try:
+        ks = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--k {text!r} is not an integer, 'auto' or a list like 2,4") from None
+    return ks[0] if len(ks) == 1 else ks
+
+
 def cmd_convert(a: argparse.Namespace) -> int:
     import voxcast
 
@@ -51,7 +61,7 @@ def cmd_convert(a: argparse.Namespace) -> int:
         a.src,
         a.dst,
         layout=a.layout,
-        k=a.k,
+        k=_k_arg(a.k),
         dims=_names(a.dims) if a.dims else None,
         memory=a.memory,
         overwrite=a.overwrite,
@@ -186,7 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("dst", help="store directory to create")
     c.add_argument("--layout", default="component", choices=LAYOUTS)
-    c.add_argument("--k", type=int, default=2, help="component parameter k (default 2)")
+    c.add_argument(
+        "--k", default="2", help="component parameter k (default 2); tuned also takes 'auto' or 2,4"
+    )
     c.add_argument("--dims", help="axis names, comma-separated, numpy order (e.g. t,z,y,x)")
     c.add_argument(
         "--priority", help="lexicographic axis priority, slowest first (names or indices)"

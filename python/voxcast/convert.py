@@ -32,10 +32,29 @@ DEFAULT_MEMORY = 1 << 30
 LAYOUTS: tuple[str, ...] = tuple(_native.LAYOUTS)
 
 
+K_AUTO = (2, 3, 4)
+
+
+def _k_choices(k: Any) -> list[int]:
+    """``k`` as the list of allowed values: an int, ``"auto"`` (2, 3 or 4) or a sequence."""
+    if isinstance(k, str):
+        if k == "auto":
+            return list(K_AUTO)
+        raise ValueError(f"k must be an integer ≥ 2, 'auto' or a list of integers, got {k!r}")
+    values = list(k) if isinstance(k, (list, tuple)) else [k]
+    if not values or any(
+        isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < 2 for v in values
+    ):
+        raise ValueError(
+            f"k must be an integer of at least 2 ('auto' or a list for tuned), got {k!r}"
+        )
+    return [int(v) for v in values]
+
+
 def _layout_spec(
     layout: str,
     *,
-    k: int,
+    k: int | str | Sequence[int],
     ndim: int,
     dims: Sequence[str],
     priority: Sequence[str | int] | None,
@@ -45,9 +64,12 @@ def _layout_spec(
 ) -> dict[str, Any]:
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or int(k) < 2:
-        raise ValueError(f"k must be an integer of at least 2, got {k!r}")
-    spec: dict[str, Any] = {"name": layout, "k": int(k)}
+    choices = _k_choices(k)
+    if len(choices) > 1 and layout != "tuned":
+        raise ValueError(f"k={k!r} lets the device model choose k: that needs layout='tuned'")
+    spec: dict[str, Any] = {"name": layout, "k": choices[0]}
+    if layout == "tuned":
+        spec["k_choices"] = choices
     if cell_bytes is not None:
         spec["cell_bytes"] = parse_bytes(cell_bytes, "cell_bytes")
     if layout == "lexicographic":
@@ -77,7 +99,7 @@ def plan(
     dtype: Any,
     *,
     layout: str = "component",
-    k: int = 2,
+    k: int | str | Sequence[int] = 2,
     dims: Sequence[str] | None = None,
     memory: int | str | None = None,
     priority: Sequence[str | int] | None = None,
@@ -110,7 +132,7 @@ def convert(
     path: str | os.PathLike[str],
     *,
     layout: str = "component",
-    k: int = 2,
+    k: int | str | Sequence[int] = 2,
     dims: Sequence[str] | None = None,
     memory: int | str | None = None,
     overwrite: bool = False,
@@ -136,7 +158,8 @@ def convert(
 
     ``layout``: one of :data:`voxcast.LAYOUTS` — ``"component"`` (the dissertation's layout with
     parameter ``k``), ``"tuned"`` (the same components with supercells chosen by the device
-    model, see ``voxcast calibrate``), ``"zorder"`` (page-sized Morton supercells) or
+    model, see ``voxcast calibrate``; with ``k="auto"`` or a list it also picks k by the expected
+    slice time over all positions), ``"zorder"`` (page-sized Morton supercells) or
     ``"lexicographic"`` (``priority`` lists axes slowest first; default numpy order).
 
     ``dims`` names the axes (default from the source, else ``("z","y","x")`` for 3-D and

@@ -37,6 +37,7 @@ __all__ = [
     "mri_brain_path",
     "sphere",
     "time_varying",
+    "time_varying_store",
     "torus",
 ]
 
@@ -330,6 +331,33 @@ def time_varying(
     ``("z", "y", "x")``), spacing 1.0, origin 0.0.
     """
     return _TimeVaryingSource(shape, seed, dtype)
+
+
+def time_varying_store(
+    path: str | Path,
+    shape: Sequence[int] = (20, 64, 64, 64),
+    *,
+    seed: int = 0,
+    dtype: Any = "float32",
+    layout: str = "component",
+    k: Any = 2,
+    memory: int | str | None = None,
+    overwrite: bool = False,
+    progress: bool | None = None,
+) -> Any:
+    """Writes :func:`time_varying` straight into a voxcast store (box by box, in the memory
+    budget of :func:`voxcast.convert`) and returns the open :class:`voxcast.Store`."""
+    from .convert import convert
+
+    return convert(
+        time_varying(shape, seed=seed, dtype=dtype),
+        path,
+        layout=layout,
+        k=k,
+        memory=memory,
+        overwrite=overwrite,
+        progress=progress,
+    )
 
 
 # --------------------------------------------------------------------------------------

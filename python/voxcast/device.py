@@ -51,7 +51,7 @@ def calibrate(
     *,
     file_bytes: int | str = "1G",
     secs_per_depth: float = 0.5,
-    queue_depth: int = 8,
+    queue_depth: int = 32,
     save: bool = True,
 ) -> dict[str, Any]:
     """Measures the device holding ``directory`` (a scratch file of ``file_bytes`` is written and

@@ -324,7 +324,7 @@ def open(
     *,
     cache_bytes: int | str = "256M",
     direct: bool = True,
-    queue_depth: int = 8,
+    queue_depth: int = 32,
     max_gap: int | str = "64K",
     max_read: int | str = "1M",
     profile: dict[str, Any] | None = None,

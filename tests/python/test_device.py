@@ -62,3 +62,19 @@ def test_store_reports_modelled_time(tmp_path: Path) -> None:
     io = store.last_io
     assert io is not None and io.modelled_secs is not None
     assert io.modelled_secs == pytest.approx(io.bytes_read / 1e9 + io.requests / 1e4)
+
+
+def test_tuned_auto_k(tmp_path: Path) -> None:
+    arr = np.random.default_rng(3).integers(0, 255, (24, 40, 56), dtype=np.uint8)
+    store = voxcast.convert(arr, tmp_path / "a.zarr", layout="tuned", k="auto", progress=False)
+    params = store.layout_params
+    assert params["k_choices"] == [2, 3, 4]
+    assert store.k in (2, 3, 4)
+    expected = params["expected_slice_secs_per_k"]
+    best = min(expected, key=lambda k: sum(t * t for t in expected[k]))
+    assert str(store.k) == best
+    np.testing.assert_array_equal(store[...], arr)
+    with pytest.raises(ValueError, match="needs layout='tuned'"):
+        voxcast.convert(arr, tmp_path / "b.zarr", layout="component", k="auto", progress=False)
+    with pytest.raises(ValueError, match="k must be"):
+        voxcast.convert(arr, tmp_path / "c.zarr", layout="tuned", k=[2, 1], progress=False)

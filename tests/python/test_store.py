@@ -182,3 +182,15 @@ def test_lexicographic_priority_by_name(tmp_path: Path, field3: np.ndarray) -> N
     store.slice("x", 4)
     assert store.last_io is not None and store.last_io.runs == 1
     np.testing.assert_array_equal(store.slice("x", 4), field3[:, :, 4])
+
+
+def test_time_varying_store_streams_in_bounded_memory(tmp_path: Path) -> None:
+    from voxcast import datasets
+
+    store = datasets.time_varying_store(
+        tmp_path / "tv.zarr", (6, 16, 20, 24), memory="256K", progress=False
+    )
+    ref = datasets.time_varying((6, 16, 20, 24)).read()
+    assert store.dims == ("t", "z", "y", "x")
+    np.testing.assert_array_equal(store[...], ref)
+    np.testing.assert_array_equal(store.slice("t", 3), ref[3])

@@ -103,8 +103,16 @@ fn parse_layout(spec: &serde_json::Value, ndim: usize) -> PyResult<LayoutParams>
                 .get("max_cell_bytes")
                 .and_then(|v| v.as_u64())
                 .unwrap_or(8 << 20);
+            let k_choices = match spec.get("k_choices").and_then(|v| v.as_array()) {
+                Some(ks) => ks
+                    .iter()
+                    .map(|x| x.as_u64())
+                    .collect::<Option<Vec<_>>>()
+                    .ok_or_else(|| PyValueError::new_err("k choices must be integers"))?,
+                None => vec![k],
+            };
             LayoutParams::Tuned {
-                k,
+                k_choices,
                 profile,
                 policy: ReadPolicy::default(),
                 max_cell_bytes,
@@ -173,7 +181,11 @@ impl NativeStore {
                 max_read: max_read.max(4096),
                 align: 4096,
             },
-            profile: parse_profile(profile_json)?,
+            // The model prices reads at the depth this reader actually keeps in flight.
+            profile: DeviceProfile {
+                queue_depth: queue_depth as u32,
+                ..parse_profile(profile_json)?
+            },
         };
         Ok(NativeStore {
             inner: Store::open(&path, options).map_err(to_py)?,

@@ -5,11 +5,11 @@ use std::fs::File;
 use std::os::unix::fs::FileExt;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use crate::device_model::DeviceProfile;
 use crate::error::{Result, StoreError};
-use crate::io::ReadFile;
+use crate::io::{BufferPool, IoPool, ReadFile};
 
 /// Calibration settings.
 #[derive(Debug, Clone)]
@@ -29,7 +29,7 @@ impl Default for CalibrateOptions {
             file_bytes: 1 << 30,
             depths: vec![1, 4, 8, 16, 32],
             secs_per_depth: 0.5,
-            queue_depth: 8,
+            queue_depth: 32,
         }
     }
 }
@@ -92,38 +92,26 @@ fn run(path: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
     let rf = ReadFile::open(path, true)?;
     let pages = size / 4096;
     let mut reads_per_sec = Vec::new();
+    // Random 4 KiB reads through the same pool and par_iter the reader uses, so the per-read
+    // cost includes its scheduling overhead, in batches until the time per depth is spent.
     for &qd in &opts.depths {
-        let count = AtomicU64::new(0);
-        let deadline = Instant::now() + Duration::from_secs_f64(opts.secs_per_depth);
+        let pool = IoPool::new(qd as usize)?;
+        let buffers = BufferPool::new(64 << 20);
+        let mut state = 0x1234_5678 ^ u64::from(qd) << 32;
+        let mut count = 0u64;
         let t0 = Instant::now();
-        let failed = std::thread::scope(|s| {
-            let handles: Vec<_> = (0..qd)
-                .map(|t| {
-                    let (rf, count) = (&rf, &count);
-                    s.spawn(move || -> Result<()> {
-                        let mut state = 0x1234_5678 ^ u64::from(t) << 32;
-                        while Instant::now() < deadline {
-                            let page = splitmix(&mut state) % pages;
-                            rf.read_at(page * 4096, 4096, path)?;
-                            count.fetch_add(1, Ordering::Relaxed);
-                        }
-                        Ok(())
-                    })
+        while t0.elapsed().as_secs_f64() < opts.secs_per_depth {
+            let batch: Vec<u64> = (0..256).map(|_| splitmix(&mut state) % pages).collect();
+            pool.pool.install(|| {
+                use rayon::prelude::*;
+                batch.par_iter().try_for_each(|&page| {
+                    rf.read_into(buffers.take(4096), page * 4096, path)
+                        .map(drop)
                 })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join())
-                .find(|r| !matches!(r, Ok(Ok(()))))
-        });
-        if let Some(r) = failed {
-            return Err(match r {
-                Ok(Err(e)) => e,
-                _ => StoreError::invalid("calibration thread failed"),
-            });
+            })?;
+            count += batch.len() as u64;
         }
-        let secs = t0.elapsed().as_secs_f64();
-        reads_per_sec.push((qd, count.load(Ordering::Relaxed) as f64 / secs));
+        reads_per_sec.push((qd, count as f64 / t0.elapsed().as_secs_f64()));
     }
     // Streaming: 4 MiB reads, 4 in flight, over the whole file.
     let next = AtomicU64::new(0);

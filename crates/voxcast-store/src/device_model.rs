@@ -20,14 +20,21 @@ pub struct DeviceProfile {
 }
 
 impl Default for DeviceProfile {
-    /// The figures measured on this project's reference machine (fast flash behind KVM): 4 KiB
-    /// O_DIRECT at depth 1 ≈ 33 µs, ≈ 10–13 µs per read with 8 in flight, ≈ 2.2 GB/s streaming.
+    /// The figures `voxcast calibrate` measured on this project's reference machine (fast flash
+    /// behind KVM, 2 vCPUs): 4 KiB O_DIRECT at depth 1 ≈ 37 µs, ≈ 10 µs per read with 32 in
+    /// flight, ≈ 2.2 GB/s streaming.
     fn default() -> Self {
         DeviceProfile {
             source: "default".into(),
             bandwidth_bytes_per_sec: 2.2e9,
-            reads_per_sec: vec![(1, 30_000.0), (4, 70_000.0), (8, 85_000.0), (16, 95_000.0)],
-            queue_depth: 8,
+            reads_per_sec: vec![
+                (1, 27_000.0),
+                (4, 62_000.0),
+                (8, 87_000.0),
+                (16, 102_000.0),
+                (32, 103_000.0),
+            ],
+            queue_depth: 32,
             measured_on: None,
         }
     }
@@ -90,10 +97,10 @@ mod tests {
     #[test]
     fn interpolates_iops() {
         let p = DeviceProfile::default();
-        assert_eq!(p.iops_at(1), 30_000.0);
-        assert!((p.iops_at(6) - 77_500.0).abs() < 1e-6);
-        assert_eq!(p.iops_at(64), 95_000.0);
-        let t = p.model_secs(2_200_000, 85);
+        assert_eq!(p.iops_at(1), 27_000.0);
+        assert!((p.iops_at(6) - 74_500.0).abs() < 1e-6);
+        assert_eq!(p.iops_at(64), 103_000.0);
+        let t = p.model_secs(2_200_000, 103);
         assert!((t - 0.002).abs() < 1e-9);
     }
 }

@@ -23,7 +23,7 @@ fn params(name: &str, n: usize, k: u64) -> LayoutParams {
         "zorder" => LayoutParams::Zorder { cell_bytes: 64 },
         "component" => LayoutParams::Component { k, cell_bytes: 64 },
         _ => LayoutParams::Tuned {
-            k,
+            k_choices: vec![k],
             profile: DeviceProfile::default(),
             policy: ReadPolicy::default(),
             max_cell_bytes: 4096,

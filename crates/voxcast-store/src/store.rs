@@ -40,7 +40,7 @@ impl Default for ReadOptions {
         ReadOptions {
             cache_bytes: 256 << 20,
             direct: true,
-            queue_depth: 8,
+            queue_depth: 32,
             policy: ReadPolicy::default(),
             profile: DeviceProfile::default(),
         }

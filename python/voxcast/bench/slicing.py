@@ -521,13 +521,15 @@ class VoxcastReader(Reader):
 
     kind = "voxcast"
 
-    def __init__(self, name: str, path: Path, voxcast: Any) -> None:
+    def __init__(self, name: str, path: Path, voxcast: Any, queue_depth: int | None = None) -> None:
         super().__init__(name, path)
         self._voxcast = voxcast
+        self.queue_depth = queue_depth
         self.store: Any = None
 
     def open(self) -> None:
-        self.store = self._voxcast.open(self.path)
+        kwargs = {} if self.queue_depth is None else {"queue_depth": self.queue_depth}
+        self.store = self._voxcast.open(self.path, **kwargs)
 
     def reset(self) -> None:
         self.store.clear_cache()
@@ -1203,6 +1205,7 @@ def _open_readers(
     peers: Sequence[str],
     progress: bool,
     report: dict[str, Any],
+    queue_depth: int | None = None,
 ) -> list[Reader]:
     readers: list[Reader] = []
     skipped: dict[str, str] = report["skipped"]
@@ -1217,7 +1220,9 @@ def _open_readers(
             for layout in layouts:
                 try:
                     builds[layout] = build_voxcast_store(voxcast, workdir, volume, layout)
-                    r: Reader = VoxcastReader(layout, Path(builds[layout]["path"]), voxcast)
+                    r: Reader = VoxcastReader(
+                        layout, Path(builds[layout]["path"]), voxcast, queue_depth
+                    )
                     r.open()
                     readers.append(r)
                 except Exception as exc:
@@ -1265,6 +1270,7 @@ def run(
     keep: bool = True,
     progress: bool = True,
     cold: str = "auto",
+    queue_depth: int | None = None,
     command_line: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Run the slicing benchmark and return the report (also written to ``json_path`` and drawn
@@ -1299,6 +1305,7 @@ def run(
             "peers": list(peers),
             "keep": keep,
             "cold": cold,
+            "queue_depth": queue_depth,
         },
         "machine": common.machine_facts(
             workdir, packages=("numpy", "zarr", "tensorstore", "h5py", "matplotlib", "voxcast")
@@ -1309,7 +1316,7 @@ def run(
     }
     volume = ensure_volume(workdir, shape, progress=progress)
     report["volume"] = volume
-    readers = _open_readers(workdir, volume, layouts, peers, progress, report)
+    readers = _open_readers(workdir, volume, layouts, peers, progress, report, queue_depth)
     report["store_order"] = [r.name for r in readers]
     report["stores"] = {}
     for r in readers:
@@ -1460,6 +1467,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--cold", choices=("auto", "drop_caches", "fadvise"), default="auto")
     parser.add_argument(
+        "--queue-depth",
+        type=int,
+        default=None,
+        help="reads in flight for voxcast stores (default: voxcast's)",
+    )
+    parser.add_argument(
         "--no-keep", action="store_true", help="delete volume and stores afterwards"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -1481,6 +1494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         keep=not args.no_keep,
         progress=not args.no_progress,
         cold=args.cold,
+        queue_depth=args.queue_depth,
         command_line=cmd,
     )
     return 1 if report.get("mismatches") else 0

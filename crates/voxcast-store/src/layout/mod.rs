@@ -41,8 +41,9 @@ pub enum LayoutParams {
         k: u64,
         cell_bytes: u64,
     },
+    /// `k_choices`: the k the user allows; the one with the best expected slice time is kept.
     Tuned {
-        k: u64,
+        k_choices: Vec<u64>,
         profile: DeviceProfile,
         policy: ReadPolicy,
         max_cell_bytes: u64,
@@ -86,16 +87,23 @@ pub fn plan(
             component::plan(shape, dtype, *k, *cell_bytes)
         }
         LayoutParams::Tuned {
-            k,
+            k_choices,
             profile,
             policy,
             max_cell_bytes,
         } => {
-            check_k(*k)?;
+            if k_choices.is_empty() {
+                return Err(StoreError::invalid(
+                    "the tuned layout needs at least one allowed k",
+                ));
+            }
+            for &k in k_choices {
+                check_k(k)?;
+            }
             tuned::plan(
                 shape,
                 dtype,
-                *k,
+                k_choices,
                 profile,
                 policy,
                 *max_cell_bytes,

@@ -264,7 +264,137 @@ fn choose(options: &[Vec<Candidate>], fixed: &[f64]) -> Vec<usize> {
     pick
 }
 
+/// Plans the tuned layout for each `k` in `k_choices` and keeps the one with the smallest expected
+/// full-resolution slice time over all positions α (a fraction 1/k of them are the fast α ≡ 0 mod k).
 pub fn plan(
+    shape: &[u64],
+    dtype: DataType,
+    k_choices: &[u64],
+    profile: &DeviceProfile,
+    policy: &ReadPolicy,
+    max_cell_bytes: u64,
+    memory_bytes: u64,
+) -> LayoutPlan {
+    let mut best: Option<(f64, LayoutPlan, Vec<f64>)> = None;
+    let mut per_k = serde_json::Map::new();
+    for &k in k_choices {
+        let p = plan_for_k(
+            shape,
+            dtype,
+            k,
+            profile,
+            policy,
+            max_cell_bytes,
+            memory_bytes,
+        );
+        let expected = expected_slice_secs(shape, &p.arrays, k, profile, policy);
+        let score = objective(&expected);
+        per_k.insert(k.to_string(), json!(expected));
+        if best.as_ref().is_none_or(|b| score < b.0) {
+            best = Some((score, p, expected));
+        }
+    }
+    let Some((_, mut p, expected)) = best else {
+        return plan_for_k(
+            shape,
+            dtype,
+            2,
+            profile,
+            policy,
+            max_cell_bytes,
+            memory_bytes,
+        );
+    };
+    if let Some(obj) = p.description.as_object_mut() {
+        obj.insert("k_choices".into(), json!(k_choices));
+        obj.insert(
+            "expected_slice_secs_per_axis_any_alpha".into(),
+            json!(expected),
+        );
+        obj.insert(
+            "expected_slice_secs_per_k".into(),
+            serde_json::Value::Object(per_k),
+        );
+    }
+    p
+}
+
+/// Modelled seconds of one array's share of a slice across field `axis` (any α), for the array's
+/// own chunk order: closed form for lexicographic orders, the planner on the rank table for Morton.
+fn array_slice_cost(
+    spec: &ArraySpec,
+    axis: usize,
+    profile: &DeviceProfile,
+    policy: &ReadPolicy,
+) -> f64 {
+    let cb = spec.chunk_bytes();
+    match &spec.order {
+        ChunkOrder::Lexicographic { priority } => {
+            lexicographic_slice_cost(
+                &spec.shape,
+                &spec.chunk,
+                priority,
+                axis,
+                cb,
+                profile,
+                policy,
+            )
+            .2
+        }
+        ChunkOrder::Morton => {
+            use crate::plan::{coalesce, ByteRange};
+            let grid = spec.chunk_grid();
+            if num_elements(&grid) > (1 << 20) {
+                // Too big to rank here: price it as one read per chunk of the plane.
+                let plane = num_elements(&grid) / grid[axis];
+                return profile.model_secs(plane * cb, plane);
+            }
+            let table = spec.order.rank_table(&grid);
+            let mid = grid[axis] / 2;
+            let mut ranges = Vec::new();
+            voxcast_grid::shape::for_each_coord(&grid, |c| {
+                if c[axis] == mid {
+                    let r = table[voxcast_grid::shape::c_linear(c, &grid) as usize];
+                    ranges.push(ByteRange {
+                        file: 0,
+                        offset: r * cb,
+                        len: cb,
+                    });
+                }
+            });
+            ranges.sort_unstable();
+            let reads = coalesce(&ranges, policy);
+            profile.model_secs(reads.iter().map(|r| r.len).sum(), reads.len() as u64)
+        }
+    }
+}
+
+/// Expected full-resolution slice time per field axis over all α: α ≡ 0 mod k (probability 1/k)
+/// needs the arrays whose bit is 0 on that axis, other α those whose bit is 1.
+fn expected_slice_secs(
+    shape: &[u64],
+    arrays: &[ArraySpec],
+    k: u64,
+    profile: &DeviceProfile,
+    policy: &ReadPolicy,
+) -> Vec<f64> {
+    (0..shape.len())
+        .map(|j| {
+            let (mut fast, mut slow) = (0.0, 0.0);
+            for a in arrays {
+                let cost = array_slice_cost(a, j, profile, policy);
+                match a.maps[j] {
+                    AxisMap::Residue { nonzero: true, .. } => slow += cost,
+                    _ => fast += cost,
+                }
+            }
+            (fast + (k - 1) as f64 * slow) / k as f64
+        })
+        .collect()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn plan_for_k(
     shape: &[u64],
     dtype: DataType,
     k: u64,
@@ -392,6 +522,41 @@ mod tests {
     use super::*;
 
     #[test]
+    fn auto_k_picks_the_best_expected_time() {
+        let shape = [64u64, 96, 128];
+        let prof = DeviceProfile::default();
+        let pol = ReadPolicy::default();
+        let p = plan(
+            &shape,
+            DataType::U8,
+            &[2, 3, 4],
+            &prof,
+            &pol,
+            8 << 20,
+            1 << 30,
+        );
+        let per_k = p.description["expected_slice_secs_per_k"]
+            .as_object()
+            .cloned()
+            .unwrap_or_default();
+        assert_eq!(per_k.len(), 3);
+        let chosen = p.description["k"].as_u64().unwrap_or(0);
+        let score = |k: &str| {
+            per_k[k]
+                .as_array()
+                .map(|v| {
+                    v.iter()
+                        .map(|x| x.as_f64().unwrap_or(0.0).powi(2))
+                        .sum::<f64>()
+                })
+                .unwrap_or(f64::MAX)
+        };
+        for k in ["2", "3", "4"] {
+            assert!(score(&chosen.to_string()) <= score(k));
+        }
+    }
+
+    #[test]
     fn closed_form_cost_matches_the_planner() {
         // Compare against coalescing the explicit chunk offsets of a lexicographic array.
         use crate::plan::{coalesce, ByteRange};
@@ -446,7 +611,7 @@ mod tests {
         let p = plan(
             &shape,
             DataType::U8,
-            2,
+            &[2],
             &DeviceProfile::default(),
             &ReadPolicy::default(),
             8 << 20,
