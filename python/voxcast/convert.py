@@ -61,6 +61,7 @@ def _layout_spec(
     cell_bytes: int | None,
     max_cell_bytes: int | None,
     profile: dict[str, Any] | None,
+    other_alpha_weight: float | None = None,
 ) -> dict[str, Any]:
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
@@ -91,6 +92,12 @@ def _layout_spec(
         spec["profile"] = profile if profile is not None else load_profile()
         if max_cell_bytes is not None:
             spec["max_cell_bytes"] = parse_bytes(max_cell_bytes, "max_cell_bytes")
+        if other_alpha_weight is not None:
+            if not other_alpha_weight >= 0:
+                raise ValueError(f"other_alpha_weight must be ≥ 0, got {other_alpha_weight!r}")
+            spec["other_alpha_weight"] = float(other_alpha_weight)
+    elif other_alpha_weight is not None:
+        raise ValueError("other_alpha_weight= applies to the tuned layout only")
     return spec
 
 
@@ -106,6 +113,7 @@ def plan(
     cell_bytes: int | None = None,
     max_cell_bytes: int | str | None = None,
     profile: dict[str, Any] | None = None,
+    other_alpha_weight: float | None = None,
 ) -> dict[str, Any]:
     """What :func:`convert` would build for a field of ``shape``/``dtype``, without writing:
     the arrays with their supercells, orders and shards, and the conversion tile shape."""
@@ -120,6 +128,7 @@ def plan(
         cell_bytes=cell_bytes,
         max_cell_bytes=max_cell_bytes,
         profile=profile,
+        other_alpha_weight=other_alpha_weight,
     )
     mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
     return json.loads(
@@ -142,6 +151,7 @@ def convert(
     cell_bytes: int | None = None,
     max_cell_bytes: int | str | None = None,
     profile: dict[str, Any] | None = None,
+    other_alpha_weight: float | None = None,
     progress: bool | None = None,
     shape: Sequence[int] | None = None,
     dtype: Any = None,
@@ -161,6 +171,9 @@ def convert(
     model, see ``voxcast calibrate``; with ``k="auto"`` or a list it also picks k by the expected
     slice time over all positions), ``"zorder"`` (page-sized Morton supercells) or
     ``"lexicographic"`` (``priority`` lists axes slowest first; default numpy order).
+
+    ``other_alpha_weight`` (tuned only, default 0.001) weighs slices at α ≢ 0 mod k against the
+    fast ones in the device model's objective: raise it if you slice at arbitrary positions.
 
     ``dims`` names the axes (default from the source, else ``("z","y","x")`` for 3-D and
     ``("t","z","y","x")`` for 4-D). ``memory`` bounds conversion memory (default 1 GiB; see the
@@ -198,6 +211,7 @@ def convert(
             cell_bytes=cell_bytes,
             max_cell_bytes=max_cell_bytes,
             profile=profile,
+            other_alpha_weight=other_alpha_weight,
         )
         mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
         writer = _native.NativeWriter(

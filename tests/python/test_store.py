@@ -109,7 +109,11 @@ def test_half_resolution_reads_one_contiguous_run(stores3: dict[str, voxcast.Sto
             io = store.last_io
             assert io is not None
             assert io.runs == 1, (layout, axis, io)
-            assert io.block_bytes == io.payload_bytes, (layout, axis, io)
+            assert io.requests == 1, (layout, axis, io)
+            assert len(io.per_array) == 1, (layout, axis, io)
+            if layout == "component":
+                # whole-plane page cells here: exactly the payload
+                assert io.block_bytes == io.payload_bytes, (layout, axis, io)
             assert io.contiguity == 1.0
 
 

@@ -111,11 +111,16 @@ fn parse_layout(spec: &serde_json::Value, ndim: usize) -> PyResult<LayoutParams>
                     .ok_or_else(|| PyValueError::new_err("k choices must be integers"))?,
                 None => vec![k],
             };
+            let other_alpha_weight = spec
+                .get("other_alpha_weight")
+                .and_then(|v| v.as_f64())
+                .unwrap_or(voxcast_store::layout::tuned::DEFAULT_OTHER_ALPHA_WEIGHT);
             LayoutParams::Tuned {
                 k_choices,
                 profile,
                 policy: ReadPolicy::default(),
                 max_cell_bytes,
+                other_alpha_weight,
             }
         }
         other => {

@@ -4,7 +4,6 @@
 use std::fs::File;
 use std::os::unix::fs::FileExt;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use crate::device_model::DeviceProfile;
@@ -113,31 +112,26 @@ fn run(path: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
         }
         reads_per_sec.push((qd, count as f64 / t0.elapsed().as_secs_f64()));
     }
-    // Streaming: 4 MiB reads, 4 in flight, over the whole file.
-    let next = AtomicU64::new(0);
-    let t0 = Instant::now();
-    std::thread::scope(|s| -> Result<()> {
-        let hs: Vec<_> = (0..4)
-            .map(|_| {
-                let (rf, next) = (&rf, &next);
-                s.spawn(move || -> Result<()> {
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        if i * block >= size {
-                            return Ok(());
-                        }
-                        rf.read_at(i * block, block as usize, path)?;
-                    }
-                })
+    // Streaming: the reader's own reads (1 MiB, `queue_depth` in flight, through its pool) over
+    // the whole file, three passes, median — one pass on a shared machine is too noisy to trust.
+    let pool = IoPool::new(opts.queue_depth as usize)?;
+    let buffers = BufferPool::new(256 << 20);
+    let piece = 1u64 << 20;
+    let offsets: Vec<u64> = (0..size / piece).map(|i| i * piece).collect();
+    let mut passes = Vec::new();
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        pool.pool.install(|| {
+            use rayon::prelude::*;
+            offsets.par_iter().try_for_each(|&off| {
+                rf.read_into(buffers.take(piece as usize), off, path)
+                    .map(drop)
             })
-            .collect();
-        for h in hs {
-            h.join()
-                .map_err(|_| StoreError::invalid("calibration thread failed"))??;
-        }
-        Ok(())
-    })?;
-    let bandwidth = size as f64 / t0.elapsed().as_secs_f64();
+        })?;
+        passes.push(size as f64 / t0.elapsed().as_secs_f64());
+    }
+    passes.sort_by(f64::total_cmp);
+    let bandwidth = passes[passes.len() / 2];
     Ok(DeviceProfile {
         source: if rf.direct {
             "calibrated".into()

@@ -27,6 +27,7 @@ fn params(name: &str, n: usize, k: u64) -> LayoutParams {
             profile: DeviceProfile::default(),
             policy: ReadPolicy::default(),
             max_cell_bytes: 4096,
+            other_alpha_weight: crate::layout::tuned::DEFAULT_OTHER_ALPHA_WEIGHT,
         },
     }
 }
@@ -295,6 +296,9 @@ fn half_resolution_type_ii_slice_is_one_run() {
         assert_eq!(as_u16(&bytes), expected(&shape, &sel));
         let io = store.last_io();
         assert_eq!(io.runs, 1, "axis {axis}: {io:?}");
-        assert_eq!(io.block_bytes, io.payload_bytes, "axis {axis}: {io:?}");
+        assert_eq!(io.requests, 1, "axis {axis}: {io:?}");
+        // Only the Type II component is read; supercells may pad the plane's edges.
+        assert_eq!(io.per_array.len(), 1, "axis {axis}: {io:?}");
+        assert!(io.block_bytes < 4 * io.payload_bytes, "axis {axis}: {io:?}");
     }
 }

@@ -1271,6 +1271,7 @@ def run(
     progress: bool = True,
     cold: str = "auto",
     queue_depth: int | None = None,
+    odd_alphas: bool = False,
     command_line: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Run the slicing benchmark and return the report (also written to ``json_path`` and drawn
@@ -1306,6 +1307,7 @@ def run(
             "keep": keep,
             "cold": cold,
             "queue_depth": queue_depth,
+            "odd_alphas": odd_alphas,
         },
         "machine": common.machine_facts(
             workdir, packages=("numpy", "zarr", "tensorstore", "h5py", "matplotlib", "voxcast")
@@ -1325,6 +1327,9 @@ def run(
         except Exception as exc:
             report["stores"][r.name] = {"kind": r.kind, "path": str(r.path), "error": str(exc)}
     alphas = {axis: alphas_for(shape[AXIS_INDEX[axis]], num_alphas) for axis in AXES}
+    if odd_alphas:
+        # The positions the component layouts are not built for (α ≢ 0 mod 2).
+        alphas = {axis: [a + 1 for a in values] for axis, values in alphas.items()}
     report["alphas"] = alphas
     report["slice_shapes"] = {
         axis: {res: list(slice_shape(shape, axis, res)) for res in RESOLUTIONS} for axis in AXES
@@ -1467,6 +1472,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--cold", choices=("auto", "drop_caches", "fadvise"), default="auto")
     parser.add_argument(
+        "--odd-alphas",
+        action="store_true",
+        help="slice at odd positions (α+1) instead of even ones (targets are for even α)",
+    )
+    parser.add_argument(
         "--queue-depth",
         type=int,
         default=None,
@@ -1495,6 +1505,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         progress=not args.no_progress,
         cold=args.cold,
         queue_depth=args.queue_depth,
+        odd_alphas=args.odd_alphas,
         command_line=cmd,
     )
     return 1 if report.get("mismatches") else 0

@@ -47,6 +47,8 @@ pub enum LayoutParams {
         profile: DeviceProfile,
         policy: ReadPolicy,
         max_cell_bytes: u64,
+        /// Weight of slices at α ≢ 0 mod k (see `tuned::DEFAULT_OTHER_ALPHA_WEIGHT`).
+        other_alpha_weight: f64,
     },
 }
 
@@ -91,6 +93,7 @@ pub fn plan(
             profile,
             policy,
             max_cell_bytes,
+            other_alpha_weight,
         } => {
             if k_choices.is_empty() {
                 return Err(StoreError::invalid(
@@ -107,6 +110,7 @@ pub fn plan(
                 profile,
                 policy,
                 *max_cell_bytes,
+                *other_alpha_weight,
                 memory_bytes,
             )
         }

@@ -95,6 +95,8 @@ fn permutations(items: &[usize]) -> Vec<Vec<usize>> {
 
 struct Limits {
     item: u64,
+    /// Weight of other-α slices in the objective.
+    slow_weight: f64,
     max_cell_bytes: u64,
     /// Largest field alignment allowed along axis 0 (conversion tiles are that many planes).
     max_axis0_field: u64,
@@ -110,47 +112,40 @@ fn fits(cell: &[u64], maps: &[AxisMap], cshape: &[u64], field_len0: u64, lim: &L
     bytes <= lim.max_cell_bytes && (axis0 <= lim.max_axis0_field || cell[0] == 1)
 }
 
-/// Type II: 1 thick along `j`, as wide as the limits allow elsewhere, `j` slowest.
-fn type_ii_cell(
-    cshape: &[u64],
-    maps: &[AxisMap],
-    j: usize,
-    field_len0: u64,
-    lim: &Limits,
-) -> Vec<u64> {
-    let n = cshape.len();
-    let mut cell = cshape.to_vec();
-    cell[j] = 1;
-    // Shrink the slowest other axis first: the run stays contiguous either way, but a narrower axis 0
-    // keeps conversion tiles small.
-    while !fits(&cell, maps, cshape, field_len0, lim) {
-        let Some(a) = (0..n).find(|&a| a != j && cell[a] > 1) else {
-            break;
-        };
-        cell[a] = if cell[a].is_power_of_two() {
-            cell[a] / 2
-        } else {
-            cell[a].next_power_of_two() / 2
-        };
-    }
-    align_to_maps(&mut cell, cshape, maps);
-    cell
-}
-
 /// One supercell choice of one component with its modelled slice time along every field axis
 /// (0 for the axes that do not need the component).
 #[derive(Debug, Clone)]
 struct Candidate {
     cell: Vec<u64>,
     priority: Vec<usize>,
+    /// Per field axis: seconds for slices at α ≡ 0 mod k (axes whose bit is 0).
     secs: Vec<f64>,
+    /// Per field axis: seconds for slices at other α (axes whose bit is 1).
+    slow: Vec<f64>,
 }
 
-/// Every admissible supercell and order of a Type III/IV component, with per-axis costs.
+impl Candidate {
+    fn score(&self, slow_weight: f64) -> f64 {
+        self.secs.iter().sum::<f64>() + slow_weight.sqrt() * self.slow.iter().sum::<f64>()
+    }
+}
+
+/// Default weight of slices at α ≢ 0 mod k in the objective, relative to the fast positions the
+/// layout is for. 0.001 only breaks ties among supercells that are equally good for the fast
+/// positions, so the fast slices keep their speed while the worst other-α slice gets about twice
+/// as fast (on the 2048×1216×800 benchmark: modelled 446 → 210 ms). Larger weights trade fast
+/// slices for the others (0.003: fast +25 %, other −50 %).
+pub const DEFAULT_OTHER_ALPHA_WEIGHT: f64 = 0.001;
+
+/// Every admissible supercell and order of a component, with per-axis costs for the slices at
+/// α ≡ 0 mod k (its zero-bit axes) and at other α (its one-bit axes). Type II components keep
+/// extent 1 along their axis and that axis slowest, so their own slice stays one run.
+#[allow(clippy::too_many_arguments)]
 fn candidates(
     cshape: &[u64],
     maps: &[AxisMap],
     zeros: &[usize],
+    type_ii: bool,
     field_len0: u64,
     lim: &Limits,
     profile: &DeviceProfile,
@@ -158,15 +153,29 @@ fn candidates(
 ) -> Vec<Candidate> {
     let n = cshape.len();
     let ones: Vec<usize> = (0..n).filter(|a| !zeros.contains(a)).collect();
-    let orders: Vec<Vec<usize>> = permutations(zeros)
-        .into_iter()
-        .map(|mut p| {
-            p.extend(&ones);
-            p
+    let mut orders: Vec<Vec<usize>> = Vec::new();
+    for z in permutations(zeros) {
+        for o in permutations(&ones) {
+            let mut p = z.clone();
+            p.extend(&o);
+            orders.push(p);
+        }
+    }
+    let choices: Vec<Vec<u64>> = (0..n)
+        .map(|a| {
+            if type_ii && zeros.contains(&a) {
+                vec![1]
+            } else {
+                extents(cshape[a], &maps[a])
+            }
         })
         .collect();
-    let choices: Vec<Vec<u64>> = (0..n).map(|a| extents(cshape[a], &maps[a])).collect();
-    let min_bytes = PAGE_BYTES.min(num_elements(cshape) * lim.item);
+    // At least a page, or the largest cell there is when the component is smaller than that.
+    let largest: u64 = choices
+        .iter()
+        .map(|c| c.iter().copied().max().unwrap_or(1))
+        .product();
+    let min_bytes = PAGE_BYTES.min(largest * lim.item);
     let mut out = Vec::new();
     let mut idx = vec![0usize; n];
     'outer: loop {
@@ -174,17 +183,22 @@ fn candidates(
         let bytes = num_elements(&cell) * lim.item;
         if bytes >= min_bytes && fits(&cell, maps, cshape, field_len0, lim) {
             for priority in &orders {
+                let cost = |j: usize| {
+                    lexicographic_slice_cost(cshape, &cell, priority, j, bytes, profile, policy).2
+                };
                 let mut secs = vec![0.0; n];
+                let mut slow = vec![0.0; n];
                 for &j in zeros {
-                    secs[j] = lexicographic_slice_cost(
-                        cshape, &cell, priority, j, bytes, profile, policy,
-                    )
-                    .2;
+                    secs[j] = cost(j);
+                }
+                for &j in &ones {
+                    slow[j] = cost(j);
                 }
                 out.push(Candidate {
                     cell: cell.clone(),
                     priority: priority.clone(),
                     secs,
+                    slow,
                 });
             }
         }
@@ -197,12 +211,13 @@ fn candidates(
         }
         break;
     }
-    // The descent only needs the good ones: keep the best by total time.
+    // The descent only needs the good ones: keep the best by their own weighted time.
+    // Ties (e.g. Type I shapes when other positions do not count) go to the larger cell:
+    // fewer chunks, a smaller index, cheaper planning.
     out.sort_by(|a, b| {
-        a.secs
-            .iter()
-            .sum::<f64>()
-            .total_cmp(&b.secs.iter().sum::<f64>())
+        a.score(lim.slow_weight)
+            .total_cmp(&b.score(lim.slow_weight))
+            .then_with(|| num_elements(&b.cell).cmp(&num_elements(&a.cell)))
     });
     out.truncate(MAX_CANDIDATES);
     out
@@ -211,45 +226,44 @@ fn candidates(
 /// Candidates per component kept for the descent.
 const MAX_CANDIDATES: usize = 1500;
 
-/// The objective over whole slices: Σ_axes T_axis², T_axis = Σ of the components it needs. The
-/// square keeps every axis fast instead of trading one axis for the others.
-fn objective(totals: &[f64]) -> f64 {
-    totals.iter().map(|t| t * t).sum()
+/// The objective over whole slices: Σ_axes T_axis² + w·Σ_axes S_axis², T the fast-α slice time
+/// (sum over the components it needs), S the other-α slice time. The square keeps every axis fast
+/// instead of trading one axis for the others.
+fn objective(fast: &[f64], slow: &[f64], slow_weight: f64) -> f64 {
+    fast.iter().map(|t| t * t).sum::<f64>() + slow_weight * slow.iter().map(|t| t * t).sum::<f64>()
 }
 
 /// Picks one candidate per component minimising [`objective`], by coordinate descent from each
-/// component's own best (sum over its axes). `fixed` holds the per-axis time of everything else.
-fn choose(options: &[Vec<Candidate>], fixed: &[f64]) -> Vec<usize> {
-    let sum = |c: &Candidate| c.secs.iter().sum::<f64>();
-    let mut pick: Vec<usize> = options
-        .iter()
-        .map(|o| {
-            (0..o.len())
-                .min_by(|&a, &b| sum(&o[a]).total_cmp(&sum(&o[b])))
-                .unwrap_or(0)
-        })
-        .collect();
-    let totals = |pick: &[usize]| -> Vec<f64> {
-        let mut t = fixed.to_vec();
+/// component's own best.
+fn choose(options: &[Vec<Candidate>], n: usize, slow_weight: f64) -> Vec<usize> {
+    let mut pick: Vec<usize> = vec![0; options.len()]; // candidates are sorted by score
+    let totals = |pick: &[usize]| -> (Vec<f64>, Vec<f64>) {
+        let (mut f, mut s) = (vec![0.0; n], vec![0.0; n]);
         for (o, &p) in options.iter().zip(pick) {
             if let Some(c) = o.get(p) {
-                for (tj, cj) in t.iter_mut().zip(&c.secs) {
-                    *tj += cj;
+                for j in 0..n {
+                    f[j] += c.secs[j];
+                    s[j] += c.slow[j];
                 }
             }
         }
-        t
+        (f, s)
     };
     for _round in 0..16 {
         let mut changed = false;
         for i in 0..options.len() {
-            let mut best = (objective(&totals(&pick)), pick[i]);
-            for cand in 0..options[i].len() {
-                let mut trial = pick.clone();
-                trial[i] = cand;
-                let f = objective(&totals(&trial));
-                if f < best.0 - 1e-15 {
-                    best = (f, cand);
+            let (f0, s0) = totals(&pick);
+            let mine = &options[i][pick[i]];
+            // Everything but component i.
+            let fb: Vec<f64> = (0..n).map(|j| f0[j] - mine.secs[j]).collect();
+            let sb: Vec<f64> = (0..n).map(|j| s0[j] - mine.slow[j]).collect();
+            let mut best = (f64::INFINITY, pick[i]);
+            for (ci, c) in options[i].iter().enumerate() {
+                let f: Vec<f64> = (0..n).map(|j| fb[j] + c.secs[j]).collect();
+                let s: Vec<f64> = (0..n).map(|j| sb[j] + c.slow[j]).collect();
+                let v = objective(&f, &s, slow_weight);
+                if v < best.0 - 1e-15 {
+                    best = (v, ci);
                 }
             }
             if best.1 != pick[i] {
@@ -264,6 +278,7 @@ fn choose(options: &[Vec<Candidate>], fixed: &[f64]) -> Vec<usize> {
     pick
 }
 
+#[allow(clippy::too_many_arguments)]
 /// Plans the tuned layout for each `k` in `k_choices` and keeps the one with the smallest expected
 /// full-resolution slice time over all positions α (a fraction 1/k of them are the fast α ≡ 0 mod k).
 pub fn plan(
@@ -273,6 +288,7 @@ pub fn plan(
     profile: &DeviceProfile,
     policy: &ReadPolicy,
     max_cell_bytes: u64,
+    other_alpha_weight: f64,
     memory_bytes: u64,
 ) -> LayoutPlan {
     let mut best: Option<(f64, LayoutPlan, Vec<f64>)> = None;
@@ -285,10 +301,11 @@ pub fn plan(
             profile,
             policy,
             max_cell_bytes,
+            other_alpha_weight,
             memory_bytes,
         );
         let expected = expected_slice_secs(shape, &p.arrays, k, profile, policy);
-        let score = objective(&expected);
+        let score: f64 = expected.iter().map(|t| t * t).sum();
         per_k.insert(k.to_string(), json!(expected));
         if best.as_ref().is_none_or(|b| score < b.0) {
             best = Some((score, p, expected));
@@ -302,6 +319,7 @@ pub fn plan(
             profile,
             policy,
             max_cell_bytes,
+            other_alpha_weight,
             memory_bytes,
         );
     };
@@ -401,6 +419,7 @@ fn plan_for_k(
     profile: &DeviceProfile,
     policy: &ReadPolicy,
     max_cell_bytes: u64,
+    other_alpha_weight: f64,
     memory_bytes: u64,
 ) -> LayoutPlan {
     let n = shape.len();
@@ -408,6 +427,7 @@ fn plan_for_k(
     let plane_bytes: u64 = shape[1..].iter().product::<u64>() * item;
     let lim = Limits {
         item,
+        slow_weight: other_alpha_weight.max(0.0),
         max_cell_bytes: max_cell_bytes.max(PAGE_BYTES),
         // Half the budget for the tile; whole k-periods of planes.
         max_axis0_field: ((memory_bytes / 2) / plane_bytes.max(1)).max(k),
@@ -422,7 +442,6 @@ fn plan_for_k(
     }
     let mut pending = Vec::new();
     let mut options: Vec<Vec<Candidate>> = Vec::new();
-    let mut fixed = vec![0.0; n];
     for (code, maps, cshape) in component_arrays(shape, k) {
         let zeros = code.zero_axes();
         let mut p = Pending {
@@ -433,43 +452,23 @@ fn plan_for_k(
             order: ChunkOrder::Morton,
             option: None,
         };
-        match code.kind() {
-            ComponentType::II => {
-                let j = zeros[0];
-                let mut priority = vec![j];
-                priority.extend((0..n).filter(|&a| a != j));
-                p.chunk = type_ii_cell(&cshape, &maps, j, shape[0], &lim);
-                let bytes = num_elements(&p.chunk) * item;
-                fixed[j] += lexicographic_slice_cost(
-                    &cshape, &p.chunk, &priority, j, bytes, profile, policy,
-                )
-                .2;
-                p.order = ChunkOrder::Lexicographic { priority };
-            }
-            ComponentType::I => {
-                // Needed by no slice at α ≡ 0 mod k: general-purpose Morton cells of 16 pages.
-                let mut cell =
-                    page_cell(&cshape, &(0..n).collect::<Vec<_>>(), 16 * PAGE_BYTES / item);
-                align_to_maps(&mut cell, &cshape, &maps);
-                p.chunk = cell;
-            }
-            ComponentType::III | ComponentType::IV => {
-                let c = candidates(&cshape, &maps, &zeros, shape[0], &lim, profile, policy);
-                if c.is_empty() {
-                    let mut cell =
-                        page_cell(&cshape, &(0..n).collect::<Vec<_>>(), PAGE_BYTES / item);
-                    align_to_maps(&mut cell, &cshape, &maps);
-                    p.chunk = cell;
-                } else {
-                    p.option = Some(options.len());
-                    options.push(c);
-                }
-            }
+        let type_ii = code.kind() == ComponentType::II;
+        let c = candidates(
+            &cshape, &maps, &zeros, type_ii, shape[0], &lim, profile, policy,
+        );
+        if c.is_empty() {
+            let mut cell = page_cell(&cshape, &(0..n).collect::<Vec<_>>(), PAGE_BYTES / item);
+            align_to_maps(&mut cell, &cshape, &maps);
+            p.chunk = cell;
+        } else {
+            p.option = Some(options.len());
+            options.push(c);
         }
         pending.push(p);
     }
-    let pick = choose(&options, &fixed);
-    let mut totals = fixed.clone();
+    let pick = choose(&options, n, lim.slow_weight);
+    let mut totals = vec![0.0; n];
+    let mut slow_totals = vec![0.0; n];
     let mut arrays = Vec::new();
     let mut costs = serde_json::Map::new();
     for mut p in pending {
@@ -479,10 +478,14 @@ fn plan_for_k(
             p.order = ChunkOrder::Lexicographic {
                 priority: c.priority.clone(),
             };
-            for (t, s) in totals.iter_mut().zip(&c.secs) {
-                *t += s;
+            for j in 0..n {
+                totals[j] += c.secs[j];
+                slow_totals[j] += c.slow[j];
             }
-            costs.insert(format!("c{}", p.code.label()), json!(c.secs));
+            costs.insert(
+                format!("c{}", p.code.label()),
+                json!({"fast": c.secs, "slow": c.slow}),
+            );
         }
         let grid: Vec<u64> = p
             .cshape
@@ -510,6 +513,8 @@ fn plan_for_k(
             "read_policy": {"max_gap": policy.max_gap, "max_read": policy.max_read, "align": policy.align},
             "modelled_secs_per_component_and_axis": costs,
             "modelled_slice_secs_per_axis": totals,
+            "modelled_other_alpha_slice_secs_per_axis": slow_totals,
+            "other_alpha_weight": lim.slow_weight,
             "arrays": describe_arrays(&arrays),
         }),
         interleave: interleave_text(k),
@@ -533,6 +538,7 @@ mod tests {
             &prof,
             &pol,
             8 << 20,
+            DEFAULT_OTHER_ALPHA_WEIGHT,
             1 << 30,
         );
         let per_k = p.description["expected_slice_secs_per_k"]
@@ -615,6 +621,7 @@ mod tests {
             &DeviceProfile::default(),
             &ReadPolicy::default(),
             8 << 20,
+            DEFAULT_OTHER_ALPHA_WEIGHT,
             1 << 30,
         );
         assert_eq!(p.arrays.len(), 8);
