@@ -96,21 +96,27 @@ fn run(path: &Path, opts: &CalibrateOptions) -> Result<DeviceProfile> {
     for &qd in &opts.depths {
         let pool = IoPool::new(qd as usize)?;
         let buffers = BufferPool::new(64 << 20);
-        let mut state = 0x1234_5678 ^ u64::from(qd) << 32;
-        let mut count = 0u64;
-        let t0 = Instant::now();
-        while t0.elapsed().as_secs_f64() < opts.secs_per_depth {
-            let batch: Vec<u64> = (0..256).map(|_| splitmix(&mut state) % pages).collect();
-            pool.pool.install(|| {
-                use rayon::prelude::*;
-                batch.par_iter().try_for_each(|&page| {
-                    rf.read_into(buffers.take(4096), page * 4096, path)
-                        .map(drop)
-                })
-            })?;
-            count += batch.len() as u64;
+        let mut state = 0x1234_5678 ^ (u64::from(qd) << 32);
+        // Three spells, median: single spells swing by tens of percent on a shared machine.
+        let mut spells = Vec::new();
+        for _ in 0..3 {
+            let mut count = 0u64;
+            let t0 = Instant::now();
+            while t0.elapsed().as_secs_f64() < opts.secs_per_depth / 3.0 {
+                let batch: Vec<u64> = (0..256).map(|_| splitmix(&mut state) % pages).collect();
+                pool.pool.install(|| {
+                    use rayon::prelude::*;
+                    batch.par_iter().try_for_each(|&page| {
+                        rf.read_into(buffers.take(4096), page * 4096, path)
+                            .map(drop)
+                    })
+                })?;
+                count += batch.len() as u64;
+            }
+            spells.push(count as f64 / t0.elapsed().as_secs_f64());
         }
-        reads_per_sec.push((qd, count as f64 / t0.elapsed().as_secs_f64()));
+        spells.sort_by(f64::total_cmp);
+        reads_per_sec.push((qd, spells[1]));
     }
     // Streaming: the reader's own reads (1 MiB, `queue_depth` in flight, through its pool) over
     // the whole file, three passes, median — one pass on a shared machine is too noisy to trust.

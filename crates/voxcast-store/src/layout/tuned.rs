@@ -125,8 +125,10 @@ struct Candidate {
 }
 
 impl Candidate {
-    fn score(&self, slow_weight: f64) -> f64 {
-        self.secs.iter().sum::<f64>() + slow_weight.sqrt() * self.slow.iter().sum::<f64>()
+    fn score(&self, lim: &Limits) -> f64 {
+        let fast: f64 = self.secs.iter().sum();
+        let slow: f64 = self.slow.iter().sum();
+        fast + lim.slow_weight.sqrt() * slow
     }
 }
 
@@ -215,8 +217,8 @@ fn candidates(
     // Ties (e.g. Type I shapes when other positions do not count) go to the larger cell:
     // fewer chunks, a smaller index, cheaper planning.
     out.sort_by(|a, b| {
-        a.score(lim.slow_weight)
-            .total_cmp(&b.score(lim.slow_weight))
+        a.score(lim)
+            .total_cmp(&b.score(lim))
             .then_with(|| num_elements(&b.cell).cmp(&num_elements(&a.cell)))
     });
     out.truncate(MAX_CANDIDATES);
@@ -226,16 +228,20 @@ fn candidates(
 /// Candidates per component kept for the descent.
 const MAX_CANDIDATES: usize = 1500;
 
-/// The objective over whole slices: Σ_axes T_axis² + w·Σ_axes S_axis², T the fast-α slice time
-/// (sum over the components it needs), S the other-α slice time. The square keeps every axis fast
-/// instead of trading one axis for the others.
-fn objective(fast: &[f64], slow: &[f64], slow_weight: f64) -> f64 {
-    fast.iter().map(|t| t * t).sum::<f64>() + slow_weight * slow.iter().map(|t| t * t).sum::<f64>()
+/// The objective over whole slices: Σ_axes T_axis^p + w·Σ_axes S_axis^p, T the fast-α slice time
+/// (sum over the components it needs), S the other-α slice time. The power (see
+/// [`OBJECTIVE_POWER`]) keeps every axis fast instead of trading one axis for the others.
+fn objective(fast: &[f64], slow: &[f64], lim: &Limits) -> f64 {
+    let p = |v: &[f64]| v.iter().map(|t| t.powi(OBJECTIVE_POWER)).sum::<f64>();
+    p(fast) + lim.slow_weight * p(slow)
 }
+
+/// 2 is a sum of squares; larger powers approach minimising the slowest axis.
+const OBJECTIVE_POWER: i32 = 2;
 
 /// Picks one candidate per component minimising [`objective`], by coordinate descent from each
 /// component's own best.
-fn choose(options: &[Vec<Candidate>], n: usize, slow_weight: f64) -> Vec<usize> {
+fn choose(options: &[Vec<Candidate>], n: usize, lim: &Limits) -> Vec<usize> {
     let mut pick: Vec<usize> = vec![0; options.len()]; // candidates are sorted by score
     let totals = |pick: &[usize]| -> (Vec<f64>, Vec<f64>) {
         let (mut f, mut s) = (vec![0.0; n], vec![0.0; n]);
@@ -261,7 +267,7 @@ fn choose(options: &[Vec<Candidate>], n: usize, slow_weight: f64) -> Vec<usize> 
             for (ci, c) in options[i].iter().enumerate() {
                 let f: Vec<f64> = (0..n).map(|j| fb[j] + c.secs[j]).collect();
                 let s: Vec<f64> = (0..n).map(|j| sb[j] + c.slow[j]).collect();
-                let v = objective(&f, &s, slow_weight);
+                let v = objective(&f, &s, lim);
                 if v < best.0 - 1e-15 {
                     best = (v, ci);
                 }
@@ -466,7 +472,7 @@ fn plan_for_k(
         }
         pending.push(p);
     }
-    let pick = choose(&options, n, lim.slow_weight);
+    let pick = choose(&options, n, &lim);
     let mut totals = vec![0.0; n];
     let mut slow_totals = vec![0.0; n];
     let mut arrays = Vec::new();
