@@ -249,5 +249,7 @@ def convert(
             writer.abort()
             raise
     finally:
-        src.close()
+        # Close only what was opened here: a Source passed in belongs to the caller.
+        if src is not source:
+            src.close()
     return open_store(dst)

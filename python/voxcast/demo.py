@@ -66,7 +66,9 @@ def _slice_table(
                     btimes.append(time.perf_counter() - t0)
                 vs = f"{1e3 * float(np.median(btimes)) / ms:6.1f}×"
             png = out / f"{name}-{axis}{at}-{res}.png"
-            save_slice(_image_of(data), png, cmap="gray" if name == "brain" else "magma")
+            save_slice(
+                _image_of(data), png, cmap="gray" if name == "brain" else "magma", min_pixels=256
+            )
             rows.append(
                 f"{name:<8} {axis:>2}={at:<4} {res:<5} {'×'.join(map(str, data.shape)):>13} "
                 f"{ms:8.2f} {format_bytes(io.bytes_read):>10} {io.requests:>6} "

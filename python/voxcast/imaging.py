@@ -65,9 +65,11 @@ def save_slice(
     vmin: float | None = None,
     vmax: float | None = None,
     flip_vertical: bool = True,
+    min_pixels: int = 0,
 ) -> Path:
     """Writes a slice as ``.png`` (colormapped; row 0 at the bottom unless ``flip_vertical`` is
-    False) or ``.npy`` (raw values), via a temporary file renamed into place."""
+    False; small slices enlarged by whole pixels until the longer side is ≥ ``min_pixels``) or
+    ``.npy`` (raw values), via a temporary file renamed into place."""
     from PIL import Image
 
     p = Path(path)
@@ -82,6 +84,10 @@ def save_slice(
             else:
                 lo, hi = window_to_range(data, window=window, level=level, vmin=vmin, vmax=vmax)
                 rgb = to_rgb(data, cmap=cmap, vmin=lo, vmax=hi)
+                longest = max(rgb.shape[0], rgb.shape[1], 1)
+                if min_pixels > longest:
+                    f_up = -(-min_pixels // longest)
+                    rgb = np.repeat(np.repeat(rgb, f_up, axis=0), f_up, axis=1)
                 Image.fromarray(rgb[::-1] if flip_vertical else rgb).save(f, format="PNG")
         os.replace(tmp, p)
     except BaseException:

@@ -198,3 +198,12 @@ def test_time_varying_store_streams_in_bounded_memory(tmp_path: Path) -> None:
     assert store.dims == ("t", "z", "y", "x")
     np.testing.assert_array_equal(store[...], ref)
     np.testing.assert_array_equal(store.slice("t", 3), ref[3])
+
+
+def test_a_source_passed_in_stays_open(tmp_path: Path) -> None:
+    from voxcast import sources
+
+    src = sources.open_source(np.arange(4 * 5 * 6, dtype=np.uint8).reshape(4, 5, 6))
+    voxcast.convert(src, tmp_path / "a.zarr", progress=False)
+    second = voxcast.convert(src, tmp_path / "b.zarr", layout="zorder", progress=False)
+    np.testing.assert_array_equal(second[...], src.read())

@@ -95,12 +95,14 @@ fn as_u16(bytes: &[u8]) -> Vec<u16> {
 }
 
 fn check_store(path: &Path, shape: &[u64], sels: &[Vec<AxisSelection>]) {
-    for direct in [false, true] {
+    // Buffered and O_DIRECT files, with and without a tiny cache (the second pass then mixes
+    // cached chunks with reads).
+    for (direct, cache_bytes) in [(false, 1 << 16), (true, 0), (true, 1 << 16)] {
         let store = Store::open(
             path,
             ReadOptions {
                 direct,
-                cache_bytes: 1 << 16,
+                cache_bytes,
                 ..Default::default()
             },
         )
@@ -131,16 +133,24 @@ fn sel_strategy(shape: Vec<u64>) -> impl Strategy<Value = Vec<AxisSelection>> {
         .collect::<Vec<_>>()
 }
 
+/// A field shape, a layout, k, and six random hyperslabs of that shape.
+fn case() -> impl Strategy<Value = (Vec<u64>, usize, u64, Vec<Vec<AxisSelection>>)> {
+    (
+        proptest::collection::vec(1u64..13, 2..5),
+        0usize..4,
+        2u64..5,
+    )
+        .prop_flat_map(|(shape, layout_i, k)| {
+            let sels = proptest::collection::vec(sel_strategy(shape.clone()), 6);
+            (Just(shape), Just(layout_i), Just(k), sels)
+        })
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
 
     #[test]
-    fn every_layout_roundtrips(
-        shape in proptest::collection::vec(1u64..13, 2..5),
-        layout_i in 0usize..4,
-        k in 2u64..5,
-        seed in any::<u64>(),
-    ) {
+    fn every_layout_roundtrips((shape, layout_i, k, random_sels) in case()) {
         let name = layout::LAYOUTS[layout_i];
         let dir = tempfile::tempdir().expect("tmp");
         let n = shape.len();
@@ -148,19 +158,9 @@ proptest! {
         let p = params(name, n, k);
         let min = layout::min_tile_bytes(&shape, DataType::U16, &layout::plan(&shape, DataType::U16, &p, u64::MAX).expect("plan").arrays);
         let path = convert(dir.path(), &shape, &p, (2 * min).max(64));
-        // The whole field, single samples, and random hyperslabs.
+        // The whole field and random hyperslabs.
         let mut sels = vec![shape.iter().map(|&s| AxisSelection::full(s)).collect::<Vec<_>>()];
-        let mut s = seed;
-        for _ in 0..6 {
-            let sel: Vec<AxisSelection> = shape.iter().map(|&len| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                let a = (s >> 33) % len;
-                let b = a + 1 + (s >> 45) % (len - a);
-                let step = 1 + (s >> 20) % 3;
-                AxisSelection { start: a, stop: b, step }
-            }).collect();
-            sels.push(sel);
-        }
+        sels.extend(random_sels);
         check_store(&path, &shape, &sels);
     }
 }
@@ -178,7 +178,6 @@ fn every_array_is_listed_and_partitions_the_field() {
         .find(|a| a.name == "c000")
         .expect("c000");
     assert_eq!(c000.shape, vec![4, 5, 5]);
-    let _ = sel_strategy(vec![1]);
 }
 
 #[test]
