@@ -47,9 +47,13 @@ test-rust:
 test-python: build
 	$(PY) -m pytest -q tests/python
 
+# Calibrates the disk once per machine (the tuned layout and the model use it), then runs the
+# slicing benchmark on a 2 GB volume in /var/tmp (about 10 minutes, 16 GB of disk).
 bench: build sysdeps
+	@test -f "$${VOXCAST_DEVICE_PROFILE:-$$HOME/.config/voxcast/device.json}" || $(VENV)/bin/voxcast calibrate /var/tmp
 	mkdir -p bench-out/slicing
-	$(VENV)/bin/voxcast bench slicing --json bench-out/slicing/slicing.json --plots bench-out/slicing
+	$(VENV)/bin/voxcast bench slicing --cold fadvise --workdir /var/tmp/voxcast-bench \
+		--json bench-out/slicing/slicing.json --plots bench-out/slicing
 
 lint: $(VENV)/.deps
 	cargo fmt --all -- --check

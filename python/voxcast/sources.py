@@ -37,6 +37,7 @@ Supported sample types are ``uint8``, ``uint16``, ``int16``, ``float32`` and ``f
 
 from __future__ import annotations
 
+import abc
 import importlib
 import math
 import os
@@ -200,7 +201,7 @@ def iter_boxes(shape: Sequence[int], box_shape: Sequence[int | None]) -> Iterato
 # --------------------------------------------------------------------------------------
 
 
-class Source:
+class Source(abc.ABC):
     """A read-only, box-addressable N-D array (usually 3-D ``(z, y, x)`` or 4-D
     ``(t, z, y, x)``).
 
@@ -345,9 +346,9 @@ class Source:
             out = np.array(out, dtype=self.dtype, order="C")
         return out
 
+    @abc.abstractmethod
     def _read(self, box: Box) -> np.ndarray:
         """Return the samples in ``box`` (validated, non-empty) as any array-like."""
-        raise NotImplementedError
 
     # -- lifetime ----------------------------------------------------------------------
 

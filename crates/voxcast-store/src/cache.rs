@@ -56,8 +56,11 @@ impl BlockCache {
     }
 
     pub fn get(&self, key: BlockKey) -> Option<Block> {
-        let mut g = self.lock();
-        let inner = &mut *g;
+        Self::touch(&mut self.lock(), key)
+    }
+
+    /// Looks `key` up and marks it most recently used.
+    fn touch(inner: &mut Inner, key: BlockKey) -> Option<Block> {
         inner.tick += 1;
         let tick = inner.tick;
         let (block, t) = inner.map.get_mut(&key)?;
@@ -74,17 +77,7 @@ impl BlockCache {
         if inner.map.is_empty() {
             return Vec::new();
         }
-        keys.map(|k| {
-            let key = (array, k);
-            inner.tick += 1;
-            let tick = inner.tick;
-            let (block, t) = inner.map.get_mut(&key)?;
-            inner.lru.remove(t);
-            *t = tick;
-            inner.lru.insert(tick, key);
-            Some(block.clone())
-        })
-        .collect()
+        keys.map(|k| Self::touch(inner, (array, k))).collect()
     }
 
     /// Inserts many chunks under one lock.

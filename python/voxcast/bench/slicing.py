@@ -25,6 +25,7 @@ Usage::
 
 from __future__ import annotations
 
+import abc
 import argparse
 import contextlib
 import hashlib
@@ -468,7 +469,7 @@ def build_voxcast_store(
 # ----------------------------------------------------------------------------------------------
 
 
-class Reader:
+class Reader(abc.ABC):
     """One store under test. Subclasses implement :meth:`open`, :meth:`read` and may override
     :meth:`reset` (drop the reader's own caches and mappings; called before the page cache is
     dropped), :meth:`io` (I/O figures of the last read) and :meth:`describe`."""
@@ -480,16 +481,16 @@ class Reader:
         self.path = Path(path)
         self._files: list[Path] | None = None
 
+    @abc.abstractmethod
     def open(self) -> None:
         """Open the store."""
-        raise NotImplementedError
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - optional hook, most readers keep no cache
         """Forget anything cached in this process (default: nothing to do)."""
 
+    @abc.abstractmethod
     def read(self, axis: str, alpha: int, resolution: str) -> np.ndarray:
         """Read one slice; the returned array must be materialised (no lazy views)."""
-        raise NotImplementedError
 
     def io(self) -> dict[str, Any] | None:
         """I/O figures of the last read, if the reader reports any."""
@@ -501,7 +502,7 @@ class Reader:
             self._files = common.files_under(self.path)
         return self._files
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook
         """Release handles."""
 
     def describe(self) -> dict[str, Any]:
