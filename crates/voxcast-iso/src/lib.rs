@@ -1,0 +1,12 @@
+//! Isosurfaces of scalar volumes.
+//!
+//! * [`case_table`] — the 256 marching-cubes cases, generated from one rule per cube face so that
+//!   neighbouring cubes always agree on a shared face: the surface is watertight by construction.
+//! * [`volume_to_mesh`] — welded, multithreaded extraction from an in-memory volume.
+
+#![cfg_attr(test, allow(clippy::unwrap_used))]
+
+pub mod case_table;
+pub mod volume_to_mesh;
+
+pub use volume_to_mesh::{volume_to_mesh, Mesh};

@@ -1,0 +1,467 @@
+//! Marching cubes over an in-memory volume: welded vertices (each edge crossing once), normals
+//! from the field's gradient, slabs of planes extracted in parallel and stitched.
+
+use rayon::prelude::*;
+
+use crate::case_table::{edge_corners, table};
+
+/// A triangle mesh. `vertices` are `(x, y, z)` in index space scaled by `spacing`
+/// (x = last array axis); `faces` index `vertices`; `normals` are unit vectors pointing toward
+/// lower values (out of the region above the level), one per vertex.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    pub vertices: Vec<[f32; 3]>,
+    pub normals: Vec<[f32; 3]>,
+    pub faces: Vec<[u32; 3]>,
+}
+
+/// Values a volume may hold.
+pub trait Sample: Copy + Send + Sync {
+    fn value(self) -> f32;
+}
+
+macro_rules! sample {
+    ($($t:ty),*) => { $(impl Sample for $t { #[inline] fn value(self) -> f32 { self as f32 } })* };
+}
+sample!(u8, u16, i16, f32, f64);
+
+struct Volume<'a, T> {
+    data: &'a [T],
+    nz: usize,
+    ny: usize,
+    nx: usize,
+}
+
+impl<T: Sample> Volume<'_, T> {
+    #[inline]
+    fn at(&self, z: usize, y: usize, x: usize) -> f32 {
+        self.data[(z * self.ny + y) * self.nx + x].value()
+    }
+
+    /// Central-difference gradient (one-sided at the border), in index units, (x, y, z) order.
+    fn gradient(&self, z: usize, y: usize, x: usize) -> [f32; 3] {
+        let d = |lo: f32, hi: f32, span: f32| (hi - lo) / span;
+        let gx = if self.nx < 2 {
+            0.0
+        } else if x == 0 {
+            d(self.at(z, y, 0), self.at(z, y, 1), 1.0)
+        } else if x == self.nx - 1 {
+            d(self.at(z, y, x - 1), self.at(z, y, x), 1.0)
+        } else {
+            d(self.at(z, y, x - 1), self.at(z, y, x + 1), 2.0)
+        };
+        let gy = if self.ny < 2 {
+            0.0
+        } else if y == 0 {
+            d(self.at(z, 0, x), self.at(z, 1, x), 1.0)
+        } else if y == self.ny - 1 {
+            d(self.at(z, y - 1, x), self.at(z, y, x), 1.0)
+        } else {
+            d(self.at(z, y - 1, x), self.at(z, y + 1, x), 2.0)
+        };
+        let gz = if self.nz < 2 {
+            0.0
+        } else if z == 0 {
+            d(self.at(0, y, x), self.at(1, y, x), 1.0)
+        } else if z == self.nz - 1 {
+            d(self.at(z - 1, y, x), self.at(z, y, x), 1.0)
+        } else {
+            d(self.at(z - 1, y, x), self.at(z + 1, y, x), 2.0)
+        };
+        [gx, gy, gz]
+    }
+}
+
+/// A cube-private vertex at the centroid of `ids` (normal: their normals' mean).
+fn centroid(mesh: &mut Mesh, ids: &[u32]) -> u32 {
+    let mut p = [0f32; 3];
+    let mut nrm = [0f32; 3];
+    for &i in ids {
+        for k in 0..3 {
+            p[k] += mesh.vertices[i as usize][k];
+            nrm[k] += mesh.normals[i as usize][k];
+        }
+    }
+    let inv = 1.0 / ids.len() as f32;
+    p.iter_mut().for_each(|c| *c *= inv);
+    let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
+    if len > 0.0 {
+        nrm.iter_mut().for_each(|c| *c /= len);
+    }
+    mesh.vertices.push(p);
+    mesh.normals.push(nrm);
+    (mesh.vertices.len() - 1) as u32
+}
+
+/// One slab's output, with the vertices of its bottom and top planes' x/y edges for stitching.
+struct SlabMesh {
+    mesh: Mesh,
+    /// (edge key in the plane, local vertex) for the slab's first plane.
+    bottom: Vec<(u64, u32)>,
+    /// The same for the plane after its last layer of cubes.
+    top: Vec<(u64, u32)>,
+}
+
+const NONE: u32 = u32::MAX;
+
+struct Extractor<'a, T> {
+    vol: Volume<'a, T>,
+    level: f32,
+    spacing: [f32; 3],
+}
+
+impl<T: Sample> Extractor<'_, T> {
+    fn vertex(&self, mesh: &mut Mesh, p0: [usize; 3], axis: usize) -> u32 {
+        // p0 is (z, y, x); the edge runs +1 along `axis` (0 = x, 1 = y, 2 = z).
+        let mut p1 = p0;
+        p1[2 - axis] += 1;
+        let v0 = self.vol.at(p0[0], p0[1], p0[2]);
+        let v1 = self.vol.at(p1[0], p1[1], p1[2]);
+        let t = if v1 != v0 {
+            ((self.level - v0) / (v1 - v0)).clamp(0.0, 1.0)
+        } else {
+            0.5
+        };
+        let mut pos = [p0[2] as f32, p0[1] as f32, p0[0] as f32];
+        pos[axis] += t;
+        let g0 = self.vol.gradient(p0[0], p0[1], p0[2]);
+        let g1 = self.vol.gradient(p1[0], p1[1], p1[2]);
+        let mut n = [0f32; 3];
+        for i in 0..3 {
+            // Gradients in world units, then pointing toward lower values.
+            n[i] = -((1.0 - t) * g0[i] + t * g1[i]) / self.spacing[i];
+        }
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        if len > 0.0 {
+            n.iter_mut().for_each(|c| *c /= len);
+        }
+        mesh.vertices.push([
+            pos[0] * self.spacing[0],
+            pos[1] * self.spacing[1],
+            pos[2] * self.spacing[2],
+        ]);
+        mesh.normals.push(n);
+        (mesh.vertices.len() - 1) as u32
+    }
+
+    /// x/y-edge vertices of plane `z`: (x-edges ny·(nx−1), y-edges (ny−1)·nx).
+    fn plane_edges(&self, mesh: &mut Mesh, z: usize) -> (Vec<u32>, Vec<u32>) {
+        let (ny, nx) = (self.vol.ny, self.vol.nx);
+        let mut ex = vec![NONE; ny * nx.saturating_sub(1)];
+        let mut ey = vec![NONE; ny.saturating_sub(1) * nx];
+        for y in 0..ny {
+            for x in 0..nx {
+                let above = self.vol.at(z, y, x) > self.level;
+                if x + 1 < nx && above != (self.vol.at(z, y, x + 1) > self.level) {
+                    ex[y * (nx - 1) + x] = self.vertex(mesh, [z, y, x], 0);
+                }
+                if y + 1 < ny && above != (self.vol.at(z, y + 1, x) > self.level) {
+                    ey[y * nx + x] = self.vertex(mesh, [z, y, x], 1);
+                }
+            }
+        }
+        (ex, ey)
+    }
+
+    fn slab(&self, z0: usize, z1: usize) -> SlabMesh {
+        let (ny, nx) = (self.vol.ny, self.vol.nx);
+        let mut mesh = Mesh::default();
+        let keys = |ex: &[u32], ey: &[u32]| -> Vec<(u64, u32)> {
+            let mut out: Vec<(u64, u32)> = ex
+                .iter()
+                .enumerate()
+                .filter(|(_, &v)| v != NONE)
+                .map(|(i, &v)| (i as u64, v))
+                .collect();
+            let off = ex.len() as u64;
+            out.extend(
+                ey.iter()
+                    .enumerate()
+                    .filter(|(_, &v)| v != NONE)
+                    .map(|(i, &v)| (off + i as u64, v)),
+            );
+            out
+        };
+        let (mut ex0, mut ey0) = self.plane_edges(&mut mesh, z0);
+        let bottom = keys(&ex0, &ey0);
+        let tab = table();
+        let mut top = Vec::new();
+        for z in z0..z1 {
+            let (ex1, ey1) = self.plane_edges(&mut mesh, z + 1);
+            // Vertical edges of this layer.
+            let mut ez = vec![NONE; ny * nx];
+            for y in 0..ny {
+                for x in 0..nx {
+                    if (self.vol.at(z, y, x) > self.level)
+                        != (self.vol.at(z + 1, y, x) > self.level)
+                    {
+                        ez[y * nx + x] = self.vertex(&mut mesh, [z, y, x], 2);
+                    }
+                }
+            }
+            for y in 0..ny - 1 {
+                for x in 0..nx - 1 {
+                    let mut case = 0usize;
+                    for c in 0..8 {
+                        let (cx, cy, cz) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
+                        if self.vol.at(z + cz, y + cy, x + cx) > self.level {
+                            case |= 1 << c;
+                        }
+                    }
+                    for lp in &tab[case] {
+                        let mut ids = [NONE; 13];
+                        for (k, &e) in lp.edges.iter().enumerate() {
+                            let (a, _) = edge_corners(e as usize);
+                            let (cx, cy, cz) = (a & 1, (a >> 1) & 1, (a >> 2) & 1);
+                            ids[k] = match e / 4 {
+                                0 => {
+                                    let plane = if cz == 0 { &ex0 } else { &ex1 };
+                                    plane[(y + cy) * (nx - 1) + x]
+                                }
+                                1 => {
+                                    let plane = if cz == 0 { &ey0 } else { &ey1 };
+                                    plane[y * nx + x + cx]
+                                }
+                                _ => ez[(y + cy) * nx + x + cx],
+                            };
+                        }
+                        let n = lp.edges.len();
+                        if ids[..n].contains(&NONE) {
+                            continue;
+                        }
+                        if lp.center {
+                            ids[n] = centroid(&mut mesh, &ids[..n]);
+                        }
+                        for t in lp.triangles() {
+                            mesh.faces.push([ids[t[0]], ids[t[1]], ids[t[2]]]);
+                        }
+                    }
+                }
+            }
+            if z + 1 == z1 {
+                top = keys(&ex1, &ey1);
+            }
+            ex0 = ex1;
+            ey0 = ey1;
+        }
+        SlabMesh { mesh, bottom, top }
+    }
+}
+
+/// Extracts the isosurface at `level` from the C-order volume `data` of `shape = (nz, ny, nx)`,
+/// with voxel `spacing` given as (x, y, z). Runs on rayon's pool, one slab of planes per task;
+/// the output does not depend on the thread count.
+pub fn volume_to_mesh<T: Sample>(
+    data: &[T],
+    shape: [usize; 3],
+    level: f32,
+    spacing: [f32; 3],
+) -> Result<Mesh, String> {
+    let [nz, ny, nx] = shape;
+    if data.len() != nz * ny * nx {
+        return Err(format!(
+            "volume has {} values, shape {shape:?} needs {}",
+            data.len(),
+            nz * ny * nx
+        ));
+    }
+    if spacing.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(format!("spacing {spacing:?} must be positive and finite"));
+    }
+    if nz < 2 || ny < 2 || nx < 2 || level.is_nan() {
+        return Ok(Mesh::default());
+    }
+    let ex = Extractor {
+        vol: Volume { data, nz, ny, nx },
+        level,
+        spacing,
+    };
+    // Slabs of a fixed height (independent of the thread count, so results are reproducible).
+    let layers = nz - 1;
+    let height = 16usize;
+    let bounds: Vec<(usize, usize)> = (0..layers.div_ceil(height))
+        .map(|i| (i * height, ((i + 1) * height).min(layers)))
+        .collect();
+    let slabs: Vec<SlabMesh> = bounds.par_iter().map(|&(z0, z1)| ex.slab(z0, z1)).collect();
+    // Stitch: a slab's bottom plane is the previous slab's top plane; reuse those vertices.
+    let mut out = Mesh::default();
+    let mut prev_top: Vec<(u64, u32)> = Vec::new();
+    for s in slabs {
+        let mut remap: Vec<u32> = vec![NONE; s.mesh.vertices.len()];
+        // Both lists come from the same plane by the same rule: the same edges, in key order.
+        debug_assert!(prev_top.is_empty() || prev_top.len() == s.bottom.len());
+        for (&(kb, vb), &(kt, vt)) in s.bottom.iter().zip(&prev_top) {
+            if kb == kt {
+                remap[vb as usize] = vt;
+            }
+        }
+        for (i, r) in remap.iter_mut().enumerate() {
+            if *r == NONE {
+                *r = out.vertices.len() as u32;
+                out.vertices.push(s.mesh.vertices[i]);
+                out.normals.push(s.mesh.normals[i]);
+            }
+        }
+        out.faces.extend(s.mesh.faces.iter().map(|f| {
+            [
+                remap[f[0] as usize],
+                remap[f[1] as usize],
+                remap[f[2] as usize],
+            ]
+        }));
+        prev_top = s.top.iter().map(|&(k, v)| (k, remap[v as usize])).collect();
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    fn sphere(n: usize, inside_high: bool) -> Vec<f32> {
+        let c = (n as f32 - 1.0) / 2.0;
+        let mut v = Vec::with_capacity(n * n * n);
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    let d =
+                        ((x as f32 - c).powi(2) + (y as f32 - c).powi(2) + (z as f32 - c).powi(2))
+                            .sqrt();
+                    v.push(if inside_high { -d } else { d });
+                }
+            }
+        }
+        v
+    }
+
+    fn area_and_volume(m: &Mesh) -> (f64, f64) {
+        let (mut area, mut vol) = (0.0f64, 0.0f64);
+        for f in &m.faces {
+            let [a, b, c] = f.map(|i| m.vertices[i as usize].map(f64::from));
+            let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+            let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let cr = [
+                u[1] * w[2] - u[2] * w[1],
+                u[2] * w[0] - u[0] * w[2],
+                u[0] * w[1] - u[1] * w[0],
+            ];
+            area += 0.5 * (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
+            vol += (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+                + a[2] * (b[0] * c[1] - b[1] * c[0]))
+                / 6.0;
+        }
+        (area, vol)
+    }
+
+    fn assert_watertight(m: &Mesh) {
+        let mut edges: HashMap<(u32, u32), (u32, u32)> = HashMap::new();
+        for f in &m.faces {
+            for i in 0..3 {
+                let (a, b) = (f[i], f[(i + 1) % 3]);
+                let e = edges.entry((a.min(b), a.max(b))).or_default();
+                if a < b {
+                    e.0 += 1;
+                } else {
+                    e.1 += 1;
+                }
+            }
+        }
+        for (k, (fwd, back)) in edges {
+            assert_eq!(
+                (fwd, back),
+                (1, 1),
+                "edge {k:?} used {fwd} times forward, {back} backward"
+            );
+        }
+    }
+
+    #[test]
+    fn sphere_area_volume_watertight_and_outward() {
+        let n = 64;
+        let r = 25.0f64;
+        let m = volume_to_mesh(&sphere(n, true), [n, n, n], -r as f32, [1.0; 3]).unwrap();
+        assert_watertight(&m);
+        let (area, vol) = area_and_volume(&m);
+        let (a_ref, v_ref) = (
+            4.0 * std::f64::consts::PI * r * r,
+            4.0 / 3.0 * std::f64::consts::PI * r.powi(3),
+        );
+        assert!(
+            (area - a_ref).abs() / a_ref < 0.01,
+            "area {area} vs {a_ref}"
+        );
+        // Faces wind so their normals point out of the region above the level.
+        assert!(
+            (vol - v_ref).abs() / v_ref < 0.01,
+            "volume {vol} vs {v_ref}"
+        );
+        // Vertex normals agree with the winding: outward on this sphere.
+        let c = (n as f32 - 1.0) / 2.0;
+        for (p, nrm) in m.vertices.iter().zip(&m.normals) {
+            let d = [p[0] - c, p[1] - c, p[2] - c];
+            assert!(
+                d[0] * nrm[0] + d[1] * nrm[1] + d[2] * nrm[2]
+                    > 0.9 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+            );
+        }
+    }
+
+    #[test]
+    fn welded_and_deterministic_across_slabs() {
+        let n = 40; // 39 layers: three slabs of 16
+        let m = volume_to_mesh(&sphere(n, false), [n, n, n], 15.0, [1.0; 3]).unwrap();
+        assert_watertight(&m);
+        // Welding: every vertex is used, none duplicated.
+        let mut seen = std::collections::HashSet::new();
+        for v in &m.vertices {
+            assert!(seen.insert(v.map(f32::to_bits)), "duplicate vertex {v:?}");
+        }
+        let again = volume_to_mesh(&sphere(n, false), [n, n, n], 15.0, [1.0; 3]).unwrap();
+        assert_eq!(m, again);
+    }
+
+    #[test]
+    fn random_fields_are_always_watertight_away_from_the_border() {
+        let mut runner = proptest::test_runner::TestRunner::new(proptest::test_runner::Config {
+            cases: 32,
+            ..Default::default()
+        });
+        runner
+            .run(
+                &(proptest::collection::vec(0u8..4, 7 * 7 * 7), 0u8..3),
+                |(vals, level)| {
+                    // Pad with a border of zeros so the surface closes inside the volume.
+                    let n = 9;
+                    let mut v = vec![0u8; n * n * n];
+                    for z in 0..7 {
+                        for y in 0..7 {
+                            for x in 0..7 {
+                                v[((z + 1) * n + y + 1) * n + x + 1] = vals[(z * 7 + y) * 7 + x];
+                            }
+                        }
+                    }
+                    let m =
+                        volume_to_mesh(&v, [n, n, n], f32::from(level) + 0.5, [1.0; 3]).unwrap();
+                    assert_watertight(&m);
+                    Ok(())
+                },
+            )
+            .unwrap();
+    }
+
+    #[test]
+    fn anisotropic_spacing_scales_coordinates_and_bad_input_is_refused() {
+        let n = 20;
+        let m = volume_to_mesh(&sphere(n, true), [n, n, n], -6.0, [2.0, 1.0, 0.5]).unwrap();
+        let max_x = m.vertices.iter().map(|v| v[0]).fold(f32::MIN, f32::max);
+        let max_z = m.vertices.iter().map(|v| v[2]).fold(f32::MIN, f32::max);
+        assert!(max_x > 2.0 * 14.0 && max_z < 0.5 * 16.0);
+        assert!(volume_to_mesh(&[0u8; 7], [2, 2, 2], 0.5, [1.0; 3]).is_err());
+        assert!(volume_to_mesh(&[0u8; 8], [2, 2, 2], 0.5, [0.0, 1.0, 1.0]).is_err());
+        assert!(volume_to_mesh(&[0u8; 8], [2, 2, 2], 5.0, [1.0; 3])
+            .unwrap()
+            .faces
+            .is_empty());
+    }
+}
