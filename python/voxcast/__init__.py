@@ -12,6 +12,8 @@ from __future__ import annotations
 from . import datasets, sources
 from .convert import LAYOUTS, convert, plan
 from .errors import CorruptStoreError, StoreFormatError, VoxcastError
+from .iso import marching_cubes
+from .mesh import Mesh
 from .store import IoStats, Store, open
 
 __version__ = "0.1.0"
@@ -20,12 +22,14 @@ __all__ = [
     "LAYOUTS",
     "CorruptStoreError",
     "IoStats",
+    "Mesh",
     "Store",
     "StoreFormatError",
     "VoxcastError",
     "__version__",
     "convert",
     "datasets",
+    "marching_cubes",
     "open",
     "plan",
     "sources",

@@ -439,6 +439,61 @@ fn calibrate(
     serde_json::to_string(&p).map_err(|e| json_err("profile", e))
 }
 
+fn mc_typed<'py, T: Element + voxcast_iso::volume_to_mesh::Sample>(
+    py: Python<'py>,
+    volume: &Bound<'py, PyAny>,
+    level: f32,
+    spacing_xyz: [f32; 3],
+) -> PyResult<MeshArrays<'py>> {
+    let ro: PyReadonlyArrayDyn<'py, T> = volume.extract()?;
+    let shape = ro.shape().to_vec();
+    let [nz, ny, nx] = shape[..] else {
+        return Err(PyValueError::new_err(format!(
+            "marching cubes needs a 3-D volume, got shape {shape:?}"
+        )));
+    };
+    let data = ro
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("volume must be C-contiguous"))?;
+    let mesh = py
+        .detach(|| voxcast_iso::volume_to_mesh(data, [nz, ny, nx], level, spacing_xyz))
+        .map_err(PyValueError::new_err)?;
+    let flat = |v: &[[f32; 3]]| v.iter().flatten().copied().collect::<Vec<f32>>();
+    let n = mesh.vertices.len();
+    let m = mesh.faces.len();
+    let verts = numpy::PyArray1::from_vec(py, flat(&mesh.vertices)).reshape([n, 3])?;
+    let norms = numpy::PyArray1::from_vec(py, flat(&mesh.normals)).reshape([n, 3])?;
+    let faces = numpy::PyArray1::from_vec(
+        py,
+        mesh.faces.iter().flatten().copied().collect::<Vec<u32>>(),
+    )
+    .reshape([m, 3])?;
+    Ok((verts.into_any(), norms.into_any(), faces.into_any()))
+}
+
+type MeshArrays<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>);
+
+/// Marching cubes on a C-contiguous 3-D numpy volume: (vertices, normals, faces).
+#[pyfunction]
+fn marching_cubes<'py>(
+    py: Python<'py>,
+    volume: &Bound<'py, PyAny>,
+    level: f32,
+    spacing_xyz: [f32; 3],
+) -> PyResult<MeshArrays<'py>> {
+    let arr = volume
+        .cast::<PyUntypedArray>()
+        .map_err(|_| PyTypeError::new_err("volume must be a numpy array"))?;
+    let dtype = arr.dtype().to_string();
+    match DataType::parse(&dtype).map_err(to_py)? {
+        DataType::U8 => mc_typed::<u8>(py, volume, level, spacing_xyz),
+        DataType::U16 => mc_typed::<u16>(py, volume, level, spacing_xyz),
+        DataType::I16 => mc_typed::<i16>(py, volume, level, spacing_xyz),
+        DataType::F32 => mc_typed::<f32>(py, volume, level, spacing_xyz),
+        DataType::F64 => mc_typed::<f64>(py, volume, level, spacing_xyz),
+    }
+}
+
 /// The default device profile as JSON.
 #[pyfunction]
 fn default_profile() -> String {
@@ -452,6 +507,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(plan_layout, m)?)?;
     m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(default_profile, m)?)?;
+    m.add_function(wrap_pyfunction!(marching_cubes, m)?)?;
     m.add("LAYOUTS", layout::LAYOUTS.to_vec())?;
     m.add("VoxcastError", m.py().get_type::<VoxcastError>())?;
     m.add("StoreFormatError", m.py().get_type::<StoreFormatError>())?;

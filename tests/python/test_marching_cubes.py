@@ -1,0 +1,129 @@
+"""Marching cubes against analytic surfaces and scikit-image; mesh files through trimesh and VTK."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import voxcast
+from voxcast import datasets
+
+
+def _ellipsoid_area(a: float, b: float, c: float) -> float:
+    """Exact surface area of an ellipsoid with semi-axes a ≥ b ≥ c (Legendre's formula)."""
+    from scipy.special import ellipeinc, ellipkinc
+
+    a, b, c = sorted((a, b, c), reverse=True)
+    phi = np.arccos(c / a)
+    k2 = a * a * (b * b - c * c) / (b * b * (a * a - c * c))
+    s = np.sin(phi)
+    return float(
+        2 * np.pi * c * c
+        + 2
+        * np.pi
+        * a
+        * b
+        / s
+        * (ellipeinc(phi, k2) * s * s + ellipkinc(phi, k2) * np.cos(phi) ** 2)
+    )
+
+
+def _signed_volume(m: voxcast.Mesh) -> float:
+    v = m.vertices.astype(np.float64)
+    a, b, c = (v[m.faces[:, i]] for i in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def test_sphere_against_analytic_and_skimage() -> None:
+    from skimage.measure import marching_cubes as sk_mc
+    from skimage.measure import mesh_surface_area
+
+    r = 25.0
+    vol = datasets.sphere((64, 64, 64))
+    m = voxcast.marching_cubes(vol, r)
+    sk_v, sk_f, _, _ = sk_mc(vol, r)
+    analytic = 4 * np.pi * r * r
+    assert abs(m.area() - analytic) / analytic < 0.01
+    assert abs(m.area() - mesh_surface_area(sk_v, sk_f)) / analytic < 0.01
+    assert 0.5 < m.num_vertices / len(sk_v) < 2 and 0.5 < m.num_faces / len(sk_f) < 2
+    assert m.is_watertight()
+    # The same edge intersections as scikit-image (whose vertices are in (z, y, x) order).
+    ours = np.unique(np.round(m.vertices[:, ::-1], 4), axis=0)
+    theirs = np.unique(np.round(sk_v, 4), axis=0)
+    assert ours.shape == theirs.shape and np.allclose(ours, theirs, atol=1e-3)
+
+
+def test_ellipsoid_area_and_orientation() -> None:
+    radii = (12.0, 18.0, 26.0)  # (z, y, x)
+    vol = datasets.ellipsoid((40, 48, 64), radii)
+    m = voxcast.marching_cubes(-vol, -1.0)  # high inside: normals point out
+    exact = _ellipsoid_area(*radii)
+    assert abs(m.area() - exact) / exact < 0.01, (m.area(), exact)
+    vol_ref = 4 / 3 * np.pi * np.prod(radii)
+    assert abs(_signed_volume(m) - vol_ref) / vol_ref < 0.02
+    assert m.is_watertight()
+    # per-vertex normals agree with the face winding
+    v = m.vertices
+    a, b, c = (v[m.faces[:, i]] for i in range(3))
+    face_n = np.cross(b - a, c - a)
+    vert_n = m.normals[m.faces].mean(axis=1)
+    assert np.mean(np.einsum("ij,ij->i", face_n, vert_n) > 0) > 0.99
+
+
+def test_spacing_origin_and_dtypes() -> None:
+    vol = datasets.sphere((32, 32, 32))
+    base = voxcast.marching_cubes(vol, 10.0)
+    scaled = voxcast.marching_cubes(vol, 10.0, spacing=(2.0, 1.0, 0.5), origin=(100.0, 0.0, -1.0))
+    np.testing.assert_allclose(
+        scaled.vertices, base.vertices * [0.5, 1.0, 2.0] + [-1.0, 0.0, 100.0], rtol=1e-5, atol=1e-4
+    )
+    for dtype in ("uint8", "uint16", "int16", "float64", "int32"):
+        m = voxcast.marching_cubes((vol * 4).astype(dtype), 40.5)
+        assert m.num_faces > 0 and m.is_watertight(), dtype
+    assert voxcast.marching_cubes(vol, 1e6).num_faces == 0
+    assert voxcast.marching_cubes(np.asfortranarray(vol), 10.0).num_faces == base.num_faces
+    with pytest.raises(ValueError, match="3-D"):
+        voxcast.marching_cubes(vol[0], 10.0)
+    with pytest.raises(ValueError, match="finite"):
+        voxcast.marching_cubes(vol, float("nan"))
+
+
+@pytest.mark.parametrize("ext", [".ply", ".obj", ".glb"])
+def test_mesh_files_roundtrip_through_trimesh(tmp_path: Path, ext: str) -> None:
+    import trimesh
+
+    m = voxcast.marching_cubes(-datasets.sphere((24, 24, 24)), -8.0)
+    path = m.save(tmp_path / f"s{ext}")
+    loaded = trimesh.load(path, force="mesh", process=False)
+    assert len(loaded.vertices) == m.num_vertices and len(loaded.faces) == m.num_faces
+    np.testing.assert_allclose(np.asarray(loaded.vertices), m.vertices, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(loaded.faces), m.faces)
+    assert loaded.is_watertight
+    assert abs(loaded.volume - _signed_volume(m)) < 1e-3 * abs(_signed_volume(m))
+
+
+def test_vtp_reads_in_vtk(tmp_path: Path) -> None:
+    vtk = pytest.importorskip("vtkmodules.vtkIOXML")
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    m = voxcast.marching_cubes(datasets.sphere((24, 24, 24)), 8.0)
+    path = m.save(tmp_path / "s.vtp")
+    reader = vtk.vtkXMLPolyDataReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    poly = reader.GetOutput()
+    assert poly.GetNumberOfPoints() == m.num_vertices and poly.GetNumberOfPolys() == m.num_faces
+    np.testing.assert_allclose(vtk_to_numpy(poly.GetPoints().GetData()), m.vertices, atol=1e-6)
+    np.testing.assert_allclose(vtk_to_numpy(poly.GetPointData().GetNormals()), m.normals, atol=1e-6)
+
+
+def test_empty_mesh_saves_and_bad_extension(tmp_path: Path) -> None:
+    empty = voxcast.marching_cubes(np.zeros((4, 4, 4), np.uint8), 3.0)
+    assert empty.num_faces == 0 and empty.area() == 0.0
+    for ext in (".ply", ".obj", ".glb", ".vtp"):
+        assert empty.save(tmp_path / f"e{ext}").stat().st_size > 0
+    with pytest.raises(ValueError, match="unknown mesh format"):
+        empty.save(tmp_path / "e.stl")
+    assert not (tmp_path / "e.stl").exists()
