@@ -104,6 +104,21 @@ struct SlabMesh {
 
 const NONE: u32 = u32::MAX;
 
+/// Eight mask bytes at `i` as one word (callers check `i + 8 <= len`).
+#[inline]
+fn word(m: &[u8], i: usize) -> u64 {
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&m[i..i + 8]);
+    u64::from_le_bytes(b)
+}
+
+/// True when bytes `i..=i+8` of `row` are all equal (no x-crossing among them).
+#[inline]
+fn flat9(row: &[u8], i: usize) -> bool {
+    let w = word(row, i);
+    w == u64::from(row[i]) * 0x0101_0101_0101_0101 && row[i + 8] == row[i]
+}
+
 struct Extractor<'a, T> {
     vol: Volume<'a, T>,
     level: f32,
@@ -144,23 +159,48 @@ impl<T: Sample> Extractor<'_, T> {
         (mesh.vertices.len() - 1) as u32
     }
 
-    /// x/y-edge vertices of plane `z`: (x-edges ny·(nx−1), y-edges (ny−1)·nx).
-    fn plane_edges(&self, mesh: &mut Mesh, z: usize) -> (Vec<u32>, Vec<u32>) {
+    /// Above-the-level flags of plane `z` into `out`, one byte per sample.
+    fn mask(&self, z: usize, out: &mut [u8]) {
+        let n = self.vol.ny * self.vol.nx;
+        for (o, v) in out.iter_mut().zip(&self.vol.data[z * n..(z + 1) * n]) {
+            *o = u8::from(v.value() > self.level);
+        }
+    }
+
+    /// x/y-edge vertices of plane `z` (mask `m`) into `ex` (ny·(nx−1)) and `ey` ((ny−1)·nx).
+    fn plane_edges(&self, mesh: &mut Mesh, z: usize, m: &[u8], ex: &mut [u32], ey: &mut [u32]) {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
-        let mut ex = vec![NONE; ny * nx.saturating_sub(1)];
-        let mut ey = vec![NONE; ny.saturating_sub(1) * nx];
+        ex.fill(NONE);
+        ey.fill(NONE);
         for y in 0..ny {
-            for x in 0..nx {
-                let above = self.vol.at(z, y, x) > self.level;
-                if x + 1 < nx && above != (self.vol.at(z, y, x + 1) > self.level) {
+            let row = &m[y * nx..(y + 1) * nx];
+            let mut x = 0;
+            while x < nx - 1 {
+                // Skip runs of eight edges without a crossing.
+                if x + 9 <= nx && flat9(row, x) {
+                    x += 8;
+                    continue;
+                }
+                if row[x] != row[x + 1] {
                     ex[y * (nx - 1) + x] = self.vertex(mesh, [z, y, x], 0);
                 }
-                if y + 1 < ny && above != (self.vol.at(z, y + 1, x) > self.level) {
-                    ey[y * nx + x] = self.vertex(mesh, [z, y, x], 1);
+                x += 1;
+            }
+            if y + 1 < ny {
+                let next = &m[(y + 1) * nx..(y + 2) * nx];
+                let mut x = 0;
+                while x < nx {
+                    if x + 8 <= nx && word(row, x) == word(next, x) {
+                        x += 8;
+                        continue;
+                    }
+                    if row[x] != next[x] {
+                        ey[y * nx + x] = self.vertex(mesh, [z, y, x], 1);
+                    }
+                    x += 1;
                 }
             }
         }
-        (ex, ey)
     }
 
     fn slab(&self, z0: usize, z1: usize) -> SlabMesh {
@@ -182,31 +222,62 @@ impl<T: Sample> Extractor<'_, T> {
             );
             out
         };
-        let (mut ex0, mut ey0) = self.plane_edges(&mut mesh, z0);
+        // Rolling buffers, allocated once per slab.
+        let (mut m0, mut m1) = (vec![0u8; ny * nx], vec![0u8; ny * nx]);
+        let (mut ex0, mut ex1) = (vec![NONE; ny * (nx - 1)], vec![NONE; ny * (nx - 1)]);
+        let (mut ey0, mut ey1) = (vec![NONE; (ny - 1) * nx], vec![NONE; (ny - 1) * nx]);
+        let mut ez = vec![NONE; ny * nx];
+        self.mask(z0, &mut m0);
+        self.plane_edges(&mut mesh, z0, &m0, &mut ex0, &mut ey0);
         let bottom = keys(&ex0, &ey0);
         let tab = table();
         let mut top = Vec::new();
         for z in z0..z1 {
-            let (ex1, ey1) = self.plane_edges(&mut mesh, z + 1);
+            self.mask(z + 1, &mut m1);
+            self.plane_edges(&mut mesh, z + 1, &m1, &mut ex1, &mut ey1);
             // Vertical edges of this layer.
-            let mut ez = vec![NONE; ny * nx];
-            for y in 0..ny {
-                for x in 0..nx {
-                    if (self.vol.at(z, y, x) > self.level)
-                        != (self.vol.at(z + 1, y, x) > self.level)
-                    {
-                        ez[y * nx + x] = self.vertex(&mut mesh, [z, y, x], 2);
-                    }
+            ez.fill(NONE);
+            let mut i = 0;
+            while i < ny * nx {
+                if i + 8 <= ny * nx && word(&m0, i) == word(&m1, i) {
+                    i += 8;
+                    continue;
                 }
+                if m0[i] != m1[i] {
+                    ez[i] = self.vertex(&mut mesh, [z, i / nx, i % nx], 2);
+                }
+                i += 1;
             }
             for y in 0..ny - 1 {
-                for x in 0..nx - 1 {
-                    let mut case = 0usize;
-                    for c in 0..8 {
-                        let (cx, cy, cz) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
-                        if self.vol.at(z + cz, y + cy, x + cx) > self.level {
-                            case |= 1 << c;
-                        }
+                let (r00, r01) = (&m0[y * nx..(y + 1) * nx], &m0[(y + 1) * nx..(y + 2) * nx]);
+                let (r10, r11) = (&m1[y * nx..(y + 1) * nx], &m1[(y + 1) * nx..(y + 2) * nx]);
+                let mut x = 0;
+                while x < nx - 1 {
+                    // Eight cubes whose 36 corners all agree have no surface.
+                    if x + 9 <= nx
+                        && flat9(r00, x)
+                        && word(r01, x) == word(r00, x)
+                        && word(r10, x) == word(r00, x)
+                        && word(r11, x) == word(r00, x)
+                        && r01[x + 8] == r00[x]
+                        && r10[x + 8] == r00[x]
+                        && r11[x + 8] == r00[x]
+                    {
+                        x += 8;
+                        continue;
+                    }
+                    // Corner c = x + 2y + 4z of the cube.
+                    let case = usize::from(r00[x])
+                        | usize::from(r00[x + 1]) << 1
+                        | usize::from(r01[x]) << 2
+                        | usize::from(r01[x + 1]) << 3
+                        | usize::from(r10[x]) << 4
+                        | usize::from(r10[x + 1]) << 5
+                        | usize::from(r11[x]) << 6
+                        | usize::from(r11[x + 1]) << 7;
+                    if case == 0 || case == 255 {
+                        x += 1;
+                        continue;
                     }
                     for lp in &tab[case] {
                         let mut ids = [NONE; 13];
@@ -236,13 +307,15 @@ impl<T: Sample> Extractor<'_, T> {
                             mesh.faces.push([ids[t[0]], ids[t[1]], ids[t[2]]]);
                         }
                     }
+                    x += 1;
                 }
             }
             if z + 1 == z1 {
                 top = keys(&ex1, &ey1);
             }
-            ex0 = ex1;
-            ey0 = ey1;
+            std::mem::swap(&mut ex0, &mut ex1);
+            std::mem::swap(&mut ey0, &mut ey1);
+            std::mem::swap(&mut m0, &mut m1);
         }
         SlabMesh { mesh, bottom, top }
     }
@@ -283,34 +356,55 @@ pub fn volume_to_mesh<T: Sample>(
         .map(|i| (i * height, ((i + 1) * height).min(layers)))
         .collect();
     let slabs: Vec<SlabMesh> = bounds.par_iter().map(|&(z0, z1)| ex.slab(z0, z1)).collect();
-    // Stitch: a slab's bottom plane is the previous slab's top plane; reuse those vertices.
-    let mut out = Mesh::default();
-    let mut prev_top: Vec<(u64, u32)> = Vec::new();
-    for s in slabs {
-        let mut remap: Vec<u32> = vec![NONE; s.mesh.vertices.len()];
-        // Both lists come from the same plane by the same rule: the same edges, in key order.
-        debug_assert!(prev_top.is_empty() || prev_top.len() == s.bottom.len());
-        for (&(kb, vb), &(kt, vt)) in s.bottom.iter().zip(&prev_top) {
-            if kb == kt {
-                remap[vb as usize] = vt;
-            }
-        }
-        for (i, r) in remap.iter_mut().enumerate() {
-            if *r == NONE {
-                *r = out.vertices.len() as u32;
-                out.vertices.push(s.mesh.vertices[i]);
-                out.normals.push(s.mesh.normals[i]);
-            }
-        }
-        out.faces.extend(s.mesh.faces.iter().map(|f| {
-            [
-                remap[f[0] as usize],
-                remap[f[1] as usize],
-                remap[f[2] as usize],
-            ]
-        }));
-        prev_top = s.top.iter().map(|&(k, v)| (k, remap[v as usize])).collect();
+    // Stitch: a slab's bottom plane is the previous slab's top plane. A slab creates its
+    // bottom-plane vertices first (local ids 0..nb), so those are dropped in favour of the
+    // previous slab's, and its other vertices keep their order after a global base.
+    let nb: Vec<usize> = slabs
+        .iter()
+        .enumerate()
+        .map(|(i, sl)| if i == 0 { 0 } else { sl.bottom.len() })
+        .collect();
+    let mut base = vec![0usize; slabs.len()];
+    for i in 1..slabs.len() {
+        base[i] = base[i - 1] + slabs[i - 1].mesh.vertices.len() - nb[i - 1];
     }
+    let remaps: Vec<Vec<u32>> = (0..slabs.len())
+        .into_par_iter()
+        .map(|i| {
+            let sl = &slabs[i];
+            let mut r: Vec<u32> = (0..sl.mesh.vertices.len())
+                .map(|v| (base[i] + v).wrapping_sub(nb[i]) as u32)
+                .collect();
+            if i > 0 {
+                let prev = &slabs[i - 1];
+                // Same plane, same rule: the same edges in the same key order.
+                debug_assert_eq!(prev.top.len(), sl.bottom.len());
+                for (&(kb, vb), &(kt, vt)) in sl.bottom.iter().zip(&prev.top) {
+                    if kb == kt {
+                        r[vb as usize] = (base[i - 1] + vt as usize - nb[i - 1]) as u32;
+                    }
+                }
+            }
+            r
+        })
+        .collect();
+    let faces: Vec<Vec<[u32; 3]>> = slabs
+        .par_iter()
+        .zip(&remaps)
+        .map(|(sl, r)| {
+            sl.mesh
+                .faces
+                .iter()
+                .map(|f| [r[f[0] as usize], r[f[1] as usize], r[f[2] as usize]])
+                .collect()
+        })
+        .collect();
+    let mut out = Mesh::default();
+    for (i, sl) in slabs.iter().enumerate() {
+        out.vertices.extend_from_slice(&sl.mesh.vertices[nb[i]..]);
+        out.normals.extend_from_slice(&sl.mesh.normals[nb[i]..]);
+    }
+    out.faces = faces.concat();
     Ok(out)
 }
 
