@@ -55,6 +55,8 @@ bench: build sysdeps
 	mkdir -p bench-out/slicing
 	$(VENV)/bin/voxcast bench slicing --cold fadvise --workdir /var/tmp/voxcast-bench \
 		--json bench-out/slicing/slicing.json --plots bench-out/slicing
+	mkdir -p bench-out/iso
+	$(VENV)/bin/voxcast bench iso --json bench-out/iso/iso.json --plots bench-out/iso
 
 lint: $(VENV)/.deps
 	cargo fmt --all -- --check

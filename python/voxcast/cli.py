@@ -172,13 +172,14 @@ def cmd_datasets(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace, rest: list[str]) -> int:
-    if a.which == "slicing":
-        from .bench import slicing
+    if a.which in ("slicing", "iso"):
+        from .bench import iso, slicing
 
         args = list(rest)
         if a.json:
             args += ["--json", a.json]
-        return int(slicing.main(args) or 0)
+        module = slicing if a.which == "slicing" else iso
+        return int(module.main(args) or 0)
     raise ValueError(f"unknown benchmark {a.which!r}")
 
 
@@ -252,8 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     ds = sub.add_parser("datasets", help="list the embedded datasets")
     ds.set_defaults(fn=cmd_datasets)
 
-    b = sub.add_parser("bench", help="benchmarks (see `voxcast bench slicing --help`)")
-    b.add_argument("which", choices=("slicing",))
+    b = sub.add_parser("bench", help="benchmarks (`voxcast bench slicing|iso --help`)")
+    b.add_argument("which", choices=("slicing", "iso"))
     b.add_argument("--json", help="write results as JSON here")
     b.set_defaults(fn=None)
     return p
