@@ -47,7 +47,7 @@ pub fn line_entropy(
     let mut lines = 0usize;
     for start in 0..n {
         // `start` is the first element of a line when its coordinate along `axis` is 0.
-        if (start / stride) % len != 0 {
+        if !(start / stride).is_multiple_of(len) {
             continue;
         }
         counts.iter_mut().for_each(|c| *c = 0);
