@@ -494,6 +494,45 @@ fn marching_cubes<'py>(
     }
 }
 
+/// Lloyd–Max quantizer of `samples` with `states` levels: (thresholds, levels).
+#[pyfunction]
+fn lloyd_max(
+    samples: PyReadonlyArrayDyn<'_, f64>,
+    states: usize,
+) -> PyResult<(Vec<f64>, Vec<f64>)> {
+    let s = samples
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("samples must be C-contiguous"))?;
+    let q = voxcast_index::quantize::lloyd_max(s, states, 200);
+    Ok((q.thresholds, q.levels))
+}
+
+/// Entropies `[E_t, E_z, E_y, E_x]` (bits) of a 4-D C-contiguous uint16 array of states.
+#[pyfunction]
+fn subvolume_entropies(
+    states: PyReadonlyArrayDyn<'_, u16>,
+    num_states: usize,
+) -> PyResult<[f64; 4]> {
+    let shape = states.shape().to_vec();
+    let [nt, nz, ny, nx] = shape[..] else {
+        return Err(PyValueError::new_err(format!(
+            "a (t, z, y, x) subvolume is needed, got shape {shape:?}"
+        )));
+    };
+    let s = states
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("states must be C-contiguous"))?;
+    voxcast_index::entropy::subvolume_entropies(s, [nt, nz, ny, nx], num_states)
+        .map_err(PyValueError::new_err)
+}
+
+/// Temporal regions of a ratio series as (start, end) index pairs.
+#[pyfunction]
+#[pyo3(signature = (ratios, *, penalty=None, min_len=3))]
+fn temporal_regions(ratios: Vec<f64>, penalty: Option<f64>, min_len: usize) -> Vec<(usize, usize)> {
+    voxcast_index::regions::segment(&ratios, penalty, min_len)
+}
+
 /// The default device profile as JSON.
 #[pyfunction]
 fn default_profile() -> String {
@@ -508,6 +547,9 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(default_profile, m)?)?;
     m.add_function(wrap_pyfunction!(marching_cubes, m)?)?;
+    m.add_function(wrap_pyfunction!(lloyd_max, m)?)?;
+    m.add_function(wrap_pyfunction!(subvolume_entropies, m)?)?;
+    m.add_function(wrap_pyfunction!(temporal_regions, m)?)?;
     m.add("LAYOUTS", layout::LAYOUTS.to_vec())?;
     m.add("VoxcastError", m.py().get_type::<VoxcastError>())?;
     m.add("StoreFormatError", m.py().get_type::<StoreFormatError>())?;
