@@ -40,6 +40,17 @@ impl<T: Sample> Volume<'_, T> {
 
     /// Central-difference gradient (one-sided at the border), in index units, (x, y, z) order.
     fn gradient(&self, z: usize, y: usize, x: usize) -> [f32; 3] {
+        // Interior samples (almost all): central differences without branches.
+        if x > 0 && y > 0 && z > 0 && x + 1 < self.nx && y + 1 < self.ny && z + 1 < self.nz {
+            let i = (z * self.ny + y) * self.nx + x;
+            let (sy, sz) = (self.nx, self.nx * self.ny);
+            let v = |k: usize| self.data[k].value();
+            return [
+                0.5 * (v(i + 1) - v(i - 1)),
+                0.5 * (v(i + sy) - v(i - sy)),
+                0.5 * (v(i + sz) - v(i - sz)),
+            ];
+        }
         let d = |lo: f32, hi: f32, span: f32| (hi - lo) / span;
         let gx = if self.nx < 2 {
             0.0
@@ -233,6 +244,14 @@ impl<T: Sample> Extractor<'_, T> {
         let tab = table();
         let mut top = Vec::new();
         for z in z0..z1 {
+            if z == z0 + 1 {
+                // Reserve for the whole slab from the first layer's output (avoids regrowing).
+                let layers = z1 - z0;
+                mesh.vertices.reserve(mesh.vertices.len() * layers * 5 / 4);
+                mesh.normals
+                    .reserve(mesh.vertices.capacity().saturating_sub(mesh.normals.len()));
+                mesh.faces.reserve(mesh.faces.len() * layers * 5 / 4);
+            }
             self.mask(z + 1, &mut m1);
             self.plane_edges(&mut mesh, z + 1, &m1, &mut ex1, &mut ey1);
             // Vertical edges of this layer.
@@ -303,8 +322,15 @@ impl<T: Sample> Extractor<'_, T> {
                         if lp.center {
                             ids[n] = centroid(&mut mesh, &ids[..n]);
                         }
-                        for t in lp.triangles() {
-                            mesh.faces.push([ids[t[0]], ids[t[1]], ids[t[2]]]);
+                        // The loop's triangles without allocating (see `Loop::triangles`).
+                        if lp.center {
+                            for i in 0..n {
+                                mesh.faces.push([ids[i], ids[(i + 1) % n], ids[n]]);
+                            }
+                        } else {
+                            for i in 1..n - 1 {
+                                mesh.faces.push([ids[0], ids[i], ids[i + 1]]);
+                            }
                         }
                     }
                     x += 1;
