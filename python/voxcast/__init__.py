@@ -13,7 +13,7 @@ from . import datasets, sources
 from .convert import LAYOUTS, convert, plan
 from .errors import CorruptStoreError, StoreFormatError, VoxcastError
 from .iso import marching_cubes
-from .mesh import Mesh
+from .mesh import Mesh, MeshBatch
 from .store import IoStats, Store, open
 
 __version__ = "0.1.0"
@@ -23,6 +23,7 @@ __all__ = [
     "CorruptStoreError",
     "IoStats",
     "Mesh",
+    "MeshBatch",
     "Store",
     "StoreFormatError",
     "VoxcastError",

@@ -89,6 +89,44 @@ class Mesh:
         return p
 
 
+@dataclass
+class MeshBatch:
+    """One batch of a streamed mesh: the vertices (and normals) it adds, which are vertices
+    ``first_vertex ..`` of the whole mesh, and faces indexing the whole mesh so far (a face may
+    use vertices of earlier batches). Concatenating batches in order gives the welded mesh."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    first_vertex: int
+
+    @property
+    def num_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def num_faces(self) -> int:
+        return len(self.faces)
+
+
+def concatenate(batches: list[MeshBatch]) -> Mesh:
+    """The mesh a sequence of batches describes (checks they arrive in order)."""
+    expected = 0
+    for b in batches:
+        if b.first_vertex != expected:
+            raise ValueError(
+                f"batch starting at vertex {b.first_vertex} arrived after {expected} vertices"
+            )
+        expected += b.num_vertices
+    if not batches:
+        return Mesh()
+    return Mesh(
+        vertices=np.concatenate([b.vertices for b in batches]),
+        faces=np.concatenate([b.faces for b in batches]),
+        normals=np.concatenate([b.normals for b in batches]),
+    )
+
+
 def _ply(m: Mesh) -> bytes:
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment written by voxcast\n"

@@ -15,15 +15,19 @@ import json
 import math
 import numbers
 import os
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _native
 from ._units import parse_bytes
 from .device import load_profile
+
+if TYPE_CHECKING:
+    from .mesh import Mesh, MeshBatch
 
 RESOLUTIONS = ("full", "half")
 
@@ -317,6 +321,21 @@ class Store:
     def read(self) -> np.ndarray:
         """The whole field (beware of its size: see :attr:`nbytes`)."""
         return self[...]
+
+    def iter_isosurface(
+        self, level: float, *, cut: dict[str, float] | None = None, batch_planes: int = 32
+    ) -> Iterator[MeshBatch]:
+        """The isosurface ``field == level`` of a 3-D store, or of a 4-D store's cut such as
+        ``{"t": 12.5}`` or ``{"y": 300}``, in batches (see :func:`voxcast.iso.iter_isosurface`)."""
+        from .iso import iter_isosurface
+
+        return iter_isosurface(self, level, cut=cut, batch_planes=batch_planes)
+
+    def isosurface(self, level: float, *, cut: dict[str, float] | None = None) -> Mesh:
+        """The whole isosurface as one welded mesh (see :meth:`iter_isosurface`)."""
+        from .iso import isosurface
+
+        return isosurface(self, level, cut=cut)
 
 
 def open(

@@ -134,6 +134,8 @@ struct Extractor<'a, T> {
     vol: Volume<'a, T>,
     level: f32,
     spacing: [f32; 3],
+    /// Index of the data's first plane in the whole volume (streamed slabs).
+    z_offset: usize,
 }
 
 impl<T: Sample> Extractor<'_, T> {
@@ -148,7 +150,7 @@ impl<T: Sample> Extractor<'_, T> {
         } else {
             0.5
         };
-        let mut pos = [p0[2] as f32, p0[1] as f32, p0[0] as f32];
+        let mut pos = [p0[2] as f32, p0[1] as f32, (p0[0] + self.z_offset) as f32];
         pos[axis] += t;
         let g0 = self.vol.gradient(p0[0], p0[1], p0[2]);
         let g1 = self.vol.gradient(p1[0], p1[1], p1[2]);
@@ -356,82 +358,163 @@ pub fn volume_to_mesh<T: Sample>(
     level: f32,
     spacing: [f32; 3],
 ) -> Result<Mesh, String> {
-    let [nz, ny, nx] = shape;
-    if data.len() != nz * ny * nx {
-        return Err(format!(
-            "volume has {} values, shape {shape:?} needs {}",
-            data.len(),
-            nz * ny * nx
-        ));
+    let mut stream = MeshStream::new(level, spacing)?;
+    let nz = shape[0];
+    stream.push(data, shape, 0, 0..nz.saturating_sub(1))
+}
+
+/// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
+/// order, welded across slabs: each [`MeshStream::push`] returns the new vertices of that slab
+/// and faces indexing the vertices of *all* batches so far (concatenating the batches' vertices
+/// gives the mesh the whole volume would). Memory is one slab.
+#[derive(Debug)]
+pub struct MeshStream {
+    level: f32,
+    spacing: [f32; 3],
+    /// Vertices emitted so far.
+    emitted: usize,
+    /// Global plane index and x/y-edge vertices (edge key, global id) of the last plane done.
+    seam: Option<(usize, Vec<(u64, u32)>)>,
+}
+
+impl MeshStream {
+    pub fn new(level: f32, spacing: [f32; 3]) -> Result<MeshStream, String> {
+        if spacing.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(format!("spacing {spacing:?} must be positive and finite"));
+        }
+        Ok(MeshStream {
+            level,
+            spacing,
+            emitted: 0,
+            seam: None,
+        })
     }
-    if spacing.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-        return Err(format!("spacing {spacing:?} must be positive and finite"));
+
+    /// Vertices emitted so far.
+    pub fn num_vertices(&self) -> usize {
+        self.emitted
     }
-    if nz < 2 || ny < 2 || nx < 2 || level.is_nan() {
-        return Ok(Mesh::default());
-    }
-    let ex = Extractor {
-        vol: Volume { data, nz, ny, nx },
-        level,
-        spacing,
-    };
-    // Slabs of a fixed height (independent of the thread count, so results are reproducible).
-    let layers = nz - 1;
-    let height = 16usize;
-    let bounds: Vec<(usize, usize)> = (0..layers.div_ceil(height))
-        .map(|i| (i * height, ((i + 1) * height).min(layers)))
-        .collect();
-    let slabs: Vec<SlabMesh> = bounds.par_iter().map(|&(z0, z1)| ex.slab(z0, z1)).collect();
-    // Stitch: a slab's bottom plane is the previous slab's top plane. A slab creates its
-    // bottom-plane vertices first (local ids 0..nb), so those are dropped in favour of the
-    // previous slab's, and its other vertices keep their order after a global base.
-    let nb: Vec<usize> = slabs
-        .iter()
-        .enumerate()
-        .map(|(i, sl)| if i == 0 { 0 } else { sl.bottom.len() })
-        .collect();
-    let mut base = vec![0usize; slabs.len()];
-    for i in 1..slabs.len() {
-        base[i] = base[i - 1] + slabs[i - 1].mesh.vertices.len() - nb[i - 1];
-    }
-    let remaps: Vec<Vec<u32>> = (0..slabs.len())
-        .into_par_iter()
-        .map(|i| {
-            let sl = &slabs[i];
-            let mut r: Vec<u32> = (0..sl.mesh.vertices.len())
-                .map(|v| (base[i] + v).wrapping_sub(nb[i]) as u32)
-                .collect();
-            if i > 0 {
-                let prev = &slabs[i - 1];
+
+    /// `data` holds planes `first_plane .. first_plane + shape[0]` of the volume (include one
+    /// plane of halo on each side where the volume has one, for central-difference normals);
+    /// `layers` are the global cube layers to extract (layer z spans planes z and z+1), and
+    /// must continue where the previous push stopped.
+    pub fn push<T: Sample>(
+        &mut self,
+        data: &[T],
+        shape: [usize; 3],
+        first_plane: usize,
+        layers: std::ops::Range<usize>,
+    ) -> Result<Mesh, String> {
+        let [nz, ny, nx] = shape;
+        if data.len() != nz * ny * nx {
+            return Err(format!(
+                "volume has {} values, shape {shape:?} needs {}",
+                data.len(),
+                nz * ny * nx
+            ));
+        }
+        if layers.is_empty() || ny < 2 || nx < 2 || self.level.is_nan() {
+            return Ok(Mesh::default());
+        }
+        if layers.start < first_plane || layers.end + 1 > first_plane + nz {
+            return Err(format!("layers {layers:?} need planes the slab at {first_plane} of {nz} planes does not hold"));
+        }
+        if let Some((plane, _)) = &self.seam {
+            if *plane != layers.start {
+                return Err(format!(
+                    "slabs must arrive in order: expected layer {plane}, got {}",
+                    layers.start
+                ));
+            }
+        }
+        let ex = Extractor {
+            vol: Volume { data, nz, ny, nx },
+            level: self.level,
+            spacing: self.spacing,
+            z_offset: first_plane,
+        };
+        // Sub-slabs of a fixed height (independent of the thread count: reproducible output).
+        let (l0, l1) = (layers.start - first_plane, layers.end - first_plane);
+        let height = 16usize;
+        let bounds: Vec<(usize, usize)> = (0..(l1 - l0).div_ceil(height))
+            .map(|i| (l0 + i * height, (l0 + (i + 1) * height).min(l1)))
+            .collect();
+        let slabs: Vec<SlabMesh> = bounds.par_iter().map(|&(z0, z1)| ex.slab(z0, z1)).collect();
+        // Stitch: a slab's bottom plane is the previous slab's top plane (or the previous push's
+        // seam). A slab creates its bottom-plane vertices first (local ids 0..nb), so those are
+        // dropped in favour of the earlier ones; its other vertices keep their order after a base.
+        let seam_top: Option<Vec<(u64, u32)>> = self.seam.take().map(|(_, t)| t);
+        let nb: Vec<usize> = slabs
+            .iter()
+            .enumerate()
+            .map(|(i, sl)| {
+                if i == 0 && seam_top.is_none() {
+                    0
+                } else {
+                    sl.bottom.len()
+                }
+            })
+            .collect();
+        let mut base = vec![self.emitted; slabs.len()];
+        for i in 1..slabs.len() {
+            base[i] = base[i - 1] + slabs[i - 1].mesh.vertices.len() - nb[i - 1];
+        }
+        let remaps: Vec<Vec<u32>> = (0..slabs.len())
+            .into_par_iter()
+            .map(|i| {
+                let sl = &slabs[i];
+                let mut r: Vec<u32> = (0..sl.mesh.vertices.len())
+                    .map(|v| (base[i] + v).wrapping_sub(nb[i]) as u32)
+                    .collect();
                 // Same plane, same rule: the same edges in the same key order.
-                debug_assert_eq!(prev.top.len(), sl.bottom.len());
-                for (&(kb, vb), &(kt, vt)) in sl.bottom.iter().zip(&prev.top) {
-                    if kb == kt {
-                        r[vb as usize] = (base[i - 1] + vt as usize - nb[i - 1]) as u32;
+                let below: Option<Vec<(u64, u32)>> = if i > 0 {
+                    let prev = &slabs[i - 1];
+                    Some(
+                        prev.top
+                            .iter()
+                            .map(|&(k, v)| (k, (base[i - 1] + v as usize - nb[i - 1]) as u32))
+                            .collect(),
+                    )
+                } else {
+                    seam_top.clone()
+                };
+                if let Some(below) = below {
+                    for (&(kb, vb), &(kt, vt)) in sl.bottom.iter().zip(&below) {
+                        if kb == kt {
+                            r[vb as usize] = vt;
+                        }
                     }
                 }
-            }
-            r
-        })
-        .collect();
-    let faces: Vec<Vec<[u32; 3]>> = slabs
-        .par_iter()
-        .zip(&remaps)
-        .map(|(sl, r)| {
-            sl.mesh
-                .faces
-                .iter()
-                .map(|f| [r[f[0] as usize], r[f[1] as usize], r[f[2] as usize]])
-                .collect()
-        })
-        .collect();
-    let mut out = Mesh::default();
-    for (i, sl) in slabs.iter().enumerate() {
-        out.vertices.extend_from_slice(&sl.mesh.vertices[nb[i]..]);
-        out.normals.extend_from_slice(&sl.mesh.normals[nb[i]..]);
+                r
+            })
+            .collect();
+        let faces: Vec<Vec<[u32; 3]>> = slabs
+            .par_iter()
+            .zip(&remaps)
+            .map(|(sl, r)| {
+                sl.mesh
+                    .faces
+                    .iter()
+                    .map(|f| [r[f[0] as usize], r[f[1] as usize], r[f[2] as usize]])
+                    .collect()
+            })
+            .collect();
+        let mut out = Mesh::default();
+        for (i, sl) in slabs.iter().enumerate() {
+            out.vertices.extend_from_slice(&sl.mesh.vertices[nb[i]..]);
+            out.normals.extend_from_slice(&sl.mesh.normals[nb[i]..]);
+        }
+        out.faces = faces.concat();
+        if let (Some(last), Some(r)) = (slabs.last(), remaps.last()) {
+            self.seam = Some((
+                layers.end,
+                last.top.iter().map(|&(k, v)| (k, r[v as usize])).collect(),
+            ));
+        }
+        self.emitted += out.vertices.len();
+        Ok(out)
     }
-    out.faces = faces.concat();
-    Ok(out)
 }
 
 #[cfg(test)]
@@ -568,6 +651,43 @@ mod tests {
                 },
             )
             .unwrap();
+    }
+
+    #[test]
+    fn streaming_in_slabs_gives_the_same_mesh() {
+        let n = 37;
+        let vol = sphere(n, true);
+        let whole = volume_to_mesh(&vol, [n, n, n], -12.5, [1.0, 2.0, 0.5]).unwrap();
+        let plane = n * n;
+        let mut stream = MeshStream::new(-12.5, [1.0, 2.0, 0.5]).unwrap();
+        let mut got = Mesh::default();
+        let mut layer = 0;
+        for step in [5usize, 1, 9, 30] {
+            let end = (layer + step).min(n - 1);
+            if layer >= end {
+                break;
+            }
+            // planes with one of halo on each side where the volume has them
+            let p0 = layer.saturating_sub(1);
+            let p1 = (end + 2).min(n);
+            let part = stream
+                .push(
+                    &vol[p0 * plane..p1 * plane],
+                    [p1 - p0, n, n],
+                    p0,
+                    layer..end,
+                )
+                .unwrap();
+            got.vertices.extend(part.vertices);
+            got.normals.extend(part.normals);
+            got.faces.extend(part.faces);
+            layer = end;
+        }
+        assert_eq!(got, whole);
+        assert!(
+            stream.push(&vol[..2 * plane], [2, n, n], 0, 0..1).is_err(),
+            "out of order"
+        );
     }
 
     #[test]

@@ -446,32 +446,98 @@ fn mc_typed<'py, T: Element + voxcast_iso::volume_to_mesh::Sample>(
     spacing_xyz: [f32; 3],
 ) -> PyResult<MeshArrays<'py>> {
     let ro: PyReadonlyArrayDyn<'py, T> = volume.extract()?;
-    let shape = ro.shape().to_vec();
+    let (shape, data) = volume_of(&ro)?;
+    let mesh = py
+        .detach(|| voxcast_iso::volume_to_mesh(data, shape, level, spacing_xyz))
+        .map_err(PyValueError::new_err)?;
+    mesh_to_py(py, mesh)
+}
+
+type MeshArrays<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>);
+
+fn mesh_to_py<'py>(py: Python<'py>, mesh: voxcast_iso::Mesh) -> PyResult<MeshArrays<'py>> {
+    let n = mesh.vertices.len();
+    let m = mesh.faces.len();
+    // The vectors move into numpy without a copy.
+    let verts = numpy::PyArray1::from_vec(py, mesh.vertices.into_flattened()).reshape([n, 3])?;
+    let norms = numpy::PyArray1::from_vec(py, mesh.normals.into_flattened()).reshape([n, 3])?;
+    let faces = numpy::PyArray1::from_vec(py, mesh.faces.into_flattened()).reshape([m, 3])?;
+    Ok((verts.into_any(), norms.into_any(), faces.into_any()))
+}
+
+fn volume_of<'py, T: Element>(
+    volume: &'py PyReadonlyArrayDyn<'py, T>,
+) -> PyResult<([usize; 3], &'py [T])> {
+    let shape = volume.shape().to_vec();
     let [nz, ny, nx] = shape[..] else {
         return Err(PyValueError::new_err(format!(
             "marching cubes needs a 3-D volume, got shape {shape:?}"
         )));
     };
-    let data = ro
+    let data = volume
         .as_slice()
         .map_err(|_| PyValueError::new_err("volume must be C-contiguous"))?;
-    let mesh = py
-        .detach(|| voxcast_iso::volume_to_mesh(data, [nz, ny, nx], level, spacing_xyz))
-        .map_err(PyValueError::new_err)?;
-    let flat = |v: &[[f32; 3]]| v.iter().flatten().copied().collect::<Vec<f32>>();
-    let n = mesh.vertices.len();
-    let m = mesh.faces.len();
-    let verts = numpy::PyArray1::from_vec(py, flat(&mesh.vertices)).reshape([n, 3])?;
-    let norms = numpy::PyArray1::from_vec(py, flat(&mesh.normals)).reshape([n, 3])?;
-    let faces = numpy::PyArray1::from_vec(
-        py,
-        mesh.faces.iter().flatten().copied().collect::<Vec<u32>>(),
-    )
-    .reshape([m, 3])?;
-    Ok((verts.into_any(), norms.into_any(), faces.into_any()))
+    Ok(([nz, ny, nx], data))
 }
 
-type MeshArrays<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>);
+/// Streaming marching cubes (welded across slabs), see `voxcast_iso::MeshStream`.
+#[pyclass(module = "voxcast._native")]
+struct NativeMeshStream {
+    inner: voxcast_iso::MeshStream,
+}
+
+fn push_typed<'py, T: Element + voxcast_iso::volume_to_mesh::Sample>(
+    py: Python<'py>,
+    stream: &mut voxcast_iso::MeshStream,
+    volume: &Bound<'py, PyAny>,
+    first_plane: usize,
+    layers: std::ops::Range<usize>,
+) -> PyResult<MeshArrays<'py>> {
+    let ro: PyReadonlyArrayDyn<'py, T> = volume.extract()?;
+    let (shape, data) = volume_of(&ro)?;
+    let mesh = py
+        .detach(|| stream.push(data, shape, first_plane, layers))
+        .map_err(PyValueError::new_err)?;
+    mesh_to_py(py, mesh)
+}
+
+#[pymethods]
+impl NativeMeshStream {
+    #[new]
+    fn new(level: f32, spacing_xyz: [f32; 3]) -> PyResult<Self> {
+        Ok(NativeMeshStream {
+            inner: voxcast_iso::MeshStream::new(level, spacing_xyz)
+                .map_err(PyValueError::new_err)?,
+        })
+    }
+
+    /// Extracts cube layers `layer_start..layer_end` from planes `first_plane..` held in `volume`.
+    fn push<'py>(
+        &mut self,
+        py: Python<'py>,
+        volume: &Bound<'py, PyAny>,
+        first_plane: usize,
+        layer_start: usize,
+        layer_end: usize,
+    ) -> PyResult<MeshArrays<'py>> {
+        let arr = volume
+            .cast::<PyUntypedArray>()
+            .map_err(|_| PyTypeError::new_err("volume must be a numpy array"))?;
+        let layers = layer_start..layer_end;
+        match DataType::parse(&arr.dtype().to_string()).map_err(to_py)? {
+            DataType::U8 => push_typed::<u8>(py, &mut self.inner, volume, first_plane, layers),
+            DataType::U16 => push_typed::<u16>(py, &mut self.inner, volume, first_plane, layers),
+            DataType::I16 => push_typed::<i16>(py, &mut self.inner, volume, first_plane, layers),
+            DataType::F32 => push_typed::<f32>(py, &mut self.inner, volume, first_plane, layers),
+            DataType::F64 => push_typed::<f64>(py, &mut self.inner, volume, first_plane, layers),
+        }
+    }
+
+    #[getter]
+    fn num_vertices(&self) -> usize {
+        self.inner.num_vertices()
+    }
+}
 
 /// Marching cubes on a C-contiguous 3-D numpy volume: (vertices, normals, faces).
 #[pyfunction]
@@ -543,6 +609,7 @@ fn default_profile() -> String {
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeStore>()?;
     m.add_class::<NativeWriter>()?;
+    m.add_class::<NativeMeshStream>()?;
     m.add_function(wrap_pyfunction!(plan_layout, m)?)?;
     m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(default_profile, m)?)?;
