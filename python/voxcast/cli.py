@@ -143,6 +143,34 @@ def cmd_slice(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cut(text: str) -> dict[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name:
+            raise ValueError
+        return {name.strip(): float(value)}
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--cut {text!r} is not like y=300 or t=12.5") from None
+
+
+def cmd_iso(a: argparse.Namespace) -> int:
+    import time
+
+    import voxcast
+
+    store = voxcast.open(a.store)
+    t0 = time.perf_counter()
+    mesh = store.isosurface(a.level, cut=a.cut)
+    secs = time.perf_counter() - t0
+    mesh.save(a.output)
+    cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
+    print(
+        f"{a.output}: level {a.level:g}{cut}: {mesh.num_faces} triangles, {mesh.num_vertices} vertices "
+        f"in {secs:.2f} s"
+    )
+    return 0
+
+
 def cmd_calibrate(a: argparse.Namespace) -> int:
     from .device import calibrate, profile_path
 
@@ -237,6 +265,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vmin", type=float)
     s.add_argument("--vmax", type=float)
     s.set_defaults(fn=cmd_slice)
+
+    iso = sub.add_parser("iso", help="write the isosurface of a store or a 4-D cut as a mesh file")
+    iso.add_argument("store")
+    iso.add_argument("--level", required=True, type=float, help="isovalue in data units")
+    iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
+    iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj or .vtp")
+    iso.set_defaults(fn=cmd_iso)
 
     cal = sub.add_parser("calibrate", help="measure this machine's disk for the tuned layout")
     cal.add_argument("directory", nargs="?", default=".", help="where stores will live (default .)")

@@ -129,3 +129,19 @@ def test_demo_quick(tmp_path: Path) -> None:
     assert "half" in proc.stdout and "full" in proc.stdout
     pngs = sorted((tmp_path / "demo").glob("*.png"))
     assert len(pngs) >= 6
+
+
+def test_iso_command(npy: Path, tmp_path: Path) -> None:
+    import trimesh
+
+    store = tmp_path / "s.zarr"
+    run("convert", str(npy), str(store), "--no-progress")
+    out = tmp_path / "m.glb"
+    proc = run("iso", str(store), "--level", "20.5", "--cut", "t=2.5", "-o", str(out))
+    assert "triangles" in proc.stdout
+    mesh = trimesh.load(out, force="mesh", process=False)
+    assert len(mesh.faces) > 0
+    bad = run("iso", str(store), "--level", "1", "--cut", "t=99", "-o", str(out), check=False)
+    assert bad.returncode == 1 and "outside" in bad.stderr
+    bad = run("iso", str(store), "--level", "1", "--cut", "t", "-o", str(out), check=False)
+    assert bad.returncode == 2
