@@ -108,6 +108,19 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         f"4-D field {'×'.join(map(str, shape))}",
     )
     _slice_table("field4d", tv, out, None, rows)
+    # Isosurfaces of hyperplane cuts of the 4-D field: a time between two steps, and a y plane.
+    level = 0.5 * sum(tv.value_range or (0.0, 1.0))
+    iso_rows = []
+    for cut in ({"t": (shape[0] - 1) / 2}, {"y": shape[2] // 2}):
+        t0 = time.perf_counter()
+        mesh = tv.isosurface(level, cut=cut)
+        secs = time.perf_counter() - t0
+        ((name, at),) = cut.items()
+        path = out / f"field4d-iso-{name}{at:g}.glb"
+        mesh.save(path)
+        iso_rows.append(
+            f"  cut {name}={at:g}: {mesh.num_faces} triangles in {1e3 * secs:.1f} ms → {path}"
+        )
     print()
     print(
         "slices (block cache cleared before each read; median of 3; O_DIRECT reads where possible)"
@@ -117,6 +130,10 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         f"{'effect.':>6} {'contig.':>8} {'vs zorder':>8}"
     )
     for r in rows:
+        print(r)
+    print()
+    print(f"isosurfaces of the 4-D field at level {level:.3g} (watertight, welded; glTF binary):")
+    for r in iso_rows:
         print(r)
     print()
     print(

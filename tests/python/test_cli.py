@@ -126,7 +126,8 @@ def test_usage_error_exit_code() -> None:
 
 def test_demo_quick(tmp_path: Path) -> None:
     proc = run("demo", "--quick", "--out", str(tmp_path / "demo"))
-    assert "half" in proc.stdout and "full" in proc.stdout
+    assert "half" in proc.stdout and "full" in proc.stdout and "triangles" in proc.stdout
+    assert len(list((tmp_path / "demo").glob("*.glb"))) == 2
     pngs = sorted((tmp_path / "demo").glob("*.png"))
     assert len(pngs) >= 6
 
