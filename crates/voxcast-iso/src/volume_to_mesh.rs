@@ -183,8 +183,8 @@ impl<T: Sample> Extractor<'_, T> {
     /// x/y-edge vertices of plane `z` (mask `m`) into `ex` (ny·(nx−1)) and `ey` ((ny−1)·nx).
     fn plane_edges(&self, mesh: &mut Mesh, z: usize, m: &[u8], ex: &mut [u32], ey: &mut [u32]) {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
-        ex.fill(NONE);
-        ey.fill(NONE);
+        // No reset: only crossing edges are ever looked up (the case table uses crossing edges
+        // only), and those are all written here.
         for y in 0..ny {
             let row = &m[y * nx..(y + 1) * nx];
             let mut x = 0;
@@ -219,20 +219,25 @@ impl<T: Sample> Extractor<'_, T> {
     fn slab(&self, z0: usize, z1: usize) -> SlabMesh {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
         let mut mesh = Mesh::default();
-        let keys = |ex: &[u32], ey: &[u32]| -> Vec<(u64, u32)> {
-            let mut out: Vec<(u64, u32)> = ex
-                .iter()
-                .enumerate()
-                .filter(|(_, &v)| v != NONE)
-                .map(|(i, &v)| (i as u64, v))
-                .collect();
+        // Crossing x/y edges of a plane (from its mask: the id arrays are not reset between
+        // layers, so entries of edges without a crossing hold stale ids).
+        let keys = |m: &[u8], ex: &[u32], ey: &[u32]| -> Vec<(u64, u32)> {
+            let mut out = Vec::new();
+            for y in 0..ny {
+                for x in 0..nx - 1 {
+                    if m[y * nx + x] != m[y * nx + x + 1] {
+                        out.push(((y * (nx - 1) + x) as u64, ex[y * (nx - 1) + x]));
+                    }
+                }
+            }
             let off = ex.len() as u64;
-            out.extend(
-                ey.iter()
-                    .enumerate()
-                    .filter(|(_, &v)| v != NONE)
-                    .map(|(i, &v)| (off + i as u64, v)),
-            );
+            for y in 0..ny - 1 {
+                for x in 0..nx {
+                    if m[y * nx + x] != m[(y + 1) * nx + x] {
+                        out.push((off + (y * nx + x) as u64, ey[y * nx + x]));
+                    }
+                }
+            }
             out
         };
         // Rolling buffers, allocated once per slab.
@@ -242,7 +247,7 @@ impl<T: Sample> Extractor<'_, T> {
         let mut ez = vec![NONE; ny * nx];
         self.mask(z0, &mut m0);
         self.plane_edges(&mut mesh, z0, &m0, &mut ex0, &mut ey0);
-        let bottom = keys(&ex0, &ey0);
+        let bottom = keys(&m0, &ex0, &ey0);
         let tab = table();
         let mut top = Vec::new();
         for z in z0..z1 {
@@ -257,7 +262,6 @@ impl<T: Sample> Extractor<'_, T> {
             self.mask(z + 1, &mut m1);
             self.plane_edges(&mut mesh, z + 1, &m1, &mut ex1, &mut ey1);
             // Vertical edges of this layer.
-            ez.fill(NONE);
             let mut i = 0;
             while i < ny * nx {
                 if i + 8 <= ny * nx && word(&m0, i) == word(&m1, i) {
@@ -269,6 +273,18 @@ impl<T: Sample> Extractor<'_, T> {
                 }
                 i += 1;
             }
+            // The five id arrays a cube's edges live in, and each edge's (array, offset from the
+            // cube's base index in that array).
+            let arrays: [&[u32]; 5] = [&ex0, &ex1, &ey0, &ey1, &ez];
+            let edge_slots: [(usize, usize); 12] = std::array::from_fn(|e| {
+                let (a, _) = edge_corners(e);
+                let (cx, cy, cz) = (a & 1, (a >> 1) & 1, (a >> 2) & 1);
+                match e / 4 {
+                    0 => (cz, cy * (nx - 1)),
+                    1 => (2 + cz, cx),
+                    _ => (4, cy * nx + cx),
+                }
+            });
             for y in 0..ny - 1 {
                 let (r00, r01) = (&m0[y * nx..(y + 1) * nx], &m0[(y + 1) * nx..(y + 2) * nx]);
                 let (r10, r11) = (&m1[y * nx..(y + 1) * nx], &m1[(y + 1) * nx..(y + 2) * nx]);
@@ -300,24 +316,16 @@ impl<T: Sample> Extractor<'_, T> {
                         x += 1;
                         continue;
                     }
+                    let (bx, by) = (y * (nx - 1) + x, y * nx + x);
+                    let bases = [bx, bx, by, by, by];
                     for lp in &tab[case] {
                         let mut ids = [NONE; 13];
                         for (k, &e) in lp.edges.iter().enumerate() {
-                            let (a, _) = edge_corners(e as usize);
-                            let (cx, cy, cz) = (a & 1, (a >> 1) & 1, (a >> 2) & 1);
-                            ids[k] = match e / 4 {
-                                0 => {
-                                    let plane = if cz == 0 { &ex0 } else { &ex1 };
-                                    plane[(y + cy) * (nx - 1) + x]
-                                }
-                                1 => {
-                                    let plane = if cz == 0 { &ey0 } else { &ey1 };
-                                    plane[y * nx + x + cx]
-                                }
-                                _ => ez[(y + cy) * nx + x + cx],
-                            };
+                            let (sel, delta) = edge_slots[e as usize];
+                            ids[k] = arrays[sel][bases[sel] + delta];
                         }
                         let n = lp.edges.len();
+                        debug_assert!(!ids[..n].contains(&NONE));
                         if ids[..n].contains(&NONE) {
                             continue;
                         }
@@ -339,7 +347,7 @@ impl<T: Sample> Extractor<'_, T> {
                 }
             }
             if z + 1 == z1 {
-                top = keys(&ex1, &ey1);
+                top = keys(&m1, &ex1, &ey1);
             }
             std::mem::swap(&mut ex0, &mut ex1);
             std::mem::swap(&mut ey0, &mut ey1);
