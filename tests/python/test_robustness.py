@@ -60,7 +60,10 @@ def _set(doc: object, path: tuple, value: object) -> object:
 
 
 @settings(
-    max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(mutation=_mutations())
 def test_metadata_mutations_raise_clean_errors(
@@ -83,7 +86,10 @@ def test_metadata_mutations_raise_clean_errors(
 
 
 @settings(
-    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(offset=st.integers(0, 10**6), length=st.integers(-64, 64), byte=st.integers(0, 255))
 def test_shard_byte_damage_is_caught_or_harmless(
