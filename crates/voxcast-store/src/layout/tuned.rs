@@ -297,9 +297,12 @@ pub fn plan(
     other_alpha_weight: f64,
     memory_bytes: u64,
 ) -> LayoutPlan {
-    let mut best: Option<(f64, LayoutPlan, Vec<f64>)> = None;
-    let mut per_k = serde_json::Map::new();
-    for &k in k_choices {
+    let ks: &[u64] = if k_choices.is_empty() {
+        &[2]
+    } else {
+        k_choices
+    };
+    let evaluate = |k: u64| {
         let p = plan_for_k(
             shape,
             dtype,
@@ -312,23 +315,19 @@ pub fn plan(
         );
         let expected = expected_slice_secs(shape, &p.arrays, k, profile, policy);
         let score: f64 = expected.iter().map(|t| t * t).sum();
-        per_k.insert(k.to_string(), json!(expected));
-        if best.as_ref().is_none_or(|b| score < b.0) {
-            best = Some((score, p, expected));
+        (score, p, expected)
+    };
+    let mut per_k = serde_json::Map::new();
+    let mut best = evaluate(ks[0]);
+    per_k.insert(ks[0].to_string(), json!(best.2));
+    for &k in &ks[1..] {
+        let candidate = evaluate(k);
+        per_k.insert(k.to_string(), json!(candidate.2));
+        if candidate.0 < best.0 {
+            best = candidate;
         }
     }
-    let Some((_, mut p, expected)) = best else {
-        return plan_for_k(
-            shape,
-            dtype,
-            2,
-            profile,
-            policy,
-            max_cell_bytes,
-            other_alpha_weight,
-            memory_bytes,
-        );
-    };
+    let (_, mut p, expected) = best;
     if let Some(obj) = p.description.as_object_mut() {
         obj.insert("k_choices".into(), json!(k_choices));
         obj.insert(
