@@ -41,30 +41,29 @@ def _build(src: object, path: Path, layout: str, label: str) -> tuple[Store, flo
     return store, secs
 
 
+def _median_ms(store: Store, axis: str, at: int, res: str) -> tuple[float, np.ndarray]:
+    """Median of three slice times (block cache cleared before each), and the slice."""
+    times = []
+    for _ in range(3):
+        store.clear_cache()
+        t0 = time.perf_counter()
+        data = store.slice(axis, at, resolution=res)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times)), data
+
+
 def _slice_table(
     name: str, store: Store, out: Path, baseline: Store | None, rows: list[str]
 ) -> None:
     for axis in store.dims:
         at = _middle_even(store.shape[store.axis_index(axis)])
         for res in ("full", "half"):
-            times = []
-            for _ in range(3):
-                store.clear_cache()
-                t0 = time.perf_counter()
-                data = store.slice(axis, at, resolution=res)
-                times.append(time.perf_counter() - t0)
+            ms, data = _median_ms(store, axis, at, res)
             io = store.last_io
             assert io is not None
-            ms = 1e3 * float(np.median(times))
             vs = ""
             if baseline is not None:
-                btimes = []
-                for _ in range(3):
-                    baseline.clear_cache()
-                    t0 = time.perf_counter()
-                    baseline.slice(axis, at, resolution=res)
-                    btimes.append(time.perf_counter() - t0)
-                vs = f"{1e3 * float(np.median(btimes)) / ms:6.1f}×"
+                vs = f"{_median_ms(baseline, axis, at, res)[0] / ms:6.1f}×"
             png = out / f"{name}-{axis}{at}-{res}.png"
             save_slice(
                 _image_of(data), png, cmap="gray" if name == "brain" else "magma", min_pixels=256

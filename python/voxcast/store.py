@@ -64,34 +64,6 @@ class IoStats:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-    def __add__(self, other: IoStats) -> IoStats:
-        runs = self.runs + other.runs
-        payload = self.payload_bytes + other.payload_bytes
-        read = self.bytes_read + other.bytes_read
-        block = self.block_bytes + other.block_bytes
-        modelled = (
-            None
-            if self.modelled_secs is None or other.modelled_secs is None
-            else self.modelled_secs + other.modelled_secs
-        )
-        return IoStats(
-            bytes_read=read,
-            requests=self.requests + other.requests,
-            runs=runs,
-            payload_bytes=payload,
-            block_bytes=block,
-            chunks=self.chunks + other.chunks,
-            cache_hits=self.cache_hits + other.cache_hits,
-            elapsed_secs=self.elapsed_secs + other.elapsed_secs,
-            plan_secs=self.plan_secs + other.plan_secs,
-            per_array=self.per_array + other.per_array,
-            modelled_secs=modelled,
-            hdd_secs=self.hdd_secs + other.hdd_secs,
-            contiguity=1.0 / runs if runs else 1.0,
-            effectiveness=payload / read if read else 1.0,
-            block_effectiveness=payload / block if block else 1.0,
-        )
-
 
 def _default_dims(ndim: int) -> tuple[str, ...]:
     if ndim == 3:

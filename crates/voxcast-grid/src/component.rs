@@ -109,11 +109,6 @@ impl AxisMap {
         }
     }
 
-    /// True when the array axis is empty for a field axis of length `n`.
-    pub fn is_empty(&self, n: u64) -> bool {
-        self.len(n) == 0
-    }
-
     /// Field index of array index `a`.
     #[inline]
     pub fn to_field(&self, a: u64) -> u64 {

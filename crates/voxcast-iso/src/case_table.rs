@@ -74,14 +74,18 @@ pub struct Loop {
 }
 
 impl Loop {
-    /// Triangles as indices into `edges`, with `edges.len()` standing for the centre vertex.
-    pub fn triangles(&self) -> Vec<[usize; 3]> {
+    /// Triangles as indices into `edges`, with `edges.len()` standing for the centre vertex
+    /// (an iterator: the extractor calls this for every cube it triangulates).
+    pub fn triangles(&self) -> impl Iterator<Item = [usize; 3]> + '_ {
         let n = self.edges.len();
-        if self.center {
-            (0..n).map(|i| [i, (i + 1) % n, n]).collect()
+        let (center, fan) = if self.center {
+            (0..n, 0..0)
         } else {
-            (1..n.saturating_sub(1)).map(|i| [0, i, i + 1]).collect()
-        }
+            (0..0, 1..n.saturating_sub(1))
+        };
+        center
+            .map(move |i| [i, (i + 1) % n, n])
+            .chain(fan.map(|i| [0, i, i + 1]))
     }
 }
 
@@ -189,7 +193,7 @@ mod tests {
         for c in 0..8 {
             for case in [1 << c, 255 ^ (1 << c)] {
                 assert_eq!(t[case].len(), 1, "case {case}");
-                assert_eq!(t[case][0].triangles().len(), 1, "case {case}");
+                assert_eq!(t[case][0].triangles().count(), 1, "case {case}");
             }
         }
     }

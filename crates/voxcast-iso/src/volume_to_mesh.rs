@@ -332,15 +332,8 @@ impl<T: Sample> Extractor<'_, T> {
                         if lp.center {
                             ids[n] = centroid(&mut mesh, &ids[..n]);
                         }
-                        // The loop's triangles without allocating (see `Loop::triangles`).
-                        if lp.center {
-                            for i in 0..n {
-                                mesh.faces.push([ids[i], ids[(i + 1) % n], ids[n]]);
-                            }
-                        } else {
-                            for i in 1..n - 1 {
-                                mesh.faces.push([ids[0], ids[i], ids[i + 1]]);
-                            }
+                        for t in lp.triangles() {
+                            mesh.faces.push([ids[t[0]], ids[t[1]], ids[t[2]]]);
                         }
                     }
                     x += 1;

@@ -17,6 +17,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use voxcast_grid::AxisSelection;
 use voxcast_store::calibrate::{calibrate as run_calibration, CalibrateOptions};
+use voxcast_store::layout::tuned::TunedOptions;
 use voxcast_store::layout::{self, LayoutParams, PAGE_BYTES};
 use voxcast_store::{
     DataType, DeviceProfile, FieldInfo, ReadOptions, ReadPolicy, Store, StoreError, StoreWriter,
@@ -117,10 +118,12 @@ fn parse_layout(spec: &serde_json::Value, ndim: usize) -> PyResult<LayoutParams>
                 .unwrap_or(voxcast_store::layout::tuned::DEFAULT_OTHER_ALPHA_WEIGHT);
             LayoutParams::Tuned {
                 k_choices,
-                profile,
-                policy: ReadPolicy::default(),
-                max_cell_bytes,
-                other_alpha_weight,
+                options: TunedOptions {
+                    profile,
+                    policy: ReadPolicy::default(),
+                    max_cell_bytes,
+                    other_alpha_weight,
+                },
             }
         }
         other => {

@@ -24,10 +24,12 @@ fn params(name: &str, n: usize, k: u64) -> LayoutParams {
         "component" => LayoutParams::Component { k, cell_bytes: 64 },
         _ => LayoutParams::Tuned {
             k_choices: vec![k],
-            profile: DeviceProfile::default(),
-            policy: ReadPolicy::default(),
-            max_cell_bytes: 4096,
-            other_alpha_weight: crate::layout::tuned::DEFAULT_OTHER_ALPHA_WEIGHT,
+            options: crate::layout::tuned::TunedOptions {
+                profile: DeviceProfile::default(),
+                policy: ReadPolicy::default(),
+                max_cell_bytes: 4096,
+                other_alpha_weight: crate::layout::tuned::DEFAULT_OTHER_ALPHA_WEIGHT,
+            },
         },
     }
 }

@@ -121,30 +121,47 @@ fn fold<'a>(axes: &[&'a AxisOffsets]) -> (usize, usize, [&'a AxisOffsets; MAX_AX
     (s, d, kept, k)
 }
 
-/// Safe copy between slices. Returns `false` (copying nothing) if the offsets leave either slice.
-pub fn copy_nd(src: &[u8], dst: &mut [u8], axes: &[&AxisOffsets], item: usize) -> bool {
+/// Checks `axes` against both buffers and folds single-element axes into base offsets.
+/// `None`: an offset leaves a buffer (or too many axes); `Some(None)`: nothing to copy.
+#[allow(clippy::type_complexity)]
+fn prepare<'a>(
+    axes: &[&'a AxisOffsets],
+    item: usize,
+    src_len: usize,
+    dst_len: usize,
+) -> Option<Option<(usize, usize, [&'a AxisOffsets; MAX_AXES], usize)>> {
     if axes.iter().any(|a| a.is_empty()) {
-        return true;
+        return Some(None);
     }
     if axes.len() > MAX_AXES {
-        return false;
+        return None;
     }
     let (s, d) = extents(axes, item);
-    if s > src.len() || d > dst.len() {
-        return false;
+    if s > src_len || d > dst_len {
+        return None;
     }
-    let (bs, bd, kept, k) = fold(axes);
-    // SAFETY: bounds checked above (folding only moves offsets into the base); `dst` is
-    // exclusively borrowed.
-    unsafe {
-        copy_raw(
-            src.as_ptr().add(bs),
-            dst.as_mut_ptr().add(bd),
-            &kept[..k],
-            item,
-        )
-    };
-    true
+    Some(Some(fold(axes)))
+}
+
+/// Safe copy between slices. Returns `false` (copying nothing) if the offsets leave either slice.
+pub fn copy_nd(src: &[u8], dst: &mut [u8], axes: &[&AxisOffsets], item: usize) -> bool {
+    match prepare(axes, item, src.len(), dst.len()) {
+        None => false,
+        Some(None) => true,
+        Some(Some((bs, bd, kept, k))) => {
+            // SAFETY: bounds checked by `prepare` (folding only moves offsets into the base);
+            // `dst` is exclusively borrowed.
+            unsafe {
+                copy_raw(
+                    src.as_ptr().add(bs),
+                    dst.as_mut_ptr().add(bd),
+                    &kept[..k],
+                    item,
+                )
+            };
+            true
+        }
+    }
 }
 
 /// A destination shared by threads that write disjoint elements (the reader's output: every
@@ -180,20 +197,15 @@ pub unsafe fn copy_into_shared(
     axes: &[&AxisOffsets],
     item: usize,
 ) -> bool {
-    if axes.iter().any(|a| a.is_empty()) {
-        return true;
+    match prepare(axes, item, src.len(), dst.len) {
+        None => false,
+        Some(None) => true,
+        Some(Some((bs, bd, kept, k))) => {
+            // SAFETY: bounds checked by `prepare`; disjointness is the caller's contract.
+            unsafe { copy_raw(src.as_ptr().add(bs), dst.ptr.add(bd), &kept[..k], item) };
+            true
+        }
     }
-    if axes.len() > MAX_AXES {
-        return false;
-    }
-    let (s, d) = extents(axes, item);
-    if s > src.len() || d > dst.len {
-        return false;
-    }
-    let (bs, bd, kept, k) = fold(axes);
-    // SAFETY: bounds checked above; disjointness is the caller's contract.
-    unsafe { copy_raw(src.as_ptr().add(bs), dst.ptr.add(bd), &kept[..k], item) };
-    true
 }
 
 #[cfg(test)]

@@ -17,10 +17,8 @@ use voxcast_grid::shape::{lcm, num_elements};
 use voxcast_grid::{AxisMap, ChunkOrder};
 
 use crate::array_spec::{ArraySpec, MAX_CHUNKS_PER_SHARD};
-use crate::device_model::DeviceProfile;
 use crate::dtype::DataType;
 use crate::error::{Result, StoreError};
-use crate::plan::ReadPolicy;
 
 /// Names `layout=` accepts.
 pub const LAYOUTS: [&str; 4] = ["component", "tuned", "zorder", "lexicographic"];
@@ -44,11 +42,7 @@ pub enum LayoutParams {
     /// `k_choices`: the k the user allows; the one with the best expected slice time is kept.
     Tuned {
         k_choices: Vec<u64>,
-        profile: DeviceProfile,
-        policy: ReadPolicy,
-        max_cell_bytes: u64,
-        /// Weight of slices at α ≢ 0 mod k (see `tuned::DEFAULT_OTHER_ALPHA_WEIGHT`).
-        other_alpha_weight: f64,
+        options: tuned::TunedOptions,
     },
 }
 
@@ -88,13 +82,7 @@ pub fn plan(
             check_k(*k)?;
             component::plan(shape, dtype, *k, *cell_bytes)
         }
-        LayoutParams::Tuned {
-            k_choices,
-            profile,
-            policy,
-            max_cell_bytes,
-            other_alpha_weight,
-        } => {
+        LayoutParams::Tuned { k_choices, options } => {
             if k_choices.is_empty() {
                 return Err(StoreError::invalid(
                     "the tuned layout needs at least one allowed k",
@@ -103,16 +91,7 @@ pub fn plan(
             for &k in k_choices {
                 check_k(k)?;
             }
-            tuned::plan(
-                shape,
-                dtype,
-                k_choices,
-                profile,
-                policy,
-                *max_cell_bytes,
-                *other_alpha_weight,
-                memory_bytes,
-            )
+            tuned::plan(shape, dtype, k_choices, options, memory_bytes)
         }
     };
     // The writer spends half the budget on a tile (see `StoreWriter::create`). Where supercells

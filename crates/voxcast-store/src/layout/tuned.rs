@@ -284,35 +284,34 @@ fn choose(options: &[Vec<Candidate>], n: usize, lim: &Limits) -> Vec<usize> {
     pick
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What the tuned layout optimises for.
+#[derive(Debug, Clone)]
+pub struct TunedOptions {
+    pub profile: DeviceProfile,
+    pub policy: ReadPolicy,
+    /// Largest supercell.
+    pub max_cell_bytes: u64,
+    /// Weight of slices at α ≢ 0 mod k (see [`DEFAULT_OTHER_ALPHA_WEIGHT`]).
+    pub other_alpha_weight: f64,
+}
+
 /// Plans the tuned layout for each `k` in `k_choices` and keeps the one with the smallest expected
 /// full-resolution slice time over all positions α (a fraction 1/k of them are the fast α ≡ 0 mod k).
 pub fn plan(
     shape: &[u64],
     dtype: DataType,
     k_choices: &[u64],
-    profile: &DeviceProfile,
-    policy: &ReadPolicy,
-    max_cell_bytes: u64,
-    other_alpha_weight: f64,
+    opts: &TunedOptions,
     memory_bytes: u64,
 ) -> LayoutPlan {
+    let (profile, policy) = (&opts.profile, &opts.policy);
     let ks: &[u64] = if k_choices.is_empty() {
         &[2]
     } else {
         k_choices
     };
     let evaluate = |k: u64| {
-        let p = plan_for_k(
-            shape,
-            dtype,
-            k,
-            profile,
-            policy,
-            max_cell_bytes,
-            other_alpha_weight,
-            memory_bytes,
-        );
+        let p = plan_for_k(shape, dtype, k, opts, memory_bytes);
         let expected = expected_slice_secs(shape, &p.arrays, k, profile, policy);
         let score: f64 = expected.iter().map(|t| t * t).sum();
         (score, p, expected)
@@ -416,17 +415,15 @@ fn expected_slice_secs(
         .collect()
 }
 
-#[allow(clippy::too_many_arguments)]
 fn plan_for_k(
     shape: &[u64],
     dtype: DataType,
     k: u64,
-    profile: &DeviceProfile,
-    policy: &ReadPolicy,
-    max_cell_bytes: u64,
-    other_alpha_weight: f64,
+    opts: &TunedOptions,
     memory_bytes: u64,
 ) -> LayoutPlan {
+    let (profile, policy) = (&opts.profile, &opts.policy);
+    let (max_cell_bytes, other_alpha_weight) = (opts.max_cell_bytes, opts.other_alpha_weight);
     let n = shape.len();
     let item = dtype.size() as u64;
     let plane_bytes: u64 = shape[1..].iter().product::<u64>() * item;
@@ -531,6 +528,15 @@ fn plan_for_k(
 mod tests {
     use super::*;
 
+    fn options(profile: DeviceProfile, policy: ReadPolicy) -> TunedOptions {
+        TunedOptions {
+            profile,
+            policy,
+            max_cell_bytes: 8 << 20,
+            other_alpha_weight: DEFAULT_OTHER_ALPHA_WEIGHT,
+        }
+    }
+
     #[test]
     fn auto_k_picks_the_best_expected_time() {
         let shape = [64u64, 96, 128];
@@ -540,10 +546,7 @@ mod tests {
             &shape,
             DataType::U8,
             &[2, 3, 4],
-            &prof,
-            &pol,
-            8 << 20,
-            DEFAULT_OTHER_ALPHA_WEIGHT,
+            &options(prof, pol),
             1 << 30,
         );
         let per_k = p.description["expected_slice_secs_per_k"]
@@ -623,10 +626,7 @@ mod tests {
             &shape,
             DataType::U8,
             &[2],
-            &DeviceProfile::default(),
-            &ReadPolicy::default(),
-            8 << 20,
-            DEFAULT_OTHER_ALPHA_WEIGHT,
+            &options(DeviceProfile::default(), ReadPolicy::default()),
             1 << 30,
         );
         assert_eq!(p.arrays.len(), 8);
