@@ -9,4 +9,4 @@
 pub mod case_table;
 pub mod volume_to_mesh;
 
-pub use volume_to_mesh::{volume_to_mesh, Mesh, MeshStream};
+pub use volume_to_mesh::{block_to_mesh, volume_to_mesh, Mesh, MeshStream, CUBE_PRIVATE};

@@ -13,7 +13,14 @@ pub struct Mesh {
     pub vertices: Vec<[f32; 3]>,
     pub normals: Vec<[f32; 3]>,
     pub faces: Vec<[u32; 3]>,
+    /// Per vertex, only from [`block_to_mesh`]: the grid edge it lies on,
+    /// `((z·ny + y)·nx + x)·3 + axis` (axis 0 = x, 1 = y, 2 = z; `(z, y, x)` the edge's lower
+    /// end), or [`CUBE_PRIVATE`] for a vertex inside one cube. Empty otherwise.
+    pub edge_keys: Vec<u64>,
 }
+
+/// [`Mesh::edge_keys`] entry of a vertex private to one cube (the centre of an ambiguous case).
+pub const CUBE_PRIVATE: u64 = u64::MAX;
 
 /// Values a volume may hold.
 pub trait Sample: Copy + Send + Sync {
@@ -84,7 +91,7 @@ impl<T: Sample> Volume<'_, T> {
 }
 
 /// A cube-private vertex at the centroid of `ids` (normal: their normals' mean).
-fn centroid(mesh: &mut Mesh, ids: &[u32]) -> u32 {
+fn centroid(mesh: &mut Mesh, ids: &[u32], record_keys: bool) -> u32 {
     let mut p = [0f32; 3];
     let mut nrm = [0f32; 3];
     for &i in ids {
@@ -101,6 +108,9 @@ fn centroid(mesh: &mut Mesh, ids: &[u32]) -> u32 {
     }
     mesh.vertices.push(p);
     mesh.normals.push(nrm);
+    if record_keys {
+        mesh.edge_keys.push(CUBE_PRIVATE);
+    }
     (mesh.vertices.len() - 1) as u32
 }
 
@@ -136,6 +146,8 @@ struct Extractor<'a, T> {
     spacing: [f32; 3],
     /// Index of the data's first plane in the whole volume (streamed slabs).
     z_offset: usize,
+    /// Fill [`Mesh::edge_keys`].
+    record_keys: bool,
 }
 
 impl<T: Sample> Extractor<'_, T> {
@@ -169,6 +181,11 @@ impl<T: Sample> Extractor<'_, T> {
             pos[2] * self.spacing[2],
         ]);
         mesh.normals.push(n);
+        if self.record_keys {
+            let (ny, nx) = (self.vol.ny as u64, self.vol.nx as u64);
+            let (z, y, x) = (p0[0] as u64, p0[1] as u64, p0[2] as u64);
+            mesh.edge_keys.push(((z * ny + y) * nx + x) * 3 + axis as u64);
+        }
         (mesh.vertices.len() - 1) as u32
     }
 
@@ -330,7 +347,7 @@ impl<T: Sample> Extractor<'_, T> {
                             continue;
                         }
                         if lp.center {
-                            ids[n] = centroid(&mut mesh, &ids[..n]);
+                            ids[n] = centroid(&mut mesh, &ids[..n], self.record_keys);
                         }
                         for t in lp.triangles() {
                             mesh.faces.push([ids[t[0]], ids[t[1]], ids[t[2]]]);
@@ -362,6 +379,36 @@ pub fn volume_to_mesh<T: Sample>(
     let mut stream = MeshStream::new(level, spacing)?;
     let nz = shape[0];
     stream.push(data, shape, 0, 0..nz.saturating_sub(1))
+}
+
+/// Marching cubes over one small block on the calling thread, with [`Mesh::edge_keys`] (block
+/// coordinates) so that blocks extracted apart can be welded by their shared edges. Normals use
+/// one-sided differences on the block's faces. `shape = (nz, ny, nx)`, `spacing` (x, y, z).
+pub fn block_to_mesh<T: Sample>(
+    data: &[T],
+    shape: [usize; 3],
+    level: f32,
+    spacing: [f32; 3],
+) -> Result<Mesh, String> {
+    let [nz, ny, nx] = shape;
+    if data.len() != nz * ny * nx {
+        return Err(format!(
+            "block has {} values, shape {shape:?} needs {}",
+            data.len(),
+            nz * ny * nx
+        ));
+    }
+    if nz < 2 || ny < 2 || nx < 2 || level.is_nan() {
+        return Ok(Mesh::default());
+    }
+    let ex = Extractor {
+        vol: Volume { data, nz, ny, nx },
+        level,
+        spacing,
+        z_offset: 0,
+        record_keys: true,
+    };
+    Ok(ex.slab(0, nz - 1).mesh)
 }
 
 /// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
@@ -434,6 +481,7 @@ impl MeshStream {
             level: self.level,
             spacing: self.spacing,
             z_offset: first_plane,
+            record_keys: false,
         };
         // Sub-slabs of a fixed height (independent of the thread count: reproducible output).
         let (l0, l1) = (layers.start - first_plane, layers.end - first_plane);
