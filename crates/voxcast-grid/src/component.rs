@@ -97,6 +97,8 @@ pub enum AxisMap {
     Identity,
     /// Component axis for parameter `k`: `nonzero == false` holds `i ≡ 0 mod k`, else the rest.
     Residue { k: u64, nonzero: bool },
+    /// The field indices `start .. start + len` (a temporal region of the `bricks` layout).
+    Offset { start: u64, len: u64 },
 }
 
 impl AxisMap {
@@ -106,6 +108,7 @@ impl AxisMap {
             AxisMap::Identity => n,
             AxisMap::Residue { k, nonzero: false } => n.div_ceil(k),
             AxisMap::Residue { k, nonzero: true } => n - n.div_ceil(k),
+            AxisMap::Offset { start, len } => len.min(n.saturating_sub(start)),
         }
     }
 
@@ -116,6 +119,7 @@ impl AxisMap {
             AxisMap::Identity => a,
             AxisMap::Residue { k, nonzero: false } => a * k,
             AxisMap::Residue { k, nonzero: true } => (a / (k - 1)) * k + 1 + a % (k - 1),
+            AxisMap::Offset { start, .. } => start + a,
         }
     }
 
@@ -124,6 +128,7 @@ impl AxisMap {
     pub fn from_field(&self, i: u64) -> Option<u64> {
         match *self {
             AxisMap::Identity => Some(i),
+            AxisMap::Offset { start, len } => (i >= start && i - start < len).then(|| i - start),
             AxisMap::Residue { k, nonzero } => {
                 let r = i % k;
                 match (nonzero, r == 0) {
@@ -139,6 +144,7 @@ impl AxisMap {
     pub fn first_at_or_after(&self, i: u64) -> u64 {
         match *self {
             AxisMap::Identity => i,
+            AxisMap::Offset { start, len } => i.saturating_sub(start).min(len),
             AxisMap::Residue { k, nonzero: false } => i.div_ceil(k),
             AxisMap::Residue { k, nonzero: true } => {
                 let (q, r) = (i / k, i % k);
@@ -160,7 +166,9 @@ impl AxisMap {
     /// are multiples of it contain whole chunks. `chunk` must be a multiple of `k−1` on nonzero axes.
     pub fn field_alignment(&self, chunk: u64) -> u64 {
         match *self {
-            AxisMap::Identity => chunk,
+            // Whole chunks need the region to start on a multiple of `chunk` (the bricks planner
+            // guarantees it).
+            AxisMap::Identity | AxisMap::Offset { .. } => chunk,
             AxisMap::Residue { k, nonzero: false } => chunk * k,
             AxisMap::Residue { k, nonzero: true } => chunk / (k - 1) * k,
         }
@@ -223,6 +231,20 @@ mod tests {
             (0..3).map(|a| o.to_field(a)).collect::<Vec<_>>(),
             vec![1, 3, 5]
         );
+    }
+
+    #[test]
+    fn offset_maps_hold_their_range() {
+        let m = AxisMap::Offset { start: 8, len: 5 };
+        assert_eq!(m.len(20), 5);
+        assert_eq!(m.len(10), 2);
+        assert_eq!(m.to_field(0), 8);
+        assert_eq!(m.from_field(7), None);
+        assert_eq!(m.from_field(12), Some(4));
+        assert_eq!(m.from_field(13), None);
+        assert_eq!(m.first_at_or_after(3), 0);
+        assert_eq!(m.first_at_or_after(10), 2);
+        assert_eq!(m.first_at_or_after(30), 5);
     }
 
     proptest! {

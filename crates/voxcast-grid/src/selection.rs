@@ -56,7 +56,7 @@ impl AxisSelection {
                     o += 1;
                 }
             }
-            AxisMap::Residue { .. } => {
+            AxisMap::Residue { .. } | AxisMap::Offset { .. } => {
                 // Walk whichever sequence is shorter: the selection or the array's indices in range.
                 let a0 = map.first_at_or_after(self.start);
                 let a1 = map.first_at_or_after(self.stop).min(array_len);

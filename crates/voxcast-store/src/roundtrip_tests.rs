@@ -303,3 +303,61 @@ fn half_resolution_type_ii_slice_is_one_run() {
         assert!(io.block_bytes < 4 * io.payload_bytes, "axis {axis}: {io:?}");
     }
 }
+
+/// A 3-D or 4-D shape, random temporal regions with their leaf lengths, a brick, selections.
+#[allow(clippy::type_complexity)]
+fn bricks_case(
+) -> impl Strategy<Value = (Vec<u64>, Vec<(u64, u64)>, Vec<u64>, Vec<Vec<AxisSelection>>)> {
+    (
+        proptest::collection::vec(1u64..11, 3..5),
+        proptest::collection::vec((1u64..5, 1u64..4), 1..4),
+        proptest::collection::vec(1u64..6, 3),
+    )
+        .prop_flat_map(|(shape, cuts, cell)| {
+            let sels = proptest::collection::vec(sel_strategy(shape.clone()), 6);
+            (Just(shape), Just(cuts), Just(cell), sels)
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    #[test]
+    fn bricks_roundtrip_alone_and_batched((shape, cuts, cell, sels) in bricks_case()) {
+        let dir = tempfile::tempdir().expect("tmp");
+        // Region lengths from `cuts`, the last one taking what is left of the time axis.
+        let mut regions = Vec::new();
+        if shape.len() == 4 {
+            let mut start = 0;
+            for (i, &(len, steps)) in cuts.iter().enumerate() {
+                if start >= shape[0] { break; }
+                let end = if i + 1 == cuts.len() { shape[0] } else { (start + len).min(shape[0]) };
+                regions.push(crate::layout::bricks::Region { start, end, steps });
+                start = end;
+            }
+            if start < shape[0] {
+                regions.push(crate::layout::bricks::Region { start, end: shape[0], steps: 2 });
+            }
+        }
+        let p = LayoutParams::Bricks { regions, cell, kind: "ia".into() };
+        let min = layout::min_tile_bytes(&shape, DataType::U16, &layout::plan(&shape, DataType::U16, &p, u64::MAX).expect("plan").arrays);
+        let path = convert(dir.path(), &shape, &p, (2 * min).max(64));
+        check_store(&path, &shape, &sels);
+        // One batched plan gives what separate reads give (chunks shared between queries are
+        // read once and scattered to each).
+        let store = Store::open(&path, ReadOptions { direct: false, cache_bytes: 0, ..Default::default() }).expect("open");
+        let mut outs: Vec<Vec<u8>> = sels
+            .iter()
+            .map(|s| vec![0u8; s.iter().map(|a| a.len()).product::<u64>() as usize * 2])
+            .collect();
+        let mut queries: Vec<(&[AxisSelection], &mut [u8])> = sels
+            .iter()
+            .zip(outs.iter_mut())
+            .map(|(s, o)| (s.as_slice(), o.as_mut_slice()))
+            .collect();
+        store.read_many(&mut queries).expect("read_many");
+        for (s, o) in sels.iter().zip(&outs) {
+            prop_assert_eq!(as_u16(o), expected(&shape, s));
+        }
+    }
+}

@@ -74,6 +74,8 @@ pub const MAX_DIMS: usize = 8;
 
 type GroupIdx = [u32; MAX_DIMS];
 
+const NO_MORE: u32 = u32::MAX;
+
 static EMPTY_OFFSETS: AxisOffsets = AxisOffsets {
     src: Vec::new(),
     dst: Vec::new(),
@@ -82,6 +84,9 @@ static EMPTY_OFFSETS: AxisOffsets = AxisOffsets {
 /// One needed chunk of one query.
 struct Job {
     array: usize,
+    /// The query (of a [`Store::read_many`] batch) and further outputs in `extra`.
+    query: u32,
+    more: u32,
     /// Per-axis indices into the query's chunk groups of this array.
     groups: GroupIdx,
     chunk_key: u64,
@@ -100,6 +105,7 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
     let field = num_elements(&meta.shape);
     let mut total = 0u64;
     let mut codes = std::collections::HashSet::new();
+    let mut offsets: Vec<(u64, u64, String)> = Vec::new();
     for a in arrays {
         if a.ndim() != meta.shape.len() {
             return Err(bad(format!(
@@ -117,14 +123,32 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
                 )));
             }
         }
-        let key: Vec<Option<(u64, bool)>> = a
+        let key: Vec<Option<(u64, u64, u64)>> = a
             .maps
             .iter()
             .map(|m| match *m {
                 AxisMap::Identity => None,
-                AxisMap::Residue { k, nonzero } => Some((k, nonzero)),
+                AxisMap::Residue { k, nonzero } => Some((0, k, u64::from(nonzero))),
+                AxisMap::Offset { start, len } => Some((1, start, len)),
             })
             .collect();
+        // Offset maps (temporal regions) must sit on axis 0 with identity elsewhere, and their
+        // ranges must tile that axis.
+        if a.maps.iter().skip(1).any(|m| matches!(m, AxisMap::Offset { .. })) {
+            return Err(bad(format!(
+                "array {}: offset axis maps are allowed on axis 0 only",
+                a.name
+            )));
+        }
+        if let AxisMap::Offset { start, len } = a.maps[0] {
+            if a.maps[1..].iter().any(|m| *m != AxisMap::Identity) {
+                return Err(bad(format!(
+                    "array {}: an offset map on axis 0 needs identity maps on the others",
+                    a.name
+                )));
+            }
+            offsets.push((start, len, a.name.clone()));
+        }
         if !codes.insert(key) {
             return Err(bad(format!(
                 "array {} repeats another array's component",
@@ -132,6 +156,29 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
             )));
         }
         total += num_elements(&a.shape);
+    }
+    if !offsets.is_empty() {
+        if offsets.len() != arrays.len() {
+            return Err(bad(
+                "offset-mapped arrays cannot be mixed with other arrays".into(),
+            ));
+        }
+        offsets.sort();
+        let mut next = 0u64;
+        for (start, len, name) in &offsets {
+            if *start != next {
+                return Err(bad(format!(
+                    "array {name} starts at index {start} of axis 0, the previous region ends at {next}"
+                )));
+            }
+            next = start + len;
+        }
+        if next != meta.shape[0] {
+            return Err(bad(format!(
+                "the regions of axis 0 end at {next}, the axis has {}",
+                meta.shape[0]
+            )));
+        }
     }
     if total != field {
         return Err(bad(format!(
@@ -341,121 +388,155 @@ impl Store {
 
     /// Like [`Store::read`], into `out` (zero-filled, exactly the selection's size in bytes).
     pub fn read_into(&self, sel: &[AxisSelection], out: &mut [u8]) -> Result<()> {
+        self.read_many(&mut [(sel, out)])
+    }
+
+    /// Several hyperslabs in one plan: the chunks all of them need are read once each, in storage
+    /// order, coalesced across queries (an index query's active leaves and their halos), then
+    /// scattered into every output that needs them. Outputs must be zero-filled and exactly their
+    /// selection's size. [`Store::last_io`] accounts for the whole batch.
+    pub fn read_many(&self, queries: &mut [(&[AxisSelection], &mut [u8])]) -> Result<()> {
         let t0 = Instant::now();
-        let out_shape = self.selection_shape(sel)?;
         let shape = &self.meta.shape;
         let n = shape.len();
         let item = self.dtype.size();
-        let total = num_elements(&out_shape) as usize * item;
-        if out.len() != total {
-            return Err(StoreError::invalid(format!(
-                "output buffer has {} bytes, the selection needs {total}",
-                out.len()
-            )));
+        let mut stats = IoStats::default();
+        let mut all_ostrides: Vec<Vec<usize>> = Vec::with_capacity(queries.len());
+        for (sel, out) in queries.iter() {
+            let out_shape = self.selection_shape(sel)?;
+            let total = num_elements(&out_shape) as usize * item;
+            if out.len() != total {
+                return Err(StoreError::invalid(format!(
+                    "output buffer has {} bytes, the selection needs {total}",
+                    out.len()
+                )));
+            }
+            stats.payload_bytes += total as u64;
+            all_ostrides.push(
+                c_strides(&out_shape)
+                    .iter()
+                    .map(|&s| s as usize * item)
+                    .collect(),
+            );
         }
-        let ostrides: Vec<usize> = c_strides(&out_shape)
-            .iter()
-            .map(|&s| s as usize * item)
-            .collect();
-        let mut stats = IoStats {
-            payload_bytes: total as u64,
-            ..Default::default()
-        };
+        let multi = queries.len() > 1;
 
-        // 1. Blocks needed, per array.
+        // 1. Blocks needed, per query and array.
         let use_cache = self.cache.budget() > 0;
-        let mut per_array: Vec<Vec<AxisGroups>> = Vec::with_capacity(self.arrays.len());
+        let mut per_query: Vec<Vec<Vec<AxisGroups>>> = Vec::with_capacity(queries.len());
         let mut jobs: Vec<Job> = Vec::new();
-        let mut cached: Vec<(usize, GroupIdx, Block)> = Vec::new();
+        // Further outputs of a job's chunk (multi-query batches only): (next, query, groups).
+        let mut extra: Vec<(u32, u32, GroupIdx)> = Vec::new();
+        let mut job_of: HashMap<(u32, u64), usize> = HashMap::new();
+        let mut cached: Vec<(u32, usize, GroupIdx, Block)> = Vec::new();
         let mut files: Vec<Arc<Shard>> = Vec::new();
-        for (ai, spec) in self.arrays.iter().enumerate() {
-            let cstrides: Vec<usize> = c_strides(&spec.chunk)
-                .iter()
-                .map(|&s| s as usize * item)
-                .collect();
-            let mut axes = Vec::with_capacity(n);
-            for a in 0..n {
-                let pairs = sel[a].restrict(&spec.maps[a], shape[a]);
-                let mut groups: Vec<(u64, AxisOffsets)> = Vec::new();
-                for (arr_i, o) in pairs {
-                    let g = arr_i / spec.chunk[a];
-                    if groups.last().is_none_or(|(lg, _)| *lg != g) {
-                        groups.push((g, AxisOffsets::default()));
-                    }
-                    if let Some((_, off)) = groups.last_mut() {
-                        off.src
-                            .push((arr_i - g * spec.chunk[a]) as usize * cstrides[a]);
-                        off.dst.push(o as usize * ostrides[a]);
-                    }
-                }
-                axes.push(AxisGroups { groups });
-            }
-            if axes.iter().any(|g| g.groups.is_empty()) {
-                per_array.push(axes);
-                continue;
-            }
-            let cgrid = spec.chunk_grid();
-            let sgrid = spec.shard_grid();
-            let cb = spec.chunk_bytes();
-            // Enumerate the product of chunk groups with a stack odometer (no per-chunk allocation).
-            let mut needed: Vec<(GroupIdx, u64, u64, u64)> = Vec::new(); // groups, chunk key, shard, position
-            let mut gi: GroupIdx = [0; MAX_DIMS];
-            'product: loop {
-                let (mut key, mut shard, mut pos) = (0u64, 0u64, 0u64);
+        let mut shard_ids: HashMap<(usize, u64), usize> = HashMap::new();
+        let mut needed: Vec<(GroupIdx, u64, u64, u64)> = Vec::new(); // groups, chunk key, shard, position
+        for (qi, (sel, _)) in queries.iter().enumerate() {
+            let ostrides = &all_ostrides[qi];
+            let mut per_array: Vec<Vec<AxisGroups>> = Vec::with_capacity(self.arrays.len());
+            for (ai, spec) in self.arrays.iter().enumerate() {
+                let cstrides: Vec<usize> = c_strides(&spec.chunk)
+                    .iter()
+                    .map(|&s| s as usize * item)
+                    .collect();
+                let mut axes = Vec::with_capacity(n);
                 for a in 0..n {
-                    let c = axes[a].groups[gi[a] as usize].0;
-                    key = key * cgrid[a] + c;
-                    shard = shard * sgrid[a] + c / spec.shard_chunks[a];
-                    pos = pos * spec.shard_chunks[a] + c % spec.shard_chunks[a];
-                }
-                needed.push((gi, key, shard, pos));
-                for a in (0..n).rev() {
-                    gi[a] += 1;
-                    if (gi[a] as usize) < axes[a].groups.len() {
-                        continue 'product;
+                    let pairs = sel[a].restrict(&spec.maps[a], shape[a]);
+                    let mut groups: Vec<(u64, AxisOffsets)> = Vec::new();
+                    for (arr_i, o) in pairs {
+                        let g = arr_i / spec.chunk[a];
+                        if groups.last().is_none_or(|(lg, _)| *lg != g) {
+                            groups.push((g, AxisOffsets::default()));
+                        }
+                        if let Some((_, off)) = groups.last_mut() {
+                            off.src
+                                .push((arr_i - g * spec.chunk[a]) as usize * cstrides[a]);
+                            off.dst.push(o as usize * ostrides[a]);
+                        }
                     }
-                    gi[a] = 0;
+                    axes.push(AxisGroups { groups });
                 }
-                break;
-            }
-            stats.chunks += needed.len() as u64;
-            stats.block_bytes += needed.len() as u64 * cb;
-            let hits = if use_cache {
-                self.cache.get_many(ai as u32, needed.iter().map(|x| x.1))
-            } else {
-                Vec::new()
-            };
-            let mut shard_ids: HashMap<u64, usize> = HashMap::new();
-            for (i, &(groups, key, shard, pos)) in needed.iter().enumerate() {
-                if let Some(Some(b)) = hits.get(i) {
-                    stats.cache_hits += 1;
-                    cached.push((ai, groups, b.clone()));
+                if axes.iter().any(|g| g.groups.is_empty()) {
+                    per_array.push(axes);
                     continue;
                 }
-                let fid = match shard_ids.get(&shard) {
-                    Some(&id) => id,
-                    None => {
-                        let mut coord = vec![0u64; n];
-                        voxcast_grid::shape::c_unlinear(shard, &sgrid, &mut coord);
-                        files.push(self.shard(ai, &coord)?);
-                        shard_ids.insert(shard, files.len() - 1);
-                        files.len() - 1
+                let cgrid = spec.chunk_grid();
+                let sgrid = spec.shard_grid();
+                let cb = spec.chunk_bytes();
+                // Enumerate the product of chunk groups with a stack odometer (no per-chunk
+                // allocation).
+                needed.clear();
+                let mut gi: GroupIdx = [0; MAX_DIMS];
+                'product: loop {
+                    let (mut key, mut shard, mut pos) = (0u64, 0u64, 0u64);
+                    for a in 0..n {
+                        let c = axes[a].groups[gi[a] as usize].0;
+                        key = key * cgrid[a] + c;
+                        shard = shard * sgrid[a] + c / spec.shard_chunks[a];
+                        pos = pos * spec.shard_chunks[a] + c % spec.shard_chunks[a];
                     }
-                };
-                let (off, len) = files[fid].index[pos as usize];
-                if (off, len) == (EMPTY, EMPTY) {
-                    continue; // fill value: the output is already zero
+                    needed.push((gi, key, shard, pos));
+                    for a in (0..n).rev() {
+                        gi[a] += 1;
+                        if (gi[a] as usize) < axes[a].groups.len() {
+                            continue 'product;
+                        }
+                        gi[a] = 0;
+                    }
+                    break;
                 }
-                jobs.push(Job {
-                    array: ai,
-                    groups,
-                    chunk_key: key,
-                    file: fid,
-                    offset: off,
-                    len,
-                });
+                stats.chunks += needed.len() as u64;
+                stats.block_bytes += needed.len() as u64 * cb;
+                let hits = if use_cache {
+                    self.cache.get_many(ai as u32, needed.iter().map(|x| x.1))
+                } else {
+                    Vec::new()
+                };
+                for (i, &(groups, key, shard, pos)) in needed.iter().enumerate() {
+                    if let Some(Some(b)) = hits.get(i) {
+                        stats.cache_hits += 1;
+                        cached.push((qi as u32, ai, groups, b.clone()));
+                        continue;
+                    }
+                    if multi {
+                        if let Some(&j) = job_of.get(&(ai as u32, key)) {
+                            extra.push((jobs[j].more, qi as u32, groups));
+                            jobs[j].more = (extra.len() - 1) as u32;
+                            continue;
+                        }
+                    }
+                    let fid = match shard_ids.get(&(ai, shard)) {
+                        Some(&id) => id,
+                        None => {
+                            let mut coord = vec![0u64; n];
+                            voxcast_grid::shape::c_unlinear(shard, &sgrid, &mut coord);
+                            files.push(self.shard(ai, &coord)?);
+                            shard_ids.insert((ai, shard), files.len() - 1);
+                            files.len() - 1
+                        }
+                    };
+                    let (off, len) = files[fid].index[pos as usize];
+                    if (off, len) == (EMPTY, EMPTY) {
+                        continue; // fill value: the output is already zero
+                    }
+                    if multi {
+                        job_of.insert((ai as u32, key), jobs.len());
+                    }
+                    jobs.push(Job {
+                        array: ai,
+                        query: qi as u32,
+                        groups,
+                        more: NO_MORE,
+                        chunk_key: key,
+                        file: fid,
+                        offset: off,
+                        len,
+                    });
+                }
+                per_array.push(axes);
             }
-            per_array.push(axes);
+            per_query.push(per_array);
         }
 
         // 2. Storage order, 3. coalesced reads.
@@ -502,15 +583,20 @@ impl Store {
         stats.plan_secs = t0.elapsed().as_secs_f64();
 
         // 4. Read, cache, scatter — in flight together.
-        let shared = SharedOut::new(out);
-        let scatter = |array: usize, groups: &GroupIdx, bytes: &[u8]| -> Result<()> {
+        let shared: Vec<SharedOut> = queries
+            .iter_mut()
+            .map(|(_, out)| SharedOut::new(out))
+            .collect();
+        let scatter = |query: u32, array: usize, groups: &GroupIdx, bytes: &[u8]| -> Result<()> {
             let mut axes: [&AxisOffsets; MAX_DIMS] = [&EMPTY_OFFSETS; MAX_DIMS];
+            let pa = &per_query[query as usize][array];
             for a in 0..n {
-                axes[a] = &per_array[array][a].groups[groups[a] as usize].1;
+                axes[a] = &pa[a].groups[groups[a] as usize].1;
             }
-            // SAFETY: every output element belongs to exactly one (array, chunk), so concurrent
-            // scatters write disjoint bytes; `out` outlives the pool scope below.
-            let ok = unsafe { copy_into_shared(bytes, shared, &axes[..n], item) };
+            // SAFETY: every element of one output belongs to exactly one (array, chunk), and each
+            // (output, chunk) pair is scattered once, so concurrent scatters write disjoint
+            // bytes; the outputs outlive the pool scope below.
+            let ok = unsafe { copy_into_shared(bytes, shared[query as usize], &axes[..n], item) };
             if ok {
                 Ok(())
             } else {
@@ -537,7 +623,14 @@ impl Store {
                         "chunk extends past the end of the file",
                     ));
                 }
-                scatter(j.array, &j.groups, &buf.as_slice()[start..end])?;
+                let bytes = &buf.as_slice()[start..end];
+                scatter(j.query, j.array, &j.groups, bytes)?;
+                let mut more = j.more;
+                while more != NO_MORE {
+                    let (next, q, g) = &extra[more as usize];
+                    scatter(*q, j.array, g, bytes)?;
+                    more = *next;
+                }
                 if use_cache {
                     fresh.push((
                         (j.array as u32, j.chunk_key),
@@ -559,13 +652,13 @@ impl Store {
             reads.iter().try_for_each(read_one)?;
             cached
                 .iter()
-                .try_for_each(|(a, g, b)| scatter(*a, g, b.bytes()))?;
+                .try_for_each(|(q, a, g, b)| scatter(*q, *a, g, b.bytes()))?;
         } else {
             self.io.pool.install(|| -> Result<()> {
                 reads.par_iter().try_for_each(read_one)?;
                 cached
                     .par_iter()
-                    .try_for_each(|(a, g, b)| scatter(*a, g, b.bytes()))
+                    .try_for_each(|(q, a, g, b)| scatter(*q, *a, g, b.bytes()))
             })?;
         }
         stats.elapsed_secs = t0.elapsed().as_secs_f64();

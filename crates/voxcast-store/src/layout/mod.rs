@@ -6,7 +6,9 @@
 //! | `zorder` | one, n-D supercells of ≈ 4 KiB | Morton |
 //! | `component` | one per C-CODE component (§3.1) | Type II lexicographic (its axis slowest), III lexicographic (zero-bit axes first), I/IV Morton |
 //! | `tuned` | the same components, supercells and orders chosen by the device model | lexicographic or Morton, per component |
+//! | `bricks` | one per temporal region, 3-D brick chunks of one step | `(t // s_t, z, y, x, t mod s_t)`: index leaves contiguous |
 
+pub mod bricks;
 pub mod component;
 pub mod lexicographic;
 pub mod tuned;
@@ -21,7 +23,7 @@ use crate::dtype::DataType;
 use crate::error::{Result, StoreError};
 
 /// Names `layout=` accepts.
-pub const LAYOUTS: [&str; 4] = ["component", "tuned", "zorder", "lexicographic"];
+pub const LAYOUTS: [&str; 5] = ["component", "tuned", "zorder", "lexicographic", "bricks"];
 
 /// Supercell size of the paper's layouts: one 4 KiB disk page.
 pub const PAGE_BYTES: u64 = 4096;
@@ -43,6 +45,12 @@ pub enum LayoutParams {
     Tuned {
         k_choices: Vec<u64>,
         options: tuned::TunedOptions,
+    },
+    /// Bricks of `cell` (z, y, x) per temporal region, for an index of `kind`.
+    Bricks {
+        regions: Vec<bricks::Region>,
+        cell: Vec<u64>,
+        kind: String,
     },
 }
 
@@ -93,6 +101,11 @@ pub fn plan(
             }
             tuned::plan(shape, dtype, k_choices, options, memory_bytes)
         }
+        LayoutParams::Bricks {
+            regions,
+            cell,
+            kind,
+        } => bricks::plan(shape, dtype, regions, cell, kind)?,
     };
     // The writer spends half the budget on a tile (see `StoreWriter::create`). Where supercells
     // span so much of axis 0 that a tile would not fit, thin them along axis 0.
@@ -233,7 +246,10 @@ pub fn tile_alignment(shape: &[u64], arrays: &[ArraySpec]) -> Vec<u64> {
     let mut align = vec![1u64; shape.len()];
     for spec in arrays {
         for a in 0..shape.len() {
-            let need = if spec.chunk[a] >= spec.shape[a] {
+            let need = if matches!(spec.maps[a], AxisMap::Offset { .. }) {
+                // Regions start anywhere; their chunks along the offset axis are single steps.
+                spec.chunk[a]
+            } else if spec.chunk[a] >= spec.shape[a] {
                 shape[a]
             } else {
                 spec.maps[a].field_alignment(spec.chunk[a])

@@ -53,6 +53,7 @@ fn map_json(map: &AxisMap) -> Value {
     match *map {
         AxisMap::Identity => json!({"map": "identity"}),
         AxisMap::Residue { k, nonzero } => json!({"map": "residue", "k": k, "nonzero": nonzero}),
+        AxisMap::Offset { start, len } => json!({"map": "offset", "start": start, "len": len}),
     }
 }
 
@@ -290,6 +291,18 @@ pub fn parse_array(path: &Path, name: &str, doc: &Value) -> Result<ArraySpec> {
                     .and_then(Value::as_bool)
                     .ok_or_else(|| bad("residue map needs nonzero".into()))?;
                 AxisMap::Residue { k, nonzero }
+            }
+            Some("offset") => {
+                let field = |f: &str| {
+                    m.get(f)
+                        .and_then(Value::as_u64)
+                        .ok_or_else(|| bad(format!("offset map needs {f}")))
+                };
+                let (start, len) = (field("start")?, field("len")?);
+                if len == 0 {
+                    return Err(bad("offset map needs len >= 1".into()));
+                }
+                AxisMap::Offset { start, len }
             }
             other => return Err(bad(format!("unknown axis map {other:?}"))),
         });
