@@ -9,9 +9,15 @@
 
 from __future__ import annotations
 
-from . import datasets, sources
+from . import datasets, index, sources
 from .convert import LAYOUTS, convert, plan
-from .errors import CorruptStoreError, StoreFormatError, VoxcastError
+from .errors import (
+    CorruptIndexError,
+    CorruptStoreError,
+    StaleIndexError,
+    StoreFormatError,
+    VoxcastError,
+)
 from .iso import marching_cubes
 from .mesh import Mesh, MeshBatch
 from .store import IoStats, Store, open
@@ -20,16 +26,19 @@ __version__ = "0.1.0"
 
 __all__ = [
     "LAYOUTS",
+    "CorruptIndexError",
     "CorruptStoreError",
     "IoStats",
     "Mesh",
     "MeshBatch",
+    "StaleIndexError",
     "Store",
     "StoreFormatError",
     "VoxcastError",
     "__version__",
     "convert",
     "datasets",
+    "index",
     "marching_cubes",
     "open",
     "plan",

@@ -1,5 +1,6 @@
 """Type stubs of the Rust extension module (internal; use the voxcast package API)."""
 
+from collections.abc import Callable
 from os import PathLike
 from typing import Any
 
@@ -10,6 +11,40 @@ LAYOUTS: list[str]
 class VoxcastError(Exception): ...
 class StoreFormatError(VoxcastError): ...
 class CorruptStoreError(StoreFormatError): ...
+class CorruptIndexError(CorruptStoreError): ...
+class StaleIndexError(StoreFormatError): ...
+
+class NativeIndex:
+    def info_json(self) -> str: ...
+
+def plan_index_regions(
+    kind: str,
+    shape: list[int],
+    leaf: int,
+    regions: list[tuple[int, int, float]],
+    max_steps: int = 64,
+) -> list[tuple[int, int, list[int], float]]: ...
+def build_index(
+    store: NativeStore,
+    kind: str,
+    regions: list[tuple[int, int, list[int], float]],
+    memory: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> NativeIndex: ...
+def load_index(store: NativeStore, kind: str) -> NativeIndex: ...
+def cut_isosurface(
+    store: NativeStore,
+    index: NativeIndex,
+    level: float,
+    cut: tuple[int, float] | None,
+    spacing_xyz: list[float],
+    origin_xyz: list[float],
+    *,
+    fetch_depth: int = 2,
+    max_batch_leaves: int = 2048,
+    read_only: bool = False,
+    on_batch: Callable[[np.ndarray, np.ndarray, np.ndarray, int], None] | None = None,
+) -> dict[str, Any]: ...
 
 class NativeStore:
     def __init__(

@@ -159,6 +159,10 @@ def convert(
     offset: int = 0,
     dataset: str | None = None,
     variable: str | None = None,
+    index: str | None = None,
+    leaf: int = 16,
+    max_steps: int = 64,
+    entropy: dict[str, Any] | None = None,
 ) -> Store:
     """Converts ``source`` into a voxcast store at ``path`` and opens it.
 
@@ -170,7 +174,14 @@ def convert(
     parameter ``k``), ``"tuned"`` (the same components with supercells chosen by the device
     model, see ``voxcast calibrate``; with ``k="auto"`` or a list it also picks k by the expected
     slice time over all positions), ``"zorder"`` (page-sized Morton supercells) or
-    ``"lexicographic"`` (``priority`` lists axes slowest first; default numpy order).
+    ``"lexicographic"`` (``priority`` lists axes slowest first; default numpy order), or
+    ``"bricks"`` (``leaf``³ bricks whose index leaves are contiguous on disk, for isosurface
+    queries through the index ``index``: ``"ia"`` (default; temporal regions and leaf lengths
+    from the entropy analysis, options in ``entropy``, leaves of at most ``max_steps`` steps),
+    ``"2n"`` or ``"tbon"``).
+
+    ``index`` (any layout) also builds that isosurface index right after conversion (see
+    :meth:`voxcast.Store.build_index`).
 
     ``other_alpha_weight`` (tuned only, default 0.001) weighs slices at α ≢ 0 mod k against the
     fast ones in the device model's objective: raise it if you slice at arbitrary positions.
@@ -202,17 +213,25 @@ def convert(
         org = tuple(float(o) for o in (origin or src.origin or (0.0,) * ndim))
         if len(sp) != ndim or len(org) != ndim:
             raise ValueError(f"spacing and origin need {ndim} values each")
-        spec = _layout_spec(
-            layout,
-            k=k,
-            ndim=ndim,
-            dims=names,
-            priority=priority,
-            cell_bytes=cell_bytes,
-            max_cell_bytes=max_cell_bytes,
-            profile=profile,
-            other_alpha_weight=other_alpha_weight,
-        )
+        if layout == "bricks":
+            index = index or "ia"
+            spec = _bricks_spec(src, index, leaf=leaf, max_steps=max_steps, entropy=entropy)
+        else:
+            spec = _layout_spec(
+                layout,
+                k=k,
+                ndim=ndim,
+                dims=names,
+                priority=priority,
+                cell_bytes=cell_bytes,
+                max_cell_bytes=max_cell_bytes,
+                profile=profile,
+                other_alpha_weight=other_alpha_weight,
+            )
+        if index is not None:
+            from .index.store_index import check_kind
+
+            check_kind(index)
         mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
         writer = _native.NativeWriter(
             dst,
@@ -252,4 +271,30 @@ def convert(
         # Close only what was opened here: a Source passed in belongs to the caller.
         if src is not source:
             src.close()
-    return open_store(dst)
+    store = open_store(dst)
+    if index is not None:
+        store.build_index(index, progress=progress, entropy=entropy)
+    return store
+
+
+def _bricks_spec(
+    src: Source, kind: str, *, leaf: int, max_steps: int, entropy: dict[str, Any] | None
+) -> dict[str, Any]:
+    """The bricks layout for an index of ``kind`` on ``src`` (IA reads the entropy samples)."""
+    from .index.store_index import check_kind
+    from .index.store_index import plan_regions as plan_index_regions
+
+    check_kind(kind)
+    ndim = len(src.shape)
+    if ndim not in (3, 4):
+        raise ValueError(f"the bricks layout stores 3-D or 4-D fields, {src.name} has {ndim} axes")
+    leaf = int(leaf)
+    if leaf < 1:
+        raise ValueError(f"leaf must be at least 1, got {leaf}")
+    regions = plan_index_regions(src, kind, leaf=leaf, max_steps=max_steps, entropy=entropy)
+    return {
+        "name": "bricks",
+        "index_kind": kind,
+        "cell": [leaf, leaf, leaf],
+        "regions": [[a, b, lf[0]] for a, b, lf, _ in regions] if ndim == 4 else [],
+    }

@@ -8,6 +8,18 @@ exists without ``overwrite=True``), ``ValueError`` (bad arguments, size mismatch
 
 from __future__ import annotations
 
-from ._native import CorruptStoreError, StoreFormatError, VoxcastError
+from ._native import (
+    CorruptIndexError,
+    CorruptStoreError,
+    StaleIndexError,
+    StoreFormatError,
+    VoxcastError,
+)
 
-__all__ = ["CorruptStoreError", "StoreFormatError", "VoxcastError"]
+__all__ = [
+    "CorruptIndexError",
+    "CorruptStoreError",
+    "StaleIndexError",
+    "StoreFormatError",
+    "VoxcastError",
+]

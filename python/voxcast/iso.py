@@ -1,11 +1,17 @@
 """Isosurfaces: of in-memory volumes (:func:`marching_cubes`), and of stores and their hyperplane
-cuts, streamed in batches of planes (:func:`iter_isosurface`). Skipping inactive regions through
-the IA-2^n tree index builds on this (issue 3, in progress): today every plane of the cut volume
-is read."""
+cuts, streamed in batches (:func:`iter_isosurface`).
+
+With an index (:meth:`voxcast.Store.build_index`) a query reads only the active leaves: the tree
+is traversed depth first, the active leaves of each subtree at ``fetch_depth`` are fetched in one
+storage-ordered plan, their cut planes interpolated where the cut falls between grid planes or
+time steps, triangulated and welded, and yielded as a batch while the traversal and reads go on
+in a native thread. Without one, the cut volume is read in slabs of ``batch_planes`` planes."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+import queue
+import threading
 from typing import Any
 
 import numpy as np
@@ -74,24 +80,166 @@ def _cut_plan(store: Any, cut: dict[str, float] | None) -> tuple[int | None, flo
     return j, float(at), [a for a in range(4) if a != j]
 
 
-def iter_isosurface(
-    store: Any, level: float, *, cut: dict[str, float] | None = None, batch_planes: int = 32
+def _resolve_index(store: Any, index: Any) -> Any:
+    """The :class:`voxcast.index.Index` to use: ``"auto"`` = a saved one if any (ia, 2n, tbon
+    in that order), ``None``/``False`` = none, a kind = that saved one, or an Index."""
+    from .index.store_index import KINDS, Index, load_index
+
+    if index is None or index is False:
+        return None
+    if isinstance(index, Index):
+        return index
+    if index == "auto":
+        for kind in KINDS:
+            if (store.path / "index" / f"{kind}.vxi").is_file():
+                return load_index(store, kind)
+        return None
+    if isinstance(index, str):
+        return load_index(store, index)
+    raise TypeError(f"index must be 'auto', None, a kind name or an Index, got {index!r}")
+
+
+_DONE = object()
+
+
+def _iter_indexed(
+    store: Any,
+    idx: Any,
+    level: float,
+    j: int | None,
+    at: float,
+    axes: list[int],
+    *,
+    fetch_depth: int,
+    batch_leaves: int,
+    read_only: bool = False,
 ) -> Iterator[MeshBatch]:
-    """Yields the isosurface of a store (3-D, or a 4-D store's hyperplane cut) in batches of
-    ``batch_planes`` planes of the cut volume, read through the store's planner and cache.
+    sp = [store.spacing[a] for a in axes]
+    org = [store.origin[a] for a in axes]
+    # Store axes → (t, z, y, x) of the index (a 3-D store has no t).
+    cut = None if j is None else (j + (4 - store.ndim), float(at))
+    q: queue.Queue[Any] = queue.Queue(maxsize=4)
+    stop = threading.Event()
+    result: dict[str, Any] = {}
+
+    def on_batch(verts: Any, normals: Any, faces: Any, first: int) -> None:
+        if stop.is_set():
+            raise RuntimeError("isosurface iterator closed")
+        item = MeshBatch(vertices=verts, faces=faces, normals=normals, first_vertex=int(first))
+        while True:
+            try:
+                q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                if stop.is_set():
+                    raise RuntimeError("isosurface iterator closed") from None
+
+    def run() -> None:
+        try:
+            result["stats"] = _native.cut_isosurface(
+                store._native,
+                idx._native,
+                float(level),
+                cut,
+                [sp[2], sp[1], sp[0]],
+                [org[2], org[1], org[0]],
+                fetch_depth=int(fetch_depth),
+                max_batch_leaves=int(batch_leaves),
+                read_only=read_only,
+                on_batch=on_batch,
+            )
+        except BaseException as e:  # re-raised in the consumer
+            result["error"] = e
+        finally:
+            q.put(_DONE)
+
+    worker = threading.Thread(target=run, name="voxcast-isosurface", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = q.get()
+            if item is _DONE:
+                break
+            yield item
+    finally:
+        stop.set()
+        worker.join()
+    if "error" in result:
+        raise result["error"]
+    store._last_query = dict(result.get("stats", {}), index=idx.kind)
+
+
+def iter_isosurface(
+    store: Any,
+    level: float,
+    *,
+    cut: dict[str, float] | None = None,
+    index: Any = "auto",
+    batch_planes: int = 32,
+    fetch_depth: int = 2,
+    batch_leaves: int = 2048,
+    callback: Any = None,
+) -> Iterator[MeshBatch]:
+    """Yields the isosurface ``field == level`` of a store (3-D, or a 4-D store's cut such as
+    ``{"t": 12.5}``) in batches; ``callback(batch)``, if given, is called with each batch too.
+
+    ``index``: ``"auto"`` uses a saved index (see :meth:`voxcast.Store.build_index`) when the
+    store has one, ``None`` reads the whole cut volume, a kind (``"ia"``, ``"2n"``, ``"tbon"``)
+    or an :class:`voxcast.index.Index` picks one. With an index, ``fetch_depth`` is the tree
+    level at which delayed fetching reads the queued leaves (higher: smaller, more frequent
+    batches) and ``batch_leaves`` caps a batch; without, batches are ``batch_planes`` planes.
+    Memory: a few batches plus the block cache, never the field.
 
     Each batch holds the vertices it adds and faces indexing *all* vertices yielded so far, so
     concatenating the batches' vertices (in order) gives the welded mesh. A fractional cut
-    position interpolates the two neighbouring planes (or time steps). Memory: one batch of
-    planes. Vertices are (x, y, z) world coordinates of the cut volume's three axes (last axis
-    first), from the store's spacing and origin.
+    position interpolates the two neighbouring planes (or time steps). Vertices are (x, y, z)
+    world coordinates of the cut volume's three axes (last axis first), from the store's
+    spacing and origin. A level outside the data range gives no batches.
     """
+    gen = _iter_isosurface(
+        store,
+        level,
+        cut=cut,
+        index=index,
+        batch_planes=batch_planes,
+        fetch_depth=fetch_depth,
+        batch_leaves=batch_leaves,
+    )
+    if callback is None:
+        return gen
+
+    def with_callback() -> Iterator[MeshBatch]:
+        for b in gen:
+            callback(b)
+            yield b
+
+    return with_callback()
+
+
+def _iter_isosurface(
+    store: Any,
+    level: float,
+    *,
+    cut: dict[str, float] | None,
+    index: Any,
+    batch_planes: int,
+    fetch_depth: int,
+    batch_leaves: int,
+) -> Iterator[MeshBatch]:
     if not np.isfinite(level):
         raise ValueError(f"level must be a finite number, got {level!r}")
     j, at, axes = _cut_plan(store, cut)
+    idx = _resolve_index(store, index)
     vr = store.value_range
     if vr is None or not vr[0] <= level <= vr[1]:
+        store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
         return
+    if idx is not None:
+        yield from _iter_indexed(
+            store, idx, level, j, at, axes, fetch_depth=fetch_depth, batch_leaves=batch_leaves
+        )
+        return
+    store._last_query = {"index": None}
     sp = [store.spacing[a] for a in axes]
     org = [store.origin[a] for a in axes]
     stream = _native.NativeMeshStream(float(level), [sp[2], sp[1], sp[0]])
@@ -127,7 +275,26 @@ def iter_isosurface(
 
 
 def isosurface(
-    store: Any, level: float, *, cut: dict[str, float] | None = None, batch_planes: int = 32
+    store: Any,
+    level: float,
+    *,
+    cut: dict[str, float] | None = None,
+    index: Any = "auto",
+    batch_planes: int = 32,
+    fetch_depth: int = 2,
+    batch_leaves: int = 2048,
 ) -> Mesh:
-    """The whole isosurface of :func:`iter_isosurface` as one mesh."""
-    return concatenate(list(iter_isosurface(store, level, cut=cut, batch_planes=batch_planes)))
+    """The whole isosurface of :func:`iter_isosurface` as one welded mesh."""
+    return concatenate(
+        list(
+            iter_isosurface(
+                store,
+                level,
+                cut=cut,
+                index=index,
+                batch_planes=batch_planes,
+                fetch_depth=fetch_depth,
+                batch_leaves=batch_leaves,
+            )
+        )
+    )

@@ -27,6 +27,7 @@ from ._units import parse_bytes
 from .device import load_profile
 
 if TYPE_CHECKING:
+    from .index.store_index import Index
     from .mesh import Mesh, MeshBatch
 
 RESOLUTIONS = ("full", "half")
@@ -88,6 +89,7 @@ class Store:
         self._meta: dict[str, Any] = json.loads(native.meta_json())
         self._arrays: list[dict[str, Any]] = json.loads(native.arrays_json())
         self._last_io: IoStats | None = None
+        self._last_query: dict[str, Any] | None = None
 
     # -- description -------------------------------------------------------------------------
     @property
@@ -295,19 +297,92 @@ class Store:
         return self[...]
 
     def iter_isosurface(
-        self, level: float, *, cut: dict[str, float] | None = None, batch_planes: int = 32
+        self,
+        level: float,
+        *,
+        cut: dict[str, float] | None = None,
+        index: Any = "auto",
+        batch_planes: int = 32,
+        fetch_depth: int = 2,
+        batch_leaves: int = 2048,
+        callback: Any = None,
     ) -> Iterator[MeshBatch]:
         """The isosurface ``field == level`` of a 3-D store, or of a 4-D store's cut such as
-        ``{"t": 12.5}`` or ``{"y": 300}``, in batches (see :func:`voxcast.iso.iter_isosurface`)."""
+        ``{"t": 12.5}`` or ``{"y": 300}``, in batches, through the store's index when it has
+        one (see :func:`voxcast.iso.iter_isosurface`)."""
         from .iso import iter_isosurface
 
-        return iter_isosurface(self, level, cut=cut, batch_planes=batch_planes)
+        return iter_isosurface(
+            self,
+            level,
+            cut=cut,
+            index=index,
+            batch_planes=batch_planes,
+            fetch_depth=fetch_depth,
+            batch_leaves=batch_leaves,
+            callback=callback,
+        )
 
-    def isosurface(self, level: float, *, cut: dict[str, float] | None = None) -> Mesh:
+    def isosurface(
+        self,
+        level: float,
+        *,
+        cut: dict[str, float] | None = None,
+        index: Any = "auto",
+        fetch_depth: int = 2,
+        batch_leaves: int = 2048,
+    ) -> Mesh:
         """The whole isosurface as one welded mesh (see :meth:`iter_isosurface`)."""
         from .iso import isosurface
 
-        return isosurface(self, level, cut=cut)
+        return isosurface(
+            self, level, cut=cut, index=index, fetch_depth=fetch_depth, batch_leaves=batch_leaves
+        )
+
+    @property
+    def last_query(self) -> dict[str, Any] | None:
+        """Counters of the last isosurface query: ``index`` (kind or None), and with an index
+        ``visited_nodes``, ``active_leaves``, ``batches``, ``bytes_read``, ``requests``,
+        ``block_bytes``, ``payload_bytes``, ``cache_hits``, ``traversal_secs``, ``io_secs``,
+        ``mesh_secs``, ``total_secs``, ``vertices``, ``faces``."""
+        return self._last_query
+
+    def build_index(
+        self,
+        kind: str = "ia",
+        *,
+        leaf: int | None = None,
+        max_steps: int = 64,
+        memory: int | str = "512M",
+        progress: bool | None = None,
+        entropy: dict[str, Any] | None = None,
+    ) -> Index:
+        """Builds and saves the isosurface index ``kind`` (``"ia"``, ``"2n"`` or ``"tbon"``)
+        inside the store; see :mod:`voxcast.index.store_index`."""
+        from .index.store_index import build_index
+
+        return build_index(
+            self,
+            kind,
+            leaf=leaf,
+            max_steps=max_steps,
+            memory=memory,
+            progress=progress,
+            entropy=entropy,
+        )
+
+    def index(self, kind: str = "ia") -> Index:
+        """The saved index ``kind`` (FileNotFoundError if none; stale or corrupted → error)."""
+        from .index.store_index import load_index
+
+        return load_index(self, kind)
+
+    @property
+    def indexes(self) -> list[str]:
+        """Kinds of the indexes saved in this store."""
+        from .index.store_index import KINDS
+
+        return [k for k in KINDS if (self.path / "index" / f"{k}.vxi").is_file()]
 
 
 def open(

@@ -10,11 +10,14 @@
 //! * [`tree`] — branch-on-need 2^n trees over leaf blocks (IA, plain 2^n; T-BON as one spatial
 //!   tree per step), with active-leaf queries for an isovalue and a hyperplane.
 //!
-//! The on-disk form, the bricks layout and index-driven fetching come next (issue 3).
+//! * [`store_index`] — an index of a store: leaf ranges read in bounded memory, one tree per
+//!   temporal region (T-BON: per step), the checksummed on-disk form, query traversal with
+//!   controllable delayed fetching.
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 
 pub mod entropy;
 pub mod quantize;
 pub mod regions;
+pub mod store_index;
 pub mod tree;

@@ -165,9 +165,112 @@ impl Tree {
             .collect()
     }
 
+    /// Checks a tree read from disk: children after their parent and inside the node list,
+    /// branch bits on the four axes only, leaves inside the leaf grid, at least one node.
+    pub fn validate(&self) -> Result<(), String> {
+        let leaves: u64 = self.grid.iter().map(|&g| u64::from(g)).product();
+        if self.nodes.is_empty() {
+            return Err("a tree without nodes".into());
+        }
+        for (i, n) in self.nodes.iter().enumerate() {
+            if n.branch >> NDIM != 0 {
+                return Err(format!("node {i}: branch bits {:#x}", n.branch));
+            }
+            if n.branch == 0 {
+                if u64::from(n.first_child) >= leaves {
+                    return Err(format!("node {i}: leaf {} outside the grid", n.first_child));
+                }
+            } else {
+                let count = 1usize << n.branch.count_ones();
+                let first = n.first_child as usize;
+                if first <= i || first + count > self.nodes.len() {
+                    return Err(format!(
+                        "node {i}: children {first}..{} out of order",
+                        first + count
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Bytes of the on-disk form (nodes only).
     pub fn size_bytes(&self) -> usize {
         self.nodes.len() * NODE_BYTES
+    }
+
+    /// Depth-first traversal with controllable delayed fetching (§4.2): active leaves are
+    /// appended to `queue`, and `flush` is called with it whenever the traversal returns to a
+    /// node at depth `fetch_depth` (the root is depth 0), so the caller fetches one subtree's
+    /// leaves at a time. Leaves above that depth wait for the next flush; the caller flushes
+    /// what remains at the end. Returns the number of nodes visited.
+    pub fn traverse<E>(
+        &self,
+        level: f32,
+        cut: Option<(usize, u32, u32)>,
+        fetch_depth: usize,
+        queue: &mut Vec<u32>,
+        flush: &mut dyn FnMut(&mut Vec<u32>) -> Result<(), E>,
+    ) -> Result<usize, E> {
+        enum Step {
+            Visit(usize, Box4, usize),
+            Return,
+        }
+        let mut visited = 0;
+        let mut stack = vec![Step::Visit(0, ([0u32; NDIM], self.grid), 0)];
+        while let Some(step) = stack.pop() {
+            let (id, bx, depth) = match step {
+                Step::Return => {
+                    if !queue.is_empty() {
+                        flush(queue)?;
+                    }
+                    continue;
+                }
+                Step::Visit(id, bx, depth) => (id, bx, depth),
+            };
+            visited += 1;
+            let n = self.nodes[id];
+            if !(n.min <= level && level <= n.max) {
+                continue;
+            }
+            if let Some((a, lo, hi)) = cut {
+                if bx.1[a] <= lo || bx.0[a] >= hi {
+                    continue;
+                }
+            }
+            if n.branch == 0 {
+                queue.push(n.first_child);
+                if depth == fetch_depth {
+                    flush(queue)?;
+                }
+                continue;
+            }
+            if depth == fetch_depth {
+                stack.push(Step::Return);
+            }
+            let kids = children_of(&bx, n.branch);
+            for (k, b) in kids.iter().enumerate().rev() {
+                stack.push(Step::Visit(n.first_child as usize + k, *b, depth + 1));
+            }
+        }
+        Ok(visited)
+    }
+
+    /// Depth of the deepest leaf (root = 0).
+    pub fn depth(&self) -> usize {
+        fn go(t: &Tree, id: usize) -> usize {
+            let n = t.nodes[id];
+            if n.branch == 0 {
+                return 0;
+            }
+            let count = 1usize << n.branch.count_ones();
+            (0..count)
+                .map(|k| go(t, n.first_child as usize + k))
+                .max()
+                .unwrap_or(0)
+                + 1
+        }
+        go(self, 0)
     }
 
     /// Active leaves (C-order leaf indices, in depth-first order) for `level`, optionally
@@ -263,6 +366,46 @@ mod tests {
             leaves.sort_unstable();
             prop_assert_eq!(leaves, (0..total as u32).collect::<Vec<_>>());
         }
+    }
+
+    #[test]
+    fn delayed_fetching_flushes_every_leaf_once_per_subtree() {
+        let grid = [4, 8, 8, 8];
+        let ranges: Vec<(f32, f32)> = (0..2048)
+            .map(|i| ((i % 13) as f32, (i % 13) as f32 + 3.0))
+            .collect();
+        let tree = Tree::build(grid, &ranges, [1.0; 4]).unwrap();
+        let mut v = 0;
+        let mut want = tree.active_leaves(5.0, Some((1, 2, 3)), &mut v);
+        for depth in 0..4 {
+            let mut batches: Vec<Vec<u32>> = Vec::new();
+            let mut queue = Vec::new();
+            let visited = tree
+                .traverse::<()>(5.0, Some((1, 2, 3)), depth, &mut queue, &mut |q| {
+                    batches.push(std::mem::take(q));
+                    Ok(())
+                })
+                .unwrap();
+            assert_eq!(visited, v);
+            if !queue.is_empty() {
+                batches.push(queue);
+            }
+            if depth > 0 {
+                assert!(
+                    batches.len() > 1,
+                    "depth {depth}: {} batches",
+                    batches.len()
+                );
+            }
+            let mut got: Vec<u32> = batches.concat();
+            assert_eq!(got, want, "depth-first order is kept");
+            got.sort_unstable();
+            let mut w = want.clone();
+            w.sort_unstable();
+            assert_eq!(got, w);
+        }
+        want.clear();
+        assert!(tree.depth() >= 3);
     }
 
     #[test]

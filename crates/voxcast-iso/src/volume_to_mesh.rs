@@ -184,7 +184,8 @@ impl<T: Sample> Extractor<'_, T> {
         if self.record_keys {
             let (ny, nx) = (self.vol.ny as u64, self.vol.nx as u64);
             let (z, y, x) = (p0[0] as u64, p0[1] as u64, p0[2] as u64);
-            mesh.edge_keys.push(((z * ny + y) * nx + x) * 3 + axis as u64);
+            mesh.edge_keys
+                .push(((z * ny + y) * nx + x) * 3 + axis as u64);
         }
         (mesh.vertices.len() - 1) as u32
     }

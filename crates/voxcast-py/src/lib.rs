@@ -16,6 +16,8 @@ use pyo3::exceptions::{
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use voxcast_grid::AxisSelection;
+use voxcast_index::store_index::{plan_regions, IndexKind, RegionSpec, StoreIndex};
+use voxcast_iso::cut_to_mesh::{cut_to_mesh, CutBatch, CutOptions};
 use voxcast_store::calibrate::{calibrate as run_calibration, CalibrateOptions};
 use voxcast_store::layout::tuned::TunedOptions;
 use voxcast_store::layout::{self, LayoutParams, PAGE_BYTES};
@@ -42,6 +44,19 @@ pyo3::create_exception!(
     "A shard file is truncated or fails its checksum."
 );
 
+pyo3::create_exception!(
+    _native,
+    CorruptIndexError,
+    CorruptStoreError,
+    "An index file is truncated, malformed or fails its checksum."
+);
+pyo3::create_exception!(
+    _native,
+    StaleIndexError,
+    StoreFormatError,
+    "An index was built for another version of its store."
+);
+
 /// Maps each store error once, to the Python exception a user expects.
 fn to_py(e: StoreError) -> PyErr {
     let msg = e.to_string();
@@ -51,6 +66,8 @@ fn to_py(e: StoreError) -> PyErr {
         StoreError::Io { .. } => PyOSError::new_err(msg),
         StoreError::Metadata { .. } => StoreFormatError::new_err(msg),
         StoreError::Corrupt { .. } => CorruptStoreError::new_err(msg),
+        StoreError::CorruptIndex { .. } => CorruptIndexError::new_err(msg),
+        StoreError::StaleIndex { .. } => StaleIndexError::new_err(msg),
         StoreError::InvalidArgument(_) => PyValueError::new_err(msg),
         StoreError::OutOfRange(_) => PyIndexError::new_err(msg),
         StoreError::Dtype(_) => PyTypeError::new_err(msg),
@@ -124,6 +141,47 @@ fn parse_layout(spec: &serde_json::Value, ndim: usize) -> PyResult<LayoutParams>
                     max_cell_bytes,
                     other_alpha_weight,
                 },
+            }
+        }
+        "bricks" => {
+            let bad = || {
+                PyValueError::new_err(
+                    "bricks layout needs regions [[start, end, steps], ...] and cell [z, y, x]",
+                )
+            };
+            let regions = match spec.get("regions").and_then(|v| v.as_array()) {
+                Some(rs) => rs
+                    .iter()
+                    .map(|r| {
+                        let v: Vec<u64> = r
+                            .as_array()?
+                            .iter()
+                            .map(|x| x.as_u64())
+                            .collect::<Option<_>>()?;
+                        (v.len() == 3).then(|| layout::bricks::Region {
+                            start: v[0],
+                            end: v[1],
+                            steps: v[2],
+                        })
+                    })
+                    .collect::<Option<Vec<_>>>()
+                    .ok_or_else(bad)?,
+                None => Vec::new(),
+            };
+            let cell = spec
+                .get("cell")
+                .and_then(|v| v.as_array())
+                .and_then(|c| c.iter().map(|x| x.as_u64()).collect::<Option<Vec<_>>>())
+                .ok_or_else(bad)?;
+            let kind = spec
+                .get("index_kind")
+                .and_then(|v| v.as_str())
+                .unwrap_or("ia")
+                .to_string();
+            LayoutParams::Bricks {
+                regions,
+                cell,
+                kind,
             }
         }
         other => {
@@ -608,6 +666,193 @@ fn default_profile() -> String {
     serde_json::to_string(&DeviceProfile::default()).unwrap_or_default()
 }
 
+/// An isosurface index (Rust side), loaded or just built.
+#[pyclass(module = "voxcast._native", frozen)]
+struct NativeIndex {
+    inner: StoreIndex,
+    path: PathBuf,
+    size_bytes: u64,
+}
+
+#[pymethods]
+impl NativeIndex {
+    /// kind, path, size, counts, regions and tree depths as JSON.
+    fn info_json(&self) -> String {
+        let i = &self.inner;
+        let regions: Vec<serde_json::Value> = i
+            .regions
+            .iter()
+            .zip(&i.trees)
+            .map(|(r, trees)| {
+                serde_json::json!({
+                    "start": r.start, "end": r.end, "leaf": r.leaf, "ratio": if r.ratio.is_finite() { serde_json::json!(r.ratio) } else { serde_json::Value::Null },
+                    "trees": trees.len(),
+                    "nodes": trees.iter().map(|t| t.nodes.len()).sum::<usize>(),
+                    "depth": trees.iter().map(|t| t.depth()).max().unwrap_or(0),
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "kind": i.kind.name(), "path": self.path, "size_bytes": self.size_bytes,
+            "num_nodes": i.num_nodes(), "num_leaves": i.num_leaves(), "shape": i.shape,
+            "build_secs": i.build_secs, "regions": regions,
+        })
+        .to_string()
+    }
+}
+
+/// Regions and leaf shapes for an index: `(start, end, [s_t, s_z, s_y, s_x], ratio)` each.
+#[pyfunction]
+#[pyo3(signature = (kind, shape, leaf, regions, max_steps=64))]
+fn plan_index_regions(
+    kind: &str,
+    shape: [u64; 4],
+    leaf: u64,
+    regions: Vec<(u64, u64, f64)>,
+    max_steps: u64,
+) -> PyResult<Vec<(u64, u64, [u64; 4], f64)>> {
+    let kind = IndexKind::parse(kind).map_err(to_py)?;
+    let r = plan_regions(kind, &shape, leaf, &regions, max_steps).map_err(to_py)?;
+    Ok(r.iter()
+        .map(|r| (r.start, r.end, r.leaf, r.ratio))
+        .collect())
+}
+
+/// Builds and saves an index; `progress(done, total)` is called now and then (leaves).
+#[pyfunction]
+#[pyo3(signature = (store, kind, regions, memory, progress=None))]
+fn build_index(
+    py: Python<'_>,
+    store: &NativeStore,
+    kind: &str,
+    regions: Vec<(u64, u64, [u64; 4], f64)>,
+    memory: u64,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<NativeIndex> {
+    let kind = IndexKind::parse(kind).map_err(to_py)?;
+    let regions: Vec<RegionSpec> = regions
+        .into_iter()
+        .map(|(start, end, leaf, ratio)| RegionSpec {
+            start,
+            end,
+            leaf,
+            ratio,
+        })
+        .collect();
+    let s = &store.inner;
+    let mut callback_error: Option<PyErr> = None;
+    let built = py.detach(|| {
+        let mut last = std::time::Instant::now();
+        let mut report = |done: u64, total: u64| {
+            if let Some(cb) = &progress {
+                if callback_error.is_none() && (done == total || last.elapsed().as_secs_f64() > 0.1)
+                {
+                    last = std::time::Instant::now();
+                    Python::attach(|py| {
+                        if let Err(e) = cb.call1(py, (done, total)) {
+                            callback_error = Some(e);
+                        }
+                    });
+                }
+            }
+        };
+        let index = StoreIndex::build(s, kind, regions, memory, &mut report)?;
+        let (path, size) = index.save(s.root())?;
+        Ok::<_, StoreError>((index, path, size))
+    });
+    if let Some(e) = callback_error {
+        return Err(e);
+    }
+    let (inner, path, size_bytes) = built.map_err(to_py)?;
+    Ok(NativeIndex {
+        inner,
+        path,
+        size_bytes,
+    })
+}
+
+/// Loads the index of `kind` saved in the store (checksum and identity checked).
+#[pyfunction]
+fn load_index(py: Python<'_>, store: &NativeStore, kind: &str) -> PyResult<NativeIndex> {
+    let kind = IndexKind::parse(kind).map_err(to_py)?;
+    let s = &store.inner;
+    let inner = py.detach(|| StoreIndex::load(s, kind)).map_err(to_py)?;
+    let path = StoreIndex::path(s.root(), kind);
+    let size_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    Ok(NativeIndex {
+        inner,
+        path,
+        size_bytes,
+    })
+}
+
+/// Runs an index-driven isosurface query; `on_batch(vertices, normals, faces, first_vertex)` is
+/// called for every batch (with the GIL; the query itself runs without it). Returns the stats.
+#[pyfunction]
+#[pyo3(signature = (store, index, level, cut, spacing_xyz, origin_xyz, *, fetch_depth=2, max_batch_leaves=2048, read_only=false, on_batch=None))]
+#[allow(clippy::too_many_arguments)]
+fn cut_isosurface<'py>(
+    py: Python<'py>,
+    store: &NativeStore,
+    index: &NativeIndex,
+    level: f32,
+    cut: Option<(usize, f64)>,
+    spacing_xyz: [f32; 3],
+    origin_xyz: [f32; 3],
+    fetch_depth: usize,
+    max_batch_leaves: usize,
+    read_only: bool,
+    on_batch: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let options = CutOptions {
+        fetch_depth,
+        max_batch_leaves,
+        read_only,
+        spacing: spacing_xyz,
+        origin: origin_xyz,
+        ..Default::default()
+    };
+    let (s, ix) = (&store.inner, &index.inner);
+    let mut callback_error: Option<PyErr> = None;
+    let stats = py.detach(|| {
+        let mut deliver = |b: CutBatch| -> voxcast_store::Result<()> {
+            let Some(cb) = &on_batch else { return Ok(()) };
+            Python::attach(|py| {
+                let r = mesh_to_py(py, b.mesh)
+                    .and_then(|(v, n, f)| cb.call1(py, (v, n, f, b.first_vertex)).map(|_| ()));
+                match r {
+                    Ok(()) => Ok(()),
+                    Err(e) => {
+                        callback_error = Some(e);
+                        Err(StoreError::invalid("stopped by the batch callback"))
+                    }
+                }
+            })
+        };
+        cut_to_mesh(s, ix, level, cut, &options, &mut deliver)
+    });
+    if let Some(e) = callback_error {
+        return Err(e);
+    }
+    let st = stats.map_err(to_py)?;
+    let d = PyDict::new(py);
+    d.set_item("visited_nodes", st.visited_nodes)?;
+    d.set_item("active_leaves", st.active_leaves)?;
+    d.set_item("batches", st.batches)?;
+    d.set_item("bytes_read", st.bytes_read)?;
+    d.set_item("requests", st.requests)?;
+    d.set_item("block_bytes", st.block_bytes)?;
+    d.set_item("cache_hits", st.cache_hits)?;
+    d.set_item("payload_bytes", st.payload_bytes)?;
+    d.set_item("traversal_secs", st.traversal_secs)?;
+    d.set_item("io_secs", st.io_secs)?;
+    d.set_item("mesh_secs", st.mesh_secs)?;
+    d.set_item("total_secs", st.total_secs)?;
+    d.set_item("vertices", st.vertices)?;
+    d.set_item("faces", st.faces)?;
+    Ok(d)
+}
+
 /// Registers the module's contents (called by the `voxcast._native` shim).
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeStore>()?;
@@ -624,5 +869,12 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("VoxcastError", m.py().get_type::<VoxcastError>())?;
     m.add("StoreFormatError", m.py().get_type::<StoreFormatError>())?;
     m.add("CorruptStoreError", m.py().get_type::<CorruptStoreError>())?;
+    m.add("CorruptIndexError", m.py().get_type::<CorruptIndexError>())?;
+    m.add("StaleIndexError", m.py().get_type::<StaleIndexError>())?;
+    m.add_class::<NativeIndex>()?;
+    m.add_function(wrap_pyfunction!(plan_index_regions, m)?)?;
+    m.add_function(wrap_pyfunction!(build_index, m)?)?;
+    m.add_function(wrap_pyfunction!(load_index, m)?)?;
+    m.add_function(wrap_pyfunction!(cut_isosurface, m)?)?;
     Ok(())
 }

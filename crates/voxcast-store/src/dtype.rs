@@ -52,6 +52,24 @@ impl DataType {
         matches!(self, DataType::F32 | DataType::F64)
     }
 
+    /// Appends the elements of `bytes` (native-endian, this type) to `out` as f32 (f64 rounds).
+    pub fn extend_f32(self, bytes: &[u8], out: &mut Vec<f32>) {
+        fn conv<const N: usize>(bytes: &[u8], out: &mut Vec<f32>, f: impl Fn([u8; N]) -> f32) {
+            out.extend(bytes.chunks_exact(N).map(|c| {
+                let mut a = [0u8; N];
+                a.copy_from_slice(c);
+                f(a)
+            }));
+        }
+        match self {
+            DataType::U8 => out.extend(bytes.iter().map(|&b| f32::from(b))),
+            DataType::U16 => conv::<2>(bytes, out, |a| f32::from(u16::from_ne_bytes(a))),
+            DataType::I16 => conv::<2>(bytes, out, |a| f32::from(i16::from_ne_bytes(a))),
+            DataType::F32 => conv::<4>(bytes, out, f32::from_ne_bytes),
+            DataType::F64 => conv::<8>(bytes, out, |a| f64::from_ne_bytes(a) as f32),
+        }
+    }
+
     /// `(min, max)` of `bytes` (native-endian elements of this type), NaNs ignored; `None` if no
     /// finite or integer value was seen.
     pub fn value_range(self, bytes: &[u8]) -> Option<(f64, f64)> {

@@ -17,6 +17,10 @@ pub enum StoreError {
     Metadata { path: PathBuf, reason: String },
     #[error("{path}: corrupted shard: {reason}")]
     Corrupt { path: PathBuf, reason: String },
+    #[error("{path}: corrupted index: {reason}")]
+    CorruptIndex { path: PathBuf, reason: String },
+    #[error("{path}: stale index: {reason}")]
+    StaleIndex { path: PathBuf, reason: String },
     #[error("{0}")]
     InvalidArgument(String),
     #[error("{0}")]

@@ -134,7 +134,11 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
             .collect();
         // Offset maps (temporal regions) must sit on axis 0 with identity elsewhere, and their
         // ranges must tile that axis.
-        if a.maps.iter().skip(1).any(|m| matches!(m, AxisMap::Offset { .. })) {
+        if a.maps
+            .iter()
+            .skip(1)
+            .any(|m| matches!(m, AxisMap::Offset { .. }))
+        {
             return Err(bad(format!(
                 "array {}: offset axis maps are allowed on axis 0 only",
                 a.name

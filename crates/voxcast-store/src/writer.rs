@@ -49,6 +49,19 @@ pub struct StoreWriter {
     finished: bool,
 }
 
+/// A store id unique in practice: time, process and address entropy through SipHash.
+fn new_store_id() -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    h.write_u128(nanos);
+    h.write_u32(std::process::id());
+    format!("{:016x}{:08x}", h.finish(), std::process::id())
+}
+
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     let f = File::create(path).map_err(|e| StoreError::io(path, e))?;
     f.write_all_at(bytes, 0)
@@ -392,6 +405,7 @@ impl StoreWriter {
             arrays: self.plan.arrays.iter().map(|a| a.name.clone()).collect(),
             interleave: self.plan.interleave.clone(),
             source: self.info.source.clone(),
+            store_id: Some(new_store_id()),
         };
         // The group document is written last: a directory without it is not a store.
         let doc = group_json(&meta);

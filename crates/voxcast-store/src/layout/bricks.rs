@@ -157,15 +157,37 @@ mod tests {
     #[test]
     fn regions_become_offset_arrays_with_leaf_shards() {
         let regions = [
-            Region { start: 0, end: 10, steps: 4 },
-            Region { start: 10, end: 12, steps: 1 },
+            Region {
+                start: 0,
+                end: 10,
+                steps: 4,
+            },
+            Region {
+                start: 10,
+                end: 12,
+                steps: 1,
+            },
         ];
-        let p = plan(&[12, 40, 32, 32], DataType::U8, &regions, &[16, 16, 16], "ia").unwrap();
+        let p = plan(
+            &[12, 40, 32, 32],
+            DataType::U8,
+            &regions,
+            &[16, 16, 16],
+            "ia",
+        )
+        .unwrap();
         assert_eq!(p.arrays.len(), 2);
         assert_eq!(p.arrays[0].shape, vec![10, 40, 32, 32]);
         assert_eq!(p.arrays[0].shard_chunks, vec![4, 3, 2, 2]);
         assert_eq!(p.arrays[1].shard_chunks[0], 1);
-        assert!(plan(&[12, 40, 32, 32], DataType::U8, &regions[..1], &[16, 16, 16], "ia").is_err());
+        assert!(plan(
+            &[12, 40, 32, 32],
+            DataType::U8,
+            &regions[..1],
+            &[16, 16, 16],
+            "ia"
+        )
+        .is_err());
     }
 
     #[test]

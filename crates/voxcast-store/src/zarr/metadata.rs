@@ -38,6 +38,10 @@ pub struct StoreMeta {
     /// Where the data came from.
     #[serde(default)]
     pub source: Option<String>,
+    /// Unique per conversion, so an index built for an earlier store at the same path is
+    /// recognised as stale.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub store_id: Option<String>,
 }
 
 fn order_json(order: &ChunkOrder) -> Value {
