@@ -701,6 +701,9 @@ impl NativeIndex {
     }
 }
 
+/// `(start, end, leaf shape, ratio)` of one index region, as Python sees it.
+type RegionTuple = (u64, u64, [u64; 4], f64);
+
 /// Regions and leaf shapes for an index: `(start, end, [s_t, s_z, s_y, s_x], ratio)` each.
 #[pyfunction]
 #[pyo3(signature = (kind, shape, leaf, regions, max_steps=64))]
@@ -710,7 +713,7 @@ fn plan_index_regions(
     leaf: u64,
     regions: Vec<(u64, u64, f64)>,
     max_steps: u64,
-) -> PyResult<Vec<(u64, u64, [u64; 4], f64)>> {
+) -> PyResult<Vec<RegionTuple>> {
     let kind = IndexKind::parse(kind).map_err(to_py)?;
     let r = plan_regions(kind, &shape, leaf, &regions, max_steps).map_err(to_py)?;
     Ok(r.iter()
@@ -725,7 +728,7 @@ fn build_index(
     py: Python<'_>,
     store: &NativeStore,
     kind: &str,
-    regions: Vec<(u64, u64, [u64; 4], f64)>,
+    regions: Vec<RegionTuple>,
     memory: u64,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<NativeIndex> {
