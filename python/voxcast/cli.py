@@ -74,8 +74,13 @@ def cmd_convert(a: argparse.Namespace) -> int:
         offset=a.offset,
         dataset=a.dataset,
         variable=a.variable,
+        index=a.index,
+        leaf=a.leaf,
     )
     print(f"wrote {store.path} ({format_bytes(store.nbytes)}, layout {store.layout})")
+    for kind in store.indexes:
+        ix = store.index(kind)
+        print(f"index {kind}: {format_bytes(ix.size_bytes)}, {ix.num_nodes} nodes, {ix.num_leaves} leaves")
     return 0
 
 
@@ -159,15 +164,44 @@ def cmd_iso(a: argparse.Namespace) -> int:
     import voxcast
 
     store = voxcast.open(a.store)
+    index: Any = "auto" if a.index is None else (None if a.index == "none" else a.index)
     t0 = time.perf_counter()
-    mesh = store.isosurface(a.level, cut=a.cut)
+    mesh = store.isosurface(a.level, cut=a.cut, index=index, fetch_depth=a.fetch_depth)
     secs = time.perf_counter() - t0
     mesh.save(a.output)
     cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
+    q = store.last_query or {}
+    via = (
+        f" via the {q['index']} index ({q.get('active_leaves', 0)} active leaves, "
+        f"{format_bytes(int(q.get('bytes_read', 0)))} read)"
+        if q.get("index")
+        else " (no index: the whole cut volume read)"
+    )
     print(
         f"{a.output}: level {a.level:g}{cut}: {mesh.num_faces} triangles, {mesh.num_vertices} vertices "
-        f"in {secs:.2f} s"
+        f"in {secs:.2f} s{via}"
     )
+    return 0
+
+
+def cmd_index(a: argparse.Namespace) -> int:
+    import voxcast
+
+    store = voxcast.open(a.store)
+    kinds = ["ia", "2n", "tbon"] if a.kind == "all" else [a.kind]
+    for kind in kinds:
+        ix = store.build_index(
+            kind, leaf=a.leaf, memory=a.memory, progress=not a.no_progress
+        )
+        regions = "; ".join(
+            f"t {r['start']}..{r['end']} leaf {'x'.join(str(v) for v in r['leaf'])}"
+            + (f" ratio {r['ratio']:.2f}" if r.get("ratio") is not None else "")
+            for r in ix.regions
+        )
+        print(
+            f"{ix.path}: {kind} index, {format_bytes(ix.size_bytes)}, {ix.num_nodes} nodes, "
+            f"{ix.num_leaves} leaves, built in {ix.build_secs:.1f} s [{regions}]"
+        )
     return 0
 
 
@@ -200,13 +234,13 @@ def cmd_datasets(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace, rest: list[str]) -> int:
-    if a.which in ("slicing", "iso"):
-        from .bench import iso, slicing
+    if a.which in ("slicing", "iso", "index"):
+        import importlib
 
         args = list(rest)
         if a.json:
             args += ["--json", a.json]
-        module = slicing if a.which == "slicing" else iso
+        module = importlib.import_module(f".bench.{a.which}", __package__)
         return int(module.main(args) or 0)
     raise ValueError(f"unknown benchmark {a.which!r}")
 
@@ -246,6 +280,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--variable", help="NetCDF: the variable")
     c.add_argument("--overwrite", action="store_true", help="replace an existing destination")
     c.add_argument("--no-progress", action="store_true")
+    c.add_argument(
+        "--index",
+        choices=("ia", "2n", "tbon"),
+        help="build this isosurface index after converting (bricks: lay bricks out for it)",
+    )
+    c.add_argument("--leaf", type=int, default=16, help="bricks: spatial brick/leaf size")
     c.set_defaults(fn=cmd_convert)
 
     i = sub.add_parser("info", help="describe a store")
@@ -271,7 +311,21 @@ def build_parser() -> argparse.ArgumentParser:
     iso.add_argument("--level", required=True, type=float, help="isovalue in data units")
     iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
     iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj or .vtp")
+    iso.add_argument(
+        "--index",
+        choices=("ia", "2n", "tbon", "none"),
+        help="index to use (default: the store's, if it has one; none = read the whole cut)",
+    )
+    iso.add_argument("--fetch-depth", type=int, default=2, help="delayed-fetching tree level")
     iso.set_defaults(fn=cmd_iso)
+
+    ix = sub.add_parser("index", help="build an isosurface index inside a store")
+    ix.add_argument("store")
+    ix.add_argument("--kind", default="ia", choices=("ia", "2n", "tbon", "all"))
+    ix.add_argument("--leaf", type=int, help="spatial leaf size (default: the store's bricks, or 16)")
+    ix.add_argument("--memory", default="512M", help="memory for reading the field (default 512M)")
+    ix.add_argument("--no-progress", action="store_true")
+    ix.set_defaults(fn=cmd_index)
 
     cal = sub.add_parser("calibrate", help="measure this machine's disk for the tuned layout")
     cal.add_argument("directory", nargs="?", default=".", help="where stores will live (default .)")
@@ -288,8 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     ds = sub.add_parser("datasets", help="list the embedded datasets")
     ds.set_defaults(fn=cmd_datasets)
 
-    b = sub.add_parser("bench", help="benchmarks (`voxcast bench slicing|iso --help`)")
-    b.add_argument("which", choices=("slicing", "iso"))
+    b = sub.add_parser("bench", help="benchmarks (`voxcast bench slicing|iso|index --help`)")
+    b.add_argument("which", choices=("slicing", "iso", "index"))
     b.add_argument("--json", help="write results as JSON here")
     b.set_defaults(fn=None)
     return p
