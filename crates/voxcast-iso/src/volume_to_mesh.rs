@@ -1,6 +1,8 @@
 //! Marching cubes over an in-memory volume: welded vertices (each edge crossing once), normals
 //! from the field's gradient, slabs of planes extracted in parallel and stitched.
 
+use std::sync::OnceLock;
+
 use rayon::prelude::*;
 
 use crate::case_table::{edge_corners, table};
@@ -114,15 +116,6 @@ fn centroid(mesh: &mut Mesh, ids: &[u32], record_keys: bool) -> u32 {
     (mesh.vertices.len() - 1) as u32
 }
 
-/// One slab's output, with the vertices of its bottom and top planes' x/y edges for stitching.
-struct SlabMesh {
-    mesh: Mesh,
-    /// (edge key in the plane, local vertex) for the slab's first plane.
-    bottom: Vec<(u64, u32)>,
-    /// The same for the plane after its last layer of cubes.
-    top: Vec<(u64, u32)>,
-}
-
 const NONE: u32 = u32::MAX;
 
 /// Eight mask bytes at `i` as one word (callers check `i + 8 <= len`).
@@ -151,8 +144,10 @@ struct Extractor<'a, T> {
 }
 
 impl<T: Sample> Extractor<'_, T> {
-    fn vertex(&self, mesh: &mut Mesh, p0: [usize; 3], axis: usize) -> u32 {
-        // p0 is (z, y, x); the edge runs +1 along `axis` (0 = x, 1 = y, 2 = z).
+    /// Position and unit normal of the crossing on the edge from `p0 = (z, y, x)` one step
+    /// along `axis` (0 = x, 1 = y, 2 = z).
+    #[inline]
+    fn vertex_data(&self, p0: [usize; 3], axis: usize) -> ([f32; 3], [f32; 3]) {
         let mut p1 = p0;
         p1[2 - axis] += 1;
         let v0 = self.vol.at(p0[0], p0[1], p0[2]);
@@ -175,16 +170,25 @@ impl<T: Sample> Extractor<'_, T> {
         if len > 0.0 {
             n.iter_mut().for_each(|c| *c /= len);
         }
-        mesh.vertices.push([
-            pos[0] * self.spacing[0],
-            pos[1] * self.spacing[1],
-            pos[2] * self.spacing[2],
-        ]);
+        (
+            [
+                pos[0] * self.spacing[0],
+                pos[1] * self.spacing[1],
+                pos[2] * self.spacing[2],
+            ],
+            n,
+        )
+    }
+
+    fn vertex(&self, mesh: &mut Mesh, p0: [usize; 3], axis: usize) -> u32 {
+        let (pos, n) = self.vertex_data(p0, axis);
+        mesh.vertices.push(pos);
         mesh.normals.push(n);
         if self.record_keys {
             let (ny, nx) = (self.vol.ny as u64, self.vol.nx as u64);
             let (z, y, x) = (p0[0] as u64, p0[1] as u64, p0[2] as u64);
-            mesh.edge_keys.push(((z * ny + y) * nx + x) * 3 + axis as u64);
+            mesh.edge_keys
+                .push(((z * ny + y) * nx + x) * 3 + axis as u64);
         }
         (mesh.vertices.len() - 1) as u32
     }
@@ -233,30 +237,11 @@ impl<T: Sample> Extractor<'_, T> {
         }
     }
 
-    fn slab(&self, z0: usize, z1: usize) -> SlabMesh {
+    /// Marching cubes over layers `z0..z1` on the calling thread, one cube at a time (the
+    /// reference path: [`block_to_mesh`] uses it for its edge keys).
+    fn slab(&self, z0: usize, z1: usize) -> Mesh {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
         let mut mesh = Mesh::default();
-        // Crossing x/y edges of a plane (from its mask: the id arrays are not reset between
-        // layers, so entries of edges without a crossing hold stale ids).
-        let keys = |m: &[u8], ex: &[u32], ey: &[u32]| -> Vec<(u64, u32)> {
-            let mut out = Vec::new();
-            for y in 0..ny {
-                for x in 0..nx - 1 {
-                    if m[y * nx + x] != m[y * nx + x + 1] {
-                        out.push(((y * (nx - 1) + x) as u64, ex[y * (nx - 1) + x]));
-                    }
-                }
-            }
-            let off = ex.len() as u64;
-            for y in 0..ny - 1 {
-                for x in 0..nx {
-                    if m[y * nx + x] != m[(y + 1) * nx + x] {
-                        out.push((off + (y * nx + x) as u64, ey[y * nx + x]));
-                    }
-                }
-            }
-            out
-        };
         // Rolling buffers, allocated once per slab.
         let (mut m0, mut m1) = (vec![0u8; ny * nx], vec![0u8; ny * nx]);
         let (mut ex0, mut ex1) = (vec![NONE; ny * (nx - 1)], vec![NONE; ny * (nx - 1)]);
@@ -264,9 +249,7 @@ impl<T: Sample> Extractor<'_, T> {
         let mut ez = vec![NONE; ny * nx];
         self.mask(z0, &mut m0);
         self.plane_edges(&mut mesh, z0, &m0, &mut ex0, &mut ey0);
-        let bottom = keys(&m0, &ex0, &ey0);
         let tab = table();
-        let mut top = Vec::new();
         for z in z0..z1 {
             if z == z0 + 1 {
                 // Reserve for the whole slab from the first layer's output (avoids regrowing).
@@ -356,14 +339,538 @@ impl<T: Sample> Extractor<'_, T> {
                     x += 1;
                 }
             }
-            if z + 1 == z1 {
-                top = keys(&m1, &ex1, &ey1);
-            }
             std::mem::swap(&mut ex0, &mut ex1);
             std::mem::swap(&mut ey0, &mut ey1);
             std::mem::swap(&mut m0, &mut m1);
         }
-        SlabMesh { mesh, bottom, top }
+        mesh
+    }
+}
+
+/// One case of the table, flattened for the row-sweeping extractor.
+struct FlatCase {
+    /// Crossing edges.
+    edges: Vec<u8>,
+    /// Loops triangulated around a centre vertex, in table order.
+    centers: Vec<Vec<u8>>,
+    /// Triangles in table order; slot `e < 12` is edge `e`, `12 + k` the centre of loop
+    /// `centers[k]`.
+    tris: Vec<[u8; 3]>,
+}
+
+fn flat_table() -> &'static [FlatCase; 256] {
+    static FLAT: OnceLock<[FlatCase; 256]> = OnceLock::new();
+    FLAT.get_or_init(|| {
+        std::array::from_fn(|case| {
+            let mut fc = FlatCase {
+                edges: Vec::new(),
+                centers: Vec::new(),
+                tris: Vec::new(),
+            };
+            for lp in &table()[case] {
+                fc.edges.extend_from_slice(&lp.edges);
+                let centre = 12 + fc.centers.len() as u8;
+                if lp.center {
+                    fc.centers.push(lp.edges.clone());
+                }
+                let slot = |i: usize| lp.edges.get(i).copied().unwrap_or(centre);
+                fc.tris
+                    .extend(lp.triangles().map(|t| [slot(t[0]), slot(t[1]), slot(t[2])]));
+            }
+            fc
+        })
+    })
+}
+
+/// Which of a cube row's eight crossing masks holds edge `e`, and whether the edge sits one
+/// sample after the cube's x (masks: 0–3 x-edges of rows (y, z), (y+1, z), (y, z+1),
+/// (y+1, z+1); 4–5 y-edges of row y in planes z, z+1; 6–7 z-edges of rows y, y+1).
+fn edge_mask(e: usize) -> (usize, bool) {
+    let (a, _) = edge_corners(e);
+    let (cx, cy, cz) = (a & 1, (a >> 1) & 1, (a >> 2) & 1);
+    match e / 4 {
+        0 => (2 * cz + cy, false),
+        1 => (4 + cz, cx == 1),
+        _ => (6 + cy, cx == 1),
+    }
+}
+
+/// Bits `x + 1` of a row of mask words, at bit `x` (the next word's first bit shifted in).
+#[inline]
+fn shr1(r: &[u64], w: usize) -> u64 {
+    let hi = r.get(w + 1).map_or(0, |n| n << 63);
+    (r[w] >> 1) | hi
+}
+
+/// Above-the-level bits of one row of samples, 64 per word, bit `x % 64` of word `x / 64`.
+#[inline]
+fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) {
+    let mut chunks = row.chunks_exact(64);
+    for (o, c) in out.iter_mut().zip(&mut chunks) {
+        let mut w = 0u64;
+        for (i, v) in c.iter().enumerate() {
+            w |= u64::from(v.value() > level) << i;
+        }
+        *o = w;
+    }
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        let mut w = 0u64;
+        for (i, v) in rest.iter().enumerate() {
+            w |= u64::from(v.value() > level) << i;
+        }
+        out[row.len() / 64] = w;
+    }
+}
+
+/// The volume's above-the-level bits, plane by plane, each row padded to `rw` words (padding
+/// bits clear), and the word masks of valid x-edges / cubes (`x < nx − 1`).
+struct Bits {
+    words: Vec<u64>,
+    ny: usize,
+    rw: usize,
+    xvalid: Vec<u64>,
+}
+
+impl Bits {
+    #[inline]
+    fn row(&self, plane: usize, y: usize) -> &[u64] {
+        let i = (plane * self.ny + y) * self.rw;
+        &self.words[i..i + self.rw]
+    }
+}
+
+/// Crossing x-edges of a row, word `w`.
+#[inline]
+fn xcross(bits: &Bits, r: &[u64], w: usize) -> u64 {
+    (r[w] ^ shr1(r, w)) & bits.xvalid[w]
+}
+
+/// Centroid vertices and triangles of one cube layer.
+#[derive(Clone, Copy, Default)]
+struct LayerCounts {
+    centroids: usize,
+    triangles: usize,
+}
+
+/// One parallel job of the generation pass: a run of consecutive output vertices and faces.
+enum Job<'m> {
+    /// The x/y-edge vertices of the first plane.
+    FirstPlane {
+        verts: &'m mut [[f32; 3]],
+        normals: &'m mut [[f32; 3]],
+    },
+    /// Layer `li`: the x/y-edge vertices of its top plane, its z-edge vertices, its centroids
+    /// and its triangles.
+    Layer {
+        li: usize,
+        verts: &'m mut [[f32; 3]],
+        normals: &'m mut [[f32; 3]],
+        faces: &'m mut [[u32; 3]],
+    },
+}
+
+/// Where the generation pass looks up vertex ids: per (local plane, row) the first id of the
+/// row's x-edge vertices and the first of its y-edge vertices, per (layer, row) the first id of
+/// its z-edge vertices.
+struct Ids {
+    xbase: Vec<u32>,
+    ybase: Vec<u32>,
+    zbase: Vec<u32>,
+}
+
+/// Where a layer's cubes write: vertex ids, and the layer's output slices (centroids from
+/// `cent_at` in `verts`/`normals`, ids from `cent_id`).
+struct CubeOut<'o> {
+    ids: &'o Ids,
+    cent_at: usize,
+    cent_id: u32,
+    verts: &'o mut [[f32; 3]],
+    normals: &'o mut [[f32; 3]],
+    faces: &'o mut [[u32; 3]],
+}
+
+/// The row-sweeping extractor over local planes `l0 ..` of an [`Extractor`]'s data: pass 1
+/// classifies every sample into [`Bits`] and counts each row's x/y-edge crossings, pass 2
+/// counts z-edges, centroids and triangles per layer, pass 3 writes every vertex and face
+/// straight into place (vertex ids come from crossing ranks within rows).
+struct Sweep<'e, 'a, T> {
+    ex: &'e Extractor<'a, T>,
+    bits: Bits,
+    /// Data plane of local plane 0.
+    l0: usize,
+}
+
+impl<T: Sample> Sweep<'_, '_, T> {
+    /// Writes the vertices of crossing x- and y-edges of local plane `q`, row by row (x-edges
+    /// of a row, then the y-edges from it to the next), from index `k` on; returns the end.
+    fn emit_plane(
+        &self,
+        q: usize,
+        verts: &mut [[f32; 3]],
+        normals: &mut [[f32; 3]],
+        mut k: usize,
+    ) -> usize {
+        let bits = &self.bits;
+        let (ny, z) = (self.ex.vol.ny, q + self.l0);
+        for y in 0..ny {
+            let r = bits.row(q, y);
+            for w in 0..bits.rw {
+                let mut c = xcross(bits, r, w);
+                while c != 0 {
+                    let x = w * 64 + c.trailing_zeros() as usize;
+                    c &= c - 1;
+                    (verts[k], normals[k]) = self.ex.vertex_data([z, y, x], 0);
+                    k += 1;
+                }
+            }
+            if y + 1 < ny {
+                let r1 = bits.row(q, y + 1);
+                for w in 0..bits.rw {
+                    let mut c = r[w] ^ r1[w];
+                    while c != 0 {
+                        let x = w * 64 + c.trailing_zeros() as usize;
+                        c &= c - 1;
+                        (verts[k], normals[k]) = self.ex.vertex_data([z, y, x], 1);
+                        k += 1;
+                    }
+                }
+            }
+        }
+        k
+    }
+
+    /// Writes the vertices of crossing z-edges of layer `li`, row by row, from index `k` on;
+    /// returns the end.
+    fn emit_z(
+        &self,
+        li: usize,
+        verts: &mut [[f32; 3]],
+        normals: &mut [[f32; 3]],
+        mut k: usize,
+    ) -> usize {
+        let bits = &self.bits;
+        let z = li + self.l0;
+        for y in 0..self.ex.vol.ny {
+            let (r0, r1) = (bits.row(li, y), bits.row(li + 1, y));
+            for w in 0..bits.rw {
+                let mut c = r0[w] ^ r1[w];
+                while c != 0 {
+                    let x = w * 64 + c.trailing_zeros() as usize;
+                    c &= c - 1;
+                    (verts[k], normals[k]) = self.ex.vertex_data([z, y, x], 2);
+                    k += 1;
+                }
+            }
+        }
+        k
+    }
+
+    /// Triangles and centroids of cube layer `li` (local planes `li`, `li + 1`), written to
+    /// `out` in cube order, or with `out = None` only counted.
+    fn layer_cubes(&self, li: usize, mut out: Option<CubeOut<'_>>) -> LayerCounts {
+        let bits = &self.bits;
+        let (ny, rw) = (self.ex.vol.ny, bits.rw);
+        let flat = flat_table();
+        let z = li + self.l0;
+        let mut counts = LayerCounts::default();
+        let slots: [(usize, bool); 12] = std::array::from_fn(edge_mask);
+        for y in 0..ny - 1 {
+            let (a, b) = (bits.row(li, y), bits.row(li, y + 1));
+            let (c, d) = (bits.row(li + 1, y), bits.row(li + 1, y + 1));
+            // Per mask: the row's first id and the crossings in the words before this one.
+            let mut base = [0u32; 8];
+            let mut cum = [0u32; 8];
+            if let Some(o) = &out {
+                let (p0, p1) = (li * ny, (li + 1) * ny);
+                base = [
+                    o.ids.xbase[p0 + y],
+                    o.ids.xbase[p0 + y + 1],
+                    o.ids.xbase[p1 + y],
+                    o.ids.xbase[p1 + y + 1],
+                    o.ids.ybase[p0 + y],
+                    o.ids.ybase[p1 + y],
+                    o.ids.zbase[p0 + y],
+                    o.ids.zbase[p0 + y + 1],
+                ];
+            }
+            for w in 0..rw {
+                let xv = bits.xvalid[w];
+                let (a0, a1, b0, b1) = (a[w], shr1(a, w), b[w], shr1(b, w));
+                let (c0, c1, d0, d1) = (c[w], shr1(c, w), d[w], shr1(d, w));
+                let all = a0 & a1 & b0 & b1 & c0 & c1 & d0 & d1;
+                let any = a0 | a1 | b0 | b1 | c0 | c1 | d0 | d1;
+                let mut act = any & !all & xv;
+                let masks = [
+                    (a0 ^ a1) & xv,
+                    (b0 ^ b1) & xv,
+                    (c0 ^ c1) & xv,
+                    (d0 ^ d1) & xv,
+                    a0 ^ b0,
+                    c0 ^ d0,
+                    a0 ^ c0,
+                    b0 ^ d0,
+                ];
+                while act != 0 {
+                    let bit = act.trailing_zeros();
+                    act &= act - 1;
+                    let case = ((a0 >> bit) & 1
+                        | ((a1 >> bit) & 1) << 1
+                        | ((b0 >> bit) & 1) << 2
+                        | ((b1 >> bit) & 1) << 3
+                        | ((c0 >> bit) & 1) << 4
+                        | ((c1 >> bit) & 1) << 5
+                        | ((d0 >> bit) & 1) << 6
+                        | ((d1 >> bit) & 1) << 7) as usize;
+                    let fc = &flat[case];
+                    let Some(o) = &mut out else {
+                        counts.triangles += fc.tris.len();
+                        counts.centroids += fc.centers.len();
+                        continue;
+                    };
+                    let x = w * 64 + bit as usize;
+                    let low = (1u64 << bit) - 1;
+                    let mut ids = [NONE; 16];
+                    for &e in &fc.edges {
+                        let (m, on) = slots[e as usize];
+                        let word = masks[m];
+                        let mut id = base[m] + cum[m] + (word & low).count_ones();
+                        if on {
+                            id += ((word >> bit) & 1) as u32;
+                        }
+                        ids[e as usize] = id;
+                    }
+                    for (k, lp) in fc.centers.iter().enumerate() {
+                        let at = o.cent_at + counts.centroids;
+                        (o.verts[at], o.normals[at]) = self.centroid([z, y, x], lp);
+                        ids[12 + k] = o.cent_id + counts.centroids as u32;
+                        counts.centroids += 1;
+                    }
+                    for t in &fc.tris {
+                        o.faces[counts.triangles] = t.map(|s| ids[s as usize]);
+                        counts.triangles += 1;
+                    }
+                }
+                if out.is_some() {
+                    for (cm, m) in cum.iter_mut().zip(masks) {
+                        *cm += m.count_ones();
+                    }
+                }
+            }
+        }
+        counts
+    }
+
+    /// The cube-private vertex of a centre loop of cube `(z, y, x)`: the mean of its edge
+    /// vertices (recomputed bit for bit as written), normal the mean of theirs, normalised.
+    fn centroid(&self, cube: [usize; 3], edges: &[u8]) -> ([f32; 3], [f32; 3]) {
+        let mut p = [0f32; 3];
+        let mut nrm = [0f32; 3];
+        for &e in edges {
+            let (a, _) = edge_corners(e as usize);
+            let p0 = [
+                cube[0] + ((a >> 2) & 1),
+                cube[1] + ((a >> 1) & 1),
+                cube[2] + (a & 1),
+            ];
+            let (v, n) = self.ex.vertex_data(p0, e as usize / 4);
+            for k in 0..3 {
+                p[k] += v[k];
+                nrm[k] += n[k];
+            }
+        }
+        let inv = 1.0 / edges.len() as f32;
+        p.iter_mut().for_each(|c| *c *= inv);
+        let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
+        if len > 0.0 {
+            nrm.iter_mut().for_each(|c| *c /= len);
+        }
+        (p, nrm)
+    }
+}
+
+impl<T: Sample> Extractor<'_, T> {
+    /// Cube layers `l0..l1` (data planes) into one mesh, in parallel, vertex ids from `id0`
+    /// on. `seam`: the id of the first x/y-edge vertex of plane `l0` when an earlier call made
+    /// those vertices (they are then referenced, not repeated). Returns the mesh and the id of
+    /// the first x/y-edge vertex of plane `l1`. Vertex order: the x/y-edge vertices of plane
+    /// `l0` (without `seam`), then per layer the x/y-edge vertices of its top plane, its
+    /// z-edge vertices and its centroids: the order of [`Extractor::slab`].
+    fn sweep(
+        &self,
+        l0: usize,
+        l1: usize,
+        seam: Option<usize>,
+        id0: usize,
+    ) -> Result<(Mesh, usize), String> {
+        let (ny, nx) = (self.vol.ny, self.vol.nx);
+        let (np, nl) = (l1 - l0 + 1, l1 - l0);
+        let rw = nx.div_ceil(64);
+        let xvalid: Vec<u64> = (0..rw)
+            .map(|w| {
+                let valid = (nx - 1).saturating_sub(w * 64).min(64);
+                if valid == 64 {
+                    u64::MAX
+                } else {
+                    (1u64 << valid) - 1
+                }
+            })
+            .collect();
+        // Pass 1: classify, and count x- and y-edge crossings per row.
+        let mut words = vec![0u64; np * ny * rw];
+        let mut xcnt = vec![0u32; np * ny];
+        let mut ycnt = vec![0u32; np * ny];
+        let plane = ny * nx;
+        words
+            .par_chunks_mut(ny * rw)
+            .zip(xcnt.par_chunks_mut(ny))
+            .zip(ycnt.par_chunks_mut(ny))
+            .enumerate()
+            .for_each(|(q, ((bw, xc), yc))| {
+                let data = &self.vol.data[(l0 + q) * plane..(l0 + q + 1) * plane];
+                for (row, out) in data.chunks_exact(nx).zip(bw.chunks_exact_mut(rw)) {
+                    mask_row(row, self.level, out);
+                }
+                for y in 0..ny {
+                    let r = &bw[y * rw..(y + 1) * rw];
+                    xc[y] = (0..rw)
+                        .map(|w| {
+                            let hi = r.get(w + 1).map_or(0, |n| n << 63);
+                            ((r[w] ^ ((r[w] >> 1) | hi)) & xvalid[w]).count_ones()
+                        })
+                        .sum();
+                    if y + 1 < ny {
+                        let r1 = &bw[(y + 1) * rw..(y + 2) * rw];
+                        yc[y] = r.iter().zip(r1).map(|(a, b)| (a ^ b).count_ones()).sum();
+                    }
+                }
+            });
+        let sweep = Sweep {
+            ex: self,
+            bits: Bits {
+                words,
+                ny,
+                rw,
+                xvalid,
+            },
+            l0,
+        };
+        // Pass 2: z-edge crossings per row, centroids and triangles per layer.
+        let mut zcnt = vec![0u32; nl * ny];
+        let mut layer = vec![LayerCounts::default(); nl];
+        zcnt.par_chunks_mut(ny)
+            .zip(layer.par_iter_mut())
+            .enumerate()
+            .for_each(|(li, (zc, lc))| {
+                for (y, n) in zc.iter_mut().enumerate() {
+                    let (r0, r1) = (sweep.bits.row(li, y), sweep.bits.row(li + 1, y));
+                    *n = r0.iter().zip(r1).map(|(a, b)| (a ^ b).count_ones()).sum();
+                }
+                *lc = sweep.layer_cubes(li, None);
+            });
+        // Ids: every row's first vertex, in output order.
+        let mut ids = Ids {
+            xbase: vec![0; np * ny],
+            ybase: vec![0; np * ny],
+            zbase: vec![0; nl * ny],
+        };
+        let plane_ids = |ids: &mut Ids, q: usize, mut at: usize| -> usize {
+            for y in 0..ny {
+                ids.xbase[q * ny + y] = at as u32;
+                at += xcnt[q * ny + y] as usize;
+                ids.ybase[q * ny + y] = at as u32;
+                at += ycnt[q * ny + y] as usize;
+            }
+            at
+        };
+        let mut at = id0;
+        let first_len = match seam {
+            Some(s) => {
+                plane_ids(&mut ids, 0, s);
+                0
+            }
+            None => {
+                at = plane_ids(&mut ids, 0, at);
+                at - id0
+            }
+        };
+        // Per layer: (vertices, centroid offset within them, first centroid id).
+        let mut spans = Vec::with_capacity(nl);
+        for li in 0..nl {
+            let start = at;
+            at = plane_ids(&mut ids, li + 1, at);
+            for y in 0..ny {
+                ids.zbase[li * ny + y] = at as u32;
+                at += zcnt[li * ny + y] as usize;
+            }
+            let cent_id = at;
+            at += layer[li].centroids;
+            spans.push((at - start, cent_id - start, cent_id));
+        }
+        if at > NONE as usize {
+            return Err(format!(
+                "{at} vertices: more than 32-bit vertex ids can index"
+            ));
+        }
+        let top = ids.xbase[nl * ny] as usize;
+        // Pass 3: every vertex and face into place.
+        let nv = at - id0;
+        let nf: usize = layer.iter().map(|l| l.triangles).sum();
+        let mut mesh = Mesh {
+            vertices: vec![[0f32; 3]; nv],
+            normals: vec![[0f32; 3]; nv],
+            faces: vec![[0u32; 3]; nf],
+            edge_keys: Vec::new(),
+        };
+        let mut jobs = Vec::with_capacity(nl + 1);
+        let (verts, vrest) = mesh.vertices.split_at_mut(first_len);
+        let (normals, nrest) = mesh.normals.split_at_mut(first_len);
+        jobs.push(Job::FirstPlane { verts, normals });
+        let (mut vrest, mut nrest, mut frest) = (vrest, nrest, &mut mesh.faces[..]);
+        for (li, &(len, _, _)) in spans.iter().enumerate() {
+            let (verts, v) = vrest.split_at_mut(len);
+            let (normals, n) = nrest.split_at_mut(len);
+            let (faces, f) = frest.split_at_mut(layer[li].triangles);
+            (vrest, nrest, frest) = (v, n, f);
+            jobs.push(Job::Layer {
+                li,
+                verts,
+                normals,
+                faces,
+            });
+        }
+        jobs.into_par_iter().for_each(|job| match job {
+            Job::FirstPlane { verts, normals } => {
+                if !verts.is_empty() {
+                    let end = sweep.emit_plane(0, verts, normals, 0);
+                    debug_assert_eq!(end, verts.len());
+                }
+            }
+            Job::Layer {
+                li,
+                verts,
+                normals,
+                faces,
+            } => {
+                let k = sweep.emit_plane(li + 1, verts, normals, 0);
+                let k = sweep.emit_z(li, verts, normals, k);
+                let (_, cent_at, cent_id) = spans[li];
+                debug_assert_eq!(k, cent_at);
+                let counts = sweep.layer_cubes(
+                    li,
+                    Some(CubeOut {
+                        ids: &ids,
+                        cent_at,
+                        cent_id: cent_id as u32,
+                        verts,
+                        normals,
+                        faces,
+                    }),
+                );
+                debug_assert_eq!(counts.triangles, layer[li].triangles);
+            }
+        });
+        Ok((mesh, top))
     }
 }
 
@@ -408,7 +915,7 @@ pub fn block_to_mesh<T: Sample>(
         z_offset: 0,
         record_keys: true,
     };
-    Ok(ex.slab(0, nz - 1).mesh)
+    Ok(ex.slab(0, nz - 1))
 }
 
 /// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
@@ -421,8 +928,9 @@ pub struct MeshStream {
     spacing: [f32; 3],
     /// Vertices emitted so far.
     emitted: usize,
-    /// Global plane index and x/y-edge vertices (edge key, global id) of the last plane done.
-    seam: Option<(usize, Vec<(u64, u32)>)>,
+    /// Global index of the last plane done and the id of its first x/y-edge vertex (its
+    /// x/y-edge vertices are numbered in row order from there).
+    seam: Option<(usize, usize)>,
 }
 
 impl MeshStream {
@@ -483,86 +991,12 @@ impl MeshStream {
             z_offset: first_plane,
             record_keys: false,
         };
-        // Sub-slabs of a fixed height (independent of the thread count: reproducible output).
         let (l0, l1) = (layers.start - first_plane, layers.end - first_plane);
-        let height = 16usize;
-        let bounds: Vec<(usize, usize)> = (0..(l1 - l0).div_ceil(height))
-            .map(|i| (l0 + i * height, (l0 + (i + 1) * height).min(l1)))
-            .collect();
-        let slabs: Vec<SlabMesh> = bounds.par_iter().map(|&(z0, z1)| ex.slab(z0, z1)).collect();
-        // Stitch: a slab's bottom plane is the previous slab's top plane (or the previous push's
-        // seam). A slab creates its bottom-plane vertices first (local ids 0..nb), so those are
-        // dropped in favour of the earlier ones; its other vertices keep their order after a base.
-        let seam_top: Option<Vec<(u64, u32)>> = self.seam.take().map(|(_, t)| t);
-        let nb: Vec<usize> = slabs
-            .iter()
-            .enumerate()
-            .map(|(i, sl)| {
-                if i == 0 && seam_top.is_none() {
-                    0
-                } else {
-                    sl.bottom.len()
-                }
-            })
-            .collect();
-        let mut base = vec![self.emitted; slabs.len()];
-        for i in 1..slabs.len() {
-            base[i] = base[i - 1] + slabs[i - 1].mesh.vertices.len() - nb[i - 1];
-        }
-        let remaps: Vec<Vec<u32>> = (0..slabs.len())
-            .into_par_iter()
-            .map(|i| {
-                let sl = &slabs[i];
-                let mut r: Vec<u32> = (0..sl.mesh.vertices.len())
-                    .map(|v| (base[i] + v).wrapping_sub(nb[i]) as u32)
-                    .collect();
-                // Same plane, same rule: the same edges in the same key order.
-                let below: Option<Vec<(u64, u32)>> = if i > 0 {
-                    let prev = &slabs[i - 1];
-                    Some(
-                        prev.top
-                            .iter()
-                            .map(|&(k, v)| (k, (base[i - 1] + v as usize - nb[i - 1]) as u32))
-                            .collect(),
-                    )
-                } else {
-                    seam_top.clone()
-                };
-                if let Some(below) = below {
-                    for (&(kb, vb), &(kt, vt)) in sl.bottom.iter().zip(&below) {
-                        if kb == kt {
-                            r[vb as usize] = vt;
-                        }
-                    }
-                }
-                r
-            })
-            .collect();
-        let faces: Vec<Vec<[u32; 3]>> = slabs
-            .par_iter()
-            .zip(&remaps)
-            .map(|(sl, r)| {
-                sl.mesh
-                    .faces
-                    .iter()
-                    .map(|f| [r[f[0] as usize], r[f[1] as usize], r[f[2] as usize]])
-                    .collect()
-            })
-            .collect();
-        let mut out = Mesh::default();
-        for (i, sl) in slabs.iter().enumerate() {
-            out.vertices.extend_from_slice(&sl.mesh.vertices[nb[i]..]);
-            out.normals.extend_from_slice(&sl.mesh.normals[nb[i]..]);
-        }
-        out.faces = faces.concat();
-        if let (Some(last), Some(r)) = (slabs.last(), remaps.last()) {
-            self.seam = Some((
-                layers.end,
-                last.top.iter().map(|&(k, v)| (k, r[v as usize])).collect(),
-            ));
-        }
-        self.emitted += out.vertices.len();
-        Ok(out)
+        let seam = self.seam.map(|(_, id)| id);
+        let (mesh, top) = ex.sweep(l0, l1, seam, self.emitted)?;
+        self.seam = Some((layers.end, top));
+        self.emitted += mesh.vertices.len();
+        Ok(mesh)
     }
 }
 
@@ -737,6 +1171,99 @@ mod tests {
             stream.push(&vol[..2 * plane], [2, n, n], 0, 0..1).is_err(),
             "out of order"
         );
+    }
+
+    /// The cube-at-a-time reference path over the whole volume (what `block_to_mesh` runs).
+    fn reference<T: Sample>(data: &[T], shape: [usize; 3], level: f32, spacing: [f32; 3]) -> Mesh {
+        let mut m = block_to_mesh(data, shape, level, spacing).unwrap();
+        m.edge_keys.clear();
+        m
+    }
+
+    /// A smooth field with many saddles (ambiguous faces and centre loops).
+    fn wavy(shape: [usize; 3]) -> Vec<f32> {
+        let [nz, ny, nx] = shape;
+        let mut v = Vec::with_capacity(nz * ny * nx);
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    let (fx, fy, fz) = (x as f32 * 0.9, y as f32 * 1.3, z as f32 * 0.7);
+                    v.push(fx.sin() * fy.cos() + (fz + 0.3 * fx).sin() * 0.8);
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn sweep_matches_the_cube_at_a_time_path_exactly() {
+        // Widths around word boundaries (64 samples per mask word).
+        for shape in [
+            [5, 7, 3],
+            [9, 11, 63],
+            [6, 5, 64],
+            [7, 6, 65],
+            [12, 9, 130],
+            [3, 2, 2],
+        ] {
+            let v = wavy(shape);
+            for level in [0.0f32, 0.35, -0.6] {
+                let got = volume_to_mesh(&v, shape, level, [1.0, 0.5, 2.0]).unwrap();
+                assert_eq!(
+                    got,
+                    reference(&v, shape, level, [1.0, 0.5, 2.0]),
+                    "{shape:?} {level}"
+                );
+            }
+        }
+        let mut runner = proptest::test_runner::TestRunner::new(proptest::test_runner::Config {
+            cases: 48,
+            ..Default::default()
+        });
+        runner
+            .run(
+                &(proptest::collection::vec(0u8..4, 6 * 9 * 70), 0u8..3),
+                |(vals, level)| {
+                    let shape = [6, 9, 70];
+                    let lv = f32::from(level) + 0.5;
+                    let got = volume_to_mesh(&vals, shape, lv, [1.0; 3]).unwrap();
+                    assert!(got
+                        .faces
+                        .iter()
+                        .flatten()
+                        .all(|&i| (i as usize) < got.vertices.len()));
+                    assert_eq!(got, reference(&vals, shape, lv, [1.0; 3]));
+                    Ok(())
+                },
+            )
+            .unwrap();
+    }
+
+    #[test]
+    fn same_mesh_on_one_and_two_threads_and_watertight() {
+        let n = 70;
+        let vol = sphere(n, true);
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| volume_to_mesh(&vol, [n, n, n], -30.5, [1.0; 3]).unwrap())
+        };
+        let one = run(1);
+        assert!(!one.faces.is_empty());
+        assert_watertight(&one);
+        assert_eq!(one, run(2));
+        assert_eq!(one, run(3));
+        let w = wavy([40, 50, 70]);
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| volume_to_mesh(&w, [40, 50, 70], 0.1, [1.0; 3]).unwrap())
+        };
+        assert_eq!(run(1), run(2));
     }
 
     #[test]
