@@ -1,5 +1,7 @@
 //! Marching cubes over an in-memory volume: welded vertices (each edge crossing once), normals
-//! from the field's gradient, slabs of planes extracted in parallel and stitched.
+//! from the field's gradient. Whole volumes are swept row by row over bit masks of the samples
+//! above the level (classify, count exactly, then write every vertex and face into place in
+//! parallel); single blocks go cube by cube with edge keys.
 
 use std::sync::OnceLock;
 
@@ -150,17 +152,37 @@ impl<T: Sample> Extractor<'_, T> {
     fn vertex_data(&self, p0: [usize; 3], axis: usize) -> ([f32; 3], [f32; 3]) {
         let mut p1 = p0;
         p1[2 - axis] += 1;
-        let v0 = self.vol.at(p0[0], p0[1], p0[2]);
-        let v1 = self.vol.at(p1[0], p1[1], p1[2]);
+        let (ny, nx) = (self.vol.ny, self.vol.nx);
+        let [z, y, x] = p0;
+        let i0 = (z * ny + y) * nx + x;
+        let strides = [1, nx, nx * ny];
+        let i1 = i0 + strides[axis];
+        let v = |k: usize| self.vol.data[k].value();
+        let (v0, v1) = (v(i0), v(i1));
+        // Both ends inside: central differences from flat indices (the same values as
+        // `Volume::gradient`), else the general gradient.
+        let (g0, g1) = if x > 0
+            && y > 0
+            && z > 0
+            && p1[2] + 1 < nx
+            && p1[1] + 1 < ny
+            && p1[0] + 1 < self.vol.nz
+        {
+            let g = |i: usize| strides.map(|s| 0.5 * (v(i + s) - v(i - s)));
+            (g(i0), g(i1))
+        } else {
+            (
+                self.vol.gradient(p0[0], p0[1], p0[2]),
+                self.vol.gradient(p1[0], p1[1], p1[2]),
+            )
+        };
         let t = if v1 != v0 {
             ((self.level - v0) / (v1 - v0)).clamp(0.0, 1.0)
         } else {
             0.5
         };
-        let mut pos = [p0[2] as f32, p0[1] as f32, (p0[0] + self.z_offset) as f32];
+        let mut pos = [x as f32, y as f32, (z + self.z_offset) as f32];
         pos[axis] += t;
-        let g0 = self.vol.gradient(p0[0], p0[1], p0[2]);
-        let g1 = self.vol.gradient(p1[0], p1[1], p1[2]);
         let mut n = [0f32; 3];
         for i in 0..3 {
             // Gradients in world units, then pointing toward lower values.
@@ -349,8 +371,9 @@ impl<T: Sample> Extractor<'_, T> {
 
 /// One case of the table, flattened for the row-sweeping extractor.
 struct FlatCase {
-    /// Crossing edges.
-    edges: Vec<u8>,
+    /// Crossing edges, each as (edge, its mask in a cube row, one sample after the cube's x);
+    /// see [`edge_mask`].
+    edges: Vec<[u8; 3]>,
     /// Loops triangulated around a centre vertex, in table order.
     centers: Vec<Vec<u8>>,
     /// Triangles in table order; slot `e < 12` is edge `e`, `12 + k` the centre of loop
@@ -368,7 +391,10 @@ fn flat_table() -> &'static [FlatCase; 256] {
                 tris: Vec::new(),
             };
             for lp in &table()[case] {
-                fc.edges.extend_from_slice(&lp.edges);
+                fc.edges.extend(lp.edges.iter().map(|&e| {
+                    let (m, on) = edge_mask(usize::from(e));
+                    [e, m as u8, u8::from(on)]
+                }));
                 let centre = 12 + fc.centers.len() as u8;
                 if lp.center {
                     fc.centers.push(lp.edges.clone());
@@ -407,9 +433,17 @@ fn shr1(r: &[u64], w: usize) -> u64 {
 fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) {
     let mut chunks = row.chunks_exact(64);
     for (o, c) in out.iter_mut().zip(&mut chunks) {
+        // One flag byte per sample (vectorises), then eight flags to eight bits at a time:
+        // the multiply moves byte i's low bit to bit 56 + i without carries into those bits.
+        let mut flags = [0u8; 64];
+        for (f, v) in flags.iter_mut().zip(c) {
+            *f = u8::from(v.value() > level);
+        }
         let mut w = 0u64;
-        for (i, v) in c.iter().enumerate() {
-            w |= u64::from(v.value() > level) << i;
+        for (j, f) in flags.chunks_exact(8).enumerate() {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(f);
+            w |= (u64::from_le_bytes(b).wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * j);
         }
         *o = w;
     }
@@ -574,16 +608,16 @@ impl<T: Sample> Sweep<'_, '_, T> {
         let flat = flat_table();
         let z = li + self.l0;
         let mut counts = LayerCounts::default();
-        let slots: [(usize, bool); 12] = std::array::from_fn(edge_mask);
         for y in 0..ny - 1 {
             let (a, b) = (bits.row(li, y), bits.row(li, y + 1));
             let (c, d) = (bits.row(li + 1, y), bits.row(li + 1, y + 1));
-            // Per mask: the row's first id and the crossings in the words before this one.
-            let mut base = [0u32; 8];
-            let mut cum = [0u32; 8];
+            // Per mask: the id of its next crossing edge. Every crossing of a mask at x lies on
+            // cube x (or x = nx − 1, past the last cube), so counting each active cube's bits
+            // once it is done keeps this exact without counting whole words.
+            let mut next = [0u32; 8];
             if let Some(o) = &out {
                 let (p0, p1) = (li * ny, (li + 1) * ny);
-                base = [
+                next = [
                     o.ids.xbase[p0 + y],
                     o.ids.xbase[p0 + y + 1],
                     o.ids.xbase[p1 + y],
@@ -601,6 +635,9 @@ impl<T: Sample> Sweep<'_, '_, T> {
                 let all = a0 & a1 & b0 & b1 & c0 & c1 & d0 & d1;
                 let any = a0 | a1 | b0 | b1 | c0 | c1 | d0 | d1;
                 let mut act = any & !all & xv;
+                if act == 0 {
+                    continue;
+                }
                 let masks = [
                     (a0 ^ a1) & xv,
                     (b0 ^ b1) & xv,
@@ -628,32 +665,26 @@ impl<T: Sample> Sweep<'_, '_, T> {
                         counts.centroids += fc.centers.len();
                         continue;
                     };
-                    let x = w * 64 + bit as usize;
-                    let low = (1u64 << bit) - 1;
+                    // This cube's bits of each mask, and those one sample on.
+                    let here: [u32; 8] = std::array::from_fn(|m| ((masks[m] >> bit) & 1) as u32);
                     let mut ids = [NONE; 16];
-                    for &e in &fc.edges {
-                        let (m, on) = slots[e as usize];
-                        let word = masks[m];
-                        let mut id = base[m] + cum[m] + (word & low).count_ones();
-                        if on {
-                            id += ((word >> bit) & 1) as u32;
-                        }
-                        ids[e as usize] = id;
+                    for &[e, m, on] in &fc.edges {
+                        let m = usize::from(m) & 7;
+                        ids[usize::from(e) & 15] = next[m] + (here[m] & u32::from(on));
                     }
                     for (k, lp) in fc.centers.iter().enumerate() {
                         let at = o.cent_at + counts.centroids;
+                        let x = w * 64 + bit as usize;
                         (o.verts[at], o.normals[at]) = self.centroid([z, y, x], lp);
                         ids[12 + k] = o.cent_id + counts.centroids as u32;
                         counts.centroids += 1;
                     }
                     for t in &fc.tris {
-                        o.faces[counts.triangles] = t.map(|s| ids[s as usize]);
+                        o.faces[counts.triangles] = t.map(|s| ids[usize::from(s) & 15]);
                         counts.triangles += 1;
                     }
-                }
-                if out.is_some() {
-                    for (cm, m) in cum.iter_mut().zip(masks) {
-                        *cm += m.count_ones();
+                    for (n, h) in next.iter_mut().zip(here) {
+                        *n += h;
                     }
                 }
             }
