@@ -1,6 +1,8 @@
 //! Full-volume marching-cubes timing on the Marschner–Lobb signal (as in the Python bench):
 //! 256³ uint8 at level 127.5 and 512³ float32 at level 0.5. Median of 5 runs on rayon's pool
-//! (set `RAYON_NUM_THREADS`). `cargo run --release -p voxcast-iso --example mc_bench [reps]`.
+//! (set `RAYON_NUM_THREADS`). `cargo run --release -p voxcast-iso --example mc_bench [reps]
+//! [256|512|check]`; `check` compares the 256³ mesh with the cube-at-a-time path of
+//! `block_to_mesh`.
 
 use std::time::Instant;
 
@@ -68,6 +70,16 @@ fn main() {
         .unwrap_or(5);
     let which = std::env::args().nth(2).unwrap_or_default();
     println!("rayon threads: {}", rayon::current_num_threads());
+    if which == "check" {
+        let f = marschner_lobb(256);
+        let shape = [256; 3];
+        let fast = voxcast_iso::volume_to_mesh(&f, shape, 0.5, [1.0; 3]).expect("mesh");
+        let mut slow = voxcast_iso::block_to_mesh(&f, shape, 0.5, [1.0; 3]).expect("mesh");
+        slow.edge_keys.clear();
+        assert_eq!(fast, slow, "sweep and cube-at-a-time meshes differ");
+        println!("identical: {} triangles", fast.faces.len());
+        return;
+    }
     if which != "512" {
         let f = marschner_lobb(256);
         let u: Vec<u8> = f
