@@ -80,7 +80,9 @@ def cmd_convert(a: argparse.Namespace) -> int:
     print(f"wrote {store.path} ({format_bytes(store.nbytes)}, layout {store.layout})")
     for kind in store.indexes:
         ix = store.index(kind)
-        print(f"index {kind}: {format_bytes(ix.size_bytes)}, {ix.num_nodes} nodes, {ix.num_leaves} leaves")
+        print(
+            f"index {kind}: {format_bytes(ix.size_bytes)}, {ix.num_nodes} nodes, {ix.num_leaves} leaves"
+        )
     return 0
 
 
@@ -190,9 +192,7 @@ def cmd_index(a: argparse.Namespace) -> int:
     store = voxcast.open(a.store)
     kinds = ["ia", "2n", "tbon"] if a.kind == "all" else [a.kind]
     for kind in kinds:
-        ix = store.build_index(
-            kind, leaf=a.leaf, memory=a.memory, progress=not a.no_progress
-        )
+        ix = store.build_index(kind, leaf=a.leaf, memory=a.memory, progress=not a.no_progress)
         regions = "; ".join(
             f"t {r['start']}..{r['end']} leaf {'x'.join(str(v) for v in r['leaf'])}"
             + (f" ratio {r['ratio']:.2f}" if r.get("ratio") is not None else "")
@@ -322,7 +322,9 @@ def build_parser() -> argparse.ArgumentParser:
     ix = sub.add_parser("index", help="build an isosurface index inside a store")
     ix.add_argument("store")
     ix.add_argument("--kind", default="ia", choices=("ia", "2n", "tbon", "all"))
-    ix.add_argument("--leaf", type=int, help="spatial leaf size (default: the store's bricks, or 16)")
+    ix.add_argument(
+        "--leaf", type=int, help="spatial leaf size (default: the store's bricks, or 16)"
+    )
     ix.add_argument("--memory", default="512M", help="memory for reading the field (default 512M)")
     ix.add_argument("--no-progress", action="store_true")
     ix.set_defaults(fn=cmd_index)

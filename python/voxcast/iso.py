@@ -9,9 +9,9 @@ in a native thread. Without one, the cut volume is read in slabs of ``batch_plan
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
 import queue
 import threading
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np

@@ -52,24 +52,32 @@ def cut_volume(arr: np.ndarray, axis: int, at: float) -> np.ndarray:
     )
 
 
+def _canonical(faces: np.ndarray) -> np.ndarray:
+    """Faces rotated so the smallest index comes first (orientation kept), rows sorted."""
+    f = np.asarray(faces, dtype=np.int64)
+    roll = np.argmin(f, axis=1)
+    rows = np.stack([np.roll(r, -k) for r, k in zip(f, roll, strict=True)]) if len(f) else f
+    return rows[np.lexsort(rows.T[::-1])] if len(rows) else rows
+
+
 def same_mesh(a: voxcast.Mesh, b: voxcast.Mesh) -> None:
+    """Same vertices (within float rounding), same oriented triangles, same normals."""
+    from scipy.spatial import cKDTree
+
     assert a.num_faces == b.num_faces
     assert a.num_vertices == b.num_vertices
     if a.num_vertices == 0:
         return
-    ia, ib = np.lexsort(a.vertices.T), np.lexsort(b.vertices.T)
-    np.testing.assert_allclose(a.vertices[ia], b.vertices[ib], atol=1e-4)
-    # The same triangles, as sets of corner positions.
-    def tri_keys(m: voxcast.Mesh) -> np.ndarray:
-        corners = np.round(m.vertices[m.faces], 3)  # (F, 3, 3)
-        flat = np.sort(corners.reshape(len(m.faces), -1).view([("", "f4")] * 9).ravel())
-        return flat
-
-    assert np.array_equal(tri_keys(a), tri_keys(b))
-    # Normals from the field gradient: one-sided on leaf faces, so close, not identical.
-    na = a.normals[ia]
-    nb = b.normals[ib]
-    assert float(np.mean(np.sum(na * nb, axis=1))) > 0.97
+    tree = cKDTree(b.vertices)
+    dist, idx = tree.query(a.vertices)
+    assert float(dist.max()) < 1e-4
+    # Marching cubes may put distinct vertices at one point (a sample exactly at the level):
+    # name every vertex by the first of b's vertices at its position.
+    first = np.array([min(tree.query_ball_point(p, 1e-5)) for p in b.vertices])
+    assert np.array_equal(_canonical(first[idx][a.faces]), _canonical(first[b.faces]))
+    # Normals from the field gradient: leaves carry a one-sample halo, so they match.
+    unique = first[idx] == idx
+    assert float(np.min(np.sum(a.normals[unique] * b.normals[idx[unique]], axis=1))) > 0.999
 
 
 def check_watertight_inside(m: voxcast.Mesh, shape: tuple[int, ...]) -> None:
@@ -109,7 +117,7 @@ def test_cut_equals_extract_of_the_interpolated_cut(
     stores: dict[str, voxcast.Store], field: np.ndarray, name: str, cut: dict[str, float]
 ) -> None:
     store = stores[name]
-    (axis, at), = cut.items()
+    ((axis, at),) = cut.items()
     level = 120.5
     mesh = store.isosurface(level, cut=cut)
     assert store.last_query is not None and store.last_query["index"] in KINDS
@@ -162,7 +170,7 @@ def test_index_finds_exactly_the_active_leaves(
 ) -> None:
     store = stores[kind]
     ix = store.index(kind)
-    (axis, at), = cut.items()
+    ((axis, at),) = cut.items()
     level = 97.0
     store.isosurface(level, cut=cut, index=kind)
     got = store.last_query["active_leaves"]
@@ -229,8 +237,9 @@ def test_stale_and_corrupted_indexes_are_reported(
     stores: dict[str, voxcast.Store], field: np.ndarray, tmp_path: Path
 ) -> None:
     src = stores["ia"]
-    other = voxcast.convert(field, tmp_path / "other.zarr", layout="bricks", index="ia", leaf=8,
-                            progress=False)
+    other = voxcast.convert(
+        field, tmp_path / "other.zarr", layout="bricks", index="ia", leaf=8, progress=False
+    )
     # An index copied from another store of the same shape: stale.
     shutil.copy(src.path / "index" / "ia.vxi", other.path / "index" / "ia.vxi")
     with pytest.raises(voxcast.StaleIndexError, match="stale index"):
@@ -257,11 +266,10 @@ def test_stale_and_corrupted_indexes_are_reported(
 
 
 def test_three_d_store_full_volume_through_the_index(tmp_path: Path) -> None:
-    vol = datasets.marschner_lobb_uint8((41, 37, 45)) if hasattr(
-        datasets, "marschner_lobb_uint8"
-    ) else (datasets.sphere((41, 37, 45)) * 10).astype(np.uint8)
-    store = voxcast.convert(vol, tmp_path / "v.zarr", layout="bricks", index="2n", leaf=8,
-                            progress=False)
+    vol = np.ascontiguousarray(datasets.marschner_lobb_uint8(45)[:41, 3:40, :])
+    store = voxcast.convert(
+        vol, tmp_path / "v.zarr", layout="bricks", index="2n", leaf=8, progress=False
+    )
     level = float(np.percentile(vol, 60)) + 0.5
     m = store.isosurface(level)
     assert store.last_query["index"] == "2n"
@@ -272,8 +280,16 @@ def test_three_d_store_full_volume_through_the_index(tmp_path: Path) -> None:
 
 def test_float_field_and_spacing(tmp_path: Path) -> None:
     arr = datasets.time_varying((9, 17, 19, 21), dtype="float32").read(None)
-    store = voxcast.convert(arr, tmp_path / "f.zarr", layout="bricks", index="ia", leaf=4,
-                            spacing=(2.0, 0.5, 0.75, 1.25), origin=(0, 1, 2, 3), progress=False)
+    store = voxcast.convert(
+        arr,
+        tmp_path / "f.zarr",
+        layout="bricks",
+        index="ia",
+        leaf=4,
+        spacing=(2.0, 0.5, 0.75, 1.25),
+        origin=(0, 1, 2, 3),
+        progress=False,
+    )
     cut = {"y": 9.4}
     m = store.isosurface(0.4, cut=cut)
     vol = cut_volume(arr, 2, 9.4)  # (t, z, x)
@@ -281,11 +297,11 @@ def test_float_field_and_spacing(tmp_path: Path) -> None:
     same_mesh(m, ref)
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(
-    shape=st.tuples(
-        st.integers(2, 9), st.integers(2, 12), st.integers(2, 12), st.integers(2, 12)
-    ),
+    shape=st.tuples(st.integers(2, 9), st.integers(2, 12), st.integers(2, 12), st.integers(2, 12)),
     kind=st.sampled_from(KINDS),
     leaf=st.integers(2, 5),
     axis=st.integers(0, 3),
@@ -305,29 +321,53 @@ def test_random_fields_and_cuts(
     # Smooth-ish random field: cumulative sums keep the surface coherent.
     arr = np.cumsum(rng.integers(0, 3, size=shape), axis=1).astype(np.uint16)
     d = tmp_path_factory.mktemp("prop")
-    store = voxcast.convert(arr, d / "s.zarr", layout="bricks", index=kind, leaf=leaf,
-                            progress=False)
+    store = voxcast.convert(
+        arr, d / "s.zarr", layout="bricks", index=kind, leaf=leaf, progress=False
+    )
     at = frac * (shape[axis] - 1)
     level = float(np.median(arr)) + 0.5
     dims = ("t", "z", "y", "x")
     m = store.isosurface(level, cut={dims[axis]: at})
     same_mesh(m, voxcast.marching_cubes(cut_volume(arr, axis, at), level))
     ix = store.index(kind)
-    assert store.last_query["active_leaves"] == brute_active_leaves(arr, ix.regions, level, axis, at)
+    assert store.last_query["active_leaves"] == brute_active_leaves(
+        arr, ix.regions, level, axis, at
+    )
 
 
 def test_cli_index_and_iso(stores: dict[str, voxcast.Store], tmp_path: Path) -> None:
     store = stores["component"]
     run = [sys.executable, "-m", "voxcast.cli"]
-    r = subprocess.run([*run, "index", str(store.path), "--kind", "tbon", "--leaf", "8",
-                        "--no-progress"], capture_output=True, text=True)
+    r = subprocess.run(
+        [*run, "index", str(store.path), "--kind", "tbon", "--leaf", "8", "--no-progress"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "tbon index" in r.stdout and "nodes" in r.stdout
     out = tmp_path / "m.ply"
-    r = subprocess.run([*run, "iso", str(store.path), "--level", "120.5", "--cut", "t=4.5",
-                        "--index", "tbon", "-o", str(out)], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            *run,
+            "iso",
+            str(store.path),
+            "--level",
+            "120.5",
+            "--cut",
+            "t=4.5",
+            "--index",
+            "tbon",
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "via the tbon index" in r.stdout and out.stat().st_size > 0
-    r = subprocess.run([*run, "iso", str(store.path), "--level", "1", "--cut", "t=99",
-                        "-o", str(out)], capture_output=True, text=True)
+    r = subprocess.run(
+        [*run, "iso", str(store.path), "--level", "1", "--cut", "t=99", "-o", str(out)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode != 0 and "outside" in r.stderr and "Traceback" not in r.stderr

@@ -677,3 +677,93 @@ impl StoreIndex {
         Ok(index)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> StoreIndex {
+        let grid = [2u32, 2, 3, 2];
+        let ranges: Vec<(f32, f32)> = (0..24).map(|i| (i as f32, i as f32 + 4.0)).collect();
+        let region = RegionSpec {
+            start: 0,
+            end: 8,
+            leaf: [4, 8, 8, 8],
+            ratio: 2.0,
+        };
+        StoreIndex {
+            kind: IndexKind::Ia,
+            shape: [8, 16, 24, 16],
+            store_ndim: 4,
+            identity: "abcd".into(),
+            regions: vec![region],
+            trees: vec![vec![
+                Tree::build(grid, &ranges, [2.0, 8.0, 8.0, 8.0]).unwrap()
+            ]],
+            build_secs: 0.5,
+        }
+    }
+
+    #[test]
+    fn on_disk_form_roundtrips_and_detects_damage() {
+        let ix = sample();
+        let bytes = ix.encode();
+        let p = Path::new("ia.vxi");
+        assert_eq!(StoreIndex::decode(&bytes, p).unwrap(), ix);
+        for i in [0, 9, bytes.len() / 2, bytes.len() - 1] {
+            let mut bad = bytes.clone();
+            bad[i] ^= 0x10;
+            assert!(matches!(
+                StoreIndex::decode(&bad, p),
+                Err(StoreError::CorruptIndex { .. })
+            ));
+        }
+        assert!(StoreIndex::decode(&bytes[..bytes.len() - 5], p).is_err());
+        assert!(StoreIndex::decode(b"", p).is_err());
+    }
+
+    #[test]
+    fn leaf_steps_follow_the_ratio() {
+        assert_eq!(ia_leaf_steps(16, 1.0, 64), 16);
+        assert_eq!(ia_leaf_steps(16, 0.5, 64), 8);
+        assert_eq!(ia_leaf_steps(16, 3.0, 64), 64);
+        assert_eq!(ia_leaf_steps(16, 0.01, 64), 1);
+        assert_eq!(ia_leaf_steps(16, f64::INFINITY, 32), 32);
+        let r = plan_regions(
+            IndexKind::Ia,
+            &[40, 8, 8, 8],
+            8,
+            &[(0, 10, 0.5), (10, 40, 4.0)],
+            64,
+        )
+        .unwrap();
+        assert_eq!(r[0].leaf, [4, 8, 8, 8]);
+        assert_eq!(r[1].leaf, [30, 8, 8, 8]); // 32 steps, clamped to the region
+        assert!(plan_regions(IndexKind::Ia, &[40, 8, 8, 8], 8, &[(0, 10, 1.0)], 64).is_err());
+        let t = plan_regions(IndexKind::Tbon, &[40, 8, 8, 8], 8, &[], 64).unwrap();
+        assert_eq!(t[0].leaf, [1, 8, 8, 8]);
+    }
+
+    #[test]
+    fn leaf_boxes_cover_the_field_once() {
+        let ix = sample();
+        let mut hit = vec![0u8; 8 * 16 * 24 * 16];
+        for leaf in 0..24 {
+            let (lo, hi) = ix.leaf_box(LeafRef {
+                region: 0,
+                tree: 0,
+                leaf,
+            });
+            for t in lo[0]..hi[0] {
+                for z in lo[1]..hi[1] {
+                    for y in lo[2]..hi[2] {
+                        for x in lo[3]..hi[3] {
+                            hit[(((t * 16 + z) * 24 + y) * 16 + x) as usize] += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(hit.iter().all(|&h| h == 1));
+    }
+}

@@ -20,7 +20,7 @@ use rayon::prelude::*;
 use voxcast_index::store_index::{selection, LeafRef, StoreIndex};
 use voxcast_store::{Result, Store, StoreError};
 
-use crate::volume_to_mesh::{block_to_mesh, Mesh, CUBE_PRIVATE};
+use crate::volume_to_mesh::{block_cells_to_mesh, Mesh, CUBE_PRIVATE};
 
 /// How a cut query runs.
 #[derive(Debug, Clone)]
@@ -33,6 +33,9 @@ pub struct CutOptions {
     pub queue_batches: usize,
     /// Read only (traversal and I/O, no triangulation): the I/O reference of a query.
     pub read_only: bool,
+    /// Read one more sample around each leaf so normals on leaf faces are the central
+    /// differences the whole field gives (off: one-sided there, fewer pages read).
+    pub gradient_halo: bool,
     /// The cut volume's voxel spacing and origin, (x, y, z) order.
     pub spacing: [f32; 3],
     pub origin: [f32; 3],
@@ -45,6 +48,7 @@ impl Default for CutOptions {
             max_batch_leaves: 2048,
             queue_batches: 2,
             read_only: false,
+            gradient_halo: true,
             spacing: [1.0; 3],
             origin: [0.0; 3],
         }
@@ -110,11 +114,16 @@ fn check_cut(index: &StoreIndex, cut: Option<(usize, f64)>) -> Result<Option<(us
     }
 }
 
+/// What the traversal thread hands over: one batch of fetched leaves and its I/O accounting.
+type FetchedBatch = Result<(Vec<Fetched>, voxcast_store::IoStats)>;
+
 /// A fetched leaf: its box on the cut volume's axes and its samples.
 struct Fetched {
     /// Lower corner and extent on the cut volume's three axes.
     origin: [u64; 3],
     dims: [usize; 3],
+    /// The leaf's own cubes `[lo, hi)` in box coordinates (the rest is gradient halo).
+    cells: [(usize, usize); 3],
     bytes: Vec<u8>,
 }
 
@@ -159,11 +168,11 @@ pub fn cut_to_mesh(
     let dtype = store.dtype();
     let item = dtype.size();
 
-    let (tx, rx) = sync_channel::<Result<(Vec<Fetched>, voxcast_store::IoStats)>>(
-        options.queue_batches.max(1),
-    );
+    let (tx, rx) = sync_channel::<FetchedBatch>(options.queue_batches.max(1));
     let mut traversal = Ok(Default::default());
-    let mut consume = || -> Result<()> {
+    // Takes the receiver so that it is dropped when consuming stops (an error, or the caller's
+    // callback refusing more): the traversal thread's next send then fails and it stops too.
+    let mut consume = |rx: std::sync::mpsc::Receiver<FetchedBatch>| -> Result<()> {
         // Global vertex ids of edges on leaf faces (the only ones two leaves share).
         let mut seam: HashMap<u64, u32> = HashMap::new();
         let mut next_id = 0u64;
@@ -197,7 +206,8 @@ pub fn cut_to_mesh(
                         vals
                     };
                     debug_assert_eq!(block.len(), n);
-                    block_to_mesh(&block, f.dims, level, spacing).map_err(StoreError::invalid)
+                    block_cells_to_mesh(&block, f.dims, f.cells, level, spacing)
+                        .map_err(StoreError::invalid)
                 })
                 .collect();
             let mut out = CutBatch {
@@ -206,14 +216,26 @@ pub fn cut_to_mesh(
             };
             for (f, m) in leaves.iter().zip(meshes) {
                 let m = m?;
-                let [d0, d1, d2] = f.dims;
+                let [_, d1, d2] = f.dims;
                 let shift = [
                     f.origin[2] as f32 * spacing[0] + origin[0],
                     f.origin[1] as f32 * spacing[1] + origin[1],
                     f.origin[0] as f32 * spacing[2] + origin[2],
                 ];
+                // Vertices on halo edges that no face of the leaf's own cubes uses are dropped.
+                let mut used = vec![false; m.vertices.len()];
+                for t in &m.faces {
+                    for &v in t {
+                        used[v as usize] = true;
+                    }
+                }
+                let [(z_lo, z_hi), (y_lo, y_hi), (x_lo, x_hi)] = f.cells;
                 let mut ids = Vec::with_capacity(m.vertices.len());
                 for (v, &key) in m.edge_keys.iter().enumerate() {
+                    if !used[v] {
+                        ids.push(u32::MAX);
+                        continue;
+                    }
                     let mut fresh = || {
                         let p = m.vertices[v];
                         out.mesh
@@ -232,11 +254,13 @@ pub fn cut_to_mesh(
                     let x = (cell % d2 as u64) as usize;
                     let y = ((cell / d2 as u64) % d1 as u64) as usize;
                     let z = (cell / (d2 as u64 * d1 as u64)) as usize;
-                    let on_face =
-                        |c: usize, d: usize, along: bool| !along && (c == 0 || c + 1 == d);
-                    let shared = on_face(x, d2, axis == 0)
-                        || on_face(y, d1, axis == 1)
-                        || on_face(z, d0, axis == 2);
+                    // An edge on a face of the leaf's cell box is shared with a neighbour leaf.
+                    let on_face = |c: usize, lo: usize, hi: usize, along: bool| {
+                        !along && (c == lo || c == hi)
+                    };
+                    let shared = on_face(x, x_lo, x_hi, axis == 0)
+                        || on_face(y, y_lo, y_hi, axis == 1)
+                        || on_face(z, z_lo, z_hi, axis == 2);
                     if !shared {
                         ids.push(fresh());
                         continue;
@@ -282,7 +306,15 @@ pub fn cut_to_mesh(
                 options.max_batch_leaves,
                 &mut |leaves: Vec<LeafRef>| {
                     let fetched = fetch(
-                        store, index, &leaves, cut, plane, two_planes, vol_axes, item,
+                        store,
+                        index,
+                        &leaves,
+                        cut,
+                        plane,
+                        two_planes,
+                        vol_axes,
+                        item,
+                        options.gradient_halo,
                     );
                     let failed = fetched.is_err();
                     // A closed channel means the consumer stopped (an error there): stop too.
@@ -293,7 +325,7 @@ pub fn cut_to_mesh(
                 },
             )
         });
-        let consumed = consume();
+        let consumed = consume(rx);
         traversal = producer.join().unwrap_or_else(|_| {
             Err(StoreError::invalid(
                 "internal: the traversal thread panicked",
@@ -322,30 +354,45 @@ fn fetch(
     two_planes: bool,
     vol_axes: [usize; 3],
     item: usize,
+    gradient_halo: bool,
 ) -> Result<(Vec<Fetched>, voxcast_store::IoStats)> {
     let mut boxes = Vec::with_capacity(leaves.len());
     for &leaf in leaves {
-        let (mut lo, mut hi) = index.leaf_box(leaf);
-        for (h, &n) in hi.iter_mut().zip(&index.shape) {
-            *h = (*h + 1).min(n);
+        let (own_lo, own_hi) = index.leaf_box(leaf);
+        let (mut lo, mut hi) = (own_lo, own_hi);
+        let mut cells = [(0usize, 0usize); 3];
+        let mut empty = false;
+        for (k, &a) in vol_axes.iter().enumerate() {
+            let n = index.shape[a];
+            // Cubes own_lo .. min(own_hi, n - 1) need samples up to their end; the gradient
+            // halo adds one sample on each side.
+            let cell_end = own_hi[a].min(n - 1);
+            empty |= cell_end <= own_lo[a];
+            let halo = u64::from(gradient_halo);
+            lo[a] = own_lo[a].saturating_sub(halo);
+            hi[a] = (cell_end + 1 + halo).min(n);
+            cells[k] = (
+                (own_lo[a] - lo[a]) as usize,
+                (cell_end.max(own_lo[a]) - lo[a]) as usize,
+            );
+        }
+        if empty {
+            continue; // no cubes: only samples its neighbours use
         }
         if let Some((c, _)) = cut {
             lo[c] = plane;
             hi[c] = plane + if two_planes { 2 } else { 1 };
         }
         let dims: [usize; 3] = vol_axes.map(|a| (hi[a] - lo[a]) as usize);
-        if dims.iter().any(|&d| d < 2) {
-            continue; // no cells: only the halo of its neighbours
-        }
-        boxes.push((lo, hi, dims));
+        boxes.push((lo, hi, dims, cells));
     }
     let sels: Vec<Vec<voxcast_grid::AxisSelection>> = boxes
         .iter()
-        .map(|(lo, hi, _)| selection(index.store_ndim, lo, hi))
+        .map(|(lo, hi, _, _)| selection(index.store_ndim, lo, hi))
         .collect();
     let mut bufs: Vec<Vec<u8>> = boxes
         .iter()
-        .map(|(lo, hi, _)| {
+        .map(|(lo, hi, _, _)| {
             vec![0u8; (0..4).map(|a| (hi[a] - lo[a]) as usize).product::<usize>() * item]
         })
         .collect();
@@ -365,9 +412,10 @@ fn fetch(
     let fetched = boxes
         .into_iter()
         .zip(bufs)
-        .map(|((lo, _, dims), bytes)| Fetched {
+        .map(|((lo, _, dims, cells), bytes)| Fetched {
             origin: vol_axes.map(|a| lo[a]),
             dims,
+            cells,
             bytes,
         })
         .collect();
@@ -399,4 +447,200 @@ fn interpolate(vals: &[f32], f: &Fetched, cut: usize, w0: f32, w1: f32) -> Vec<f
         out.extend(p0.iter().zip(p1).map(|(&a, &b)| w0 * a + w1 * b));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use voxcast_index::store_index::{plan_regions, IndexKind};
+    use voxcast_store::layout::{self, bricks::Region, LayoutParams};
+    use voxcast_store::{DataType, FieldInfo, ReadOptions, StoreWriter};
+
+    /// A smooth 4-D u8 field, (t, z, y, x).
+    fn field(shape: [usize; 4]) -> Vec<u8> {
+        let mut v = Vec::with_capacity(shape.iter().product());
+        for t in 0..shape[0] {
+            for z in 0..shape[1] {
+                for y in 0..shape[2] {
+                    for x in 0..shape[3] {
+                        let r = ((x as f32 - 8.0 - t as f32 * 0.7).powi(2)
+                            + (y as f32 - 7.0).powi(2)
+                            + (z as f32 - 6.5).powi(2))
+                        .sqrt();
+                        v.push((r * 17.0).min(255.0) as u8);
+                    }
+                }
+            }
+        }
+        v
+    }
+
+    fn write(dir: &std::path::Path, shape: [usize; 4], data: &[u8], regions: Vec<Region>) -> Store {
+        let shape64: Vec<u64> = shape.iter().map(|&s| s as u64).collect();
+        let p = LayoutParams::Bricks {
+            regions,
+            cell: vec![4, 4, 4],
+            kind: "ia".into(),
+        };
+        let plan = layout::plan(&shape64, DataType::U8, &p, 1 << 30).unwrap();
+        let info = FieldInfo {
+            shape: shape64.clone(),
+            dtype: DataType::U8,
+            dims: ["t", "z", "y", "x"].map(String::from).to_vec(),
+            spacing: vec![1.0; 4],
+            origin: vec![0.0; 4],
+            source: None,
+        };
+        let path = dir.join("s.zarr");
+        let w = StoreWriter::create(&path, info, plan, 1 << 30, true).unwrap();
+        assert_eq!(w.tile_shape().to_vec(), shape64);
+        w.write_tile(&[0, 0, 0, 0], data).unwrap();
+        let path = w.finish().unwrap();
+        Store::open(
+            &path,
+            ReadOptions {
+                direct: false,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    }
+
+    /// The cut volume by plain indexing, interpolated like the query does.
+    fn cut_volume(data: &[u8], shape: [usize; 4], axis: usize, at: f64) -> (Vec<f32>, [usize; 3]) {
+        let lo = at.floor() as usize;
+        let w = at - lo as f64;
+        let (w0, w1) = ((1.0 - w) as f32, w as f32);
+        let dims: Vec<usize> = (0..4).filter(|&a| a != axis).map(|a| shape[a]).collect();
+        let mut out = Vec::new();
+        let idx = |c: [usize; 4]| ((c[0] * shape[1] + c[1]) * shape[2] + c[2]) * shape[3] + c[3];
+        for i in 0..dims[0] {
+            for j in 0..dims[1] {
+                for k in 0..dims[2] {
+                    let mut c = [0usize; 4];
+                    let mut rest = [i, j, k].into_iter();
+                    for (a, slot) in c.iter_mut().enumerate() {
+                        *slot = if a == axis {
+                            lo
+                        } else {
+                            rest.next().unwrap_or(0)
+                        };
+                    }
+                    let v0 = f32::from(data[idx(c)]);
+                    let v = if w > 0.0 {
+                        c[axis] += 1;
+                        w0 * v0 + w1 * f32::from(data[idx(c)])
+                    } else {
+                        v0
+                    };
+                    out.push(v);
+                }
+            }
+        }
+        (out, [dims[0], dims[1], dims[2]])
+    }
+
+    #[test]
+    fn every_kind_and_cut_matches_extracting_the_cut_volume() {
+        let dir = tempfile::tempdir().unwrap();
+        let shape = [9usize, 13, 14, 17];
+        let data = field(shape);
+        let regions = vec![
+            Region {
+                start: 0,
+                end: 4,
+                steps: 2,
+            },
+            Region {
+                start: 4,
+                end: 9,
+                steps: 4,
+            },
+        ];
+        let store = write(dir.path(), shape, &data, regions);
+        let shape4 = [9u64, 13, 14, 17];
+        for kind in IndexKind::ALL {
+            let regions = plan_regions(kind, &shape4, 4, &[(0, 4, 0.5), (4, 9, 1.0)], 8).unwrap();
+            let index = StoreIndex::build(&store, kind, regions, 1 << 20, &mut |_, _| {}).unwrap();
+            // The on-disk form round-trips.
+            let back = StoreIndex::decode(&index.encode(), std::path::Path::new("x")).unwrap();
+            assert_eq!(back.trees, index.trees);
+            for (axis, at) in [(0, 3.0), (0, 5.5), (1, 6.25), (2, 13.0), (3, 8.5), (3, 0.0)] {
+                let (vol, dims) = cut_volume(&data, shape, axis, at);
+                let want = crate::volume_to_mesh(&vol, dims, 100.5, [1.0; 3]).unwrap();
+                for depth in [0, 1, 3] {
+                    let mut got = Mesh::default();
+                    let options = CutOptions {
+                        fetch_depth: depth,
+                        max_batch_leaves: 7,
+                        ..Default::default()
+                    };
+                    let stats = cut_to_mesh(
+                        &store,
+                        &index,
+                        100.5,
+                        Some((axis, at)),
+                        &options,
+                        &mut |b| {
+                            assert_eq!(b.first_vertex as usize, got.vertices.len());
+                            got.vertices.extend(b.mesh.vertices);
+                            got.faces.extend(b.mesh.faces);
+                            Ok(())
+                        },
+                    )
+                    .unwrap();
+                    let what = format!("{} cut {axis}={at} depth {depth}", kind.name());
+                    assert_eq!(got.faces.len(), want.faces.len(), "{what}");
+                    assert_eq!(got.vertices.len(), want.vertices.len(), "{what}");
+                    assert!(stats.active_leaves > 0 && stats.faces == got.faces.len() as u64);
+                    // Same vertex positions.
+                    let key = |v: &[f32; 3]| v.map(|c| (c * 1000.0).round() as i64);
+                    let mut a: Vec<_> = got.vertices.iter().map(key).collect();
+                    let mut b: Vec<_> = want.vertices.iter().map(key).collect();
+                    a.sort_unstable();
+                    b.sort_unstable();
+                    assert_eq!(a, b, "{what}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bad_cuts_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let shape = [3usize, 5, 5, 5];
+        let store = write(
+            dir.path(),
+            shape,
+            &field(shape),
+            vec![Region {
+                start: 0,
+                end: 3,
+                steps: 1,
+            }],
+        );
+        let regions = plan_regions(IndexKind::Tbon, &[3, 5, 5, 5], 4, &[], 8).unwrap();
+        let index =
+            StoreIndex::build(&store, IndexKind::Tbon, regions, 1 << 20, &mut |_, _| {}).unwrap();
+        let run = |cut| {
+            cut_to_mesh(
+                &store,
+                &index,
+                50.0,
+                cut,
+                &CutOptions::default(),
+                &mut |_| Ok(()),
+            )
+        };
+        assert!(matches!(
+            run(Some((0, 2.5))),
+            Err(StoreError::OutOfRange(_))
+        ));
+        assert!(matches!(
+            run(Some((5, 1.0))),
+            Err(StoreError::InvalidArgument(_))
+        ));
+        assert!(matches!(run(None), Err(StoreError::InvalidArgument(_))));
+        assert!(run(Some((1, 4.0))).is_ok());
+    }
 }

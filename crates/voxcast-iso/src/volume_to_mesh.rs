@@ -143,6 +143,10 @@ struct Extractor<'a, T> {
     z_offset: usize,
     /// Fill [`Mesh::edge_keys`].
     record_keys: bool,
+    /// Cubes `[lo, hi)` along y and x that [`Extractor::slab`] triangulates (the rest of the
+    /// block is halo for the gradients).
+    cells_y: (usize, usize),
+    cells_x: (usize, usize),
 }
 
 impl<T: Sample> Extractor<'_, T> {
@@ -307,11 +311,11 @@ impl<T: Sample> Extractor<'_, T> {
                     _ => (4, cy * nx + cx),
                 }
             });
-            for y in 0..ny - 1 {
+            for y in self.cells_y.0..self.cells_y.1 {
                 let (r00, r01) = (&m0[y * nx..(y + 1) * nx], &m0[(y + 1) * nx..(y + 2) * nx]);
                 let (r10, r11) = (&m1[y * nx..(y + 1) * nx], &m1[(y + 1) * nx..(y + 2) * nx]);
-                let mut x = 0;
-                while x < nx - 1 {
+                let mut x = self.cells_x.0;
+                while x < self.cells_x.1 {
                     // Eight cubes whose 36 corners all agree have no surface.
                     if x + 9 <= nx
                         && flat9(r00, x)
@@ -928,7 +932,33 @@ pub fn block_to_mesh<T: Sample>(
     level: f32,
     spacing: [f32; 3],
 ) -> Result<Mesh, String> {
+    let cells = shape.map(|n| (0, n.saturating_sub(1)));
+    block_cells_to_mesh(data, shape, cells, level, spacing)
+}
+
+/// [`block_to_mesh`] for the cubes `cells[a] = [lo, hi)` (z, y, x) of the block only: the
+/// samples around them are halo, so normals on the cells' faces use central differences like
+/// the whole field's. Vertices on halo edges no face uses may be returned; callers drop them.
+pub fn block_cells_to_mesh<T: Sample>(
+    data: &[T],
+    shape: [usize; 3],
+    cells: [(usize, usize); 3],
+    level: f32,
+    spacing: [f32; 3],
+) -> Result<Mesh, String> {
     let [nz, ny, nx] = shape;
+    if cells
+        .iter()
+        .zip(&shape)
+        .any(|(&(lo, hi), &n)| lo > hi || hi > n.saturating_sub(1))
+    {
+        return Err(format!(
+            "cells {cells:?} leave the block of shape {shape:?}"
+        ));
+    }
+    if cells.iter().any(|&(lo, hi)| lo == hi) {
+        return Ok(Mesh::default());
+    }
     if data.len() != nz * ny * nx {
         return Err(format!(
             "block has {} values, shape {shape:?} needs {}",
@@ -945,8 +975,10 @@ pub fn block_to_mesh<T: Sample>(
         spacing,
         z_offset: 0,
         record_keys: true,
+        cells_y: cells[1],
+        cells_x: cells[2],
     };
-    Ok(ex.slab(0, nz - 1))
+    Ok(ex.slab(cells[0].0, cells[0].1))
 }
 
 /// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
@@ -1021,6 +1053,8 @@ impl MeshStream {
             spacing: self.spacing,
             z_offset: first_plane,
             record_keys: false,
+            cells_y: (0, ny - 1),
+            cells_x: (0, nx - 1),
         };
         let (l0, l1) = (layers.start - first_plane, layers.end - first_plane);
         let seam = self.seam.map(|(_, id)| id);
