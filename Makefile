@@ -57,6 +57,9 @@ bench: build sysdeps
 		--json bench-out/slicing/slicing.json --plots bench-out/slicing
 	mkdir -p bench-out/iso
 	$(VENV)/bin/voxcast bench iso --json bench-out/iso/iso.json --plots bench-out/iso
+	mkdir -p bench-out/index
+	$(VENV)/bin/voxcast bench index --cold fadvise --workdir /var/tmp/voxcast-bench/index \
+		--json bench-out/index/index.json --plots bench-out/index
 
 lint: $(VENV)/.deps
 	cargo fmt --all -- --check

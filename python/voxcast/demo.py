@@ -17,6 +17,7 @@ import numpy as np
 from . import datasets
 from ._units import format_bytes
 from .convert import convert
+from .imaging import save_mesh_preview
 from .imaging import save_slice
 from .store import Store
 
@@ -107,18 +108,47 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         f"4-D field {'×'.join(map(str, shape))}",
     )
     _slice_table("field4d", tv, out, None, rows)
-    # Isosurfaces of hyperplane cuts of the 4-D field: a time between two steps, and a y plane.
+    # Isosurfaces of hyperplane cuts of the 4-D field, through the IA-2^n tree index of a
+    # bricks store (temporal regions from the entropy analysis), against reading the whole cut.
+    t0 = time.perf_counter()
+    bricks = convert(
+        field,
+        stores_dir / "field4d-bricks.zarr",
+        layout="bricks",
+        index="ia",
+        leaf=8 if quick else 16,
+        overwrite=True,
+        progress=False,
+    )
+    ix = bricks.index("ia")
+    print(
+        f"  built {'4-D field, bricks + IA index':<28} {format_bytes(bricks.nbytes):>10} in "
+        f"{time.perf_counter() - t0:6.2f} s  → {bricks.path} (index {format_bytes(ix.size_bytes)}, "
+        f"{len(ix.regions)} temporal regions, leaves "
+        + ", ".join("×".join(map(str, r["leaf"])) for r in ix.regions)
+        + ")"
+    )
     level = 0.5 * sum(tv.value_range or (0.0, 1.0))
     iso_rows = []
     for cut in ({"t": (shape[0] - 1) / 2}, {"y": shape[2] // 2}):
-        t0 = time.perf_counter()
-        mesh = tv.isosurface(level, cut=cut)
-        secs = time.perf_counter() - t0
         ((name, at),) = cut.items()
+        bricks.clear_cache()
+        t0 = time.perf_counter()
+        mesh = bricks.isosurface(level, cut=cut)
+        secs = time.perf_counter() - t0
+        q = bricks.last_query or {}
+        tv.clear_cache()
+        t0 = time.perf_counter()
+        scan = tv.isosurface(level, cut=cut, index=None)
+        scan_secs = time.perf_counter() - t0
         path = out / f"field4d-iso-{name}{at:g}.glb"
         mesh.save(path)
+        png = save_mesh_preview(mesh.vertices, mesh.faces, out / f"field4d-iso-{name}{at:g}.png")
         iso_rows.append(
-            f"  cut {name}={at:g}: {mesh.num_faces} triangles in {1e3 * secs:.1f} ms → {path}"
+            f"  cut {name}={at:g}: {mesh.num_faces} triangles in {1e3 * secs:.1f} ms via the index "
+            f"({q.get('active_leaves', 0)} active leaves, {format_bytes(int(q.get('bytes_read', 0)))} "
+            f"read) vs {1e3 * scan_secs:.1f} ms reading the whole cut ({scan.num_faces} triangles)"
+            f" → {path}, {png.name}"
         )
     print()
     print(
@@ -131,7 +161,7 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
     for r in rows:
         print(r)
     print()
-    print(f"isosurfaces of the 4-D field at level {level:.3g} (watertight, welded; glTF binary):")
+    print(f"isosurfaces of the 4-D field at level {level:.3g} (watertight, welded; glTF binary + PNG preview):")
     for r in iso_rows:
         print(r)
     print()

@@ -94,3 +94,81 @@ def save_slice(
         Path(tmp).unlink(missing_ok=True)
         raise
     return p
+
+
+def render_mesh_preview(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    size: int = 384,
+    azimuth: float = 35.0,
+    elevation: float = 25.0,
+    color: tuple[float, float, float] = (0.85, 0.62, 0.35),
+) -> np.ndarray:
+    """A quick shaded preview of a triangle mesh, (size, size, 3) uint8: orthographic view from
+    ``azimuth``/``elevation`` (degrees), triangles point-sampled densely enough to cover their
+    pixels, a depth buffer, two-sided Lambert shading with a head light. For thumbnails and the
+    demo, not a renderer."""
+    img = np.full((size, size, 3), 255, dtype=np.uint8)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        return img
+    az, el = np.radians(azimuth), np.radians(elevation)
+    # Camera basis: view direction d, right r, up u (world z up).
+    d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    r = np.cross([0.0, 0.0, 1.0], d)
+    r /= np.linalg.norm(r)
+    u = np.cross(d, r)
+    c = v - (v.min(axis=0) + v.max(axis=0)) / 2
+    p = np.stack([c @ r, c @ u, c @ d], axis=1)
+    extent = max(float(np.abs(p[:, :2]).max()), 1e-9)
+    scale = 0.47 * size / extent
+    px = p[:, :2] * scale + size / 2
+    tri = px[f]  # (F, 3, 2)
+    edge = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2))
+    n = int(np.clip(np.ceil(edge * 1.5), 1, 16))
+    # Barycentric grid with n steps per edge.
+    ij = np.array([(i, j) for i in range(n + 1) for j in range(n + 1 - i)], dtype=np.float64) / n
+    bary = np.stack([ij[:, 0], ij[:, 1], 1 - ij[:, 0] - ij[:, 1]], axis=1)  # (P, 3)
+    normal = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    norm = np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = np.divide(normal, norm, out=np.zeros_like(normal), where=norm > 0)
+    shade = 0.25 + 0.75 * np.abs(normal @ d)
+    depth_buf = np.full(size * size, np.inf)
+    idx_buf = np.full(size * size, -1, dtype=np.int64)
+    chunk = max(1, 4_000_000 // len(bary))
+    for s in range(0, len(f), chunk):
+        ff = f[s : s + chunk]
+        pts = np.einsum("pk,fkd->fpd", bary, p[ff])  # (F, P, 3)
+        xy = (pts[..., :2] * scale + size / 2).astype(np.int64).reshape(-1, 2)
+        depth = -pts[..., 2].ravel()  # nearer = smaller
+        owner = np.repeat(np.arange(s, s + len(ff)), len(bary))
+        ok = (xy[:, 0] >= 0) & (xy[:, 0] < size) & (xy[:, 1] >= 0) & (xy[:, 1] < size)
+        pix = (size - 1 - xy[ok, 1]) * size + xy[ok, 0]
+        dep, own = depth[ok], owner[ok]
+        np.minimum.at(depth_buf, pix, dep)
+        win = dep <= depth_buf[pix]
+        idx_buf[pix[win]] = own[win]
+    hit = idx_buf >= 0
+    rgb = np.asarray(color)[None, :] * shade[idx_buf[hit]][:, None]
+    img.reshape(-1, 3)[hit] = np.clip(255 * rgb, 0, 255).astype(np.uint8)
+    return img
+
+
+def save_mesh_preview(vertices: np.ndarray, faces: np.ndarray, path: str | os.PathLike[str],
+                      **kwargs: object) -> Path:
+    """Writes :func:`render_mesh_preview` as a PNG (temporary file renamed into place)."""
+    from PIL import Image
+
+    p = Path(path)
+    img = render_mesh_preview(vertices, faces, **kwargs)  # type: ignore[arg-type]
+    fd, tmp = _atomic_target(p)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            Image.fromarray(img).save(f, format="PNG")
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return p

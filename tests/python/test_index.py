@@ -77,7 +77,7 @@ def same_mesh(a: voxcast.Mesh, b: voxcast.Mesh) -> None:
     assert np.array_equal(_canonical(first[idx][a.faces]), _canonical(first[b.faces]))
     # Normals from the field gradient: leaves carry a one-sample halo, so they match.
     unique = first[idx] == idx
-    assert float(np.min(np.sum(a.normals[unique] * b.normals[idx[unique]], axis=1))) > 0.999
+    np.testing.assert_allclose(a.normals[unique], b.normals[idx[unique]], atol=2e-3)
 
 
 def check_watertight_inside(m: voxcast.Mesh, shape: tuple[int, ...]) -> None:

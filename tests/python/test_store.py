@@ -23,7 +23,7 @@ def _random_field(rng: np.random.Generator, shape: tuple[int, ...], dtype: str) 
 
 
 def test_layout_names() -> None:
-    assert set(voxcast.LAYOUTS) == {"component", "tuned", "zorder", "lexicographic"}
+    assert set(voxcast.LAYOUTS) == {"component", "tuned", "zorder", "lexicographic", "bricks"}
 
 
 @pytest.mark.parametrize("layout", ["component", "tuned", "zorder", "lexicographic"])
