@@ -99,6 +99,21 @@ def _info(store: Any) -> dict[str, Any]:
         "k": store.k,
         "arrays": store.arrays,
         "source": store.attrs.get("source"),
+        "indexes": [_index_info(store, kind) for kind in store.indexes],
+    }
+
+
+def _index_info(store: Any, kind: str) -> dict[str, Any]:
+    try:
+        ix = store.index(kind)
+    except Exception as exc:  # a stale or damaged index is reported, not fatal for `info`
+        return {"kind": kind, "error": str(exc)}
+    return {
+        "kind": kind,
+        "size_bytes": ix.size_bytes,
+        "num_nodes": ix.num_nodes,
+        "num_leaves": ix.num_leaves,
+        "regions": ix.regions,
     }
 
 
@@ -126,6 +141,17 @@ def cmd_info(a: argparse.Namespace) -> int:
         print(
             f"    {arr['name']:<6} shape {arr['shape']} chunk {arr['chunk']} "
             f"({format_bytes(arr['chunk_bytes'])}) order {arr['order']}"
+        )
+    for ix in info["indexes"]:
+        if "error" in ix:
+            print(f"  index      {ix['kind']}: unusable ({ix['error']})")
+            continue
+        leaves = ", ".join(
+            f"t {r['start']}..{r['end']}: {'x'.join(map(str, r['leaf']))}" for r in ix["regions"]
+        )
+        print(
+            f"  index      {ix['kind']}: {format_bytes(ix['size_bytes'])}, {ix['num_nodes']} nodes, "
+            f"{ix['num_leaves']} leaves ({leaves})"
         )
     return 0
 

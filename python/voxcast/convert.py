@@ -114,11 +114,26 @@ def plan(
     max_cell_bytes: int | str | None = None,
     profile: dict[str, Any] | None = None,
     other_alpha_weight: float | None = None,
+    index: str = "tbon",
+    leaf: int = 16,
 ) -> dict[str, Any]:
     """What :func:`convert` would build for a field of ``shape``/``dtype``, without writing:
-    the arrays with their supercells, orders and shards, and the conversion tile shape."""
+    the arrays with their supercells, orders and shards, and the conversion tile shape.
+    ``layout="bricks"`` plans for ``index`` ``"2n"`` or ``"tbon"`` (``"ia"`` needs the data's
+    entropy analysis: use :func:`convert`)."""
     ndim = len(shape)
     dims = tuple(dims) if dims is not None else _default_dims(ndim)
+    mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
+    if layout == "bricks":
+        if index == "ia":
+            raise ValueError("planning bricks for the ia index needs the data: use convert()")
+        shaped = _ShapeOnly(tuple(int(s) for s in shape))
+        spec = _bricks_spec(shaped, index, leaf=leaf, max_steps=64, entropy=None)  # type: ignore[arg-type]
+        return json.loads(
+            _native.plan_layout(
+                [int(s) for s in shape], np.dtype(dtype).name, json.dumps(spec), mem
+            )
+        )
     spec = _layout_spec(
         layout,
         k=k,
@@ -130,7 +145,6 @@ def plan(
         profile=profile,
         other_alpha_weight=other_alpha_weight,
     )
-    mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
     return json.loads(
         _native.plan_layout([int(s) for s in shape], np.dtype(dtype).name, json.dumps(spec), mem)
     )
@@ -275,6 +289,14 @@ def convert(
     if index is not None:
         store.build_index(index, progress=progress, entropy=entropy)
     return store
+
+
+class _ShapeOnly:
+    """A field known by its shape only (planning 2n / T-BON bricks reads no data)."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self.shape = shape
+        self.name = f"a field of shape {shape}"
 
 
 def _bricks_spec(

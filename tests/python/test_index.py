@@ -371,3 +371,17 @@ def test_cli_index_and_iso(stores: dict[str, voxcast.Store], tmp_path: Path) -> 
         text=True,
     )
     assert r.returncode != 0 and "outside" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_plan_bricks_and_info_lists_indexes(stores: dict[str, voxcast.Store]) -> None:
+    p = voxcast.plan((40, 64, 64, 64), "uint8", layout="bricks", index="tbon", leaf=16)
+    assert p["description"]["regions"] == [[0, 40, 1]]
+    assert p["description"]["arrays"][0]["chunk"] == [1, 16, 16, 16]
+    with pytest.raises(ValueError, match="needs the data"):
+        voxcast.plan((40, 64, 64, 64), "uint8", layout="bricks", index="ia")
+    r = subprocess.run(
+        [sys.executable, "-m", "voxcast.cli", "info", str(stores["ia"].path)],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0 and "index      ia:" in r.stdout
