@@ -17,8 +17,7 @@ import numpy as np
 from . import datasets
 from ._units import format_bytes
 from .convert import convert
-from .imaging import save_mesh_preview
-from .imaging import save_slice
+from .imaging import save_mesh_preview, save_slice
 from .store import Store
 
 
