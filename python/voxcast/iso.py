@@ -83,7 +83,7 @@ def _cut_plan(store: Any, cut: dict[str, float] | None) -> tuple[int | None, flo
 def _resolve_index(store: Any, index: Any) -> Any:
     """The :class:`voxcast.index.Index` to use: ``"auto"`` = a saved one if any (ia, 2n, tbon
     in that order), ``None``/``False`` = none, a kind = that saved one, or an Index."""
-    from .index.store_index import KINDS, Index, load_index
+    from .index.store_index import KINDS, Index
 
     if index is None or index is False:
         return None
@@ -92,10 +92,10 @@ def _resolve_index(store: Any, index: Any) -> Any:
     if index == "auto":
         for kind in KINDS:
             if (store.path / "index" / f"{kind}.vxi").is_file():
-                return load_index(store, kind)
+                return store.index(kind)
         return None
     if isinstance(index, str):
-        return load_index(store, index)
+        return store.index(index)
     raise TypeError(f"index must be 'auto', None, a kind name or an Index, got {index!r}")
 
 

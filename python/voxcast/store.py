@@ -90,6 +90,7 @@ class Store:
         self._arrays: list[dict[str, Any]] = json.loads(native.arrays_json())
         self._last_io: IoStats | None = None
         self._last_query: dict[str, Any] | None = None
+        self._indexes: dict[str, tuple[Any, Index]] = {}
 
     # -- description -------------------------------------------------------------------------
     @property
@@ -361,7 +362,7 @@ class Store:
         inside the store; see :mod:`voxcast.index.store_index`."""
         from .index.store_index import build_index
 
-        return build_index(
+        ix = build_index(
             self,
             kind,
             leaf=leaf,
@@ -370,12 +371,30 @@ class Store:
             progress=progress,
             entropy=entropy,
         )
+        st = ix.path.stat()
+        self._indexes[kind] = ((st.st_mtime_ns, st.st_size, st.st_ino), ix)
+        return ix
 
     def index(self, kind: str = "ia") -> Index:
-        """The saved index ``kind`` (FileNotFoundError if none; stale or corrupted → error)."""
-        from .index.store_index import load_index
+        """The saved index ``kind`` (FileNotFoundError if none; stale or corrupted → error).
+        Loaded once and kept while its file is unchanged (queries reuse it)."""
+        from .index.store_index import check_kind, load_index
 
-        return load_index(self, kind)
+        check_kind(kind)
+        path = self.path / "index" / f"{kind}.vxi"
+        try:
+            st = path.stat()
+            stamp = (st.st_mtime_ns, st.st_size, st.st_ino)
+        except FileNotFoundError:
+            self._indexes.pop(kind, None)
+            stamp = None
+        cached = self._indexes.get(kind)
+        if cached is not None and cached[0] == stamp:
+            return cached[1]
+        ix = load_index(self, kind)
+        if stamp is not None:
+            self._indexes[kind] = (stamp, ix)
+        return ix
 
     @property
     def indexes(self) -> list[str]:
