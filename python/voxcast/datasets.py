@@ -8,6 +8,8 @@ time series; the last axis is the fastest-varying one.
   package (a lazily read NIfTI file).
 * :func:`time_varying` -- an analytic, seeded 4-D field computed box by box on demand
   (never materialised whole), usable at any size.
+* :func:`jets` -- seeded rising plumes ("Five Jets"-like) whose time series has four phases
+  of clearly different spatio-temporal entropy ratio; computed box by box as well.
 * :func:`sphere`, :func:`ellipsoid`, :func:`torus`, :func:`marschner_lobb`,
   :func:`marschner_lobb_uint8` -- small in-memory float32 (or uint8) volumes with known
   analytic isosurfaces.
@@ -31,6 +33,7 @@ __all__ = [
     "DATASETS",
     "MRICRON_TEMPLATES",
     "ellipsoid",
+    "jets",
     "marschner_lobb",
     "marschner_lobb_uint8",
     "mri_brain",
@@ -60,6 +63,10 @@ DATASETS: dict[str, str] = {
     "time_varying": (
         "seeded analytic 4-D (t,z,y,x) field of merging Gaussian blobs and travelling waves: "
         "calm, turbulent, calm phases; any size, computed box by box"
+    ),
+    "jets": (
+        "seeded 4-D (t,z,y,x) float32 plumes rising from the bottom, growing over time, with "
+        "boundary ripples: steady, fast pulsation, steady, moderate phases; computed box by box"
     ),
     "sphere": "distance to the centre in voxels (isosurface at level r: sphere of radius r)",
     "ellipsoid": "sqrt(sum(((i - c) / r)^2)) (isosurface at level 1: ellipsoid with radii r)",
@@ -358,6 +365,178 @@ def time_varying_store(
         overwrite=overwrite,
         progress=progress,
     )
+
+
+# --------------------------------------------------------------------------------------
+# rising jets with phases of different temporal activity
+# --------------------------------------------------------------------------------------
+
+#: Phases of :func:`jets` in normalised time ``tau = t / (nt - 1)``: ``(end, frequency)``
+#: with the ripple frequency in cycles per time step (steady, fast, steady, moderate).
+_JET_PHASES = ((0.25, 0.003), (0.5, 0.3), (0.75, 0.012), (1.0, 0.025))
+
+
+def _jet_phase(t: float, nt: int) -> float:
+    """Ripple phase (cycles) at step ``t``: the integral of the piecewise-constant per-step
+    frequency of :data:`_JET_PHASES` (continuous in ``t``)."""
+    total = 0.0
+    start = 0.0
+    for end, freq in _JET_PHASES:
+        a, b = start * (nt - 1), end * (nt - 1)
+        if t <= b:
+            return total + (t - a) * freq
+        total += (b - a) * freq
+        start = end
+    return total
+
+
+class _JetsSource(Source):
+    """See :func:`jets`."""
+
+    def __init__(self, shape: Sequence[int], seed: int, dtype: Any, count: int) -> None:
+        shp = tuple(int(n) for n in shape)
+        if len(shp) != 4 or any(n < 1 for n in shp):
+            raise ValueError(
+                f"jets: shape must be (t, z, y, x) with extents >= 1, got {tuple(shape)!r}"
+            )
+        out = np.dtype(dtype)
+        if out not in (np.dtype(np.float32), np.dtype(np.float64)):
+            raise TypeError(f"jets: unsupported dtype {out}; choose float32 or float64")
+        if int(count) < 1:
+            raise ValueError(f"jets: count must be at least 1, got {count!r}")
+        super().__init__(
+            shp,
+            out,
+            name=f"jets(shape={shp}, seed={seed}, dtype={out}, count={int(count)})",
+            dims=("t", "z", "y", "x"),
+            spacing=(1.0,) * 4,
+            origin=(0.0,) * 4,
+        )
+        nt, nz, ny, nx = shp
+        self._nt = nt
+        nh = max(ny, nx)
+        self._zeta = (np.arange(nz, dtype=np.float64) + 0.5) / nz  # height fraction in (0, 1)
+        uy = 0.5 + (np.arange(ny, dtype=np.float64) + 0.5 - ny / 2.0) / nh
+        ux = 0.5 + (np.arange(nx, dtype=np.float64) + 0.5 - nx / 2.0) / nh
+        rng = np.random.default_rng(seed)
+        self._jets: list[dict[str, Any]] = []
+        for j in range(int(count)):
+            if j == 0:
+                cy, cx = 0.5, 0.5
+            else:
+                ang = 2 * np.pi * (j - 1) / max(int(count) - 1, 1) + rng.uniform(-0.3, 0.3)
+                rad = rng.uniform(0.24, 0.3)
+                cy, cx = 0.5 + rad * math.sin(ang), 0.5 + rad * math.cos(ang)
+            dy = uy - cy
+            dx = ux - cx
+            theta = np.arctan2(dy[:, None], dx[None, :])
+            m = int(rng.integers(3, 7))
+            psi = rng.uniform(0.0, 2 * np.pi)
+            # Whole-plane (y, x) factors, float32, so every box slices identical values.
+            self._jets.append(
+                {
+                    "d2": (dy[:, None] ** 2 + dx[None, :] ** 2).astype(np.float32),
+                    "cos": np.cos(m * theta + psi),
+                    "sin": np.sin(m * theta + psi),
+                    "r0": rng.uniform(0.045, 0.06),
+                    "spread": rng.uniform(0.6, 1.0),
+                    "h0": rng.uniform(0.25, 0.4),
+                    "h1": rng.uniform(0.85, 1.1),
+                    "kz": rng.uniform(2.5, 4.5),
+                    "amp": rng.uniform(0.3, 0.4),
+                    "phi0": rng.uniform(0.0, 1.0),
+                    "rate": rng.uniform(0.8, 1.25),
+                }
+            )
+
+    def _factors(
+        self, t: int, jet: dict[str, Any]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Jet ``jet`` at step ``t``: intensity ``I(z)``, squared radius ``R2(z)``, axial
+        ripple ``A(z)`` over the whole z axis and azimuthal ripple ``B(y, x)`` over the whole
+        plane, all float32."""
+        nt = self._nt
+        tau = t / (nt - 1) if nt > 1 else 0.0
+        phi = jet["phi0"] + jet["rate"] * _jet_phase(float(t), nt)
+        zeta = self._zeta
+        height = jet["h0"] + (jet["h1"] - jet["h0"]) * tau
+        pulse = 1.0 + 0.25 * math.sin(2 * np.pi * phi)
+        radius = jet["r0"] * (1.0 + 0.5 * tau) * (1.0 + jet["spread"] * zeta) * pulse
+        inten = (1.0 - 0.35 * zeta) / (1.0 + np.exp((zeta - height) / 0.04))
+        axial = jet["amp"] * np.sin(2 * np.pi * (jet["kz"] * zeta - phi))
+        c, s = math.cos(2 * np.pi * phi), math.sin(2 * np.pi * phi)
+        azim = jet["cos"] * c + jet["sin"] * s
+        f32 = np.float32
+        return (
+            inten.astype(f32),
+            (radius * radius).astype(f32),
+            axial.astype(f32),
+            azim.astype(f32),
+        )
+
+    def _read(self, box: Box) -> np.ndarray:
+        tb, zb, yb, xb = box
+        sub = (zb.stop - zb.start, yb.stop - yb.start, xb.stop - xb.start)
+        out = np.empty((tb.stop - tb.start, *sub), dtype=self.dtype)
+        keep = np.empty(sub, dtype=np.float32)
+        q = np.empty(sub, dtype=np.float32)
+        one = np.float32(1.0)
+        for i, t in enumerate(range(tb.start, tb.stop)):
+            keep.fill(1.0)
+            for jet in self._jets:
+                inten, r2, axial, azim = self._factors(t, jet)
+                # Only correctly rounded float32 arithmetic on the box (no transcendental
+                # functions), so the values do not depend on how the field is split.
+                np.multiply(axial[zb][:, None, None], azim[yb, xb][None, :, :], out=q)
+                q += one  # w = 1 + A(z) B(y, x), in (0.6, 1.4)
+                q *= q
+                q *= r2[zb][:, None, None]  # (R w)^2
+                np.divide(jet["d2"][yb, xb][None, :, :], q, out=q)  # (d / (R w))^2
+                q *= q
+                q += one
+                np.divide(inten[zb][:, None, None], q, out=q)  # f = I / (1 + (d/Rw)^4)
+                np.subtract(one, q, out=q)
+                keep *= q
+            np.subtract(one, keep, out=keep)  # v = 1 - prod(1 - f_j)
+            out[i] = keep
+        return out
+
+
+def jets(
+    shape: Sequence[int] = (200, 96, 96, 96),
+    *,
+    seed: int = 0,
+    dtype: Any = "float32",
+    count: int = 5,
+) -> Source:
+    """Rising plumes in a 4-D field ``(t, z, y, x)``, after the "Five Jets" data set.
+
+    Content: ``count`` jets (default 5: one at the centre of the y-x plane, the others on a
+    seeded ring around it) rise along z from the bottom (``z = 0``).  Jet ``j`` contributes
+    ``f_j = I(z) / (1 + (d / (R(z) w))^4)`` with ``d`` the distance from its axis, a radius
+    ``R`` that widens with height and grows by half over the series, a smooth top at a height
+    that rises from about 0.3 to about 1 of the z extent (``I`` also fades by 35 % with
+    height), and a boundary ripple ``w = 1 + A(z) B(y, x)``: an axial wave times an azimuthal
+    mode (3 to 6 lobes) that travel and rotate with a phase ``phi(t)``, which also pulses the
+    radius by ±25 %.  Values ``v = 1 - prod_j (1 - f_j)`` lie in ``[0, 1]`` (0 far away).
+
+    The ripple's frequency changes by phase along normalised time ``tau = t / (nt - 1)``:
+    steady (0.003 cycles per step) for ``tau < 0.25``, fast pulsation (0.3 cycles per step)
+    up to 0.5, steady again (0.012) up to 0.75, moderate (0.025) to the end, so the
+    spatio-temporal entropy ratio of :func:`voxcast.index.entropy_profile` shows four
+    clearly different temporal regions (about 6.7, 1.1, 3.0 and 1.8 at the default shape).
+    Frequencies are per time step, so the phases look alike at any ``nt``; spatial
+    coordinates are normalised by the longest of y and x (z by its own extent).
+
+    Copy rules: nothing is precomputed but per-axis (z) and whole-plane (y, x) factors;
+    ``read(box)`` evaluates only that box (float32, memory about three times the box's
+    spatial size per time step plus the result).  The box itself sees only correctly
+    rounded arithmetic, so reading a box twice, or in pieces, gives bit-identical values.
+    ``dtype`` float32 (default) or float64 (computed in float32, then widened).  dims
+    ``("t", "z", "y", "x")``, spacing 1.0, origin 0.0.  The default shape is 200 x 96^3
+    float32, about 708 MB.
+    """
+    return _JetsSource(shape, seed, dtype, count)
 
 
 # --------------------------------------------------------------------------------------

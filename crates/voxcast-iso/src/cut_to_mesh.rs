@@ -356,28 +356,43 @@ fn fetch(
     item: usize,
     gradient_halo: bool,
 ) -> Result<(Vec<Fetched>, voxcast_store::IoStats)> {
-    let mut boxes = Vec::with_capacity(leaves.len());
+    // Each leaf owns the samples [own_lo, own_hi) and the cubes up to its last sample (or the
+    // field's end); runs of leaves adjacent along the cut volume's last axis (consecutive in
+    // storage order) merge into one box: fewer, longer rows to read into and triangulate, and
+    // the halo between them is read once.
+    const MAX_RUN: u64 = 8;
+    let run_axis = vol_axes[2];
+    let mut owned: Vec<([u64; 4], [u64; 4], u64)> = Vec::with_capacity(leaves.len());
     for &leaf in leaves {
         let (own_lo, own_hi) = index.leaf_box(leaf);
-        let (mut lo, mut hi) = (own_lo, own_hi);
-        let mut cells = [(0usize, 0usize); 3];
-        let mut empty = false;
-        for (k, &a) in vol_axes.iter().enumerate() {
-            let n = index.shape[a];
-            // Cubes own_lo .. min(own_hi, n - 1) need samples up to their end; the gradient
-            // halo adds one sample on each side.
-            let cell_end = own_hi[a].min(n - 1);
-            empty |= cell_end <= own_lo[a];
-            let halo = u64::from(gradient_halo);
-            lo[a] = own_lo[a].saturating_sub(halo);
-            hi[a] = (cell_end + 1 + halo).min(n);
-            cells[k] = (
-                (own_lo[a] - lo[a]) as usize,
-                (cell_end.max(own_lo[a]) - lo[a]) as usize,
-            );
-        }
-        if empty {
+        let cell_end: [u64; 4] = std::array::from_fn(|a| own_hi[a].min(index.shape[a] - 1));
+        if vol_axes.iter().any(|&a| cell_end[a] <= own_lo[a]) {
             continue; // no cubes: only samples its neighbours use
+        }
+        if let Some((prev_lo, prev_end, count)) = owned.last_mut() {
+            let same_elsewhere = (0..4).all(|a| {
+                a == run_axis
+                    || cut.is_some_and(|(c, _)| c == a)
+                    || (prev_lo[a] == own_lo[a] && prev_end[a] == cell_end[a])
+            });
+            if same_elsewhere && prev_end[run_axis] == own_lo[run_axis] && *count < MAX_RUN {
+                prev_end[run_axis] = cell_end[run_axis];
+                *count += 1;
+                continue;
+            }
+        }
+        owned.push((own_lo, cell_end, 1));
+    }
+    let halo = u64::from(gradient_halo);
+    let mut boxes = Vec::with_capacity(owned.len());
+    for (own_lo, cell_end, _) in owned {
+        // Axes outside the cut volume (the single step of a 3-D store) keep one sample.
+        let (mut lo, mut hi) = (own_lo, own_lo.map(|v| v + 1));
+        let mut cells = [(0usize, 0usize); 3];
+        for (k, &a) in vol_axes.iter().enumerate() {
+            lo[a] = own_lo[a].saturating_sub(halo);
+            hi[a] = (cell_end[a] + 1 + halo).min(index.shape[a]);
+            cells[k] = ((own_lo[a] - lo[a]) as usize, (cell_end[a] - lo[a]) as usize);
         }
         if let Some((c, _)) = cut {
             lo[c] = plane;
