@@ -160,7 +160,9 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
     for r in rows:
         print(r)
     print()
-    print(f"isosurfaces of the 4-D field at level {level:.3g} (watertight, welded; glTF binary + PNG preview):")
+    print(
+        f"isosurfaces of the 4-D field at level {level:.3g} (watertight, welded; glTF binary + PNG preview):"
+    )
     for r in iso_rows:
         print(r)
     print()

@@ -156,8 +156,9 @@ def render_mesh_preview(
     return img
 
 
-def save_mesh_preview(vertices: np.ndarray, faces: np.ndarray, path: str | os.PathLike[str],
-                      **kwargs: object) -> Path:
+def save_mesh_preview(
+    vertices: np.ndarray, faces: np.ndarray, path: str | os.PathLike[str], **kwargs: object
+) -> Path:
     """Writes :func:`render_mesh_preview` as a PNG (temporary file renamed into place)."""
     from PIL import Image
 

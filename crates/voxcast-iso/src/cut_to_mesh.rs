@@ -195,27 +195,42 @@ pub fn cut_to_mesh(
             let meshes: Vec<Result<Mesh>> = leaves
                 .par_iter()
                 .map(|f| {
-                    let mut vals = Vec::with_capacity(f.bytes.len() / item);
-                    dtype.extend_f32(&f.bytes, &mut vals);
-                    let n: usize = f.dims.iter().product();
-                    let block: Vec<f32> = if two_planes {
-                        // The two planes of the cut axis are interleaved by the box's C order:
-                        // plane offset = stride of the cut axis in the 4-D box.
-                        interpolate(&vals, f, cut.map_or(0, |c| c.0), w0, w1)
-                    } else {
-                        vals
-                    };
-                    debug_assert_eq!(block.len(), n);
-                    block_cells_to_mesh(&block, f.dims, f.cells, level, spacing)
-                        .map_err(StoreError::invalid)
+                    if dtype == voxcast_store::DataType::U8 && !two_planes {
+                        // Bytes are the samples: no conversion.
+                        return block_cells_to_mesh(&f.bytes, f.dims, f.cells, level, spacing)
+                            .map_err(StoreError::invalid);
+                    }
+                    // Per-thread scratch: fresh blocks of this size would each fault in new
+                    // pages (the allocator hands large blocks back to the kernel).
+                    SCRATCH.with(|scratch| {
+                        let (vals, interp) = &mut *scratch.borrow_mut();
+                        vals.clear();
+                        dtype.extend_f32(&f.bytes, vals);
+                        let block: &[f32] = if two_planes {
+                            interpolate(vals, f, cut.map_or(0, |c| c.0), w0, w1, interp);
+                            interp
+                        } else {
+                            vals
+                        };
+                        debug_assert_eq!(block.len(), f.dims.iter().product::<usize>());
+                        block_cells_to_mesh(block, f.dims, f.cells, level, spacing)
+                            .map_err(StoreError::invalid)
+                    })
                 })
                 .collect();
+            let meshes: Vec<Mesh> = meshes.into_iter().collect::<Result<_>>()?;
             let mut out = CutBatch {
                 mesh: Mesh::default(),
                 first_vertex: next_id,
             };
+            // One allocation per output array (an upper bound: seam vertices merge).
+            let nv: usize = meshes.iter().map(|m| m.vertices.len()).sum();
+            out.mesh.vertices.reserve_exact(nv);
+            out.mesh.normals.reserve_exact(nv);
+            out.mesh
+                .faces
+                .reserve_exact(meshes.iter().map(|m| m.faces.len()).sum());
             for (f, m) in leaves.iter().zip(meshes) {
-                let m = m?;
                 let [_, d1, d2] = f.dims;
                 let shift = [
                     f.origin[2] as f32 * spacing[0] + origin[0],
@@ -438,7 +453,7 @@ fn fetch(
 }
 
 /// `w0 · plane0 + w1 · plane1` of a box with two planes along (t, z, y, x) axis `cut`.
-fn interpolate(vals: &[f32], f: &Fetched, cut: usize, w0: f32, w1: f32) -> Vec<f32> {
+fn interpolate(vals: &[f32], f: &Fetched, cut: usize, w0: f32, w1: f32, out: &mut Vec<f32>) {
     // The 4-D box is the 3-D dims with a 2 inserted at `cut`.
     let mut shape4 = [0usize; 4];
     let mut k = 0;
@@ -452,7 +467,7 @@ fn interpolate(vals: &[f32], f: &Fetched, cut: usize, w0: f32, w1: f32) -> Vec<f
     }
     let inner: usize = shape4[cut + 1..].iter().product();
     let outer: usize = shape4[..cut].iter().product();
-    let mut out = Vec::with_capacity(vals.len() / 2);
+    out.clear();
     for o in 0..outer {
         let base = o * 2 * inner;
         let (p0, p1) = (
@@ -461,7 +476,12 @@ fn interpolate(vals: &[f32], f: &Fetched, cut: usize, w0: f32, w1: f32) -> Vec<f
         );
         out.extend(p0.iter().zip(p1).map(|(&a, &b)| w0 * a + w1 * b));
     }
-    out
+}
+
+thread_local! {
+    /// Samples as f32 and their interpolation, reused by the triangulating threads.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
 #[cfg(test)]
