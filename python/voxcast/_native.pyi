@@ -41,6 +41,7 @@ def cut_isosurface(
     origin_xyz: list[float],
     *,
     fetch_depth: int = 2,
+    min_batch_leaves: int = 256,
     max_batch_leaves: int = 2048,
     read_only: bool = False,
     on_batch: Callable[[np.ndarray, np.ndarray, np.ndarray, int], None] | None = None,

@@ -112,6 +112,7 @@ def _iter_indexed(
     *,
     fetch_depth: int,
     batch_leaves: int,
+    min_batch_leaves: int = 256,
     read_only: bool = False,
 ) -> Iterator[MeshBatch]:
     sp = [store.spacing[a] for a in axes]
@@ -144,6 +145,7 @@ def _iter_indexed(
                 [sp[2], sp[1], sp[0]],
                 [org[2], org[1], org[0]],
                 fetch_depth=int(fetch_depth),
+                min_batch_leaves=int(min_batch_leaves),
                 max_batch_leaves=int(batch_leaves),
                 read_only=read_only,
                 on_batch=on_batch,
@@ -178,6 +180,7 @@ def iter_isosurface(
     batch_planes: int = 32,
     fetch_depth: int = 2,
     batch_leaves: int = 2048,
+    min_batch_leaves: int = 256,
     callback: Any = None,
 ) -> Iterator[MeshBatch]:
     """Yields the isosurface ``field == level`` of a store (3-D, or a 4-D store's cut such as
@@ -187,7 +190,9 @@ def iter_isosurface(
     store has one, ``None`` reads the whole cut volume, a kind (``"ia"``, ``"2n"``, ``"tbon"``)
     or an :class:`voxcast.index.Index` picks one. With an index, ``fetch_depth`` is the tree
     level at which delayed fetching reads the queued leaves (higher: smaller, more frequent
-    batches) and ``batch_leaves`` caps a batch; without, batches are ``batch_planes`` planes.
+    batches), subtrees with fewer than ``min_batch_leaves`` active leaves join the next batch
+    (so each read keeps enough requests in flight), and ``batch_leaves`` caps a batch; without
+    an index, batches are ``batch_planes`` planes.
     Memory: a few batches plus the block cache, never the field.
 
     Each batch holds the vertices it adds and faces indexing *all* vertices yielded so far, so
@@ -204,6 +209,7 @@ def iter_isosurface(
         batch_planes=batch_planes,
         fetch_depth=fetch_depth,
         batch_leaves=batch_leaves,
+        min_batch_leaves=min_batch_leaves,
     )
     if callback is None:
         return gen
@@ -225,6 +231,7 @@ def _iter_isosurface(
     batch_planes: int,
     fetch_depth: int,
     batch_leaves: int,
+    min_batch_leaves: int,
 ) -> Iterator[MeshBatch]:
     if not np.isfinite(level):
         raise ValueError(f"level must be a finite number, got {level!r}")
@@ -236,7 +243,15 @@ def _iter_isosurface(
         return
     if idx is not None:
         yield from _iter_indexed(
-            store, idx, level, j, at, axes, fetch_depth=fetch_depth, batch_leaves=batch_leaves
+            store,
+            idx,
+            level,
+            j,
+            at,
+            axes,
+            fetch_depth=fetch_depth,
+            batch_leaves=batch_leaves,
+            min_batch_leaves=min_batch_leaves,
         )
         return
     store._last_query = {"index": None}

@@ -306,6 +306,7 @@ class Store:
         batch_planes: int = 32,
         fetch_depth: int = 2,
         batch_leaves: int = 2048,
+        min_batch_leaves: int = 256,
         callback: Any = None,
     ) -> Iterator[MeshBatch]:
         """The isosurface ``field == level`` of a 3-D store, or of a 4-D store's cut such as
@@ -321,6 +322,7 @@ class Store:
             batch_planes=batch_planes,
             fetch_depth=fetch_depth,
             batch_leaves=batch_leaves,
+            min_batch_leaves=min_batch_leaves,
             callback=callback,
         )
 

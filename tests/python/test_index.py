@@ -197,14 +197,16 @@ def test_batches_stream_and_concatenate(stores: dict[str, voxcast.Store]) -> Non
     store = stores["tbon"]
     seen: list[voxcast.MeshBatch] = []
     batches = list(
-        store.iter_isosurface(120.5, cut={"x": 17.5}, fetch_depth=3, callback=seen.append)
+        store.iter_isosurface(
+            120.5, cut={"x": 17.5}, fetch_depth=3, min_batch_leaves=1, callback=seen.append
+        )
     )
     assert len(batches) > 3 and len(seen) == len(batches)
     assert store.last_query["batches"] >= len(batches)
     whole = store.isosurface(120.5, cut={"x": 17.5})
     same_mesh(concatenate(batches), whole)
     # Leaving the iterator early stops the query cleanly; the store stays usable.
-    it = store.iter_isosurface(120.5, cut={"x": 17.5}, fetch_depth=3)
+    it = store.iter_isosurface(120.5, cut={"x": 17.5}, fetch_depth=3, min_batch_leaves=1)
     next(it)
     it.close()
     assert store.isosurface(120.5, cut={"x": 17.5}).num_faces == whole.num_faces

@@ -54,7 +54,9 @@ def test_random_fields_and_hyperslabs(
         data.draw(st.lists(st.integers(1, 11), min_size=ndim, max_size=ndim), label="shape")
     )
     dtype = data.draw(st.sampled_from(DTYPES), label="dtype")
-    layout = data.draw(st.sampled_from(list(voxcast.LAYOUTS)), label="layout")
+    # bricks (the isosurface-index layout) stores 3-D and 4-D fields only.
+    layouts = [name for name in voxcast.LAYOUTS if name != "bricks" or ndim in (3, 4)]
+    layout = data.draw(st.sampled_from(layouts), label="layout")
     k = data.draw(st.integers(2, 4), label="k")
     arr = _random_field(np.random.default_rng(data.draw(st.integers(0, 2**32 - 1))), shape, dtype)
     path = tmp_path_factory.mktemp("h") / "s.zarr"

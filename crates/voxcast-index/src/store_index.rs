@@ -407,13 +407,16 @@ impl StoreIndex {
     }
 
     /// Depth-first traversal for `level` and an optional cut (`axis` of (t, z, y, x), position):
-    /// active leaves go to `flush` in batches, each batch one subtree at `fetch_depth` (or
-    /// fewer leaves when `max_batch` is reached), sorted in storage order.
+    /// active leaves go to `flush` in batches sorted in storage order. A batch is cut when the
+    /// traversal returns to a node at `fetch_depth` (controllable delayed fetching, §4.2) and at
+    /// least `min_batch` leaves are waiting — small subtrees join the next batch, so every read
+    /// plan keeps enough reads in flight — and holds at most `max_batch` leaves.
     pub fn query(
         &self,
         level: f32,
         cut: Option<(usize, f64)>,
         fetch_depth: usize,
+        min_batch: usize,
         max_batch: usize,
         flush: &mut dyn FnMut(Vec<LeafRef>) -> Result<()>,
     ) -> Result<TraversalStats> {
@@ -430,6 +433,19 @@ impl StoreIndex {
         }
         let owner = cut.map(|(axis, at)| (axis, at.floor() as u64));
         let max_batch = max_batch.max(1);
+        let min_batch = min_batch.clamp(1, max_batch);
+        let mut pending: Vec<LeafRef> = Vec::new();
+        let mut send = |pending: &mut Vec<LeafRef>, stats: &mut TraversalStats| -> Result<()> {
+            let t = Instant::now();
+            pending.sort_unstable();
+            stats.flushes += 1;
+            for part in pending.chunks(max_batch) {
+                flush(part.to_vec())?;
+            }
+            pending.clear();
+            in_flush += t.elapsed().as_secs_f64();
+            Ok(())
+        };
         for (ri, r) in self.regions.iter().enumerate() {
             if let Some((0, step)) = owner {
                 if step < r.start || step >= r.end {
@@ -456,22 +472,15 @@ impl StoreIndex {
                 };
                 let mut queue = Vec::new();
                 let mut emit = |q: &mut Vec<u32>| -> Result<()> {
-                    let t = Instant::now();
-                    let mut leaves: Vec<LeafRef> = q
-                        .drain(..)
-                        .map(|leaf| LeafRef {
-                            region: ri as u32,
-                            tree: ti as u32,
-                            leaf,
-                        })
-                        .collect();
-                    leaves.sort_unstable();
-                    stats.active_leaves += leaves.len() as u64;
-                    stats.flushes += 1;
-                    for part in leaves.chunks(max_batch) {
-                        flush(part.to_vec())?;
+                    stats.active_leaves += q.len() as u64;
+                    pending.extend(q.drain(..).map(|leaf| LeafRef {
+                        region: ri as u32,
+                        tree: ti as u32,
+                        leaf,
+                    }));
+                    if pending.len() >= min_batch {
+                        send(&mut pending, &mut stats)?;
                     }
-                    in_flush += t.elapsed().as_secs_f64();
                     Ok(())
                 };
                 let visited = tree.traverse(level, tree_cut, fetch_depth, &mut queue, &mut emit)?;
@@ -480,6 +489,9 @@ impl StoreIndex {
                 }
                 stats.visited_nodes += visited as u64;
             }
+        }
+        if !pending.is_empty() {
+            send(&mut pending, &mut stats)?;
         }
         stats.secs = (t0.elapsed().as_secs_f64() - in_flush).max(0.0);
         Ok(stats)

@@ -27,7 +27,8 @@ use crate::volume_to_mesh::{block_cells_to_mesh, Mesh, CUBE_PRIVATE};
 pub struct CutOptions {
     /// Tree depth at which delayed fetching flushes the queued leaves (0 = after the whole tree).
     pub fetch_depth: usize,
-    /// Most leaves in one batch.
+    /// Fewest leaves in one batch (smaller subtrees wait for the next flush), and most.
+    pub min_batch_leaves: usize,
     pub max_batch_leaves: usize,
     /// Fetched batches waiting for triangulation at most.
     pub queue_batches: usize,
@@ -45,6 +46,7 @@ impl Default for CutOptions {
     fn default() -> Self {
         CutOptions {
             fetch_depth: 2,
+            min_batch_leaves: 256,
             max_batch_leaves: 2048,
             queue_batches: 2,
             read_only: false,
@@ -318,6 +320,7 @@ pub fn cut_to_mesh(
                 level,
                 cut,
                 options.fetch_depth,
+                options.min_batch_leaves,
                 options.max_batch_leaves,
                 &mut |leaves: Vec<LeafRef>| {
                     let fetched = fetch(

@@ -792,7 +792,7 @@ fn load_index(py: Python<'_>, store: &NativeStore, kind: &str) -> PyResult<Nativ
 /// Runs an index-driven isosurface query; `on_batch(vertices, normals, faces, first_vertex)` is
 /// called for every batch (with the GIL; the query itself runs without it). Returns the stats.
 #[pyfunction]
-#[pyo3(signature = (store, index, level, cut, spacing_xyz, origin_xyz, *, fetch_depth=2, max_batch_leaves=2048, read_only=false, on_batch=None))]
+#[pyo3(signature = (store, index, level, cut, spacing_xyz, origin_xyz, *, fetch_depth=2, min_batch_leaves=256, max_batch_leaves=2048, read_only=false, on_batch=None))]
 #[allow(clippy::too_many_arguments)]
 fn cut_isosurface<'py>(
     py: Python<'py>,
@@ -803,12 +803,14 @@ fn cut_isosurface<'py>(
     spacing_xyz: [f32; 3],
     origin_xyz: [f32; 3],
     fetch_depth: usize,
+    min_batch_leaves: usize,
     max_batch_leaves: usize,
     read_only: bool,
     on_batch: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let options = CutOptions {
         fetch_depth,
+        min_batch_leaves,
         max_batch_leaves,
         read_only,
         spacing: spacing_xyz,
