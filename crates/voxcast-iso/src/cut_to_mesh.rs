@@ -116,6 +116,31 @@ fn check_cut(index: &StoreIndex, cut: Option<(usize, f64)>) -> Result<Option<(us
     }
 }
 
+/// Edge keys are distinct integers: a multiply-xorshift mix hashes them (SipHash, the default,
+/// cost a tenth of the triangulation time on big cuts).
+#[derive(Default, Clone, Copy)]
+struct EdgeKeyHasher(u64);
+
+impl std::hash::Hasher for EdgeKeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b) ^ self.0.rotate_left(8));
+        }
+    }
+    fn write_u64(&mut self, n: u64) {
+        let mut z = n.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        self.0 = z ^ (z >> 31);
+    }
+}
+
+/// Global vertex ids of the edges on leaf faces.
+type SeamMap = HashMap<u64, u32, std::hash::BuildHasherDefault<EdgeKeyHasher>>;
+
 /// What the traversal thread hands over: one batch of fetched leaves and its I/O accounting.
 type FetchedBatch = Result<(Vec<Fetched>, voxcast_store::IoStats)>;
 
@@ -176,7 +201,7 @@ pub fn cut_to_mesh(
     // callback refusing more): the traversal thread's next send then fails and it stops too.
     let mut consume = |rx: std::sync::mpsc::Receiver<FetchedBatch>| -> Result<()> {
         // Global vertex ids of edges on leaf faces (the only ones two leaves share).
-        let mut seam: HashMap<u64, u32> = HashMap::new();
+        let mut seam: SeamMap = SeamMap::default();
         let mut next_id = 0u64;
         let [_, n1, n2] = vshape;
         let w0 = (1.0 - weight) as f32;

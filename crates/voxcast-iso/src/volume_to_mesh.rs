@@ -229,13 +229,18 @@ impl<T: Sample> Extractor<'_, T> {
 
     /// x/y-edge vertices of plane `z` (mask `m`) into `ex` (ny·(nx−1)) and `ey` ((ny−1)·nx).
     fn plane_edges(&self, mesh: &mut Mesh, z: usize, m: &[u8], ex: &mut [u32], ey: &mut [u32]) {
-        let (ny, nx) = (self.vol.ny, self.vol.nx);
+        let nx = self.vol.nx;
+        // Only the edges of the cubes being triangulated: x-edges x in [cx0, cx1) on rows
+        // cy0..=cy1, y-edges on rows [cy0, cy1) at x in cx0..=cx1 (halo samples around a block's
+        // cubes are read for gradients only).
+        let (cy0, cy1) = self.cells_y;
+        let (cx0, cx1) = self.cells_x;
         // No reset: only crossing edges are ever looked up (the case table uses crossing edges
         // only), and those are all written here.
-        for y in 0..ny {
+        for y in cy0..=cy1 {
             let row = &m[y * nx..(y + 1) * nx];
-            let mut x = 0;
-            while x < nx - 1 {
+            let mut x = cx0;
+            while x < cx1 {
                 // Skip runs of eight edges without a crossing.
                 if x + 9 <= nx && flat9(row, x) {
                     x += 8;
@@ -246,10 +251,10 @@ impl<T: Sample> Extractor<'_, T> {
                 }
                 x += 1;
             }
-            if y + 1 < ny {
+            if y < cy1 {
                 let next = &m[(y + 1) * nx..(y + 2) * nx];
-                let mut x = 0;
-                while x < nx {
+                let mut x = cx0;
+                while x <= cx1 {
                     if x + 8 <= nx && word(row, x) == word(next, x) {
                         x += 8;
                         continue;
@@ -287,17 +292,19 @@ impl<T: Sample> Extractor<'_, T> {
             }
             self.mask(z + 1, &mut m1);
             self.plane_edges(&mut mesh, z + 1, &m1, &mut ex1, &mut ey1);
-            // Vertical edges of this layer.
-            let mut i = 0;
-            while i < ny * nx {
-                if i + 8 <= ny * nx && word(&m0, i) == word(&m1, i) {
-                    i += 8;
-                    continue;
+            // Vertical edges of this layer's cubes.
+            for y in self.cells_y.0..=self.cells_y.1 {
+                let (mut i, end) = (y * nx + self.cells_x.0, y * nx + self.cells_x.1 + 1);
+                while i < end {
+                    if i + 8 <= end && word(&m0, i) == word(&m1, i) {
+                        i += 8;
+                        continue;
+                    }
+                    if m0[i] != m1[i] {
+                        ez[i] = self.vertex(&mut mesh, [z, y, i - y * nx], 2);
+                    }
+                    i += 1;
                 }
-                if m0[i] != m1[i] {
-                    ez[i] = self.vertex(&mut mesh, [z, i / nx, i % nx], 2);
-                }
-                i += 1;
             }
             // The five id arrays a cube's edges live in, and each edge's (array, offset from the
             // cube's base index in that array).
