@@ -282,29 +282,12 @@ impl Tree {
         cut: Option<(usize, u32, u32)>,
         visited: &mut usize,
     ) -> Vec<u32> {
+        // The traversal without delayed fetching (no node is at depth usize::MAX).
         let mut out = Vec::new();
-        let mut stack = vec![(0usize, ([0u32; NDIM], self.grid))];
-        while let Some((id, bx)) = stack.pop() {
-            *visited += 1;
-            let n = self.nodes[id];
-            if !(n.min <= level && level <= n.max) {
-                continue;
-            }
-            if let Some((a, lo, hi)) = cut {
-                if bx.1[a] <= lo || bx.0[a] >= hi {
-                    continue;
-                }
-            }
-            if n.branch == 0 {
-                out.push(n.first_child);
-                continue;
-            }
-            let kids = children_of(&bx, n.branch);
-            // Push in reverse so children pop in order (depth-first, storage order).
-            for (k, b) in kids.iter().enumerate().rev() {
-                stack.push((n.first_child as usize + k, *b));
-            }
-        }
+        let seen = self
+            .traverse::<std::convert::Infallible>(level, cut, usize::MAX, &mut out, &mut |_| Ok(()))
+            .unwrap_or_else(|never| match never {});
+        *visited += seen;
         out
     }
 }

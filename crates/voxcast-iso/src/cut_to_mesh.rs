@@ -313,15 +313,7 @@ pub fn cut_to_mesh(
                         x as u64 + f.origin[2],
                     ];
                     let gkey = ((g[0] * n1 + g[1]) * n2 + g[2]) * 3 + axis as u64;
-                    let id = match seam.get(&gkey) {
-                        Some(&id) => id,
-                        None => {
-                            let id = fresh();
-                            seam.insert(gkey, id);
-                            id
-                        }
-                    };
-                    ids.push(id);
+                    ids.push(*seam.entry(gkey).or_insert_with(&mut fresh));
                 }
                 out.mesh.faces.extend(
                     m.faces

@@ -199,31 +199,21 @@ def _loadavg() -> list[float] | None:
 
 def dataset_specs(quick: bool) -> dict[str, dict[str, Any]]:
     """name -> generator description (function name in :mod:`voxcast.datasets` and arguments)."""
-    if quick:
-        return {
-            "a": {
-                "generator": "time_varying",
-                "shape": (12, 32, 48, 48),
-                "kwargs": {"dtype": "uint8", "seed": 0},
-                "stands_for": "Richtmyer-Meshkov (uint8, calm/turbulent/calm)",
-            },
-            "b": {
-                "generator": "jets",
-                "shape": (16, 32, 32, 32),
-                "kwargs": {"dtype": "float32", "seed": 0},
-                "stands_for": "Five Jets (float32, four phases)",
-            },
-        }
+    shapes = (
+        {"a": (12, 32, 48, 48), "b": (16, 32, 32, 32)}
+        if quick
+        else {"a": (80, 256, 448, 448), "b": (200, 96, 96, 96)}
+    )
     return {
         "a": {
             "generator": "time_varying",
-            "shape": (80, 256, 448, 448),
+            "shape": shapes["a"],
             "kwargs": {"dtype": "uint8", "seed": 0},
             "stands_for": "Richtmyer-Meshkov (uint8, calm/turbulent/calm)",
         },
         "b": {
             "generator": "jets",
-            "shape": (200, 96, 96, 96),
+            "shape": shapes["b"],
             "kwargs": {"dtype": "float32", "seed": 0},
             "stands_for": "Five Jets (float32, four phases)",
         },
