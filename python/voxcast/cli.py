@@ -146,12 +146,9 @@ def cmd_info(a: argparse.Namespace) -> int:
         if "error" in ix:
             print(f"  index      {ix['kind']}: unusable ({ix['error']})")
             continue
-        leaves = ", ".join(
-            f"t {r['start']}..{r['end']}: {'x'.join(map(str, r['leaf']))}" for r in ix["regions"]
-        )
         print(
             f"  index      {ix['kind']}: {format_bytes(ix['size_bytes'])}, {ix['num_nodes']} nodes, "
-            f"{ix['num_leaves']} leaves ({leaves})"
+            f"{ix['num_leaves']} leaves ({_regions_text(ix['regions'])})"
         )
     return 0
 
@@ -212,21 +209,26 @@ def cmd_iso(a: argparse.Namespace) -> int:
     return 0
 
 
+def _regions_text(regions: list[dict[str, Any]]) -> str:
+    """An index's temporal regions, e.g. ``t 0..19 leaf 19x16x16x16 ratio 3.80; …``."""
+    return "; ".join(
+        f"t {r['start']}..{r['end']} leaf {'x'.join(str(v) for v in r['leaf'])}"
+        + (f" ratio {r['ratio']:.2f}" if r.get("ratio") is not None else "")
+        for r in regions
+    )
+
+
 def cmd_index(a: argparse.Namespace) -> int:
     import voxcast
 
+    from .index.store_index import KINDS
+
     store = voxcast.open(a.store)
-    kinds = ["ia", "2n", "tbon"] if a.kind == "all" else [a.kind]
-    for kind in kinds:
+    for kind in KINDS if a.kind == "all" else (a.kind,):
         ix = store.build_index(kind, leaf=a.leaf, memory=a.memory, progress=not a.no_progress)
-        regions = "; ".join(
-            f"t {r['start']}..{r['end']} leaf {'x'.join(str(v) for v in r['leaf'])}"
-            + (f" ratio {r['ratio']:.2f}" if r.get("ratio") is not None else "")
-            for r in ix.regions
-        )
         print(
             f"{ix.path}: {kind} index, {format_bytes(ix.size_bytes)}, {ix.num_nodes} nodes, "
-            f"{ix.num_leaves} leaves, built in {ix.build_secs:.1f} s [{regions}]"
+            f"{ix.num_leaves} leaves, built in {ix.build_secs:.1f} s [{_regions_text(ix.regions)}]"
         )
     return 0
 

@@ -83,17 +83,15 @@ def _cut_plan(store: Any, cut: dict[str, float] | None) -> tuple[int | None, flo
 def _resolve_index(store: Any, index: Any) -> Any:
     """The :class:`voxcast.index.Index` to use: ``"auto"`` = a saved one if any (ia, 2n, tbon
     in that order), ``None``/``False`` = none, a kind = that saved one, or an Index."""
-    from .index.store_index import KINDS, Index
+    from .index.store_index import Index
 
     if index is None or index is False:
         return None
     if isinstance(index, Index):
         return index
     if index == "auto":
-        for kind in KINDS:
-            if (store.path / "index" / f"{kind}.vxi").is_file():
-                return store.index(kind)
-        return None
+        saved = store.indexes  # in KINDS order: ia first
+        return store.index(saved[0]) if saved else None
     if isinstance(index, str):
         return store.index(index)
     raise TypeError(f"index must be 'auto', None, a kind name or an Index, got {index!r}")
@@ -289,27 +287,6 @@ def _iter_isosurface(
             )
 
 
-def isosurface(
-    store: Any,
-    level: float,
-    *,
-    cut: dict[str, float] | None = None,
-    index: Any = "auto",
-    batch_planes: int = 32,
-    fetch_depth: int = 2,
-    batch_leaves: int = 2048,
-) -> Mesh:
-    """The whole isosurface of :func:`iter_isosurface` as one welded mesh."""
-    return concatenate(
-        list(
-            iter_isosurface(
-                store,
-                level,
-                cut=cut,
-                index=index,
-                batch_planes=batch_planes,
-                fetch_depth=fetch_depth,
-                batch_leaves=batch_leaves,
-            )
-        )
-    )
+def isosurface(store: Any, level: float, **options: Any) -> Mesh:
+    """The whole isosurface of :func:`iter_isosurface` (same options) as one welded mesh."""
+    return concatenate(list(iter_isosurface(store, level, **options)))

@@ -383,7 +383,7 @@ class Store:
         from .index.store_index import check_kind, load_index
 
         check_kind(kind)
-        path = self.path / "index" / f"{kind}.vxi"
+        path = self._index_path(kind)
         try:
             st = path.stat()
             stamp = (st.st_mtime_ns, st.st_size, st.st_ino)
@@ -403,7 +403,10 @@ class Store:
         """Kinds of the indexes saved in this store."""
         from .index.store_index import KINDS
 
-        return [k for k in KINDS if (self.path / "index" / f"{k}.vxi").is_file()]
+        return [k for k in KINDS if self._index_path(k).is_file()]
+
+    def _index_path(self, kind: str) -> Path:
+        return self.path / "index" / f"{kind}.vxi"
 
 
 def open(

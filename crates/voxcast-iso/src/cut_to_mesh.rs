@@ -86,7 +86,7 @@ pub struct CutStats {
     pub faces: u64,
 }
 
-/// The cut as (axis of (t, z, y, x), position), checked against the index's field.
+/// The cut as (axis of (t, z, y, x), position): one for a 4-D store, none for a 3-D one.
 fn check_cut(index: &StoreIndex, cut: Option<(usize, f64)>) -> Result<Option<(usize, f64)>> {
     match cut {
         None if index.store_ndim == 3 => Ok(None),
@@ -104,13 +104,7 @@ fn check_cut(index: &StoreIndex, cut: Option<(usize, f64)>) -> Result<Option<(us
                     "axis {axis} is not one of t, z, y, x"
                 )));
             }
-            let n = index.shape[axis];
-            if !(at.is_finite() && at >= 0.0 && at <= (n - 1) as f64) {
-                return Err(StoreError::OutOfRange(format!(
-                    "cut position {at} is outside axis {axis}, whose grid values run 0..{}",
-                    n - 1
-                )));
-            }
+            // The position's range is checked by `StoreIndex::query`, before any leaf is read.
             Ok(Some((axis, at)))
         }
     }

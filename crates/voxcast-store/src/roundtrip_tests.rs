@@ -74,6 +74,15 @@ fn convert(dir: &Path, shape: &[u64], p: &LayoutParams, memory: u64) -> std::pat
     w.finish().expect("finish")
 }
 
+/// [`convert`] with the smallest memory budget the layout allows (several tiles).
+fn convert_in_small_tiles(dir: &Path, shape: &[u64], p: &LayoutParams) -> std::path::PathBuf {
+    let arrays = layout::plan(shape, DataType::U16, p, u64::MAX)
+        .expect("plan")
+        .arrays;
+    let min = layout::min_tile_bytes(shape, DataType::U16, &arrays);
+    convert(dir, shape, p, (2 * min).max(64))
+}
+
 fn expected(shape: &[u64], sel: &[AxisSelection]) -> Vec<u16> {
     let data = field(shape);
     let oshape: Vec<u64> = sel.iter().map(|s| s.len()).collect();
@@ -158,8 +167,7 @@ proptest! {
         let n = shape.len();
         // Small memory budgets force several tiles.
         let p = params(name, n, k);
-        let min = layout::min_tile_bytes(&shape, DataType::U16, &layout::plan(&shape, DataType::U16, &p, u64::MAX).expect("plan").arrays);
-        let path = convert(dir.path(), &shape, &p, (2 * min).max(64));
+        let path = convert_in_small_tiles(dir.path(), &shape, &p);
         // The whole field and random hyperslabs.
         let mut sels = vec![shape.iter().map(|&s| AxisSelection::full(s)).collect::<Vec<_>>()];
         sels.extend(random_sels);
@@ -340,8 +348,7 @@ proptest! {
             }
         }
         let p = LayoutParams::Bricks { regions, cell, kind: "ia".into() };
-        let min = layout::min_tile_bytes(&shape, DataType::U16, &layout::plan(&shape, DataType::U16, &p, u64::MAX).expect("plan").arrays);
-        let path = convert(dir.path(), &shape, &p, (2 * min).max(64));
+        let path = convert_in_small_tiles(dir.path(), &shape, &p);
         check_store(&path, &shape, &sels);
         // One batched plan gives what separate reads give (chunks shared between queries are
         // read once and scattered to each).
