@@ -1,0 +1,719 @@
+//! One frame: stage 1 (segment lists) and stage 2 (sampling) running concurrently.
+//!
+//! Stage 1 is one thread walking the tiles in Z order and pushing each tile's work into a bounded
+//! queue (the Cell mailbox's role); `threads` stage-2 workers pop tiles as they free up. Both
+//! stages record when they are busy, so a frame reports stage-1 busy time, mean stage-2 busy time
+//! per worker and the time both were busy at once (the data of Figs 5.9 and 6.6).
+
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::camera::{Camera, WorldFromVoxel};
+use crate::kernel::{render_tile, KernelCtx, KernelKind, Shading, TileCounters};
+use crate::minmax_tree::{MinMaxTree, Occupancy};
+use crate::segment_lists::{choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE};
+use crate::transfer_function::{Table, TransferFunction};
+use crate::volume::Volume;
+use crate::RenderError;
+
+/// Largest image edge accepted (a 16k×16k RGBA f32 frame is already 4 GiB).
+pub const MAX_IMAGE_EDGE: usize = 16384;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOptions {
+    pub width: usize,
+    pub height: usize,
+    /// Samples per smallest voxel spacing: the sample distance is `min_spacing / sampling_rate`.
+    pub sampling_rate: f64,
+    /// `false` is the reference mode: no skipping, no early termination, no approximation.
+    pub accel: bool,
+    /// Opacity at which a ray stops (accelerated mode only).
+    pub early_termination: f32,
+    pub approximation: bool,
+    pub refining: bool,
+    /// Subtile edge for the approximation; `None` picks the largest Proposition 1 allows.
+    pub k: Option<usize>,
+    pub threads: usize,
+    pub kernel: Option<KernelKind>,
+    pub shading: Option<Shading>,
+    /// Straight (r, g, b, a) in 0..1, composited behind the volume.
+    pub background: [f32; 4],
+    /// Tiles stage 1 may run ahead of stage 2.
+    pub queue_tiles: usize,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            width: 512,
+            height: 512,
+            sampling_rate: 1.0,
+            accel: true,
+            early_termination: 0.99,
+            approximation: true,
+            refining: true,
+            k: None,
+            threads: 1,
+            kernel: None,
+            shading: None,
+            background: [0.0; 4],
+            queue_tiles: 8,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FrameStats {
+    pub frame_secs: f64,
+    pub setup_secs: f64,
+    pub stage1_busy_secs: f64,
+    /// Mean over workers of the time each spent rendering tiles.
+    pub stage2_busy_secs: f64,
+    /// Wall time during which stage 1 and at least one stage-2 worker were both busy.
+    pub overlap_secs: f64,
+    /// Wall time from the frame's start until the first tile reached stage 2.
+    pub first_tile_secs: f64,
+    pub num_samples: u64,
+    pub num_skipped_samples: u64,
+    pub num_rays: u64,
+    pub num_terminated_rays: u64,
+    pub num_traced_rays: u64,
+    pub num_tiles: usize,
+    pub k: usize,
+    pub margin_voxels: f64,
+    pub num_nonempty_leaves: usize,
+    pub num_leaves: usize,
+    pub threads: usize,
+    pub kernel: String,
+    pub mode: String,
+    pub step_world: f64,
+}
+
+/// A rendered frame: straight-alpha RGBA in 0..1, row-major from the top-left.
+#[derive(Debug, Clone)]
+pub struct Image {
+    pub width: usize,
+    pub height: usize,
+    pub rgba: Vec<[f32; 4]>,
+}
+
+impl Image {
+    pub fn to_rgba8(&self) -> Vec<u8> {
+        self.rgba
+            .iter()
+            .flat_map(|p| p.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8))
+            .collect()
+    }
+}
+
+/// A volume prepared for rendering many frames: samples, world transform and min/max tree.
+#[derive(Debug)]
+pub struct Renderer {
+    pub volume: Volume,
+    pub world_from_voxel: WorldFromVoxel,
+    pub tree: MinMaxTree,
+}
+
+/// Busy intervals, seconds since the frame's start.
+type Spans = Vec<(f64, f64)>;
+
+fn union_length(spans: &mut Spans) -> f64 {
+    spans.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut total = 0.0;
+    let mut cur: Option<(f64, f64)> = None;
+    for &(a, b) in spans.iter() {
+        match cur {
+            Some((ca, cb)) if a <= cb => cur = Some((ca, cb.max(b))),
+            Some((ca, cb)) => {
+                total += cb - ca;
+                cur = Some((a, b));
+            }
+            None => cur = Some((a, b)),
+        }
+    }
+    if let Some((a, b)) = cur {
+        total += b - a;
+    }
+    total
+}
+
+/// Length of the intersection of two span sets' unions.
+fn overlap_length(a: &mut Spans, b: &mut Spans) -> f64 {
+    let ua = union_spans(a);
+    let ub = union_spans(b);
+    let (mut i, mut j, mut total) = (0, 0, 0.0);
+    while i < ua.len() && j < ub.len() {
+        let lo = ua[i].0.max(ub[j].0);
+        let hi = ua[i].1.min(ub[j].1);
+        if hi > lo {
+            total += hi - lo;
+        }
+        if ua[i].1 < ub[j].1 {
+            i += 1;
+        } else {
+            j += 1;
+        }
+    }
+    total
+}
+
+fn union_spans(spans: &mut Spans) -> Spans {
+    spans.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out: Spans = Vec::new();
+    for &(a, b) in spans.iter() {
+        match out.last_mut() {
+            Some(l) if a <= l.1 => l.1 = l.1.max(b),
+            _ => out.push((a, b)),
+        }
+    }
+    out
+}
+
+pub const DEFAULT_LEAF_SIZE: usize = 8;
+
+impl Renderer {
+    pub fn new(
+        volume: Volume,
+        world_from_voxel: WorldFromVoxel,
+        leaf_size: usize,
+    ) -> Result<Self, RenderError> {
+        if !leaf_size.is_power_of_two() || !(2..=64).contains(&leaf_size) {
+            return Err(RenderError::InvalidArgument(format!(
+                "leaf size must be a power of two in [2, 64], got {leaf_size}"
+            )));
+        }
+        let tree = MinMaxTree::build(&volume, leaf_size);
+        Ok(Self {
+            volume,
+            world_from_voxel,
+            tree,
+        })
+    }
+
+    pub fn render(
+        &self,
+        camera: &Camera,
+        tf: &TransferFunction,
+        opts: &RenderOptions,
+    ) -> Result<(Image, FrameStats), RenderError> {
+        let start = Instant::now();
+        if opts.width > MAX_IMAGE_EDGE || opts.height > MAX_IMAGE_EDGE {
+            return Err(RenderError::InvalidArgument(format!(
+                "image size {}x{} exceeds the limit of {MAX_IMAGE_EDGE} pixels per edge",
+                opts.width, opts.height
+            )));
+        }
+        if !(opts.sampling_rate > 0.0 && opts.sampling_rate <= 64.0) {
+            return Err(RenderError::InvalidArgument(format!(
+                "sampling rate must be in (0, 64], got {}",
+                opts.sampling_rate
+            )));
+        }
+        if !(opts.early_termination > 0.0 && opts.early_termination <= 1.0) {
+            return Err(RenderError::InvalidArgument(format!(
+                "early-termination opacity must be in (0, 1], got {}",
+                opts.early_termination
+            )));
+        }
+        if opts.background.iter().any(|c| !(0.0..=1.0).contains(c)) {
+            return Err(RenderError::InvalidArgument(format!(
+                "background must be (r, g, b, a) in [0, 1], got {:?}",
+                opts.background
+            )));
+        }
+        let rays = camera.ray_gen(opts.width, opts.height)?;
+        let kernel = opts.kernel.unwrap_or_else(KernelKind::detect);
+        if !kernel.available() {
+            return Err(RenderError::InvalidArgument(format!(
+                "the {} kernel does not run on this CPU",
+                kernel.name()
+            )));
+        }
+        let wfv = self.world_from_voxel;
+        let step = wfv.min_spacing() / opts.sampling_rate;
+        let volume = &self.volume;
+        let table = Table::build(tf, volume.sample_max(), |s| volume.value_of_sample(s), step)?;
+        let occupancy: Occupancy = self.tree.classify(&table);
+        let mode = if !opts.accel {
+            ListMode::Whole
+        } else if opts.approximation {
+            let k = match opts.k {
+                Some(k) => {
+                    if !k.is_power_of_two() || k > TILE {
+                        return Err(RenderError::InvalidArgument(format!(
+                            "approximation k must be a power of two ≤ {TILE}, got {k}"
+                        )));
+                    }
+                    k
+                }
+                None => choose_k(&rays, &wfv, volume.dims, self.tree.leaf_size, 8),
+            };
+            ListMode::Approximate { k }
+        } else {
+            ListMode::PerPixel
+        };
+        let threads = opts.threads.max(1);
+        let ctx = KernelCtx {
+            volume,
+            table: &table,
+            rays,
+            world_from_voxel: wfv,
+            step,
+            termination: if opts.accel {
+                opts.early_termination
+            } else {
+                f32::INFINITY
+            },
+            leaf_shift: self.tree.leaf_size.trailing_zeros(),
+            leaf_dims: self.tree.level_dims[0].map(|d| d as u32),
+            shading: opts.shading,
+        };
+        let tiles = tiles_in_z_order(opts.width, opts.height);
+        let mut stats = FrameStats {
+            num_tiles: tiles.len(),
+            threads,
+            kernel: kernel.name().into(),
+            mode: match mode {
+                ListMode::Whole => "reference".into(),
+                ListMode::PerPixel => "per-pixel".into(),
+                ListMode::Approximate { .. } => if opts.refining {
+                    "approximation+refining"
+                } else {
+                    "approximation"
+                }
+                .into(),
+            },
+            k: match mode {
+                ListMode::Approximate { k } => k,
+                ListMode::PerPixel => 1,
+                ListMode::Whole => TILE,
+            },
+            num_nonempty_leaves: occupancy.num_nonempty_leaves,
+            num_leaves: occupancy.levels[0].len(),
+            step_world: step,
+            ..Default::default()
+        };
+        let mut stage1 = Stage1::new(&self.tree, &occupancy, rays, wfv, step, mode, opts.refining);
+        stats.margin_voxels = if matches!(mode, ListMode::Approximate { .. }) {
+            stage1.margin_voxels
+        } else {
+            0.0
+        };
+        let mut image = vec![[0f32; 4]; opts.width * opts.height];
+        let setup = start.elapsed().as_secs_f64();
+        stats.setup_secs = setup;
+
+        let (tx, rx) = sync_channel::<TileWork>(opts.queue_tiles.max(1));
+        let rx: Mutex<Receiver<TileWork>> = Mutex::new(rx);
+        let image_slot = Mutex::new(&mut image);
+        let worker_results: Mutex<Vec<(Spans, TileCounters, f64)>> = Mutex::new(Vec::new());
+        let mut stage1_spans: Spans = Vec::new();
+        let mut traced = 0u64;
+        std::thread::scope(|s| {
+            for _ in 0..threads {
+                s.spawn(|| {
+                    let mut spans: Spans = Vec::new();
+                    let mut counters = TileCounters::default();
+                    let mut first = f64::INFINITY;
+                    let mut buf = vec![[0f32; 4]; TILE * TILE];
+                    loop {
+                        let work = {
+                            let Ok(guard) = rx.lock() else { break };
+                            match guard.recv() {
+                                Ok(w) => w,
+                                Err(_) => break,
+                            }
+                        };
+                        let t0 = start.elapsed().as_secs_f64();
+                        first = first.min(t0);
+                        let c = render_tile(kernel, &ctx, &work, &mut buf);
+                        counters.samples += c.samples;
+                        counters.skipped_samples += c.skipped_samples;
+                        counters.rays += c.rays;
+                        counters.terminated_rays += c.terminated_rays;
+                        if let Ok(mut img) = image_slot.lock() {
+                            for y in 0..work.height {
+                                let row = (work.y0 + y) * opts.width + work.x0;
+                                img[row..row + work.width]
+                                    .copy_from_slice(&buf[y * work.width..(y + 1) * work.width]);
+                            }
+                        }
+                        spans.push((t0, start.elapsed().as_secs_f64()));
+                    }
+                    if let Ok(mut r) = worker_results.lock() {
+                        r.push((spans, counters, first));
+                    }
+                });
+            }
+            for (i, &(x0, y0)) in tiles.iter().enumerate() {
+                let t0 = start.elapsed().as_secs_f64();
+                let work = stage1.tile(i, x0, y0);
+                traced += u64::from(work.traced_rays);
+                stage1_spans.push((t0, start.elapsed().as_secs_f64()));
+                if tx.send(work).is_err() {
+                    break;
+                }
+            }
+            drop(tx);
+        });
+        let frame = start.elapsed().as_secs_f64();
+        let results = worker_results.into_inner().unwrap_or_default();
+        let mut all_worker_spans: Spans = Vec::new();
+        let mut busy_sum = 0.0;
+        let mut first = f64::INFINITY;
+        for (mut spans, c, f) in results {
+            busy_sum += union_length(&mut spans);
+            all_worker_spans.extend(spans);
+            stats.num_samples += c.samples;
+            stats.num_skipped_samples += c.skipped_samples;
+            stats.num_rays += c.rays;
+            stats.num_terminated_rays += c.terminated_rays;
+            first = first.min(f);
+        }
+        stats.num_traced_rays = traced;
+        stats.frame_secs = frame;
+        stats.stage1_busy_secs = union_length(&mut stage1_spans.clone());
+        stats.stage2_busy_secs = busy_sum / threads as f64;
+        stats.overlap_secs = overlap_length(&mut stage1_spans, &mut all_worker_spans);
+        stats.first_tile_secs = if first.is_finite() { first } else { frame };
+
+        // Composite over the background and un-premultiply.
+        let bg = opts.background;
+        for p in image.iter_mut() {
+            let w = 1.0 - p[3];
+            let a = p[3] + w * bg[3];
+            let c = [
+                p[0] + w * bg[3] * bg[0],
+                p[1] + w * bg[3] * bg[1],
+                p[2] + w * bg[3] * bg[2],
+            ];
+            *p = if a > 0.0 {
+                [c[0] / a, c[1] / a, c[2] / a, a]
+            } else {
+                [0.0; 4]
+            };
+        }
+        Ok((
+            Image {
+                width: opts.width,
+                height: opts.height,
+                rgba: image,
+            },
+            stats,
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Projection;
+
+    /// A few blobs in empty space: lots of skippable leaves, sharp and soft edges.
+    pub(crate) fn blobs(n: usize) -> Volume {
+        let mut d = Vec::with_capacity(n * n * n);
+        let c = [
+            (0.3, 0.4, 0.5, 0.18),
+            (0.7, 0.6, 0.4, 0.12),
+            (0.5, 0.75, 0.75, 0.08),
+        ];
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    let p = [
+                        x as f64 / (n - 1) as f64,
+                        y as f64 / (n - 1) as f64,
+                        z as f64 / (n - 1) as f64,
+                    ];
+                    let mut v: f64 = 0.0;
+                    for &(cx, cy, cz, r) in &c {
+                        let dd = ((p[0] - cx).powi(2) + (p[1] - cy).powi(2) + (p[2] - cz).powi(2))
+                            .sqrt();
+                        v = v.max(255.0 * (1.0 - dd / r).max(0.0));
+                    }
+                    d.push(v as u8);
+                }
+            }
+        }
+        Volume::from_slice(&d, [n, n, n], None).unwrap()
+    }
+
+    pub(crate) fn tf() -> TransferFunction {
+        TransferFunction {
+            opacity: vec![(0.0, 0.0), (40.0, 0.0), (120.0, 0.3), (200.0, 0.9)],
+            color: vec![(0.0, [0.2, 0.4, 1.0]), (255.0, [1.0, 0.9, 0.3])],
+            unit_distance: 1.0,
+        }
+    }
+
+    /// Deterministic pseudo-random numbers in [0, 1).
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*seed >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    fn orbit(n: usize, az: f64, el: f64, zoom: f64, ortho: bool) -> Camera {
+        let c = (n - 1) as f64 / 2.0;
+        let r = c * 3f64.sqrt();
+        let (az, el) = (az.to_radians(), el.to_radians());
+        let e = [az.sin() * el.cos(), -az.cos() * el.cos(), el.sin()];
+        let up = [-az.sin() * el.sin(), az.cos() * el.sin(), el.cos()];
+        let (dist, projection) = if ortho {
+            (
+                3.0 * r,
+                Projection::Orthographic {
+                    height: 2.0 * r / zoom,
+                },
+            )
+        } else {
+            (
+                r / 15f64.to_radians().sin() / zoom,
+                Projection::Perspective { fov_y_deg: 30.0 },
+            )
+        };
+        Camera {
+            eye: [c + dist * e[0], c + dist * e[1], c + dist * e[2]],
+            target: [c; 3],
+            up,
+            projection,
+        }
+    }
+
+    fn max_diff(a: &Image, b: &Image) -> f32 {
+        a.rgba
+            .iter()
+            .zip(&b.rgba)
+            .flat_map(|(p, q)| (0..4).map(move |i| (p[i] - q[i]).abs()))
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn skipping_never_misses_a_contributing_sample() {
+        // With early termination off, every accelerated mode must equal the reference exactly:
+        // skipping may only drop samples whose opacity is zero.
+        let vol = blobs(40);
+        let r = Renderer::new(vol, WorldFromVoxel::identity(), 4).unwrap();
+        let tf = tf();
+        let mut seed = 7;
+        for view in 0..24 {
+            let az = 360.0 * lcg(&mut seed);
+            let el = 180.0 * lcg(&mut seed) - 90.0;
+            let zoom = 0.6 + 2.5 * lcg(&mut seed);
+            let ortho = view % 3 == 0;
+            let cam = orbit(40, az, el, zoom, ortho);
+            let base = RenderOptions {
+                width: 37,
+                height: 29,
+                threads: 2,
+                ..Default::default()
+            };
+            let (reference, ref_stats) = r
+                .render(
+                    &cam,
+                    &tf,
+                    &RenderOptions {
+                        accel: false,
+                        ..base.clone()
+                    },
+                )
+                .unwrap();
+            for (approximation, refining, k) in [
+                (true, true, None),
+                (true, false, None),
+                (true, true, Some(16)),
+                (false, false, None),
+            ] {
+                let opts = RenderOptions {
+                    approximation,
+                    refining,
+                    k,
+                    early_termination: 1.0,
+                    ..base.clone()
+                };
+                let (img, stats) = r.render(&cam, &tf, &opts).unwrap();
+                assert_eq!(max_diff(&img, &reference), 0.0, "view {view} az {az:.1} el {el:.1} zoom {zoom:.2} ortho {ortho} {opts:?} {stats:?}");
+                assert!(
+                    stats.num_samples > 0 && stats.num_samples < ref_stats.num_samples,
+                    "{stats:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn early_termination_changes_little_and_saves_samples() {
+        let r = Renderer::new(blobs(40), WorldFromVoxel::identity(), 8).unwrap();
+        let tf = TransferFunction {
+            opacity: vec![(0.0, 0.0), (40.0, 0.0), (60.0, 1.0)],
+            ..tf()
+        };
+        let cam = orbit(40, 30.0, 20.0, 1.5, false);
+        let base = RenderOptions {
+            width: 48,
+            height: 48,
+            ..Default::default()
+        };
+        let (a, sa) = r
+            .render(
+                &cam,
+                &tf,
+                &RenderOptions {
+                    early_termination: 1.0,
+                    ..base.clone()
+                },
+            )
+            .unwrap();
+        let (b, sb) = r.render(&cam, &tf, &base).unwrap();
+        assert!(max_diff(&a, &b) <= 0.011);
+        assert!(sb.num_samples < sa.num_samples && sb.num_terminated_rays > 0);
+    }
+
+    #[test]
+    fn constant_box_matches_the_analytic_opacity() {
+        // Orthographic rays along +y through a constant slab of length L: a = 1 - (1 - a0)^L.
+        let n = 33;
+        let d = vec![100u8; n * n * n];
+        let r = Renderer::new(
+            Volume::from_slice(&d, [n, n, n], None).unwrap(),
+            WorldFromVoxel::new([1.0, 0.5, 1.0], [0.0; 3]).unwrap(),
+            8,
+        )
+        .unwrap();
+        let a0 = 0.05;
+        let tf = TransferFunction {
+            opacity: vec![(0.0, a0)],
+            color: vec![(0.0, [1.0, 0.5, 0.25])],
+            unit_distance: 1.0,
+        };
+        let cam = Camera {
+            eye: [16.0, -50.0, 16.0],
+            target: [16.0, 8.0, 16.0],
+            up: [0.0, 0.0, 1.0],
+            projection: Projection::Orthographic { height: 8.0 },
+        };
+        for rate in [1.0, 4.0] {
+            let opts = RenderOptions {
+                width: 8,
+                height: 8,
+                accel: false,
+                sampling_rate: rate,
+                ..Default::default()
+            };
+            let (img, stats) = r.render(&cam, &tf, &opts).unwrap();
+            // y extent is 32 voxels × 0.5 = 16 world units; samples cover it with spacing step.
+            let length = 16.0;
+            let expected = 1.0 - (1.0f64 - a0).powf(length + stats.step_world);
+            for p in &img.rgba {
+                assert!(
+                    (p[3] as f64 - expected).abs() < 2e-4,
+                    "rate {rate}: {} vs {expected}",
+                    p[3]
+                );
+                assert!((p[0] - 1.0).abs() < 1e-5 && (p[1] - 0.5).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn degenerate_and_inside_views_render() {
+        let r = Renderer::new(blobs(24), WorldFromVoxel::identity(), 4).unwrap();
+        let tf = tf();
+        // Straight down the z axis (up along y) and from inside the volume.
+        for cam in [
+            Camera {
+                eye: [11.5, 11.5, 80.0],
+                target: [11.5, 11.5, 0.0],
+                up: [0.0, 1.0, 0.0],
+                projection: Projection::Perspective { fov_y_deg: 40.0 },
+            },
+            Camera {
+                eye: [7.0, 9.0, 12.0],
+                target: [20.0, 12.0, 11.0],
+                up: [0.0, 0.0, 1.0],
+                projection: Projection::Perspective { fov_y_deg: 90.0 },
+            },
+        ] {
+            let base = RenderOptions {
+                width: 32,
+                height: 32,
+                early_termination: 1.0,
+                ..Default::default()
+            };
+            let reference = r
+                .render(
+                    &cam,
+                    &tf,
+                    &RenderOptions {
+                        accel: false,
+                        ..base.clone()
+                    },
+                )
+                .unwrap()
+                .0;
+            let (img, _) = r.render(&cam, &tf, &base).unwrap();
+            assert_eq!(max_diff(&img, &reference), 0.0);
+            assert!(img.rgba.iter().any(|p| p[3] > 0.05));
+        }
+    }
+
+    #[test]
+    fn bad_options_are_errors() {
+        let r = Renderer::new(blobs(8), WorldFromVoxel::identity(), 4).unwrap();
+        let cam = orbit(8, 0.0, 0.0, 1.0, false);
+        let tf = tf();
+        for (opts, what) in [
+            (
+                RenderOptions {
+                    width: 20000,
+                    ..Default::default()
+                },
+                "limit",
+            ),
+            (
+                RenderOptions {
+                    sampling_rate: 0.0,
+                    ..Default::default()
+                },
+                "sampling rate",
+            ),
+            (
+                RenderOptions {
+                    k: Some(3),
+                    ..Default::default()
+                },
+                "power of two",
+            ),
+            (
+                RenderOptions {
+                    background: [2.0, 0.0, 0.0, 1.0],
+                    ..Default::default()
+                },
+                "background",
+            ),
+        ] {
+            let e = r.render(&cam, &tf, &opts).unwrap_err().to_string();
+            assert!(e.contains(what), "{e}");
+        }
+        let transparent = TransferFunction {
+            opacity: vec![(0.0, 0.0)],
+            ..tf
+        };
+        let (img, stats) = r
+            .render(
+                &cam,
+                &transparent,
+                &RenderOptions {
+                    width: 16,
+                    height: 16,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+        assert!(img.rgba.iter().all(|p| p[3] == 0.0) && stats.num_samples == 0);
+    }
+}

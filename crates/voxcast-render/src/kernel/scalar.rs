@@ -1,0 +1,181 @@
+//! The portable kernel: one ray at a time. It defines the semantics the SIMD kernels reproduce
+//! and is the only one that shades.
+
+use super::{KernelCtx, PixelRay, TileCounters};
+use crate::segment_lists::{leaf_hash, LeafHash, TileWork};
+use crate::volume::Samples;
+
+#[inline]
+fn trilinear<T: Copy + Into<f32>>(v: &[T], dims: [usize; 3], p: [f32; 3]) -> f32 {
+    let mut i = [0usize; 3];
+    let mut f = [0f32; 3];
+    for a in 0..3 {
+        let c = p[a].clamp(0.0, (dims[a] - 1) as f32);
+        let fl = (c as usize).min(dims[a] - 2);
+        i[a] = fl;
+        f[a] = c - fl as f32;
+    }
+    let sy = dims[0];
+    let sz = dims[0] * dims[1];
+    let b = i[0] + sy * i[1] + sz * i[2];
+    let g = |o: usize| -> f32 { v[b + o].into() };
+    let x00 = g(0) + f[0] * (g(1) - g(0));
+    let x10 = g(sy) + f[0] * (g(sy + 1) - g(sy));
+    let x01 = g(sz) + f[0] * (g(sz + 1) - g(sz));
+    let x11 = g(sz + sy) + f[0] * (g(sz + sy + 1) - g(sz + sy));
+    let y0 = x00 + f[1] * (x10 - x00);
+    let y1 = x01 + f[1] * (x11 - x01);
+    y0 + f[2] * (y1 - y0)
+}
+
+#[inline]
+fn leaf_of(ctx: &KernelCtx<'_>, p: [f32; 3]) -> ([u32; 3], u32) {
+    let dims = ctx.volume.dims;
+    let mut c = [0u32; 3];
+    for a in 0..3 {
+        let cell = (p[a].clamp(0.0, (dims[a] - 1) as f32) as u32).min(dims[a] as u32 - 2);
+        c[a] = (cell >> ctx.leaf_shift).min(ctx.leaf_dims[a] - 1);
+    }
+    (
+        c,
+        c[0] + ctx.leaf_dims[0] * (c[1] + ctx.leaf_dims[1] * c[2]),
+    )
+}
+
+/// First sample index after the ray leaves leaf `c` (at least `k + 1`).
+#[inline]
+fn k_after_leaf(ctx: &KernelCtx<'_>, ray: &PixelRay, c: [u32; 3], k: u32) -> u32 {
+    let side = 1u32 << ctx.leaf_shift;
+    let dims = ctx.volume.dims;
+    let mut t_exit = f32::INFINITY;
+    for a in 0..3 {
+        let d = ray.dir[a];
+        if d == 0.0 {
+            continue;
+        }
+        let bound = if d > 0.0 {
+            ((c[a] + 1) * side).min(dims[a] as u32 - 1) as f32
+        } else {
+            (c[a] * side) as f32
+        };
+        t_exit = t_exit.min((bound - ray.origin[a]) / d);
+    }
+    let step = ctx.step as f32;
+    let next = (t_exit / step - 1e-3).ceil();
+    if next.is_finite() && next > k as f32 {
+        (next as u32).max(k + 1)
+    } else {
+        k + 1
+    }
+}
+
+fn shade(
+    ctx: &KernelCtx<'_>,
+    v: &dyn Fn([f32; 3]) -> f32,
+    p: [f32; 3],
+    ray: &PixelRay,
+    color: [f32; 3],
+) -> [f32; 3] {
+    let Some(s) = ctx.shading else { return color };
+    let sp = ctx.world_from_voxel.spacing;
+    let mut g = [0f32; 3];
+    for a in 0..3 {
+        let mut p1 = p;
+        let mut p0 = p;
+        p1[a] += 1.0;
+        p0[a] -= 1.0;
+        g[a] = (v(p1) - v(p0)) / (2.0 * sp[a] as f32);
+    }
+    let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+    if n.is_nan() || n <= 1e-12 {
+        return [
+            color[0] * (s.ambient + s.diffuse),
+            color[1] * (s.ambient + s.diffuse),
+            color[2] * (s.ambient + s.diffuse),
+        ];
+    }
+    let l = ray.dir_world;
+    let ndl = ((g[0] * l[0] + g[1] * l[1] + g[2] * l[2]) / n).abs();
+    let spec = s.specular * ndl.powf(s.shininess);
+    let k = s.ambient + s.diffuse * ndl;
+    [
+        (color[0] * k + spec).min(1.0),
+        (color[1] * k + spec).min(1.0),
+        (color[2] * k + spec).min(1.0),
+    ]
+}
+
+fn render_typed<T: Copy + Into<f32>>(
+    v: &[T],
+    ctx: &KernelCtx<'_>,
+    work: &TileWork,
+    out: &mut [[f32; 4]],
+) -> TileCounters {
+    let dims = ctx.volume.dims;
+    let table = ctx.table;
+    let step = ctx.step as f32;
+    let mut n = TileCounters::default();
+    let sample_at = |p: [f32; 3]| trilinear(v, dims, p);
+    for py in work.y0..work.y0 + work.height {
+        for px in work.x0..work.x0 + work.width {
+            let ray = ctx.pixel_ray(px, py);
+            n.rays += 1;
+            let cell = work.cell_of(px, py);
+            let ranges = &work.ranges
+                [work.cell_offsets[cell] as usize..work.cell_offsets[cell + 1] as usize];
+            let hash: Option<&LeafHash> = work.hashes.get(cell);
+            let mut acc = [0f32; 4];
+            'ray: for r in ranges {
+                let k_end = r[1].min(ray.k_last);
+                let mut k = r[0].max(ray.k_first);
+                while k <= k_end {
+                    let t = k as f32 * step;
+                    let p = [
+                        ray.origin[0] + t * ray.dir[0],
+                        ray.origin[1] + t * ray.dir[1],
+                        ray.origin[2] + t * ray.dir[2],
+                    ];
+                    if let Some(h) = hash {
+                        let (c, id) = leaf_of(ctx, p);
+                        let key = leaf_hash(id);
+                        if h[(key >> 5) as usize] & (1 << (key & 31)) == 0 {
+                            let next = k_after_leaf(ctx, &ray, c, k);
+                            n.skipped_samples += u64::from(next.min(k_end + 1) - k);
+                            k = next;
+                            continue;
+                        }
+                    }
+                    n.samples += 1;
+                    let s = sample_at(p);
+                    let e = table.entry(s);
+                    let mut rgba = table.rgba[e];
+                    if rgba[3] > 0.0 {
+                        if ctx.shading.is_some() {
+                            let c = shade(ctx, &sample_at, p, &ray, table.color[e]);
+                            rgba = [c[0] * rgba[3], c[1] * rgba[3], c[2] * rgba[3], rgba[3]];
+                        }
+                        let w = 1.0 - acc[3];
+                        acc[0] += w * rgba[0];
+                        acc[1] += w * rgba[1];
+                        acc[2] += w * rgba[2];
+                        acc[3] += w * rgba[3];
+                        if acc[3] >= ctx.termination {
+                            n.terminated_rays += 1;
+                            break 'ray;
+                        }
+                    }
+                    k += 1;
+                }
+            }
+            out[(py - work.y0) * work.width + (px - work.x0)] = acc;
+        }
+    }
+    n
+}
+
+pub fn render_tile(ctx: &KernelCtx<'_>, work: &TileWork, out: &mut [[f32; 4]]) -> TileCounters {
+    match &ctx.volume.samples {
+        Samples::U8(v) => render_typed(v, ctx, work, out),
+        Samples::U16(v) => render_typed(v, ctx, work, out),
+    }
+}

@@ -1,0 +1,35 @@
+//! Ray-cast volume rendering as a two-stage streaming pipeline (Kim 2008, ch. 5–6).
+//!
+//! | module | role |
+//! |---|---|
+//! | [`camera`] | look-at cameras, primary rays, `world_from_voxel` |
+//! | [`transfer_function`] | piecewise-linear colour/opacity, opacity-corrected lookup tables |
+//! | [`volume`] | the kernels' sample grid (`u8` or 16-bit codes) |
+//! | [`minmax_tree`] | min/max octree over bricks, classified per transfer function |
+//! | [`segment_lists`] | stage 1: per-tile ray-segment lists, approximation + refining |
+//! | [`kernel`] | stage 2: sampling, compositing, early ray termination (scalar / AVX2 / AVX-512) |
+//! | [`frame`] | both stages run concurrently through a bounded queue, with busy-time stats |
+
+#![cfg_attr(test, allow(clippy::unwrap_used))]
+
+pub mod camera;
+pub mod frame;
+pub mod kernel;
+pub mod minmax_tree;
+pub mod segment_lists;
+pub mod transfer_function;
+pub mod volume;
+
+pub use camera::{Camera, Projection, RayGen, WorldFromVoxel};
+pub use frame::{FrameStats, Image, RenderOptions, Renderer};
+pub use kernel::{KernelKind, Shading};
+pub use transfer_function::TransferFunction;
+pub use volume::Volume;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("{0}")]
+    InvalidArgument(String),
+    #[error("{0}")]
+    InvalidData(String),
+}

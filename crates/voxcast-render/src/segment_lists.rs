@@ -1,0 +1,442 @@
+//! Stage 1: per-tile lists of the ray segments that can contribute (§5.3.1–5.3.2).
+//!
+//! A ray is traced through the min/max octree (classified for the current transfer function);
+//! every non-empty leaf it crosses contributes the ray interval inside the leaf's box, offset `R`
+//! and length `L` in the paper's words, kept here as [R, R + L] in world arc length and finally as
+//! inclusive ranges of sample indices `k` on the frame's sampling grid `t_k = k * step`.
+//!
+//! **Approximation.** Only the rays through the corners of k×k-pixel subtiles are traced (shared
+//! between neighbouring subtiles and tiles); a subtile renders every pixel with the union of its
+//! four corners' lists. `k` follows Proposition 1: the rays of neighbouring corners stay within half
+//! a leaf of each other inside the volume. Proposition 1 alone does not make the union safe in
+//! 3-D (a leaf can slip between four rays), so each corner ray tests leaves *dilated* by the largest
+//! distance, at equal `t`, from any pixel ray of the subtile to its nearest corner ray
+//! (`k/√2` pixels at the far end of the volume): any sample of a pixel ray inside a non-empty leaf
+//! is then inside that leaf's dilated box on some corner ray, at the same `t`, so it lies in the
+//! union. Nothing non-empty is ever missed; the price is a margin of at most ~3 voxels per segment.
+//!
+//! **Refining.** Each corner ray also records the non-empty leaves it met in a 1,024-bit table
+//! keyed by a universal (multiply–shift) hash of the leaf index; a subtile ORs its four corners'
+//! tables, and stage 2 skips samples whose leaf is not in the table (false positives only cost
+//! samples, false negatives cannot happen).
+
+use crate::camera::{RayGen, Vec3, WorldFromVoxel};
+use crate::minmax_tree::{MinMaxTree, Occupancy};
+
+/// Tile edge in pixels (the unit handed to one stage-2 worker).
+pub const TILE: usize = 16;
+pub const HASH_BITS: u32 = 10;
+pub const HASH_WORDS: usize = (1 << HASH_BITS) / 32;
+/// An odd multiplier drawn at random once; multiply–shift hashing is a universal family.
+pub const HASH_MUL: u32 = 0x9E37_79B1;
+
+pub type LeafHash = [u32; HASH_WORDS];
+
+#[inline]
+pub fn leaf_hash(leaf_linear: u32) -> u32 {
+    leaf_linear.wrapping_mul(HASH_MUL) >> (32 - HASH_BITS)
+}
+
+/// What stage 1 hands stage 2 for one tile.
+#[derive(Debug, Clone)]
+pub struct TileWork {
+    pub index: usize,
+    /// Pixel origin and size (clipped to the image).
+    pub x0: usize,
+    pub y0: usize,
+    pub width: usize,
+    pub height: usize,
+    /// Pixels per cell edge: a cell's pixels share one range list (and hash table).
+    pub cell: usize,
+    pub cells_per_row: usize,
+    /// `ranges[cell_offsets[c]..cell_offsets[c + 1]]` are cell c's inclusive sample-index ranges,
+    /// sorted and disjoint; stage 2 still clips them to each pixel ray's entry into the volume.
+    pub cell_offsets: Vec<u32>,
+    pub ranges: Vec<[u32; 2]>,
+    /// Per cell, when refining.
+    pub hashes: Vec<LeafHash>,
+    /// Number of rays stage 1 traced for this tile (corner rays shared with earlier tiles count
+    /// where they were first traced).
+    pub traced_rays: u32,
+}
+
+impl TileWork {
+    #[inline]
+    pub fn cell_of(&self, px: usize, py: usize) -> usize {
+        ((py - self.y0) / self.cell) * self.cells_per_row + (px - self.x0) / self.cell
+    }
+}
+
+/// How stage 1 makes the lists.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ListMode {
+    /// No skipping: one list per tile covering the whole ray (the reference mode).
+    Whole,
+    /// One exactly traced ray per pixel.
+    PerPixel,
+    /// Corner rays of k×k subtiles, k a power of two dividing [`TILE`].
+    Approximate { k: usize },
+}
+
+/// Tiles of a `width`×`height` image in Z (Morton) order: (tile index, x0, y0).
+pub fn tiles_in_z_order(width: usize, height: usize) -> Vec<(usize, usize)> {
+    let (tw, th) = (width.div_ceil(TILE), height.div_ceil(TILE));
+    let side = tw.max(th).next_power_of_two();
+    let mut out = Vec::with_capacity(tw * th);
+    for m in 0..side * side {
+        let (mut x, mut y) = (0usize, 0usize);
+        for b in 0..usize::BITS as usize / 2 {
+            x |= ((m >> (2 * b)) & 1) << b;
+            y |= ((m >> (2 * b + 1)) & 1) << b;
+        }
+        if x < tw && y < th {
+            out.push((x * TILE, y * TILE));
+        }
+    }
+    out
+}
+
+/// Slab test of a ray against a box; returns (t_enter, t_exit) if they overlap.
+#[inline]
+pub fn ray_box(o: Vec3, inv_d: Vec3, lo: Vec3, hi: Vec3) -> Option<(f64, f64)> {
+    let mut t0 = f64::NEG_INFINITY;
+    let mut t1 = f64::INFINITY;
+    for a in 0..3 {
+        if inv_d[a].is_infinite() {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return None;
+            }
+        } else {
+            let ta = (lo[a] - o[a]) * inv_d[a];
+            let tb = (hi[a] - o[a]) * inv_d[a];
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
+#[inline]
+pub fn inverse(d: Vec3) -> Vec3 {
+    [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]]
+}
+
+/// A traced ray: merged [t0, t1] intervals (world arc length) and the leaves met.
+#[derive(Debug, Clone, Default)]
+pub struct TracedRay {
+    pub intervals: Vec<(f64, f64)>,
+    pub hash: Option<Box<LeafHash>>,
+}
+
+/// Stage 1 for one frame.
+#[derive(Debug)]
+pub struct Stage1<'a> {
+    pub tree: &'a MinMaxTree,
+    pub occupancy: &'a Occupancy,
+    pub rays: RayGen,
+    pub world_from_voxel: WorldFromVoxel,
+    pub step: f64,
+    pub mode: ListMode,
+    pub refining: bool,
+    /// Leaf dilation in voxels (see the module docs).
+    pub margin_voxels: f64,
+    corners: Vec<Option<TracedRay>>,
+    corner_cols: usize,
+    stack: Vec<(usize, [usize; 3])>,
+    scratch: Vec<(f64, f64)>,
+}
+
+/// Upper bound of the distance from the eye to the volume (for Proposition 1 and the margin).
+pub fn far_distance(rays: &RayGen, wfv: &WorldFromVoxel, dims: [usize; 3]) -> f64 {
+    let mut far: f64 = 0.0;
+    for c in 0..8 {
+        let v = [
+            if c & 1 == 0 {
+                0.0
+            } else {
+                (dims[0] - 1) as f64
+            },
+            if c & 2 == 0 {
+                0.0
+            } else {
+                (dims[1] - 1) as f64
+            },
+            if c & 4 == 0 {
+                0.0
+            } else {
+                (dims[2] - 1) as f64
+            },
+        ];
+        let w = wfv.point(v);
+        let d = crate::camera::sub(w, rays.eye);
+        far = far.max(crate::camera::norm(d));
+    }
+    far
+}
+
+/// Proposition 1: the largest k (≤ `k_max`, a power of two) whose neighbouring corner rays stay
+/// within half a leaf of each other everywhere inside the volume.
+pub fn choose_k(
+    rays: &RayGen,
+    wfv: &WorldFromVoxel,
+    dims: [usize; 3],
+    leaf_size: usize,
+    k_max: usize,
+) -> usize {
+    let far = far_distance(rays, wfv, dims);
+    let half_leaf = 0.5 * leaf_size as f64 * wfv.min_spacing();
+    let mut k = k_max.clamp(1, TILE).next_power_of_two().min(TILE);
+    while k > 1 && rays.ray_separation(k as f64, far) > half_leaf {
+        k /= 2;
+    }
+    k
+}
+
+impl<'a> Stage1<'a> {
+    pub fn new(
+        tree: &'a MinMaxTree,
+        occupancy: &'a Occupancy,
+        rays: RayGen,
+        world_from_voxel: WorldFromVoxel,
+        step: f64,
+        mode: ListMode,
+        refining: bool,
+    ) -> Self {
+        let far = far_distance(&rays, &world_from_voxel, tree.volume_dims);
+        // Rounding slack so samples on a leaf face are never lost to floating point.
+        let eps = 1e-3;
+        let (margin_voxels, corner_cols, n_corners) = match mode {
+            ListMode::Approximate { k } => {
+                let m = rays.ray_separation(k as f64 / std::f64::consts::SQRT_2, far)
+                    / world_from_voxel.min_spacing();
+                let cols = rays.width.div_ceil(TILE) * TILE / k + 1;
+                let rows = rays.height.div_ceil(TILE) * TILE / k + 1;
+                (m * (1.0 + 1e-9) + eps, cols, cols * rows)
+            }
+            _ => (eps, 0, 0),
+        };
+        Self {
+            tree,
+            occupancy,
+            rays,
+            world_from_voxel,
+            step,
+            mode,
+            refining: refining && matches!(mode, ListMode::Approximate { .. }),
+            margin_voxels,
+            corners: vec![None; n_corners],
+            corner_cols,
+            stack: Vec::new(),
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Traces one ray through the classified tree.
+    pub fn trace(&mut self, px: f64, py: f64, with_hash: bool) -> TracedRay {
+        let (o_w, d_w) = self.rays.ray_in_world(px, py);
+        let o = self.world_from_voxel.voxel_from_world_point(o_w);
+        let d = self.world_from_voxel.voxel_from_world_dir(d_w);
+        let inv = inverse(d);
+        let m = self.margin_voxels;
+        let top = self.tree.num_levels() - 1;
+        let leaf_dims = self.tree.level_dims[0];
+        let mut hash = with_hash.then(|| Box::new([0u32; HASH_WORDS]));
+        self.stack.clear();
+        self.scratch.clear();
+        self.stack.push((top, [0, 0, 0]));
+        while let Some((level, c)) = self.stack.pop() {
+            let nd = self.tree.level_dims[level];
+            if !self.occupancy.levels[level][c[0] + nd[0] * (c[1] + nd[1] * c[2])] {
+                continue;
+            }
+            let (lo, hi) = self.tree.node_box(level, c);
+            let lo = [lo[0] - m, lo[1] - m, lo[2] - m];
+            let hi = [hi[0] + m, hi[1] + m, hi[2] + m];
+            let Some((t0, t1)) = ray_box(o, inv, lo, hi) else {
+                continue;
+            };
+            if t1 < 0.0 {
+                continue;
+            }
+            if level == 0 {
+                self.scratch.push((t0.max(0.0), t1));
+                if let Some(h) = hash.as_deref_mut() {
+                    let key =
+                        leaf_hash((c[0] + leaf_dims[0] * (c[1] + leaf_dims[1] * c[2])) as u32);
+                    h[(key >> 5) as usize] |= 1 << (key & 31);
+                }
+                continue;
+            }
+            let cd = self.tree.level_dims[level - 1];
+            for i in 0..8 {
+                let cc = [
+                    2 * c[0] + (i & 1),
+                    2 * c[1] + ((i >> 1) & 1),
+                    2 * c[2] + (i >> 2),
+                ];
+                if cc[0] < cd[0] && cc[1] < cd[1] && cc[2] < cd[2] {
+                    self.stack.push((level - 1, cc));
+                }
+            }
+        }
+        let intervals = merge_intervals(&mut self.scratch);
+        TracedRay { intervals, hash }
+    }
+
+    fn corner(&mut self, cx: usize, cy: usize, k: usize, traced: &mut u32) -> &TracedRay {
+        let i = cy * self.corner_cols + cx;
+        if self.corners[i].is_none() {
+            let with_hash = self.refining;
+            let r = self.trace((cx * k) as f64, (cy * k) as f64, with_hash);
+            self.corners[i] = Some(r);
+            *traced += 1;
+        }
+        self.corners[i].as_ref().unwrap_or_else(|| unreachable!())
+    }
+
+    /// Builds the work of the tile at pixel (x0, y0).
+    pub fn tile(&mut self, index: usize, x0: usize, y0: usize) -> TileWork {
+        let width = TILE.min(self.rays.width - x0);
+        let height = TILE.min(self.rays.height - y0);
+        let mut work = TileWork {
+            index,
+            x0,
+            y0,
+            width,
+            height,
+            cell: TILE,
+            cells_per_row: 1,
+            cell_offsets: vec![0],
+            ranges: Vec::new(),
+            hashes: Vec::new(),
+            traced_rays: 0,
+        };
+        match self.mode {
+            ListMode::Whole => {
+                work.ranges.push([0, u32::MAX]);
+                work.cell_offsets.push(1);
+            }
+            ListMode::PerPixel => {
+                work.cell = 1;
+                work.cells_per_row = width;
+                for py in y0..y0 + height {
+                    for px in x0..x0 + width {
+                        let r = self.trace(px as f64 + 0.5, py as f64 + 0.5, false);
+                        work.traced_rays += 1;
+                        push_ranges(&r.intervals, self.step, &mut work.ranges);
+                        work.cell_offsets.push(work.ranges.len() as u32);
+                    }
+                }
+            }
+            ListMode::Approximate { k } => {
+                work.cell = k;
+                work.cells_per_row = width.div_ceil(k);
+                let rows = height.div_ceil(k);
+                let mut traced = 0;
+                let mut union: Vec<(f64, f64)> = Vec::new();
+                for sy in 0..rows {
+                    for sx in 0..work.cells_per_row {
+                        let (cx, cy) = (x0 / k + sx, y0 / k + sy);
+                        union.clear();
+                        let mut hash = [0u32; HASH_WORDS];
+                        for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                            let r = self.corner(cx + dx, cy + dy, k, &mut traced);
+                            union.extend_from_slice(&r.intervals);
+                            if let Some(h) = &r.hash {
+                                for (a, b) in hash.iter_mut().zip(h.iter()) {
+                                    *a |= b;
+                                }
+                            }
+                        }
+                        let merged = merge_intervals(&mut union);
+                        push_ranges(&merged, self.step, &mut work.ranges);
+                        work.cell_offsets.push(work.ranges.len() as u32);
+                        if self.refining {
+                            work.hashes.push(hash);
+                        }
+                    }
+                }
+                work.traced_rays = traced;
+            }
+        }
+        work
+    }
+}
+
+/// Sorts and merges overlapping intervals (consumes `v`'s contents).
+pub fn merge_intervals(v: &mut Vec<(f64, f64)>) -> Vec<(f64, f64)> {
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out: Vec<(f64, f64)> = Vec::with_capacity(v.len());
+    for &(a, b) in v.iter() {
+        match out.last_mut() {
+            Some(last) if a <= last.1 => last.1 = last.1.max(b),
+            _ => out.push((a, b)),
+        }
+    }
+    v.clear();
+    out
+}
+
+/// Appends the inclusive sample-index ranges of merged intervals, merging touching ranges.
+pub fn push_ranges(intervals: &[(f64, f64)], step: f64, out: &mut Vec<[u32; 2]>) {
+    let start = out.len();
+    for &(a, b) in intervals {
+        let k0 = (a / step).ceil().max(0.0);
+        let k1 = (b / step).floor();
+        if k1 < k0 {
+            continue;
+        }
+        let (k0, k1) = (
+            k0.min(u32::MAX as f64) as u32,
+            k1.min(u32::MAX as f64) as u32,
+        );
+        if out.len() > start {
+            let last = out.last_mut().unwrap_or_else(|| unreachable!());
+            if k0 <= last[1].saturating_add(1) {
+                last[1] = last[1].max(k1);
+                continue;
+            }
+        }
+        out.push([k0, k1]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn z_order_covers_every_tile_once() {
+        let t = tiles_in_z_order(100, 40);
+        assert_eq!(t.len(), 7 * 3);
+        let mut s = t.clone();
+        s.sort();
+        s.dedup();
+        assert_eq!(s.len(), t.len());
+        assert_eq!(&t[..4], &[(0, 0), (16, 0), (0, 16), (16, 16)]);
+    }
+
+    #[test]
+    fn intervals_and_ranges() {
+        let mut v = vec![(5.0, 6.0), (0.5, 2.0), (1.5, 3.0), (6.0, 6.2)];
+        assert_eq!(merge_intervals(&mut v), vec![(0.5, 3.0), (5.0, 6.2)]);
+        let mut r = Vec::new();
+        push_ranges(
+            &[(0.5, 3.0), (3.2, 3.9), (4.0, 4.5), (7.1, 7.2)],
+            1.0,
+            &mut r,
+        );
+        // [1,3], [4,4] touches → [1,4]; (3.2,3.9) holds no sample; (7.1,7.2) none.
+        assert_eq!(r, vec![[1, 4]]);
+    }
+
+    #[test]
+    fn ray_box_hits_and_misses() {
+        let inv = inverse([1.0, 0.0, 0.0]);
+        assert_eq!(
+            ray_box([-1.0, 0.5, 0.5], inv, [0.0; 3], [1.0; 3]),
+            Some((1.0, 2.0))
+        );
+        assert_eq!(ray_box([-1.0, 1.5, 0.5], inv, [0.0; 3], [1.0; 3]), None);
+    }
+}
