@@ -20,20 +20,25 @@ from .errors import (
 )
 from .iso import marching_cubes
 from .mesh import Mesh, MeshBatch
+from .render import Camera, Renderer, RenderStats, TransferFunction, render
 from .store import IoStats, Store, open
 
 __version__ = "0.1.0"
 
 __all__ = [
     "LAYOUTS",
+    "Camera",
     "CorruptIndexError",
     "CorruptStoreError",
     "IoStats",
     "Mesh",
     "MeshBatch",
+    "RenderStats",
+    "Renderer",
     "StaleIndexError",
     "Store",
     "StoreFormatError",
+    "TransferFunction",
     "VoxcastError",
     "__version__",
     "convert",
@@ -42,5 +47,6 @@ __all__ = [
     "marching_cubes",
     "open",
     "plan",
+    "render",
     "sources",
 ]

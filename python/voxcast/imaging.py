@@ -173,3 +173,33 @@ def save_mesh_preview(
         Path(tmp).unlink(missing_ok=True)
         raise
     return p
+
+
+def save_image(image: np.ndarray, path: str | os.PathLike[str]) -> Path:
+    """Writes an ``(h, w, 3|4)`` uint8 image (or float in 0..1) as PNG, row 0 at the top, via a
+    temporary file renamed into place; ``.npy`` keeps the raw array."""
+    from PIL import Image
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".png", ".npy"):
+        raise ValueError(f"{p}: output must end in .png or .npy")
+    arr = np.asarray(image)
+    if arr.ndim != 3 or arr.shape[2] not in (3, 4):
+        raise ValueError(f"expected an (h, w, 3|4) image, got shape {arr.shape}")
+    if suffix == ".png" and arr.dtype != np.uint8:
+        arr = (np.clip(arr, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    fd, tmp = _atomic_target(p)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            if suffix == ".npy":
+                np.save(f, arr)
+            else:
+                Image.fromarray(arr, mode="RGBA" if arr.shape[2] == 4 else "RGB").save(
+                    f, format="PNG"
+                )
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return p

@@ -5,6 +5,8 @@
 //! (no intermediate copy); `StoreWriter.write_tile` borrows the caller's C-contiguous array without
 //! copying. The GIL is released during I/O.
 
+mod render;
+
 use std::path::PathBuf;
 
 use numpy::{
@@ -861,6 +863,7 @@ fn cut_isosurface<'py>(
 /// Registers the module's contents (called by the `voxcast._native` shim).
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeStore>()?;
+    render::register(m)?;
     m.add_class::<NativeWriter>()?;
     m.add_class::<NativeMeshStream>()?;
     m.add_function(wrap_pyfunction!(plan_layout, m)?)?;

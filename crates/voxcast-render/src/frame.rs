@@ -13,11 +13,26 @@ use serde::Serialize;
 
 use crate::camera::{Camera, WorldFromVoxel};
 use crate::kernel::{render_tile, KernelCtx, KernelKind, Shading, TileCounters};
+use crate::leaf_grid::LeafGrid;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
-use crate::segment_lists::{choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE};
+use crate::segment_lists::{
+    approximation_margin, choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE,
+};
 use crate::transfer_function::{Table, TransferFunction};
 use crate::volume::Volume;
 use crate::RenderError;
+
+/// How stage 2 skips samples in empty leaves inside a segment (§5.3.2 "refining").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refining {
+    Off,
+    /// The paper's per-subtile universal-hash tables of non-empty leaves, built by stage 1.
+    Hash,
+    /// One exact bit per leaf for the whole frame (4 KiB for 256³ at 8³ leaves): no false
+    /// positives and no stage-1 work. The hash tables exist because an SPE's 256 KiB local store
+    /// cannot hold the leaf map; a core's L1 can.
+    Bitmap,
+}
 
 /// Largest image edge accepted (a 16k×16k RGBA f32 frame is already 4 GiB).
 pub const MAX_IMAGE_EDGE: usize = 16384;
@@ -33,7 +48,7 @@ pub struct RenderOptions {
     /// Opacity at which a ray stops (accelerated mode only).
     pub early_termination: f32,
     pub approximation: bool,
-    pub refining: bool,
+    pub refining: Refining,
     /// Subtile edge for the approximation; `None` picks the largest Proposition 1 allows.
     pub k: Option<usize>,
     pub threads: usize,
@@ -54,7 +69,7 @@ impl Default for RenderOptions {
             accel: true,
             early_termination: 0.99,
             approximation: true,
-            refining: true,
+            refining: Refining::Bitmap,
             k: None,
             threads: 1,
             kernel: None,
@@ -249,14 +264,32 @@ impl Renderer {
                     }
                     k
                 }
-                None => choose_k(&rays, &wfv, volume.dims, self.tree.leaf_size, 8),
+                None => match choose_k(&rays, &wfv, volume.dims, self.tree.leaf_size, 8) {
+                    Some(k) => k,
+                    None => 0,
+                },
             };
-            ListMode::Approximate { k }
+            let margin = approximation_margin(&rays, &wfv, volume.dims, k.max(1));
+            if k == 0 {
+                ListMode::PerPixel
+            } else if margin >= self.tree.leaf_size as f64 {
+                return Err(RenderError::InvalidArgument(format!(
+                    "approximation k={k}: corner rays drift {margin:.1} voxels apart inside the volume, \
+                     more than a leaf ({}); use a smaller k",
+                    self.tree.leaf_size
+                )));
+            } else {
+                ListMode::Approximate { k }
+            }
         } else {
             ListMode::PerPixel
         };
         let threads = opts.threads.max(1);
+        let grid = LeafGrid::new(&self.tree, &occupancy);
+        let approximate = matches!(mode, ListMode::Approximate { .. });
         let ctx = KernelCtx {
+            leaf_bitmap: (approximate && opts.refining == Refining::Bitmap)
+                .then_some(grid.bitmap.as_slice()),
             volume,
             table: &table,
             rays,
@@ -279,10 +312,10 @@ impl Renderer {
             mode: match mode {
                 ListMode::Whole => "reference".into(),
                 ListMode::PerPixel => "per-pixel".into(),
-                ListMode::Approximate { .. } => if opts.refining {
-                    "approximation+refining"
-                } else {
-                    "approximation"
+                ListMode::Approximate { .. } => match opts.refining {
+                    Refining::Hash => "approximation+refining(hash)",
+                    Refining::Bitmap => "approximation+refining(bitmap)",
+                    Refining::Off => "approximation",
                 }
                 .into(),
             },
@@ -296,7 +329,9 @@ impl Renderer {
             step_world: step,
             ..Default::default()
         };
-        let mut stage1 = Stage1::new(&self.tree, &occupancy, rays, wfv, step, mode, opts.refining);
+        let use_hash =
+            opts.refining == Refining::Hash && matches!(mode, ListMode::Approximate { .. });
+        let mut stage1 = Stage1::new(&self.tree, &grid, rays, wfv, step, mode, use_hash);
         stats.margin_voxels = if matches!(mode, ListMode::Approximate { .. }) {
             stage1.margin_voxels
         } else {
@@ -507,8 +542,8 @@ mod tests {
             let ortho = view % 3 == 0;
             let cam = orbit(40, az, el, zoom, ortho);
             let base = RenderOptions {
-                width: 37,
-                height: 29,
+                width: 67,
+                height: 45,
                 threads: 2,
                 ..Default::default()
             };
@@ -523,10 +558,11 @@ mod tests {
                 )
                 .unwrap();
             for (approximation, refining, k) in [
-                (true, true, None),
-                (true, false, None),
-                (true, true, Some(16)),
-                (false, false, None),
+                (true, Refining::Bitmap, None),
+                (true, Refining::Hash, None),
+                (true, Refining::Off, None),
+                (true, Refining::Hash, Some(2)),
+                (false, Refining::Off, None),
             ] {
                 let opts = RenderOptions {
                     approximation,

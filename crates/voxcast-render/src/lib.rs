@@ -6,6 +6,7 @@
 //! | [`transfer_function`] | piecewise-linear colour/opacity, opacity-corrected lookup tables |
 //! | [`volume`] | the kernels' sample grid (`u8` or 16-bit codes) |
 //! | [`minmax_tree`] | min/max octree over bricks, classified per transfer function |
+//! | [`leaf_grid`] | the classified leaf level, padded; the DDA leaf walk of stage 1 |
 //! | [`segment_lists`] | stage 1: per-tile ray-segment lists, approximation + refining |
 //! | [`kernel`] | stage 2: sampling, compositing, early ray termination (scalar / AVX2 / AVX-512) |
 //! | [`frame`] | both stages run concurrently through a bounded queue, with busy-time stats |
@@ -15,6 +16,7 @@
 pub mod camera;
 pub mod frame;
 pub mod kernel;
+pub mod leaf_grid;
 pub mod minmax_tree;
 pub mod segment_lists;
 pub mod transfer_function;

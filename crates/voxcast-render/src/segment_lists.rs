@@ -21,7 +21,8 @@
 //! samples, false negatives cannot happen).
 
 use crate::camera::{RayGen, Vec3, WorldFromVoxel};
-use crate::minmax_tree::{MinMaxTree, Occupancy};
+use crate::leaf_grid::LeafGrid;
+use crate::minmax_tree::MinMaxTree;
 
 /// Tile edge in pixels (the unit handed to one stage-2 worker).
 pub const TILE: usize = 16;
@@ -132,7 +133,6 @@ pub struct TracedRay {
 #[derive(Debug)]
 pub struct Stage1<'a> {
     pub tree: &'a MinMaxTree,
-    pub occupancy: &'a Occupancy,
     pub rays: RayGen,
     pub world_from_voxel: WorldFromVoxel,
     pub step: f64,
@@ -142,7 +142,7 @@ pub struct Stage1<'a> {
     pub margin_voxels: f64,
     corners: Vec<Option<TracedRay>>,
     corner_cols: usize,
-    stack: Vec<(usize, [usize; 3])>,
+    grid: &'a LeafGrid,
     scratch: Vec<(f64, f64)>,
 }
 
@@ -174,50 +174,59 @@ pub fn far_distance(rays: &RayGen, wfv: &WorldFromVoxel, dims: [usize; 3]) -> f6
     far
 }
 
-/// Proposition 1: the largest k (≤ `k_max`, a power of two) whose neighbouring corner rays stay
-/// within half a leaf of each other everywhere inside the volume.
+/// Proposition 1: the largest k (a power of two ≤ `k_max`) whose neighbouring corner rays stay
+/// within one leaf of each other everywhere inside the volume; `None` when even neighbouring
+/// pixels' rays drift further apart than that (then every pixel is traced).
 pub fn choose_k(
     rays: &RayGen,
     wfv: &WorldFromVoxel,
     dims: [usize; 3],
     leaf_size: usize,
     k_max: usize,
-) -> usize {
+) -> Option<usize> {
     let far = far_distance(rays, wfv, dims);
-    let half_leaf = 0.5 * leaf_size as f64 * wfv.min_spacing();
+    let leaf = leaf_size as f64 * wfv.min_spacing();
     let mut k = k_max.clamp(1, TILE).next_power_of_two().min(TILE);
-    while k > 1 && rays.ray_separation(k as f64, far) > half_leaf {
+    while k > 1 && rays.ray_separation(k as f64, far) > leaf {
         k /= 2;
     }
-    k
+    (rays.ray_separation(k as f64, far) <= leaf).then_some(k)
+}
+
+/// The leaf dilation, in voxels, that makes a k×k subtile's corner rays cover its pixel rays.
+pub fn approximation_margin(
+    rays: &RayGen,
+    wfv: &WorldFromVoxel,
+    dims: [usize; 3],
+    k: usize,
+) -> f64 {
+    let far = far_distance(rays, wfv, dims);
+    rays.ray_separation(k as f64 / std::f64::consts::SQRT_2, far) / wfv.min_spacing() * (1.0 + 1e-9)
 }
 
 impl<'a> Stage1<'a> {
     pub fn new(
         tree: &'a MinMaxTree,
-        occupancy: &'a Occupancy,
+        grid: &'a LeafGrid,
         rays: RayGen,
         world_from_voxel: WorldFromVoxel,
         step: f64,
         mode: ListMode,
         refining: bool,
     ) -> Self {
-        let far = far_distance(&rays, &world_from_voxel, tree.volume_dims);
         // Rounding slack so samples on a leaf face are never lost to floating point.
         let eps = 1e-3;
         let (margin_voxels, corner_cols, n_corners) = match mode {
             ListMode::Approximate { k } => {
-                let m = rays.ray_separation(k as f64 / std::f64::consts::SQRT_2, far)
-                    / world_from_voxel.min_spacing();
+                let m = approximation_margin(&rays, &world_from_voxel, tree.volume_dims, k);
                 let cols = rays.width.div_ceil(TILE) * TILE / k + 1;
                 let rows = rays.height.div_ceil(TILE) * TILE / k + 1;
-                (m * (1.0 + 1e-9) + eps, cols, cols * rows)
+                (m + eps, cols, cols * rows)
             }
             _ => (eps, 0, 0),
         };
         Self {
             tree,
-            occupancy,
             rays,
             world_from_voxel,
             step,
@@ -226,59 +235,25 @@ impl<'a> Stage1<'a> {
             margin_voxels,
             corners: vec![None; n_corners],
             corner_cols,
-            stack: Vec::new(),
+            grid,
             scratch: Vec::new(),
         }
     }
 
-    /// Traces one ray through the classified tree.
+    /// Traces one ray through the classified leaf grid.
     pub fn trace(&mut self, px: f64, py: f64, with_hash: bool) -> TracedRay {
         let (o_w, d_w) = self.rays.ray_in_world(px, py);
         let o = self.world_from_voxel.voxel_from_world_point(o_w);
         let d = self.world_from_voxel.voxel_from_world_dir(d_w);
-        let inv = inverse(d);
-        let m = self.margin_voxels;
-        let top = self.tree.num_levels() - 1;
-        let leaf_dims = self.tree.level_dims[0];
         let mut hash = with_hash.then(|| Box::new([0u32; HASH_WORDS]));
-        self.stack.clear();
         self.scratch.clear();
-        self.stack.push((top, [0, 0, 0]));
-        while let Some((level, c)) = self.stack.pop() {
-            let nd = self.tree.level_dims[level];
-            if !self.occupancy.levels[level][c[0] + nd[0] * (c[1] + nd[1] * c[2])] {
-                continue;
-            }
-            let (lo, hi) = self.tree.node_box(level, c);
-            let lo = [lo[0] - m, lo[1] - m, lo[2] - m];
-            let hi = [hi[0] + m, hi[1] + m, hi[2] + m];
-            let Some((t0, t1)) = ray_box(o, inv, lo, hi) else {
-                continue;
-            };
-            if t1 < 0.0 {
-                continue;
-            }
-            if level == 0 {
-                self.scratch.push((t0.max(0.0), t1));
-                if let Some(h) = hash.as_deref_mut() {
-                    let key =
-                        leaf_hash((c[0] + leaf_dims[0] * (c[1] + leaf_dims[1] * c[2])) as u32);
-                    h[(key >> 5) as usize] |= 1 << (key & 31);
-                }
-                continue;
-            }
-            let cd = self.tree.level_dims[level - 1];
-            for i in 0..8 {
-                let cc = [
-                    2 * c[0] + (i & 1),
-                    2 * c[1] + ((i >> 1) & 1),
-                    2 * c[2] + (i >> 2),
-                ];
-                if cc[0] < cd[0] && cc[1] < cd[1] && cc[2] < cd[2] {
-                    self.stack.push((level - 1, cc));
-                }
-            }
-        }
+        self.grid.walk(
+            o,
+            d,
+            self.margin_voxels,
+            &mut self.scratch,
+            hash.as_deref_mut(),
+        );
         let intervals = merge_intervals(&mut self.scratch);
         TracedRay { intervals, hash }
     }

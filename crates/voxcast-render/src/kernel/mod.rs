@@ -90,6 +90,9 @@ pub struct KernelCtx<'a> {
     pub leaf_shift: u32,
     pub leaf_dims: [u32; 3],
     pub shading: Option<Shading>,
+    /// Exact leaf occupancy (1 bit per leaf, `x + lx * (y + ly * z)`): when set and the tile
+    /// carries no hash tables, samples in empty leaves are skipped.
+    pub leaf_bitmap: Option<&'a [u64]>,
 }
 
 /// Per-tile counters.

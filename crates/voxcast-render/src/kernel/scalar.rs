@@ -135,10 +135,17 @@ fn render_typed<T: Copy + Into<f32>>(
                         ray.origin[1] + t * ray.dir[1],
                         ray.origin[2] + t * ray.dir[2],
                     ];
-                    if let Some(h) = hash {
+                    if hash.is_some() || ctx.leaf_bitmap.is_some() {
                         let (c, id) = leaf_of(ctx, p);
-                        let key = leaf_hash(id);
-                        if h[(key >> 5) as usize] & (1 << (key & 31)) == 0 {
+                        let occupied = match (hash, ctx.leaf_bitmap) {
+                            (Some(h), _) => {
+                                let key = leaf_hash(id);
+                                h[(key >> 5) as usize] & (1 << (key & 31)) != 0
+                            }
+                            (None, Some(b)) => b[(id >> 6) as usize] & (1 << (id & 63)) != 0,
+                            (None, None) => true,
+                        };
+                        if !occupied {
                             let next = k_after_leaf(ctx, &ray, c, k);
                             n.skipped_samples += u64::from(next.min(k_end + 1) - k);
                             k = next;

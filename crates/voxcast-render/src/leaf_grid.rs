@@ -1,0 +1,292 @@
+//! The classified leaf level of the min/max tree as a padded grid, and the leaf walk stage 1
+//! traces rays with.
+//!
+//! A 3-D DDA (Amanatides–Woo) visits every leaf a ray crosses, on a grid padded by one ring of
+//! (empty) leaves so that rays passing just outside the volume are walked too. Segments must cover
+//! every point within `margin` (L∞, voxels, `margin < leaf_size`) of a non-empty leaf (see
+//! [`crate::segment_lists`]); such a point lies in a visited leaf that is either non-empty itself
+//! or a neighbour of a non-empty one, so the walk adds the visited interval of non-empty leaves and,
+//! in empty leaves next to non-empty ones, the ray's intersection with those neighbours' dilated
+//! boxes. Dense regions cost one step per leaf; empty space far from anything costs one step and a
+//! bit test.
+
+use crate::camera::Vec3;
+use crate::minmax_tree::{MinMaxTree, Occupancy};
+use crate::segment_lists::{inverse, ray_box, HASH_WORDS};
+
+#[derive(Debug, Clone)]
+pub struct LeafGrid {
+    pub leaf_size: f64,
+    /// Unpadded leaf-grid dims (x, y, z).
+    pub dims: [usize; 3],
+    /// Padded dims (`dims + 4`).
+    pdims: [usize; 3],
+    occupied: Vec<bool>,
+    /// Any of the 27 neighbours (self included) occupied.
+    near: Vec<bool>,
+    offsets: [isize; 27],
+    /// Exact per-leaf occupancy, 1 bit per leaf, unpadded linear index (stage 2's refining map).
+    pub bitmap: Vec<u64>,
+}
+
+impl LeafGrid {
+    pub fn new(tree: &MinMaxTree, occupancy: &Occupancy) -> Self {
+        let dims = tree.level_dims[0];
+        // Two rings: the walk visits the first, and its cells' neighbourhoods reach the second.
+        let pdims = [dims[0] + 4, dims[1] + 4, dims[2] + 4];
+        let n = pdims[0] * pdims[1] * pdims[2];
+        let mut occupied = vec![false; n];
+        let mut bitmap = vec![0u64; (dims[0] * dims[1] * dims[2]).div_ceil(64)];
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let i = x + dims[0] * (y + dims[1] * z);
+                    if occupancy.levels[0][i] {
+                        occupied[(x + 2) + pdims[0] * ((y + 2) + pdims[1] * (z + 2))] = true;
+                        bitmap[i / 64] |= 1 << (i % 64);
+                    }
+                }
+            }
+        }
+        // Separable 3×3×3 dilation.
+        let (sx, sy, sz) = (1isize, pdims[0] as isize, (pdims[0] * pdims[1]) as isize);
+        let mut near = occupied.clone();
+        for stride in [sx, sy, sz] {
+            let prev = near.clone();
+            for i in 0..n as isize {
+                if prev[i as usize] {
+                    continue;
+                }
+                let a = i - stride;
+                let b = i + stride;
+                if (a >= 0 && prev[a as usize]) || (b < n as isize && prev[b as usize]) {
+                    near[i as usize] = true;
+                }
+            }
+        }
+        let mut offsets = [0isize; 27];
+        let mut j = 0;
+        for dz in -1..=1isize {
+            for dy in -1..=1isize {
+                for dx in -1..=1isize {
+                    offsets[j] = dx * sx + dy * sy + dz * sz;
+                    j += 1;
+                }
+            }
+        }
+        Self {
+            leaf_size: tree.leaf_size as f64,
+            dims,
+            pdims,
+            occupied,
+            near,
+            offsets,
+            bitmap,
+        }
+    }
+
+    fn coords_of_padded(&self, i: usize) -> [isize; 3] {
+        let x = i % self.pdims[0];
+        let y = (i / self.pdims[0]) % self.pdims[1];
+        let z = i / (self.pdims[0] * self.pdims[1]);
+        [x as isize - 2, y as isize - 2, z as isize - 2]
+    }
+
+    fn record_neighbours(&self, pi: usize, h: &mut [u32; HASH_WORDS]) {
+        for &off in &self.offsets {
+            let ni = (pi as isize + off) as usize;
+            if self.occupied[ni] {
+                let key = crate::segment_lists::leaf_hash(
+                    self.unpadded_linear(self.coords_of_padded(ni)),
+                );
+                h[(key >> 5) as usize] |= 1 << (key & 31);
+            }
+        }
+    }
+
+    fn unpadded_linear(&self, c: [isize; 3]) -> u32 {
+        (c[0] as usize + self.dims[0] * (c[1] as usize + self.dims[1] * c[2] as usize)) as u32
+    }
+
+    /// Walks the ray `o + t d` (voxel space; `t ≥ 0` is world arc length) and appends the raw
+    /// intervals to `out` (unmerged). With `hash`, also records every occupied leaf in the
+    /// 27-neighbourhood of each visited leaf near something (a superset of the leaves whose
+    /// dilated box the ray meets).
+    pub fn walk(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        margin: f64,
+        out: &mut Vec<(f64, f64)>,
+        mut hash: Option<&mut [u32; HASH_WORDS]>,
+    ) {
+        let b = self.leaf_size;
+        let inv = inverse(d);
+        let lo = [-b, -b, -b];
+        let hi = [
+            (self.dims[0] + 1) as f64 * b,
+            (self.dims[1] + 1) as f64 * b,
+            (self.dims[2] + 1) as f64 * b,
+        ];
+        let Some((t_in, t_out)) = ray_box(o, inv, lo, hi) else {
+            return;
+        };
+        if t_out < 0.0 {
+            return;
+        }
+        let t_in = t_in.max(0.0);
+        let p = [o[0] + t_in * d[0], o[1] + t_in * d[1], o[2] + t_in * d[2]];
+        let mut cell = [0isize; 3];
+        let mut t_max = [f64::INFINITY; 3];
+        let mut t_delta = [f64::INFINITY; 3];
+        let mut step = [0isize; 3];
+        for a in 0..3 {
+            let n = self.dims[a] as isize;
+            cell[a] = ((p[a] / b).floor() as isize).clamp(-1, n);
+            if d[a] > 0.0 {
+                step[a] = 1;
+                t_max[a] = ((cell[a] + 1) as f64 * b - o[a]) * inv[a];
+                t_delta[a] = b * inv[a];
+            } else if d[a] < 0.0 {
+                step[a] = -1;
+                t_max[a] = (cell[a] as f64 * b - o[a]) * inv[a];
+                t_delta[a] = -b * inv[a];
+            }
+        }
+        let mut t = t_in;
+        loop {
+            let a = if t_max[0] <= t_max[1] && t_max[0] <= t_max[2] {
+                0
+            } else if t_max[1] <= t_max[2] {
+                1
+            } else {
+                2
+            };
+            let t_next = t_max[a].min(t_out);
+            let pi = (cell[0] + 2) as usize
+                + self.pdims[0] * ((cell[1] + 2) as usize + self.pdims[1] * (cell[2] + 2) as usize);
+            if self.occupied[pi] {
+                // Points near this leaf's neighbours but inside it are covered by this interval;
+                // those outside it lie in other visited leaves, which test their own neighbours.
+                out.push((t, t_next));
+                if let Some(h) = hash.as_deref_mut() {
+                    self.record_neighbours(pi, h);
+                }
+            } else if self.near[pi] {
+                if let Some(h) = hash.as_deref_mut() {
+                    self.record_neighbours(pi, h);
+                }
+                for &off in &self.offsets {
+                    let ni = (pi as isize + off) as usize;
+                    if !self.occupied[ni] {
+                        continue;
+                    }
+                    let c = self.coords_of_padded(ni);
+                    let blo = [
+                        c[0] as f64 * b - margin,
+                        c[1] as f64 * b - margin,
+                        c[2] as f64 * b - margin,
+                    ];
+                    let bhi = [
+                        (c[0] + 1) as f64 * b + margin,
+                        (c[1] + 1) as f64 * b + margin,
+                        (c[2] + 1) as f64 * b + margin,
+                    ];
+                    if let Some((t0, t1)) = ray_box(o, inv, blo, bhi) {
+                        if t1 >= 0.0 {
+                            out.push((t0.max(0.0), t1));
+                        }
+                    }
+                }
+            }
+            if t_next >= t_out {
+                break;
+            }
+            t = t_next;
+            cell[a] += step[a];
+            if cell[a] < -1 || cell[a] > self.dims[a] as isize {
+                break;
+            }
+            t_max[a] += t_delta[a];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transfer_function::{Table, TransferFunction};
+    use crate::volume::Volume;
+
+    #[test]
+    fn walk_covers_exactly_the_dilated_occupied_leaves() {
+        // Random sparse occupancy; the walk's intervals must equal {t : dist∞(p(t), U) <= m}.
+        let n = 41;
+        let mut seed = 3u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut d = vec![0u8; n * n * n];
+        for _ in 0..6 {
+            let c = [
+                (rnd() * n as f64) as usize,
+                (rnd() * n as f64) as usize,
+                (rnd() * n as f64) as usize,
+            ];
+            d[c[0] + n * (c[1] + n * c[2])] = 255;
+        }
+        let vol = Volume::from_slice(&d, [n, n, n], None).unwrap();
+        let tree = MinMaxTree::build(&vol, 8);
+        let tf = TransferFunction {
+            opacity: vec![(0.0, 0.0), (200.0, 0.0), (255.0, 1.0)],
+            color: vec![(0.0, [1.0; 3])],
+            unit_distance: 1.0,
+        };
+        let table = Table::build(&tf, 255.0, |s| s, 1.0).unwrap();
+        let occ = tree.classify(&table);
+        let grid = LeafGrid::new(&tree, &occ);
+        let boxes: Vec<([f64; 3], [f64; 3])> = (0..occ.levels[0].len())
+            .filter(|&i| occ.levels[0][i])
+            .map(|i| {
+                let ld = tree.level_dims[0];
+                let c = [i % ld[0], (i / ld[0]) % ld[1], i / (ld[0] * ld[1])];
+                let lo = [c[0] as f64 * 8.0, c[1] as f64 * 8.0, c[2] as f64 * 8.0];
+                (lo, [lo[0] + 8.0, lo[1] + 8.0, lo[2] + 8.0])
+            })
+            .collect();
+        assert!(!boxes.is_empty());
+        for _ in 0..300 {
+            let o = [
+                rnd() * 80.0 - 20.0,
+                rnd() * 80.0 - 20.0,
+                rnd() * 80.0 - 20.0,
+            ];
+            let d = [rnd() - 0.5, rnd() - 0.5, rnd() - 0.5];
+            let m = rnd() * 7.0;
+            let mut raw = Vec::new();
+            grid.walk(o, d, m, &mut raw, None);
+            for i in 0..2000 {
+                let t = i as f64 * 0.1;
+                let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+                let dist = boxes
+                    .iter()
+                    .map(|(lo, hi)| {
+                        (0..3)
+                            .map(|a| (lo[a] - p[a]).max(p[a] - hi[a]).max(0.0))
+                            .fold(0.0, f64::max)
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                let covered = raw.iter().any(|&(a, b)| a - 1e-9 <= t && t <= b + 1e-9);
+                if dist < m - 1e-6 {
+                    assert!(covered, "t {t} at distance {dist} < margin {m} not covered");
+                }
+                if dist > m + 1e-6 {
+                    assert!(!covered, "t {t} at distance {dist} > margin {m} covered");
+                }
+            }
+        }
+    }
+}

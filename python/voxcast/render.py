@@ -1,0 +1,693 @@
+"""Ray-cast volume rendering (Kim 2008, ch. 5–6): cameras, transfer functions, frames.
+
+Coordinates: world space is **(x, y, z)** with x the last numpy axis; voxel ``[z, y, x]`` sits at
+``origin + (x, y, z) * spacing``. ``spacing`` and ``origin`` arguments are given in numpy axis order
+(z, y, x), like :func:`voxcast.marching_cubes`. Images are ``(height, width, 4)`` RGBA with row 0 at
+the top, straight (not premultiplied) alpha, composited over ``background``.
+
+Two modes: ``accel=True`` (default) streams empty-space segment lists (stage 1) into the sampling
+kernel (stage 2) with early ray termination; ``accel=False`` is the reference: every sample along
+every ray inside the volume, no termination, no approximation. Both use the same sampling grid
+(``t_k = k * step`` from the eye), so with ``early_termination=1`` they agree exactly.
+
+Copy rules: :class:`Renderer` copies its volume once (``uint8`` kept, other dtypes quantised to
+16-bit codes over the value range) and builds the min/max tree; each frame allocates only its
+image. :func:`render` is a one-shot ``Renderer(...).render(...)``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _native
+
+__all__ = [
+    "Camera",
+    "RenderStats",
+    "Renderer",
+    "TransferFunction",
+    "orbit_cameras",
+    "render",
+]
+
+#: Largest accepted image edge in pixels.
+MAX_IMAGE_EDGE: int = int(_native.MAX_IMAGE_EDGE)
+
+
+def _vec3(v: Sequence[float], what: str) -> tuple[float, float, float]:
+    try:
+        a = [float(x) for x in v]
+    except (TypeError, ValueError):
+        raise TypeError(f"{what} must be three numbers, got {v!r}") from None
+    if len(a) != 3 or not all(math.isfinite(x) for x in a):
+        raise ValueError(f"{what} must be three finite numbers, got {v!r}")
+    return (a[0], a[1], a[2])
+
+
+def _spatial_shape_and_spacing(
+    shape_or_store: Any, spacing: Sequence[float] | None
+) -> tuple[tuple[int, int, int], tuple[float, float, float]]:
+    from .store import Store
+
+    if isinstance(shape_or_store, Store):
+        shape = tuple(shape_or_store.shape[-3:])
+        sp = tuple(shape_or_store.spacing[-3:]) if spacing is None else tuple(spacing)
+    elif isinstance(shape_or_store, np.ndarray):
+        shape = tuple(shape_or_store.shape)
+        sp = (1.0, 1.0, 1.0) if spacing is None else tuple(spacing)
+    else:
+        shape = tuple(int(s) for s in shape_or_store)
+        sp = (1.0, 1.0, 1.0) if spacing is None else tuple(spacing)
+    if len(shape) != 3 or any(s < 1 for s in shape):
+        raise ValueError(f"expected a 3-D (z, y, x) shape, got {shape}")
+    spz = _vec3(sp, "spacing")
+    if any(s <= 0 for s in spz):
+        raise ValueError(f"spacing must be > 0, got {sp}")
+    return (int(shape[0]), int(shape[1]), int(shape[2])), spz
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A look-at camera in world (x, y, z) coordinates.
+
+    ``projection`` is ``"perspective"`` (vertical field of view ``fov_deg``) or
+    ``"orthographic"`` (view height ``ortho_height`` in world units). Rays start at the eye
+    (perspective) or on the plane through the eye facing the target (orthographic), so a camera
+    inside the volume renders what lies in front of it.
+    """
+
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    projection: str = "perspective"
+    fov_deg: float = 30.0
+    ortho_height: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "eye", _vec3(self.eye, "eye"))
+        object.__setattr__(self, "target", _vec3(self.target, "target"))
+        object.__setattr__(self, "up", _vec3(self.up, "up"))
+        if self.projection not in ("perspective", "orthographic"):
+            raise ValueError(
+                f"projection must be 'perspective' or 'orthographic', got {self.projection!r}"
+            )
+        if not 0 < float(self.fov_deg) < 180:
+            raise ValueError(f"fov_deg must be in (0, 180), got {self.fov_deg}")
+        if self.projection == "orthographic":
+            if self.ortho_height is None or not float(self.ortho_height) > 0:
+                raise ValueError("an orthographic camera needs ortho_height > 0")
+
+    @classmethod
+    def look_at(
+        cls,
+        eye: Sequence[float],
+        target: Sequence[float],
+        up: Sequence[float] = (0.0, 0.0, 1.0),
+        *,
+        fov_deg: float = 30.0,
+        projection: str = "perspective",
+        ortho_height: float | None = None,
+    ) -> Camera:
+        return cls(
+            tuple(eye),  # type: ignore[arg-type]
+            tuple(target),  # type: ignore[arg-type]
+            tuple(up),  # type: ignore[arg-type]
+            projection,
+            fov_deg,
+            ortho_height,
+        )
+
+    @classmethod
+    def orbit(
+        cls,
+        shape_or_store: Any,
+        *,
+        azimuth: float = 0.0,
+        elevation: float = 0.0,
+        zoom: float = 1.0,
+        projection: str = "perspective",
+        fov_deg: float = 30.0,
+        spacing: Sequence[float] | None = None,
+    ) -> Camera:
+        """A camera on a sphere around the volume's centre, looking at it (angles in degrees).
+
+        ``shape_or_store``: a (z, y, x) shape, a 3-D numpy array or a Store (its last three axes
+        and spacing). Azimuth turns about world +z, starting on the −y side; elevation lifts
+        toward +z. At ``zoom=1`` the volume's bounding sphere just fits the view.
+        """
+        (nz, ny, nx), (sz, sy, sx) = _spatial_shape_and_spacing(shape_or_store, spacing)
+        if not (math.isfinite(zoom) and zoom > 0):
+            raise ValueError(f"zoom must be > 0, got {zoom}")
+        ext = ((nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz)
+        center = (ext[0] / 2, ext[1] / 2, ext[2] / 2)
+        radius = max(0.5 * math.sqrt(sum(e * e for e in ext)), 1e-9)
+        az, el = math.radians(azimuth), math.radians(elevation)
+        e = (math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el))
+        up = (-math.sin(az) * math.sin(el), math.cos(az) * math.sin(el), math.cos(el))
+        if projection == "orthographic":
+            dist, height = 3.0 * radius, 2.0 * radius / zoom
+        elif projection == "perspective":
+            dist, height = radius / math.sin(math.radians(fov_deg) / 2) / zoom, None
+        else:
+            raise ValueError(
+                f"projection must be 'perspective' or 'orthographic', got {projection!r}"
+            )
+        eye = tuple(c + dist * d for c, d in zip(center, e, strict=True))
+        return cls(eye, center, up, projection, fov_deg, height)  # type: ignore[arg-type]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def orbit_cameras(
+    shape_or_store: Any,
+    n: int,
+    *,
+    elevation: float = 20.0,
+    zoom: float = 1.0,
+    start: float = 0.0,
+    projection: str = "perspective",
+    spacing: Sequence[float] | None = None,
+) -> list[Camera]:
+    """``n`` cameras evenly spaced over a full turn in azimuth."""
+    if n < 1:
+        raise ValueError(f"need at least one view, got {n}")
+    return [
+        Camera.orbit(
+            shape_or_store,
+            azimuth=start + 360.0 * i / n,
+            elevation=elevation,
+            zoom=zoom,
+            projection=projection,
+            spacing=spacing,
+        )
+        for i in range(n)
+    ]
+
+
+_PRESETS: dict[str, dict[str, Any]] = {
+    # Positions are fractions of the value range; opacities per unit world length.
+    "ramp": {
+        "opacity": [(0.0, 0.0), (100 / 255, 0.0), (1.0, 0.2)],
+        "color": [(0.0, (0.23, 0.3, 0.75)), (0.5, (0.87, 0.87, 0.87)), (1.0, (0.7, 0.02, 0.15))],
+        "doc": "VTK's test ramp: transparent below 39 % of the range, then 0 → 0.2; cool–warm.",
+    },
+    "ct-bone": {
+        "opacity": [(0.0, 0.0), (0.45, 0.0), (0.55, 0.6), (1.0, 0.95)],
+        "color": [(0.0, (0.55, 0.25, 0.15)), (0.5, (0.9, 0.82, 0.7)), (1.0, (1.0, 1.0, 0.95))],
+        "doc": "CT: soft tissue hidden, bone opaque and ivory.",
+    },
+    "ct-soft-tissue": {
+        "opacity": [(0.0, 0.0), (0.2, 0.0), (0.3, 0.05), (0.45, 0.1), (0.6, 0.6), (1.0, 0.9)],
+        "color": [(0.0, (0.6, 0.2, 0.1)), (0.35, (0.9, 0.55, 0.45)), (1.0, (1.0, 1.0, 0.9))],
+        "doc": "CT: translucent skin and muscle, opaque bone.",
+    },
+    "mri": {
+        "opacity": [(0.0, 0.0), (0.15, 0.0), (0.4, 0.04), (0.7, 0.12), (1.0, 0.35)],
+        "color": [(0.0, (0.0, 0.0, 0.0)), (0.3, (0.55, 0.45, 0.4)), (1.0, (1.0, 0.97, 0.9))],
+        "doc": "MRI: background hidden, tissue translucent greyish, bright structures denser.",
+    },
+    "simulation": {
+        "opacity": [(0.0, 0.0), (0.2, 0.0), (0.5, 0.05), (0.8, 0.3), (1.0, 0.8)],
+        "color": [
+            (0.0, (0.05, 0.05, 0.4)),
+            (0.35, (0.1, 0.5, 0.9)),
+            (0.6, (0.3, 0.85, 0.4)),
+            (0.8, (0.95, 0.8, 0.2)),
+            (1.0, (0.85, 0.1, 0.05)),
+        ],
+        "doc": "Simulation fields: low values hidden, a rainbow-like map rising in opacity.",
+    },
+    "grayscale": {
+        "opacity": [(0.0, 0.0), (1.0, 0.3)],
+        "color": [(0.0, (0.0, 0.0, 0.0)), (1.0, (1.0, 1.0, 1.0))],
+        "doc": "Linear grey ramp in colour and opacity (an emission–absorption X-ray look).",
+    },
+}
+
+
+@dataclass(frozen=True, init=False)
+class TransferFunction:
+    """Piecewise-linear colour and opacity of the data value, clamped outside the points.
+
+    ``opacity``: ``[(value, alpha), ...]`` with alpha in [0, 1] **per ``unit_distance`` world
+    units** (the renderer corrects for its step: ``1 - (1 - alpha) ** (step / unit_distance)``);
+    ``color``: ``[(value, (r, g, b)), ...]`` in 0..1. Values increase strictly and are in data
+    units, or fractions of the value range when ``relative`` is true (presets), resolved against
+    the data when rendering.
+    """
+
+    opacity: tuple[tuple[float, float], ...]
+    color: tuple[tuple[float, tuple[float, float, float]], ...] = ((0.0, (1.0, 1.0, 1.0)),)
+    unit_distance: float = 1.0
+    relative: bool = False
+
+    PRESETS = tuple(_PRESETS)
+
+    def __init__(
+        self,
+        opacity: Sequence[tuple[float, float]],
+        color: Sequence[tuple[float, Sequence[float]]] | None = None,
+        *,
+        unit_distance: float = 1.0,
+        relative: bool = False,
+    ) -> None:
+        op = tuple((float(v), float(a)) for v, a in opacity)
+        col = tuple(
+            (float(v), _vec3(c, "color"))
+            for v, c in (color if color is not None else [(0.0, (1.0, 1.0, 1.0))])
+        )
+        for what, pts in (("opacity", op), ("color", col)):
+            if not pts:
+                raise ValueError(f"transfer function has no {what} points")
+            vals = [p[0] for p in pts]
+            if not all(math.isfinite(v) for v in vals):
+                raise ValueError(f"{what} point values must be finite, got {vals}")
+            if any(b <= a for a, b in itertools.pairwise(vals)):
+                raise ValueError(f"{what} point values must increase strictly, got {vals}")
+        for v, a in op:
+            if not 0.0 <= a <= 1.0:
+                raise ValueError(f"opacity at value {v} is {a}, outside [0, 1]")
+        for v, c in col:
+            if not all(0.0 <= x <= 1.0 for x in c):
+                raise ValueError(f"color at value {v} is {c}, outside [0, 1]")
+        if not (math.isfinite(unit_distance) and unit_distance > 0):
+            raise ValueError(f"unit_distance must be > 0, got {unit_distance}")
+        object.__setattr__(self, "opacity", op)
+        object.__setattr__(self, "color", col)
+        object.__setattr__(self, "unit_distance", float(unit_distance))
+        object.__setattr__(self, "relative", bool(relative))
+
+    @classmethod
+    def preset(cls, name: str, value_range: tuple[float, float] | None = None) -> TransferFunction:
+        """A named preset (see :attr:`PRESETS`), in data units over ``value_range`` or, without
+        it, relative to whatever data it renders."""
+        if name not in _PRESETS:
+            raise ValueError(f"unknown preset {name!r}; choose from {', '.join(_PRESETS)}")
+        p = _PRESETS[name]
+        tf = cls(p["opacity"], p["color"], relative=True)
+        return tf if value_range is None else tf.resolve(value_range)
+
+    @staticmethod
+    def describe_presets() -> dict[str, str]:
+        return {k: v["doc"] for k, v in _PRESETS.items()}
+
+    def resolve(self, value_range: tuple[float, float]) -> TransferFunction:
+        """The same function in data units (a no-op unless ``relative``)."""
+        if not self.relative:
+            return self
+        lo, hi = float(value_range[0]), float(value_range[1])
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"value range must be finite, got {value_range}")
+        span = hi - lo if hi > lo else 1.0
+        return TransferFunction(
+            [(lo + v * span, a) for v, a in self.opacity],
+            [(lo + v * span, c) for v, c in self.color],
+            unit_distance=self.unit_distance,
+        )
+
+    @property
+    def is_transparent(self) -> bool:
+        return all(a <= 0.0 for _, a in self.opacity)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "opacity": [list(p) for p in self.opacity],
+            "color": [[v, list(c)] for v, c in self.color],
+            "unit_distance": self.unit_distance,
+            "relative": self.relative,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TransferFunction:
+        if not isinstance(d, dict) or "opacity" not in d:
+            raise ValueError("a transfer function needs an 'opacity' list")
+        return cls(
+            [tuple(p) for p in d["opacity"]],  # type: ignore[misc]
+            [(p[0], tuple(p[1])) for p in d.get("color", [[0.0, [1.0, 1.0, 1.0]]])],
+            unit_distance=float(d.get("unit_distance", 1.0)),
+            relative=bool(d.get("relative", False)),
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Writes JSON (to a temporary name, then renamed)."""
+        p = Path(path)
+        fd, tmp = tempfile.mkstemp(dir=p.parent or ".", prefix=p.name + ".", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(self.to_dict(), f, indent=1)
+                f.write("\n")
+            os.replace(tmp, p)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return p
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> TransferFunction:
+        try:
+            d = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not a transfer-function JSON file ({e})") from None
+        try:
+            return cls.from_dict(d)
+        except (TypeError, ValueError, IndexError) as e:
+            raise ValueError(f"{path}: {e}") from None
+
+    def _native_json(self) -> str:
+        if self.relative:
+            raise ValueError("resolve a relative transfer function against a value range first")
+        return json.dumps(
+            {
+                "opacity": [list(p) for p in self.opacity],
+                "color": [[v, list(c)] for v, c in self.color],
+                "unit_distance": self.unit_distance,
+            }
+        )
+
+
+@dataclass
+class RenderStats:
+    """What one frame cost (seconds) and did. ``stage2_busy_secs`` is the mean over stage-2
+    workers of their rendering time; ``overlap_secs`` the time stage 1 and stage 2 ran at once."""
+
+    frame_secs: float
+    setup_secs: float
+    stage1_busy_secs: float
+    stage2_busy_secs: float
+    overlap_secs: float
+    first_tile_secs: float
+    num_samples: int
+    num_skipped_samples: int
+    num_rays: int
+    num_terminated_rays: int
+    num_traced_rays: int
+    num_tiles: int
+    k: int
+    margin_voxels: float
+    num_nonempty_leaves: int
+    num_leaves: int
+    threads: int
+    kernel: str
+    mode: str
+    step_world: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _parse_size(size: Any) -> tuple[int, int]:
+    if isinstance(size, int):
+        size = (size, size)
+    try:
+        w, h = (int(s) for s in size)
+    except (TypeError, ValueError):
+        raise TypeError(f"size must be (width, height), got {size!r}") from None
+    if w < 1 or h < 1:
+        raise ValueError(f"image size must be positive, got {w}x{h}")
+    if w > MAX_IMAGE_EDGE or h > MAX_IMAGE_EDGE:
+        raise ValueError(f"image size {w}x{h} exceeds the limit of {MAX_IMAGE_EDGE} per edge")
+    return w, h
+
+
+def _threads(threads: int | None) -> int:
+    if threads is None:
+        return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1)
+    if int(threads) < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    return int(threads)
+
+
+class Renderer:
+    """A volume prepared for rendering many frames (the min/max tree is built once; a new
+    transfer function or camera needs no rebuild).
+
+    ``source``: a 3-D numpy array (z, y, x), or a :class:`voxcast.Store` — 3-D, or 4-D with
+    ``t=`` (a time step; fractional values interpolate the two neighbouring steps) or ``cut=``
+    (``{"x": 100}`` etc.: the 3-D volume of the hyperplane cut, its axes in store order).
+    """
+
+    def __init__(
+        self,
+        source: Any,
+        *,
+        t: float | None = None,
+        cut: dict[str, float] | None = None,
+        spacing: Sequence[float] | None = None,
+        origin: Sequence[float] | None = None,
+        leaf_size: int = 8,
+        value_range: tuple[float, float] | None = None,
+    ) -> None:
+        volume, sp, org, vr = _volume_of(source, t=t, cut=cut, spacing=spacing, origin=origin)
+        if value_range is not None:
+            vr = (float(value_range[0]), float(value_range[1]))
+        self.shape: tuple[int, int, int] = tuple(volume.shape)  # type: ignore[assignment]
+        self.spacing: tuple[float, float, float] = sp
+        self.origin: tuple[float, float, float] = org
+        self.dtype = volume.dtype
+        self._native = _native.NativeRenderer(
+            volume, sp[::-1], org[::-1], int(leaf_size), None if vr is None else vr
+        )
+        if vr is None:
+            vr = (float(volume.min()), float(volume.max())) if volume.size else (0.0, 1.0)
+        self.value_range: tuple[float, float] = vr
+        self.last_stats: RenderStats | None = None
+
+    def __repr__(self) -> str:
+        return (
+            f"Renderer(shape={self.shape}, dtype={self.dtype}, spacing={self.spacing}, "
+            f"value_range={self.value_range})"
+        )
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the prepared sample grid."""
+        return int(self._native.nbytes)
+
+    def camera(self, **orbit: Any) -> Camera:
+        """``Camera.orbit`` around this volume."""
+        return Camera.orbit(self.shape, spacing=self.spacing, **orbit)
+
+    def render(
+        self,
+        camera: Camera | None = None,
+        transfer_function: TransferFunction | str | None = None,
+        *,
+        size: Any = (512, 512),
+        shading: bool = False,
+        accel: bool = True,
+        sampling_rate: float = 1.0,
+        early_termination: float = 0.99,
+        approximation: bool = True,
+        refining: bool | str = True,
+        k: int | None = None,
+        threads: int | None = None,
+        kernel: str = "auto",
+        background: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        dtype: str = "uint8",
+        return_stats: bool = False,
+    ) -> Any:
+        """One frame: ``(h, w, 4)`` uint8 (or float32 with ``dtype="float32"``); with
+        ``return_stats=True`` a tuple ``(image, RenderStats)``. See :func:`render`."""
+        w, h = _parse_size(size)
+        cam = camera if camera is not None else self.camera(azimuth=30.0, elevation=20.0)
+        if not isinstance(cam, Camera):
+            raise TypeError(f"camera must be a voxcast.Camera, got {type(cam).__name__}")
+        tf = _resolve_tf(transfer_function, self.value_range)
+        if dtype not in ("uint8", "float32"):
+            raise ValueError(f"dtype must be 'uint8' or 'float32', got {dtype!r}")
+        bg = [float(x) for x in background]
+        if len(bg) == 3:
+            bg.append(1.0)
+        if len(bg) != 4 or not all(0.0 <= x <= 1.0 for x in bg):
+            raise ValueError(f"background must be (r, g, b[, a]) in [0, 1], got {background!r}")
+        if not (math.isfinite(sampling_rate) and sampling_rate > 0):
+            raise ValueError(f"sampling_rate must be > 0, got {sampling_rate}")
+        opts = {
+            "width": w,
+            "height": h,
+            "sampling_rate": float(sampling_rate),
+            "accel": bool(accel),
+            "early_termination": float(early_termination),
+            "approximation": bool(approximation),
+            "refining": _refining(refining),
+            "threads": _threads(threads),
+            "kernel": kernel,
+            "shading": bool(shading),
+            "background": bg,
+        }
+        if k is not None:
+            opts["k"] = int(k)
+        cam_json = json.dumps(
+            {
+                "eye": cam.eye,
+                "target": cam.target,
+                "up": cam.up,
+                "projection": cam.projection,
+                "fov_deg": cam.fov_deg,
+                "ortho_height": cam.ortho_height,
+            }
+        )
+        img, stats_json = self._native.render(
+            cam_json, tf._native_json(), json.dumps(opts), dtype == "float32"
+        )
+        stats = RenderStats(**json.loads(stats_json))
+        self.last_stats = stats
+        return (img, stats) if return_stats else img
+
+    def orbit(
+        self, n: int, *, elevation: float = 20.0, zoom: float = 1.0, **kwargs: Any
+    ) -> Iterator[np.ndarray]:
+        """Renders ``n`` frames over a full turn (a generator; keyword arguments as
+        :meth:`render`)."""
+        for cam in orbit_cameras(
+            self.shape, n, elevation=elevation, zoom=zoom, spacing=self.spacing
+        ):
+            yield self.render(cam, **kwargs)
+
+
+def _refining(refining: bool | str) -> str:
+    if refining is True:
+        return "bitmap"
+    if refining is False:
+        return "off"
+    if refining in ("bitmap", "hash"):
+        return str(refining)
+    raise ValueError(f"refining must be True, False, 'bitmap' or 'hash', got {refining!r}")
+
+
+def _resolve_tf(tf: TransferFunction | str | None, value_range: tuple[float, float]) -> Any:
+    if tf is None:
+        tf = TransferFunction.preset("ramp")
+    elif isinstance(tf, str):
+        tf = TransferFunction.preset(tf)
+    if not isinstance(tf, TransferFunction):
+        raise TypeError(f"transfer_function must be a TransferFunction, got {type(tf).__name__}")
+    return tf.resolve(value_range)
+
+
+def _volume_of(
+    source: Any,
+    *,
+    t: float | None,
+    cut: dict[str, float] | None,
+    spacing: Sequence[float] | None,
+    origin: Sequence[float] | None,
+) -> tuple[np.ndarray, tuple[float, float, float], tuple[float, float, float], Any]:
+    """The 3-D volume to render, its (z, y, x) spacing and origin, and a known value range."""
+    from .store import Store
+
+    value_range: Any = None
+    if isinstance(source, Store):
+        st = source
+        value_range = st.value_range
+        if st.ndim == 3:
+            if t is not None or cut is not None:
+                raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
+            vol = st.read()
+            sp, org = tuple(st.spacing), tuple(st.origin)
+        elif st.ndim == 4:
+            if (t is None) == (cut is None):
+                raise ValueError(
+                    "a 4-D store needs exactly one of t= (a time step) or cut= ({'x': 100})"
+                )
+            if t is not None:
+                axis, at = st.dims[0], t
+            else:
+                if not isinstance(cut, dict) or len(cut) != 1:
+                    raise ValueError(f"cut must name one axis, e.g. {{'x': 100}}, got {cut!r}")
+                ((axis, at),) = cut.items()
+            j = st.axis_index(axis)
+            vol = st.slice(axis, float(at))
+            keep = [a for a in range(4) if a != j]
+            sp = tuple(st.spacing[a] for a in keep)
+            org = tuple(st.origin[a] for a in keep)
+        else:
+            raise ValueError(f"can only render 3-D or 4-D stores, this one is {st.ndim}-D")
+    else:
+        if t is not None or cut is not None:
+            raise ValueError("t= and cut= need a 4-D voxcast.Store source")
+        vol = np.asarray(source)
+        if vol.ndim != 3:
+            raise ValueError(f"rendering needs a 3-D (z, y, x) volume, got shape {vol.shape}")
+        sp, org = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
+    if spacing is not None:
+        sp = _vec3(spacing, "spacing")
+    if origin is not None:
+        org = _vec3(origin, "origin")
+    if any(s <= 0 for s in sp):
+        raise ValueError(f"spacing must be > 0, got {sp}")
+    if any(n < 2 for n in vol.shape):
+        raise ValueError(f"a rendered volume needs at least 2 samples per axis, got {vol.shape}")
+    if vol.dtype == np.bool_:
+        vol = vol.astype(np.uint8)
+    vol = np.ascontiguousarray(vol)
+    return vol, sp, org, value_range  # type: ignore[return-value]
+
+
+def render(
+    source: Any,
+    *,
+    camera: Camera | None = None,
+    transfer_function: TransferFunction | str | None = None,
+    size: Any = (512, 512),
+    t: float | None = None,
+    cut: dict[str, float] | None = None,
+    shading: bool = False,
+    accel: bool = True,
+    sampling_rate: float = 1.0,
+    early_termination: float = 0.99,
+    approximation: bool = True,
+    refining: bool | str = True,
+    k: int | None = None,
+    threads: int | None = None,
+    kernel: str = "auto",
+    spacing: Sequence[float] | None = None,
+    background: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+    dtype: str = "uint8",
+    return_stats: bool = False,
+) -> Any:
+    """Ray-casts ``source`` (a 3-D numpy array or a Store) into an ``(h, w, 4)`` RGBA image.
+
+    ``camera`` defaults to ``Camera.orbit(source, azimuth=30, elevation=20)``;
+    ``transfer_function`` to the ``"ramp"`` preset over the data's value range (a preset name is
+    accepted too). ``size`` is (width, height). ``sampling_rate`` r samples every
+    ``min(spacing) / r`` world units. ``accel=False`` is the reference mode (no skipping, no early
+    termination, no approximation); ``approximation``/``refining``/``k`` tune stage 1;
+    ``early_termination`` is the opacity at which rays stop. ``threads`` stage-2 workers (default:
+    every core). ``return_stats=True`` also returns a :class:`RenderStats`.
+    """
+    r = Renderer(source, t=t, cut=cut, spacing=spacing)
+    return r.render(
+        camera,
+        transfer_function,
+        size=size,
+        shading=shading,
+        accel=accel,
+        sampling_rate=sampling_rate,
+        early_termination=early_termination,
+        approximation=approximation,
+        refining=refining,
+        k=k,
+        threads=threads,
+        kernel=kernel,
+        background=background,
+        dtype=dtype,
+        return_stats=return_stats,
+    )
+
+
+def kernels() -> list[str]:
+    """Sampling kernels this CPU runs, fastest first."""
+    return list(_native.render_kernels())
