@@ -209,6 +209,86 @@ def cmd_iso(a: argparse.Namespace) -> int:
     return 0
 
 
+def _size(text: str) -> tuple[int, int]:
+    try:
+        parts = [int(s) for s in text.lower().split("x")]
+    except ValueError:
+        parts = []
+    if len(parts) == 1:
+        parts = parts * 2
+    if len(parts) != 2 or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"--size {text!r} is not like 512 or 1024x768")
+    return parts[0], parts[1]
+
+
+def _transfer_function(text: str) -> Any:
+    from .render import TransferFunction
+
+    if text.startswith("preset:"):
+        return TransferFunction.preset(text[len("preset:") :])
+    if text in TransferFunction.PRESETS:
+        return TransferFunction.preset(text)
+    return TransferFunction.load(text)
+
+
+def _render_source(path: str) -> Any:
+    """A store directory, or any file `voxcast convert` reads (loaded into memory)."""
+    import voxcast
+
+    p = Path(path)
+    if (p / "zarr.json").exists():
+        return voxcast.open(p)
+    if not p.exists():
+        raise FileNotFoundError(f"{path}: no such store or file")
+    from .sources import open_source
+
+    src = open_source(path)
+    return src.read()
+
+
+def cmd_render(a: argparse.Namespace) -> int:
+    import time
+
+    from .imaging import save_image
+    from .render import Camera, Renderer
+
+    source = _render_source(a.store)
+    t0 = time.perf_counter()
+    r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf)
+    prep = time.perf_counter() - t0
+    tf = _transfer_function(a.tf) if a.tf else None
+    opts: dict[str, Any] = {
+        "size": a.size,
+        "shading": a.shading,
+        "accel": not a.reference,
+        "sampling_rate": a.sampling_rate,
+        "threads": a.threads,
+        "background": a.background,
+    }
+    out = Path(a.output)
+    frames = a.orbit or 1
+    for i in range(frames):
+        az = a.azimuth + 360.0 * i / frames
+        cam = Camera.orbit(
+            r.shape,
+            azimuth=az,
+            elevation=a.elevation,
+            zoom=a.zoom,
+            projection=a.projection,
+            spacing=r.spacing,
+        )
+        img, st = r.render(cam, tf, return_stats=True, **opts)
+        path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")
+        save_image(img, path)
+        print(
+            f"{path}: {img.shape[1]}x{img.shape[0]} azimuth {az:g} elevation {a.elevation:g} in "
+            f"{st.frame_secs * 1e3:.1f} ms ({st.kernel}, {st.mode}, k={st.k}, {st.threads} threads, "
+            f"{st.num_samples / 1e6:.2f} M samples)"
+        )
+    print(f"prepared {r.shape} {r.dtype} volume in {prep:.2f} s")
+    return 0
+
+
 def _regions_text(regions: list[dict[str, Any]]) -> str:
     """An index's temporal regions, e.g. ``t 0..19 leaf 19x16x16x16 ratio 3.80; …``."""
     return "; ".join(
@@ -262,7 +342,7 @@ def cmd_datasets(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace, rest: list[str]) -> int:
-    if a.which in ("slicing", "iso", "index"):
+    if a.which in ("slicing", "iso", "index", "render"):
         import importlib
 
         args = list(rest)
@@ -347,6 +427,41 @@ def build_parser() -> argparse.ArgumentParser:
     iso.add_argument("--fetch-depth", type=int, default=2, help="delayed-fetching tree level")
     iso.set_defaults(fn=cmd_iso)
 
+    rd = sub.add_parser("render", help="ray-cast a store (or a volume file) to PNG")
+    rd.add_argument("store", help="store directory, or a file `voxcast convert` reads")
+    rd.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="frame.png (or .npy); with --orbit N, frame_000.png ...",
+    )
+    rd.add_argument("--azimuth", type=float, default=30.0, help="degrees about +z (default 30)")
+    rd.add_argument("--elevation", type=float, default=20.0, help="degrees (default 20)")
+    rd.add_argument("--zoom", type=float, default=1.0)
+    rd.add_argument("--projection", choices=("perspective", "orthographic"), default="perspective")
+    rd.add_argument(
+        "--tf", help="preset:NAME (or NAME) or a transfer-function JSON file (default preset:ramp)"
+    )
+    g = rd.add_mutually_exclusive_group()
+    g.add_argument("--t", type=float, help="time step of a 4-D store (fractional interpolates)")
+    g.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. x=100")
+    rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
+    rd.add_argument("--orbit", type=int, help="render N frames over a full turn")
+    rd.add_argument("--shading", action="store_true", help="Blinn-Phong gradient shading")
+    rd.add_argument(
+        "--sampling-rate", type=float, default=1.0, help="samples per voxel (default 1)"
+    )
+    rd.add_argument("--reference", action="store_true", help="reference mode (no acceleration)")
+    rd.add_argument("--threads", type=int, help="stage-2 workers (default: all cores)")
+    rd.add_argument("--leaf", type=int, default=8, help="min/max tree leaf edge (default 8)")
+    rd.add_argument(
+        "--background",
+        type=_floats,
+        default=[0.0, 0.0, 0.0, 1.0],
+        help="r,g,b[,a] in 0..1 (default black)",
+    )
+    rd.set_defaults(fn=cmd_render)
+
     ix = sub.add_parser("index", help="build an isosurface index inside a store")
     ix.add_argument("store")
     ix.add_argument("--kind", default="ia", choices=("ia", "2n", "tbon", "all"))
@@ -372,8 +487,8 @@ def build_parser() -> argparse.ArgumentParser:
     ds = sub.add_parser("datasets", help="list the embedded datasets")
     ds.set_defaults(fn=cmd_datasets)
 
-    b = sub.add_parser("bench", help="benchmarks (`voxcast bench slicing|iso|index --help`)")
-    b.add_argument("which", choices=("slicing", "iso", "index"))
+    b = sub.add_parser("bench", help="benchmarks (`voxcast bench slicing|iso|index|render --help`)")
+    b.add_argument("which", choices=("slicing", "iso", "index", "render"))
     b.add_argument("--json", help="write results as JSON here")
     b.set_defaults(fn=None)
     return p
