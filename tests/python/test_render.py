@@ -1,0 +1,546 @@
+"""Ray-cast volume rendering: against an independent numpy ray caster, analytic opacity, the
+accelerated modes against the reference mode, golden images, stores, errors and the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import ndimage
+
+import voxcast
+from voxcast import Camera, TransferFunction
+from voxcast.render import Renderer, kernels
+
+GOLDEN = Path(__file__).parent / "golden"
+TABLE_LEN = 4096
+
+
+def blobs(n: int = 32, dtype: type = np.uint8) -> np.ndarray:
+    """Three soft balls in empty space (lots of skippable leaves)."""
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n),) * 3, indexing="ij")
+    v = np.zeros((n, n, n))
+    for cx, cy, cz, r in ((0.3, 0.4, 0.5, 0.22), (0.7, 0.6, 0.4, 0.15), (0.5, 0.75, 0.75, 0.1)):
+        d = np.sqrt((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2)
+        v = np.maximum(v, np.clip(1 - d / r, 0, 1))
+    if dtype == np.uint8:
+        return (v * 255).astype(np.uint8)
+    return v.astype(dtype)
+
+
+TF = TransferFunction(
+    [(0, 0.0), (40, 0.0), (120, 0.3), (200, 0.9)],
+    [(0, (0.2, 0.4, 1.0)), (255, (1.0, 0.9, 0.3))],
+)
+
+
+# --- an independent brute-force ray caster (numpy + scipy) -----------------------------------
+
+
+def brute_force(
+    vol: np.ndarray,
+    cam: Camera,
+    tf: TransferFunction,
+    size: tuple[int, int],
+    spacing: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    sampling_rate: float = 1.0,
+    sample_max: float = 255.0,
+    value_of_sample=lambda s: s,
+) -> np.ndarray:
+    """Straight-alpha RGBA float image following the documented model: rays from the camera,
+    samples at t_k = k * step (world arc length from the ray origin) inside the volume's sample
+    domain, trilinear values, nearest entry of a 4096-entry opacity-corrected table, front-to-back
+    compositing, no early termination."""
+    w, h = size
+    eye, target, up0 = (np.array(v, float) for v in (cam.eye, cam.target, cam.up))
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(fwd, up0)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    if cam.projection == "perspective":
+        hh = math.tan(math.radians(cam.fov_deg) / 2)
+    else:
+        hh = cam.ortho_height / 2
+    hw = hh * w / h
+    sp_xyz = np.array(spacing[::-1], float)
+    step = min(spacing) / sampling_rate
+    # table
+    ent = np.arange(TABLE_LEN) / (TABLE_LEN - 1) * sample_max
+    vals = value_of_sample(ent)
+    ov = np.array([p[0] for p in tf.opacity])
+    oa = np.array([p[1] for p in tf.opacity])
+    a = np.interp(vals, ov, oa)
+    a = 1 - (1 - a) ** (step / tf.unit_distance)
+    cv = np.array([p[0] for p in tf.color])
+    cols = np.stack([np.interp(vals, cv, [p[1][c] for p in tf.color]) for c in range(3)], 1)
+    nz, ny, nx = vol.shape
+    hi = np.array([nx - 1, ny - 1, nz - 1], float)
+    out = np.zeros((h, w, 4))
+    for j in range(h):
+        for i in range(w):
+            u = (2 * (i + 0.5) / w - 1) * hw
+            v = (1 - 2 * (j + 0.5) / h) * hh
+            if cam.projection == "perspective":
+                d = fwd + u * right + v * up
+                d /= np.linalg.norm(d)
+                o = eye
+            else:
+                d = fwd
+                o = eye + u * right + v * up
+            ov_ = o / sp_xyz
+            dv = d / sp_xyz
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ta = (0 - ov_) / dv
+                tb = (hi - ov_) / dv
+            t0, t1 = -np.inf, np.inf
+            ok = True
+            for ax in range(3):
+                if dv[ax] == 0:
+                    if not 0 <= ov_[ax] <= hi[ax]:
+                        ok = False
+                else:
+                    t0 = max(t0, min(ta[ax], tb[ax]))
+                    t1 = min(t1, max(ta[ax], tb[ax]))
+            if not ok or t0 > t1:
+                continue
+            k0, k1 = math.ceil(max(t0, 0) / step), math.floor(t1 / step)
+            if k1 < k0:
+                continue
+            t = np.arange(k0, k1 + 1) * step
+            p = ov_[None, :] + t[:, None] * dv[None, :]
+            p = np.clip(p, 0, hi)
+            s = ndimage.map_coordinates(vol.astype(float), p[:, ::-1].T, order=1, mode="nearest")
+            e = np.minimum((s * (TABLE_LEN - 1) / sample_max + 0.5).astype(int), TABLE_LEN - 1)
+            al = a[e]
+            trans = np.concatenate([[1.0], np.cumprod(1 - al)[:-1]])
+            wgt = trans * al
+            rgb = (wgt[:, None] * cols[e]).sum(0)
+            alpha = wgt.sum()
+            out[j, i, :3] = rgb / alpha if alpha > 0 else 0
+            out[j, i, 3] = alpha
+    return out
+
+
+@pytest.mark.parametrize(
+    "view",
+    [
+        dict(azimuth=30, elevation=20, zoom=1.3),
+        dict(azimuth=200, elevation=-50, zoom=1.0, projection="orthographic"),
+        dict(azimuth=90, elevation=89.0, zoom=2.0),
+    ],
+)
+def test_reference_mode_matches_brute_force(view: dict) -> None:
+    vol = blobs(24)
+    cam = Camera.orbit(vol, **view)
+    ours = voxcast.render(
+        vol, camera=cam, transfer_function=TF, size=(28, 20), accel=False, dtype="float32"
+    )
+    ref = brute_force(vol, cam, TF, (28, 20))
+    assert ours.shape == (20, 28, 4) and ours.dtype == np.float32
+    assert ref[..., 3].max() > 0.3  # the view sees something
+    np.testing.assert_allclose(ours, ref, atol=2e-3)
+
+
+def test_anisotropic_spacing_and_float_data_match_brute_force() -> None:
+    vol = blobs(20, np.float32) * 3.0 - 1.0
+    spacing = (2.0, 1.0, 0.75)
+    tf = TransferFunction([(-1, 0.0), (0.0, 0.0), (2.0, 0.5)], [(-1, (1, 0, 0)), (2, (0, 1, 1))])
+    cam = Camera.orbit(vol, azimuth=40, elevation=25, spacing=spacing)
+    ours = voxcast.render(
+        vol,
+        camera=cam,
+        transfer_function=tf,
+        size=(24, 24),
+        accel=False,
+        spacing=spacing,
+        dtype="float32",
+    )
+    lo, hi = float(vol.min()), float(vol.max())
+    codes = np.round((vol - lo) * (65535 / (hi - lo)))
+    ref = brute_force(
+        codes,
+        cam,
+        tf,
+        (24, 24),
+        spacing=spacing,
+        sample_max=65535.0,
+        value_of_sample=lambda s: lo + s * (hi - lo) / 65535,
+    )
+    assert ref[..., 3].max() > 0.2
+    np.testing.assert_allclose(ours, ref, atol=2e-3)
+
+
+def test_anisotropic_spacing_equals_an_upsampled_volume() -> None:
+    # Spacing 2 along z renders like the same field linearly upsampled to spacing 1.
+    coarse = blobs(17, np.float32)
+    fine = np.empty((33, 17, 17), np.float32)
+    fine[0::2] = coarse
+    fine[1::2] = 0.5 * (coarse[:-1] + coarse[1:])
+    cam = Camera.orbit(fine, azimuth=60, elevation=15, zoom=1.2)
+    tf = TransferFunction([(0.0, 0.0), (0.3, 0.0), (1.0, 0.4)])
+    a = Renderer(coarse, spacing=(2, 1, 1), value_range=(0.0, 1.0))
+    b = Renderer(fine, value_range=(0.0, 1.0))
+    a = a.render(cam, tf, size=(32, 32), dtype="float32", accel=False)
+    b = b.render(cam, tf, size=(32, 32), dtype="float32", accel=False)
+    assert a[..., 3].max() > 0.2
+    np.testing.assert_allclose(a, b, atol=3e-3)
+
+
+def test_constant_box_matches_the_analytic_opacity() -> None:
+    # Orthographic rays along +y through a constant slab: alpha = 1 - exp(-sigma * n * step) with
+    # sigma = -ln(1 - a0) per unit length and n samples of one step each.
+    n = 33
+    vol = np.full((n, n, n), 100, np.uint8)
+    a0 = 0.05
+    tf = TransferFunction([(0.0, a0)], [(0.0, (1.0, 0.5, 0.25))])
+    sigma = -math.log(1 - a0)
+    cam = Camera.look_at(
+        (16, -40, 16), (16, 16, 16), (0, 0, 1), projection="orthographic", ortho_height=8
+    )
+    for rate in (1.0, 4.0):
+        img = voxcast.render(
+            vol,
+            camera=cam,
+            transfer_function=tf,
+            size=(8, 8),
+            accel=False,
+            sampling_rate=rate,
+            dtype="float32",
+        )
+        samples = 32 * rate + 1  # both faces of the 32-voxel slab are on the sampling grid
+        expected = 1 - math.exp(-sigma * samples / rate)
+        np.testing.assert_allclose(img[..., 3], expected, atol=1e-4)
+        np.testing.assert_allclose(
+            img[..., :3], np.broadcast_to([1.0, 0.5, 0.25], (8, 8, 3)), atol=1e-5
+        )
+        # The continuous limit 1 - exp(-sigma * 32) is within one step's absorption.
+        assert abs(expected - (1 - math.exp(-sigma * 32))) <= sigma / rate
+
+
+# --- accelerated == reference ----------------------------------------------------------------
+
+
+def _random_tf(rng: np.random.Generator) -> TransferFunction:
+    xs = np.sort(rng.choice(np.arange(256), size=rng.integers(2, 6), replace=False)).astype(float)
+    alphas = rng.uniform(0, 1, len(xs)) * (rng.uniform() < 0.8)
+    alphas[0] = 0.0
+    cols = [(float(x), tuple(rng.uniform(0, 1, 3))) for x in xs]
+    return TransferFunction(list(zip(xs, alphas, strict=True)), cols)
+
+
+@pytest.mark.parametrize("kernel", kernels())
+def test_accelerated_equals_reference_over_random_views(kernel: str) -> None:
+    rng = np.random.default_rng(11)
+    vol = blobs(40)
+    r = Renderer(vol, leaf_size=4)
+    for view in range(16):
+        cam = Camera.orbit(
+            vol,
+            azimuth=rng.uniform(0, 360),
+            elevation=rng.uniform(-90, 90),
+            zoom=rng.uniform(0.7, 3.0),
+            projection="orthographic" if view % 4 == 0 else "perspective",
+        )
+        tf = _random_tf(rng)
+        size = (int(rng.integers(20, 70)), int(rng.integers(20, 70)))
+        ref = r.render(cam, tf, size=size, accel=False, dtype="float32", kernel=kernel)
+        for opts in (
+            dict(),
+            dict(refining="hash"),
+            dict(refining=False),
+            dict(approximation=False),
+        ):
+            exact = r.render(
+                cam, tf, size=size, dtype="float32", kernel=kernel, early_termination=1.0, **opts
+            )
+            np.testing.assert_allclose(exact, ref, atol=1e-4, err_msg=f"view {view} {opts}")
+            img = r.render(cam, tf, size=size, dtype="float32", kernel=kernel, **opts)
+            # Early termination at 0.99 changes a pixel by at most the 1 % left.
+            assert np.abs(img - ref).max() <= 0.0101 + 1e-4
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a.astype(float) - b.astype(float)) ** 2))
+    return math.inf if mse == 0 else 10 * math.log10(255.0**2 / mse)
+
+
+def test_accelerated_psnr_and_sample_savings() -> None:
+    vol = blobs(48)
+    r = Renderer(vol)
+    cam = r.camera(azimuth=35, elevation=25)
+    ref, st_ref = r.render(cam, TF, size=(96, 96), accel=False, return_stats=True)
+    img, st = r.render(cam, TF, size=(96, 96), return_stats=True)
+    assert _psnr(img, ref) >= 50
+    assert st.num_samples < 0.6 * st_ref.num_samples
+    assert st.mode.startswith("approximation") and st_ref.mode == "reference"
+    assert st.stage1_busy_secs > 0 and st.stage2_busy_secs > 0 and st.frame_secs > 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    az=st.floats(0, 360),
+    el=st.floats(-90, 90),
+    zoom=st.floats(0.5, 4.0),
+    ortho=st.booleans(),
+    k=st.sampled_from([None, 1, 2, 4]),
+)
+def test_approximation_never_misses_a_nonempty_leaf(az, el, zoom, ortho, k) -> None:
+    """With early termination off, any missed non-empty subvolume would change a pixel."""
+    vol = _SPARSE
+    cam = Camera.orbit(
+        vol,
+        azimuth=az,
+        elevation=el,
+        zoom=zoom,
+        projection="orthographic" if ortho else "perspective",
+    )
+    r = _SPARSE_RENDERER
+    ref = r.render(cam, _SPARSE_TF, size=(41, 33), accel=False, dtype="float32")
+    try:
+        img = r.render(cam, _SPARSE_TF, size=(41, 33), dtype="float32", early_termination=1.0, k=k)
+    except ValueError as e:  # k too coarse for this view is refused, never rendered wrong
+        assert "smaller k" in str(e)
+        return
+    np.testing.assert_allclose(img, ref, atol=1e-5)
+
+
+def _sparse() -> np.ndarray:
+    rng = np.random.default_rng(5)
+    v = np.zeros((37, 37, 37), np.uint8)
+    idx = rng.integers(0, 37, size=(12, 3))
+    v[idx[:, 0], idx[:, 1], idx[:, 2]] = 255  # isolated single voxels: the hardest to hit
+    return v
+
+
+_SPARSE = _sparse()
+_SPARSE_RENDERER = Renderer(_SPARSE, leaf_size=4)
+_SPARSE_TF = TransferFunction([(0, 0.0), (10, 0.0), (255, 1.0)])
+
+
+# --- golden images ---------------------------------------------------------------------------
+
+
+def _golden_views() -> dict[str, dict]:
+    return {
+        "blobs_persp": dict(view=dict(azimuth=30, elevation=20), shading=False),
+        "blobs_ortho_shaded": dict(
+            view=dict(azimuth=120, elevation=-30, projection="orthographic"), shading=True
+        ),
+        "blobs_top": dict(view=dict(azimuth=0, elevation=90, zoom=1.5), shading=False),
+    }
+
+
+@pytest.mark.parametrize("name", list(_golden_views()))
+def test_golden_images(name: str, tmp_path: Path) -> None:
+    from PIL import Image
+
+    spec = _golden_views()[name]
+    vol = blobs(32)
+    cam = Camera.orbit(vol, **spec["view"])
+    img = voxcast.render(
+        vol,
+        camera=cam,
+        transfer_function=TF,
+        size=(64, 64),
+        shading=spec["shading"],
+        background=(0, 0, 0, 1),
+    )
+    path = GOLDEN / f"render_{name}.png"
+    if os.environ.get("VOXCAST_REGEN_GOLDEN"):
+        GOLDEN.mkdir(exist_ok=True)
+        Image.fromarray(img).save(path)
+    assert path.exists(), f"{path} missing: run with VOXCAST_REGEN_GOLDEN=1"
+    golden = np.asarray(Image.open(path).convert("RGBA"))
+    diff = np.abs(img.astype(int) - golden.astype(int))
+    if diff.max() > 2:
+        out = Path(os.environ.get("VOXCAST_GOLDEN_DIFF_DIR", tmp_path)) / f"render_{name}_diff.png"
+        Image.fromarray(np.clip(diff[..., :3] * 16, 0, 255).astype(np.uint8)).save(out)
+        Image.fromarray(img).save(out.with_name(f"render_{name}_actual.png"))
+        pytest.fail(f"{name}: max channel difference {diff.max()} > 2; diff image {out}")
+
+
+# --- sources: stores, 4-D time steps and cuts -----------------------------------------------
+
+
+def test_store_sources_match_numpy(tmp_path: Path) -> None:
+    rng = np.random.default_rng(2)
+    field = np.stack([blobs(20) // (1 + (t % 3)) for t in range(5)]).astype(np.uint8)
+    field = (field + rng.integers(0, 3, field.shape)).astype(np.uint8)
+    store = voxcast.convert(field, tmp_path / "f.zarr", progress=False)
+    size = (24, 24)
+    # Integer and fractional time steps.
+    for t in (2, 1.25):
+        vol = (
+            field[int(t)]
+            if float(t).is_integer()
+            else (
+                (1 - (t - int(t))) * field[int(t)].astype(np.float32)
+                + (t - int(t)) * field[int(t) + 1]
+            )
+        )
+        cam = Camera.orbit(vol.shape, azimuth=50, elevation=10)
+        a = voxcast.render(store, t=t, camera=cam, transfer_function=TF, size=size, dtype="float32")
+        b = Renderer(
+            np.ascontiguousarray(vol),
+            value_range=(0.0, 255.0) if not float(t).is_integer() else None,
+        ).render(cam, TF, size=size, dtype="float32")
+        np.testing.assert_allclose(a, b, atol=2e-3)
+    # A hyperplane cut x = 7: the volume (t, z, y).
+    cut = np.ascontiguousarray(field[:, :, :, 7])
+    cam = Camera.orbit(cut.shape, azimuth=10, elevation=30)
+    a = voxcast.render(store, cut={"x": 7}, camera=cam, transfer_function=TF, size=size)
+    b = voxcast.render(cut, camera=cam, transfer_function=TF, size=size)
+    np.testing.assert_array_equal(a, b)
+    s3 = voxcast.convert(field[3], tmp_path / "g.zarr", progress=False)
+    cam = Camera.orbit(s3, azimuth=80)
+    np.testing.assert_array_equal(
+        voxcast.render(s3, camera=cam, transfer_function=TF, size=size),
+        voxcast.render(field[3], camera=cam, transfer_function=TF, size=size),
+    )
+    with pytest.raises(ValueError, match="exactly one of"):
+        voxcast.render(store)
+    with pytest.raises(ValueError, match="4-D"):
+        voxcast.render(s3, t=1)
+
+
+# --- transfer functions, cameras, errors ----------------------------------------------------
+
+
+def test_transfer_function_json_and_presets(tmp_path: Path) -> None:
+    p = TF.save(tmp_path / "tf.json")
+    assert TransferFunction.load(p) == TF
+    assert json.loads(p.read_text())["opacity"][2] == [120.0, 0.3]
+    for name in TransferFunction.PRESETS:
+        tf = TransferFunction.preset(name, value_range=(10.0, 20.0))
+        assert not tf.relative and tf.opacity[0][0] >= 10.0 and tf.opacity[-1][0] <= 20.0
+    with pytest.raises(ValueError, match="unknown preset"):
+        TransferFunction.preset("nope")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(ValueError, match=r"bad\.json"):
+        TransferFunction.load(bad)
+    with pytest.raises(ValueError, match="increase strictly"):
+        TransferFunction([(1, 0.1), (1, 0.2)])
+    with pytest.raises(ValueError, match="outside"):
+        TransferFunction([(1, 1.5)])
+    with pytest.raises(ValueError, match="no opacity"):
+        TransferFunction([])
+
+
+def test_edge_cases_and_errors() -> None:
+    vol = blobs(16)
+    with pytest.raises(ValueError, match="exceeds the limit"):
+        voxcast.render(vol, size=(100000, 10))
+    nan = vol.astype(np.float32)
+    nan[3, 4, 5] = np.nan
+    with pytest.raises(ValueError, match=r"NaN.*\(z, y, x\) = \(3, 4, 5\)"):
+        voxcast.render(nan, size=(8, 8))
+    # All transparent: an empty (background) image, not an error.
+    clear = TransferFunction([(0, 0.0)])
+    img = voxcast.render(vol, transfer_function=clear, size=(16, 16), background=(0.1, 0.2, 0.3, 1))
+    assert (img == np.array([26, 51, 77, 255], np.uint8)).all()
+    # A camera inside the volume renders (and equals the reference).
+    cam = Camera.look_at((5, 6, 7), (12, 9, 8), fov_deg=90)
+    a = voxcast.render(
+        vol, camera=cam, transfer_function=TF, size=(32, 32), early_termination=1.0, dtype="float32"
+    )
+    b = voxcast.render(
+        vol, camera=cam, transfer_function=TF, size=(32, 32), accel=False, dtype="float32"
+    )
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    assert a[..., 3].max() > 0.05
+    # Looking straight down an axis: orbit picks a valid up; look_at with a parallel up is an error.
+    for el in (90.0, -90.0):
+        img = voxcast.render(
+            vol, camera=Camera.orbit(vol, elevation=el), transfer_function=TF, size=(16, 16)
+        )
+        assert img[..., 3].max() > 0
+    with pytest.raises(ValueError, match="parallel"):
+        voxcast.render(vol, camera=Camera.look_at((8, 8, 50), (8, 8, 0), (0, 0, 1)), size=(8, 8))
+    with pytest.raises(ValueError, match="at least 2"):
+        voxcast.render(np.zeros((1, 5, 5), np.uint8))
+    with pytest.raises(TypeError, match="dtype complex128"):
+        voxcast.render(np.zeros((4, 4, 4), complex))
+    with pytest.raises(ValueError, match="spacing"):
+        voxcast.render(vol, spacing=(1, 0, 1))
+    with pytest.raises(ValueError, match="sampling_rate"):
+        voxcast.render(vol, sampling_rate=0)
+    with pytest.raises(ValueError, match="early-termination"):
+        voxcast.render(vol, early_termination=0)
+    with pytest.raises(ValueError, match="refining"):
+        voxcast.render(vol, refining="maybe")
+    with pytest.raises(ValueError, match="orthographic camera needs"):
+        Camera((0, 0, 0), (1, 1, 1), projection="orthographic")
+
+
+def test_renderer_orbit_and_stats() -> None:
+    vol = blobs(16)
+    r = Renderer(vol)
+    frames = list(r.orbit(4, size=(16, 12)))
+    assert len(frames) == 4 and all(f.shape == (12, 16, 4) for f in frames)
+    assert not np.array_equal(frames[0], frames[1])
+    assert r.last_stats is not None and r.last_stats.num_rays == 16 * 12
+    assert r.nbytes >= vol.size
+
+
+def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from PIL import Image
+
+    from voxcast.cli import main
+
+    np.save(tmp_path / "v.npy", blobs(20))
+    store = voxcast.convert(blobs(20), tmp_path / "s.zarr", progress=False)
+    TF.save(tmp_path / "tf.json")
+    out = tmp_path / "f.png"
+    assert (
+        main(
+            [
+                "render",
+                str(store.path),
+                "-o",
+                str(out),
+                "--size",
+                "40x30",
+                "--tf",
+                str(tmp_path / "tf.json"),
+                "--azimuth",
+                "45",
+                "--shading",
+            ]
+        )
+        == 0
+    )
+    assert np.asarray(Image.open(out)).shape == (30, 40, 4)
+    assert (
+        main(
+            [
+                "render",
+                str(tmp_path / "v.npy"),
+                "-o",
+                str(tmp_path / "o.png"),
+                "--size",
+                "16",
+                "--orbit",
+                "3",
+                "--tf",
+                "preset:mri",
+            ]
+        )
+        == 0
+    )
+    assert sorted(p.name for p in tmp_path.glob("o_*.png")) == [
+        "o_000.png",
+        "o_001.png",
+        "o_002.png",
+    ]
+    capsys.readouterr()
+    assert main(["render", str(tmp_path / "missing"), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("voxcast: error:") and "missing" in err and err.count("\n") == 1
+    assert main(["render", str(store.path), "-o", str(out), "--tf", "preset:nope"]) == 1
