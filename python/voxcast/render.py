@@ -401,6 +401,10 @@ class RenderStats:
     kernel: str
     mode: str
     step_world: float
+    bricks_loaded: int = 0
+    bytes_loaded: int = 0
+    load_secs: float = 0.0
+    evictions: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -436,6 +440,13 @@ class Renderer:
     ``source``: a 3-D numpy array (z, y, x), or a :class:`voxcast.Store` — 3-D, or 4-D with
     ``t=`` (a time step; fractional values interpolate the two neighbouring steps) or ``cut=``
     (``{"x": 100}`` etc.: the 3-D volume of the hyperplane cut, its axes in store order).
+
+    ``memory`` (bytes or ``"512M"``) bounds the prepared samples. A store whose volume does not
+    fit is rendered **out of core**: bricks of 32³ cells are read through the block cache into a
+    pool of that size as the frame's tiles need them (stage 1 loads a tile's bricks while stage 2
+    samples earlier tiles) and evicted least-recently-used; building the min/max tree streams the
+    volume once. ``paged=True`` forces this path, ``False`` forbids it. Numpy sources are in memory
+    already and are always prepared densely.
     """
 
     def __init__(
@@ -448,8 +459,46 @@ class Renderer:
         origin: Sequence[float] | None = None,
         leaf_size: int = 8,
         value_range: tuple[float, float] | None = None,
+        memory: int | str = "1G",
+        paged: bool | None = None,
     ) -> None:
+        from ._units import parse_bytes
+        from .store import Store
+
+        budget = parse_bytes(memory, "memory")
+        self.last_stats: RenderStats | None = None
+        if isinstance(source, Store):
+            plan = _store_plan(source, t=t, cut=cut, spacing=spacing, origin=origin)
+            shape, sp, org, fixed, item = plan
+            need = int(np.prod(shape)) * item
+            if paged is None:
+                paged = need > budget
+            if paged:
+                vr = source.value_range if value_range is None else value_range
+                self.shape = shape
+                self.spacing, self.origin = sp, org
+                self.dtype = source.dtype
+                self._native = _native.NativeRenderer.from_store(
+                    str(source.path),
+                    fixed,
+                    None if vr is None else (float(vr[0]), float(vr[1])),
+                    budget,
+                    min(64 << 20, max(budget // 4, 1 << 20)),
+                    int(leaf_size),
+                    sp[::-1],
+                    org[::-1],
+                )
+                self.value_range = _value_range_of(self._native, vr)
+                return
+        elif paged:
+            raise ValueError("paged=True needs a voxcast.Store source")
         volume, sp, org, vr = _volume_of(source, t=t, cut=cut, spacing=spacing, origin=origin)
+        if volume.nbytes > 0 and volume.size * (1 if volume.dtype == np.uint8 else 2) > budget:
+            raise ValueError(
+                f"the volume needs {volume.size * (1 if volume.dtype == np.uint8 else 2)} bytes "
+                f"prepared, more than memory={memory!r}; raise memory= (numpy sources are "
+                "rendered in memory)"
+            )
         if value_range is not None:
             vr = (float(value_range[0]), float(value_range[1]))
         self.shape: tuple[int, int, int] = tuple(volume.shape)  # type: ignore[assignment]
@@ -462,7 +511,6 @@ class Renderer:
         if vr is None:
             vr = (float(volume.min()), float(volume.max())) if volume.size else (0.0, 1.0)
         self.value_range: tuple[float, float] = vr
-        self.last_stats: RenderStats | None = None
 
     def __repr__(self) -> str:
         return (
@@ -472,8 +520,13 @@ class Renderer:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the prepared sample grid."""
+        """Bytes of the prepared sample grid (the brick pool when paged)."""
         return int(self._native.nbytes)
+
+    @property
+    def paged(self) -> bool:
+        """Whether frames read bricks on demand (the volume did not fit ``memory``)."""
+        return self._native.paged_info is not None
 
     def camera(self, **orbit: Any) -> Camera:
         """``Camera.orbit`` around this volume."""
@@ -577,6 +630,58 @@ def _resolve_tf(tf: TransferFunction | str | None, value_range: tuple[float, flo
     return tf.resolve(value_range)
 
 
+def _value_range_of(native: Any, vr: Any) -> tuple[float, float]:
+    if vr is not None:
+        return (float(vr[0]), float(vr[1]))
+    off, scale = native.value_map
+    top = 255.0 if scale == 1.0 and off == 0.0 else 65535.0
+    return (float(off), float(off + top * scale))
+
+
+def _store_plan(
+    st: Any,
+    *,
+    t: float | None,
+    cut: dict[str, float] | None,
+    spacing: Sequence[float] | None,
+    origin: Sequence[float] | None,
+) -> tuple[tuple[int, int, int], tuple[float, ...], tuple[float, ...], Any, int]:
+    """Shape, spacing and origin (z, y, x) of the volume a store renders, the fixed axis and
+    position (4-D), and bytes per prepared sample."""
+    if st.ndim == 3:
+        if t is not None or cut is not None:
+            raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
+        keep, fixed = [0, 1, 2], None
+    elif st.ndim == 4:
+        if (t is None) == (cut is None):
+            raise ValueError(
+                "a 4-D store needs exactly one of t= (a time step) or cut= ({'x': 100})"
+            )
+        if t is not None:
+            j, at = 0, float(t)
+        else:
+            if not isinstance(cut, dict) or len(cut) != 1:
+                raise ValueError(f"cut must name one axis, e.g. {{'x': 100}}, got {cut!r}")
+            ((axis, at),) = cut.items()
+            j, at = st.axis_index(axis), float(at)
+        n = st.shape[j]
+        if not (math.isfinite(at) and 0 <= at <= n - 1):
+            raise IndexError(
+                f"{st.dims[j]}={at} is outside the store, whose grid values run 0..{n - 1}"
+            )
+        keep, fixed = [a for a in range(4) if a != j], (j, at)
+    else:
+        raise ValueError(f"can only render 3-D or 4-D stores, this one is {st.ndim}-D")
+    shape = tuple(st.shape[a] for a in keep)
+    sp = _vec3(spacing, "spacing") if spacing is not None else tuple(st.spacing[a] for a in keep)
+    org = _vec3(origin, "origin") if origin is not None else tuple(st.origin[a] for a in keep)
+    if any(s < 2 for s in shape):
+        raise ValueError(f"a rendered volume needs at least 2 samples per axis, got {shape}")
+    fractional = fixed is not None and not float(fixed[1]).is_integer()
+    item = 1 if st.dtype == np.uint8 and not fractional else 2
+    return shape, sp, org, fixed, item  # type: ignore[return-value]
+
+
 def _volume_of(
     source: Any,
     *,
@@ -657,6 +762,7 @@ def render(
     background: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
     dtype: str = "uint8",
     return_stats: bool = False,
+    memory: int | str = "1G",
 ) -> Any:
     """Ray-casts ``source`` (a 3-D numpy array or a Store) into an ``(h, w, 4)`` RGBA image.
 
@@ -666,9 +772,10 @@ def render(
     ``min(spacing) / r`` world units. ``accel=False`` is the reference mode (no skipping, no early
     termination, no approximation); ``approximation``/``refining``/``k`` tune stage 1;
     ``early_termination`` is the opacity at which rays stop. ``threads`` stage-2 workers (default:
-    every core). ``return_stats=True`` also returns a :class:`RenderStats`.
+    every core). ``return_stats=True`` also returns a :class:`RenderStats`. ``memory`` bounds the
+    prepared volume; larger stores render out of core (see :class:`Renderer`).
     """
-    r = Renderer(source, t=t, cut=cut, spacing=spacing)
+    r = Renderer(source, t=t, cut=cut, spacing=spacing, memory=memory)
     return r.render(
         camera,
         transfer_function,

@@ -544,3 +544,48 @@ def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     err = capsys.readouterr().err
     assert err.startswith("voxcast: error:") and "missing" in err and err.count("\n") == 1
     assert main(["render", str(store.path), "-o", str(out), "--tf", "preset:nope"]) == 1
+
+
+def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
+    """A store larger than the memory budget renders brick by brick, identically."""
+    vol = blobs(100)
+    store = voxcast.convert(vol, tmp_path / "big.zarr", progress=False)
+    cam = Camera.orbit(store, azimuth=30, elevation=25, zoom=1.4)
+    dense = voxcast.render(
+        store, camera=cam, transfer_function=TF, size=(128, 128), dtype="float32"
+    )
+    r = Renderer(store, memory="900K")  # 1 MB of samples, a pool of 25 of its 64 bricks
+    assert r.paged and r.nbytes <= 900 * 1024 + 16
+    for accel in (True, False):
+        ref = (
+            dense
+            if accel
+            else voxcast.render(
+                store,
+                camera=cam,
+                transfer_function=TF,
+                size=(128, 128),
+                accel=False,
+                dtype="float32",
+            )
+        )
+        img, st = r.render(
+            cam, TF, size=(128, 128), dtype="float32", accel=accel, return_stats=True
+        )
+        np.testing.assert_array_equal(img, ref)
+        assert st.bricks_loaded > 0 and st.evictions > 0 and st.kernel == "scalar"
+    # 4-D: fractional time steps and cuts, paged vs dense.
+    field = np.stack([blobs(40) // (1 + t) for t in range(3)]).astype(np.uint8)
+    s4 = voxcast.convert(field, tmp_path / "f4.zarr", progress=False)
+    for kw in (dict(t=1.5), dict(t=1), dict(cut={"y": 12.25})):
+        a = Renderer(s4, **kw).render(None, TF, size=(96, 96), dtype="float32")
+        b = Renderer(s4, memory="2M", paged=True, **kw).render(
+            None, TF, size=(96, 96), dtype="float32"
+        )
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="at least 8"):
+        Renderer(store, memory="100K")
+    with pytest.raises(ValueError, match="paged=True needs"):
+        Renderer(vol, paged=True)
+    with pytest.raises(ValueError, match="raise memory"):
+        Renderer(vol, memory="10K")

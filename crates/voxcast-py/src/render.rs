@@ -11,6 +11,8 @@ use serde_json::Value;
 use voxcast_render::camera::{Camera, Projection, WorldFromVoxel};
 use voxcast_render::frame::{Refining, RenderOptions, Renderer};
 use voxcast_render::kernel::{KernelKind, Shading};
+use voxcast_render::paged_volume::PagedVolume;
+use voxcast_render::store_bricks::StoreBricks;
 use voxcast_render::volume::Volume;
 use voxcast_render::{RenderError, TransferFunction};
 
@@ -187,6 +189,41 @@ impl NativeRenderer {
         Ok(Self { inner })
     }
 
+    /// A renderer over a store's bricks, loaded on demand into a pool of `memory_bytes`.
+    #[staticmethod]
+    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz))]
+    #[allow(clippy::too_many_arguments)]
+    fn from_store(
+        py: Python<'_>,
+        path: std::path::PathBuf,
+        fixed: Option<(usize, f64)>,
+        value_range: Option<(f64, f64)>,
+        memory_bytes: usize,
+        cache_bytes: u64,
+        leaf_size: usize,
+        spacing_xyz: [f64; 3],
+        origin_xyz: [f64; 3],
+    ) -> PyResult<Self> {
+        let wfv = WorldFromVoxel::new(spacing_xyz, origin_xyz).map_err(to_py)?;
+        let inner = py
+            .detach(|| {
+                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes)?;
+                let pv = PagedVolume::new(Box::new(src), memory_bytes)?;
+                Renderer::new_paged(pv, wfv, leaf_size)
+            })
+            .map_err(to_py)?;
+        Ok(Self { inner })
+    }
+
+    /// (bricks, slots, pool bytes) for paged renderers, None for dense ones.
+    #[getter]
+    fn paged_info(&self) -> Option<(usize, usize, usize)> {
+        self.inner
+            .paged
+            .as_ref()
+            .map(|p| (p.num_bricks(), p.slots, p.pool_bytes()))
+    }
+
     /// Renders one frame: (image (h, w, 4) uint8 or float32, stats JSON).
     fn render<'py>(
         &self,
@@ -242,6 +279,9 @@ impl NativeRenderer {
 
     #[getter]
     fn nbytes(&self) -> usize {
+        if let Some(p) = &self.inner.paged {
+            return p.pool_bytes();
+        }
         match &self.inner.volume.samples {
             voxcast_render::volume::Samples::U8(v) => v.len(),
             voxcast_render::volume::Samples::U16(v) => 2 * v.len(),

@@ -15,6 +15,7 @@ use crate::camera::{Camera, WorldFromVoxel};
 use crate::kernel::{render_tile, KernelCtx, KernelKind, Shading, TileCounters};
 use crate::leaf_grid::LeafGrid;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
+use crate::paged_volume::{bricks_for_tile, PagedVolume, SampleKind};
 use crate::segment_lists::{
     approximation_margin, choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE,
 };
@@ -105,6 +106,11 @@ pub struct FrameStats {
     pub kernel: String,
     pub mode: String,
     pub step_world: f64,
+    /// Paged volumes: bricks read from the source this frame, their bytes and read time.
+    pub bricks_loaded: u64,
+    pub bytes_loaded: u64,
+    pub load_secs: f64,
+    pub evictions: u64,
 }
 
 /// A rendered frame: straight-alpha RGBA in 0..1, row-major from the top-left.
@@ -127,7 +133,9 @@ impl Image {
 /// A volume prepared for rendering many frames: samples, world transform and min/max tree.
 #[derive(Debug)]
 pub struct Renderer {
+    /// The samples (dense), or only the dims when `paged` holds the volume.
     pub volume: Volume,
+    pub paged: Option<PagedVolume>,
     pub world_from_voxel: WorldFromVoxel,
     pub tree: MinMaxTree,
 }
@@ -189,6 +197,41 @@ fn union_spans(spans: &mut Spans) -> Spans {
 
 pub const DEFAULT_LEAF_SIZE: usize = 8;
 
+/// Sample indices any ray of the frame can have inside the volume's sample domain.
+fn sample_window(
+    rays: &crate::camera::RayGen,
+    wfv: &WorldFromVoxel,
+    dims: [usize; 3],
+    step: f64,
+) -> [u32; 2] {
+    use crate::camera::{dot, norm, sub};
+    let mut lo = f64::INFINITY;
+    let mut hi: f64 = 0.0;
+    for c in 0..8 {
+        let v = [0, 1, 2].map(|a| {
+            if c >> a & 1 == 0 {
+                0.0
+            } else {
+                (dims[a] - 1) as f64
+            }
+        });
+        let w = sub(wfv.point(v), rays.eye);
+        let t = if rays.orthographic {
+            dot(w, rays.forward)
+        } else {
+            norm(w)
+        };
+        lo = lo.min(t);
+        hi = hi.max(t);
+    }
+    // Perspective rays may start inside the volume: the nearest point can be closer than any corner.
+    let lo = if rays.orthographic { lo.max(0.0) } else { 0.0 };
+    [
+        (lo / step).floor() as u32,
+        ((hi / step).ceil() + 1.0).min(u32::MAX as f64 - 1.0) as u32,
+    ]
+}
+
 impl Renderer {
     pub fn new(
         volume: Volume,
@@ -203,9 +246,47 @@ impl Renderer {
         let tree = MinMaxTree::build(&volume, leaf_size);
         Ok(Self {
             volume,
+            paged: None,
             world_from_voxel,
             tree,
         })
+    }
+
+    /// A renderer over bricks loaded on demand (see [`crate::paged_volume`]); building the
+    /// min/max tree streams the volume once.
+    pub fn new_paged(
+        paged: PagedVolume,
+        world_from_voxel: WorldFromVoxel,
+        leaf_size: usize,
+    ) -> Result<Self, RenderError> {
+        if !leaf_size.is_power_of_two() || !(2..=crate::paged_volume::BRICK).contains(&leaf_size) {
+            return Err(RenderError::InvalidArgument(format!(
+                "leaf size must be a power of two in [2, {}] for paged volumes, got {leaf_size}",
+                crate::paged_volume::BRICK
+            )));
+        }
+        let tree = paged.build_tree(leaf_size)?;
+        let volume = Volume::placeholder(paged.dims, paged.kind == SampleKind::U16);
+        Ok(Self {
+            volume,
+            paged: Some(paged),
+            world_from_voxel,
+            tree,
+        })
+    }
+
+    fn sample_max(&self) -> f64 {
+        match &self.paged {
+            Some(p) => p.sample_max(),
+            None => self.volume.sample_max(),
+        }
+    }
+
+    fn value_of_sample(&self, s: f64) -> f64 {
+        match &self.paged {
+            Some(p) => p.value_of_sample(s),
+            None => self.volume.value_of_sample(s),
+        }
     }
 
     pub fn render(
@@ -240,7 +321,12 @@ impl Renderer {
             )));
         }
         let rays = camera.ray_gen(opts.width, opts.height)?;
-        let kernel = opts.kernel.unwrap_or_else(KernelKind::detect);
+        // Paged volumes are read by the scalar kernel only.
+        let kernel = if self.paged.is_some() {
+            KernelKind::Scalar
+        } else {
+            opts.kernel.unwrap_or_else(KernelKind::detect)
+        };
         if !kernel.available() {
             return Err(RenderError::InvalidArgument(format!(
                 "the {} kernel does not run on this CPU",
@@ -250,7 +336,7 @@ impl Renderer {
         let wfv = self.world_from_voxel;
         let step = wfv.min_spacing() / opts.sampling_rate;
         let volume = &self.volume;
-        let table = Table::build(tf, volume.sample_max(), |s| volume.value_of_sample(s), step)?;
+        let table = Table::build(tf, self.sample_max(), |s| self.value_of_sample(s), step)?;
         let occupancy: Occupancy = self.tree.classify(&table);
         let mode = if !opts.accel {
             ListMode::Whole
@@ -264,10 +350,9 @@ impl Renderer {
                     }
                     k
                 }
-                None => match choose_k(&rays, &wfv, volume.dims, self.tree.leaf_size, 8) {
-                    Some(k) => k,
-                    None => 0,
-                },
+                None => {
+                    choose_k(&rays, &wfv, volume.dims, self.tree.leaf_size, 8).unwrap_or_default()
+                }
             };
             let margin = approximation_margin(&rays, &wfv, volume.dims, k.max(1));
             if k == 0 {
@@ -288,6 +373,7 @@ impl Renderer {
         let grid = LeafGrid::new(&self.tree, &occupancy);
         let approximate = matches!(mode, ListMode::Approximate { .. });
         let ctx = KernelCtx {
+            paged: self.paged.as_ref(),
             leaf_bitmap: (approximate && opts.refining == Refining::Bitmap)
                 .then_some(grid.bitmap.as_slice()),
             volume,
@@ -346,6 +432,10 @@ impl Renderer {
         let image_slot = Mutex::new(&mut image);
         let worker_results: Mutex<Vec<(Spans, TileCounters, f64)>> = Mutex::new(Vec::new());
         let mut stage1_spans: Spans = Vec::new();
+        let mut stage1_error: Option<RenderError> = None;
+        let mut load_scratch: Vec<u8> = Vec::new();
+        let window_k = sample_window(&rays, &wfv, self.volume.dims, step);
+        let pool_before = self.paged.as_ref().map(|p| p.stats());
         let mut traced = 0u64;
         std::thread::scope(|s| {
             for _ in 0..threads {
@@ -365,6 +455,9 @@ impl Renderer {
                         let t0 = start.elapsed().as_secs_f64();
                         first = first.min(t0);
                         let c = render_tile(kernel, &ctx, &work, &mut buf);
+                        if let Some(pv) = &self.paged {
+                            pv.release(&work.bricks);
+                        }
                         counters.samples += c.samples;
                         counters.skipped_samples += c.skipped_samples;
                         counters.rays += c.rays;
@@ -385,8 +478,15 @@ impl Renderer {
             }
             for (i, &(x0, y0)) in tiles.iter().enumerate() {
                 let t0 = start.elapsed().as_secs_f64();
-                let work = stage1.tile(i, x0, y0);
+                let mut work = stage1.tile(i, x0, y0);
                 traced += u64::from(work.traced_rays);
+                if let Some(pv) = &self.paged {
+                    work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                    if let Err(e) = pv.acquire(&work.bricks, &mut load_scratch) {
+                        stage1_error = Some(e);
+                        break;
+                    }
+                }
                 stage1_spans.push((t0, start.elapsed().as_secs_f64()));
                 if tx.send(work).is_err() {
                     break;
@@ -395,6 +495,22 @@ impl Renderer {
             drop(tx);
         });
         let frame = start.elapsed().as_secs_f64();
+        if let Some(e) = stage1_error {
+            return Err(e);
+        }
+        if let (Some(pv), Some(before)) = (&self.paged, pool_before) {
+            let missing = pv.take_missing();
+            if missing > 0 {
+                return Err(RenderError::InvalidData(format!(
+                    "internal error: {missing} samples fell outside their tile's resident bricks"
+                )));
+            }
+            let after = pv.stats();
+            stats.bricks_loaded = after.bricks_loaded - before.bricks_loaded;
+            stats.bytes_loaded = after.bytes_loaded - before.bytes_loaded;
+            stats.load_secs = after.load_secs - before.load_secs;
+            stats.evictions = after.evictions - before.evictions;
+        }
         let results = worker_results.into_inner().unwrap_or_default();
         let mut all_worker_spans: Spans = Vec::new();
         let mut busy_sum = 0.0;
@@ -446,6 +562,7 @@ impl Renderer {
 mod tests {
     use super::*;
     use crate::camera::Projection;
+    use crate::volume::Samples;
 
     /// A few blobs in empty space: lots of skippable leaves, sharp and soft edges.
     pub(crate) fn blobs(n: usize) -> Volume {
@@ -751,5 +868,63 @@ mod tests {
             )
             .unwrap();
         assert!(img.rgba.iter().all(|p| p[3] == 0.0) && stats.num_samples == 0);
+    }
+
+    #[test]
+    fn paged_volumes_render_like_dense_ones_with_a_small_pool() {
+        use crate::paged_volume::{ArrayBricks, PagedVolume, SampleKind, BRICK_SAMPLES};
+        let n = 70;
+        let dense = blobs(n);
+        let Samples::U8(bytes) = &dense.samples else {
+            unreachable!()
+        };
+        let bytes = bytes[..n * n * n].to_vec();
+        let dense_r = Renderer::new(dense.clone(), WorldFromVoxel::identity(), 8).unwrap();
+        let src = ArrayBricks {
+            dims: [n, n, n],
+            kind: SampleKind::U8,
+            bytes,
+            value_map: (0.0, 1.0),
+        };
+        // 24 bricks of the 27: frames evict and reload.
+        let pv = PagedVolume::new(Box::new(src), 24 * BRICK_SAMPLES).unwrap();
+        let paged_r = Renderer::new_paged(pv, WorldFromVoxel::identity(), 8).unwrap();
+        assert_eq!(paged_r.tree.ranges[0], dense_r.tree.ranges[0]);
+        let tf = tf();
+        let mut seed = 99;
+        for view in 0..8 {
+            let cam = orbit(
+                n,
+                360.0 * lcg(&mut seed),
+                160.0 * lcg(&mut seed) - 80.0,
+                0.8 + 2.0 * lcg(&mut seed),
+                view % 3 == 0,
+            );
+            for accel in [true, false] {
+                let opts = RenderOptions {
+                    width: 160,
+                    height: 130,
+                    threads: 2,
+                    accel,
+                    kernel: Some(KernelKind::Scalar),
+                    queue_tiles: 2,
+                    ..Default::default()
+                };
+                let (a, _) = dense_r.render(&cam, &tf, &opts).unwrap();
+                let (b, st) = paged_r.render(&cam, &tf, &opts).unwrap();
+                assert_eq!(max_diff(&a, &b), 0.0, "view {view} accel {accel}");
+                assert!(st.bricks_loaded > 0 || view > 0);
+            }
+        }
+        let src = ArrayBricks {
+            dims: [n, n, n],
+            kind: SampleKind::U8,
+            bytes: vec![0; n * n * n],
+            value_map: (0.0, 1.0),
+        };
+        let e = PagedVolume::new(Box::new(src), 1000)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("at least 8"), "{e}");
     }
 }

@@ -5,8 +5,10 @@
 //! | [`camera`] | look-at cameras, primary rays, `world_from_voxel` |
 //! | [`transfer_function`] | piecewise-linear colour/opacity, opacity-corrected lookup tables |
 //! | [`volume`] | the kernels' sample grid (`u8` or 16-bit codes) |
+//! | [`paged_volume`] | bricks loaded on demand into a budgeted pool (volumes larger than memory) |
 //! | [`minmax_tree`] | min/max octree over bricks, classified per transfer function |
 //! | [`leaf_grid`] | the classified leaf level, padded; the DDA leaf walk of stage 1 |
+//! | [`store_bricks`] | bricks of a voxcast store (3-D, a time step, a cut) for paged volumes |
 //! | [`segment_lists`] | stage 1: per-tile ray-segment lists, approximation + refining |
 //! | [`kernel`] | stage 2: sampling, compositing, early ray termination (scalar / AVX2 / AVX-512) |
 //! | [`frame`] | both stages run concurrently through a bounded queue, with busy-time stats |
@@ -18,7 +20,9 @@ pub mod frame;
 pub mod kernel;
 pub mod leaf_grid;
 pub mod minmax_tree;
+pub mod paged_volume;
 pub mod segment_lists;
+pub mod store_bricks;
 pub mod transfer_function;
 pub mod volume;
 

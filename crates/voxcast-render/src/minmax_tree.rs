@@ -88,6 +88,16 @@ impl MinMaxTree {
                 }
             }
         }
+        Self::from_leaves(leaves, ld, b, d)
+    }
+
+    /// The tree over precomputed leaf ranges (x fastest over the `leaf_dims` grid).
+    pub fn from_leaves(
+        leaves: Vec<(u16, u16)>,
+        ld: [usize; 3],
+        leaf_size: usize,
+        volume_dims: [usize; 3],
+    ) -> Self {
         let mut level_dims = vec![ld];
         let mut ranges = vec![leaves];
         while level_dims[level_dims.len() - 1] != [1, 1, 1] {
@@ -109,10 +119,10 @@ impl MinMaxTree {
             ranges.push(next);
         }
         Self {
-            leaf_size: b,
+            leaf_size,
             level_dims,
             ranges,
-            volume_dims: d,
+            volume_dims,
         }
     }
 

@@ -59,6 +59,8 @@ pub struct TileWork {
     /// Number of rays stage 1 traced for this tile (corner rays shared with earlier tiles count
     /// where they were first traced).
     pub traced_rays: u32,
+    /// Bricks pinned for this tile (paged volumes only).
+    pub bricks: Vec<u32>,
 }
 
 impl TileWork {
@@ -285,6 +287,7 @@ impl<'a> Stage1<'a> {
             ranges: Vec::new(),
             hashes: Vec::new(),
             traced_rays: 0,
+            bricks: Vec::new(),
         };
         match self.mode {
             ListMode::Whole => {

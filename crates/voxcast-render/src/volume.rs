@@ -144,6 +144,21 @@ impl Volume {
         Ok(out)
     }
 
+    /// A volume that carries only its dims (the kernel context of paged frames).
+    pub fn placeholder(dims: [usize; 3], kind_u16: bool) -> Self {
+        let samples = if kind_u16 {
+            Samples::U16(Vec::new())
+        } else {
+            Samples::U8(Vec::new())
+        };
+        Self {
+            dims,
+            samples,
+            value_offset: 0.0,
+            value_scale: 1.0,
+        }
+    }
+
     /// Largest sample-domain value.
     pub fn sample_max(&self) -> f64 {
         match self.samples {

@@ -93,6 +93,9 @@ pub struct KernelCtx<'a> {
     /// Exact leaf occupancy (1 bit per leaf, `x + lx * (y + ly * z)`): when set and the tile
     /// carries no hash tables, samples in empty leaves are skipped.
     pub leaf_bitmap: Option<&'a [u64]>,
+    /// Set for volumes larger than memory: samples come from its resident bricks and `volume`
+    /// carries only the dims. Only the scalar kernel reads paged volumes.
+    pub paged: Option<&'a crate::paged_volume::PagedVolume>,
 }
 
 /// Per-tile counters.

@@ -2,6 +2,7 @@
 //! and is the only one that shades.
 
 use super::{KernelCtx, PixelRay, TileCounters};
+use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES};
 use crate::segment_lists::{leaf_hash, LeafHash, TileWork};
 use crate::volume::Samples;
 
@@ -105,17 +106,15 @@ fn shade(
     ]
 }
 
-fn render_typed<T: Copy + Into<f32>>(
-    v: &[T],
+fn render_with(
+    sample_at: &dyn Fn([f32; 3]) -> f32,
     ctx: &KernelCtx<'_>,
     work: &TileWork,
     out: &mut [[f32; 4]],
 ) -> TileCounters {
-    let dims = ctx.volume.dims;
     let table = ctx.table;
     let step = ctx.step as f32;
     let mut n = TileCounters::default();
-    let sample_at = |p: [f32; 3]| trilinear(v, dims, p);
     for py in work.y0..work.y0 + work.height {
         for px in work.x0..work.x0 + work.width {
             let ray = ctx.pixel_ray(px, py);
@@ -158,7 +157,7 @@ fn render_typed<T: Copy + Into<f32>>(
                     let mut rgba = table.rgba[e];
                     if rgba[3] > 0.0 {
                         if ctx.shading.is_some() {
-                            let c = shade(ctx, &sample_at, p, &ray, table.color[e]);
+                            let c = shade(ctx, sample_at, p, &ray, table.color[e]);
                             rgba = [c[0] * rgba[3], c[1] * rgba[3], c[2] * rgba[3], rgba[3]];
                         }
                         let w = 1.0 - acc[3];
@@ -181,8 +180,57 @@ fn render_typed<T: Copy + Into<f32>>(
 }
 
 pub fn render_tile(ctx: &KernelCtx<'_>, work: &TileWork, out: &mut [[f32; 4]]) -> TileCounters {
-    match &ctx.volume.samples {
-        Samples::U8(v) => render_typed(v, ctx, work, out),
-        Samples::U16(v) => render_typed(v, ctx, work, out),
+    let dims = ctx.volume.dims;
+    if let Some(pv) = ctx.paged {
+        return render_with(&|p| paged_trilinear(pv, dims, p), ctx, work, out);
     }
+    match &ctx.volume.samples {
+        Samples::U8(v) => render_with(&|p| trilinear(v, dims, p), ctx, work, out),
+        Samples::U16(v) => render_with(&|p| trilinear(v, dims, p), ctx, work, out),
+    }
+}
+
+/// Trilinear sample from a paged volume's resident bricks. A sample whose brick is not resident
+/// (which the tile's brick list rules out) reads as 0 and is counted, so the frame can fail
+/// loudly instead of reading outside the pool.
+#[inline]
+fn paged_trilinear(pv: &PagedVolume, dims: [usize; 3], p: [f32; 3]) -> f32 {
+    let mut c = [0usize; 3];
+    let mut f = [0f32; 3];
+    for a in 0..3 {
+        let v = p[a].clamp(0.0, (dims[a] - 1) as f32);
+        let fl = (v as usize).min(dims[a] - 2);
+        c[a] = fl;
+        f[a] = v - fl as f32;
+    }
+    let bd = pv.brick_dims;
+    let b = (c[0] / BRICK) + bd[0] * ((c[1] / BRICK) + bd[1] * (c[2] / BRICK));
+    let slot = pv.slot_of(b);
+    if slot == u32::MAX {
+        pv.note_missing();
+        return 0.0;
+    }
+    let l = [c[0] % BRICK, c[1] % BRICK, c[2] % BRICK];
+    let base = slot as usize * BRICK_SAMPLES + l[0] + BRICK_EDGE * (l[1] + BRICK_EDGE * l[2]);
+    let ptr = pv.pool_ptr();
+    let g = |o: usize| -> f32 {
+        // SAFETY: the brick is pinned by this tile (resident, not rewritten while pinned) and
+        // base + o stays inside its slot (local indices ≤ BRICK along each axis).
+        unsafe {
+            match pv.kind {
+                SampleKind::U8 => f32::from(*ptr.add(base + o)),
+                SampleKind::U16 => f32::from(std::ptr::read_unaligned(
+                    ptr.add(2 * (base + o)) as *const u16
+                )),
+            }
+        }
+    };
+    let (sy, sz) = (BRICK_EDGE, BRICK_EDGE * BRICK_EDGE);
+    let x00 = g(0) + f[0] * (g(1) - g(0));
+    let x10 = g(sy) + f[0] * (g(sy + 1) - g(sy));
+    let x01 = g(sz) + f[0] * (g(sz + 1) - g(sz));
+    let x11 = g(sz + sy) + f[0] * (g(sz + sy + 1) - g(sz + sy));
+    let y0 = x00 + f[1] * (x10 - x00);
+    let y1 = x01 + f[1] * (x11 - x01);
+    y0 + f[2] * (y1 - y0)
 }

@@ -1,0 +1,506 @@
+//! Volumes larger than the memory budget: bricks loaded on demand into a fixed pool.
+//!
+//! The volume is cut into bricks of [`BRICK`]³ cells stored with their shared high faces
+//! ([`BRICK_EDGE`]³ samples), so every trilinear sample reads one brick. A pool of `slots` bricks
+//! (the memory budget) holds what the frame needs; stage 1 *acquires* the bricks of each tile
+//! before handing it to stage 2 (loading the missing ones while the workers sample earlier tiles,
+//! the role DMA double-buffering plays on the Cell) and the worker *releases* them after. A brick
+//! is evicted (least recently used first) only when no queued or running tile holds it.
+//!
+//! Safety protocol of the pool memory: a slot is written only by the acquiring thread between
+//! reserving it (pinned, unpublished) and publishing it in the page table; readers touch only
+//! slots of bricks their tile pinned, and the channel that carries the tile orders the write
+//! before the reads.
+
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::{Condvar, Mutex};
+use std::time::Instant;
+
+use crate::minmax_tree::MinMaxTree;
+use crate::RenderError;
+
+/// Cells per brick edge.
+pub const BRICK: usize = 32;
+/// Samples per brick edge (cells plus the shared face).
+pub const BRICK_EDGE: usize = BRICK + 1;
+pub const BRICK_SAMPLES: usize = BRICK_EDGE * BRICK_EDGE * BRICK_EDGE;
+const NONE: u32 = u32::MAX;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SampleKind {
+    U8,
+    U16,
+}
+
+impl SampleKind {
+    pub fn bytes(self) -> usize {
+        match self {
+            Self::U8 => 1,
+            Self::U16 => 2,
+        }
+    }
+}
+
+/// Where bricks come from (a store, or a test's array). `read_box` fills `out` (x fastest, row
+/// length `size[0]`) with the samples of the box `[lo, lo + size)` in the sample domain of
+/// `kind()`, little-endian `u16` codes or `u8` values.
+pub trait BrickSource: Send + Sync + std::fmt::Debug {
+    fn dims(&self) -> [usize; 3];
+    fn kind(&self) -> SampleKind;
+    /// (offset, scale): data value = offset + sample × scale.
+    fn value_map(&self) -> (f64, f64);
+    fn read_box(&self, lo: [usize; 3], size: [usize; 3], out: &mut [u8])
+        -> Result<(), RenderError>;
+}
+
+struct Pool(Box<[UnsafeCell<u8>]>);
+// SAFETY: see the module docs: writes and reads of a slot are ordered by the pin protocol and the
+// tile channel; no slot is written while any tile that may read it holds a pin.
+unsafe impl Sync for Pool {}
+
+#[derive(Debug)]
+struct State {
+    slot_brick: Vec<u32>,
+    pins: Vec<u32>,
+    last_use: Vec<u64>,
+    clock: u64,
+}
+
+#[derive(Debug, Default, Clone, Copy, serde::Serialize)]
+pub struct PoolStats {
+    pub bricks_loaded: u64,
+    pub bytes_loaded: u64,
+    pub load_secs: f64,
+    pub evictions: u64,
+}
+
+pub struct PagedVolume {
+    pub dims: [usize; 3],
+    pub brick_dims: [usize; 3],
+    pub kind: SampleKind,
+    pub value_offset: f64,
+    pub value_scale: f64,
+    pub slots: usize,
+    source: Box<dyn BrickSource>,
+    pool: Pool,
+    table: Vec<AtomicU32>,
+    state: Mutex<State>,
+    released: Condvar,
+    loaded: AtomicU64,
+    bytes: AtomicU64,
+    evictions: AtomicU64,
+    load_nanos: AtomicU64,
+    missing: AtomicU64,
+}
+
+impl std::fmt::Debug for PagedVolume {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PagedVolume")
+            .field("dims", &self.dims)
+            .field("brick_dims", &self.brick_dims)
+            .field("kind", &self.kind)
+            .field("slots", &self.slots)
+            .field("source", &self.source)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PagedVolume {
+    /// A paged volume whose pool holds at most `memory_bytes` of bricks.
+    pub fn new(source: Box<dyn BrickSource>, memory_bytes: usize) -> Result<Self, RenderError> {
+        let dims = source.dims();
+        if dims.iter().any(|&n| n < 2) {
+            return Err(RenderError::InvalidArgument(format!(
+                "a volume needs at least 2 samples along each axis, got (x, y, z) = {dims:?}"
+            )));
+        }
+        let brick_dims = dims.map(|n| (n - 1).div_ceil(BRICK));
+        let num_bricks = brick_dims.iter().product::<usize>();
+        let kind = source.kind();
+        let brick_bytes = BRICK_SAMPLES * kind.bytes();
+        let slots = (memory_bytes / brick_bytes).min(num_bricks);
+        if slots < 8.min(num_bricks) {
+            return Err(RenderError::InvalidArgument(format!(
+                "memory budget {memory_bytes} bytes holds {slots} bricks of {brick_bytes} bytes; \
+                 rendering needs at least 8 (give it {} bytes or more)",
+                8 * brick_bytes
+            )));
+        }
+        // Pad so a 32-bit read at the last sample of the last slot stays inside.
+        let pool_bytes = slots * brick_bytes + 8;
+        let pool = Pool((0..pool_bytes).map(|_| UnsafeCell::new(0u8)).collect());
+        let (value_offset, value_scale) = source.value_map();
+        Ok(Self {
+            dims,
+            brick_dims,
+            kind,
+            value_offset,
+            value_scale,
+            slots,
+            source,
+            pool,
+            table: (0..num_bricks).map(|_| AtomicU32::new(NONE)).collect(),
+            state: Mutex::new(State {
+                slot_brick: vec![NONE; slots],
+                pins: vec![0; slots],
+                last_use: vec![0; slots],
+                clock: 0,
+            }),
+            released: Condvar::new(),
+            loaded: AtomicU64::new(0),
+            bytes: AtomicU64::new(0),
+            evictions: AtomicU64::new(0),
+            load_nanos: AtomicU64::new(0),
+            missing: AtomicU64::new(0),
+        })
+    }
+
+    pub fn sample_max(&self) -> f64 {
+        match self.kind {
+            SampleKind::U8 => 255.0,
+            SampleKind::U16 => 65535.0,
+        }
+    }
+
+    pub fn value_of_sample(&self, s: f64) -> f64 {
+        self.value_offset + s * self.value_scale
+    }
+
+    pub fn num_bricks(&self) -> usize {
+        self.table.len()
+    }
+
+    pub fn pool_bytes(&self) -> usize {
+        self.pool.0.len()
+    }
+
+    pub fn stats(&self) -> PoolStats {
+        PoolStats {
+            bricks_loaded: self.loaded.load(Ordering::Relaxed),
+            bytes_loaded: self.bytes.load(Ordering::Relaxed),
+            load_secs: self.load_nanos.load(Ordering::Relaxed) as f64 * 1e-9,
+            evictions: self.evictions.load(Ordering::Relaxed),
+        }
+    }
+
+    fn brick_box(&self, b: usize) -> ([usize; 3], [usize; 3]) {
+        let bd = self.brick_dims;
+        let c = [b % bd[0], (b / bd[0]) % bd[1], b / (bd[0] * bd[1])];
+        let lo = c.map(|v| v * BRICK);
+        let size = [0, 1, 2].map(|a| (self.dims[a] - lo[a]).min(BRICK_EDGE));
+        (lo, size)
+    }
+
+    /// Reads brick `b` into a `BRICK_EDGE`³ buffer (x fastest), zero beyond the volume.
+    fn read_brick(
+        &self,
+        b: usize,
+        out: &mut [u8],
+        scratch: &mut Vec<u8>,
+    ) -> Result<(), RenderError> {
+        let (lo, size) = self.brick_box(b);
+        let e = self.kind.bytes();
+        scratch.clear();
+        scratch.resize(size[0] * size[1] * size[2] * e, 0);
+        self.source.read_box(lo, size, scratch)?;
+        out.fill(0);
+        let row = size[0] * e;
+        for z in 0..size[2] {
+            for y in 0..size[1] {
+                let src = (y + size[1] * z) * row;
+                let dst = (y + BRICK_EDGE * z) * BRICK_EDGE * e;
+                out[dst..dst + row].copy_from_slice(&scratch[src..src + row]);
+            }
+        }
+        Ok(())
+    }
+
+    /// Builds the min/max tree by streaming every brick once through a scratch buffer (the pool
+    /// is not used). `leaf_size` must divide [`BRICK`].
+    pub fn build_tree(&self, leaf_size: usize) -> Result<MinMaxTree, RenderError> {
+        if !BRICK.is_multiple_of(leaf_size) {
+            return Err(RenderError::InvalidArgument(format!(
+                "paged volumes need a leaf size dividing {BRICK}, got {leaf_size}"
+            )));
+        }
+        let ld = self.dims.map(|n| (n - 1).div_ceil(leaf_size));
+        let mut leaves = vec![(u16::MAX, 0u16); ld[0] * ld[1] * ld[2]];
+        let mut buf = vec![0u8; BRICK_SAMPLES * self.kind.bytes()];
+        let mut scratch = Vec::new();
+        let per = BRICK / leaf_size;
+        for b in 0..self.num_bricks() {
+            self.read_brick(b, &mut buf, &mut scratch)?;
+            let (lo, size) = self.brick_box(b);
+            let get = |x: usize, y: usize, z: usize| -> u16 {
+                let i = x + BRICK_EDGE * (y + BRICK_EDGE * z);
+                match self.kind {
+                    SampleKind::U8 => u16::from(buf[i]),
+                    SampleKind::U16 => u16::from_le_bytes([buf[2 * i], buf[2 * i + 1]]),
+                }
+            };
+            let l0 = lo.map(|v| v / leaf_size);
+            for lz in 0..per {
+                for ly in 0..per {
+                    for lx in 0..per {
+                        let l = [l0[0] + lx, l0[1] + ly, l0[2] + lz];
+                        if l[0] >= ld[0] || l[1] >= ld[1] || l[2] >= ld[2] {
+                            continue;
+                        }
+                        let mut r = (u16::MAX, 0u16);
+                        let s = [lx * leaf_size, ly * leaf_size, lz * leaf_size];
+                        for z in s[2]..(s[2] + leaf_size + 1).min(size[2]) {
+                            for y in s[1]..(s[1] + leaf_size + 1).min(size[1]) {
+                                for x in s[0]..(s[0] + leaf_size + 1).min(size[0]) {
+                                    let v = get(x, y, z);
+                                    r.0 = r.0.min(v);
+                                    r.1 = r.1.max(v);
+                                }
+                            }
+                        }
+                        leaves[l[0] + ld[0] * (l[1] + ld[1] * l[2])] = r;
+                    }
+                }
+            }
+        }
+        Ok(MinMaxTree::from_leaves(leaves, ld, leaf_size, self.dims))
+    }
+
+    /// Pins `bricks` (sorted, distinct), loading the missing ones; blocks while every slot is
+    /// pinned by other tiles. Only one thread (stage 1) may call it.
+    pub fn acquire(&self, bricks: &[u32], scratch: &mut Vec<u8>) -> Result<(), RenderError> {
+        if bricks.len() > self.slots {
+            return Err(RenderError::InvalidArgument(format!(
+                "one tile needs {} bricks but the memory budget holds {}; raise the budget",
+                bricks.len(),
+                self.slots
+            )));
+        }
+        let brick_bytes = BRICK_SAMPLES * self.kind.bytes();
+        let mut tmp = vec![0u8; brick_bytes];
+        for &b in bricks {
+            let slot = {
+                let mut st = self.state.lock().map_err(|_| poisoned())?;
+                st.clock += 1;
+                let now = st.clock;
+                let mapped = self.table[b as usize].load(Ordering::Acquire);
+                if mapped != NONE {
+                    st.pins[mapped as usize] += 1;
+                    st.last_use[mapped as usize] = now;
+                    continue;
+                }
+                let slot = loop {
+                    let free = (0..self.slots)
+                        .filter(|&s| st.pins[s] == 0)
+                        .min_by_key(|&s| (st.slot_brick[s] != NONE, st.last_use[s]));
+                    match free {
+                        Some(s) => break s,
+                        None => st = self.released.wait(st).map_err(|_| poisoned())?,
+                    }
+                };
+                let old = st.slot_brick[slot];
+                if old != NONE {
+                    self.table[old as usize].store(NONE, Ordering::Release);
+                    self.evictions.fetch_add(1, Ordering::Relaxed);
+                }
+                st.slot_brick[slot] = b;
+                st.pins[slot] = 1;
+                st.last_use[slot] = now;
+                slot
+            };
+            let t0 = Instant::now();
+            self.read_brick(b as usize, &mut tmp, scratch)?;
+            // SAFETY: the slot is reserved (pinned, unpublished): no reader can reach it.
+            unsafe {
+                let dst = self.pool.0.as_ptr().add(slot * brick_bytes) as *mut u8;
+                std::ptr::copy_nonoverlapping(tmp.as_ptr(), dst, brick_bytes);
+            }
+            self.table[b as usize].store(slot as u32, Ordering::Release);
+            self.loaded.fetch_add(1, Ordering::Relaxed);
+            self.bytes.fetch_add(brick_bytes as u64, Ordering::Relaxed);
+            self.load_nanos
+                .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
+    /// Unpins bricks a finished tile held.
+    pub fn release(&self, bricks: &[u32]) {
+        if let Ok(mut st) = self.state.lock() {
+            for &b in bricks {
+                let s = self.table[b as usize].load(Ordering::Acquire);
+                if s != NONE && st.pins[s as usize] > 0 {
+                    st.pins[s as usize] -= 1;
+                }
+            }
+        }
+        self.released.notify_all();
+    }
+
+    /// Base pointer and slot of a pinned brick.
+    #[inline]
+    pub fn slot_of(&self, brick: usize) -> u32 {
+        self.table[brick].load(Ordering::Relaxed)
+    }
+
+    /// Counts a sample whose brick was not resident (a bug if it ever happens).
+    pub fn note_missing(&self) {
+        self.missing.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Takes the count of non-resident samples since the last call.
+    pub fn take_missing(&self) -> u64 {
+        self.missing.swap(0, Ordering::Relaxed)
+    }
+
+    /// The pool's bytes (read-only view for kernels).
+    #[inline]
+    pub fn pool_ptr(&self) -> *const u8 {
+        self.pool.0.as_ptr() as *const u8
+    }
+}
+
+fn poisoned() -> RenderError {
+    RenderError::InvalidData("brick pool lock poisoned by a panicked thread".into())
+}
+
+/// A `BrickSource` over an in-memory x-fastest sample buffer (tests, and small arrays).
+#[derive(Debug)]
+pub struct ArrayBricks {
+    pub dims: [usize; 3],
+    pub kind: SampleKind,
+    pub bytes: Vec<u8>,
+    pub value_map: (f64, f64),
+}
+
+impl BrickSource for ArrayBricks {
+    fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+    fn kind(&self) -> SampleKind {
+        self.kind
+    }
+    fn value_map(&self) -> (f64, f64) {
+        self.value_map
+    }
+    fn read_box(
+        &self,
+        lo: [usize; 3],
+        size: [usize; 3],
+        out: &mut [u8],
+    ) -> Result<(), RenderError> {
+        let e = self.kind.bytes();
+        let row = size[0] * e;
+        for z in 0..size[2] {
+            for y in 0..size[1] {
+                let src = (lo[0] + self.dims[0] * (lo[1] + y + self.dims[1] * (lo[2] + z))) * e;
+                let dst = (y + size[1] * z) * row;
+                out[dst..dst + row].copy_from_slice(&self.bytes[src..src + row]);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The bricks a tile's samples can touch: for every stretch of its merged sample ranges, the
+/// bricks overlapping the tile frustum's bounding box over that stretch (plus one voxel for the
+/// trilinear neighbours). Perspective: a pixel ray's point at arc length t is `eye + s·d` with `d`
+/// the un-normalised image-plane direction (`|d| ≥ 1`) and `s = t / |d|`, so the stretch lies in
+/// the convex frustum spanned by the tile's corner directions for s in [t0 / max|d|, t1].
+pub fn bricks_for_tile(
+    pv: &PagedVolume,
+    rays: &crate::camera::RayGen,
+    wfv: &crate::camera::WorldFromVoxel,
+    step: f64,
+    work: &crate::segment_lists::TileWork,
+    window_k: [u32; 2],
+) -> Vec<u32> {
+    use crate::camera::{add, norm, scale};
+    let mut spans: Vec<(f64, f64)> = work
+        .ranges
+        .iter()
+        .filter_map(|r| {
+            let k0 = r[0].max(window_k[0]);
+            let k1 = r[1].min(window_k[1]);
+            (k0 <= k1).then_some((k0 as f64 * step, k1 as f64 * step))
+        })
+        .collect();
+    let spans = crate::segment_lists::merge_intervals(&mut spans);
+    let corners = [
+        (work.x0, work.y0),
+        (work.x0 + work.width, work.y0),
+        (work.x0, work.y0 + work.height),
+        (work.x0 + work.width, work.y0 + work.height),
+    ];
+    // Corner ray origins and un-normalised directions (world).
+    let mut cr: Vec<([f64; 3], [f64; 3])> = Vec::with_capacity(4);
+    for &(px, py) in &corners {
+        let u = (2.0 * px as f64 / rays.width as f64 - 1.0) * rays.half_width;
+        let v = (1.0 - 2.0 * py as f64 / rays.height as f64) * rays.half_height;
+        if rays.orthographic {
+            cr.push((
+                add(rays.eye, add(scale(rays.right, u), scale(rays.up, v))),
+                rays.forward,
+            ));
+        } else {
+            cr.push((
+                rays.eye,
+                add(rays.forward, add(scale(rays.right, u), scale(rays.up, v))),
+            ));
+        }
+    }
+    let max_len = cr.iter().map(|c| norm(c.1)).fold(1.0, f64::max);
+    let chunk = BRICK as f64 * wfv.min_spacing() * 0.5;
+    let bd = pv.brick_dims;
+    let mut out: Vec<u32> = Vec::new();
+    for (t0, t1) in spans {
+        let mut a = t0;
+        while a <= t1 {
+            let b = (a + chunk).min(t1);
+            let (s0, s1) = if rays.orthographic {
+                (a, b)
+            } else {
+                (a / max_len, b)
+            };
+            let mut lo = [f64::INFINITY; 3];
+            let mut hi = [f64::NEG_INFINITY; 3];
+            for &(o, d) in &cr {
+                for s in [s0, s1] {
+                    let p = wfv.voxel_from_world_point(add(o, scale(d, s)));
+                    for ax in 0..3 {
+                        lo[ax] = lo[ax].min(p[ax]);
+                        hi[ax] = hi[ax].max(p[ax]);
+                    }
+                }
+            }
+            let mut r = [[0usize; 2]; 3];
+            let mut empty = false;
+            for ax in 0..3 {
+                let n = pv.dims[ax];
+                let l = (lo[ax] - 1.0).floor().max(0.0);
+                let h = (hi[ax] + 1.0).ceil().min((n - 2) as f64);
+                if h < l {
+                    empty = true;
+                    break;
+                }
+                r[ax] = [l as usize / BRICK, h as usize / BRICK];
+            }
+            if !empty {
+                for z in r[2][0]..=r[2][1].min(bd[2] - 1) {
+                    for y in r[1][0]..=r[1][1].min(bd[1] - 1) {
+                        for x in r[0][0]..=r[0][1].min(bd[0] - 1) {
+                            out.push((x + bd[0] * (y + bd[1] * z)) as u32);
+                        }
+                    }
+                }
+            }
+            if b >= t1 {
+                break;
+            }
+            a = b;
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    out
+}

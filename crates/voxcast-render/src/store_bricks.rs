@@ -1,0 +1,243 @@
+//! Bricks of a voxcast store (a 3-D store, a time step of a 4-D store, or a hyperplane cut),
+//! read through the store's block cache and converted to the kernels' sample domain exactly as
+//! [`crate::volume::Volume::from_slice`] converts an in-memory array, so a paged frame equals
+//! the dense frame of the same data.
+
+use std::path::Path;
+
+use voxcast_grid::AxisSelection;
+use voxcast_store::{DataType, ReadOptions, Store};
+
+use crate::paged_volume::{BrickSource, SampleKind};
+use crate::RenderError;
+
+#[derive(Debug)]
+pub struct StoreBricks {
+    store: Store,
+    /// Store axis behind volume axis x, y, z.
+    axes: [usize; 3],
+    /// The fixed store axis and position (4-D stores).
+    fixed: Option<(usize, f64)>,
+    dims: [usize; 3],
+    kind: SampleKind,
+    /// Quantisation range (16-bit codes of floats or interpolated steps).
+    range: Option<(f64, f64)>,
+    i16_offset: bool,
+}
+
+fn store_err(e: voxcast_store::StoreError) -> RenderError {
+    RenderError::InvalidData(e.to_string())
+}
+
+impl StoreBricks {
+    /// `fixed`: for a 4-D store, the axis held constant and its position (fractional positions
+    /// interpolate the two neighbouring planes). `value_range` is needed for float stores and
+    /// fractional positions (the store's recorded range).
+    pub fn open(
+        path: &Path,
+        fixed: Option<(usize, f64)>,
+        value_range: Option<(f64, f64)>,
+        cache_bytes: u64,
+    ) -> Result<Self, RenderError> {
+        let store = Store::open(
+            path,
+            ReadOptions {
+                cache_bytes,
+                ..Default::default()
+            },
+        )
+        .map_err(store_err)?;
+        let shape: Vec<usize> = store.shape().iter().map(|&s| s as usize).collect();
+        let rest: Vec<usize> = match (shape.len(), fixed) {
+            (3, None) => vec![0, 1, 2],
+            (4, Some((a, at))) => {
+                if a > 3 {
+                    return Err(RenderError::InvalidArgument(format!(
+                        "axis {a} is not one of the store's 4"
+                    )));
+                }
+                if !(at.is_finite() && at >= 0.0 && at <= (shape[a] - 1) as f64) {
+                    return Err(RenderError::InvalidArgument(format!(
+                        "position {at} is outside axis {a}, whose grid values run 0..{}",
+                        shape[a] - 1
+                    )));
+                }
+                (0..4).filter(|&x| x != a).collect()
+            }
+            (3, Some(_)) => {
+                return Err(RenderError::InvalidArgument(
+                    "a 3-D store has no axis to fix".into(),
+                ))
+            }
+            (4, None) => {
+                return Err(RenderError::InvalidArgument(
+                    "a 4-D store needs a time step or a cut to render".into(),
+                ))
+            }
+            (n, _) => {
+                return Err(RenderError::InvalidArgument(format!(
+                    "can only render 3-D or 4-D stores, not {n}-D"
+                )))
+            }
+        };
+        let axes = [rest[2], rest[1], rest[0]];
+        let dims = axes.map(|a| shape[a]);
+        let fractional = fixed.is_some_and(|(_, at)| at.fract() != 0.0);
+        let dtype = store.dtype();
+        let (kind, range, i16_offset) = match dtype {
+            DataType::U8 if !fractional => (SampleKind::U8, None, false),
+            DataType::U16 if !fractional => (SampleKind::U16, None, false),
+            DataType::I16 if !fractional => (SampleKind::U16, None, true),
+            _ => {
+                let r = value_range.ok_or_else(|| {
+                    RenderError::InvalidArgument(
+                        "rendering this store out of core needs its value range (float data or a fractional position)".into(),
+                    )
+                })?;
+                (SampleKind::U16, Some(r), false)
+            }
+        };
+        Ok(Self {
+            store,
+            axes,
+            fixed,
+            dims,
+            kind,
+            range,
+            i16_offset,
+        })
+    }
+}
+
+impl BrickSource for StoreBricks {
+    fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    fn kind(&self) -> SampleKind {
+        self.kind
+    }
+
+    fn value_map(&self) -> (f64, f64) {
+        match (self.range, self.i16_offset) {
+            (Some((lo, hi)), _) => (
+                lo,
+                if hi > lo {
+                    (hi - lo) / 65535.0
+                } else {
+                    1.0 / 65535.0
+                },
+            ),
+            (None, true) => (-32768.0, 1.0),
+            (None, false) => (0.0, 1.0),
+        }
+    }
+
+    fn read_box(
+        &self,
+        lo: [usize; 3],
+        size: [usize; 3],
+        out: &mut [u8],
+    ) -> Result<(), RenderError> {
+        let n = self.store.shape().len();
+        let mut sel = vec![
+            AxisSelection {
+                start: 0,
+                stop: 1,
+                step: 1
+            };
+            n
+        ];
+        for v in 0..3 {
+            let a = self.axes[v];
+            sel[a] = AxisSelection {
+                start: lo[v] as u64,
+                stop: (lo[v] + size[v]) as u64,
+                step: 1,
+            };
+        }
+        let mut planes = 1;
+        let mut w = 0.0;
+        if let Some((a, at)) = self.fixed {
+            let f = at.floor();
+            w = at - f;
+            planes = if w > 0.0 { 2 } else { 1 };
+            sel[a] = AxisSelection {
+                start: f as u64,
+                stop: f as u64 + planes as u64,
+                step: 1,
+            };
+        }
+        let dtype = self.store.dtype();
+        let count = size[0] * size[1] * size[2];
+        let mut bytes = vec![0u8; count * planes * dtype.size()];
+        self.store.read_into(&sel, &mut bytes).map_err(store_err)?;
+        // With two planes, the fixed axis is the slowest-varying of the ones it precedes; gather
+        // each output sample's two values by walking the selection in store order.
+        let plane_of = |i: usize| -> (usize, usize) {
+            // Output index i (x fastest over size) → element index in the store-order buffer.
+            let (x, y, z) = (
+                i % size[0],
+                (i / size[0]) % size[1],
+                i / (size[0] * size[1]),
+            );
+            let coord = [x, y, z];
+            let mut idx = [0usize; 4];
+            let mut ext = [1usize; 4];
+            for v in 0..3 {
+                idx[self.axes[v]] = coord[v];
+                ext[self.axes[v]] = size[v];
+            }
+            if let Some((a, _)) = self.fixed {
+                ext[a] = planes;
+            }
+            let flat = |idx: &[usize; 4]| (0..n).fold(0, |acc, d| acc * ext[d] + idx[d]);
+            let first = flat(&idx);
+            let second = match self.fixed {
+                Some((a, _)) if planes == 2 => {
+                    let mut j = idx;
+                    j[a] = 1;
+                    flat(&j)
+                }
+                _ => first,
+            };
+            (first, second)
+        };
+        let mut vals: Vec<f32> = Vec::with_capacity(bytes.len() / dtype.size());
+        dtype.extend_f32(&bytes, &mut vals);
+        // One plane: the buffer's store order is already x fastest over the remaining axes.
+        let plain = planes == 1;
+        for i in 0..count {
+            let (e0, e1) = if plain { (i, i) } else { plane_of(i) };
+            match (self.kind, self.range) {
+                (SampleKind::U8, _) => out[i] = vals[e0] as u8,
+                (SampleKind::U16, None) => {
+                    let c = if self.i16_offset {
+                        (vals[e0] as f64 + 32768.0) as u16
+                    } else {
+                        vals[e0] as u16
+                    };
+                    out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
+                }
+                (SampleKind::U16, Some((lo, hi))) => {
+                    let v = if planes == 2 {
+                        // Same arithmetic as the dense path (float32 interpolation).
+                        (((1.0 - w) as f32) * vals[e0] + (w as f32) * vals[e1]) as f64
+                    } else {
+                        vals[e0] as f64
+                    };
+                    if !v.is_finite() {
+                        return Err(RenderError::InvalidData(format!(
+                            "the store holds NaN or infinite values near (x, y, z) = {:?}; rendering needs finite data",
+                            lo
+                        )));
+                    }
+                    let span = if hi > lo { hi - lo } else { 1.0 };
+                    let c = ((v - lo) * (65535.0 / span)).round().clamp(0.0, 65535.0) as u16;
+                    out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
+                }
+            }
+        }
+        Ok(())
+    }
+}
