@@ -75,6 +75,83 @@ def _slice_table(
             )
 
 
+def _render_section(
+    out: Path, brain: Store | None, field: Store, shape: tuple[int, ...], quick: bool
+) -> list[str]:
+    """Renders the brain from three sides, a fractional time step and a cut of the 4-D field, and
+    one out-of-core frame; returns the report lines."""
+    from .imaging import save_image
+    from .render import Camera, Renderer, TransferFunction
+
+    size = (128, 128) if quick else (512, 512)
+    rows: list[str] = []
+    frames: list[np.ndarray] = []
+
+    def frame(r: Renderer, cam: Camera, tf: TransferFunction, name: str, label: str) -> None:
+        img, st = r.render(cam, tf, size=size, background=(0, 0, 0, 1), return_stats=True)
+        img, st = r.render(cam, tf, size=size, background=(0, 0, 0, 1), return_stats=True)
+        _, ref = r.render(cam, tf, size=size, accel=False, return_stats=True)
+        path = save_image(img, out / f"render-{name}.png")
+        frames.append(img)
+        extra = (
+            f", {st.bricks_loaded} bricks read ({format_bytes(st.bytes_loaded)}) into a "
+            f"{format_bytes(r.nbytes)} pool"
+            if r.paged
+            else ""
+        )
+        rows.append(
+            f"  {label:<34} {st.frame_secs * 1e3:7.1f} ms ({st.kernel}, k={st.k}, "
+            f"{st.num_samples / 1e6:.2f} M samples) vs reference {ref.frame_secs * 1e3:7.1f} ms "
+            f"({ref.frame_secs / st.frame_secs:4.1f}×){extra} → {path.name}"
+        )
+
+    if brain is not None:
+        r = Renderer(brain)
+        tf = TransferFunction.preset("mri", r.value_range)
+        for az in (30, 150, 270):
+            frame(
+                r,
+                r.camera(azimuth=az, elevation=15),
+                tf,
+                f"brain-az{az}",
+                f"MRI brain, azimuth {az}°",
+            )
+        # The same brain out of core: a pool of a quarter of its samples (at least 4 MiB).
+        budget = max(brain.nbytes // 4, 4 << 20)
+        rp = Renderer(brain, memory=budget)
+        frame(
+            rp,
+            rp.camera(azimuth=30, elevation=15),
+            tf,
+            "brain-out-of-core",
+            "MRI brain, out of core",
+        )
+    t = (shape[0] - 1) / 2 + 0.25
+    tf4 = TransferFunction.preset("simulation")
+    r = Renderer(field, t=t)
+    frame(
+        r,
+        r.camera(azimuth=35, elevation=25),
+        tf4,
+        f"field4d-t{t:g}",
+        f"4-D field, time step t={t:g}",
+    )
+    r = Renderer(field, cut={"x": shape[3] // 2})
+    frame(
+        r,
+        r.camera(azimuth=35, elevation=25),
+        tf4,
+        f"field4d-x{shape[3] // 2}",
+        f"4-D field, cut x={shape[3] // 2} (t, z, y)",
+    )
+    if frames:
+        from .imaging import save_image as _save
+
+        sheet = np.concatenate(frames, axis=1)
+        rows.append(f"  contact sheet → {_save(sheet, out / 'render-contact-sheet.png').name}")
+    return rows
+
+
 def run_demo(out: Path, *, quick: bool = False) -> int:
     """Runs the demo into ``out``; returns an exit code."""
     out.mkdir(parents=True, exist_ok=True)
@@ -149,6 +226,7 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
             f"read) vs {1e3 * scan_secs:.1f} ms reading the whole cut ({scan.num_faces} triangles)"
             f" → {path}, {png.name}"
         )
+    render_rows = _render_section(out, comp if brain is not None else None, bricks, shape, quick)
     print()
     print(
         "slices (block cache cleared before each read; median of 3; O_DIRECT reads where possible)"
@@ -164,6 +242,10 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         f"isosurfaces of the 4-D field at level {level:.3g} (watertight, welded; glTF binary + PNG preview):"
     )
     for r in iso_rows:
+        print(r)
+    print()
+    print("volume rendering (ray casting: stage-1 segment lists streamed into stage-2 sampling):")
+    for r in render_rows:
         print(r)
     print()
     print(

@@ -270,10 +270,12 @@ impl PagedVolume {
     /// pinned by other tiles. Only one thread (stage 1) may call it.
     pub fn acquire(&self, bricks: &[u32], scratch: &mut Vec<u8>) -> Result<(), RenderError> {
         if bricks.len() > self.slots {
+            let brick_bytes = BRICK_SAMPLES * self.kind.bytes();
             return Err(RenderError::InvalidArgument(format!(
-                "one tile needs {} bricks but the memory budget holds {}; raise the budget",
+                "one tile needs {} bricks but the memory budget holds {}; give it at least {} bytes",
                 bricks.len(),
-                self.slots
+                self.slots,
+                2 * bricks.len() * brick_bytes
             )));
         }
         let brick_bytes = BRICK_SAMPLES * self.kind.bytes();
