@@ -395,6 +395,7 @@ class RenderStats:
     num_tiles: int
     k: int
     margin_voxels: float
+    list_leaf: int
     num_nonempty_leaves: int
     num_leaves: int
     threads: int
@@ -545,6 +546,7 @@ class Renderer:
         approximation: bool = True,
         refining: bool | str = True,
         k: int | None = None,
+        list_leaf: int | None = None,
         threads: int | None = None,
         kernel: str = "auto",
         background: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
@@ -582,6 +584,8 @@ class Renderer:
         }
         if k is not None:
             opts["k"] = int(k)
+        if list_leaf is not None:
+            opts["list_leaf"] = int(list_leaf)
         cam_json = json.dumps(
             {
                 "eye": cam.eye,

@@ -143,6 +143,7 @@ fn parse_options(json: &str) -> PyResult<RenderOptions> {
             }
         },
         k: v["k"].as_u64().map(|x| x as usize),
+        list_leaf: v["list_leaf"].as_u64().map(|x| x as usize),
         threads: get_u("threads", d.threads),
         kernel,
         shading,

@@ -52,6 +52,9 @@ pub struct RenderOptions {
     pub refining: Refining,
     /// Subtile edge for the approximation; `None` picks the largest Proposition 1 allows.
     pub k: Option<usize>,
+    /// Edge (cells) of the nodes stage 1 walks; `None` is [`DEFAULT_LIST_LEAF`]. Coarser lists
+    /// cost stage 1 less; stage 2 still skips at the tree's leaves.
+    pub list_leaf: Option<usize>,
     pub threads: usize,
     pub kernel: Option<KernelKind>,
     pub shading: Option<Shading>,
@@ -72,6 +75,7 @@ impl Default for RenderOptions {
             approximation: true,
             refining: Refining::Bitmap,
             k: None,
+            list_leaf: None,
             threads: 1,
             kernel: None,
             shading: None,
@@ -100,6 +104,8 @@ pub struct FrameStats {
     pub num_tiles: usize,
     pub k: usize,
     pub margin_voxels: f64,
+    /// Edge (cells) of the nodes stage 1 walked.
+    pub list_leaf: usize,
     pub num_nonempty_leaves: usize,
     pub num_leaves: usize,
     pub threads: usize,
@@ -196,6 +202,8 @@ fn union_spans(spans: &mut Spans) -> Spans {
 }
 
 pub const DEFAULT_LEAF_SIZE: usize = 8;
+/// Default edge of the nodes stage 1 walks.
+pub const DEFAULT_LIST_LEAF: usize = 16;
 
 /// Sample indices any ray of the frame can have inside the volume's sample domain.
 fn sample_window(
@@ -338,6 +346,19 @@ impl Renderer {
         let volume = &self.volume;
         let table = Table::build(tf, self.sample_max(), |s| self.value_of_sample(s), step)?;
         let occupancy: Occupancy = self.tree.classify(&table);
+        // Stage 1 walks nodes of `list_leaf` cells (cheap, coarse lists); stage 2 skips at the
+        // tree's leaves. The paper's hash tables name the walked subvolumes, so they keep the
+        // lists at the leaves.
+        let list_level = if opts.refining == Refining::Hash {
+            0
+        } else {
+            let want = opts
+                .list_leaf
+                .unwrap_or(DEFAULT_LIST_LEAF)
+                .max(self.tree.leaf_size);
+            ((want / self.tree.leaf_size).ilog2() as usize).min(self.tree.num_levels() - 1)
+        };
+        let list_side = self.tree.leaf_size << list_level;
         let mode = if !opts.accel {
             ListMode::Whole
         } else if opts.approximation {
@@ -350,18 +371,15 @@ impl Renderer {
                     }
                     k
                 }
-                None => {
-                    choose_k(&rays, &wfv, volume.dims, self.tree.leaf_size, 8).unwrap_or_default()
-                }
+                None => choose_k(&rays, &wfv, volume.dims, list_side, 8).unwrap_or_default(),
             };
             let margin = approximation_margin(&rays, &wfv, volume.dims, k.max(1));
             if k == 0 {
                 ListMode::PerPixel
-            } else if margin >= self.tree.leaf_size as f64 {
+            } else if margin >= list_side as f64 {
                 return Err(RenderError::InvalidArgument(format!(
                     "approximation k={k}: corner rays drift {margin:.1} voxels apart inside the volume, \
-                     more than a leaf ({}); use a smaller k",
-                    self.tree.leaf_size
+                     more than a list leaf ({list_side}); use a smaller k"
                 )));
             } else {
                 ListMode::Approximate { k }
@@ -370,7 +388,7 @@ impl Renderer {
             ListMode::PerPixel
         };
         let threads = opts.threads.max(1);
-        let grid = LeafGrid::new(&self.tree, &occupancy);
+        let grid = LeafGrid::new(&self.tree, &occupancy, list_level);
         let approximate = matches!(mode, ListMode::Approximate { .. });
         let ctx = KernelCtx {
             paged: self.paged.as_ref(),
@@ -410,6 +428,7 @@ impl Renderer {
                 ListMode::PerPixel => 1,
                 ListMode::Whole => TILE,
             },
+            list_leaf: list_side,
             num_nonempty_leaves: occupancy.num_nonempty_leaves,
             num_leaves: occupancy.levels[0].len(),
             step_world: step,
@@ -674,26 +693,29 @@ mod tests {
                     },
                 )
                 .unwrap();
-            for (approximation, refining, k) in [
-                (true, Refining::Bitmap, None),
-                (true, Refining::Hash, None),
-                (true, Refining::Off, None),
-                (true, Refining::Hash, Some(2)),
-                (false, Refining::Off, None),
+            for (approximation, refining, k, list_leaf) in [
+                (true, Refining::Bitmap, None, None),
+                (true, Refining::Bitmap, None, Some(4)),
+                (true, Refining::Off, None, Some(8)),
+                (true, Refining::Hash, None, None),
+                (true, Refining::Off, None, None),
+                (true, Refining::Hash, Some(2), None),
+                (false, Refining::Off, None, None),
             ] {
                 let opts = RenderOptions {
                     approximation,
                     refining,
                     k,
+                    list_leaf,
                     early_termination: 1.0,
                     ..base.clone()
                 };
                 let (img, stats) = r.render(&cam, &tf, &opts).unwrap();
                 assert_eq!(max_diff(&img, &reference), 0.0, "view {view} az {az:.1} el {el:.1} zoom {zoom:.2} ortho {ortho} {opts:?} {stats:?}");
-                assert!(
-                    stats.num_samples > 0 && stats.num_samples < ref_stats.num_samples,
-                    "{stats:?}"
-                );
+                // Coarse lists without refining may cover this small volume entirely.
+                let coarse_only = refining == Refining::Off && list_leaf.is_none();
+                assert!(stats.num_samples > 0, "{stats:?}");
+                assert!(coarse_only || stats.num_samples < ref_stats.num_samples, "{stats:?}");
             }
         }
     }

@@ -30,23 +30,28 @@ pub struct LeafGrid {
 }
 
 impl LeafGrid {
-    pub fn new(tree: &MinMaxTree, occupancy: &Occupancy) -> Self {
-        let dims = tree.level_dims[0];
+    /// The grid of tree level `level` (nodes of `leaf_size << level` cells); the bitmap is always
+    /// of the leaves (level 0), which stage 2 skips at.
+    pub fn new(tree: &MinMaxTree, occupancy: &Occupancy, level: usize) -> Self {
+        let level = level.min(tree.num_levels() - 1);
+        let dims = tree.level_dims[level];
         // Two rings: the walk visits the first, and its cells' neighbourhoods reach the second.
         let pdims = [dims[0] + 4, dims[1] + 4, dims[2] + 4];
         let n = pdims[0] * pdims[1] * pdims[2];
         let mut occupied = vec![false; n];
-        let mut bitmap = vec![0u64; (dims[0] * dims[1] * dims[2]).div_ceil(64)];
         for z in 0..dims[2] {
             for y in 0..dims[1] {
                 for x in 0..dims[0] {
-                    let i = x + dims[0] * (y + dims[1] * z);
-                    if occupancy.levels[0][i] {
+                    if occupancy.levels[level][x + dims[0] * (y + dims[1] * z)] {
                         occupied[(x + 2) + pdims[0] * ((y + 2) + pdims[1] * (z + 2))] = true;
-                        bitmap[i / 64] |= 1 << (i % 64);
                     }
                 }
             }
+        }
+        let leaves = &occupancy.levels[0];
+        let mut bitmap = vec![0u64; leaves.len().div_ceil(64)];
+        for (i, _) in leaves.iter().enumerate().filter(|(_, &b)| b) {
+            bitmap[i / 64] |= 1 << (i % 64);
         }
         // Separable 3×3×3 dilation.
         let (sx, sy, sz) = (1isize, pdims[0] as isize, (pdims[0] * pdims[1]) as isize);
@@ -75,7 +80,7 @@ impl LeafGrid {
             }
         }
         Self {
-            leaf_size: tree.leaf_size as f64,
+            leaf_size: (tree.leaf_size << level) as f64,
             dims,
             pdims,
             occupied,
@@ -247,7 +252,7 @@ mod tests {
         };
         let table = Table::build(&tf, 255.0, |s| s, 1.0).unwrap();
         let occ = tree.classify(&table);
-        let grid = LeafGrid::new(&tree, &occ);
+        let grid = LeafGrid::new(&tree, &occ, 0);
         let boxes: Vec<([f64; 3], [f64; 3])> = (0..occ.levels[0].len())
             .filter(|&i| occ.levels[0][i])
             .map(|i| {
