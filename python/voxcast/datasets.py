@@ -13,6 +13,10 @@ time series; the last axis is the fastest-varying one.
 * :func:`sphere`, :func:`ellipsoid`, :func:`torus`, :func:`marschner_lobb`,
   :func:`marschner_lobb_uint8` -- small in-memory float32 (or uint8) volumes with known
   analytic isosurfaces.
+* :func:`foot`, :func:`aneurism`, :func:`engine`, :func:`fuel` -- seeded in-memory uint8
+  volume-rendering analogues of the classic data sets of Kim (2008), Table 5.1 (small or
+  large empty space, opaque or translucent interior); :func:`mri_brain_array` is the MRI
+  brain as a whole uint8 array.
 
 Voxel coordinates: voxel ``(i0, i1, i2)`` sits at index position ``i``; the *centre* of an
 axis with ``n`` samples is at ``(n - 1) / 2``.
@@ -20,6 +24,7 @@ axis with ``n`` samples is at ``(n - 1) / 2``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,11 +37,16 @@ from .sources import Box, Source, open_source
 __all__ = [
     "DATASETS",
     "MRICRON_TEMPLATES",
+    "aneurism",
     "ellipsoid",
+    "engine",
+    "foot",
+    "fuel",
     "jets",
     "marschner_lobb",
     "marschner_lobb_uint8",
     "mri_brain",
+    "mri_brain_array",
     "mri_brain_path",
     "sphere",
     "time_varying",
@@ -73,6 +83,23 @@ DATASETS: dict[str, str] = {
     "torus": "distance to a core circle in the y-x plane (isosurface at level minor: a torus)",
     "marschner_lobb": "Marschner-Lobb test signal on [-1, 1]^3, float32 in [0, 1]",
     "marschner_lobb_uint8": "Marschner-Lobb test signal scaled to uint8 0..255",
+    "mri_brain_array": "the mri_brain template read whole into a (z, y, x) uint8 NumPy array",
+    "foot": (
+        "seeded uint8 n^3 CT-like foot: bones (cortical shell) inside soft tissue filling about "
+        "half the box (small empty space, moderately opaque interior)"
+    ),
+    "aneurism": (
+        "seeded uint8 n^3 angiography-like tree of thin branching vessels with a blurred halo "
+        "and one aneurysm bulge (moderate empty space)"
+    ),
+    "engine": (
+        "seeded uint8 (z, y, x) CT-like engine block: aluminium with cylinder bores, tunnels and "
+        "holes, thin steel liners (small empty space, small opaque interior)"
+    ),
+    "fuel": (
+        "seeded uint8 n^3 turbulent fuel-injection plume built at (n/4)^3 and upsampled "
+        "(large empty space, small opaque interior)"
+    ),
 }
 
 
@@ -111,6 +138,22 @@ def mri_brain(name: str = "ch2better") -> Source:
     boxes are read (the file is gzip-compressed, so each read decompresses sequentially).
     """
     return open_source(mri_brain_path(name))
+
+
+def mri_brain_array(name: str = "ch2better") -> np.ndarray:
+    """The mricron template ``name`` (see :func:`mri_brain`) read whole into memory: a
+    C-contiguous ``(z, y, x)`` NumPy array (``ch2better``: ``(316, 370, 301)`` uint8 with
+    0.5 mm spacing, background exactly 0, brain tissue 48..130).
+
+    Its spacing is ``mri_brain(name).spacing``.  Raises FileNotFoundError (with the install
+    hint) when ``mricron-data`` is not installed.  Decompressing ``ch2better`` takes about
+    0.3 s.
+    """
+    src = mri_brain(name)
+    try:
+        return np.ascontiguousarray(src.read())
+    finally:
+        src.close()
 
 
 # --------------------------------------------------------------------------------------
@@ -662,3 +705,469 @@ def marschner_lobb_uint8(n: int = 64, *, f_m: float = 6.0, alpha: float = 0.25) 
     with VTK; the usual isosurface is then level 127.5)."""
     v = marschner_lobb(n, f_m=f_m, alpha=alpha).astype(np.float64)
     return np.rint(np.clip(v, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------------------
+# volume-rendering analogues of Kim (2008), Table 5.1
+# --------------------------------------------------------------------------------------
+#
+# All four are built in memory with vectorised float32 NumPy from seeded random numbers and
+# returned as uint8 (z, y, x).  Geometry is laid out in normalised coordinates: the longest
+# axis spans [0, 1] (voxel i sits at i / (nmax - 1)), so every size shows the same object at
+# its own resolution.  Surfaces are anti-aliased over one voxel.  "Empty" below means a value
+# under 16 (the backgrounds carry a little noise, 0..8, as CT data do); the fractions quoted
+# are those at the default sizes.
+
+_Vec = Sequence[float]
+_EDGE_PAD = 2.0  # voxels added around a primitive's box
+
+
+def _scale_of(shape: Sequence[int]) -> float:
+    """Voxels per normalised unit: the longest axis spans ``[0, 1]``."""
+    return float(max(max(shape) - 1, 1))
+
+
+def _axis_coords(shape: Sequence[int]) -> list[np.ndarray]:
+    """Per-axis normalised coordinates ``i / (nmax - 1)`` (float32), broadcastable."""
+    s = np.float32(_scale_of(shape))
+    out = []
+    for axis, n in enumerate(shape):
+        view = [1] * len(shape)
+        view[axis] = n
+        out.append((np.arange(n, dtype=np.float32) / s).reshape(view))
+    return out
+
+
+def _resize_linear(a: np.ndarray, shape: Sequence[int]) -> np.ndarray:
+    """Separable linear interpolation of ``a`` to ``shape`` (float32) with the first and
+    last samples aligned: output ``i`` reads input position ``i (m - 1) / (n - 1)``."""
+    out = np.asarray(a, dtype=np.float32)
+    for axis, n in enumerate(shape):
+        m = out.shape[axis]
+        if m == n:
+            continue
+        pos = np.linspace(0.0, m - 1.0, n) if n > 1 else np.zeros(1)
+        i0 = np.minimum(np.floor(pos).astype(np.intp), max(m - 2, 0))
+        i1 = np.minimum(i0 + 1, m - 1)
+        view = [1] * out.ndim
+        view[axis] = n
+        w = (pos - i0).astype(np.float32).reshape(view)
+        lo = np.take(out, i0, axis=axis)
+        hi = np.take(out, i1, axis=axis)
+        hi -= lo
+        hi *= w
+        lo += hi
+        out = lo
+    return out
+
+
+def _value_noise(
+    shape: Sequence[int], cells: int, rng: np.random.Generator, octaves: int = 1
+) -> np.ndarray:
+    """Smooth seeded noise of ``shape`` (float32, within ``[-1, 1]``): uniform random values
+    on a lattice with ``cells`` cells along the longest axis, linearly interpolated; each
+    further octave doubles the lattice and halves the amplitude."""
+    s = max(shape)
+    total = np.zeros(tuple(shape), dtype=np.float32)
+    amp, norm = 1.0, 0.0
+    for o in range(octaves):
+        c = cells * 2**o
+        lattice = tuple(max(2, math.ceil(c * n / s) + 1) for n in shape)
+        coarse = rng.uniform(-1.0, 1.0, size=lattice).astype(np.float32)
+        total += np.float32(amp) * _resize_linear(coarse, shape)
+        norm += amp
+        amp *= 0.5
+    total *= np.float32(1.0 / norm)
+    return total
+
+
+def _background(shape: Sequence[int], top: float, rng: np.random.Generator) -> np.ndarray:
+    """Uniform background noise in ``[0, top)``, float32."""
+    return rng.random(size=tuple(shape), dtype=np.float32) * np.float32(top)
+
+
+def _index_box(
+    shape: Sequence[int], lo: np.ndarray, hi: np.ndarray, scale: float
+) -> tuple[slice, ...] | None:
+    """The voxel index box covering normalised ``[lo, hi]`` (clipped), None if empty."""
+    out = []
+    for a, n in enumerate(shape):
+        i0 = max(math.floor(lo[a] * scale), 0)
+        i1 = min(math.ceil(hi[a] * scale) + 1, n)
+        if i1 <= i0:
+            return None
+        out.append(slice(i0, i1))
+    return tuple(out)
+
+
+def _box_coords(box: tuple[slice, ...], scale: float) -> list[np.ndarray]:
+    out = []
+    for a, sl in enumerate(box):
+        view = [1] * len(box)
+        view[a] = sl.stop - sl.start
+        coords = np.arange(sl.start, sl.stop, dtype=np.float32) / np.float32(scale)
+        out.append(coords.reshape(view))
+    return out
+
+
+def _capsule_union(
+    sd: np.ndarray, p0: _Vec, p1: _Vec, r0: float, r1: float, pad: float, scale: float
+) -> None:
+    """``sd = min(sd, signed distance to a capsule)`` in place, evaluated only in the
+    capsule's bounding box grown by ``pad``.  The capsule joins ``p0`` and ``p1``
+    (normalised ``(z, y, x)``) with a radius varying linearly from ``r0`` to ``r1``;
+    distances are in normalised units (negative inside)."""
+    a = np.asarray(p0, dtype=np.float64)
+    b = np.asarray(p1, dtype=np.float64)
+    rm = max(r0, r1) + pad
+    box = _index_box(sd.shape, np.minimum(a, b) - rm, np.maximum(a, b) + rm, scale)
+    if box is None:
+        return
+    z, y, x = _box_coords(box, scale)
+    d = b - a
+    l2 = float(d @ d)
+    qz, qy, qx = z - np.float32(a[0]), y - np.float32(a[1]), x - np.float32(a[2])
+    if l2 > 0.0:
+        t = qz * np.float32(d[0] / l2) + qy * np.float32(d[1] / l2) + qx * np.float32(d[2] / l2)
+        np.clip(t, 0.0, 1.0, out=t)
+    else:
+        t = np.zeros(np.broadcast_shapes(qz.shape, qy.shape, qx.shape), dtype=np.float32)
+    dist = qz - t * np.float32(d[0])
+    dist *= dist
+    tmp = qy - t * np.float32(d[1])
+    tmp *= tmp
+    dist += tmp
+    tmp = qx - t * np.float32(d[2])
+    tmp *= tmp
+    dist += tmp
+    np.sqrt(dist, out=dist)
+    dist -= np.float32(r0) + t * np.float32(r1 - r0)
+    view = sd[box]
+    np.minimum(view, dist, out=view)
+
+
+def _occupancy(sd: np.ndarray, width: float) -> np.ndarray:
+    """Anti-aliased inside indicator ``clip(0.5 - sd / width, 0, 1)`` (float32)."""
+    occ = sd * np.float32(-1.0 / width)
+    occ += np.float32(0.5)
+    np.clip(occ, 0.0, 1.0, out=occ)
+    return occ
+
+
+def _blend(v: np.ndarray, occ: np.ndarray, value: np.ndarray | np.float32) -> None:
+    """``v += occ * (value - v)`` in place."""
+    v += occ * (value - v)
+
+
+def _to_uint8(v: np.ndarray) -> np.ndarray:
+    np.clip(v, 0.0, 255.0, out=v)
+    np.rint(v, out=v)
+    return v.astype(np.uint8)
+
+
+def _edge(n: Any, what: str, least: int = 8) -> int:
+    n = int(n)
+    if n < least:
+        raise ValueError(f"{what}: n must be >= {least}, got {n}")
+    return n
+
+
+def foot(n: int = 256, *, seed: int = 0) -> np.ndarray:
+    """A CT-like foot and lower leg, ``(n, n, n)`` uint8 ``(z, y, x)``: the analogue of the
+    "foot" data set of Kim (2008), Table 5.1 -- small empty space, moderately opaque
+    interior.
+
+    Content (z up, toes towards +x): soft tissue, the union of capsules for the leg (rising
+    through the top of the box), a broad sole, the instep and five toes, valued
+    ``75 + 10 noise`` with a brighter skin layer (up to +18 within 0.015 of the surface);
+    inside it bones -- tibia, fibula, talus, calcaneus, the tarsal row, five metatarsals and
+    two phalanges per toe -- valued ``170 + 75 shell`` where the cortical shell term is 1 at
+    the bone surface and falls to 0 at depth 0.014 (so bone is 170..245).  Background: noise
+    0..6.  The tissue fills about half the box (empty, value < 16: 54 % of the voxels, 48 %
+    of 8^3 blocks at n = 256); bone is about 2.4 % of the voxels.
+
+    ``noise`` is seeded smooth value noise (12 lattice cells, two octaves), so equal
+    ``(n, seed)`` give identical arrays.  About 2 s and 0.5 GB of temporaries at 256^3.
+    """
+    n = _edge(n, "foot")
+    shape = (n, n, n)
+    scale = _scale_of(shape)
+    w = 1.0 / scale  # one voxel in normalised units
+    pad = _EDGE_PAD * w
+    rng = np.random.default_rng(seed)
+    far = np.float32(1e3)
+
+    def cap(sd: np.ndarray, p0: _Vec, p1: _Vec, r0: float, r1: float) -> None:
+        _capsule_union(sd, p0, p1, r0, r1, pad, scale)
+
+    soft = np.full(shape, far, dtype=np.float32)
+    cap(soft, (0.40, 0.50, 0.33), (1.05, 0.50, 0.33), 0.32, 0.37)  # leg
+    for y in (0.31, 0.69):
+        cap(soft, (0.22, y, 0.20), (0.19, y, 0.80), 0.21, 0.17)  # sole, both sides
+    cap(soft, (0.50, 0.50, 0.36), (0.30, 0.50, 0.80), 0.33, 0.20)  # instep
+    toes_y = (0.22, 0.36, 0.50, 0.64, 0.78)
+    toes_r = (0.085, 0.07, 0.068, 0.065, 0.06)
+    tips = [0.95 - 0.1 * abs(y - 0.39) for y in toes_y]
+    for y, r, tip in zip(toes_y, toes_r, tips, strict=True):
+        cap(soft, (0.17, y, 0.78), (0.15, y, tip), r, 0.85 * r)
+
+    bone = np.full(shape, far, dtype=np.float32)
+    cap(bone, (0.42, 0.45, 0.27), (1.05, 0.45, 0.24), 0.065, 0.055)  # tibia
+    cap(bone, (0.44, 0.62, 0.30), (1.05, 0.61, 0.27), 0.03, 0.026)  # fibula
+    cap(bone, (0.34, 0.50, 0.25), (0.31, 0.50, 0.37), 0.065, 0.06)  # talus
+    cap(bone, (0.21, 0.50, 0.11), (0.26, 0.50, 0.33), 0.07, 0.06)  # calcaneus
+    cap(bone, (0.28, 0.38, 0.40), (0.27, 0.64, 0.44), 0.05, 0.045)  # tarsal row
+    for i, (y, r, tip) in enumerate(zip(toes_y, toes_r, tips, strict=True)):
+        rb = 0.4 * r
+        cap(bone, (0.25, 0.42 + 0.06 * (i - 2), 0.45), (0.17, y, 0.73), 1.2 * rb, rb)  # metatarsal
+        xs = np.linspace(0.765, tip - 0.03, 3)
+        for x0, x1 in itertools.pairwise(xs):
+            cap(bone, (0.17, y, x0 + 0.008), (0.16, y, x1 - 0.008), rb, 0.9 * rb)  # phalanx
+
+    noise = _value_noise(shape, 12, rng, octaves=2)
+    v = _background(shape, 6.0, rng)
+    tissue = np.float32(75.0) + np.float32(10.0) * noise
+    skin = soft * np.float32(1.0 / 0.015)
+    skin += np.float32(1.0)
+    np.clip(skin, 0.0, 1.0, out=skin)  # 1 at the surface, 0 from depth 0.015 on
+    tissue += np.float32(18.0) * skin
+    del skin
+    _blend(v, _occupancy(soft, w), tissue)
+    del soft, tissue
+    shell = bone * np.float32(1.0 / 0.014)
+    shell += np.float32(1.0)
+    np.clip(shell, 0.0, 1.0, out=shell)
+    value = np.float32(170.0) + np.float32(75.0) * shell + np.float32(8.0) * noise
+    del shell, noise
+    _blend(v, _occupancy(bone, w), value)
+    return _to_uint8(v)
+
+
+def _smooth_curve(
+    start: np.ndarray,
+    direction: np.ndarray,
+    length: float,
+    step: float,
+    bend: float,
+    rng: np.random.Generator,
+    margin: float = 0.08,
+) -> np.ndarray:
+    """Points (``(k, 3)``, normalised coordinates) of a smooth random curve of ``length``
+    from ``start``: each step of ``step`` turns the direction by ``bend * step`` times a
+    slowly varying random perpendicular vector (an AR(1) sequence), and pushes it away from
+    the walls within ``margin`` of the unit box."""
+    k = max(2, math.ceil(length / step) + 1)
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    pts = [np.asarray(start, dtype=np.float64)]
+    turn = rng.normal(size=3)
+    for _ in range(k - 1):
+        turn = 0.7 * turn + 0.3 * rng.normal(size=3)
+        d = d + bend * step * (turn - (turn @ d) * d)
+        p = pts[-1]
+        d = (
+            d
+            + 5.0
+            * step
+            * (np.maximum(margin - p, 0.0) - np.maximum(p - (1 - margin), 0.0))
+            / margin
+        )
+        d /= np.linalg.norm(d)
+        pts.append(p + step * d)
+    return np.asarray(pts)
+
+
+def aneurism(n: int = 256, *, seed: int = 0) -> np.ndarray:
+    """A rotational-angiography-like vessel tree, ``(n, n, n)`` uint8 ``(z, y, x)``: the
+    analogue of the "aneurism" data set of Kim (2008), Table 5.1 -- moderate empty space,
+    thin branching vessels with a bulge.
+
+    Content: a trunk (radius 0.028 of the box) enters through the bottom face and rises;
+    every branch is a tube along a seeded smooth random curve (:func:`_smooth_curve`,
+    bending more the thinner it is) whose radius tapers to 3/4 along it; branches split
+    into 3 (generations 0-2) or 2 (3-4) children, at the tip and at random points along
+    them, each 0.72 times as thick and 0.6-0.8 times as long, down to generation 5 (radius
+    about 1 voxel at 256^3).  One generation-1 branch carries the aneurysm: a sphere of
+    radius 0.055 beside its midpoint.  Vessel lumen ``225 + 25 noise``; around it a blurred
+    partial-volume halo ``60 exp(-d / 0.015)`` (``d`` = distance outside the wall);
+    background noise 0..8.  Being thin and spread over the whole box, the tree leaves 93 % of
+    the voxels but only 84 % of the 8^3 blocks empty at n = 256 (opaque lumen: 0.4 % of the
+    voxels).  Deterministic per ``(n, seed)``; about 0.6 s at 256^3.
+    """
+    n = _edge(n, "aneurism")
+    shape = (n, n, n)
+    scale = _scale_of(shape)
+    w = 1.0 / scale
+    halo = 0.015
+    rng = np.random.default_rng(seed)
+    sd = np.full(shape, np.float32(1e3), dtype=np.float32)
+    todo = [(np.array([0.0, 0.55, 0.45]), np.array([1.0, 0.1, -0.05]), 0.75, 0.028, 0)]
+    bulge_done = False
+    step = 0.02
+    while todo:
+        start, direction, length, radius, gen = todo.pop(0)
+        pts = _smooth_curve(start, direction, length, step, 2.5 + 1.5 * gen, rng)
+        m = len(pts)
+        radii = radius * np.linspace(1.0, 0.75, m)
+        for i in range(m - 1):
+            _capsule_union(sd, pts[i], pts[i + 1], radii[i], radii[i + 1], 3 * halo, scale)
+        if gen == 1 and not bulge_done:
+            i = m // 2
+            off = np.cross(pts[i + 1] - pts[i], rng.normal(size=3))
+            off /= np.linalg.norm(off)
+            rb = 0.055
+            c = pts[i] + 0.8 * rb * off
+            _capsule_union(sd, c, c, rb, rb, 3 * halo, scale)
+            bulge_done = True
+        if gen >= 5:
+            continue
+        for child in range(3 if gen < 3 else 2):
+            i = int(rng.integers(max(1, m // 4), m - 1)) if child else m - 1
+            tang = pts[min(i + 1, m - 1)] - pts[i - 1]
+            tang /= np.linalg.norm(tang)
+            perp = np.cross(tang, rng.normal(size=3))
+            perp /= np.linalg.norm(perp)
+            ang = rng.uniform(0.4, 1.0)
+            nd = math.cos(ang) * tang + math.sin(ang) * perp
+            todo.append((pts[i], nd, length * rng.uniform(0.6, 0.8), radii[i] * 0.72, gen + 1))
+    noise = _value_noise(shape, 10, rng)
+    v = _background(shape, 8.0, rng)
+    occ = _occupancy(sd, w)
+    np.maximum(sd, 0.0, out=sd)
+    sd *= np.float32(-1.0 / halo)
+    np.exp(sd, out=sd)
+    sd *= np.float32(60.0)
+    sd *= np.float32(1.0) - occ
+    v += sd
+    del sd
+    lumen = np.float32(225.0) + np.float32(25.0) * noise
+    _blend(v, occ, lumen)
+    return _to_uint8(v)
+
+
+def engine(shape: Sequence[int] = (128, 256, 256), *, seed: int = 0) -> np.ndarray:
+    """A CT-like engine block, uint8 ``(z, y, x)`` of ``shape``: the analogue of the
+    "engine" data set of Kim (2008), Table 5.1 -- small empty space, small opaque interior.
+
+    Content: an aluminium block (rounded box over 92 % x 80 % x 92 % of the z, y, x extents,
+    value ``120 + 8 noise``) with four cylinder bores along z from the top down to a floor
+    at 30 % of its height, each lined with a thin steel sleeve (0.014 thick, value
+    ``245 + 6 noise`` -- the small opaque part); a crankshaft tunnel along x near the
+    bottom (open below the block) with five steel bearing rings; two coolant channels along
+    x; bolt holes from the top face between the bores; and an intake port from one side
+    into each bore.  Background noise 0..6.  Empty (value < 16): 45 % of the voxels, 33 %
+    of the 8^3 blocks at the default shape; steel: about 2 % of the voxels.  Coordinates
+    are normalised by the longest axis, so other shapes keep the proportions of their own
+    box.  Deterministic per ``(shape, seed)``; about 0.6 s at the default shape.
+    """
+    shp = tuple(int(s) for s in shape)
+    if len(shp) != 3 or min(shp) < 8:
+        raise ValueError(f"engine: shape must be (z, y, x) with extents >= 8, got {tuple(shape)!r}")
+    scale = _scale_of(shp)
+    w = np.float32(1.0 / scale)
+    rng = np.random.default_rng(seed)
+    z, y, x = _axis_coords(shp)
+    f32 = np.float32
+    ext = [(s - 1) / scale for s in shp]
+    c = (0.5 * ext[0], 0.5 * ext[1], 0.5 * ext[2])
+    half = (0.46 * ext[0], 0.40 * ext[1], 0.46 * ext[2])
+    rr = 0.03
+    qz = np.abs(z - f32(c[0])) - f32(half[0] - rr)
+    qy = np.abs(y - f32(c[1])) - f32(half[1] - rr)
+    qx = np.abs(x - f32(c[2])) - f32(half[2] - rr)
+    block = np.sqrt(np.maximum(qz, 0) ** 2 + np.maximum(qy, 0) ** 2 + np.maximum(qx, 0) ** 2)
+    block += np.minimum(np.maximum(np.maximum(qz, qy), qx), 0)
+    block -= f32(rr)
+    material = _occupancy(block, w)
+    del block
+
+    def below(level: float) -> np.ndarray:  # 1 under z = level, anti-aliased
+        return np.clip((f32(level) - z) / w + f32(0.5), 0, 1)
+
+    def above(level: float) -> np.ndarray:
+        return f32(1.0) - below(level)
+
+    nb = 4
+    pitch = 2 * half[2] / nb
+    bores_x = [c[2] + (i - (nb - 1) / 2) * pitch for i in range(nb)]
+    rb = 0.7 * half[2] / nb
+    liner_t = 0.014
+    hole = np.zeros(shp, dtype=np.float32)
+    steel = np.zeros(shp, dtype=np.float32)
+    floor = above(c[0] - 0.35 * half[0])
+    for cx in bores_x:
+        r = np.sqrt((y - f32(c[1])) ** 2 + (x - f32(cx)) ** 2)
+        np.maximum(hole, _occupancy(r - f32(rb), w) * floor, out=hole)
+        ring = _occupancy(np.abs(r - f32(rb + liner_t / 2)) - f32(liner_t / 2), w)
+        np.maximum(steel, ring * floor, out=steel)
+    zc = c[0] - 0.62 * half[0]
+    r_tunnel = np.sqrt((y - f32(c[1])) ** 2 + (z - f32(zc)) ** 2)
+    rt = 0.55 * half[0]
+    np.maximum(hole, _occupancy(r_tunnel - f32(rt), w), out=hole)
+    near = np.zeros_like(x)
+    for i in range(nb + 1):
+        xb = c[2] + (i - nb / 2) * pitch * 0.98
+        np.maximum(near, _occupancy(np.abs(x - f32(xb)) - f32(0.012), w), out=near)
+    bearing = _occupancy(np.abs(r_tunnel - f32(rt + 0.01)) - f32(0.01), w) * near
+    np.maximum(steel, bearing, out=steel)
+    del r_tunnel, bearing
+    for side in (-1, 1):
+        r = np.sqrt(
+            (y - f32(c[1] + side * (rb + 0.06))) ** 2 + (z - f32(c[0] + 0.3 * half[0])) ** 2
+        )
+        np.maximum(hole, _occupancy(r - f32(0.022), w), out=hole)
+    deep = above(c[0] + half[0] - 0.35 * ext[0])
+    bolts_x = [bx - pitch / 2 for bx in bores_x] + [bores_x[-1] + pitch / 2]
+    for cx in bolts_x:
+        for side in (-1, 1):
+            r = np.sqrt((y - f32(c[1] + side * (rb + 0.035))) ** 2 + (x - f32(cx)) ** 2)
+            np.maximum(hole, _occupancy(r - f32(0.012), w) * deep, out=hole)
+    port_side = np.clip((y - f32(c[1] + 0.5 * rb)) / w + f32(0.5), 0, 1)
+    for cx in bores_x:
+        r = np.sqrt((z - f32(c[0] + 0.55 * half[0])) ** 2 + (x - f32(cx)) ** 2)
+        np.maximum(hole, _occupancy(r - f32(0.028), w) * port_side, out=hole)
+    noise = _value_noise(shp, 16, rng)
+    v = _background(shp, 6.0, rng)
+    alu = material * (f32(1.0) - hole)
+    _blend(v, alu, f32(120.0) + f32(8.0) * noise)
+    steel *= material
+    _blend(v, steel, f32(245.0) + f32(6.0) * noise)
+    return _to_uint8(v)
+
+
+def fuel(n: int = 256, *, seed: int = 0) -> np.ndarray:
+    """A turbulent fuel-injection plume, ``(n, n, n)`` uint8 ``(z, y, x)``: the analogue of
+    the "fuel" data set of Kim (2008), Table 5.1 (a 64^3 simulation upsampled to 256^3) --
+    large empty space, small opaque interior.
+
+    Built at ``(n // 4)^3`` (at least 8^3): a jet enters at ``x = 0.12`` on the centre line
+    and travels along +x, fading out by ``x = 0.72``; its radius grows linearly from 0.03 (at
+    least one coarse voxel) by 0.12 over a length of 0.5 and is modulated by +-80 % seeded
+    value noise (8 cells, three octaves), its centre line wanders, and its density
+    ``300 exp(-1.6 (d / r)^2)`` (``d`` = distance from the centre line), times an along-jet
+    fade and ``0.8 + 0.5 noise``, is clipped to 0..255 with values under 8 set to exactly 0.  That coarse uint8 volume is then upsampled to ``n^3`` by
+    trilinear interpolation (first and last samples aligned) and rounded, as the original
+    was.  Only the nozzle core is dense (values > 150: < 0.1 % of the voxels); 97.5 % of the
+    voxels and 96 % of the 8^3 blocks are empty (value < 16) at n = 256.  Deterministic per
+    ``(n, seed)``; about 0.15 s at 256^3.
+    """
+    n = _edge(n, "fuel")
+    base = max(n // 4, 8)
+    shape = (base, base, base)
+    rng = np.random.default_rng(seed)
+    z, y, x = _axis_coords(shape)
+    f32 = np.float32
+    noise = _value_noise(shape, 8, rng, octaves=3)
+    s = np.clip((x - f32(0.12)) / f32(0.5), 0.0, None)  # distance along the jet
+    wander = _value_noise(shape, 3, rng)
+    cz = f32(0.5) + f32(0.12) * s * wander
+    cy = f32(0.5) + f32(0.12) * s * np.flip(wander, axis=2)
+    r0 = max(0.03, 1.0 / (base - 1))  # the nozzle at least a coarse voxel wide
+    r = (f32(r0) + f32(0.12) * s) * (f32(1.0) + f32(0.8) * noise)
+    d2 = ((z - cz) ** 2 + (y - cy) ** 2) / (r * r)
+    fade = np.exp(-((s / f32(0.9)) ** 2)) * (x > f32(0.1))
+    fade = fade * np.clip((f32(0.72) - x) / f32(0.12), 0.0, 1.0)
+    v = f32(300.0) * np.exp(-d2 * f32(1.6)) * fade * (f32(0.8) + f32(0.5) * noise)
+    v[v < 8.0] = 0.0
+    coarse = _to_uint8(v.astype(np.float32))
+    return _to_uint8(_resize_linear(coarse, (n, n, n)))
