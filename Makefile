@@ -60,6 +60,8 @@ bench: build sysdeps
 	mkdir -p bench-out/index
 	$(VENV)/bin/voxcast bench index --cold fadvise --workdir /var/tmp/voxcast-bench/index \
 		--json bench-out/index/index.json --plots bench-out/index
+	mkdir -p bench-out/render
+	$(VENV)/bin/voxcast bench render --json bench-out/render/render.json --plots bench-out/render
 
 lint: $(VENV)/.deps
 	cargo fmt --all -- --check

@@ -254,7 +254,7 @@ def cmd_render(a: argparse.Namespace) -> int:
 
     source = _render_source(a.store)
     t0 = time.perf_counter()
-    r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf)
+    r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf, memory=a.memory)
     prep = time.perf_counter() - t0
     tf = _transfer_function(a.tf) if a.tf else None
     opts: dict[str, Any] = {
@@ -285,7 +285,8 @@ def cmd_render(a: argparse.Namespace) -> int:
             f"{st.frame_secs * 1e3:.1f} ms ({st.kernel}, {st.mode}, k={st.k}, {st.threads} threads, "
             f"{st.num_samples / 1e6:.2f} M samples)"
         )
-    print(f"prepared {r.shape} {r.dtype} volume in {prep:.2f} s")
+    how = f"out of core, {format_bytes(r.nbytes)} brick pool" if r.paged else "in memory"
+    print(f"prepared {r.shape} {r.dtype} volume ({how}) in {prep:.2f} s")
     return 0
 
 
@@ -454,6 +455,11 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--reference", action="store_true", help="reference mode (no acceleration)")
     rd.add_argument("--threads", type=int, help="stage-2 workers (default: all cores)")
     rd.add_argument("--leaf", type=int, default=8, help="min/max tree leaf edge (default 8)")
+    rd.add_argument(
+        "--memory",
+        default="1G",
+        help="budget for the prepared volume; larger stores render out of core (default 1G)",
+    )
     rd.add_argument(
         "--background",
         type=_floats,

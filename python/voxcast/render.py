@@ -385,6 +385,7 @@ class RenderStats:
     setup_secs: float
     stage1_busy_secs: float
     stage2_busy_secs: float
+    stage2_max_busy_secs: float
     overlap_secs: float
     first_tile_secs: float
     num_samples: int

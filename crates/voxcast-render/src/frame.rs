@@ -92,6 +92,8 @@ pub struct FrameStats {
     pub stage1_busy_secs: f64,
     /// Mean over workers of the time each spent rendering tiles.
     pub stage2_busy_secs: f64,
+    /// The busiest worker's rendering time (load balance: compare with the mean).
+    pub stage2_max_busy_secs: f64,
     /// Wall time during which stage 1 and at least one stage-2 worker were both busy.
     pub overlap_secs: f64,
     /// Wall time from the frame's start until the first tile reached stage 2.
@@ -535,7 +537,9 @@ impl Renderer {
         let mut busy_sum = 0.0;
         let mut first = f64::INFINITY;
         for (mut spans, c, f) in results {
-            busy_sum += union_length(&mut spans);
+            let busy = union_length(&mut spans);
+            busy_sum += busy;
+            stats.stage2_max_busy_secs = stats.stage2_max_busy_secs.max(busy);
             all_worker_spans.extend(spans);
             stats.num_samples += c.samples;
             stats.num_skipped_samples += c.skipped_samples;
@@ -715,7 +719,10 @@ mod tests {
                 // Coarse lists without refining may cover this small volume entirely.
                 let coarse_only = refining == Refining::Off && list_leaf.is_none();
                 assert!(stats.num_samples > 0, "{stats:?}");
-                assert!(coarse_only || stats.num_samples < ref_stats.num_samples, "{stats:?}");
+                assert!(
+                    coarse_only || stats.num_samples < ref_stats.num_samples,
+                    "{stats:?}"
+                );
             }
         }
     }

@@ -124,6 +124,7 @@ fn render_with(
                 [work.cell_offsets[cell] as usize..work.cell_offsets[cell + 1] as usize];
             let hash: Option<&LeafHash> = work.hashes.get(cell);
             let mut acc = [0f32; 4];
+            let mut occupied_until = 0u32;
             'ray: for r in ranges {
                 let k_end = r[1].min(ray.k_last);
                 let mut k = r[0].max(ray.k_first);
@@ -134,7 +135,7 @@ fn render_with(
                         ray.origin[1] + t * ray.dir[1],
                         ray.origin[2] + t * ray.dir[2],
                     ];
-                    if hash.is_some() || ctx.leaf_bitmap.is_some() {
+                    if (hash.is_some() || ctx.leaf_bitmap.is_some()) && k >= occupied_until {
                         let (c, id) = leaf_of(ctx, p);
                         let occupied = match (hash, ctx.leaf_bitmap) {
                             (Some(h), _) => {
@@ -144,12 +145,14 @@ fn render_with(
                             (None, Some(b)) => b[(id >> 6) as usize] & (1 << (id & 63)) != 0,
                             (None, None) => true,
                         };
+                        let next = k_after_leaf(ctx, &ray, c, k);
                         if !occupied {
-                            let next = k_after_leaf(ctx, &ray, c, k);
                             n.skipped_samples += u64::from(next.min(k_end + 1) - k);
                             k = next;
                             continue;
                         }
+                        // Samples before `next` lie in this occupied leaf: no need to look again.
+                        occupied_until = next;
                     }
                     n.samples += 1;
                     let s = sample_at(p);
