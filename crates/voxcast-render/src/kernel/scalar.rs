@@ -106,8 +106,8 @@ fn shade(
     ]
 }
 
-fn render_with(
-    sample_at: &dyn Fn([f32; 3]) -> f32,
+fn render_with<S: Fn([f32; 3]) -> f32>(
+    sample_at: &S,
     ctx: &KernelCtx<'_>,
     work: &TileWork,
     out: &mut [[f32; 4]],
@@ -185,11 +185,11 @@ fn render_with(
 pub fn render_tile(ctx: &KernelCtx<'_>, work: &TileWork, out: &mut [[f32; 4]]) -> TileCounters {
     let dims = ctx.volume.dims;
     if let Some(pv) = ctx.paged {
-        return render_with(&|p| paged_trilinear(pv, dims, p), ctx, work, out);
+        return render_with(&|p: [f32; 3]| paged_trilinear(pv, dims, p), ctx, work, out);
     }
     match &ctx.volume.samples {
-        Samples::U8(v) => render_with(&|p| trilinear(v, dims, p), ctx, work, out),
-        Samples::U16(v) => render_with(&|p| trilinear(v, dims, p), ctx, work, out),
+        Samples::U8(v) => render_with(&|p: [f32; 3]| trilinear(v, dims, p), ctx, work, out),
+        Samples::U16(v) => render_with(&|p: [f32; 3]| trilinear(v, dims, p), ctx, work, out),
     }
 }
 
