@@ -5,6 +5,12 @@
 //! compositing order) up to floating-point rounding. Kernels are picked at run time
 //! ([`KernelKind::detect`]); no binary requires more than its baseline target.
 
+#[cfg(target_arch = "x86_64")]
+pub mod avx2;
+#[cfg(target_arch = "x86_64")]
+pub mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod lanes;
 pub mod scalar;
 
 use crate::camera::{RayGen, WorldFromVoxel};
@@ -41,6 +47,11 @@ impl KernelKind {
     pub fn available(self) -> bool {
         match self {
             Self::Scalar => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => avx2::available(),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => avx512::available(),
+            #[cfg(not(target_arch = "x86_64"))]
             Self::Avx2 | Self::Avx512 => false,
         }
     }
@@ -150,9 +161,14 @@ pub fn render_tile(
     work: &TileWork,
     out: &mut [[f32; 4]],
 ) -> TileCounters {
+    // The SIMD kernels check the CPU themselves (a cached flag) and hand tiles they cannot take
+    // (shading, CPUs without the feature, volumes of 2^32 - 4 samples or more) to the scalar
+    // kernel.
     match kind {
-        KernelKind::Scalar | KernelKind::Avx2 | KernelKind::Avx512 => {
-            scalar::render_tile(ctx, work, out)
-        }
+        #[cfg(target_arch = "x86_64")]
+        KernelKind::Avx2 => avx2::render_tile_avx2(ctx, work, out),
+        #[cfg(target_arch = "x86_64")]
+        KernelKind::Avx512 => avx512::render_tile_avx512(ctx, work, out),
+        _ => scalar::render_tile(ctx, work, out),
     }
 }

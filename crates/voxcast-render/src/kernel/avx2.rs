@@ -1,0 +1,593 @@
+//! The AVX2 kernel: 8 rays of a tile at once, one per lane, each lane refilled with the tile's
+//! next ray as soon as its ray finishes.
+//!
+//! Same design as [`super::avx512`] (see there) with 8 lanes, vector masks instead of mask
+//! registers and a few emulated unsigned conversions. The arithmetic is the scalar kernel's,
+//! operation for operation and without FMA contraction, so images and counters agree with
+//! [`super::scalar`] exactly; the tests check per-channel differences ≤ 1e-4 and equal counters.
+//! Compositing adds `w * (c & visible)`, so lanes that take no sample, or a transparent one, add
+//! `w * 0` and keep their value bit for bit.
+//!
+//! Shading, volumes whose sample indices do not fit 32 bits, and CPUs without AVX2 + FMA go to
+//! the scalar kernel (see [`render_tile_avx2`]).
+
+use core::arch::x86_64::*;
+
+use super::lanes::{check, Feeder, Lane};
+use super::{scalar, KernelCtx, TileCounters};
+use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
+use crate::transfer_function::TABLE_LEN;
+use crate::volume::Samples;
+
+/// Lanes per vector.
+const W: usize = 8;
+
+/// Whether this CPU runs the AVX2 kernel.
+pub fn available() -> bool {
+    is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+}
+
+/// Renders one tile with AVX2, or with the scalar kernel when shading, when the CPU lacks
+/// AVX2 + FMA, or when the volume has 2^32 - 4 samples or more (32-bit sample indices).
+pub fn render_tile_avx2(
+    ctx: &KernelCtx<'_>,
+    work: &TileWork,
+    out: &mut [[f32; 4]],
+) -> TileCounters {
+    if !available() || check(ctx).is_err() {
+        return scalar::render_tile(ctx, work, out);
+    }
+    match &ctx.volume.samples {
+        // SAFETY: the CPU has AVX2 and FMA (checked above), and `check` established what the
+        // unchecked reads rely on: dims ≥ 2, a readable 32-bit word at every sample index
+        // (`u8`: 3 bytes of padding, `u16`: 1 code), sample indices that fit `u32`, and
+        // TABLE_LEN table entries.
+        Samples::U8(v) => unsafe { render::<1>(ctx, work, out, v.as_ptr()) },
+        // SAFETY: as above; the pointer is to `u16` codes, read 32 bits (two codes) at a time.
+        Samples::U16(v) => unsafe { render::<2>(ctx, work, out, v.as_ptr().cast::<u8>()) },
+    }
+}
+
+/// Exact `u32 → f32` (round to nearest, like `as f32`): both 16-bit halves convert exactly and
+/// the sum rounds once.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn u32_to_f32(v: __m256i) -> __m256 {
+    let hi = _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(v));
+    let lo = _mm256_cvtepi32_ps(_mm256_and_si256(v, _mm256_set1_epi32(0xFFFF)));
+    _mm256_add_ps(_mm256_mul_ps(hi, _mm256_set1_ps(65536.0)), lo)
+}
+
+/// `x as u32` for x ≥ 0 (truncating, saturating at `u32::MAX`).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn f32_to_u32_sat(x: __m256) -> __m256i {
+    let two31 = _mm256_set1_ps(2_147_483_648.0);
+    let small = _mm256_cvttps_epi32(x);
+    let big = _mm256_xor_si256(
+        _mm256_cvttps_epi32(_mm256_sub_ps(x, two31)),
+        _mm256_set1_epi32(i32::MIN),
+    );
+    let is_big = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GE_OQ>(x, two31));
+    let sat = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GE_OQ>(
+        x,
+        _mm256_set1_ps(4_294_967_296.0),
+    ));
+    _mm256_or_si256(_mm256_blendv_epi8(small, big, is_big), sat)
+}
+
+/// All-ones in the lanes whose bit is set.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn lanes_of(bits: u32) -> __m256i {
+    let pow2 = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(bits as i32), pow2), pow2)
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn bits_of(m: __m256i) -> u32 {
+    _mm256_movemask_ps(_mm256_castsi256_ps(m)) as u32
+}
+
+/// `v` with lane `l` set to `x`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn set_lane_i(v: __m256i, l: usize, x: u32) -> __m256i {
+    _mm256_blendv_epi8(v, _mm256_set1_epi32(x as i32), lanes_of(1 << l))
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn set_lane_f(v: __m256, l: usize, x: f32) -> __m256 {
+    _mm256_blendv_ps(v, _mm256_set1_ps(x), _mm256_castsi256_ps(lanes_of(1 << l)))
+}
+
+/// The table rows `rgba[e]` of all 8 lanes as (r, g, b, a) vectors: 8 loads of 16 bytes and a
+/// 4×4 transpose per 128-bit half, cheaper than four 8-lane gathers.
+///
+/// # Safety
+/// `rgba` points to at least `max(e) + 1` rows of 4 `f32`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn lookup(rgba: *const f32, e: __m256i) -> [__m256; 4] {
+    let mut idx = [0u32; W];
+    // SAFETY: `idx` holds 8 u32; the rows read are in bounds by the caller's promise.
+    unsafe {
+        _mm256_storeu_si256(idx.as_mut_ptr().cast(), e);
+        let mut row = [_mm_setzero_ps(); W];
+        for (r, &i) in row.iter_mut().zip(&idx) {
+            *r = _mm_loadu_ps(rgba.add(4 * i as usize));
+        }
+        // z[i] holds the rows of lanes i and 4 + i, so the transpose puts lane L's channel in L.
+        let mut z = [_mm256_setzero_ps(); 4];
+        for (i, zi) in z.iter_mut().enumerate() {
+            *zi = _mm256_insertf128_ps::<1>(_mm256_castps128_ps256(row[i]), row[4 + i]);
+        }
+        let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(z[0], z[1]));
+        let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(z[0], z[1]));
+        let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(z[2], z[3]));
+        let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(z[2], z[3]));
+        [
+            _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2)),
+            _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)),
+            _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)),
+            _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)),
+        ]
+    }
+}
+
+/// The 32-bit words at sample indices `base`, `base + sy`, `base + sz` and `base + sy + sz` of
+/// all 8 lanes (each a sample and its +x neighbour, in the low bytes): the 8 trilinear corners,
+/// with plain loads (faster than gathers on Zen 4, see `avx512`).
+///
+/// # Safety
+/// For every lane, 4 bytes at `data + base * ES + {0, row_y, row_z, row_y + row_z}` are readable.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn load_rows<const ES: i32>(
+    data: *const u8,
+    base: __m256i,
+    row_y: usize,
+    row_z: usize,
+) -> [__m256i; 4] {
+    let mut b = [0u32; W];
+    let mut r = [[0u32; W]; 4];
+    // SAFETY: `b` and each `r[i]` hold 8 u32; the words read are readable by the caller's promise.
+    unsafe {
+        _mm256_storeu_si256(b.as_mut_ptr().cast(), base);
+        for l in 0..W {
+            let p = data.add(b[l] as usize * ES as usize);
+            r[0][l] = p.cast::<u32>().read_unaligned();
+            r[1][l] = p.add(row_y).cast::<u32>().read_unaligned();
+            r[2][l] = p.add(row_z).cast::<u32>().read_unaligned();
+            r[3][l] = p.add(row_y + row_z).cast::<u32>().read_unaligned();
+        }
+        r.map(|a| _mm256_loadu_si256(a.as_ptr().cast()))
+    }
+}
+
+/// Constants of the step loop (one tile).
+struct Consts {
+    zero: __m256,
+    zero_i: __m256i,
+    one_i: __m256i,
+    one: __m256,
+    inf: __m256,
+    step: __m256,
+    hi: [__m256; 3],
+    max_cell: [__m256i; 3],
+    sy: __m256i,
+    sz: __m256i,
+    row_y: usize,
+    row_z: usize,
+    index_scale: __m256,
+    half: __m256,
+    last_entry: __m256i,
+    termination: __m256,
+    low_mask: __m256i,
+    shift: __m128i,
+    leaf_max: [__m256i; 3],
+    ld0: __m256i,
+    ld1: __m256i,
+    hash_mul: __m256i,
+    bit_mask: __m256i,
+    far_face: [__m256i; 3],
+    eps: __m256,
+    data: *const u8,
+    hash: *const u32,
+    rgba: *const f32,
+}
+
+/// 8 lanes, one ray each; lane masks are kept as bits and as all-ones lanes.
+struct Group {
+    o: [__m256; 3],
+    d: [__m256; 3],
+    /// Current sample index and the current range's last one.
+    k: __m256i,
+    k_end: __m256i,
+    acc: [__m256; 4],
+    /// `cell * HASH_WORDS` of lanes in `refine`.
+    hash_base: __m256i,
+    /// Samples skipped by the ray so far.
+    skipped: __m256i,
+    active: u32,
+    refine: u32,
+    active_v: __m256i,
+    refine_v: __m256i,
+    lanes: [Lane; W],
+}
+
+/// Tile totals.
+#[derive(Default)]
+struct Totals {
+    samples: u64,
+    skipped: u64,
+    terminated: u64,
+}
+
+impl Group {
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn new() -> Self {
+        Self {
+            o: [_mm256_setzero_ps(); 3],
+            d: [_mm256_setzero_ps(); 3],
+            k: _mm256_setzero_si256(),
+            k_end: _mm256_setzero_si256(),
+            acc: [_mm256_setzero_ps(); 4],
+            hash_base: _mm256_setzero_si256(),
+            skipped: _mm256_setzero_si256(),
+            active: 0,
+            refine: 0,
+            active_v: _mm256_setzero_si256(),
+            refine_v: _mm256_setzero_si256(),
+            lanes: [Lane::default(); W],
+        }
+    }
+
+    /// Starts the feeder's next ray in lane `l` (accumulators must be zero there), or leaves the
+    /// lane inactive. The vector masks are updated by the caller ([`Self::sync_masks`]).
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn refill(&mut self, l: usize, feeder: &mut Feeder<'_>, out: &mut [[f32; 4]]) {
+        let m = 1u32 << l;
+        // SAFETY: the CPU has AVX2 (caller's promise).
+        match unsafe { feeder.next_ray(out) } {
+            Some(r) => {
+                for a in 0..3 {
+                    self.o[a] = set_lane_f(self.o[a], l, r.origin[a]);
+                    self.d[a] = set_lane_f(self.d[a], l, r.dir[a]);
+                }
+                self.k = set_lane_i(self.k, l, r.k);
+                self.k_end = set_lane_i(self.k_end, l, r.k_end);
+                match r.hash_base {
+                    Some(h) => {
+                        self.hash_base = set_lane_i(self.hash_base, l, h);
+                        self.refine |= m;
+                    }
+                    None => self.refine &= !m,
+                }
+                self.lanes[l] = r.lane;
+                self.active |= m;
+            }
+            None => {
+                self.active &= !m;
+                self.refine &= !m;
+            }
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn sync_masks(&mut self) {
+        self.active_v = lanes_of(self.active);
+        self.refine_v = lanes_of(self.refine);
+    }
+
+    /// One sample (or leaf jump) for every active lane; returns (lanes past their range's end,
+    /// lanes that terminated).
+    ///
+    /// # Safety
+    /// `c` describes a volume, table and tile work that [`check`] accepted.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn step<const ES: i32>(&mut self, c: &Consts, n: &mut Totals) -> (u32, u32) {
+        // Sample positions: p = origin + (k * step) * dir, as the scalar kernel rounds them.
+        let kf = u32_to_f32(self.k);
+        let t = _mm256_mul_ps(kf, c.step);
+        let mut cell = [c.zero_i; 3];
+        let mut frac = [c.zero; 3];
+        for a in 0..3 {
+            let p = _mm256_add_ps(self.o[a], _mm256_mul_ps(t, self.d[a]));
+            // max first: a NaN position becomes 0, so indices stay in bounds whatever happens.
+            let cl = _mm256_min_ps(_mm256_max_ps(p, c.zero), c.hi[a]);
+            cell[a] = _mm256_min_epi32(_mm256_cvttps_epi32(cl), c.max_cell[a]);
+            frac[a] = _mm256_sub_ps(cl, _mm256_cvtepi32_ps(cell[a]));
+        }
+
+        let mut take = self.active;
+        let mut take_v = self.active_v;
+        if self.active & self.refine != 0 {
+            let look_v = _mm256_and_si256(self.active_v, self.refine_v);
+            let mut leaf = [c.zero_i; 3];
+            for a in 0..3 {
+                leaf[a] = _mm256_min_epu32(_mm256_srl_epi32(cell[a], c.shift), c.leaf_max[a]);
+            }
+            let id = _mm256_add_epi32(
+                leaf[0],
+                _mm256_mullo_epi32(
+                    c.ld0,
+                    _mm256_add_epi32(leaf[1], _mm256_mullo_epi32(c.ld1, leaf[2])),
+                ),
+            );
+            let key =
+                _mm256_srli_epi32::<{ 32 - HASH_BITS as i32 }>(_mm256_mullo_epi32(id, c.hash_mul));
+            let word_index = _mm256_add_epi32(self.hash_base, _mm256_srli_epi32::<5>(key));
+            // SAFETY: lanes in `look_v` have hash_base = cell * HASH_WORDS for a cell with a
+            // table and key >> 5 < HASH_WORDS, so every gathered word lies in `work.hashes`;
+            // masked-off lanes read nothing.
+            let words = unsafe {
+                _mm256_mask_i32gather_epi32::<4>(c.zero_i, c.hash.cast(), word_index, look_v)
+            };
+            let probe = _mm256_sllv_epi32(c.one_i, _mm256_and_si256(key, c.bit_mask));
+            let empty_v = _mm256_and_si256(
+                look_v,
+                _mm256_cmpeq_epi32(_mm256_and_si256(words, probe), c.zero_i),
+            );
+            let empty = bits_of(empty_v);
+            if empty != 0 {
+                // k_after_leaf: the first sample index after the ray leaves the leaf.
+                let mut t_exit = c.inf;
+                for (a, &lf) in leaf.iter().enumerate() {
+                    let up = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(self.d[a], c.zero));
+                    let flat = _mm256_cmp_ps::<_CMP_EQ_OQ>(self.d[a], c.zero);
+                    let lo_face = _mm256_sll_epi32(lf, c.shift);
+                    let hi_face = _mm256_min_epu32(
+                        _mm256_sll_epi32(_mm256_add_epi32(lf, c.one_i), c.shift),
+                        c.far_face[a],
+                    );
+                    let bound = u32_to_f32(_mm256_blendv_epi8(lo_face, hi_face, up));
+                    let ta = _mm256_div_ps(_mm256_sub_ps(bound, self.o[a]), self.d[a]);
+                    t_exit = _mm256_min_ps(t_exit, _mm256_blendv_ps(ta, c.inf, flat));
+                }
+                let next = _mm256_ceil_ps(_mm256_sub_ps(_mm256_div_ps(t_exit, c.step), c.eps));
+                let ahead = _mm256_castps_si256(_mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(next, kf),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(next, c.inf),
+                ));
+                let k1 = _mm256_add_epi32(self.k, c.one_i);
+                let jump =
+                    _mm256_blendv_epi8(k1, _mm256_max_epu32(f32_to_u32_sat(next), k1), ahead);
+                let counted = _mm256_sub_epi32(
+                    _mm256_min_epu32(jump, _mm256_add_epi32(self.k_end, c.one_i)),
+                    self.k,
+                );
+                self.skipped = _mm256_add_epi32(self.skipped, _mm256_and_si256(counted, empty_v));
+                self.k = _mm256_blendv_epi8(self.k, jump, empty_v);
+                take &= !empty;
+                take_v = _mm256_andnot_si256(empty_v, take_v);
+            }
+        }
+
+        let mut term = 0u32;
+        if take != 0 {
+            n.samples += u64::from(take.count_ones());
+            let base = _mm256_add_epi32(
+                cell[0],
+                _mm256_add_epi32(
+                    _mm256_mullo_epi32(cell[1], c.sy),
+                    _mm256_mullo_epi32(cell[2], c.sz),
+                ),
+            );
+            // SAFETY: cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and
+            // the 32-bit word at each row start lies in the padded buffer (`check`).
+            let words = unsafe { load_rows::<ES>(c.data, base, c.row_y, c.row_z) };
+            let mut x = [c.zero; 4];
+            for (xr, w) in x.iter_mut().zip(words) {
+                let s0 = _mm256_cvtepi32_ps(_mm256_and_si256(w, c.low_mask));
+                let s1 = if ES == 1 {
+                    _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32::<8>(w), c.low_mask))
+                } else {
+                    _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(w))
+                };
+                *xr = _mm256_add_ps(s0, _mm256_mul_ps(frac[0], _mm256_sub_ps(s1, s0)));
+            }
+            let y0 = _mm256_add_ps(x[0], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[1], x[0])));
+            let y1 = _mm256_add_ps(x[2], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[3], x[2])));
+            let s = _mm256_add_ps(y0, _mm256_mul_ps(frac[2], _mm256_sub_ps(y1, y0)));
+            // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
+            // range.
+            let e = _mm256_min_epu32(
+                _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(s, c.index_scale), c.half)),
+                c.last_entry,
+            );
+            // SAFETY: every lane's e ≤ TABLE_LEN - 1 and the table has TABLE_LEN entries.
+            let rgba = unsafe { lookup(c.rgba, e) };
+            let visible_v = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GT_OQ>(rgba[3], c.zero),
+                _mm256_castsi256_ps(take_v),
+            );
+            let visible = _mm256_movemask_ps(visible_v) as u32;
+            // Lanes outside `visible` add w * 0 and stay as they are.
+            let w = _mm256_sub_ps(c.one, self.acc[3]);
+            for (a, v) in self.acc.iter_mut().zip(rgba) {
+                *a = _mm256_add_ps(*a, _mm256_mul_ps(w, _mm256_and_ps(v, visible_v)));
+            }
+            term = visible
+                & _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(self.acc[3], c.termination))
+                    as u32;
+            // take_v is -1 in the lanes that sampled.
+            self.k = _mm256_sub_epi32(self.k, take_v);
+        }
+        let within = bits_of(_mm256_cmpeq_epi32(
+            _mm256_max_epu32(self.k, self.k_end),
+            self.k_end,
+        ));
+        let past = self.active & !term & !within;
+        (past, term)
+    }
+
+    /// Moves lanes in `past` to their next range and finishes rays that are done (those in
+    /// `term` and those out of ranges): writes their pixel, adds their counts, refills the lane.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn events(
+        &mut self,
+        past: u32,
+        term: u32,
+        ranges: &[[u32; 2]],
+        feeder: &mut Feeder<'_>,
+        out: &mut [[f32; 4]],
+        n: &mut Totals,
+    ) {
+        let mut finish = term;
+        let mut ev = past;
+        while ev != 0 {
+            let l = ev.trailing_zeros() as usize;
+            ev &= ev - 1;
+            match self.lanes[l].next_range(ranges) {
+                Some((k0, k1)) => {
+                    self.k = set_lane_i(self.k, l, k0);
+                    self.k_end = set_lane_i(self.k_end, l, k1);
+                }
+                None => finish |= 1 << l,
+            }
+        }
+        if finish == 0 {
+            return;
+        }
+        n.terminated += u64::from(term.count_ones());
+        let mut rgba = [[0f32; W]; 4];
+        let mut skip = [0u32; W];
+        // SAFETY: each destination is an array of W = 8 lanes of 4 bytes.
+        unsafe {
+            for (dst, v) in rgba.iter_mut().zip(self.acc) {
+                _mm256_storeu_ps(dst.as_mut_ptr(), v);
+            }
+            _mm256_storeu_si256(skip.as_mut_ptr().cast(), self.skipped);
+        }
+        let keep = _mm256_xor_si256(lanes_of(finish), _mm256_set1_epi32(-1));
+        for a in self.acc.iter_mut() {
+            *a = _mm256_and_ps(*a, _mm256_castsi256_ps(keep));
+        }
+        self.skipped = _mm256_and_si256(self.skipped, keep);
+        let mut f = finish;
+        while f != 0 {
+            let l = f.trailing_zeros() as usize;
+            f &= f - 1;
+            out[self.lanes[l].pixel] = [rgba[0][l], rgba[1][l], rgba[2][l], rgba[3][l]];
+            n.skipped += u64::from(skip[l]);
+            // SAFETY: the CPU has AVX2 (caller's promise).
+            unsafe { self.refill(l, feeder, out) };
+        }
+        self.sync_masks();
+    }
+}
+
+/// `ES` is the sample size in bytes (1: `u8`, 2: `u16`).
+///
+/// # Safety
+/// The CPU supports AVX2 and FMA, `data` points to the volume's samples, and [`check`]
+/// accepted `ctx`.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn render<const ES: i32>(
+    ctx: &KernelCtx<'_>,
+    work: &TileWork,
+    out: &mut [[f32; 4]],
+    data: *const u8,
+) -> TileCounters {
+    let dims = ctx.volume.dims;
+    let table = ctx.table;
+    let c = Consts {
+        zero: _mm256_setzero_ps(),
+        zero_i: _mm256_setzero_si256(),
+        one_i: _mm256_set1_epi32(1),
+        one: _mm256_set1_ps(1.0),
+        inf: _mm256_set1_ps(f32::INFINITY),
+        step: _mm256_set1_ps(ctx.step as f32),
+        hi: dims.map(|n| _mm256_set1_ps((n - 1) as f32)),
+        max_cell: dims.map(|n| _mm256_set1_epi32((n - 2) as i32)),
+        sy: _mm256_set1_epi32(dims[0] as i32),
+        sz: _mm256_set1_epi32((dims[0] * dims[1]) as i32),
+        row_y: dims[0] * ES as usize,
+        row_z: dims[0] * dims[1] * ES as usize,
+        index_scale: _mm256_set1_ps(table.index_scale),
+        half: _mm256_set1_ps(0.5),
+        last_entry: _mm256_set1_epi32((TABLE_LEN - 1) as i32),
+        termination: _mm256_set1_ps(ctx.termination),
+        low_mask: _mm256_set1_epi32(if ES == 1 { 0xFF } else { 0xFFFF }),
+        shift: _mm_cvtsi32_si128(ctx.leaf_shift as i32),
+        leaf_max: ctx
+            .leaf_dims
+            .map(|n| _mm256_set1_epi32(n.wrapping_sub(1) as i32)),
+        ld0: _mm256_set1_epi32(ctx.leaf_dims[0] as i32),
+        ld1: _mm256_set1_epi32(ctx.leaf_dims[1] as i32),
+        hash_mul: _mm256_set1_epi32(HASH_MUL as i32),
+        bit_mask: _mm256_set1_epi32(31),
+        far_face: dims.map(|n| _mm256_set1_epi32((n - 1) as i32)),
+        eps: _mm256_set1_ps(1e-3),
+        data,
+        hash: work.hashes.as_ptr().cast(),
+        rgba: table.rgba.as_ptr().cast(),
+    };
+    let mut feeder = Feeder::new(ctx, work);
+    let mut n = Totals::default();
+    let mut g = Group::new();
+    for l in 0..W {
+        // SAFETY: the CPU has AVX2 (caller's promise).
+        unsafe { g.refill(l, &mut feeder, out) };
+    }
+    g.sync_masks();
+    while g.active != 0 {
+        // SAFETY: `check` accepted the volume, table and work `c` describes.
+        let (past, term) = unsafe { g.step::<ES>(&c, &mut n) };
+        if past | term != 0 {
+            // SAFETY: the CPU has AVX2 (caller's promise).
+            unsafe { g.events(past, term, &work.ranges, &mut feeder, out, &mut n) };
+        }
+    }
+    let mut counters = feeder.counters;
+    counters.samples = n.samples;
+    counters.skipped_samples = n.skipped;
+    counters.terminated_rays = n.terminated;
+    counters
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::lanes::test_support::{frames_match, special_views, sweep};
+
+    #[test]
+    fn avx2_matches_scalar() {
+        if !super::available() {
+            println!("skipped: this CPU lacks AVX2 + FMA");
+            return;
+        }
+        sweep(super::render_tile_avx2, "avx2");
+    }
+
+    #[test]
+    fn avx2_special_views_match_scalar() {
+        if !super::available() {
+            println!("skipped: this CPU lacks AVX2 + FMA");
+            return;
+        }
+        special_views(super::render_tile_avx2);
+    }
+
+    #[test]
+    fn avx2_frames_match_scalar() {
+        if !super::available() {
+            println!("skipped: this CPU lacks AVX2 + FMA");
+            return;
+        }
+        frames_match(crate::kernel::KernelKind::Avx2);
+    }
+}
