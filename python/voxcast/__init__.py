@@ -20,7 +20,7 @@ from .errors import (
 )
 from .iso import marching_cubes
 from .mesh import Mesh, MeshBatch
-from .render import Camera, Renderer, RenderStats, TransferFunction, render
+from .rendering import Camera, Renderer, RenderStats, TransferFunction, render
 from .store import IoStats, Store, open
 
 __version__ = "0.1.0"

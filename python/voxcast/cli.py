@@ -222,7 +222,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _transfer_function(text: str) -> Any:
-    from .render import TransferFunction
+    from .rendering import TransferFunction
 
     if text.startswith("preset:"):
         return TransferFunction.preset(text[len("preset:") :])
@@ -250,7 +250,7 @@ def cmd_render(a: argparse.Namespace) -> int:
     import time
 
     from .imaging import save_image
-    from .render import Camera, Renderer
+    from .rendering import Camera, Renderer
 
     source = _render_source(a.store)
     t0 = time.perf_counter()

@@ -81,7 +81,7 @@ def _render_section(
     """Renders the brain from three sides, a fractional time step and a cut of the 4-D field, and
     one out-of-core frame; returns the report lines."""
     from .imaging import save_image
-    from .render import Camera, Renderer, TransferFunction
+    from .rendering import Camera, Renderer, TransferFunction
 
     size = (128, 128) if quick else (512, 512)
     rows: list[str] = []

@@ -16,9 +16,6 @@ import voxcast
 from voxcast import datasets
 from voxcast.bench import render as bench
 
-HAVE_RENDER = all(hasattr(voxcast, a) for a in ("render", "Camera", "TransferFunction"))
-
-
 # --------------------------------------------------------------------------------------------
 # a slow but exact stand-in for voxcast.render, following the camera contract
 # --------------------------------------------------------------------------------------------
@@ -212,7 +209,6 @@ def test_harness_end_to_end_with_stand_in(tmp_path: Path) -> None:
         assert f"({stem}.png)" in readme
 
 
-@pytest.mark.skipif(not HAVE_RENDER, reason="voxcast.render not built yet")
 def test_quick_benchmark_with_voxcast(tmp_path: Path) -> None:
     out = tmp_path / "r.json"
     t0 = time.perf_counter()
@@ -255,7 +251,6 @@ def test_orbit_pose_matches_the_contract() -> None:
     assert {v["elevation"] for v in views} == {bench.ELEVATION_DEG}
 
 
-@pytest.mark.skipif(not HAVE_RENDER, reason="voxcast.render not built yet")
 def test_orbit_pose_is_voxcast_camera_orbit() -> None:
     for shape, sp, az, el, proj in (
         ((128, 256, 256), (1.0, 1.0, 1.0), 15.0, 20.0, "perspective"),

@@ -16,7 +16,7 @@ from scipy import ndimage
 
 import voxcast
 from voxcast import Camera, TransferFunction
-from voxcast.render import Renderer, kernels
+from voxcast.rendering import Renderer, kernels
 
 GOLDEN = Path(__file__).parent / "golden"
 TABLE_LEN = 4096

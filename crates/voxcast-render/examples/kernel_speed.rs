@@ -22,6 +22,7 @@ use std::time::Instant;
 
 use voxcast_render::camera::{Camera, Projection, WorldFromVoxel};
 use voxcast_render::kernel::{render_tile, KernelCtx, KernelKind};
+use voxcast_render::leaf_grid::LeafGrid;
 use voxcast_render::segment_lists::{choose_k, tiles_in_z_order, ListMode, Stage1, TILE};
 use voxcast_render::transfer_function::Table;
 use voxcast_render::{RenderOptions, Renderer, TransferFunction, Volume};
@@ -152,15 +153,13 @@ fn main() -> Result<(), Box<dyn Error>> {
         for view in 0..views {
             let rays = camera(n, view, views, ortho).ray_gen(size, size)?;
             let wfv = renderer.world_from_voxel;
-            let k = choose_k(
-                &rays,
-                &wfv,
-                renderer.volume.dims,
-                renderer.tree.leaf_size,
-                8,
-            );
+            // The renderer's defaults: lists over 16³-cell nodes, refining with the leaf bitmap.
+            let list_level = 1;
+            let list_side = renderer.tree.leaf_size << list_level;
+            let k = choose_k(&rays, &wfv, renderer.volume.dims, list_side, 8).unwrap_or(1);
             let mode = ListMode::Approximate { k };
-            let mut stage1 = Stage1::new(&renderer.tree, &occupancy, rays, wfv, step, mode, true);
+            let grid = LeafGrid::new(&renderer.tree, &occupancy, list_level);
+            let mut stage1 = Stage1::new(&renderer.tree, &grid, rays, wfv, step, mode, false);
             let work: Vec<_> = tiles_in_z_order(size, size)
                 .iter()
                 .enumerate()
@@ -176,6 +175,8 @@ fn main() -> Result<(), Box<dyn Error>> {
                 leaf_shift: renderer.tree.leaf_size.trailing_zeros(),
                 leaf_dims: renderer.tree.level_dims[0].map(|d| d as u32),
                 shading: None,
+                leaf_bitmap: Some(grid.bitmap.as_slice()),
+                paged: None,
             };
             let mut buf = vec![[0f32; 4]; TILE * TILE];
             let mut best = vec![vec![f64::INFINITY; work.len()]; kernels.len()];

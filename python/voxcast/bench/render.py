@@ -539,8 +539,8 @@ class VoxcastBackend:
 
     def describe(self) -> dict[str, Any]:
         kernels = None
-        with contextlib.suppress(Exception):  # the module, not the function voxcast.render
-            kernels = importlib.import_module("voxcast.render").kernels()
+        with contextlib.suppress(Exception):  # the module (voxcast.render is the function)
+            kernels = importlib.import_module("voxcast.rendering").kernels()
         return {
             "name": self.name,
             "frames_via": "voxcast.Renderer(...).render" if self._renderer else "voxcast.render",

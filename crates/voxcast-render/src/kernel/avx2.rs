@@ -195,7 +195,9 @@ struct Consts {
     far_face: [__m256i; 3],
     eps: __m256,
     data: *const u8,
+    /// The tile's hash tables, or the frame's leaf bitmap (`hashed` false: the key is the id).
     hash: *const u32,
+    hashed: bool,
     rgba: *const f32,
 }
 
@@ -324,8 +326,12 @@ impl Group {
                     _mm256_add_epi32(leaf[1], _mm256_mullo_epi32(c.ld1, leaf[2])),
                 ),
             );
-            let key =
-                _mm256_srli_epi32::<{ 32 - HASH_BITS as i32 }>(_mm256_mullo_epi32(id, c.hash_mul));
+            let key = if c.hashed {
+                _mm256_srli_epi32::<{ 32 - HASH_BITS as i32 }>(_mm256_mullo_epi32(id, c.hash_mul))
+            } else {
+                id
+            };
+            // With the leaf bitmap: hash_base = 0 and id < leaves, inside its words.
             let word_index = _mm256_add_epi32(self.hash_base, _mm256_srli_epi32::<5>(key));
             // SAFETY: lanes in `look_v` have hash_base = cell * HASH_WORDS for a cell with a
             // table and key >> 5 < HASH_WORDS, so every gathered word lies in `work.hashes`;
@@ -534,7 +540,11 @@ unsafe fn render<const ES: i32>(
         far_face: dims.map(|n| _mm256_set1_epi32((n - 1) as i32)),
         eps: _mm256_set1_ps(1e-3),
         data,
-        hash: work.hashes.as_ptr().cast(),
+        hash: match (work.hashes.is_empty(), ctx.leaf_bitmap) {
+            (true, Some(b)) => b.as_ptr().cast(),
+            _ => work.hashes.as_ptr().cast(),
+        },
+        hashed: !work.hashes.is_empty(),
         rgba: table.rgba.as_ptr().cast(),
     };
     let mut feeder = Feeder::new(ctx, work);

@@ -176,7 +176,9 @@ struct Consts {
     far_face: [__m512i; 3],
     eps: __m512,
     data: *const u8,
+    /// The tile's hash tables, or the frame's leaf bitmap (`hashed` false: the key is the id).
     hash: *const u32,
+    hashed: bool,
     rgba: *const f32,
 }
 
@@ -296,10 +298,15 @@ impl Group {
                     _mm512_add_epi32(leaf[1], _mm512_mullo_epi32(c.ld1, leaf[2])),
                 ),
             );
-            let key = _mm512_srli_epi32::<{ 32 - HASH_BITS }>(_mm512_mullo_epi32(id, c.hash_mul));
+            let key = if c.hashed {
+                _mm512_srli_epi32::<{ 32 - HASH_BITS }>(_mm512_mullo_epi32(id, c.hash_mul))
+            } else {
+                id
+            };
             let word_index = _mm512_add_epi32(self.hash_base, _mm512_srli_epi32::<5>(key));
             // SAFETY: lanes in `look` have hash_base = cell * HASH_WORDS for a cell with a table
-            // and key >> 5 < HASH_WORDS, so every gathered word lies in `work.hashes`.
+            // and key >> 5 < HASH_WORDS, so every gathered word lies in `work.hashes`; with the
+            // leaf bitmap, hash_base = 0 and id < leaves, inside its ceil(leaves / 32) words.
             let words = unsafe {
                 _mm512_mask_i32gather_epi32::<4>(c.zero_i, look, word_index, c.hash.cast())
             };
@@ -489,7 +496,11 @@ unsafe fn render<const ES: i32>(
         far_face: dims.map(|n| _mm512_set1_epi32((n - 1) as i32)),
         eps: _mm512_set1_ps(1e-3),
         data,
-        hash: work.hashes.as_ptr().cast(),
+        hash: match (work.hashes.is_empty(), ctx.leaf_bitmap) {
+            (true, Some(b)) => b.as_ptr().cast(),
+            _ => work.hashes.as_ptr().cast(),
+        },
+        hashed: !work.hashes.is_empty(),
         rgba: table.rgba.as_ptr().cast(),
     };
     let mut feeder = Feeder::new(ctx, work);

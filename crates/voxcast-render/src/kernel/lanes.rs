@@ -55,7 +55,8 @@ pub(super) struct NewRay {
     /// First sample index and the last one of the first range.
     pub k: u32,
     pub k_end: u32,
-    /// `cell * HASH_WORDS` when the ray's cell has a refining table.
+    /// `cell * HASH_WORDS` when the ray's cell has a refining table, 0 when the frame's leaf
+    /// bitmap refines instead.
     pub hash_base: Option<u32>,
     pub lane: Lane,
 }
@@ -138,7 +139,14 @@ impl<'a> Feeder<'a> {
                     dir: ray.dir,
                     k,
                     k_end,
-                    hash_base: (cell < w.hashes.len()).then_some((cell * HASH_WORDS) as u32),
+                    hash_base: if cell < w.hashes.len() {
+                        Some((cell * HASH_WORDS) as u32)
+                    } else if w.hashes.is_empty() && self.ctx.leaf_bitmap.is_some() {
+                        // The frame's exact leaf bitmap, read as u32 words from word 0.
+                        Some(0)
+                    } else {
+                        None
+                    },
                     lane,
                 });
             }
@@ -281,6 +289,10 @@ pub(super) fn check(ctx: &KernelCtx<'_>) -> Result<(), Fallback> {
     if ctx.shading.is_some() {
         return Err(Fallback::Shading);
     }
+    if ctx.paged.is_some() {
+        // Paged volumes are sampled through the page table by the scalar kernel.
+        return Err(Fallback::Malformed);
+    }
     let d = ctx.volume.dims;
     if d.iter().any(|&n| n < 2) || ctx.table.rgba.len() < TABLE_LEN {
         return Err(Fallback::Malformed);
@@ -309,6 +321,7 @@ pub(super) mod test_support {
 
     use crate::camera::{Camera, Projection, WorldFromVoxel};
     use crate::kernel::{scalar, KernelCtx, TileCounters};
+    use crate::leaf_grid::LeafGrid;
     use crate::minmax_tree::MinMaxTree;
     use crate::segment_lists::{choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE};
     use crate::transfer_function::{Table, TransferFunction};
@@ -465,7 +478,7 @@ pub(super) mod test_support {
         let rays = case.camera.ray_gen(case.width, case.height).unwrap();
         let mode = match case.mode {
             ListMode::Approximate { k: 0 } => ListMode::Approximate {
-                k: choose_k(&rays, &wfv, volume.dims, tree.leaf_size, 8),
+                k: choose_k(&rays, &wfv, volume.dims, tree.leaf_size, 8).unwrap_or(1),
             },
             m => m,
         };
@@ -479,6 +492,8 @@ pub(super) mod test_support {
             leaf_shift: tree.leaf_size.trailing_zeros(),
             leaf_dims: tree.level_dims[0].map(|d| d as u32),
             shading: None,
+            leaf_bitmap: None,
+            paged: None,
         };
         // The comparison is void if the SIMD kernel would hand the tiles to the scalar one.
         assert_eq!(super::check(&ctx), Ok(()));
@@ -500,11 +515,26 @@ pub(super) mod test_support {
         } else {
             ctx
         };
-        let mut stage1 = Stage1::new(&tree, &occupancy, rays, wfv, step, mode, case.refining);
+        let grid = LeafGrid::new(&tree, &occupancy, 0);
+        let mut stage1 = Stage1::new(&tree, &grid, rays, wfv, step, mode, case.refining);
         let mut out = Outcome::default();
         let mut a = vec![[f32::NAN; 4]; TILE * TILE];
         let mut b = vec![[f32::NAN; 4]; TILE * TILE];
-        for (i, &(x0, y0)) in tiles_in_z_order(case.width, case.height).iter().enumerate() {
+        // Without hash tables, every tile is also compared with the frame's leaf bitmap refining.
+        let bitmap_too = !case.refining && matches!(mode, ListMode::Approximate { .. });
+        let with_bitmap = KernelCtx {
+            leaf_bitmap: Some(grid.bitmap.as_slice()),
+            ..ctx
+        };
+        let tiles: Vec<(usize, (usize, usize), bool)> = tiles_in_z_order(case.width, case.height)
+            .into_iter()
+            .enumerate()
+            .flat_map(|(i, t)| {
+                std::iter::once((i, t, false)).chain(bitmap_too.then_some((i, t, true)))
+            })
+            .collect();
+        for (i, (x0, y0), bitmap) in tiles {
+            let ctx = if bitmap { with_bitmap } else { ctx };
             let work = stage1.tile(i, x0, y0);
             assert_eq!(
                 case.refining && matches!(mode, ListMode::Approximate { .. }),
@@ -806,6 +836,8 @@ pub(super) mod test_support {
                     leaf_shift: 2,
                     leaf_dims: [1; 3],
                     shading: None,
+                    leaf_bitmap: None,
+                    paged: None,
                 };
                 let pixels: Vec<(usize, usize)> =
                     (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).collect();
