@@ -5,7 +5,6 @@
 //! stages record when they are busy, so a frame reports stage-1 busy time, mean stage-2 busy time
 //! per worker and the time both were busy at once (the data of Figs 5.9 and 6.6).
 
-use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -17,8 +16,9 @@ use crate::leaf_grid::LeafGrid;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
 use crate::paged_volume::{bricks_for_tile, PagedVolume, SampleKind};
 use crate::segment_lists::{
-    approximation_margin, choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE,
+    approximation_margin, choose_k, tiles_in_z_order, ListMode, Stage1, TILE,
 };
+use crate::tile_queue::TileQueue;
 use crate::transfer_function::{Table, TransferFunction};
 use crate::volume::Volume;
 use crate::RenderError;
@@ -80,7 +80,7 @@ impl Default for RenderOptions {
             kernel: None,
             shading: None,
             background: [0.0; 4],
-            queue_tiles: 8,
+            queue_tiles: 32,
         }
     }
 }
@@ -448,8 +448,7 @@ impl Renderer {
         let setup = start.elapsed().as_secs_f64();
         stats.setup_secs = setup;
 
-        let (tx, rx) = sync_channel::<TileWork>(opts.queue_tiles.max(1));
-        let rx: Mutex<Receiver<TileWork>> = Mutex::new(rx);
+        let queue = TileQueue::new(tiles.len(), opts.queue_tiles);
         let image_slot = Mutex::new(&mut image);
         let worker_results: Mutex<Vec<(Spans, TileCounters, f64)>> = Mutex::new(Vec::new());
         let mut stage1_spans: Spans = Vec::new();
@@ -465,14 +464,7 @@ impl Renderer {
                     let mut counters = TileCounters::default();
                     let mut first = f64::INFINITY;
                     let mut buf = vec![[0f32; 4]; TILE * TILE];
-                    loop {
-                        let work = {
-                            let Ok(guard) = rx.lock() else { break };
-                            match guard.recv() {
-                                Ok(w) => w,
-                                Err(_) => break,
-                            }
-                        };
+                    while let Some(work) = queue.pop() {
                         let t0 = start.elapsed().as_secs_f64();
                         first = first.min(t0);
                         let c = render_tile(kernel, &ctx, &work, &mut buf);
@@ -498,6 +490,7 @@ impl Renderer {
                 });
             }
             for (i, &(x0, y0)) in tiles.iter().enumerate() {
+                queue.wait_for_room(i);
                 let t0 = start.elapsed().as_secs_f64();
                 let mut work = stage1.tile(i, x0, y0);
                 traced += u64::from(work.traced_rays);
@@ -509,11 +502,9 @@ impl Renderer {
                     }
                 }
                 stage1_spans.push((t0, start.elapsed().as_secs_f64()));
-                if tx.send(work).is_err() {
-                    break;
-                }
+                queue.push(i, work);
             }
-            drop(tx);
+            queue.close();
         });
         let frame = start.elapsed().as_secs_f64();
         if let Some(e) = stage1_error {

@@ -11,6 +11,7 @@
 //! | [`store_bricks`] | bricks of a voxcast store (3-D, a time step, a cut) for paged volumes |
 //! | [`segment_lists`] | stage 1: per-tile ray-segment lists, approximation + refining |
 //! | [`kernel`] | stage 2: sampling, compositing, early ray termination (scalar / AVX2 / AVX-512) |
+//! | [`tile_queue`] | the bounded, lock-free hand-off of tiles from stage 1 to the workers |
 //! | [`frame`] | both stages run concurrently through a bounded queue, with busy-time stats |
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
@@ -23,6 +24,7 @@ pub mod minmax_tree;
 pub mod paged_volume;
 pub mod segment_lists;
 pub mod store_bricks;
+pub mod tile_queue;
 pub mod transfer_function;
 pub mod volume;
 
