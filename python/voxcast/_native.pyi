@@ -110,3 +110,41 @@ class NativeMeshStream:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
     @property
     def num_vertices(self) -> int: ...
+
+MAX_IMAGE_EDGE: int
+
+def render_kernels() -> list[str]: ...
+
+class NativeRenderer:
+    def __init__(
+        self,
+        volume: np.ndarray,
+        spacing_xyz: tuple[float, float, float],
+        origin_xyz: tuple[float, float, float],
+        leaf_size: int,
+        value_range: tuple[float, float] | None = None,
+    ) -> None: ...
+    @staticmethod
+    def from_store(
+        path: str,
+        fixed: tuple[int, float] | None,
+        value_range: tuple[float, float] | None,
+        memory_bytes: int,
+        cache_bytes: int,
+        leaf_size: int,
+        spacing_xyz: tuple[float, float, float],
+        origin_xyz: tuple[float, float, float],
+    ) -> NativeRenderer: ...
+    def render(
+        self, camera_json: str, tf_json: str, options_json: str, float_output: bool
+    ) -> tuple[np.ndarray, str]: ...
+    @property
+    def shape(self) -> tuple[int, int, int]: ...
+    @property
+    def leaf_size(self) -> int: ...
+    @property
+    def value_map(self) -> tuple[float, float]: ...
+    @property
+    def nbytes(self) -> int: ...
+    @property
+    def paged_info(self) -> tuple[int, int, int] | None: ...
