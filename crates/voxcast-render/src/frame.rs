@@ -55,6 +55,8 @@ pub struct RenderOptions {
     /// Edge (cells) of the nodes stage 1 walks; `None` is [`DEFAULT_LIST_LEAF`]. Coarser lists
     /// cost stage 1 less; stage 2 still skips at the tree's leaves.
     pub list_leaf: Option<usize>,
+    /// Join a subtile's ranges closer than this many samples (`None`: the default).
+    pub merge_gap: Option<u32>,
     pub threads: usize,
     pub kernel: Option<KernelKind>,
     pub shading: Option<Shading>,
@@ -76,6 +78,7 @@ impl Default for RenderOptions {
             refining: Refining::Bitmap,
             k: None,
             list_leaf: None,
+            merge_gap: None,
             threads: 1,
             kernel: None,
             shading: None,
@@ -439,6 +442,9 @@ impl Renderer {
         let use_hash =
             opts.refining == Refining::Hash && matches!(mode, ListMode::Approximate { .. });
         let mut stage1 = Stage1::new(&self.tree, &grid, rays, wfv, step, mode, use_hash);
+        if let Some(g) = opts.merge_gap {
+            stage1.merge_gap = g;
+        }
         stats.margin_voxels = if matches!(mode, ListMode::Approximate { .. }) {
             stage1.margin_voxels
         } else {

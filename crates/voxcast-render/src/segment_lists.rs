@@ -142,6 +142,8 @@ pub struct Stage1<'a> {
     pub refining: bool,
     /// Leaf dilation in voxels (see the module docs).
     pub margin_voxels: f64,
+    /// See [`MERGE_GAP_SAMPLES`].
+    pub merge_gap: u32,
     corners: Vec<Option<TracedRay>>,
     corner_cols: usize,
     grid: &'a LeafGrid,
@@ -235,6 +237,7 @@ impl<'a> Stage1<'a> {
             mode,
             refining: refining && matches!(mode, ListMode::Approximate { .. }),
             margin_voxels,
+            merge_gap: MERGE_GAP_SAMPLES,
             corners: vec![None; n_corners],
             corner_cols,
             grid,
@@ -301,7 +304,7 @@ impl<'a> Stage1<'a> {
                     for px in x0..x0 + width {
                         let r = self.trace(px as f64 + 0.5, py as f64 + 0.5, false);
                         work.traced_rays += 1;
-                        push_ranges(&r.intervals, self.step, &mut work.ranges);
+                        push_ranges(&r.intervals, self.step, 0, &mut work.ranges);
                         work.cell_offsets.push(work.ranges.len() as u32);
                     }
                 }
@@ -327,7 +330,7 @@ impl<'a> Stage1<'a> {
                             }
                         }
                         let merged = merge_intervals(&mut union);
-                        push_ranges(&merged, self.step, &mut work.ranges);
+                        push_ranges(&merged, self.step, self.merge_gap, &mut work.ranges);
                         work.cell_offsets.push(work.ranges.len() as u32);
                         if self.refining {
                             work.hashes.push(hash);
@@ -355,8 +358,13 @@ pub fn merge_intervals(v: &mut Vec<(f64, f64)>) -> Vec<(f64, f64)> {
     out
 }
 
-/// Appends the inclusive sample-index ranges of merged intervals, merging touching ranges.
-pub fn push_ranges(intervals: &[(f64, f64)], step: f64, out: &mut Vec<[u32; 2]>) {
+/// Ranges closer than this many samples are joined: stepping through a short gap (whose empty
+/// leaves refining jumps anyway) is cheaper for a SIMD lane than switching ranges.
+pub const MERGE_GAP_SAMPLES: u32 = 8;
+
+/// Appends the inclusive sample-index ranges of merged intervals, joining ranges less than
+/// `gap` samples apart (0: only touching ones).
+pub fn push_ranges(intervals: &[(f64, f64)], step: f64, gap: u32, out: &mut Vec<[u32; 2]>) {
     let start = out.len();
     for &(a, b) in intervals {
         let k0 = (a / step).ceil().max(0.0);
@@ -370,7 +378,7 @@ pub fn push_ranges(intervals: &[(f64, f64)], step: f64, out: &mut Vec<[u32; 2]>)
         );
         if out.len() > start {
             let last = out.last_mut().unwrap_or_else(|| unreachable!());
-            if k0 <= last[1].saturating_add(1) {
+            if k0 <= last[1].saturating_add(1).saturating_add(gap) {
                 last[1] = last[1].max(k1);
                 continue;
             }
@@ -400,12 +408,16 @@ mod tests {
         assert_eq!(merge_intervals(&mut v), vec![(0.5, 3.0), (5.0, 6.2)]);
         let mut r = Vec::new();
         push_ranges(
-            &[(0.5, 3.0), (3.2, 3.9), (4.0, 4.5), (7.1, 7.2)],
+            &[(0.5, 3.0), (3.2, 3.9), (4.0, 4.5), (7.1, 7.2), (8.0, 9.0)],
             1.0,
+            0,
             &mut r,
         );
         // [1,3], [4,4] touches → [1,4]; (3.2,3.9) holds no sample; (7.1,7.2) none.
-        assert_eq!(r, vec![[1, 4]]);
+        assert_eq!(r, vec![[1, 4], [8, 9]]);
+        let mut r = Vec::new();
+        push_ranges(&[(0.5, 3.0), (8.0, 9.0), (20.0, 21.0)], 1.0, 4, &mut r);
+        assert_eq!(r, vec![[1, 9], [20, 21]]);
     }
 
     #[test]
