@@ -16,7 +16,7 @@ use crate::leaf_grid::LeafGrid;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
 use crate::paged_volume::{bricks_for_tile, PagedVolume, SampleKind};
 use crate::segment_lists::{
-    approximation_margin, choose_k, tiles_in_z_order, ListMode, Stage1, TILE,
+    approximation_margin, choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE,
 };
 use crate::tile_queue::TileQueue;
 use crate::transfer_function::{Table, TransferFunction};
@@ -153,6 +153,25 @@ pub struct Renderer {
 
 /// Busy intervals, seconds since the frame's start.
 type Spans = Vec<(f64, f64)>;
+
+/// What one stage-2 worker accumulates over a frame.
+struct WorkerState {
+    spans: Spans,
+    counters: TileCounters,
+    first: f64,
+    buf: Vec<[f32; 4]>,
+}
+
+impl WorkerState {
+    fn new() -> Self {
+        Self {
+            spans: Vec::new(),
+            counters: TileCounters::default(),
+            first: f64::INFINITY,
+            buf: vec![[0f32; 4]; TILE * TILE],
+        }
+    }
+}
 
 fn union_length(spans: &mut Spans) -> f64 {
     spans.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -463,35 +482,40 @@ impl Renderer {
         let window_k = sample_window(&rays, &wfv, self.volume.dims, step);
         let pool_before = self.paged.as_ref().map(|p| p.stats());
         let mut traced = 0u64;
+        // One tile through stage 2: render, release its bricks, copy it into the image.
+        let process = |st: &mut WorkerState, work: TileWork| {
+            let t0 = start.elapsed().as_secs_f64();
+            st.first = st.first.min(t0);
+            let c = render_tile(kernel, &ctx, &work, &mut st.buf);
+            if let Some(pv) = &self.paged {
+                pv.release(&work.bricks);
+            }
+            st.counters.samples += c.samples;
+            st.counters.skipped_samples += c.skipped_samples;
+            st.counters.rays += c.rays;
+            st.counters.terminated_rays += c.terminated_rays;
+            if let Ok(mut img) = image_slot.lock() {
+                for y in 0..work.height {
+                    let row = (work.y0 + y) * opts.width + work.x0;
+                    img[row..row + work.width]
+                        .copy_from_slice(&st.buf[y * work.width..(y + 1) * work.width]);
+                }
+            }
+            st.spans.push((t0, start.elapsed().as_secs_f64()));
+        };
+        // With one thread the stages alternate on it (one core's worth of work); with more,
+        // stage 1 gets its own thread beside `threads` workers and mostly sleeps.
+        let inline = threads == 1;
+        let mut inline_state = WorkerState::new();
         std::thread::scope(|s| {
-            for _ in 0..threads {
+            for _ in 0..if inline { 0 } else { threads } {
                 s.spawn(|| {
-                    let mut spans: Spans = Vec::new();
-                    let mut counters = TileCounters::default();
-                    let mut first = f64::INFINITY;
-                    let mut buf = vec![[0f32; 4]; TILE * TILE];
+                    let mut st = WorkerState::new();
                     while let Some(work) = queue.pop() {
-                        let t0 = start.elapsed().as_secs_f64();
-                        first = first.min(t0);
-                        let c = render_tile(kernel, &ctx, &work, &mut buf);
-                        if let Some(pv) = &self.paged {
-                            pv.release(&work.bricks);
-                        }
-                        counters.samples += c.samples;
-                        counters.skipped_samples += c.skipped_samples;
-                        counters.rays += c.rays;
-                        counters.terminated_rays += c.terminated_rays;
-                        if let Ok(mut img) = image_slot.lock() {
-                            for y in 0..work.height {
-                                let row = (work.y0 + y) * opts.width + work.x0;
-                                img[row..row + work.width]
-                                    .copy_from_slice(&buf[y * work.width..(y + 1) * work.width]);
-                            }
-                        }
-                        spans.push((t0, start.elapsed().as_secs_f64()));
+                        process(&mut st, work);
                     }
                     if let Ok(mut r) = worker_results.lock() {
-                        r.push((spans, counters, first));
+                        r.push((st.spans, st.counters, st.first));
                     }
                 });
             }
@@ -509,9 +533,23 @@ impl Renderer {
                 }
                 stage1_spans.push((t0, start.elapsed().as_secs_f64()));
                 queue.push(i, work);
+                if inline {
+                    if let Some(w) = queue.pop() {
+                        process(&mut inline_state, w);
+                    }
+                }
             }
             queue.close();
         });
+        if inline {
+            if let Ok(mut r) = worker_results.lock() {
+                r.push((
+                    inline_state.spans,
+                    inline_state.counters,
+                    inline_state.first,
+                ));
+            }
+        }
         let frame = start.elapsed().as_secs_f64();
         if let Some(e) = stage1_error {
             return Err(e);
