@@ -71,7 +71,8 @@ pub(super) struct Feeder<'a> {
     /// Next pixel to set up, and the set-up batch with its read position.
     next: usize,
     batch: [Geometry; 4],
-    batch_pixel: usize,
+    /// Pixels of the batch (those of cells with ranges; the others are written on the way).
+    batch_pixels: [usize; 4],
     batch_len: usize,
     batch_pos: usize,
     pub counters: TileCounters,
@@ -84,7 +85,7 @@ impl<'a> Feeder<'a> {
             work,
             next: 0,
             batch: [Geometry::default(); 4],
-            batch_pixel: 0,
+            batch_pixels: [0; 4],
             batch_len: 0,
             batch_pos: 0,
             counters: TileCounters::default(),
@@ -103,25 +104,35 @@ impl<'a> Feeder<'a> {
         let n = w.width * w.height;
         loop {
             if self.batch_pos == self.batch_len {
-                if self.next >= n {
+                // Pixels of cells without ranges see nothing: no ray to set up.
+                let mut len = 0;
+                while len < 4 && self.next < n {
+                    let i = self.next;
+                    self.next += 1;
+                    let cell = w.cell_of(w.x0 + i % w.width, w.y0 + i / w.width);
+                    if w.cell_offsets[cell] == w.cell_offsets[cell + 1] {
+                        self.counters.rays += 1;
+                        out[i] = [0.0; 4];
+                        continue;
+                    }
+                    self.batch_pixels[len] = i;
+                    len += 1;
+                }
+                if len == 0 {
                     return None;
                 }
-                let first = self.next;
-                let len = (n - first).min(4);
                 let mut px = [0.0; 4];
                 let mut py = [0.0; 4];
                 for j in 0..4 {
-                    let i = first + j.min(len - 1);
+                    let i = self.batch_pixels[j.min(len - 1)];
                     px[j] = (w.x0 + i % w.width) as f64 + 0.5;
                     py[j] = (w.y0 + i / w.width) as f64 + 0.5;
                 }
                 self.batch = pixel_rays_x4(self.ctx, px, py);
-                self.batch_pixel = first;
                 self.batch_len = len;
                 self.batch_pos = 0;
-                self.next += len;
             }
-            let i = self.batch_pixel + self.batch_pos;
+            let i = self.batch_pixels[self.batch_pos];
             let ray = self.batch[self.batch_pos];
             self.batch_pos += 1;
             self.counters.rays += 1;
