@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -55,6 +57,20 @@ def _atomic_target(path: Path) -> tuple[int, str]:
     return tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
 
 
+def _write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> Path:
+    """Calls ``write`` on a temporary file beside ``path``, then renames it into place (nothing
+    half-written is ever left under ``path``)."""
+    fd, tmp = _atomic_target(path)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
 def save_slice(
     data: np.ndarray,
     path: str | os.PathLike[str],
@@ -76,24 +92,21 @@ def save_slice(
     suffix = p.suffix.lower()
     if suffix not in (".png", ".npy"):
         raise ValueError(f"{p}: output must end in .png or .npy")
-    fd, tmp = _atomic_target(p)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            if suffix == ".npy":
-                np.save(f, data)
-            else:
-                lo, hi = window_to_range(data, window=window, level=level, vmin=vmin, vmax=vmax)
-                rgb = to_rgb(data, cmap=cmap, vmin=lo, vmax=hi)
-                longest = max(rgb.shape[0], rgb.shape[1], 1)
-                if min_pixels > longest:
-                    f_up = -(-min_pixels // longest)
-                    rgb = np.repeat(np.repeat(rgb, f_up, axis=0), f_up, axis=1)
-                Image.fromarray(rgb[::-1] if flip_vertical else rgb).save(f, format="PNG")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+
+    def write(f: BinaryIO) -> None:
+        if suffix == ".npy":
+            np.save(f, data)
+        else:
+            lo, hi = window_to_range(data, window=window, level=level, vmin=vmin, vmax=vmax)
+            rgb = to_rgb(data, cmap=cmap, vmin=lo, vmax=hi)
+            longest = max(rgb.shape[0], rgb.shape[1], 1)
+            up = rgb
+            if min_pixels > longest:
+                f_up = -(-min_pixels // longest)
+                up = np.repeat(np.repeat(rgb, f_up, axis=0), f_up, axis=1)
+            Image.fromarray(up[::-1] if flip_vertical else up).save(f, format="PNG")
+
+    return _write_atomic(p, write)
 
 
 def render_mesh_preview(
@@ -164,15 +177,7 @@ def save_mesh_preview(
 
     p = Path(path)
     img = render_mesh_preview(vertices, faces, **kwargs)  # type: ignore[arg-type]
-    fd, tmp = _atomic_target(p)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            Image.fromarray(img).save(f, format="PNG")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+    return _write_atomic(p, lambda f: Image.fromarray(img).save(f, format="PNG"))
 
 
 def save_image(image: np.ndarray, path: str | os.PathLike[str]) -> Path:
@@ -189,17 +194,12 @@ def save_image(image: np.ndarray, path: str | os.PathLike[str]) -> Path:
         raise ValueError(f"expected an (h, w, 3|4) image, got shape {arr.shape}")
     if suffix == ".png" and arr.dtype != np.uint8:
         arr = (np.clip(arr, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-    fd, tmp = _atomic_target(p)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            if suffix == ".npy":
-                np.save(f, arr)
-            else:
-                Image.fromarray(arr, mode="RGBA" if arr.shape[2] == 4 else "RGB").save(
-                    f, format="PNG"
-                )
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+
+    def write(f: BinaryIO) -> None:
+        if suffix == ".npy":
+            np.save(f, arr)
+        else:
+            mode = "RGBA" if arr.shape[2] == 4 else "RGB"
+            Image.fromarray(arr, mode=mode).save(f, format="PNG")
+
+    return _write_atomic(p, write)

@@ -185,6 +185,46 @@ impl Camera {
     }
 }
 
+impl Camera {
+    /// A camera on a sphere around the centre of a `dims` (x, y, z) volume, looking at it
+    /// (degrees; the model of Python's `Camera.orbit`): azimuth about +z from the −y side,
+    /// elevation toward +z; at zoom 1 the bounding sphere fills a 30° view, or an orthographic
+    /// view of its diameter.
+    pub fn orbit(
+        dims: [usize; 3],
+        spacing: Vec3,
+        azimuth_deg: f64,
+        elevation_deg: f64,
+        zoom: f64,
+        orthographic: bool,
+    ) -> Self {
+        let c = [0, 1, 2].map(|a| (dims[a].max(1) - 1) as f64 * spacing[a] / 2.0);
+        let r = norm(c).max(1e-9);
+        let (az, el) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
+        let e = [az.sin() * el.cos(), -az.cos() * el.cos(), el.sin()];
+        let up = [-az.sin() * el.sin(), az.cos() * el.sin(), el.cos()];
+        let (dist, projection) = if orthographic {
+            (
+                3.0 * r,
+                Projection::Orthographic {
+                    height: 2.0 * r / zoom,
+                },
+            )
+        } else {
+            (
+                r / 15f64.to_radians().sin() / zoom,
+                Projection::Perspective { fov_y_deg: 30.0 },
+            )
+        };
+        Camera {
+            eye: add(c, scale(e, dist)),
+            target: c,
+            up,
+            projection,
+        }
+    }
+}
+
 impl RayGen {
     /// The world ray through continuous image coordinates (`px` from the left, `py` from the top;
     /// pixel centres are at `i + 0.5`). Returns (origin, unit direction).

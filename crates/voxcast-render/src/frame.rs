@@ -668,30 +668,7 @@ mod tests {
     }
 
     fn orbit(n: usize, az: f64, el: f64, zoom: f64, ortho: bool) -> Camera {
-        let c = (n - 1) as f64 / 2.0;
-        let r = c * 3f64.sqrt();
-        let (az, el) = (az.to_radians(), el.to_radians());
-        let e = [az.sin() * el.cos(), -az.cos() * el.cos(), el.sin()];
-        let up = [-az.sin() * el.sin(), az.cos() * el.sin(), el.cos()];
-        let (dist, projection) = if ortho {
-            (
-                3.0 * r,
-                Projection::Orthographic {
-                    height: 2.0 * r / zoom,
-                },
-            )
-        } else {
-            (
-                r / 15f64.to_radians().sin() / zoom,
-                Projection::Perspective { fov_y_deg: 30.0 },
-            )
-        };
-        Camera {
-            eye: [c + dist * e[0], c + dist * e[1], c + dist * e[2]],
-            target: [c; 3],
-            up,
-            projection,
-        }
+        Camera::orbit([n; 3], [1.0; 3], az, el, zoom, ortho)
     }
 
     fn max_diff(a: &Image, b: &Image) -> f32 {

@@ -416,34 +416,7 @@ pub(super) mod test_support {
         zoom: f64,
         ortho: bool,
     ) -> Camera {
-        let c = [
-            (dims[0] - 1) as f64 * spacing[0] / 2.0,
-            (dims[1] - 1) as f64 * spacing[1] / 2.0,
-            (dims[2] - 1) as f64 * spacing[2] / 2.0,
-        ];
-        let r = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
-        let (az, el) = (az.to_radians(), el.to_radians());
-        let e = [az.sin() * el.cos(), -az.cos() * el.cos(), el.sin()];
-        let up = [-az.sin() * el.sin(), az.cos() * el.sin(), el.cos()];
-        let (dist, projection) = if ortho {
-            (
-                3.0 * r,
-                Projection::Orthographic {
-                    height: 2.0 * r / zoom,
-                },
-            )
-        } else {
-            (
-                r / 15f64.to_radians().sin() / zoom,
-                Projection::Perspective { fov_y_deg: 30.0 },
-            )
-        };
-        Camera {
-            eye: [c[0] + dist * e[0], c[1] + dist * e[1], c[2] + dist * e[2]],
-            target: c,
-            up,
-            projection,
-        }
+        Camera::orbit(dims, spacing, az, el, zoom, ortho)
     }
 
     /// One comparison case.

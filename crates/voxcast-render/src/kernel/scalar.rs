@@ -19,7 +19,13 @@ fn trilinear<T: Copy + Into<f32>>(v: &[T], dims: [usize; 3], p: [f32; 3]) -> f32
     let sy = dims[0];
     let sz = dims[0] * dims[1];
     let b = i[0] + sy * i[1] + sz * i[2];
-    let g = |o: usize| -> f32 { v[b + o].into() };
+    blend(|o| v[b + o].into(), f, sy, sz)
+}
+
+/// The trilinear blend of the 8 samples at offsets {0, 1} + {0, sy} + {0, sz} from a cell's
+/// first sample (`g(offset)`), in the order every kernel rounds it.
+#[inline]
+fn blend(g: impl Fn(usize) -> f32, f: [f32; 3], sy: usize, sz: usize) -> f32 {
     let x00 = g(0) + f[0] * (g(1) - g(0));
     let x10 = g(sy) + f[0] * (g(sy + 1) - g(sy));
     let x01 = g(sz) + f[0] * (g(sz + 1) - g(sz));
@@ -228,12 +234,5 @@ fn paged_trilinear(pv: &PagedVolume, dims: [usize; 3], p: [f32; 3]) -> f32 {
             }
         }
     };
-    let (sy, sz) = (BRICK_EDGE, BRICK_EDGE * BRICK_EDGE);
-    let x00 = g(0) + f[0] * (g(1) - g(0));
-    let x10 = g(sy) + f[0] * (g(sy + 1) - g(sy));
-    let x01 = g(sz) + f[0] * (g(sz + 1) - g(sz));
-    let x11 = g(sz + sy) + f[0] * (g(sz + sy + 1) - g(sz + sy));
-    let y0 = x00 + f[1] * (x10 - x00);
-    let y1 = x01 + f[1] * (x11 - x01);
-    y0 + f[2] * (y1 - y0)
+    blend(g, f, BRICK_EDGE, BRICK_EDGE * BRICK_EDGE)
 }
