@@ -147,6 +147,7 @@ fn parse_options(json: &str) -> PyResult<RenderOptions> {
         merge_gap: v["merge_gap"]
             .as_u64()
             .map(|x| x.min(u32::MAX as u64) as u32),
+        exact_lists: get_b("exact_lists", d.exact_lists),
         threads: get_u("threads", d.threads),
         kernel,
         shading,

@@ -57,6 +57,10 @@ pub struct RenderOptions {
     pub list_leaf: Option<usize>,
     /// Join a subtile's ranges closer than this many samples (`None`: the default).
     pub merge_gap: Option<u32>,
+    /// Stage 1 intersects corner rays with dilated leaves exactly (the default) instead of taking
+    /// whole empty leaves next to occupied ones (see [`crate::leaf_grid`]). Measured: the coarse
+    /// walk halves stage 1 (brain 4.0 → 1.9 ms) but adds 45 % skipped samples and 6 % frame time.
+    pub exact_lists: bool,
     pub threads: usize,
     pub kernel: Option<KernelKind>,
     pub shading: Option<Shading>,
@@ -79,6 +83,7 @@ impl Default for RenderOptions {
             k: None,
             list_leaf: None,
             merge_gap: None,
+            exact_lists: true,
             threads: 1,
             kernel: None,
             shading: None,
@@ -412,7 +417,8 @@ impl Renderer {
             ListMode::PerPixel
         };
         let threads = opts.threads.max(1);
-        let grid = LeafGrid::new(&self.tree, &occupancy, list_level);
+        let mut grid = LeafGrid::new(&self.tree, &occupancy, list_level);
+        grid.exact = opts.exact_lists;
         let approximate = matches!(mode, ListMode::Approximate { .. });
         let ctx = KernelCtx {
             paged: self.paged.as_ref(),
@@ -711,6 +717,7 @@ mod tests {
                 .unwrap();
             for (approximation, refining, k, list_leaf) in [
                 (true, Refining::Bitmap, None, None),
+                (true, Refining::Off, None, Some(4)),
                 (true, Refining::Bitmap, None, Some(4)),
                 (true, Refining::Off, None, Some(8)),
                 (true, Refining::Hash, None, None),
@@ -933,6 +940,7 @@ mod tests {
         assert_eq!(paged_r.tree.ranges[0], dense_r.tree.ranges[0]);
         let tf = tf();
         let mut seed = 99;
+        let (mut loaded, mut evicted) = (0, 0);
         for view in 0..8 {
             let cam = orbit(
                 n,
@@ -954,9 +962,15 @@ mod tests {
                 let (a, _) = dense_r.render(&cam, &tf, &opts).unwrap();
                 let (b, st) = paged_r.render(&cam, &tf, &opts).unwrap();
                 assert_eq!(max_diff(&a, &b), 0.0, "view {view} accel {accel}");
-                assert!(st.bricks_loaded > 0 || view > 0);
+                loaded += st.bricks_loaded;
+                evicted += st.evictions;
             }
         }
+        // The pool holds 24 of 27 bricks: frames load and evict.
+        assert!(
+            loaded > 27 && evicted > 0,
+            "{loaded} loaded, {evicted} evicted"
+        );
         let src = ArrayBricks {
             dims: [n, n, n],
             kind: SampleKind::U8,

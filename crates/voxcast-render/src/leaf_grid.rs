@@ -27,6 +27,18 @@ pub struct LeafGrid {
     offsets: [isize; 27],
     /// Exact per-leaf occupancy, 1 bit per leaf, unpadded linear index (stage 2's refining map).
     pub bitmap: Vec<u64>,
+    /// Intersect rays with the dilated boxes of occupied neighbours exactly (`true`), or take
+    /// whole empty leaves next to occupied ones (`false`, cheaper, coarser).
+    pub exact: bool,
+}
+
+/// Appends [t0, t1], extending the last interval when they touch (consecutive leaves of a walk).
+#[inline]
+fn push_joined(out: &mut Vec<(f64, f64)>, t0: f64, t1: f64) {
+    match out.last_mut() {
+        Some(last) if last.1 == t0 => last.1 = t1,
+        _ => out.push((t0, t1)),
+    }
 }
 
 impl LeafGrid {
@@ -87,6 +99,7 @@ impl LeafGrid {
             near,
             offsets,
             bitmap,
+            exact: true,
         }
     }
 
@@ -173,7 +186,14 @@ impl LeafGrid {
             if self.occupied[pi] {
                 // Points near this leaf's neighbours but inside it are covered by this interval;
                 // those outside it lie in other visited leaves, which test their own neighbours.
-                out.push((t, t_next));
+                push_joined(out, t, t_next);
+                if let Some(h) = hash.as_deref_mut() {
+                    self.record_neighbours(pi, h);
+                }
+            } else if self.near[pi] && !self.exact {
+                // The whole leaf: a superset of its points near occupied neighbours, which
+                // refining then jumps over in stage 2 — one step here instead of 26 slab tests.
+                push_joined(out, t, t_next);
                 if let Some(h) = hash.as_deref_mut() {
                     self.record_neighbours(pi, h);
                 }
@@ -224,7 +244,7 @@ mod tests {
     use crate::volume::Volume;
 
     #[test]
-    fn walk_covers_exactly_the_dilated_occupied_leaves() {
+    fn walk_covers_the_dilated_occupied_leaves_exactly_or_within_a_leaf() {
         // Random sparse occupancy; the walk's intervals must equal {t : dist∞(p(t), U) <= m}.
         let n = 41;
         let mut seed = 3u64;
@@ -273,6 +293,11 @@ mod tests {
             let m = rnd() * 7.0;
             let mut raw = Vec::new();
             grid.walk(o, d, m, &mut raw, None);
+            // The coarse walk covers at least the same and nothing beyond one leaf.
+            let mut coarse_grid = grid.clone();
+            coarse_grid.exact = false;
+            let mut coarse = Vec::new();
+            coarse_grid.walk(o, d, m, &mut coarse, None);
             for i in 0..2000 {
                 let t = i as f64 * 0.1;
                 let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
@@ -290,6 +315,16 @@ mod tests {
                 }
                 if dist > m + 1e-6 {
                     assert!(!covered, "t {t} at distance {dist} > margin {m} covered");
+                }
+                let in_coarse = coarse.iter().any(|&(a, b)| a - 1e-9 <= t && t <= b + 1e-9);
+                if covered {
+                    assert!(in_coarse, "t {t} covered exactly but not coarsely");
+                }
+                if dist > 8.0 + 1e-6 {
+                    assert!(
+                        !in_coarse,
+                        "t {t} at distance {dist} > one leaf covered coarsely"
+                    );
                 }
             }
         }
