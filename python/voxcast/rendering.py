@@ -642,8 +642,7 @@ def _value_range_of(native: Any, vr: Any) -> tuple[float, float]:
     if vr is not None:
         return (float(vr[0]), float(vr[1]))
     off, scale = native.value_map
-    top = 255.0 if scale == 1.0 and off == 0.0 else 65535.0
-    return (float(off), float(off + top * scale))
+    return (float(off), float(off + native.sample_max * scale))
 
 
 def _store_plan(

@@ -282,6 +282,15 @@ impl NativeRenderer {
         )
     }
 
+    /// Largest sample code (255 for u8 samples, 65535 for 16-bit codes).
+    #[getter]
+    fn sample_max(&self) -> f64 {
+        match &self.inner.paged {
+            Some(p) => p.sample_max(),
+            None => self.inner.volume.sample_max(),
+        }
+    }
+
     #[getter]
     fn nbytes(&self) -> usize {
         if let Some(p) = &self.inner.paged {
