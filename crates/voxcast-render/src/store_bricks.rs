@@ -172,36 +172,21 @@ impl BrickSource for StoreBricks {
         let count = size[0] * size[1] * size[2];
         let mut bytes = vec![0u8; count * planes * dtype.size()];
         self.store.read_into(&sel, &mut bytes).map_err(store_err)?;
-        // With two planes, the fixed axis is the slowest-varying of the ones it precedes; gather
-        // each output sample's two values by walking the selection in store order.
+        // The remaining axes keep their store order, so output index i (x fastest) splits into
+        // the part over axes before the fixed one and the part over axes after it; plane p of
+        // the store-order buffer sits between them: i_before · (planes · n_after) + p · n_after
+        // + i_after.
+        let n_after: usize = match self.fixed {
+            Some((a, _)) => (0..3)
+                .filter(|&v| self.axes[v] > a)
+                .map(|v| size[v])
+                .product(),
+            None => count,
+        };
         let plane_of = |i: usize| -> (usize, usize) {
-            // Output index i (x fastest over size) → element index in the store-order buffer.
-            let (x, y, z) = (
-                i % size[0],
-                (i / size[0]) % size[1],
-                i / (size[0] * size[1]),
-            );
-            let coord = [x, y, z];
-            let mut idx = [0usize; 4];
-            let mut ext = [1usize; 4];
-            for v in 0..3 {
-                idx[self.axes[v]] = coord[v];
-                ext[self.axes[v]] = size[v];
-            }
-            if let Some((a, _)) = self.fixed {
-                ext[a] = planes;
-            }
-            let flat = |idx: &[usize; 4]| (0..n).fold(0, |acc, d| acc * ext[d] + idx[d]);
-            let first = flat(&idx);
-            let second = match self.fixed {
-                Some((a, _)) if planes == 2 => {
-                    let mut j = idx;
-                    j[a] = 1;
-                    flat(&j)
-                }
-                _ => first,
-            };
-            (first, second)
+            let (before, after) = (i / n_after, i % n_after);
+            let first = before * planes * n_after + after;
+            (first, first + (planes - 1) * n_after)
         };
         let mut vals: Vec<f32> = Vec::with_capacity(bytes.len() / dtype.size());
         dtype.extend_f32(&bytes, &mut vals);
