@@ -484,7 +484,6 @@ impl Renderer {
         let worker_results: Mutex<Vec<(Spans, TileCounters, f64)>> = Mutex::new(Vec::new());
         let mut stage1_spans: Spans = Vec::new();
         let mut stage1_error: Option<RenderError> = None;
-        let mut load_scratch: Vec<u8> = Vec::new();
         let window_k = sample_window(&rays, &wfv, self.volume.dims, step);
         let pool_before = self.paged.as_ref().map(|p| p.stats());
         let mut traced = 0u64;
@@ -532,7 +531,7 @@ impl Renderer {
                 traced += u64::from(work.traced_rays);
                 if let Some(pv) = &self.paged {
                     work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
-                    if let Err(e) = pv.acquire(&work.bricks, &mut load_scratch) {
+                    if let Err(e) = pv.acquire(&work.bricks) {
                         stage1_error = Some(e);
                         break;
                     }

@@ -52,6 +52,18 @@ pub trait BrickSource: Send + Sync + std::fmt::Debug {
     fn value_map(&self) -> (f64, f64);
     fn read_box(&self, lo: [usize; 3], size: [usize; 3], out: &mut [u8])
         -> Result<(), RenderError>;
+    /// Several boxes at once (`outs[i]` for `boxes[i]` = (lo, size)); sources that can plan
+    /// the reads together override it.
+    fn read_boxes(
+        &self,
+        boxes: &[([usize; 3], [usize; 3])],
+        outs: &mut [&mut [u8]],
+    ) -> Result<(), RenderError> {
+        for (&(lo, size), out) in boxes.iter().zip(outs.iter_mut()) {
+            self.read_box(lo, size, out)?;
+        }
+        Ok(())
+    }
 }
 
 struct Pool(Box<[UnsafeCell<u8>]>);
@@ -204,15 +216,7 @@ impl PagedVolume {
         scratch.clear();
         scratch.resize(size[0] * size[1] * size[2] * e, 0);
         self.source.read_box(lo, size, scratch)?;
-        out.fill(0);
-        let row = size[0] * e;
-        for z in 0..size[2] {
-            for y in 0..size[1] {
-                let src = (y + size[1] * z) * row;
-                let dst = (y + BRICK_EDGE * z) * BRICK_EDGE * e;
-                out[dst..dst + row].copy_from_slice(&scratch[src..src + row]);
-            }
-        }
+        expand_brick(scratch, size, e, out);
         Ok(())
     }
 
@@ -268,7 +272,7 @@ impl PagedVolume {
 
     /// Pins `bricks` (sorted, distinct), loading the missing ones; blocks while every slot is
     /// pinned by other tiles. Only one thread (stage 1) may call it.
-    pub fn acquire(&self, bricks: &[u32], scratch: &mut Vec<u8>) -> Result<(), RenderError> {
+    pub fn acquire(&self, bricks: &[u32]) -> Result<(), RenderError> {
         if bricks.len() > self.slots {
             let brick_bytes = BRICK_SAMPLES * self.kind.bytes();
             return Err(RenderError::InvalidArgument(format!(
@@ -279,10 +283,11 @@ impl PagedVolume {
             )));
         }
         let brick_bytes = BRICK_SAMPLES * self.kind.bytes();
-        let mut tmp = vec![0u8; brick_bytes];
-        for &b in bricks {
-            let slot = {
-                let mut st = self.state.lock().map_err(|_| poisoned())?;
+        // Pin the resident bricks and reserve slots (pinned, unpublished) for the missing ones.
+        let mut missing: Vec<(u32, usize)> = Vec::new();
+        {
+            let mut st = self.state.lock().map_err(|_| poisoned())?;
+            for &b in bricks {
                 st.clock += 1;
                 let now = st.clock;
                 let mapped = self.table[b as usize].load(Ordering::Acquire);
@@ -308,21 +313,45 @@ impl PagedVolume {
                 st.slot_brick[slot] = b;
                 st.pins[slot] = 1;
                 st.last_use[slot] = now;
-                slot
-            };
-            let t0 = Instant::now();
-            self.read_brick(b as usize, &mut tmp, scratch)?;
-            // SAFETY: the slot is reserved (pinned, unpublished): no reader can reach it.
-            unsafe {
-                let dst = self.pool.0.as_ptr().add(slot * brick_bytes) as *mut u8;
-                std::ptr::copy_nonoverlapping(tmp.as_ptr(), dst, brick_bytes);
+                missing.push((b, slot));
             }
-            self.table[b as usize].store(slot as u32, Ordering::Release);
-            self.loaded.fetch_add(1, Ordering::Relaxed);
-            self.bytes.fetch_add(brick_bytes as u64, Ordering::Relaxed);
-            self.load_nanos
-                .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         }
+        // Read the missing bricks in one plan per batch (shared faces read once, neighbouring
+        // chunks coalesced), then expand each into its slot and publish it.
+        let t0 = Instant::now();
+        let e = self.kind.bytes();
+        for batch in missing.chunks(64) {
+            let boxes: Vec<([usize; 3], [usize; 3])> = batch
+                .iter()
+                .map(|&(b, _)| self.brick_box(b as usize))
+                .collect();
+            let mut bufs: Vec<Vec<u8>> = boxes
+                .iter()
+                .map(|(_, size)| vec![0u8; size.iter().product::<usize>() * e])
+                .collect();
+            {
+                let mut outs: Vec<&mut [u8]> = bufs.iter_mut().map(|b| b.as_mut_slice()).collect();
+                self.source.read_boxes(&boxes, &mut outs)?;
+            }
+            for ((&(b, slot), (_, size)), buf) in batch.iter().zip(&boxes).zip(&bufs) {
+                // SAFETY: the slot is reserved (pinned, unpublished): no reader can reach it,
+                // and `brick_bytes` bytes from its start lie inside the pool.
+                let dst = unsafe {
+                    std::slice::from_raw_parts_mut(
+                        self.pool.0.as_ptr().add(slot * brick_bytes) as *mut u8,
+                        brick_bytes,
+                    )
+                };
+                expand_brick(buf, *size, e, dst);
+                self.table[b as usize].store(slot as u32, Ordering::Release);
+            }
+        }
+        self.loaded
+            .fetch_add(missing.len() as u64, Ordering::Relaxed);
+        self.bytes
+            .fetch_add((missing.len() * brick_bytes) as u64, Ordering::Relaxed);
+        self.load_nanos
+            .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         Ok(())
     }
 
@@ -359,6 +388,19 @@ impl PagedVolume {
     #[inline]
     pub fn pool_ptr(&self) -> *const u8 {
         self.pool.0.as_ptr() as *const u8
+    }
+}
+
+/// A box's samples (x fastest, `size`, `e` bytes each) into a zero-padded `BRICK_EDGE`³ slot.
+fn expand_brick(src: &[u8], size: [usize; 3], e: usize, dst: &mut [u8]) {
+    dst.fill(0);
+    let row = size[0] * e;
+    for z in 0..size[2] {
+        for y in 0..size[1] {
+            let s = (y + size[1] * z) * row;
+            let d = (y + BRICK_EDGE * z) * BRICK_EDGE * e;
+            dst[d..d + row].copy_from_slice(&src[s..s + row]);
+        }
     }
 }
 

@@ -139,6 +139,50 @@ impl BrickSource for StoreBricks {
         size: [usize; 3],
         out: &mut [u8],
     ) -> Result<(), RenderError> {
+        let (sel, planes, w) = self.selection(lo, size);
+        let mut bytes =
+            vec![0u8; size.iter().product::<usize>() * planes * self.store.dtype().size()];
+        self.store.read_into(&sel, &mut bytes).map_err(store_err)?;
+        self.convert(lo, size, planes, w, &bytes, out)
+    }
+
+    /// All boxes in one read plan: chunks shared between them (their common faces) are read
+    /// once, and neighbouring chunks coalesce into larger reads.
+    fn read_boxes(
+        &self,
+        boxes: &[([usize; 3], [usize; 3])],
+        outs: &mut [&mut [u8]],
+    ) -> Result<(), RenderError> {
+        let item = self.store.dtype().size();
+        let plans: Vec<(Vec<AxisSelection>, usize, f64)> = boxes
+            .iter()
+            .map(|&(lo, size)| self.selection(lo, size))
+            .collect();
+        let mut bufs: Vec<Vec<u8>> = boxes
+            .iter()
+            .zip(&plans)
+            .map(|(&(_, size), p)| vec![0u8; size.iter().product::<usize>() * p.1 * item])
+            .collect();
+        {
+            let mut queries: Vec<(&[AxisSelection], &mut [u8])> = plans
+                .iter()
+                .zip(bufs.iter_mut())
+                .map(|(p, b)| (p.0.as_slice(), b.as_mut_slice()))
+                .collect();
+            self.store.read_many(&mut queries).map_err(store_err)?;
+        }
+        for (((&(lo, size), p), b), out) in boxes.iter().zip(&plans).zip(&bufs).zip(outs.iter_mut())
+        {
+            self.convert(lo, size, p.1, p.2, b, out)?;
+        }
+        Ok(())
+    }
+}
+
+impl StoreBricks {
+    /// The store selection of a box, its number of planes along the fixed axis (2 for a
+    /// fractional position) and the interpolation weight of the second.
+    fn selection(&self, lo: [usize; 3], size: [usize; 3]) -> (Vec<AxisSelection>, usize, f64) {
         let n = self.store.shape().len();
         let mut sel = vec![
             AxisSelection {
@@ -168,10 +212,21 @@ impl BrickSource for StoreBricks {
                 step: 1,
             };
         }
+        (sel, planes, w)
+    }
+
+    /// Store-order bytes of a box (times `planes`) → samples of the kernels' domain in `out`.
+    fn convert(
+        &self,
+        lo: [usize; 3],
+        size: [usize; 3],
+        planes: usize,
+        w: f64,
+        bytes: &[u8],
+        out: &mut [u8],
+    ) -> Result<(), RenderError> {
         let dtype = self.store.dtype();
         let count = size[0] * size[1] * size[2];
-        let mut bytes = vec![0u8; count * planes * dtype.size()];
-        self.store.read_into(&sel, &mut bytes).map_err(store_err)?;
         // The remaining axes keep their store order, so output index i (x fastest) splits into
         // the part over axes before the fixed one and the part over axes after it; plane p of
         // the store-order buffer sits between them: i_before · (planes · n_after) + p · n_after
@@ -189,7 +244,7 @@ impl BrickSource for StoreBricks {
             (first, first + (planes - 1) * n_after)
         };
         let mut vals: Vec<f32> = Vec::with_capacity(bytes.len() / dtype.size());
-        dtype.extend_f32(&bytes, &mut vals);
+        dtype.extend_f32(bytes, &mut vals);
         // One plane: the buffer's store order is already x fastest over the remaining axes.
         let plain = planes == 1;
         for i in 0..count {
@@ -204,7 +259,7 @@ impl BrickSource for StoreBricks {
                     };
                     out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
                 }
-                (SampleKind::U16, Some((lo, hi))) => {
+                (SampleKind::U16, Some((vlo, vhi))) => {
                     let v = if planes == 2 {
                         // Same arithmetic as the dense path (float32 interpolation).
                         (((1.0 - w) as f32) * vals[e0] + (w as f32) * vals[e1]) as f64
@@ -217,8 +272,8 @@ impl BrickSource for StoreBricks {
                             lo
                         )));
                     }
-                    let span = if hi > lo { hi - lo } else { 1.0 };
-                    let c = ((v - lo) * (65535.0 / span)).round().clamp(0.0, 65535.0) as u16;
+                    let span = if vhi > vlo { vhi - vlo } else { 1.0 };
+                    let c = ((v - vlo) * (65535.0 / span)).round().clamp(0.0, 65535.0) as u16;
                     out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
                 }
             }
