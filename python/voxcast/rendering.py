@@ -548,7 +548,6 @@ class Renderer:
         refining: bool | str = True,
         k: int | None = None,
         list_leaf: int | None = None,
-        merge_gap: int | None = None,
         threads: int | None = None,
         kernel: str = "auto",
         background: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
@@ -588,8 +587,6 @@ class Renderer:
             opts["k"] = int(k)
         if list_leaf is not None:
             opts["list_leaf"] = int(list_leaf)
-        if merge_gap is not None:
-            opts["merge_gap"] = int(merge_gap)
         cam_json = json.dumps(
             {
                 "eye": cam.eye,

@@ -144,9 +144,7 @@ fn parse_options(json: &str) -> PyResult<RenderOptions> {
         },
         k: v["k"].as_u64().map(|x| x as usize),
         list_leaf: v["list_leaf"].as_u64().map(|x| x as usize),
-        merge_gap: v["merge_gap"]
-            .as_u64()
-            .map(|x| x.min(u32::MAX as u64) as u32),
+        merge_gap: None,
         exact_lists: get_b("exact_lists", d.exact_lists),
         threads: get_u("threads", d.threads),
         kernel,

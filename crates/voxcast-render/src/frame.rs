@@ -16,7 +16,8 @@ use crate::leaf_grid::LeafGrid;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
 use crate::paged_volume::{bricks_for_tile, PagedVolume, SampleKind};
 use crate::segment_lists::{
-    approximation_margin, choose_k, tiles_in_z_order, ListMode, Stage1, TileWork, TILE,
+    approximation_margin, choose_k, merge_intervals, tiles_in_z_order, ListMode, Stage1, TileWork,
+    TILE,
 };
 use crate::tile_queue::TileQueue;
 use crate::transfer_function::{Table, TransferFunction};
@@ -178,30 +179,17 @@ impl WorkerState {
     }
 }
 
-fn union_length(spans: &mut Spans) -> f64 {
-    spans.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut total = 0.0;
-    let mut cur: Option<(f64, f64)> = None;
-    for &(a, b) in spans.iter() {
-        match cur {
-            Some((ca, cb)) if a <= cb => cur = Some((ca, cb.max(b))),
-            Some((ca, cb)) => {
-                total += cb - ca;
-                cur = Some((a, b));
-            }
-            None => cur = Some((a, b)),
-        }
-    }
-    if let Some((a, b)) = cur {
-        total += b - a;
-    }
-    total
+/// Total length of a span set's union (consumes the spans).
+fn union_length(spans: Spans) -> f64 {
+    let mut spans = spans;
+    merge_intervals(&mut spans).iter().map(|(a, b)| b - a).sum()
 }
 
-/// Length of the intersection of two span sets' unions.
-fn overlap_length(a: &mut Spans, b: &mut Spans) -> f64 {
-    let ua = union_spans(a);
-    let ub = union_spans(b);
+/// Length of the intersection of two span sets' unions (consumes the spans).
+fn overlap_length(a: Spans, b: Spans) -> f64 {
+    let (mut a, mut b) = (a, b);
+    let ua = merge_intervals(&mut a);
+    let ub = merge_intervals(&mut b);
     let (mut i, mut j, mut total) = (0, 0, 0.0);
     while i < ua.len() && j < ub.len() {
         let lo = ua[i].0.max(ub[j].0);
@@ -216,18 +204,6 @@ fn overlap_length(a: &mut Spans, b: &mut Spans) -> f64 {
         }
     }
     total
-}
-
-fn union_spans(spans: &mut Spans) -> Spans {
-    spans.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut out: Spans = Vec::new();
-    for &(a, b) in spans.iter() {
-        match out.last_mut() {
-            Some(l) if a <= l.1 => l.1 = l.1.max(b),
-            _ => out.push((a, b)),
-        }
-    }
-    out
 }
 
 pub const DEFAULT_LEAF_SIZE: usize = 8;
@@ -576,8 +552,8 @@ impl Renderer {
         let mut all_worker_spans: Spans = Vec::new();
         let mut busy_sum = 0.0;
         let mut first = f64::INFINITY;
-        for (mut spans, c, f) in results {
-            let busy = union_length(&mut spans);
+        for (spans, c, f) in results {
+            let busy = union_length(spans.clone());
             busy_sum += busy;
             stats.stage2_max_busy_secs = stats.stage2_max_busy_secs.max(busy);
             all_worker_spans.extend(spans);
@@ -589,9 +565,9 @@ impl Renderer {
         }
         stats.num_traced_rays = traced;
         stats.frame_secs = frame;
-        stats.stage1_busy_secs = union_length(&mut stage1_spans.clone());
+        stats.stage1_busy_secs = union_length(stage1_spans.clone());
         stats.stage2_busy_secs = busy_sum / threads as f64;
-        stats.overlap_secs = overlap_length(&mut stage1_spans, &mut all_worker_spans);
+        stats.overlap_secs = overlap_length(stage1_spans, all_worker_spans);
         stats.first_tile_secs = if first.is_finite() { first } else { frame };
 
         // Composite over the background and un-premultiply.

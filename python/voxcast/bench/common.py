@@ -11,7 +11,8 @@ Contents:
   :func:`geomean`);
 * JSON reports written atomically (:func:`write_json_atomic`: temp file, fsync, rename) with numpy
   values, paths and non-finite floats made JSON-safe (:func:`to_jsonable`);
-* machine facts for reports (:func:`machine_facts`) and block-device I/O counters
+* machine facts for reports (:func:`machine_facts`, :func:`loadavg`; the build measured:
+  :func:`build_facts`, :func:`build_line`) and block-device I/O counters
   (:class:`BlockDeviceStats`);
 * the analytical contiguity/effectiveness model of Kim (2008), §3.2, Tables 3.1 and 3.2
   (:func:`zorder_contiguity` … :func:`analytic_geometry`).
@@ -42,12 +43,15 @@ __all__ = [
     "ColdCache",
     "Timer",
     "analytic_geometry",
+    "build_facts",
+    "build_line",
     "component_contiguity",
     "component_effectiveness",
     "component_type_counts",
     "files_under",
     "geomean",
     "lexicographic_contiguity",
+    "loadavg",
     "machine_facts",
     "median",
     "process_read_bytes",
@@ -709,3 +713,61 @@ def process_read_bytes() -> int | None:
     except (OSError, ValueError, IndexError):
         pass
     return None
+
+
+def build_facts() -> dict[str, Any]:
+    """Which voxcast was measured: the native extension's path, mtime and SHA-256, and the
+    git commit of the checkout it sits in (with whether the Rust sources differ from it)."""
+    import hashlib
+    import subprocess
+
+    out: dict[str, Any] = {}
+    try:
+        from voxcast import _native  # lazily: this module loads without the extension
+
+        so = Path(_native.__file__)
+        st = so.stat()
+        out["native"] = str(so)
+        out["native_mtime_utc"] = _dt.datetime.fromtimestamp(
+            st.st_mtime, _dt.timezone.utc
+        ).isoformat(timespec="seconds")
+        out["native_sha256"] = hashlib.sha256(so.read_bytes()).hexdigest()
+        root = so.parent
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        if head.returncode == 0:
+            out["git_commit"] = head.stdout.strip()
+            dirty = subprocess.run(
+                ["git", "-C", str(root), "status", "--porcelain", "--", ":/crates"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+            )
+            out["rust_sources_modified"] = bool(dirty.stdout.strip())
+    except (OSError, ImportError, subprocess.SubprocessError) as exc:
+        out["error"] = str(exc)
+    return out
+
+
+def loadavg() -> list[float] | None:
+    """1, 5 and 15 minute load averages (the machine may be shared), or None."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+
+
+def build_line(build: Mapping[str, Any]) -> str | None:
+    """The report's "which voxcast" line from :func:`build_facts`, or None without a commit."""
+    if not build.get("git_commit"):
+        return None
+    return (
+        f"- voxcast: commit {build['git_commit'][:12]}"
+        + (" (Rust sources modified)" if build.get("rust_sources_modified") else "")
+        + f", native extension built {build.get('native_mtime_utc')} "
+        f"(sha256 {str(build.get('native_sha256'))[:12]})"
+    )

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import shlex
 import sys
 import time
@@ -143,53 +142,6 @@ CUT_TYPES = ("t", "t~", "z", "z~", "y", "y~", "x", "x~")  # "~": fractional posi
 
 def _log(msg: str) -> None:
     print(msg, flush=True)
-
-
-def build_facts() -> dict[str, Any]:
-    """Which voxcast was measured: the native extension's path, mtime and SHA-256, and the
-    git commit of the checkout it sits in (with whether the Rust sources differ from it)."""
-    import datetime as dt
-    import hashlib
-    import subprocess
-
-    out: dict[str, Any] = {}
-    try:
-        from voxcast import _native
-
-        so = Path(_native.__file__)
-        st = so.stat()
-        out["native"] = str(so)
-        out["native_mtime_utc"] = dt.datetime.fromtimestamp(st.st_mtime, dt.timezone.utc).isoformat(
-            timespec="seconds"
-        )
-        out["native_sha256"] = hashlib.sha256(so.read_bytes()).hexdigest()
-        root = so.parent
-        head = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        if head.returncode == 0:
-            out["git_commit"] = head.stdout.strip()
-            dirty = subprocess.run(
-                ["git", "-C", str(root), "status", "--porcelain", "--", ":/crates"],
-                capture_output=True,
-                text=True,
-                timeout=10,
-            )
-            out["rust_sources_modified"] = bool(dirty.stdout.strip())
-    except (OSError, ImportError, subprocess.SubprocessError) as exc:
-        out["error"] = str(exc)
-    return out
-
-
-def _loadavg() -> list[float] | None:
-    """1, 5 and 15 minute load averages (the machine may be shared), or None."""
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except (AttributeError, OSError):
-        return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -1015,14 +967,8 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
         f"- Runtime: {report['runtime_secs'] / 60:.1f} min; face-count mismatches vs "
         f"`voxcast.marching_cubes`: **{report['mismatches_total']}**"
     )
-    b = report.get("build") or {}
-    if b.get("git_commit"):
-        L.append(
-            f"- voxcast: commit {b['git_commit'][:12]}"
-            + (" (Rust sources modified)" if b.get("rust_sources_modified") else "")
-            + f", native extension built {b.get('native_mtime_utc')} "
-            f"(sha256 {str(b.get('native_sha256'))[:12]})"
-        )
+    if line := common.build_line(report.get("build") or {}):
+        L.append(line)
     la = report.get("load_average") or {}
     if la.get("start") or la.get("end"):
         L.append(
@@ -1239,8 +1185,8 @@ def run(
             "max_steps": MAX_STEPS,
             "percentile_range": list(PERCENTILE_RANGE),
         },
-        "build": build_facts(),
-        "load_average": {"start": _loadavg()},
+        "build": common.build_facts(),
+        "load_average": {"start": common.loadavg()},
         "datasets": {},
     }
     prefix = "quick-" if quick else ""
@@ -1267,7 +1213,7 @@ def run(
         dict(t, dataset=n) for n, d in report["datasets"].items() for t in d["summary"]["targets"]
     ]
     report["runtime_secs"] = time.perf_counter() - t_start
-    report["load_average"]["end"] = _loadavg()
+    report["load_average"]["end"] = common.loadavg()
     made: list[Path] = []
     if plot_dir is not None:
         made = plot(report, Path(plot_dir))

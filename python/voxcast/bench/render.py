@@ -246,13 +246,6 @@ def _log(msg: str) -> None:
     print(msg, flush=True)
 
 
-def _loadavg() -> list[float] | None:
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except (AttributeError, OSError):
-        return None
-
-
 # --------------------------------------------------------------------------------------------
 # data sets
 # --------------------------------------------------------------------------------------------
@@ -995,7 +988,7 @@ def bench_dataset(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """All measurements of one data set; returns (report entry, contact-sheet images)."""
     t_start = time.perf_counter()
-    load_start = _loadavg()
+    load_start = common.loadavg()
     t0 = time.perf_counter()
     vol, spacing = spec["make"]()
     gen_secs = time.perf_counter() - t0
@@ -1243,7 +1236,7 @@ def bench_dataset(
     entry["alpha"] = "premultiplied" if case.premultiplied else "straight"
     entry["targets"] = dataset_targets(entry)
     entry["runtime_secs"] = time.perf_counter() - t_start
-    entry["load_average"] = {"start": load_start, "end": _loadavg()}
+    entry["load_average"] = {"start": load_start, "end": common.loadavg()}
     for t in entry["targets"]:
         _log(f"   [{_verdict(t)}] {t['target']}: {t['text']}")
     return entry, sheet
@@ -1694,14 +1687,8 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
         f" in `{v.get('window', 'n/a')}`"
         + (f" — unavailable: {v['error']}" if v.get("error") else "")
     )
-    b = report.get("build") or {}
-    if b.get("git_commit"):
-        L.append(
-            f"- voxcast: commit {b['git_commit'][:12]}"
-            + (" (Rust sources modified)" if b.get("rust_sources_modified") else "")
-            + f", native extension built {b.get('native_mtime_utc')} "
-            f"(sha256 {str(b.get('native_sha256'))[:12]})"
-        )
+    if line := common.build_line(report.get("build") or {}):
+        L.append(line)
     la = report.get("load_average") or {}
     L.append(
         f"- Runtime {report['runtime_secs'] / 60:.1f} min; load average (1, 5, 15 min) at start "
@@ -1997,8 +1984,8 @@ def run(
         },
         "renderer": backend.describe() if hasattr(backend, "describe") else {},
         "vtk": dict(vtk.describe() if vtk else {}, error=vtk_error),
-        "build": _build_facts(),
-        "load_average": {"start": _loadavg()},
+        "build": common.build_facts(),
+        "load_average": {"start": common.loadavg()},
         "datasets": {},
         "skipped": {},
     }
@@ -2050,7 +2037,7 @@ def run(
     report["targets"] = [
         dict(t, dataset=n) for n, d in report["datasets"].items() for t in d["targets"]
     ]
-    report["load_average"]["end"] = _loadavg()
+    report["load_average"]["end"] = common.loadavg()
     made: list[Path] = []
     if plot_dir is not None:
         made = plot(report, Path(plot_dir))
@@ -2069,12 +2056,6 @@ def run(
         Path(summary_path).write_text(summary_markdown(report, rel) + "\n")
     _log(f"runtime {report['runtime_secs']:.0f} s")
     return report
-
-
-def _build_facts() -> dict[str, Any]:
-    from .index import build_facts
-
-    return build_facts()
 
 
 def _ints(text: str) -> list[int]:
