@@ -151,6 +151,7 @@ fn parse_options(json: &str) -> PyResult<RenderOptions> {
         shading,
         background,
         queue_tiles: get_u("queue_tiles", d.queue_tiles),
+        rgba8: false,
     })
 }
 
@@ -239,18 +240,19 @@ impl NativeRenderer {
         let camera = parse_camera(camera_json)?;
         let tf: TransferFunction =
             serde_json::from_str(tf_json).map_err(|e| json_err("transfer function", e))?;
-        let opts = parse_options(options_json)?;
+        let mut opts = parse_options(options_json)?;
+        opts.rgba8 = !float_output;
         let (image, stats) = py
             .detach(|| self.inner.render(&camera, &tf, &opts))
             .map_err(to_py)?;
         let shape = [image.height, image.width, 4];
         let arr = if float_output {
-            let flat: Vec<f32> = image.rgba.iter().flatten().copied().collect();
+            let flat: Vec<f32> = image.rgba.as_flattened().to_vec();
             numpy::PyArray1::from_vec(py, flat)
                 .reshape(shape)?
                 .into_any()
         } else {
-            numpy::PyArray1::from_vec(py, image.to_rgba8())
+            numpy::PyArray1::from_vec(py, image.rgba8)
                 .reshape(shape)?
                 .into_any()
         };

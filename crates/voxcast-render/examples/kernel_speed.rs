@@ -3,6 +3,8 @@
 //! ```text
 //! cargo run -p voxcast-render --release --example kernel_speed [-- N SIZE VIEWS THREADS REPS]
 //! ```
+//! `KERNELS=avx512,scalar` limits the kernels measured; `KERNEL_ONLY=1` skips the frame table.
+//!
 //! Defaults: 256³ `u8` Marschner–Lobb, 512×512, opacity ramp 0 → 0.2 over values 100–255,
 //! 8³ leaves, sample distance 1 voxel, early termination at 0.99, approximation + refining,
 //! 2 threads, 20 views over a full turn at 20° elevation (perspective and orthographic).
@@ -102,43 +104,45 @@ fn main() -> Result<(), Box<dyn Error>> {
     let kernels: Vec<KernelKind> = [KernelKind::Scalar, KernelKind::Avx2, KernelKind::Avx512]
         .into_iter()
         .filter(|k| k.available())
+        .filter(|k| std::env::var("KERNELS").map_or(true, |v| v.split(',').any(|n| n == k.name())))
         .collect();
 
-    println!("\nframe (Renderer::render, {threads} threads): medians over the views");
-    println!("| kernel | projection | ms/frame | stage-1 busy ms | M samples/s per worker | M samples | speed-up |");
-    println!("|---|---|---|---|---|---|---|");
-    for ortho in [false, true] {
-        let mut base = None;
-        for &kernel in &kernels {
-            let opts = RenderOptions {
-                width: size,
-                height: size,
-                threads,
-                kernel: Some(kernel),
-                ..Default::default()
-            };
-            let (mut ms, mut s1, mut rate, mut msamples) = (vec![], vec![], vec![], vec![]);
-            for view in 0..views {
-                let (_, s) = renderer.render(&camera(n, view, views, ortho), &tf, &opts)?;
-                ms.push(s.frame_secs * 1e3);
-                s1.push(s.stage1_busy_secs * 1e3);
-                rate.push(s.num_samples as f64 / (s.stage2_busy_secs * threads as f64) / 1e6);
-                msamples.push(s.num_samples as f64 / 1e6);
+    if std::env::var("KERNEL_ONLY").is_err() {
+        println!("\nframe (Renderer::render, {threads} threads): medians over the views");
+        println!("| kernel | projection | ms/frame | stage-1 busy ms | M samples/s per worker | M samples | speed-up |");
+        println!("|---|---|---|---|---|---|---|");
+        for ortho in [false, true] {
+            let mut base = None;
+            for &kernel in &kernels {
+                let opts = RenderOptions {
+                    width: size,
+                    height: size,
+                    threads,
+                    kernel: Some(kernel),
+                    ..Default::default()
+                };
+                let (mut ms, mut s1, mut rate, mut msamples) = (vec![], vec![], vec![], vec![]);
+                for view in 0..views {
+                    let (_, s) = renderer.render(&camera(n, view, views, ortho), &tf, &opts)?;
+                    ms.push(s.frame_secs * 1e3);
+                    s1.push(s.stage1_busy_secs * 1e3);
+                    rate.push(s.num_samples as f64 / (s.stage2_busy_secs * threads as f64) / 1e6);
+                    msamples.push(s.num_samples as f64 / 1e6);
+                }
+                let m = median(ms);
+                let b = *base.get_or_insert(m);
+                println!(
+                    "| {} | {} | {m:.1} | {:.1} | {:.0} | {:.2} | {:.2}× |",
+                    kernel.name(),
+                    if ortho { "ortho" } else { "persp" },
+                    median(s1),
+                    median(rate),
+                    median(msamples),
+                    b / m
+                );
             }
-            let m = median(ms);
-            let b = *base.get_or_insert(m);
-            println!(
-                "| {} | {} | {m:.1} | {:.1} | {:.0} | {:.2} | {:.2}× |",
-                kernel.name(),
-                if ortho { "ortho" } else { "persp" },
-                median(s1),
-                median(rate),
-                median(msamples),
-                b / m
-            );
         }
     }
-
     println!(
         "\nkernel only (render_tile on one core, tile work made up front): medians over the views"
     );

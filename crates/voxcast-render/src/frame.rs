@@ -5,7 +5,7 @@
 //! stages record when they are busy, so a frame reports stage-1 busy time, mean stage-2 busy time
 //! per worker and the time both were busy at once (the data of Figs 5.9 and 6.6).
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -67,8 +67,14 @@ pub struct RenderOptions {
     pub shading: Option<Shading>,
     /// Straight (r, g, b, a) in 0..1, composited behind the volume.
     pub background: [f32; 4],
-    /// Tiles stage 1 may run ahead of stage 2.
+    /// Tiles stage 1 may run ahead of stage 2. In-memory volumes queue the whole frame: tiles
+    /// of empty space take stage 2 nothing but stage 1 a walk, so a short queue starves the
+    /// workers there (fuel 512²: 10.1 → 6.6 ms a frame at 1024 against 32). Paged volumes
+    /// queue at most this many tiles, since each holds its bricks pinned until rendered.
     pub queue_tiles: usize,
+    /// Fill [`Image::rgba8`] (bytes, converted by the workers tile by tile) instead of
+    /// [`Image::rgba`]: a 512² frame's serial float-to-byte pass cost ~1 ms.
+    pub rgba8: bool,
 }
 
 impl Default for RenderOptions {
@@ -90,6 +96,7 @@ impl Default for RenderOptions {
             shading: None,
             background: [0.0; 4],
             queue_tiles: 32,
+            rgba8: false,
         }
     }
 }
@@ -130,20 +137,34 @@ pub struct FrameStats {
     pub evictions: u64,
 }
 
-/// A rendered frame: straight-alpha RGBA in 0..1, row-major from the top-left.
+/// A rendered frame: straight-alpha RGBA, row-major from the top-left. Exactly one of the two
+/// pixel buffers is filled: `rgba` (0..1 floats) by default, `rgba8` (rounded bytes, 4 per
+/// pixel) when [`RenderOptions::rgba8`] asked for bytes.
 #[derive(Debug, Clone)]
 pub struct Image {
     pub width: usize,
     pub height: usize,
     pub rgba: Vec<[f32; 4]>,
+    pub rgba8: Vec<u8>,
+}
+
+/// One straight-alpha float pixel as rounded bytes.
+#[inline]
+fn to_bytes(p: &[f32; 4]) -> [u8; 4] {
+    p.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
 }
 
 impl Image {
+    /// Rounded 8-bit RGBA, row-major (4 bytes per pixel).
     pub fn to_rgba8(&self) -> Vec<u8> {
-        self.rgba
-            .iter()
-            .flat_map(|p| p.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8))
-            .collect()
+        if self.rgba.is_empty() {
+            return self.rgba8.clone();
+        }
+        let mut out = vec![0u8; 4 * self.rgba.len()];
+        for (o, p) in out.chunks_exact_mut(4).zip(&self.rgba) {
+            o.copy_from_slice(&to_bytes(p));
+        }
+        out
     }
 }
 
@@ -155,6 +176,31 @@ pub struct Renderer {
     pub paged: Option<PagedVolume>,
     pub world_from_voxel: WorldFromVoxel,
     pub tree: MinMaxTree,
+    /// The last frame's per-transfer-function state, reused while the key stays the same.
+    prepared: Mutex<Option<Arc<Prepared>>>,
+    /// The last frame size's tile order.
+    tile_order: Mutex<Option<Arc<TileOrder>>>,
+}
+
+/// What a frame derives from its transfer function, sample distance and list level alone: the
+/// table, the tree's classification and the leaf grid. A user moving the camera keeps all
+/// three, and rebuilding them cost ~0.7 ms a frame (a tenth of a sparse volume's frame).
+#[derive(Debug)]
+struct Prepared {
+    tf: TransferFunction,
+    step_bits: u64,
+    list_level: usize,
+    exact: bool,
+    table: Table,
+    occupancy: Occupancy,
+    grid: LeafGrid,
+}
+
+#[derive(Debug)]
+struct TileOrder {
+    width: usize,
+    height: usize,
+    tiles: Vec<(usize, usize)>,
 }
 
 /// Busy intervals, seconds since the frame's start.
@@ -166,6 +212,7 @@ struct WorkerState {
     counters: TileCounters,
     first: f64,
     buf: Vec<[f32; 4]>,
+    bytes: Vec<[u8; 4]>,
 }
 
 impl WorkerState {
@@ -175,6 +222,7 @@ impl WorkerState {
             counters: TileCounters::default(),
             first: f64::INFINITY,
             buf: vec![[0f32; 4]; TILE * TILE],
+            bytes: vec![[0u8; 4]; TILE * TILE],
         }
     }
 }
@@ -262,6 +310,8 @@ impl Renderer {
             paged: None,
             world_from_voxel,
             tree,
+            prepared: Mutex::new(None),
+            tile_order: Mutex::new(None),
         })
     }
 
@@ -285,7 +335,65 @@ impl Renderer {
             paged: Some(paged),
             world_from_voxel,
             tree,
+            prepared: Mutex::new(None),
+            tile_order: Mutex::new(None),
         })
+    }
+
+    /// The table, classification and leaf grid for this transfer function, sample distance and
+    /// list level: the last frame's when they match, else built now (and kept for the next).
+    fn prepare(
+        &self,
+        tf: &TransferFunction,
+        step: f64,
+        list_level: usize,
+        exact: bool,
+    ) -> Result<Arc<Prepared>, RenderError> {
+        let hit = |p: &Prepared| {
+            p.step_bits == step.to_bits()
+                && p.list_level == list_level
+                && p.exact == exact
+                && p.tf == *tf
+        };
+        if let Some(p) = self.prepared.lock().ok().and_then(|g| g.clone()) {
+            if hit(&p) {
+                return Ok(p);
+            }
+        }
+        let table = Table::build(tf, self.sample_max(), |s| self.value_of_sample(s), step)?;
+        let occupancy = self.tree.classify(&table);
+        let mut grid = LeafGrid::new(&self.tree, &occupancy, list_level);
+        grid.exact = exact;
+        let p = Arc::new(Prepared {
+            tf: tf.clone(),
+            step_bits: step.to_bits(),
+            list_level,
+            exact,
+            table,
+            occupancy,
+            grid,
+        });
+        if let Ok(mut g) = self.prepared.lock() {
+            *g = Some(Arc::clone(&p));
+        }
+        Ok(p)
+    }
+
+    fn tile_order(&self, width: usize, height: usize) -> Arc<TileOrder> {
+        if let Some(t) = self.tile_order.lock().ok().and_then(|g| g.clone()) {
+            if t.width == width && t.height == height {
+                return t;
+            }
+        }
+        let t = Arc::new(TileOrder {
+            width,
+            height,
+            tiles: tiles_in_z_order(width, height),
+        });
+        if let Ok(mut g) = self.tile_order.lock() {
+            *g = Some(Arc::clone(&t));
+        }
+        t
     }
 
     fn sample_max(&self) -> f64 {
@@ -349,8 +457,6 @@ impl Renderer {
         let wfv = self.world_from_voxel;
         let step = wfv.min_spacing() / opts.sampling_rate;
         let volume = &self.volume;
-        let table = Table::build(tf, self.sample_max(), |s| self.value_of_sample(s), step)?;
-        let occupancy: Occupancy = self.tree.classify(&table);
         // Stage 1 walks nodes of `list_leaf` cells (cheap, coarse lists); stage 2 skips at the
         // tree's leaves. The paper's hash tables name the walked subvolumes, so they keep the
         // lists at the leaves.
@@ -393,15 +499,15 @@ impl Renderer {
             ListMode::PerPixel
         };
         let threads = opts.threads.max(1);
-        let mut grid = LeafGrid::new(&self.tree, &occupancy, list_level);
-        grid.exact = opts.exact_lists;
+        let prepared = self.prepare(tf, step, list_level, opts.exact_lists)?;
+        let (table, occupancy, grid) = (&prepared.table, &prepared.occupancy, &prepared.grid);
         let approximate = matches!(mode, ListMode::Approximate { .. });
         let ctx = KernelCtx {
             paged: self.paged.as_ref(),
             leaf_bitmap: (approximate && opts.refining == Refining::Bitmap)
                 .then_some(grid.bitmap.as_slice()),
             volume,
-            table: &table,
+            table,
             rays,
             world_from_voxel: wfv,
             step,
@@ -414,7 +520,8 @@ impl Renderer {
             leaf_dims: self.tree.level_dims[0].map(|d| d as u32),
             shading: opts.shading,
         };
-        let tiles = tiles_in_z_order(opts.width, opts.height);
+        let tile_order = self.tile_order(opts.width, opts.height);
+        let tiles = &tile_order.tiles;
         let mut stats = FrameStats {
             num_tiles: tiles.len(),
             threads,
@@ -442,7 +549,7 @@ impl Renderer {
         };
         let use_hash =
             opts.refining == Refining::Hash && matches!(mode, ListMode::Approximate { .. });
-        let mut stage1 = Stage1::new(&self.tree, &grid, rays, wfv, step, mode, use_hash);
+        let mut stage1 = Stage1::new(&self.tree, grid, rays, wfv, step, mode, use_hash);
         if let Some(g) = opts.merge_gap {
             stage1.merge_gap = g;
         }
@@ -451,12 +558,19 @@ impl Renderer {
         } else {
             0.0
         };
-        let mut image = vec![[0f32; 4]; opts.width * opts.height];
+        let npix = opts.width * opts.height;
+        let mut image = vec![[0f32; 4]; if opts.rgba8 { 0 } else { npix }];
+        let mut image8 = vec![0u8; if opts.rgba8 { 4 * npix } else { 0 }];
         let setup = start.elapsed().as_secs_f64();
         stats.setup_secs = setup;
 
-        let queue = TileQueue::new(tiles.len(), opts.queue_tiles);
-        let image_slot = Mutex::new(&mut image);
+        let queue_tiles = if self.paged.is_some() {
+            opts.queue_tiles
+        } else {
+            tiles.len()
+        };
+        let queue = TileQueue::new(tiles.len(), queue_tiles.max(1));
+        let image_slot = Mutex::new((&mut image, &mut image8));
         let worker_results: Mutex<Vec<(Spans, TileCounters, f64)>> = Mutex::new(Vec::new());
         let mut stage1_spans: Spans = Vec::new();
         let mut stage1_error: Option<RenderError> = None;
@@ -475,11 +589,40 @@ impl Renderer {
             st.counters.skipped_samples += c.skipped_samples;
             st.counters.rays += c.rays;
             st.counters.terminated_rays += c.terminated_rays;
+            // Composite over the background and un-premultiply here, in parallel, while the
+            // tile is in cache.
+            let bg = opts.background;
+            for p in st.buf[..work.width * work.height].iter_mut() {
+                let w = 1.0 - p[3];
+                let a = p[3] + w * bg[3];
+                let c = [
+                    p[0] + w * bg[3] * bg[0],
+                    p[1] + w * bg[3] * bg[1],
+                    p[2] + w * bg[3] * bg[2],
+                ];
+                *p = if a > 0.0 {
+                    [c[0] / a, c[1] / a, c[2] / a, a]
+                } else {
+                    [0.0; 4]
+                };
+            }
+            let tile = &st.buf[..work.width * work.height];
+            if opts.rgba8 {
+                for (b, p) in st.bytes.iter_mut().zip(tile) {
+                    *b = to_bytes(p);
+                }
+            }
             if let Ok(mut img) = image_slot.lock() {
+                let (img, img8) = &mut *img;
                 for y in 0..work.height {
                     let row = (work.y0 + y) * opts.width + work.x0;
-                    img[row..row + work.width]
-                        .copy_from_slice(&st.buf[y * work.width..(y + 1) * work.width]);
+                    let src = y * work.width..(y + 1) * work.width;
+                    if opts.rgba8 {
+                        img8[4 * row..4 * (row + work.width)]
+                            .copy_from_slice(st.bytes[src].as_flattened());
+                    } else {
+                        img[row..row + work.width].copy_from_slice(&tile[src]);
+                    }
                 }
             }
             st.spans.push((t0, start.elapsed().as_secs_f64()));
@@ -570,27 +713,12 @@ impl Renderer {
         stats.overlap_secs = overlap_length(stage1_spans, all_worker_spans);
         stats.first_tile_secs = if first.is_finite() { first } else { frame };
 
-        // Composite over the background and un-premultiply.
-        let bg = opts.background;
-        for p in image.iter_mut() {
-            let w = 1.0 - p[3];
-            let a = p[3] + w * bg[3];
-            let c = [
-                p[0] + w * bg[3] * bg[0],
-                p[1] + w * bg[3] * bg[1],
-                p[2] + w * bg[3] * bg[2],
-            ];
-            *p = if a > 0.0 {
-                [c[0] / a, c[1] / a, c[2] / a, a]
-            } else {
-                [0.0; 4]
-            };
-        }
         Ok((
             Image {
                 width: opts.width,
                 height: opts.height,
                 rgba: image,
+                rgba8: image8,
             },
             stats,
         ))
@@ -658,6 +786,77 @@ mod tests {
             .zip(&b.rgba)
             .flat_map(|(p, q)| (0..4).map(move |i| (p[i] - q[i]).abs()))
             .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn byte_frames_round_the_float_frames() {
+        let r = Renderer::new(blobs(33), WorldFromVoxel::identity(), 8).unwrap();
+        let cam = orbit(33, 40.0, 25.0, 1.0, false);
+        // 70 × 45: partial tiles on both edges.
+        for background in [[0.0; 4], [0.1, 0.2, 0.3, 1.0]] {
+            let opts = RenderOptions {
+                width: 70,
+                height: 45,
+                threads: 2,
+                background,
+                ..Default::default()
+            };
+            let (f, _) = r.render(&cam, &tf(), &opts).unwrap();
+            let (b, _) = r
+                .render(
+                    &cam,
+                    &tf(),
+                    &RenderOptions {
+                        rgba8: true,
+                        ..opts
+                    },
+                )
+                .unwrap();
+            assert!(b.rgba.is_empty() && f.rgba8.is_empty());
+            assert_eq!(b.rgba8.len(), 4 * 70 * 45);
+            assert_eq!(b.rgba8, f.to_rgba8());
+            assert_eq!(b.to_rgba8(), b.rgba8);
+            // Something translucent was drawn (an opaque background makes every alpha 255).
+            let alphas: Vec<u8> = b.rgba8.chunks(4).map(|p| p[3]).collect();
+            if background[3] == 0.0 {
+                assert!(alphas.iter().any(|&a| a > 20 && a < 255));
+            } else {
+                assert!(alphas.iter().all(|&a| a == 255));
+            }
+        }
+    }
+
+    #[test]
+    fn a_changed_transfer_function_or_step_is_not_served_from_the_last_frame() {
+        // The renderer keeps the last frame's table, classification and leaf grid; frames must
+        // equal those of a fresh renderer whatever the order of transfer functions and rates.
+        let vol = blobs(33);
+        let r = Renderer::new(vol.clone(), WorldFromVoxel::identity(), 8).unwrap();
+        let cam = orbit(33, 200.0, -30.0, 1.2, true);
+        let tf_b = TransferFunction {
+            opacity: vec![(0.0, 0.0), (150.0, 0.0), (255.0, 1.0)],
+            ..tf()
+        };
+        for (tfx, rate) in [
+            (tf(), 1.0),
+            (tf_b.clone(), 1.0),
+            (tf(), 1.0),
+            (tf(), 2.0),
+            (tf_b, 2.0),
+        ] {
+            let opts = RenderOptions {
+                width: 40,
+                height: 40,
+                sampling_rate: rate,
+                ..Default::default()
+            };
+            let fresh = Renderer::new(vol.clone(), WorldFromVoxel::identity(), 8).unwrap();
+            let (a, sa) = r.render(&cam, &tfx, &opts).unwrap();
+            let (b, sb) = fresh.render(&cam, &tfx, &opts).unwrap();
+            assert_eq!(max_diff(&a, &b), 0.0);
+            assert_eq!(sa.num_samples, sb.num_samples);
+            assert_eq!(sa.num_nonempty_leaves, sb.num_nonempty_leaves);
+        }
     }
 
     #[test]

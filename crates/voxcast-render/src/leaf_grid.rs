@@ -9,6 +9,12 @@
 //! in empty leaves next to non-empty ones, the ray's intersection with those neighbours' dilated
 //! boxes. Dense regions cost one step per leaf; empty space far from anything costs one step and a
 //! bit test.
+//!
+//! Two savings, both exact: the walk runs only inside the occupied cells' bounding box grown by
+//! one cell (fuel 512²: corner walks 1.11 → 0.65 ms a frame), and along a run of empty cells a
+//! neighbour's box is tested once, when the step that brings it into the neighbourhood is taken,
+//! so each cell after the first tests the 9 cells of the neighbourhood's new face instead of all
+//! 27 (aneurism: 3.6 → 2.6 ms).
 
 use crate::camera::Vec3;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
@@ -25,12 +31,21 @@ pub struct LeafGrid {
     /// Any of the 27 neighbours (self included) occupied.
     near: Vec<bool>,
     offsets: [isize; 27],
+    /// The 27 neighbourhood as (padded linear offset, cell offset), and per step axis and
+    /// direction the 9 neighbours a step brings in (the neighbourhood's new leading face).
+    around: [Neighbour; 27],
+    faces: [[[Neighbour; 9]; 2]; 3],
     /// Exact per-leaf occupancy, 1 bit per leaf, unpadded linear index (stage 2's refining map).
     pub bitmap: Vec<u64>,
+    /// Cell bounds (inclusive, unpadded) of the occupied cells; `None` when there are none.
+    occupied_bounds: Option<([usize; 3], [usize; 3])>,
     /// Intersect rays with the dilated boxes of occupied neighbours exactly (`true`), or take
     /// whole empty leaves next to occupied ones (`false`, cheaper, coarser).
     pub exact: bool,
 }
+
+/// A neighbour cell as (offset in the padded linear index, offset in cells).
+type Neighbour = (isize, [isize; 3]);
 
 /// Appends [t0, t1], extending the last interval when they touch (consecutive leaves of a walk).
 #[inline]
@@ -56,6 +71,20 @@ impl LeafGrid {
                 for x in 0..dims[0] {
                     if occupancy.levels[level][x + dims[0] * (y + dims[1] * z)] {
                         occupied[(x + 2) + pdims[0] * ((y + 2) + pdims[1] * (z + 2))] = true;
+                    }
+                }
+            }
+        }
+        let mut occupied_bounds: Option<([usize; 3], [usize; 3])> = None;
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    if occupancy.levels[level][x + dims[0] * (y + dims[1] * z)] {
+                        let (lo, hi) = occupied_bounds.get_or_insert(([x, y, z], [x, y, z]));
+                        for (a, c) in [x, y, z].into_iter().enumerate() {
+                            lo[a] = lo[a].min(c);
+                            hi[a] = hi[a].max(c);
+                        }
                     }
                 }
             }
@@ -91,6 +120,27 @@ impl LeafGrid {
                 }
             }
         }
+        let mut around: [Neighbour; 27] = [(0, [0; 3]); 27];
+        let mut faces: [[[Neighbour; 9]; 2]; 3] = [[[(0, [0; 3]); 9]; 2]; 3];
+        let mut filled = [[0usize; 2]; 3];
+        let mut j = 0;
+        for dz in -1..=1isize {
+            for dy in -1..=1isize {
+                for dx in -1..=1isize {
+                    let e = (offsets[j], [dx, dy, dz]);
+                    around[j] = e;
+                    for a in 0..3 {
+                        for (side, want) in [(0, -1), (1, 1)] {
+                            if e.1[a] == want {
+                                faces[a][side][filled[a][side]] = e;
+                                filled[a][side] += 1;
+                            }
+                        }
+                    }
+                    j += 1;
+                }
+            }
+        }
         Self {
             leaf_size: (tree.leaf_size << level) as f64,
             dims,
@@ -98,7 +148,10 @@ impl LeafGrid {
             occupied,
             near,
             offsets,
+            around,
+            faces,
             bitmap,
+            occupied_bounds,
             exact: true,
         }
     }
@@ -140,12 +193,13 @@ impl LeafGrid {
     ) {
         let b = self.leaf_size;
         let inv = inverse(d);
-        let lo = [-b, -b, -b];
-        let hi = [
-            (self.dims[0] + 1) as f64 * b,
-            (self.dims[1] + 1) as f64 * b,
-            (self.dims[2] + 1) as f64 * b,
-        ];
+        // Only cells next to occupied ones add anything: walk the occupied cells' bounds grown
+        // by one cell (in a sparse volume most corner rays miss that box entirely).
+        let Some((c_lo, c_hi)) = self.occupied_bounds else {
+            return;
+        };
+        let lo = c_lo.map(|c| (c as f64 - 1.0) * b);
+        let hi = c_hi.map(|c| (c as f64 + 2.0) * b);
         let Some((t_in, t_out)) = ray_box(o, inv, lo, hi) else {
             return;
         };
@@ -172,6 +226,10 @@ impl LeafGrid {
             }
         }
         let mut t = t_in;
+        // Whether this cell's whole neighbourhood is untested (the first cell, or one after an
+        // occupied cell); otherwise only the face the last step brought in is new.
+        let mut whole = true;
+        let mut came_from: (usize, usize) = (0, 0);
         loop {
             let a = if t_max[0] <= t_max[1] && t_max[0] <= t_max[2] {
                 0
@@ -201,12 +259,20 @@ impl LeafGrid {
                 if let Some(h) = hash.as_deref_mut() {
                     self.record_neighbours(pi, h);
                 }
-                for &off in &self.offsets {
+                // Each occupied neighbour's dilated box once per run of empty cells: its whole
+                // stretch of the ray is added when it first enters the neighbourhood, so later
+                // cells of the run test only the face their step brought in.
+                let candidates: &[Neighbour] = if whole {
+                    &self.around
+                } else {
+                    &self.faces[came_from.0][came_from.1]
+                };
+                for &(off, dc) in candidates {
                     let ni = (pi as isize + off) as usize;
                     if !self.occupied[ni] {
                         continue;
                     }
-                    let c = self.coords_of_padded(ni);
+                    let c = [cell[0] + dc[0], cell[1] + dc[1], cell[2] + dc[2]];
                     let blo = [
                         c[0] as f64 * b - margin,
                         c[1] as f64 * b - margin,
@@ -224,10 +290,14 @@ impl LeafGrid {
                     }
                 }
             }
+            // An occupied cell covers its own stretch but tests no neighbours, so the next empty
+            // cell must test its whole neighbourhood.
+            whole = self.occupied[pi] || (!self.exact && self.near[pi]);
             if t_next >= t_out {
                 break;
             }
             t = t_next;
+            came_from = (a, usize::from(step[a] > 0));
             cell[a] += step[a];
             if cell[a] < -1 || cell[a] > self.dims[a] as isize {
                 break;
@@ -245,9 +315,17 @@ mod tests {
 
     #[test]
     fn walk_covers_the_dilated_occupied_leaves_exactly_or_within_a_leaf() {
-        // Random sparse occupancy; the walk's intervals must equal {t : dist∞(p(t), U) <= m}.
-        let n = 41;
-        let mut seed = 3u64;
+        // Sparse to dense occupancy, so that runs of empty cells follow occupied ones (where the
+        // walk tests whole neighbourhoods again) as well as empty space.
+        for (count, seed) in [(6, 3), (25, 5), (80, 7)] {
+            walk_case(count, seed, 41);
+        }
+    }
+
+    /// The walk's intervals must equal {t : dist∞(p(t), U) <= m} for `count` random occupied
+    /// voxels in an n³ volume.
+    fn walk_case(count: usize, seed: u64, n: usize) {
+        let mut seed = seed;
         let mut rnd = || {
             seed = seed
                 .wrapping_mul(6364136223846793005)
@@ -255,7 +333,7 @@ mod tests {
             (seed >> 11) as f64 / (1u64 << 53) as f64
         };
         let mut d = vec![0u8; n * n * n];
-        for _ in 0..6 {
+        for _ in 0..count {
             let c = [
                 (rnd() * n as f64) as usize,
                 (rnd() * n as f64) as usize,
@@ -282,7 +360,7 @@ mod tests {
                 (lo, [lo[0] + 8.0, lo[1] + 8.0, lo[2] + 8.0])
             })
             .collect();
-        assert!(!boxes.is_empty());
+        assert!(!boxes.is_empty() && boxes.len() < occ.levels[0].len());
         for _ in 0..300 {
             let o = [
                 rnd() * 80.0 - 20.0,
