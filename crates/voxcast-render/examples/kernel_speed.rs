@@ -160,7 +160,14 @@ fn main() -> Result<(), Box<dyn Error>> {
             // The renderer's defaults: lists over 16³-cell nodes, refining with the leaf bitmap.
             let list_level = 1;
             let list_side = renderer.tree.leaf_size << list_level;
-            let k = choose_k(&rays, &wfv, renderer.volume.dims, list_side, 8).unwrap_or(1);
+            let k = choose_k(
+                &rays,
+                &wfv,
+                renderer.volume.dims,
+                list_side,
+                voxcast_render::frame::MAX_K,
+            )
+            .unwrap_or(1);
             let mode = ListMode::Approximate { k };
             let grid = LeafGrid::new(&renderer.tree, &occupancy, list_level);
             let mut stage1 = Stage1::new(&renderer.tree, &grid, rays, wfv, step, mode, false);

@@ -60,7 +60,14 @@ fn main() -> Result<(), Box<dyn Error>> {
         let az = 360.0 * view as f64 / views as f64;
         let camera = Camera::orbit(dims, [1.0; 3], az, 20.0, 1.0, false);
         let rays = camera.ray_gen(size, size)?;
-        let k = choose_k(&rays, &wfv, dims, grid.leaf_size as usize, 8).unwrap_or(1);
+        let k = choose_k(
+            &rays,
+            &wfv,
+            dims,
+            grid.leaf_size as usize,
+            voxcast_render::frame::MAX_K,
+        )
+        .unwrap_or(1);
         let mode = ListMode::Approximate { k };
         let mut stage1 = Stage1::new(&tree, &grid, rays, wfv, 1.0, mode, false);
         let t0 = Instant::now();

@@ -257,6 +257,10 @@ fn overlap_length(a: Spans, b: Spans) -> f64 {
 pub const DEFAULT_LEAF_SIZE: usize = 8;
 /// Default edge of the nodes stage 1 walks.
 pub const DEFAULT_LIST_LEAF: usize = 16;
+/// Largest approximation k tried (Proposition 1 picks the largest that holds for the camera).
+/// 16 (one corner ray per tile corner) where the camera allows it cuts stage 1 to a third
+/// (aneurism 512²: 3.9 → 1.3 ms, foot 3.1 → 1.0 ms) for a wider margin that refining skips.
+pub const MAX_K: usize = TILE;
 
 /// Sample indices any ray of the frame can have inside the volume's sample domain.
 fn sample_window(
@@ -291,6 +295,89 @@ fn sample_window(
         (lo / step).floor() as u32,
         ((hi / step).ceil() + 1.0).min(u32::MAX as f64 - 1.0) as u32,
     ]
+}
+
+/// Stage 1 and stage 2 on the same `threads` threads, for in-memory volumes: every thread
+/// claims the next tile number and, when that tile is not produced yet and no other thread is
+/// producing, produces tiles up to it itself (pushing each as it is done, so threads waiting
+/// on earlier tiles start at once), then samples it. No thread idles while there is stage-1
+/// work, and none competes for a core with a separate stage-1 thread: on 2 cores a third,
+/// producing thread made every frame pay for its walks as preemption of a worker, and workers
+/// waited on it across empty regions, where tiles cost stage 2 nothing (fuel 512²: frame /
+/// stage-2 busy 1.13 → see docs/design/volume-rendering.md). Returns stage 1's busy spans and
+/// its traced rays; `done` receives each thread's state.
+fn cooperative<'a, P, D>(
+    start: Instant,
+    threads: usize,
+    queue: &TileQueue,
+    tiles: &[(usize, usize)],
+    stage1: &mut Stage1<'a>,
+    process: &P,
+    done: D,
+) -> (Spans, u64)
+where
+    P: Fn(&mut WorkerState, TileWork) + Sync,
+    D: Fn(WorkerState) + Sync,
+{
+    struct Producer<'s, 'a> {
+        stage1: &'s mut Stage1<'a>,
+        next: usize,
+        spans: Spans,
+        traced: u64,
+    }
+    let producer = Mutex::new(Producer {
+        stage1,
+        next: 0,
+        spans: Vec::new(),
+        traced: 0,
+    });
+    let run = || {
+        let mut st = WorkerState::new();
+        while let Some(i) = queue.claim() {
+            let mut round = 0;
+            let work = loop {
+                if let Some(w) = queue.try_take(i) {
+                    break Some(w);
+                }
+                if queue.is_closed() {
+                    // Closed only once every tile is produced: this one came in after the
+                    // first look.
+                    break queue.try_take(i);
+                }
+                if let Ok(mut p) = producer.try_lock() {
+                    let p = &mut *p;
+                    while p.next <= i {
+                        let j = p.next;
+                        let t0 = start.elapsed().as_secs_f64();
+                        let (x0, y0) = tiles[j];
+                        let work = p.stage1.tile(j, x0, y0);
+                        p.traced += u64::from(work.traced_rays);
+                        p.spans.push((t0, start.elapsed().as_secs_f64()));
+                        queue.push(j, work);
+                        p.next += 1;
+                    }
+                    if p.next == tiles.len() {
+                        queue.close();
+                    }
+                    continue;
+                }
+                crate::tile_queue::pause(&mut round);
+            };
+            match work {
+                Some(w) => process(&mut st, w),
+                None => break,
+            }
+        }
+        done(st);
+    };
+    std::thread::scope(|s| {
+        for _ in 1..threads {
+            s.spawn(run);
+        }
+        run();
+    });
+    let p = producer.into_inner().unwrap_or_else(|e| e.into_inner());
+    (p.spans, p.traced)
 }
 
 impl Renderer {
@@ -482,7 +569,7 @@ impl Renderer {
                     }
                     k
                 }
-                None => choose_k(&rays, &wfv, volume.dims, list_side, 8).unwrap_or_default(),
+                None => choose_k(&rays, &wfv, volume.dims, list_side, MAX_K).unwrap_or_default(),
             };
             let margin = approximation_margin(&rays, &wfv, volume.dims, k.max(1));
             if k == 0 {
@@ -627,45 +714,57 @@ impl Renderer {
             }
             st.spans.push((t0, start.elapsed().as_secs_f64()));
         };
-        // With one thread the stages alternate on it (one core's worth of work); with more,
-        // stage 1 gets its own thread beside `threads` workers and mostly sleeps.
+        // Paged volumes: stage 1 has its own thread beside `threads` workers, so that it reads
+        // (prefetches) the bricks of tiles ahead while the workers sample; with one thread the
+        // stages alternate on it. In memory the workers do stage 1 themselves (`cooperative`).
         let inline = threads == 1;
         let mut inline_state = WorkerState::new();
-        std::thread::scope(|s| {
-            for _ in 0..if inline { 0 } else { threads } {
-                s.spawn(|| {
-                    let mut st = WorkerState::new();
-                    while let Some(work) = queue.pop() {
-                        process(&mut st, work);
-                    }
+        if self.paged.is_none() {
+            let (spans, n) =
+                cooperative(start, threads, &queue, tiles, &mut stage1, &process, |st| {
                     if let Ok(mut r) = worker_results.lock() {
                         r.push((st.spans, st.counters, st.first));
                     }
                 });
-            }
-            for (i, &(x0, y0)) in tiles.iter().enumerate() {
-                queue.wait_for_room(i);
-                let t0 = start.elapsed().as_secs_f64();
-                let mut work = stage1.tile(i, x0, y0);
-                traced += u64::from(work.traced_rays);
-                if let Some(pv) = &self.paged {
-                    work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
-                    if let Err(e) = pv.acquire(&work.bricks) {
-                        stage1_error = Some(e);
-                        break;
+            stage1_spans = spans;
+            traced = n;
+        } else {
+            std::thread::scope(|s| {
+                for _ in 0..if inline { 0 } else { threads } {
+                    s.spawn(|| {
+                        let mut st = WorkerState::new();
+                        while let Some(work) = queue.pop() {
+                            process(&mut st, work);
+                        }
+                        if let Ok(mut r) = worker_results.lock() {
+                            r.push((st.spans, st.counters, st.first));
+                        }
+                    });
+                }
+                for (i, &(x0, y0)) in tiles.iter().enumerate() {
+                    queue.wait_for_room(i);
+                    let t0 = start.elapsed().as_secs_f64();
+                    let mut work = stage1.tile(i, x0, y0);
+                    traced += u64::from(work.traced_rays);
+                    if let Some(pv) = &self.paged {
+                        work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                        if let Err(e) = pv.acquire(&work.bricks) {
+                            stage1_error = Some(e);
+                            break;
+                        }
+                    }
+                    stage1_spans.push((t0, start.elapsed().as_secs_f64()));
+                    queue.push(i, work);
+                    if inline {
+                        if let Some(w) = queue.pop() {
+                            process(&mut inline_state, w);
+                        }
                     }
                 }
-                stage1_spans.push((t0, start.elapsed().as_secs_f64()));
-                queue.push(i, work);
-                if inline {
-                    if let Some(w) = queue.pop() {
-                        process(&mut inline_state, w);
-                    }
-                }
-            }
-            queue.close();
-        });
-        if inline {
+                queue.close();
+            });
+        }
+        if inline && self.paged.is_some() {
             if let Ok(mut r) = worker_results.lock() {
                 r.push((
                     inline_state.spans,

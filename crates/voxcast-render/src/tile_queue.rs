@@ -25,7 +25,7 @@ pub struct TileQueue {
     producer_parked: AtomicBool,
 }
 
-fn pause(round: &mut u32) {
+pub(crate) fn pause(round: &mut u32) {
     *round += 1;
     if *round < 128 {
         std::hint::spin_loop();
@@ -68,6 +68,26 @@ impl TileQueue {
     /// No more tiles will come (the end, or an error in stage 1).
     pub fn close(&self) {
         self.closed.store(true, Ordering::Release);
+    }
+
+    /// Claims the next slot number without waiting for its tile; `None` when all are claimed.
+    /// The claimer then takes the tile with [`Self::try_take`] (or produces it first).
+    pub fn claim(&self) -> Option<usize> {
+        let i = self.claimed.fetch_add(1, Ordering::SeqCst);
+        (i < self.slots.len()).then_some(i)
+    }
+
+    /// Tile `i` if it has been produced.
+    pub fn try_take(&self, i: usize) -> Option<TileWork> {
+        if self.produced.load(Ordering::Acquire) <= i {
+            return None;
+        }
+        self.slots[i].lock().ok().and_then(|mut s| s.take())
+    }
+
+    /// Whether no more tiles will come.
+    pub fn is_closed(&self) -> bool {
+        self.closed.load(Ordering::Acquire)
     }
 
     /// The next unclaimed tile, once produced; `None` when all are taken or the queue closed

@@ -231,6 +231,8 @@ ACCEL_DEFAULTS: dict[str, Any] = {
     "early_termination": 0.99,
 }
 REFERENCE: dict[str, Any] = {"accel": False}
+#: Frames per view (median) in the thread-scaling runs.
+SCALING_REPEATS = 3
 
 #: The issue's VTK reference workload, measured first in every run to tell how busy the
 #: machine is: Marschner-Lobb 256^3 uint8, opacity ramp 0 -> 0.2 over values 100-255, white,
@@ -822,16 +824,22 @@ class _Case:
         return self._cameras[key]
 
     def vox(
-        self, view: dict[str, Any], size: tuple[int, int], **options: Any
+        self,
+        view: dict[str, Any],
+        size: tuple[int, int],
+        *,
+        repeats: int | None = None,
+        **options: Any,
     ) -> tuple[float, np.ndarray, dict[str, Any]]:
-        """(median seconds over repeats, over-black RGB, stats of the last run)."""
+        """(median seconds over repeats, over-black RGB, stats of the median run)."""
         opts = dict(options)
         threads = int(opts.pop("threads", self.threads))
         cam = self.camera(view)
         secs = []
         img: Any = None
         st: dict[str, Any] = {}
-        for _ in range(self.repeats):
+        runs: list[tuple[float, dict[str, Any]]] = []
+        for _ in range(self.repeats if repeats is None else max(1, int(repeats))):
             t0 = time.perf_counter()
             img, st = self.backend.render(
                 self.prepared,
@@ -843,6 +851,9 @@ class _Case:
                 **opts,
             )
             secs.append(time.perf_counter() - t0)
+            runs.append((secs[-1], st))
+        # The stats of the run whose time is the median, so that stage times match the time.
+        st = sorted(runs, key=lambda r: r[0])[len(runs) // 2][1]
         img = np.asarray(img)
         if img.shape[:2] != (size[1], size[0]):
             raise ValueError(
@@ -877,6 +888,7 @@ class _Case:
         threads: int | None = None,
         *,
         grab: bool = False,
+        repeats: int | None = None,
     ) -> tuple[float, np.ndarray | None]:
         """(median seconds over repeats of ``Render()``, the frame read back if ``grab``)."""
         assert self.vtk is not None
@@ -884,7 +896,8 @@ class _Case:
         if self.vtk.size != tuple(size) or self.vtk.threads != t or self.vtk.step != self.step:
             self.vtk.configure(size, self.step, t)
         self.vtk.set_view(self._pose(view))
-        secs = [self.vtk.render() for _ in range(self.repeats)]
+        n = self.repeats if repeats is None else max(1, int(repeats))
+        secs = [self.vtk.render() for _ in range(n)]
         img = self.vtk.image().astype(np.float64) if grab else None
         return float(common.median(secs)), img
 
@@ -1153,8 +1166,11 @@ def bench_dataset(
     del ref4["images"], refs
 
     # thread scaling 1 -> threads: both counts again, alternating view by view (a drift in the
-    # machine's load then hits both alike)
-    scaling: dict[str, Any] = {"threads": [1, threads]}
+    # machine's load then hits both alike), each view the median of SCALING_REPEATS frames: on
+    # this shared 2-vCPU guest single frames of a short (10 ms) render came out bimodal, every
+    # few frames as slow as one thread (fuel 1-thread 15 ms, 2-thread 8.5-10 or 13-17 ms)
+    reps = max(SCALING_REPEATS, case.repeats)
+    scaling: dict[str, Any] = {"threads": [1, threads], "repeats": reps}
     if threads > 1:
         counts = (1, threads)
         for t in counts:
@@ -1167,12 +1183,12 @@ def bench_dataset(
                 case.vtk_render(views[0], wh, threads=t)
         for view in views:
             for t in counts:
-                s, _, st = case.vox(view, wh, **dict(accel_opts, threads=t))
+                s, _, st = case.vox(view, wh, repeats=reps, **dict(accel_opts, threads=t))
                 vox_t[t].append(s)
                 vox_st[t].append(st)
             if vtk is not None:
                 for t in counts:
-                    vtk_t[t].append(case.vtk_render(view, wh, threads=t)[0])
+                    vtk_t[t].append(case.vtk_render(view, wh, threads=t, repeats=reps)[0])
         tools = {"voxcast": vox_t} if vtk is None else {"voxcast": vox_t, "vtk": vtk_t}
         for tool, secs in tools.items():
             m1, mt = common.median(secs[1]), common.median(secs[threads])
