@@ -34,7 +34,10 @@ pub struct LeafGrid {
     /// The 27 neighbourhood as (padded linear offset, cell offset), and per step axis and
     /// direction the 9 neighbours a step brings in (the neighbourhood's new leading face).
     around: [Neighbour; 27],
-    faces: [[[Neighbour; 9]; 2]; 3],
+    /// Per padded cell, bit j set when `around[j]` is occupied (0 on the outer ring).
+    neighbours: Vec<u32>,
+    /// Per step axis and direction, the bits of `around` on the neighbourhood's new face.
+    face_bits: [[u32; 2]; 3],
     /// Exact per-leaf occupancy, 1 bit per leaf, unpadded linear index (stage 2's refining map).
     pub bitmap: Vec<u64>,
     /// Cell bounds (inclusive, unpadded) of the occupied cells; `None` when there are none.
@@ -121,8 +124,7 @@ impl LeafGrid {
             }
         }
         let mut around: [Neighbour; 27] = [(0, [0; 3]); 27];
-        let mut faces: [[[Neighbour; 9]; 2]; 3] = [[[(0, [0; 3]); 9]; 2]; 3];
-        let mut filled = [[0usize; 2]; 3];
+        let mut face_bits = [[0u32; 2]; 3];
         let mut j = 0;
         for dz in -1..=1isize {
             for dy in -1..=1isize {
@@ -132,12 +134,26 @@ impl LeafGrid {
                     for a in 0..3 {
                         for (side, want) in [(0, -1), (1, 1)] {
                             if e.1[a] == want {
-                                faces[a][side][filled[a][side]] = e;
-                                filled[a][side] += 1;
+                                face_bits[a][side] |= 1 << j;
                             }
                         }
                     }
                     j += 1;
+                }
+            }
+        }
+        let mut neighbours = vec![0u32; n];
+        for z in 1..pdims[2] - 1 {
+            for y in 1..pdims[1] - 1 {
+                for x in 1..pdims[0] - 1 {
+                    let i = x + pdims[0] * (y + pdims[1] * z);
+                    let mut bits = 0u32;
+                    for (j, &(off, _)) in around.iter().enumerate() {
+                        if occupied[(i as isize + off) as usize] {
+                            bits |= 1 << j;
+                        }
+                    }
+                    neighbours[i] = bits;
                 }
             }
         }
@@ -149,7 +165,8 @@ impl LeafGrid {
             near,
             offsets,
             around,
-            faces,
+            neighbours,
+            face_bits,
             bitmap,
             occupied_bounds,
             exact: true,
@@ -262,16 +279,13 @@ impl LeafGrid {
                 // Each occupied neighbour's dilated box once per run of empty cells: its whole
                 // stretch of the ray is added when it first enters the neighbourhood, so later
                 // cells of the run test only the face their step brought in.
-                let candidates: &[Neighbour] = if whole {
-                    &self.around
-                } else {
-                    &self.faces[came_from.0][came_from.1]
-                };
-                for &(off, dc) in candidates {
-                    let ni = (pi as isize + off) as usize;
-                    if !self.occupied[ni] {
-                        continue;
-                    }
+                let mut bits = self.neighbours[pi];
+                if !whole {
+                    bits &= self.face_bits[came_from.0][came_from.1];
+                }
+                while bits != 0 {
+                    let (_, dc) = self.around[bits.trailing_zeros() as usize];
+                    bits &= bits - 1;
                     let c = [cell[0] + dc[0], cell[1] + dc[1], cell[2] + dc[2]];
                     let blo = [
                         c[0] as f64 * b - margin,
