@@ -131,10 +131,10 @@ impl LeafGrid {
                 for dx in -1..=1isize {
                     let e = (offsets[j], [dx, dy, dz]);
                     around[j] = e;
-                    for a in 0..3 {
+                    for (bits, &d) in face_bits.iter_mut().zip(&e.1) {
                         for (side, want) in [(0, -1), (1, 1)] {
-                            if e.1[a] == want {
-                                face_bits[a][side] |= 1 << j;
+                            if d == want {
+                                bits[side] |= 1 << j;
                             }
                         }
                     }

@@ -35,8 +35,8 @@ size (512^2; sample distance ``min(spacing)`` for both renderers, i.e. sampling 
 * the variants (:data:`VARIANTS`) without approximation, without refining, with hash
   refining and without early termination (``early_termination=1``), each against both
   references;
-* thread scaling: 1 thread and ``--threads`` (default 2) alternating view by view, voxcast and
-  VTK;
+* thread scaling: 1 thread and ``--threads`` (default 2) alternating view by view, each view the
+  median of ``SCALING_REPEATS`` frames, voxcast and VTK;
 * screen-size scaling (``--sizes``) on ``--scaling-views`` of the views (a subset of the
   full turn), both renderers.
 
@@ -1436,7 +1436,8 @@ def dataset_targets(entry: dict[str, Any]) -> list[dict[str, Any]]:
             ts,
             ">=",
             TARGET_THREAD_SPEEDUP,
-            "median threads=1 / median threads=2, same views, the two alternating view by view",
+            "median threads=1 / median threads=2, same views, the two alternating view by view, "
+            f"each view the median of {SCALING_REPEATS} frames",
             f"x{_fmt(ts, 2)}",
         ),
     ]
