@@ -1,11 +1,13 @@
 //! One frame: stage 1 (segment lists) and stage 2 (sampling) running concurrently.
 //!
-//! Stage 1 is one thread walking the tiles in Z order and pushing each tile's work into a bounded
-//! queue (the Cell mailbox's role); `threads` stage-2 workers pop tiles as they free up. Both
-//! stages record when they are busy, so a frame reports stage-1 busy time, mean stage-2 busy time
-//! per worker and the time both were busy at once (the data of Figs 5.9 and 6.6).
+//! Stage 1 walks the tiles in Z order and pushes each tile's work into a queue (the Cell mailbox's
+//! role); `threads` stage-2 workers take tiles as they free up. In memory the workers produce the
+//! tiles themselves ([`cooperative`]); paged volumes give stage 1 its own thread, which pins each
+//! tile's bricks ahead of the workers through a bounded queue. Both stages record when they are
+//! busy, so a frame reports stage-1 busy time, mean stage-2 busy time per worker and the time both
+//! were busy at once (the data of Figs 5.9 and 6.6).
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, TryLockError};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -303,9 +305,9 @@ fn sample_window(
 /// on earlier tiles start at once), then samples it. No thread idles while there is stage-1
 /// work, and none competes for a core with a separate stage-1 thread: on 2 cores a third,
 /// producing thread made every frame pay for its walks as preemption of a worker, and workers
-/// waited on it across empty regions, where tiles cost stage 2 nothing (fuel 512²: frame /
-/// stage-2 busy 1.13 → see docs/design/volume-rendering.md). Returns stage 1's busy spans and
-/// its traced rays; `done` receives each thread's state.
+/// waited on it across empty regions, where tiles cost stage 2 nothing (fuel 512² frames
+/// 6.6 → 5.7–6.0 ms; docs/design/volume-rendering.md). Returns stage 1's busy spans and its
+/// traced rays; `done` receives each thread's state.
 fn cooperative<'a, P, D>(
     start: Instant,
     threads: usize,
@@ -344,7 +346,16 @@ where
                     // first look.
                     break queue.try_take(i);
                 }
-                if let Ok(mut p) = producer.try_lock() {
+                let mut p = match producer.try_lock() {
+                    Ok(p) => p,
+                    Err(TryLockError::WouldBlock) => {
+                        crate::tile_queue::pause(&mut round);
+                        continue;
+                    }
+                    // A producer panicked: no more tiles will come; stop instead of waiting.
+                    Err(TryLockError::Poisoned(_)) => break None,
+                };
+                {
                     let p = &mut *p;
                     while p.next <= i {
                         let j = p.next;
@@ -359,9 +370,7 @@ where
                     if p.next == tiles.len() {
                         queue.close();
                     }
-                    continue;
                 }
-                crate::tile_queue::pause(&mut round);
             };
             match work {
                 Some(w) => process(&mut st, w),
