@@ -13,11 +13,12 @@ import base64
 import json
 import os
 import struct
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .imaging import _write_atomic
 
 FORMATS = (".ply", ".obj", ".glb", ".vtp")
 
@@ -77,16 +78,7 @@ class Mesh:
                 f"{p}: unknown mesh format {suffix!r}; use one of {', '.join(FORMATS)}"
             )
         data = writers[suffix](self)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=suffix)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return p
+        return _write_atomic(p, lambda f: f.write(data))
 
 
 @dataclass

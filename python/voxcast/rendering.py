@@ -21,7 +21,6 @@ import itertools
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from . import _native
+from .imaging import _write_atomic
 
 __all__ = [
     "Camera",
@@ -341,17 +341,8 @@ class TransferFunction:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Writes JSON (to a temporary name, then renamed)."""
-        p = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=p.parent or ".", prefix=p.name + ".", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(self.to_dict(), f, indent=1)
-                f.write("\n")
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return p
+        text = json.dumps(self.to_dict(), indent=1) + "\n"
+        return _write_atomic(Path(path), lambda f: f.write(text.encode()))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TransferFunction:

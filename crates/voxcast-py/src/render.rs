@@ -247,7 +247,7 @@ impl NativeRenderer {
             .map_err(to_py)?;
         let shape = [image.height, image.width, 4];
         let arr = if float_output {
-            let flat: Vec<f32> = image.rgba.as_flattened().to_vec();
+            let flat: Vec<f32> = image.rgba.into_flattened();
             numpy::PyArray1::from_vec(py, flat)
                 .reshape(shape)?
                 .into_any()

@@ -260,6 +260,35 @@ impl RayGen {
     }
 }
 
+/// Views the kernels and frames are tested on beside random orbits: straight down the z axis
+/// (orthographic and perspective, up along y), from inside the volume, and side-on along x, for
+/// a volume of about 24³ voxels.
+#[cfg(test)]
+pub(crate) fn special_cameras() -> [Camera; 4] {
+    let down = |projection| Camera {
+        eye: [11.5, 11.5, 80.0],
+        target: [11.5, 11.5, 0.0],
+        up: [0.0, 1.0, 0.0],
+        projection,
+    };
+    [
+        down(Projection::Orthographic { height: 30.0 }),
+        down(Projection::Perspective { fov_y_deg: 40.0 }),
+        Camera {
+            eye: [7.0, 9.0, 12.0],
+            target: [20.0, 12.0, 11.0],
+            up: [0.0, 0.0, 1.0],
+            projection: Projection::Perspective { fov_y_deg: 90.0 },
+        },
+        Camera {
+            eye: [-40.0, 3.0, 5.0],
+            target: [0.0, 3.0, 5.0],
+            up: [0.0, 0.0, 1.0],
+            projection: Projection::Orthographic { height: 60.0 },
+        },
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

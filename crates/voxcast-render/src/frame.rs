@@ -69,10 +69,9 @@ pub struct RenderOptions {
     pub shading: Option<Shading>,
     /// Straight (r, g, b, a) in 0..1, composited behind the volume.
     pub background: [f32; 4],
-    /// Tiles stage 1 may run ahead of stage 2. In-memory volumes queue the whole frame: tiles
-    /// of empty space take stage 2 nothing but stage 1 a walk, so a short queue starves the
-    /// workers there (fuel 512²: 10.1 → 6.6 ms a frame at 1024 against 32). Paged volumes
-    /// queue at most this many tiles, since each holds its bricks pinned until rendered.
+    /// Paged volumes: tiles stage 1 may run ahead of stage 2 (each holds its bricks pinned
+    /// until rendered). In memory the workers produce tiles as they need them, so no bound
+    /// applies.
     pub queue_tiles: usize,
     /// Fill [`Image::rgba8`] (bytes, converted by the workers tile by tile) instead of
     /// [`Image::rgba`]: a 512² frame's serial float-to-byte pass cost ~1 ms.
@@ -660,12 +659,7 @@ impl Renderer {
         let setup = start.elapsed().as_secs_f64();
         stats.setup_secs = setup;
 
-        let queue_tiles = if self.paged.is_some() {
-            opts.queue_tiles
-        } else {
-            tiles.len()
-        };
-        let queue = TileQueue::new(tiles.len(), queue_tiles.max(1));
+        let queue = TileQueue::new(tiles.len(), opts.queue_tiles);
         let image_slot = Mutex::new((&mut image, &mut image8));
         let worker_results: Mutex<Vec<(Spans, TileCounters, f64)>> = Mutex::new(Vec::new());
         let mut stage1_spans: Spans = Vec::new();
@@ -1106,21 +1100,8 @@ mod tests {
     fn degenerate_and_inside_views_render() {
         let r = Renderer::new(blobs(24), WorldFromVoxel::identity(), 4).unwrap();
         let tf = tf();
-        // Straight down the z axis (up along y) and from inside the volume.
-        for cam in [
-            Camera {
-                eye: [11.5, 11.5, 80.0],
-                target: [11.5, 11.5, 0.0],
-                up: [0.0, 1.0, 0.0],
-                projection: Projection::Perspective { fov_y_deg: 40.0 },
-            },
-            Camera {
-                eye: [7.0, 9.0, 12.0],
-                target: [20.0, 12.0, 11.0],
-                up: [0.0, 0.0, 1.0],
-                projection: Projection::Perspective { fov_y_deg: 90.0 },
-            },
-        ] {
+        // Straight down an axis, from inside the volume, side-on.
+        for cam in crate::camera::special_cameras() {
             let base = RenderOptions {
                 width: 32,
                 height: 32,

@@ -28,13 +28,10 @@ pub struct LeafGrid {
     /// Padded dims (`dims + 4`).
     pdims: [usize; 3],
     occupied: Vec<bool>,
-    /// Any of the 27 neighbours (self included) occupied.
-    near: Vec<bool>,
-    offsets: [isize; 27],
-    /// The 27 neighbourhood as (padded linear offset, cell offset), and per step axis and
-    /// direction the 9 neighbours a step brings in (the neighbourhood's new leading face).
+    /// The 27 neighbourhood (self included) as (padded linear offset, cell offset).
     around: [Neighbour; 27],
-    /// Per padded cell, bit j set when `around[j]` is occupied (0 on the outer ring).
+    /// Per padded cell, bit j set when `around[j]` is occupied (0 on the outer ring, which the
+    /// walk never visits); a cell is near something iff its mask is non-zero.
     neighbours: Vec<u32>,
     /// Per step axis and direction, the bits of `around` on the neighbourhood's new face.
     face_bits: [[u32; 2]; 3],
@@ -69,20 +66,12 @@ impl LeafGrid {
         let pdims = [dims[0] + 4, dims[1] + 4, dims[2] + 4];
         let n = pdims[0] * pdims[1] * pdims[2];
         let mut occupied = vec![false; n];
-        for z in 0..dims[2] {
-            for y in 0..dims[1] {
-                for x in 0..dims[0] {
-                    if occupancy.levels[level][x + dims[0] * (y + dims[1] * z)] {
-                        occupied[(x + 2) + pdims[0] * ((y + 2) + pdims[1] * (z + 2))] = true;
-                    }
-                }
-            }
-        }
         let mut occupied_bounds: Option<([usize; 3], [usize; 3])> = None;
         for z in 0..dims[2] {
             for y in 0..dims[1] {
                 for x in 0..dims[0] {
                     if occupancy.levels[level][x + dims[0] * (y + dims[1] * z)] {
+                        occupied[(x + 2) + pdims[0] * ((y + 2) + pdims[1] * (z + 2))] = true;
                         let (lo, hi) = occupied_bounds.get_or_insert(([x, y, z], [x, y, z]));
                         for (a, c) in [x, y, z].into_iter().enumerate() {
                             lo[a] = lo[a].min(c);
@@ -97,43 +86,18 @@ impl LeafGrid {
         for (i, _) in leaves.iter().enumerate().filter(|(_, &b)| b) {
             bitmap[i / 64] |= 1 << (i % 64);
         }
-        // Separable 3×3×3 dilation.
-        let (sx, sy, sz) = (1isize, pdims[0] as isize, (pdims[0] * pdims[1]) as isize);
-        let mut near = occupied.clone();
-        for stride in [sx, sy, sz] {
-            let prev = near.clone();
-            for i in 0..n as isize {
-                if prev[i as usize] {
-                    continue;
-                }
-                let a = i - stride;
-                let b = i + stride;
-                if (a >= 0 && prev[a as usize]) || (b < n as isize && prev[b as usize]) {
-                    near[i as usize] = true;
-                }
-            }
-        }
-        let mut offsets = [0isize; 27];
-        let mut j = 0;
-        for dz in -1..=1isize {
-            for dy in -1..=1isize {
-                for dx in -1..=1isize {
-                    offsets[j] = dx * sx + dy * sy + dz * sz;
-                    j += 1;
-                }
-            }
-        }
+        let (sy, sz) = (pdims[0] as isize, (pdims[0] * pdims[1]) as isize);
         let mut around: [Neighbour; 27] = [(0, [0; 3]); 27];
         let mut face_bits = [[0u32; 2]; 3];
         let mut j = 0;
         for dz in -1..=1isize {
             for dy in -1..=1isize {
                 for dx in -1..=1isize {
-                    let e = (offsets[j], [dx, dy, dz]);
-                    around[j] = e;
-                    for (bits, &d) in face_bits.iter_mut().zip(&e.1) {
+                    let d = [dx, dy, dz];
+                    around[j] = (dx + dy * sy + dz * sz, d);
+                    for (bits, &da) in face_bits.iter_mut().zip(&d) {
                         for (side, want) in [(0, -1), (1, 1)] {
-                            if d == want {
+                            if da == want {
                                 bits[side] |= 1 << j;
                             }
                         }
@@ -162,8 +126,6 @@ impl LeafGrid {
             dims,
             pdims,
             occupied,
-            near,
-            offsets,
             around,
             neighbours,
             face_bits,
@@ -173,27 +135,17 @@ impl LeafGrid {
         }
     }
 
-    fn coords_of_padded(&self, i: usize) -> [isize; 3] {
-        let x = i % self.pdims[0];
-        let y = (i / self.pdims[0]) % self.pdims[1];
-        let z = i / (self.pdims[0] * self.pdims[1]);
-        [x as isize - 2, y as isize - 2, z as isize - 2]
-    }
-
-    fn record_neighbours(&self, pi: usize, h: &mut [u32; HASH_WORDS]) {
-        for &off in &self.offsets {
-            let ni = (pi as isize + off) as usize;
-            if self.occupied[ni] {
-                let key = crate::segment_lists::leaf_hash(
-                    self.unpadded_linear(self.coords_of_padded(ni)),
-                );
-                h[(key >> 5) as usize] |= 1 << (key & 31);
-            }
+    /// Sets the hash bits of the occupied leaves around the (unpadded) cell at padded index `pi`.
+    fn record_neighbours(&self, pi: usize, cell: [isize; 3], h: &mut [u32; HASH_WORDS]) {
+        let mut bits = self.neighbours[pi];
+        while bits != 0 {
+            let (_, dc) = self.around[bits.trailing_zeros() as usize];
+            bits &= bits - 1;
+            let c = [cell[0] + dc[0], cell[1] + dc[1], cell[2] + dc[2]];
+            let id = c[0] as usize + self.dims[0] * (c[1] as usize + self.dims[1] * c[2] as usize);
+            let key = crate::segment_lists::leaf_hash(id as u32);
+            h[(key >> 5) as usize] |= 1 << (key & 31);
         }
-    }
-
-    fn unpadded_linear(&self, c: [isize; 3]) -> u32 {
-        (c[0] as usize + self.dims[0] * (c[1] as usize + self.dims[1] * c[2] as usize)) as u32
     }
 
     /// Walks the ray `o + t d` (voxel space; `t ≥ 0` is world arc length) and appends the raw
@@ -263,18 +215,18 @@ impl LeafGrid {
                 // those outside it lie in other visited leaves, which test their own neighbours.
                 push_joined(out, t, t_next);
                 if let Some(h) = hash.as_deref_mut() {
-                    self.record_neighbours(pi, h);
+                    self.record_neighbours(pi, cell, h);
                 }
-            } else if self.near[pi] && !self.exact {
+            } else if self.neighbours[pi] != 0 && !self.exact {
                 // The whole leaf: a superset of its points near occupied neighbours, which
                 // refining then jumps over in stage 2 — one step here instead of 26 slab tests.
                 push_joined(out, t, t_next);
                 if let Some(h) = hash.as_deref_mut() {
-                    self.record_neighbours(pi, h);
+                    self.record_neighbours(pi, cell, h);
                 }
-            } else if self.near[pi] {
+            } else if self.neighbours[pi] != 0 {
                 if let Some(h) = hash.as_deref_mut() {
-                    self.record_neighbours(pi, h);
+                    self.record_neighbours(pi, cell, h);
                 }
                 // Each occupied neighbour's dilated box once per run of empty cells: its whole
                 // stretch of the ray is added when it first enters the neighbourhood, so later
@@ -306,7 +258,7 @@ impl LeafGrid {
             }
             // An occupied cell covers its own stretch but tests no neighbours, so the next empty
             // cell must test its whole neighbourhood.
-            whole = self.occupied[pi] || (!self.exact && self.near[pi]);
+            whole = self.occupied[pi] || (!self.exact && self.neighbours[pi] != 0);
             if t_next >= t_out {
                 break;
             }

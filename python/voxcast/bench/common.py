@@ -771,3 +771,10 @@ def build_line(build: Mapping[str, Any]) -> str | None:
         + f", native extension built {build.get('native_mtime_utc')} "
         f"(sha256 {str(build.get('native_sha256'))[:12]})"
     )
+
+
+def plots_markdown(plots: Sequence[Path]) -> list[str]:
+    """A summary's "Plots" section (image links beside the summary), empty without plots."""
+    if not plots:
+        return []
+    return ["## Plots", "", *(f"![{p.stem}]({p.name})" for p in plots), ""]

@@ -1126,12 +1126,7 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
     L.append("")
     L.append("Index size: IA ≈ 0.7 × 2^n and ≈ 1/9 × T-BON (RM), ≈ 1/8 × T-BON (Jet).")
     L.append("")
-    if plots:
-        L.append("## Plots")
-        L.append("")
-        for p in plots:
-            L.append(f"![{p.stem}]({p.name})")
-        L.append("")
+    L.extend(common.plots_markdown(plots))
     return "\n".join(L)
 
 

@@ -1906,12 +1906,7 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
                 f"{_fmt(_num(r['stats_median'].get('num_samples')), 0)} |"
             )
         L.append("")
-    if plots:
-        L.append("## Plots")
-        L.append("")
-        for p in plots:
-            L.append(f"![{p.stem}]({p.name})")
-        L.append("")
+    L.extend(common.plots_markdown(plots))
     return "\n".join(L)
 
 

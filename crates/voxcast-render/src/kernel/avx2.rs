@@ -13,7 +13,7 @@
 
 use core::arch::x86_64::*;
 
-use super::lanes::{check, Feeder, Lane};
+use super::lanes::{check, read_rows, Feeder, Lane};
 use super::{scalar, KernelCtx, TileCounters};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
 use crate::transfer_function::TABLE_LEN;
@@ -152,18 +152,12 @@ unsafe fn load_rows<const ES: i32>(
     row_z: usize,
 ) -> [__m256i; 4] {
     let mut b = [0u32; W];
-    let mut r = [[0u32; W]; 4];
-    // SAFETY: `b` and each `r[i]` hold 8 u32; the words read are readable by the caller's promise.
+    // SAFETY: `b` and each row array hold 8 u32; the words read are readable by the caller's
+    // promise.
     unsafe {
         _mm256_storeu_si256(b.as_mut_ptr().cast(), base);
-        for l in 0..W {
-            let p = data.add(b[l] as usize * ES as usize);
-            r[0][l] = p.cast::<u32>().read_unaligned();
-            r[1][l] = p.add(row_y).cast::<u32>().read_unaligned();
-            r[2][l] = p.add(row_z).cast::<u32>().read_unaligned();
-            r[3][l] = p.add(row_y + row_z).cast::<u32>().read_unaligned();
-        }
-        r.map(|a| _mm256_loadu_si256(a.as_ptr().cast()))
+        read_rows(data, &b, ES as usize, row_y, row_z)
+            .map(|a| _mm256_loadu_si256(a.as_ptr().cast()))
     }
 }
 

@@ -280,6 +280,35 @@ fn pixel_rays_x4(ctx: &KernelCtx<'_>, px: [f64; 4], py: [f64; 4]) -> [Geometry; 
     })
 }
 
+/// The 32-bit words at sample indices `base`, `base + sy`, `base + sz` and `base + sy + sz` of
+/// every lane (rows (y, z), (y + 1, z), (y, z + 1), (y + 1, z + 1); each word a sample and its +x
+/// neighbour): the 8 trilinear corners, read with plain loads for the SIMD kernels to load as
+/// vectors. `es` is the sample size in bytes.
+///
+/// # Safety
+/// For every lane, 4 bytes at `data + base * es + {0, row_y, row_z, row_y + row_z}` are readable.
+#[inline(always)]
+pub(super) unsafe fn read_rows<const W: usize>(
+    data: *const u8,
+    base: &[u32; W],
+    es: usize,
+    row_y: usize,
+    row_z: usize,
+) -> [[u32; W]; 4] {
+    let mut r = [[0u32; W]; 4];
+    for (l, &b) in base.iter().enumerate() {
+        // SAFETY: readable by the caller's promise.
+        unsafe {
+            let p = data.add(b as usize * es);
+            r[0][l] = p.cast::<u32>().read_unaligned();
+            r[1][l] = p.add(row_y).cast::<u32>().read_unaligned();
+            r[2][l] = p.add(row_z).cast::<u32>().read_unaligned();
+            r[3][l] = p.add(row_y + row_z).cast::<u32>().read_unaligned();
+        }
+    }
+    r
+}
+
 /// Why a SIMD kernel hands a tile to the scalar kernel instead.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Fallback {
@@ -638,32 +667,7 @@ pub(super) mod test_support {
         let dims = [24, 24, 24];
         for u16_codes in [false, true] {
             let vol = volume(dims, u16_codes, 3);
-            for camera in [
-                Camera {
-                    eye: [11.5, 11.5, 80.0],
-                    target: [11.5, 11.5, 0.0],
-                    up: [0.0, 1.0, 0.0],
-                    projection: Projection::Orthographic { height: 30.0 },
-                },
-                Camera {
-                    eye: [11.5, 11.5, 80.0],
-                    target: [11.5, 11.5, 0.0],
-                    up: [0.0, 1.0, 0.0],
-                    projection: Projection::Perspective { fov_y_deg: 40.0 },
-                },
-                Camera {
-                    eye: [7.0, 9.0, 12.0],
-                    target: [20.0, 12.0, 11.0],
-                    up: [0.0, 0.0, 1.0],
-                    projection: Projection::Perspective { fov_y_deg: 90.0 },
-                },
-                Camera {
-                    eye: [-40.0, 3.0, 5.0],
-                    target: [0.0, 3.0, 5.0],
-                    up: [0.0, 0.0, 1.0],
-                    projection: Projection::Orthographic { height: 60.0 },
-                },
-            ] {
+            for camera in crate::camera::special_cameras() {
                 for (mode, refining) in [
                     (ListMode::Approximate { k: 0 }, true),
                     (ListMode::PerPixel, false),
