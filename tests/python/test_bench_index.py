@@ -46,9 +46,21 @@ def test_quick_index_bench(tmp_path: Path) -> None:
                 "tree_traversal",
                 "total_time",
             }
+        tr = s["total_over_ro_io"]
+        # CPU accounting: every run measured, the floor is CPU time over the cores.
+        for q in d["queries"]:
+            for kind in ("ia", "2n", "tbon"):
+                k = q["kinds"][kind]
+                assert k["median"]["cpu_secs"] >= 0 and k["read_only"]["cpu_secs"] >= 0
+        assert tr["cores"] >= 1 and tr["cpu_secs"] > 0
+        assert (
+            abs(tr["cpu_floor_over_ro_io"] - tr["cpu_secs"] / tr["cores"] / tr["ro_io_secs"]) < 1e-9
+        )
         assert len(s["targets"]) == 5
         assert all(t["pass"] in (True, False, None) for t in s["targets"])
-    assert (tmp_path / "README.md").read_text().startswith("# Isosurface-index benchmark")
+    readme = (tmp_path / "README.md").read_text()
+    assert readme.startswith("# Isosurface-index benchmark")
+    assert "CPU (IA, summed over queries)" in readme
 
 
 def test_needed_samples_counts_corners() -> None:

@@ -4,9 +4,11 @@
 //! falls between grid planes or time steps, triangulated leaf by leaf in parallel, welded across
 //! leaves and batches by their shared grid edges, and handed out as mesh batches.
 //!
-//! Two threads form a pipeline: one traverses and reads, the caller's thread triangulates and
-//! consumes, with at most `queue_batches` fetched batches between them, so traversal and
-//! triangulation overlap the I/O and memory is bounded by the batch size, not the field.
+//! Three stages form a pipeline: one thread traverses and reads, one triangulates (the boxes
+//! of a batch in parallel, each with the seam keys welding needs), and the caller's thread
+//! welds and consumes, with at most `queue_batches` fetched batches and one triangulated batch
+//! between them, so traversal and triangulation overlap the I/O, welding overlaps the next
+//! batch's triangulation, and memory is bounded by the batch size, not the field.
 //!
 //! The cut volume has the three (t, z, y, x) axes other than the cut, in that order; a 3-D store
 //! without a cut is its own volume. Mesh coordinates are `(x, y, z)` = the cut volume's last,
@@ -80,6 +82,8 @@ pub struct CutStats {
     pub payload_bytes: u64,
     pub traversal_secs: f64,
     pub io_secs: f64,
+    /// Busy time of triangulating plus welding (two overlapping stages, so it may exceed the
+    /// wall time they took).
     pub mesh_secs: f64,
     pub total_secs: f64,
     pub vertices: u64,
@@ -138,6 +142,15 @@ type SeamMap = HashMap<u64, u32, std::hash::BuildHasherDefault<EdgeKeyHasher>>;
 /// What the traversal thread hands over: one batch of fetched leaves and its I/O accounting.
 type FetchedBatch = Result<(Vec<Fetched>, voxcast_store::IoStats)>;
 
+/// What the triangulating thread hands over: a fetched batch, its meshes with their seam keys
+/// ([`seam_keys`]) and the seconds triangulating took.
+type MeshedBatch = Result<(
+    Vec<Fetched>,
+    voxcast_store::IoStats,
+    Vec<(Mesh, Vec<u64>)>,
+    f64,
+)>;
+
 /// A fetched leaf: its box on the cut volume's axes and its samples.
 struct Fetched {
     /// Lower corner and extent on the cut volume's three axes.
@@ -146,6 +159,76 @@ struct Fetched {
     /// The leaf's own cubes `[lo, hi)` in box coordinates (the rest is gradient halo).
     cells: [(usize, usize); 3],
     bytes: Vec<u8>,
+}
+
+/// The mesh of a leaf whose samples need converting to `f32` (any type but `u8`) or
+/// interpolating between the cut's two planes.
+#[allow(clippy::too_many_arguments)]
+fn leaf_samples_to_mesh(
+    f: &Fetched,
+    dtype: voxcast_store::DataType,
+    two_planes: bool,
+    cut: Option<(usize, f64)>,
+    w0: f32,
+    w1: f32,
+    level: f32,
+    spacing: [f32; 3],
+) -> std::result::Result<Mesh, String> {
+    // Per-thread scratch: fresh blocks of this size would each fault in new pages (the
+    // allocator hands large blocks back to the kernel).
+    SCRATCH.with(|scratch| {
+        let (vals, interp) = &mut *scratch.borrow_mut();
+        vals.clear();
+        dtype.extend_f32(&f.bytes, vals);
+        let block: &[f32] = if two_planes {
+            interpolate(vals, f, cut.map_or(0, |c| c.0), w0, w1, interp);
+            interp
+        } else {
+            vals
+        };
+        debug_assert_eq!(block.len(), f.dims.iter().product::<usize>());
+        block_cells_to_mesh(block, f.dims, f.cells, level, spacing)
+    })
+}
+
+/// [`seam_keys`] entry of a vertex on a halo edge that no face of the box's own cubes uses.
+const DROPPED: u64 = u64::MAX - 1;
+
+/// Per vertex of a box's mesh, what welding needs (worked out on the triangulating threads,
+/// so that the serial part is one lookup per vertex): the global key
+/// `((t·n1 + z)·n2 + y)·3 + axis` of its grid edge when the edge lies on a face of the box's
+/// cell range (shared with a neighbour box), [`CUBE_PRIVATE`] for a vertex no other box has,
+/// or [`DROPPED`]. `n12` is the cut volume's extent along its middle and last axes.
+fn seam_keys(f: &Fetched, m: &Mesh, n12: [u64; 2]) -> Vec<u64> {
+    let [n1, n2] = n12;
+    let [_, d1, d2] = f.dims;
+    let (d1, d2) = (d1 as u64, d2 as u64);
+    let mut keys = vec![DROPPED; m.vertices.len()];
+    for t in &m.faces {
+        for &v in t {
+            keys[v as usize] = CUBE_PRIVATE;
+        }
+    }
+    let [(z_lo, z_hi), (y_lo, y_hi), (x_lo, x_hi)] = f.cells;
+    // An edge on a face of the box's cell range (not along it) is shared with a neighbour.
+    let on_face =
+        |c: u64, lo: usize, hi: usize, along: bool| !along && (c == lo as u64 || c == hi as u64);
+    for (k, &edge) in keys.iter_mut().zip(&m.edge_keys) {
+        if *k == DROPPED || edge == CUBE_PRIVATE {
+            continue;
+        }
+        let axis = edge % 3;
+        let cell = edge / 3;
+        let (x, y, z) = (cell % d2, (cell / d2) % d1, cell / (d2 * d1));
+        let shared = on_face(x, x_lo, x_hi, axis == 0)
+            || on_face(y, y_lo, y_hi, axis == 1)
+            || on_face(z, z_lo, z_hi, axis == 2);
+        if shared {
+            let g = [z + f.origin[0], y + f.origin[1], x + f.origin[2]];
+            *k = ((g[0] * n1 + g[1]) * n2 + g[2]) * 3 + axis;
+        }
+    }
+    keys
 }
 
 /// Runs the query, calling `on_batch` on the calling thread for every non-empty batch, in order.
@@ -190,18 +273,56 @@ pub fn cut_to_mesh(
     let item = dtype.size();
 
     let (tx, rx) = sync_channel::<FetchedBatch>(options.queue_batches.max(1));
+    // Triangulated batches wait here for welding: while the caller's thread welds one, the
+    // pool triangulates the next (welding is serial and was a third of a cut's meshing time).
+    let (mesh_tx, mesh_rx) = sync_channel::<MeshedBatch>(1);
     let mut traversal = Ok(Default::default());
-    // Takes the receiver so that it is dropped when consuming stops (an error, or the caller's
-    // callback refusing more): the traversal thread's next send then fails and it stops too.
-    let mut consume = |rx: std::sync::mpsc::Receiver<FetchedBatch>| -> Result<()> {
-        // Global vertex ids of edges on leaf faces (the only ones two leaves share).
-        let mut seam: SeamMap = SeamMap::default();
-        let mut next_id = 0u64;
-        let [_, n1, n2] = vshape;
+    let [_, n1, n2] = vshape;
+    // Takes the receiver so that it is dropped when triangulating stops (an error downstream):
+    // the traversal thread's next send then fails and it stops too.
+    let triangulate = |rx: std::sync::mpsc::Receiver<FetchedBatch>,
+                       mesh_tx: std::sync::mpsc::SyncSender<MeshedBatch>| {
         let w0 = (1.0 - weight) as f32;
         let w1 = weight as f32;
         for msg in rx.iter() {
-            let (leaves, io) = msg?;
+            let meshed = msg.and_then(|(leaves, io)| {
+                if options.read_only {
+                    return Ok((leaves, io, Vec::new(), 0.0));
+                }
+                let tm = Instant::now();
+                let meshes: Vec<Result<(Mesh, Vec<u64>)>> = leaves
+                    .par_iter()
+                    .map(|f| {
+                        let mesh = if dtype == voxcast_store::DataType::U8 && !two_planes {
+                            // Bytes are the samples: no conversion.
+                            block_cells_to_mesh(&f.bytes, f.dims, f.cells, level, spacing)
+                        } else {
+                            leaf_samples_to_mesh(f, dtype, two_planes, cut, w0, w1, level, spacing)
+                        }
+                        .map_err(StoreError::invalid)?;
+                        let keys = seam_keys(f, &mesh, [n1, n2]);
+                        Ok((mesh, keys))
+                    })
+                    .collect();
+                let meshes = meshes.into_iter().collect::<Result<Vec<_>>>()?;
+                Ok((leaves, io, meshes, tm.elapsed().as_secs_f64()))
+            });
+            let failed = meshed.is_err();
+            // A closed channel means welding stopped (an error there): stop too.
+            if mesh_tx.send(meshed).is_err() || failed {
+                break;
+            }
+        }
+    };
+    // Takes the receiver so that it is dropped when welding stops (an error, or the caller's
+    // callback refusing more): the triangulating thread's next send then fails and it stops.
+    let mut weld = |rx: std::sync::mpsc::Receiver<MeshedBatch>| -> Result<()> {
+        // Global vertex ids of edges on leaf faces (the only ones two leaves share).
+        let mut seam: SeamMap = SeamMap::default();
+        let mut next_id = 0u64;
+        let mut ids: Vec<u32> = Vec::new();
+        for msg in rx.iter() {
+            let (leaves, io, meshes, triangulate_secs) = msg?;
             stats.batches += 1;
             stats.bytes_read += io.bytes_read;
             stats.requests += io.requests;
@@ -213,62 +334,26 @@ pub fn cut_to_mesh(
                 continue;
             }
             let tm = Instant::now();
-            let meshes: Vec<Result<Mesh>> = leaves
-                .par_iter()
-                .map(|f| {
-                    if dtype == voxcast_store::DataType::U8 && !two_planes {
-                        // Bytes are the samples: no conversion.
-                        return block_cells_to_mesh(&f.bytes, f.dims, f.cells, level, spacing)
-                            .map_err(StoreError::invalid);
-                    }
-                    // Per-thread scratch: fresh blocks of this size would each fault in new
-                    // pages (the allocator hands large blocks back to the kernel).
-                    SCRATCH.with(|scratch| {
-                        let (vals, interp) = &mut *scratch.borrow_mut();
-                        vals.clear();
-                        dtype.extend_f32(&f.bytes, vals);
-                        let block: &[f32] = if two_planes {
-                            interpolate(vals, f, cut.map_or(0, |c| c.0), w0, w1, interp);
-                            interp
-                        } else {
-                            vals
-                        };
-                        debug_assert_eq!(block.len(), f.dims.iter().product::<usize>());
-                        block_cells_to_mesh(block, f.dims, f.cells, level, spacing)
-                            .map_err(StoreError::invalid)
-                    })
-                })
-                .collect();
-            let meshes: Vec<Mesh> = meshes.into_iter().collect::<Result<_>>()?;
             let mut out = CutBatch {
                 mesh: Mesh::default(),
                 first_vertex: next_id,
             };
             // One allocation per output array (an upper bound: seam vertices merge).
-            let nv: usize = meshes.iter().map(|m| m.vertices.len()).sum();
+            let nv: usize = meshes.iter().map(|m| m.0.vertices.len()).sum();
             out.mesh.vertices.reserve_exact(nv);
             out.mesh.normals.reserve_exact(nv);
             out.mesh
                 .faces
-                .reserve_exact(meshes.iter().map(|m| m.faces.len()).sum());
-            for (f, m) in leaves.iter().zip(meshes) {
-                let [_, d1, d2] = f.dims;
+                .reserve_exact(meshes.iter().map(|m| m.0.faces.len()).sum());
+            for (f, (m, keys)) in leaves.iter().zip(&meshes) {
                 let shift = [
                     f.origin[2] as f32 * spacing[0] + origin[0],
                     f.origin[1] as f32 * spacing[1] + origin[1],
                     f.origin[0] as f32 * spacing[2] + origin[2],
                 ];
-                // Vertices on halo edges that no face of the leaf's own cubes uses are dropped.
-                let mut used = vec![false; m.vertices.len()];
-                for t in &m.faces {
-                    for &v in t {
-                        used[v as usize] = true;
-                    }
-                }
-                let [(z_lo, z_hi), (y_lo, y_hi), (x_lo, x_hi)] = f.cells;
-                let mut ids = Vec::with_capacity(m.vertices.len());
-                for (v, &key) in m.edge_keys.iter().enumerate() {
-                    if !used[v] {
+                ids.clear();
+                for (v, &key) in keys.iter().enumerate() {
+                    if key == DROPPED {
                         ids.push(u32::MAX);
                         continue;
                     }
@@ -281,33 +366,11 @@ pub fn cut_to_mesh(
                         next_id += 1;
                         (next_id - 1) as u32
                     };
-                    if key == CUBE_PRIVATE {
-                        ids.push(fresh());
-                        continue;
-                    }
-                    let axis = (key % 3) as usize;
-                    let cell = key / 3;
-                    let x = (cell % d2 as u64) as usize;
-                    let y = ((cell / d2 as u64) % d1 as u64) as usize;
-                    let z = (cell / (d2 as u64 * d1 as u64)) as usize;
-                    // An edge on a face of the leaf's cell box is shared with a neighbour leaf.
-                    let on_face = |c: usize, lo: usize, hi: usize, along: bool| {
-                        !along && (c == lo || c == hi)
-                    };
-                    let shared = on_face(x, x_lo, x_hi, axis == 0)
-                        || on_face(y, y_lo, y_hi, axis == 1)
-                        || on_face(z, z_lo, z_hi, axis == 2);
-                    if !shared {
-                        ids.push(fresh());
-                        continue;
-                    }
-                    let g = [
-                        z as u64 + f.origin[0],
-                        y as u64 + f.origin[1],
-                        x as u64 + f.origin[2],
-                    ];
-                    let gkey = ((g[0] * n1 + g[1]) * n2 + g[2]) * 3 + axis as u64;
-                    ids.push(*seam.entry(gkey).or_insert_with(&mut fresh));
+                    ids.push(if key == CUBE_PRIVATE {
+                        fresh()
+                    } else {
+                        *seam.entry(key).or_insert_with(fresh)
+                    });
                 }
                 out.mesh.faces.extend(
                     m.faces
@@ -317,7 +380,7 @@ pub fn cut_to_mesh(
             }
             stats.vertices += out.mesh.vertices.len() as u64;
             stats.faces += out.mesh.faces.len() as u64;
-            stats.mesh_secs += tm.elapsed().as_secs_f64();
+            stats.mesh_secs += triangulate_secs + tm.elapsed().as_secs_f64();
             if !out.mesh.faces.is_empty() || !out.mesh.vertices.is_empty() {
                 on_batch(out)?;
             }
@@ -354,13 +417,19 @@ pub fn cut_to_mesh(
                 },
             )
         });
-        let consumed = consume(rx);
+        // The sender moves in: welding's receiver ends when triangulating does.
+        let triangulator = s.spawn(|| triangulate(rx, mesh_tx));
+        let consumed = weld(mesh_rx);
+        let triangulated = triangulator.join();
         traversal = producer.join().unwrap_or_else(|_| {
             Err(StoreError::invalid(
                 "internal: the traversal thread panicked",
             ))
         });
-        consumed
+        consumed.and(
+            triangulated
+                .map_err(|_| StoreError::invalid("internal: the triangulating thread panicked")),
+        )
     });
     consumed?;
     let t = traversal?;
@@ -691,5 +760,69 @@ mod tests {
         ));
         assert!(matches!(run(None), Err(StoreError::InvalidArgument(_))));
         assert!(run(Some((1, 4.0))).is_ok());
+    }
+
+    /// A callback that refuses more stops all three stages and its error comes back (no hang,
+    /// however many batches were still in flight); read-only runs produce no batches.
+    #[test]
+    fn a_refusing_callback_stops_the_pipeline() {
+        let dir = tempfile::tempdir().unwrap();
+        let shape = [4usize, 24, 24, 24];
+        let store = write(
+            dir.path(),
+            shape,
+            &field(shape),
+            vec![Region {
+                start: 0,
+                end: 4,
+                steps: 1,
+            }],
+        );
+        let regions = plan_regions(IndexKind::Tbon, &[4, 24, 24, 24], 4, &[], 8).unwrap();
+        let index =
+            StoreIndex::build(&store, IndexKind::Tbon, regions, 1 << 20, &mut |_, _| {}).unwrap();
+        // Tiny batches: many of them queue up behind the refusing callback.
+        let options = CutOptions {
+            min_batch_leaves: 1,
+            max_batch_leaves: 2,
+            ..CutOptions::default()
+        };
+        let mut all = 0;
+        let stats = cut_to_mesh(&store, &index, 100.5, Some((0, 1.0)), &options, &mut |_| {
+            all += 1;
+            Ok(())
+        })
+        .unwrap();
+        assert!(all > 3 && stats.faces > 0, "{all} batches");
+        let mut seen = 0;
+        let refused = cut_to_mesh(&store, &index, 100.5, Some((0, 1.0)), &options, &mut |_| {
+            seen += 1;
+            if seen == 2 {
+                Err(StoreError::invalid("enough"))
+            } else {
+                Ok(())
+            }
+        });
+        assert!(matches!(refused, Err(StoreError::InvalidArgument(m)) if m == "enough"));
+        assert_eq!(seen, 2);
+        let read_only = CutOptions {
+            read_only: true,
+            ..options
+        };
+        let mut batches = 0;
+        let ro = cut_to_mesh(
+            &store,
+            &index,
+            100.5,
+            Some((0, 1.0)),
+            &read_only,
+            &mut |_| {
+                batches += 1;
+                Ok(())
+            },
+        )
+        .unwrap();
+        assert_eq!(batches, 0);
+        assert!(ro.batches > 3 && ro.payload_bytes > 0 && ro.faces == 0);
     }
 }

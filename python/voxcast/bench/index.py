@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import sys
 import time
@@ -125,6 +126,7 @@ QUERY_FIELDS = (
     "wall_secs",
     "faces",
     "vertices",
+    "cpu_secs",
 )
 RO_FIELDS = (
     "bytes_read",
@@ -135,6 +137,7 @@ RO_FIELDS = (
     "io_secs",
     "total_secs",
     "wall_secs",
+    "cpu_secs",
 )
 
 CUT_TYPES = ("t", "t~", "z", "z~", "y", "y~", "x", "x~")  # "~": fractional position
@@ -382,14 +385,23 @@ def _cold(st: Any, cold: common.ColdCache) -> None:
     st.clear_cache()
 
 
+def _cpu_secs() -> float:
+    """User + system CPU seconds of this process so far (all its threads)."""
+    t = os.times()
+    return t.user + t.system
+
+
 def run_full(st: Any, ix: Any, level: float, cut: dict[str, float]) -> dict[str, Any]:
+    c0 = _cpu_secs()
     t0 = time.perf_counter()
     mesh = st.isosurface(
         level, cut=cut, index=ix, fetch_depth=FETCH_DEPTH, batch_leaves=BATCH_LEAVES
     )
     wall = time.perf_counter() - t0
+    cpu = _cpu_secs() - c0
     q = dict(st.last_query or {})
     q["wall_secs"] = wall
+    q["cpu_secs"] = cpu
     q["mesh_faces"] = int(mesh.num_faces)
     q.setdefault("faces", int(mesh.num_faces))
     return q
@@ -403,6 +415,7 @@ def run_read_only(st: Any, ix: Any, level: float, cut: dict[str, float]) -> dict
     axes = [a for a in range(st.ndim) if a != j]
     sp = [st.spacing[a] for a in axes]
     org = [st.origin[a] for a in axes]
+    c0 = _cpu_secs()
     t0 = time.perf_counter()
     q = _native.cut_isosurface(
         st._native,
@@ -418,6 +431,7 @@ def run_read_only(st: Any, ix: Any, level: float, cut: dict[str, float]) -> dict
     )
     q = dict(q)
     q["wall_secs"] = time.perf_counter() - t0
+    q["cpu_secs"] = _cpu_secs() - c0
     return q
 
 
@@ -631,6 +645,8 @@ def _value(q: dict[str, Any], kind: str, field: str) -> float | None:
         return k["total_over_ro_io"]
     if field == "ro_io_secs":
         return k["read_only"]["io_secs"]
+    if field == "ro_cpu_secs":
+        return k["read_only"].get("cpu_secs")
     return k["median"].get(field)
 
 
@@ -645,6 +661,8 @@ def _kind_means(queries: list[dict[str, Any]]) -> dict[str, dict[str, float | No
         "wall_secs",
         "ro_io_secs",
         "total_over_ro_io",
+        "cpu_secs",
+        "ro_cpu_secs",
     ]
     out: dict[str, dict[str, float | None]] = {}
     for kind in KINDS:
@@ -685,6 +703,11 @@ def summarize(rep: dict[str, Any]) -> dict[str, Any]:
     sum_total = sum(_value(q, "ia", "total_secs") or 0.0 for q in queries)
     sum_ro = sum(_value(q, "ia", "ro_io_secs") or 0.0 for q in queries)
     total_vs_ro = common.ratio(sum_total, sum_ro)
+    # With perfect overlap a query still needs its CPU time spread over the cores: a floor.
+    cores = os.cpu_count() or 1
+    sum_cpu = sum(_value(q, "ia", "cpu_secs") or 0.0 for q in queries)
+    sum_ro_cpu = sum(_value(q, "ia", "ro_cpu_secs") or 0.0 for q in queries)
+    cpu_floor = common.ratio(sum_cpu / cores, sum_ro)
     eff_ratio = t_ia_tbon["effectiveness"]["ratio_of_means"]
     total_ratio = t_ia_tbon["total_time"]["ratio_of_means"]
 
@@ -748,6 +771,11 @@ def summarize(rep: dict[str, Any]) -> dict[str, Any]:
             "mean_of_per_query": _mean(per_q_ratio),
             "max_per_query": max(per_q_ratio) if per_q_ratio else None,
             "queries_within_1_5": sum(1 for x in per_q_ratio if x <= 1.5),
+            "cores": cores,
+            "cpu_secs": sum_cpu,
+            "ro_cpu_secs": sum_ro_cpu,
+            "ro_io_secs": sum_ro,
+            "cpu_floor_over_ro_io": cpu_floor,
             "queries": len(per_q_ratio),
             "by_kind_ratio_of_sums": {
                 kind: common.ratio(
@@ -1095,6 +1123,15 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
             + ", ".join(f"{k} {_fmt(v)}" for k, v in tr["by_kind_ratio_of_sums"].items())
             + ")."
         )
+        if tr.get("cpu_floor_over_ro_io") is not None:
+            L.append("")
+            L.append(
+                f"CPU (IA, summed over queries): full queries {_fmt(tr['cpu_secs'])} s, "
+                f"read-only runs {_fmt(tr['ro_cpu_secs'])} s (over {_fmt(tr['ro_io_secs'])} s "
+                f"of read-only I/O). Spread perfectly over the {tr['cores']} cores, the full "
+                f"queries' CPU alone would take {_fmt(tr['cpu_floor_over_ro_io'])}x the "
+                "read-only I/O time: the floor of the total / read-only ratio on this machine."
+            )
         L.append("")
         L.append("Targets:")
         L.append("")
