@@ -723,23 +723,25 @@ mod tests {
         }
     }
 
+    /// A store of `field(shape)` with one-step bricks and its T-BON index.
+    fn tbon_store(dir: &std::path::Path, shape: [usize; 4]) -> (Store, StoreIndex) {
+        let regions = vec![Region {
+            start: 0,
+            end: shape[0] as u64,
+            steps: 1,
+        }];
+        let store = write(dir, shape, &field(shape), regions);
+        let shape4 = shape.map(|n| n as u64);
+        let regions = plan_regions(IndexKind::Tbon, &shape4, 4, &[], 8).unwrap();
+        let index =
+            StoreIndex::build(&store, IndexKind::Tbon, regions, 1 << 20, &mut |_, _| {}).unwrap();
+        (store, index)
+    }
+
     #[test]
     fn bad_cuts_are_errors() {
         let dir = tempfile::tempdir().unwrap();
-        let shape = [3usize, 5, 5, 5];
-        let store = write(
-            dir.path(),
-            shape,
-            &field(shape),
-            vec![Region {
-                start: 0,
-                end: 3,
-                steps: 1,
-            }],
-        );
-        let regions = plan_regions(IndexKind::Tbon, &[3, 5, 5, 5], 4, &[], 8).unwrap();
-        let index =
-            StoreIndex::build(&store, IndexKind::Tbon, regions, 1 << 20, &mut |_, _| {}).unwrap();
+        let (store, index) = tbon_store(dir.path(), [3, 5, 5, 5]);
         let run = |cut| {
             cut_to_mesh(
                 &store,
@@ -767,20 +769,7 @@ mod tests {
     #[test]
     fn a_refusing_callback_stops_the_pipeline() {
         let dir = tempfile::tempdir().unwrap();
-        let shape = [4usize, 24, 24, 24];
-        let store = write(
-            dir.path(),
-            shape,
-            &field(shape),
-            vec![Region {
-                start: 0,
-                end: 4,
-                steps: 1,
-            }],
-        );
-        let regions = plan_regions(IndexKind::Tbon, &[4, 24, 24, 24], 4, &[], 8).unwrap();
-        let index =
-            StoreIndex::build(&store, IndexKind::Tbon, regions, 1 << 20, &mut |_, _| {}).unwrap();
+        let (store, index) = tbon_store(dir.path(), [4, 24, 24, 24]);
         // Tiny batches: many of them queue up behind the refusing callback.
         let options = CutOptions {
             min_batch_leaves: 1,
