@@ -29,7 +29,7 @@
 
 use core::arch::x86_64::*;
 
-use super::lanes::{check, read_rows, Feeder, Lane};
+use super::lanes::{check, read_rows, Feeder, Lane, Refine, Totals};
 use super::{scalar, KernelCtx, TileCounters};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
 use crate::transfer_function::TABLE_LEN;
@@ -191,14 +191,6 @@ struct Group {
     active: __mmask16,
     refine: __mmask16,
     lanes: [Lane; W],
-}
-
-/// Tile totals.
-#[derive(Default)]
-struct Totals {
-    samples: u64,
-    skipped: u64,
-    terminated: u64,
 }
 
 impl Group {
@@ -461,6 +453,7 @@ unsafe fn render<const ES: i32>(
 ) -> TileCounters {
     let dims = ctx.volume.dims;
     let table = ctx.table;
+    let refine = Refine::of(ctx, work);
     let c = Consts {
         zero: _mm512_setzero_ps(),
         zero_i: _mm512_setzero_si512(),
@@ -490,11 +483,8 @@ unsafe fn render<const ES: i32>(
         far_face: dims.map(|n| _mm512_set1_epi32((n - 1) as i32)),
         eps: _mm512_set1_ps(1e-3),
         data,
-        hash: match (work.hashes.is_empty(), ctx.leaf_bitmap) {
-            (true, Some(b)) => b.as_ptr().cast(),
-            _ => work.hashes.as_ptr().cast(),
-        },
-        hashed: !work.hashes.is_empty(),
+        hash: refine.words(ctx, work),
+        hashed: refine == Refine::Hashes,
         rgba: table.rgba.as_ptr().cast(),
     };
     let mut feeder = Feeder::new(ctx, work);
@@ -512,11 +502,7 @@ unsafe fn render<const ES: i32>(
             unsafe { g.events(past, term, &work.ranges, &mut feeder, out, &mut n) };
         }
     }
-    let mut counters = feeder.counters;
-    counters.samples = n.samples;
-    counters.skipped_samples = n.skipped;
-    counters.terminated_rays = n.terminated;
-    counters
+    feeder.finish(&n)
 }
 
 #[cfg(test)]

@@ -47,6 +47,44 @@ impl Lane {
     }
 }
 
+/// Where a tile's samples have their leaves looked up (refining), decided once for the lane
+/// set-up and the SIMD kernels alike.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Refine {
+    /// The tile's per-cell hash tables (`refining="hash"`).
+    Hashes,
+    /// The frame's exact leaf bitmap, read as `u32` words from word 0 (the key is the leaf id).
+    Bitmap,
+    /// No lookups: every sample in a range is taken.
+    Off,
+}
+
+impl Refine {
+    pub fn of(ctx: &KernelCtx<'_>, work: &TileWork) -> Self {
+        match (work.hashes.is_empty(), ctx.leaf_bitmap) {
+            (false, _) => Refine::Hashes,
+            (true, Some(_)) => Refine::Bitmap,
+            (true, None) => Refine::Off,
+        }
+    }
+
+    /// The words the kernels gather from (the tables or the bitmap; with `Off` never read).
+    pub fn words(self, ctx: &KernelCtx<'_>, work: &TileWork) -> *const u32 {
+        match (self, ctx.leaf_bitmap) {
+            (Refine::Bitmap, Some(b)) => b.as_ptr().cast(),
+            _ => work.hashes.as_ptr().cast(),
+        }
+    }
+}
+
+/// A SIMD kernel's tile totals beside the [`Feeder`]'s ray count.
+#[derive(Debug, Default)]
+pub(super) struct Totals {
+    pub samples: u64,
+    pub skipped: u64,
+    pub terminated: u64,
+}
+
 /// A ray handed to a lane.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct NewRay {
@@ -75,7 +113,8 @@ pub(super) struct Feeder<'a> {
     batch_pixels: [usize; 4],
     batch_len: usize,
     batch_pos: usize,
-    pub counters: TileCounters,
+    refine: Refine,
+    counters: TileCounters,
 }
 
 impl<'a> Feeder<'a> {
@@ -88,7 +127,18 @@ impl<'a> Feeder<'a> {
             batch_pixels: [0; 4],
             batch_len: 0,
             batch_pos: 0,
+            refine: Refine::of(ctx, work),
             counters: TileCounters::default(),
+        }
+    }
+
+    /// The tile's counters: the rays handed out and the kernel's `totals`.
+    pub fn finish(self, totals: &Totals) -> TileCounters {
+        TileCounters {
+            samples: totals.samples,
+            skipped_samples: totals.skipped,
+            terminated_rays: totals.terminated,
+            ..self.counters
         }
     }
 
@@ -150,13 +200,10 @@ impl<'a> Feeder<'a> {
                     dir: ray.dir,
                     k,
                     k_end,
-                    hash_base: if cell < w.hashes.len() {
-                        Some((cell * HASH_WORDS) as u32)
-                    } else if w.hashes.is_empty() && self.ctx.leaf_bitmap.is_some() {
-                        // The frame's exact leaf bitmap, read as u32 words from word 0.
-                        Some(0)
-                    } else {
-                        None
+                    hash_base: match self.refine {
+                        Refine::Hashes if cell < w.hashes.len() => Some((cell * HASH_WORDS) as u32),
+                        Refine::Bitmap => Some(0),
+                        _ => None,
                     },
                     lane,
                 });
