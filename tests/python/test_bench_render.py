@@ -221,6 +221,14 @@ def test_quick_benchmark_with_voxcast(tmp_path: Path) -> None:
         assert st["num_rays"] == 64 * 64 and st["frame_secs"] > 0
         assert d["main"]["voxcast"]["psnr_vs_ref4"]["pooled"] > 20
     assert (tmp_path / "render_contact_sheet.png").is_file()
+    # Out of core: the pool that holds the volume loads nothing after the first frame, the
+    # smaller one reloads bricks every frame; the fastest kernel runs on paged volumes too.
+    ooc = report["out_of_core"]
+    fit = ooc["runs"]["paged, all bricks fit / auto"]["stats_median"]
+    part = ooc["runs"]["paged, pool 75% of the volume / auto"]["stats_median"]
+    assert fit["bricks_loaded"] == 0 and part["bricks_loaded"] > 0
+    assert fit["kernel"] == voxcast.rendering.kernels()[0]
+    assert "## Out of core" in (tmp_path / "README.md").read_text()
 
 
 def test_cli_knows_render_bench() -> None:

@@ -537,12 +537,7 @@ impl Renderer {
             )));
         }
         let rays = camera.ray_gen(opts.width, opts.height)?;
-        // Paged volumes are read by the scalar kernel only.
-        let kernel = if self.paged.is_some() {
-            KernelKind::Scalar
-        } else {
-            opts.kernel.unwrap_or_else(KernelKind::detect)
-        };
+        let kernel = opts.kernel.unwrap_or_else(KernelKind::detect);
         if !kernel.available() {
             return Err(RenderError::InvalidArgument(format!(
                 "the {} kernel does not run on this CPU",
@@ -1212,19 +1207,29 @@ mod tests {
                 0.8 + 2.0 * lcg(&mut seed),
                 view % 3 == 0,
             );
-            for accel in [true, false] {
+            let kernels = [KernelKind::Scalar, KernelKind::Avx2, KernelKind::Avx512];
+            for (accel, kernel) in [true, false]
+                .into_iter()
+                .flat_map(|a| kernels.map(|k| (a, k)))
+                .filter(|(_, k)| k.available())
+            {
                 let opts = RenderOptions {
                     width: 160,
                     height: 130,
                     threads: 2,
                     accel,
-                    kernel: Some(KernelKind::Scalar),
+                    kernel: Some(kernel),
                     queue_tiles: 2,
                     ..Default::default()
                 };
-                let (a, _) = dense_r.render(&cam, &tf, &opts).unwrap();
+                // The same kernel on both: the paged read path gives the same corners, so the
+                // images are bit-identical.
+                let (a, sa) = dense_r.render(&cam, &tf, &opts).unwrap();
                 let (b, st) = paged_r.render(&cam, &tf, &opts).unwrap();
-                assert_eq!(max_diff(&a, &b), 0.0, "view {view} accel {accel}");
+                let what = format!("view {view} accel {accel} {}", kernel.name());
+                assert_eq!(max_diff(&a, &b), 0.0, "{what}");
+                assert_eq!(sa.num_samples, st.num_samples, "{what}");
+                assert_eq!(st.kernel, kernel.name(), "{what}");
                 loaded += st.bricks_loaded;
                 evicted += st.evictions;
             }

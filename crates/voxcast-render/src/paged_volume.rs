@@ -22,6 +22,8 @@ use crate::RenderError;
 
 /// Cells per brick edge.
 pub const BRICK: usize = 32;
+/// log2 of [`BRICK`] (the SIMD kernels shift cell indices by it).
+pub const BRICK_SHIFT: u32 = BRICK.trailing_zeros();
 /// Samples per brick edge (cells plus the shared face).
 pub const BRICK_EDGE: usize = BRICK + 1;
 pub const BRICK_SAMPLES: usize = BRICK_EDGE * BRICK_EDGE * BRICK_EDGE;
@@ -377,6 +379,11 @@ impl PagedVolume {
     /// Counts a sample whose brick was not resident (a bug if it ever happens).
     pub fn note_missing(&self) {
         self.missing.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts `n` such samples at once (the SIMD kernels).
+    pub fn note_missing_n(&self, n: u64) {
+        self.missing.fetch_add(n, Ordering::Relaxed);
     }
 
     /// Takes the count of non-resident samples since the last call.

@@ -1367,6 +1367,107 @@ def bench_volume_scaling(
     return out
 
 
+def bench_out_of_core(
+    *,
+    n: int,
+    views: Sequence[dict[str, Any]],
+    size: int,
+    threads: int,
+    repeats: int,
+    part: float = 0.5,
+) -> dict[str, Any]:
+    """ms/frame of :func:`voxcast.datasets.foot` read from a store through the brick pool
+    (out of core) against the same volume in memory, with the scalar kernel and with the
+    fastest one this CPU runs: a pool that holds every brick (the page table's cost) and one
+    of ``part`` of the volume's bytes (bricks reloaded every frame, from the page cache). Same views and
+    transfer function as the volume-size rows; the real renderer only (no stand-in backend)."""
+    import tempfile
+
+    import voxcast
+    from voxcast import datasets
+
+    vol = datasets.foot(n)
+    tf_spec = TRANSFER_FUNCTIONS["foot"]
+    tf = voxcast.TransferFunction(
+        opacity=[(float(v), float(a)) for v, a in tf_spec["opacity"]],
+        color=[(float(v), tuple(float(c) for c in rgb)) for v, rgb in tf_spec["color"]],
+    )
+    opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
+    out: dict[str, Any] = {
+        "dataset": f"foot({n})",
+        "voxels": int(vol.size),
+        "views": list(views),
+        "size": [size, size],
+        "kernels": ["scalar", "auto"],
+        "part": part,
+        "runs": {},
+    }
+    with tempfile.TemporaryDirectory(prefix="voxcast-ooc-") as tmp:
+        store = voxcast.convert(vol, Path(tmp) / "foot.vxc", progress=False)
+        renderers = {
+            "in memory": voxcast.Renderer(vol),
+            "paged, all bricks fit": voxcast.Renderer(store, memory=4 * vol.nbytes, paged=True),
+            f"paged, pool {part:.0%} of the volume": voxcast.Renderer(
+                store, memory=int(vol.nbytes * part), paged=True
+            ),
+        }
+        for name, r in renderers.items():
+            for kernel in out["kernels"]:
+                secs: list[float] = []
+                st: list[dict[str, Any]] = []
+                cams = [
+                    voxcast.Camera.orbit(
+                        r.shape,
+                        azimuth=float(v["azimuth"]),
+                        elevation=float(v["elevation"]),
+                        fov_deg=FOV_DEG,
+                    )
+                    for v in views
+                ]
+                r.render(cams[0], tf, size=(size, size), threads=threads, kernel=kernel, **opts)
+                for cam in cams:
+                    best = math.inf
+                    for _ in range(max(1, repeats)):
+                        t0 = time.perf_counter()
+                        _, stats = r.render(
+                            cam,
+                            tf,
+                            size=(size, size),
+                            threads=threads,
+                            kernel=kernel,
+                            return_stats=True,
+                            **opts,
+                        )
+                        best = min(best, time.perf_counter() - t0)
+                    secs.append(best)
+                    st.append(stats_dict(stats))
+                row = {
+                    "renderer": name,
+                    "kernel": kernel,
+                    "pool_bytes": int(r.nbytes) if r.paged else None,
+                    "secs": secs,
+                    "median_secs": common.median(secs),
+                    "stats_median": _stat_medians(st),
+                }
+                out["runs"][f"{name} / {kernel}"] = row
+                _log(
+                    f"== out of core foot({n}), {name}, {kernel}: {row['median_secs'] * 1e3:.1f} ms"
+                )
+    runs = out["runs"]
+    out["ratios"] = {
+        name: {
+            "scalar_over_auto": common.speedup(
+                runs[f"{name} / scalar"]["median_secs"], runs[f"{name} / auto"]["median_secs"]
+            ),
+            "over_in_memory_auto": common.speedup(
+                runs[f"{name} / auto"]["median_secs"], runs["in memory / auto"]["median_secs"]
+            ),
+        }
+        for name in renderers
+    }
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # targets
 # --------------------------------------------------------------------------------------------
@@ -1906,6 +2007,30 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
                 f"{_fmt(_num(r['stats_median'].get('num_samples')), 0)} |"
             )
         L.append("")
+    ooc = report.get("out_of_core")
+    if ooc and ooc.get("runs"):
+        L.append(
+            f"## Out of core ({ooc['dataset']} from a store through the brick pool, "
+            f"{ooc['size'][0]}², median ms)"
+        )
+        L.append("")
+        L.append(
+            "| renderer | pool | scalar kernel | fastest kernel | scalar / fastest "
+            "| fastest / in memory | bricks loaded per frame |"
+        )
+        L.append("|---|---|---|---|---|---|---|")
+        names_ooc = list(dict.fromkeys(r["renderer"] for r in ooc["runs"].values()))
+        for name in names_ooc:
+            sc, au = ooc["runs"][f"{name} / scalar"], ooc["runs"][f"{name} / auto"]
+            ra = ooc["ratios"][name]
+            pool = "-" if au["pool_bytes"] is None else f"{au['pool_bytes'] / 2**20:.1f} MiB"
+            L.append(
+                f"| {name} | {pool} | {_msf(sc['median_secs'])} | {_msf(au['median_secs'])} "
+                f"({au['stats_median'].get('kernel')}) | {_fmt(ra['scalar_over_auto'], 2)} | "
+                f"{_fmt(ra['over_in_memory_auto'], 2)} | "
+                f"{_fmt(_num(au['stats_median'].get('bricks_loaded')), 0)} |"
+            )
+        L.append("")
     L.extend(common.plots_markdown(plots))
     return "\n".join(L)
 
@@ -2038,6 +2163,16 @@ def run(
                 backend,
                 vtk,
                 edges=volume_sizes,
+                views=[all_views[i] for i in scale_idx],
+                size=size,
+                threads=threads,
+                repeats=repeats,
+            )
+        if isinstance(backend, VoxcastBackend) and volume_sizes:
+            report["out_of_core"] = bench_out_of_core(
+                n=128 if quick else 256,
+                # Quick frames are 64²: one tile's rays cross a third of the volume.
+                part=0.75 if quick else 0.5,
                 views=[all_views[i] for i in scale_idx],
                 size=size,
                 threads=threads,

@@ -10,11 +10,17 @@
 //!
 //! Shading, volumes whose sample indices do not fit 32 bits, and CPUs without AVX2 + FMA go to
 //! the scalar kernel (see [`render_tile_avx2`]).
+//!
+//! **Paged volumes** (`ctx.paged`) are read from the brick pool: a lane's brick id and its cell's
+//! offset in the brick are vector arithmetic, the slots come from the page table
+//! ([`super::lanes::brick_slots`]), and the four row reads start at `slot * BRICK_SAMPLES +
+//! offset` with the brick's row strides; everything else is the dense path.
 
 use core::arch::x86_64::*;
 
-use super::lanes::{check, read_rows, Feeder, Lane, Refine, Totals};
+use super::lanes::{brick_slots, check, read_rows, Feeder, Lane, Refine, Totals};
 use super::{scalar, KernelCtx, TileCounters};
+use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
 use crate::transfer_function::TABLE_LEN;
 use crate::volume::Samples;
@@ -37,14 +43,24 @@ pub fn render_tile_avx2(
     if !available() || check(ctx).is_err() {
         return scalar::render_tile(ctx, work, out);
     }
+    if let Some(pv) = ctx.paged {
+        let pool = pv.pool_ptr();
+        // SAFETY: as below, for the brick pool: `check` established 32-bit pool sample indices
+        // and the pool's padding; the tile's bricks are pinned (resident, not rewritten) while
+        // it renders, and samples of other bricks are never read (`brick_slots`).
+        return match pv.kind {
+            SampleKind::U8 => unsafe { render::<1, true>(ctx, work, out, pool) },
+            SampleKind::U16 => unsafe { render::<2, true>(ctx, work, out, pool) },
+        };
+    }
     match &ctx.volume.samples {
         // SAFETY: the CPU has AVX2 and FMA (checked above), and `check` established what the
         // unchecked reads rely on: dims ≥ 2, a readable 32-bit word at every sample index
         // (`u8`: 3 bytes of padding, `u16`: 1 code), sample indices that fit `u32`, and
         // TABLE_LEN table entries.
-        Samples::U8(v) => unsafe { render::<1>(ctx, work, out, v.as_ptr()) },
+        Samples::U8(v) => unsafe { render::<1, false>(ctx, work, out, v.as_ptr()) },
         // SAFETY: as above; the pointer is to `u16` codes, read 32 bits (two codes) at a time.
-        Samples::U16(v) => unsafe { render::<2>(ctx, work, out, v.as_ptr().cast::<u8>()) },
+        Samples::U16(v) => unsafe { render::<2, false>(ctx, work, out, v.as_ptr().cast::<u8>()) },
     }
 }
 
@@ -162,7 +178,7 @@ unsafe fn load_rows<const ES: i32>(
 }
 
 /// Constants of the step loop (one tile).
-struct Consts {
+struct Consts<'a> {
     zero: __m256,
     zero_i: __m256i,
     one_i: __m256i,
@@ -193,6 +209,13 @@ struct Consts {
     hash: *const u32,
     hashed: bool,
     rgba: *const f32,
+    /// Paged volumes: the page table, brick-grid strides and the offsets within a slot.
+    paged: Option<&'a PagedVolume>,
+    bd0: __m256i,
+    bd1: __m256i,
+    brick_mask: __m256i,
+    brick_edge: __m256i,
+    brick_samples: __m256i,
 }
 
 /// 8 lanes, one ray each; lane masks are kept as bits and as all-ones lanes.
@@ -283,7 +306,11 @@ impl Group {
     /// `c` describes a volume, table and tile work that [`check`] accepted.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn step<const ES: i32>(&mut self, c: &Consts, n: &mut Totals) -> (u32, u32) {
+    unsafe fn step<const ES: i32, const PAGED: bool>(
+        &mut self,
+        c: &Consts<'_>,
+        n: &mut Totals,
+    ) -> (u32, u32) {
         // Sample positions: p = origin + (k * step) * dir, as the scalar kernel rounds them.
         let kf = u32_to_f32(self.k);
         let t = _mm256_mul_ps(kf, c.step);
@@ -368,15 +395,54 @@ impl Group {
         let mut term = 0u32;
         if take != 0 {
             n.samples += u64::from(take.count_ones());
-            let base = _mm256_add_epi32(
-                cell[0],
-                _mm256_add_epi32(
-                    _mm256_mullo_epi32(cell[1], c.sy),
-                    _mm256_mullo_epi32(cell[2], c.sz),
+            let (base, missing_v) = match (PAGED, c.paged) {
+                // The cell's brick holds all 8 corners (bricks store their shared high faces):
+                // its slot times BRICK_SAMPLES plus the cell's offset in the slot.
+                (true, Some(pv)) => {
+                    let b = cell.map(|v| _mm256_srli_epi32::<{ BRICK_SHIFT as i32 }>(v));
+                    let id = _mm256_add_epi32(
+                        b[0],
+                        _mm256_mullo_epi32(
+                            c.bd0,
+                            _mm256_add_epi32(b[1], _mm256_mullo_epi32(c.bd1, b[2])),
+                        ),
+                    );
+                    let l = cell.map(|v| _mm256_and_si256(v, c.brick_mask));
+                    let local = _mm256_add_epi32(
+                        l[0],
+                        _mm256_mullo_epi32(
+                            c.brick_edge,
+                            _mm256_add_epi32(l[1], _mm256_mullo_epi32(c.brick_edge, l[2])),
+                        ),
+                    );
+                    let mut ids = [0u32; W];
+                    // SAFETY: `ids` holds 8 u32.
+                    unsafe { _mm256_storeu_si256(ids.as_mut_ptr().cast(), id) };
+                    let slots = brick_slots(pv, &ids);
+                    // SAFETY: `slots` holds 8 u32.
+                    let slot = unsafe { _mm256_loadu_si256(slots.as_ptr().cast()) };
+                    let missing = _mm256_cmpeq_epi32(slot, _mm256_set1_epi32(-1));
+                    let base = _mm256_andnot_si256(
+                        missing,
+                        _mm256_add_epi32(_mm256_mullo_epi32(slot, c.brick_samples), local),
+                    );
+                    (base, missing)
+                }
+                _ => (
+                    _mm256_add_epi32(
+                        cell[0],
+                        _mm256_add_epi32(
+                            _mm256_mullo_epi32(cell[1], c.sy),
+                            _mm256_mullo_epi32(cell[2], c.sz),
+                        ),
+                    ),
+                    c.zero_i,
                 ),
-            );
+            };
             // SAFETY: cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and
-            // the 32-bit word at each row start lies in the padded buffer (`check`).
+            // the 32-bit word at each row start lies in the padded buffer (`check`); paged: the
+            // offset in the slot is at most BRICK along each axis, inside the padded pool, and
+            // lanes of missing bricks read sample index 0.
             let words = unsafe { load_rows::<ES>(c.data, base, c.row_y, c.row_z) };
             let mut x = [c.zero; 4];
             for (xr, w) in x.iter_mut().zip(words) {
@@ -390,7 +456,18 @@ impl Group {
             }
             let y0 = _mm256_add_ps(x[0], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[1], x[0])));
             let y1 = _mm256_add_ps(x[2], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[3], x[2])));
-            let s = _mm256_add_ps(y0, _mm256_mul_ps(frac[2], _mm256_sub_ps(y1, y0)));
+            let mut s = _mm256_add_ps(y0, _mm256_mul_ps(frac[2], _mm256_sub_ps(y1, y0)));
+            if PAGED {
+                let missing = take & _mm256_movemask_ps(_mm256_castsi256_ps(missing_v)) as u32;
+                if missing != 0 {
+                    // A brick that is not resident reads as 0 and is counted, as in the scalar
+                    // kernel.
+                    s = _mm256_andnot_ps(_mm256_castsi256_ps(missing_v), s);
+                    if let Some(pv) = c.paged {
+                        pv.note_missing_n(u64::from(missing.count_ones()));
+                    }
+                }
+            }
             // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
             // range.
             let e = _mm256_min_epu32(
@@ -483,13 +560,14 @@ impl Group {
     }
 }
 
-/// `ES` is the sample size in bytes (1: `u8`, 2: `u16`).
+/// `ES` is the sample size in bytes (1: `u8`, 2: `u16`); `PAGED`: samples come from the brick
+/// pool of `ctx.paged`.
 ///
 /// # Safety
-/// The CPU supports AVX2 and FMA, `data` points to the volume's samples, and [`check`]
-/// accepted `ctx`.
+/// The CPU supports AVX2 and FMA, `data` points to the volume's samples (or the paged volume's
+/// pool), and [`check`] accepted `ctx`.
 #[target_feature(enable = "avx2,fma")]
-unsafe fn render<const ES: i32>(
+unsafe fn render<const ES: i32, const PAGED: bool>(
     ctx: &KernelCtx<'_>,
     work: &TileWork,
     out: &mut [[f32; 4]],
@@ -509,8 +587,12 @@ unsafe fn render<const ES: i32>(
         max_cell: dims.map(|n| _mm256_set1_epi32((n - 2) as i32)),
         sy: _mm256_set1_epi32(dims[0] as i32),
         sz: _mm256_set1_epi32((dims[0] * dims[1]) as i32),
-        row_y: dims[0] * ES as usize,
-        row_z: dims[0] * dims[1] * ES as usize,
+        row_y: if PAGED { BRICK_EDGE } else { dims[0] } * ES as usize,
+        row_z: if PAGED {
+            BRICK_EDGE * BRICK_EDGE
+        } else {
+            dims[0] * dims[1]
+        } * ES as usize,
         index_scale: _mm256_set1_ps(table.index_scale),
         half: _mm256_set1_ps(0.5),
         last_entry: _mm256_set1_epi32((TABLE_LEN - 1) as i32),
@@ -530,6 +612,12 @@ unsafe fn render<const ES: i32>(
         hash: refine.words(ctx, work),
         hashed: refine == Refine::Hashes,
         rgba: table.rgba.as_ptr().cast(),
+        paged: ctx.paged.filter(|_| PAGED),
+        bd0: _mm256_set1_epi32(ctx.paged.map_or(0, |p| p.brick_dims[0]) as i32),
+        bd1: _mm256_set1_epi32(ctx.paged.map_or(0, |p| p.brick_dims[1]) as i32),
+        brick_mask: _mm256_set1_epi32(BRICK as i32 - 1),
+        brick_edge: _mm256_set1_epi32(BRICK_EDGE as i32),
+        brick_samples: _mm256_set1_epi32(BRICK_SAMPLES as i32),
     };
     let mut feeder = Feeder::new(ctx, work);
     let mut n = Totals::default();
@@ -541,7 +629,7 @@ unsafe fn render<const ES: i32>(
     g.sync_masks();
     while g.active != 0 {
         // SAFETY: `check` accepted the volume, table and work `c` describes.
-        let (past, term) = unsafe { g.step::<ES>(&c, &mut n) };
+        let (past, term) = unsafe { g.step::<ES, PAGED>(&c, &mut n) };
         if past | term != 0 {
             // SAFETY: the CPU has AVX2 (caller's promise).
             unsafe { g.events(past, term, &work.ranges, &mut feeder, out, &mut n) };

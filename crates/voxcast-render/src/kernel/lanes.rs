@@ -9,6 +9,7 @@
 //! straight to the output.
 
 use super::{KernelCtx, TileCounters};
+use crate::paged_volume::{PagedVolume, BRICK_SAMPLES};
 use crate::segment_lists::{TileWork, HASH_WORDS};
 use crate::transfer_function::TABLE_LEN;
 use crate::volume::Samples;
@@ -356,6 +357,14 @@ pub(super) unsafe fn read_rows<const W: usize>(
     r
 }
 
+/// The pool slots of the bricks `ids` (one per lane) of a paged volume, `u32::MAX` where a
+/// brick is not resident (which the tile's pinned bricks rule out; the kernels then sample 0
+/// and count it, as the scalar kernel does).
+#[inline(always)]
+pub(super) fn brick_slots<const W: usize>(pv: &PagedVolume, ids: &[u32; W]) -> [u32; W] {
+    ids.map(|b| pv.slot_of(b as usize))
+}
+
 /// Why a SIMD kernel hands a tile to the scalar kernel instead.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Fallback {
@@ -376,13 +385,28 @@ pub(super) fn check(ctx: &KernelCtx<'_>) -> Result<(), Fallback> {
     if ctx.shading.is_some() {
         return Err(Fallback::Shading);
     }
-    if ctx.paged.is_some() {
-        // Paged volumes are sampled through the page table by the scalar kernel.
-        return Err(Fallback::Malformed);
-    }
     let d = ctx.volume.dims;
     if d.iter().any(|&n| n < 2) || ctx.table.rgba.len() < TABLE_LEN {
         return Err(Fallback::Malformed);
+    }
+    // Leaf ids and brick ids are computed in 32-bit lanes.
+    let fits = |dims: [usize; 3]| {
+        dims.iter()
+            .try_fold(1usize, |a, &n| a.checked_mul(n))
+            .is_some_and(|n| n < u32::MAX as usize)
+    };
+    if !fits(ctx.leaf_dims.map(|n| n as usize)) {
+        return Err(Fallback::TooLarge);
+    }
+    if let Some(pv) = ctx.paged {
+        // Samples are read from the pool: 32-bit pool sample indices (slot * BRICK_SAMPLES +
+        // offset in the slot), and the pool's 8 bytes of padding keep the 32-bit read at a
+        // slot's last sample inside it (`PagedVolume::new`).
+        let pool_samples = pv.slots.checked_mul(BRICK_SAMPLES);
+        if !fits(pv.brick_dims) || pool_samples.is_none_or(|n| n + 4 > u32::MAX as usize) {
+            return Err(Fallback::TooLarge);
+        }
+        return Ok(());
     }
     let Some(n) = d[0].checked_mul(d[1]).and_then(|a| a.checked_mul(d[2])) else {
         return Err(Fallback::TooLarge);
@@ -817,6 +841,41 @@ pub(super) mod test_support {
                 );
                 assert!(sa.num_samples > 0 && sa.num_terminated_rays > 0);
             }
+        }
+    }
+
+    #[test]
+    fn paged_volumes_go_to_the_simd_kernels() {
+        use crate::paged_volume::{ArrayBricks, PagedVolume, SampleKind};
+        let dims = [40, 35, 33];
+        let n = dims.iter().product::<usize>();
+        for kind in [SampleKind::U8, SampleKind::U16] {
+            let src = ArrayBricks {
+                dims,
+                kind,
+                bytes: vec![7; n * kind.bytes()],
+                value_map: (0.0, 1.0),
+            };
+            let pv = PagedVolume::new(Box::new(src), 64 << 20).unwrap();
+            let vol = Volume::placeholder(dims, kind == SampleKind::U16);
+            let table = Table::build(&transfer_function(255.0, false), 255.0, |s| s, 1.0).unwrap();
+            let cam = orbit(dims, [1.0; 3], 30.0, 20.0, 1.0, false);
+            let ctx = KernelCtx {
+                volume: &vol,
+                table: &table,
+                rays: cam.ray_gen(8, 8).unwrap(),
+                world_from_voxel: WorldFromVoxel::identity(),
+                step: 1.0,
+                termination: 0.99,
+                leaf_shift: 3,
+                leaf_dims: [5, 5, 5],
+                shading: None,
+                leaf_bitmap: None,
+                paged: Some(&pv),
+            };
+            // The frame-level test (`frame::tests`) compares the images; this one makes sure
+            // they came from the SIMD kernels, not from the scalar fallback.
+            assert_eq!(super::check(&ctx), Ok(()), "{kind:?}");
         }
     }
 

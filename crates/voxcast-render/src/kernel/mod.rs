@@ -105,7 +105,7 @@ pub struct KernelCtx<'a> {
     /// carries no hash tables, samples in empty leaves are skipped.
     pub leaf_bitmap: Option<&'a [u64]>,
     /// Set for volumes larger than memory: samples come from its resident bricks and `volume`
-    /// carries only the dims. Only the scalar kernel reads paged volumes.
+    /// carries only the dims. Every kernel reads paged volumes (through the page table).
     pub paged: Option<&'a crate::paged_volume::PagedVolume>,
 }
 
