@@ -29,7 +29,7 @@
 //!
 //! **Paged volumes** (`ctx.paged`) are read from the brick pool: a lane's brick id and its cell's
 //! offset in the brick are vector arithmetic, the slots come from the page table
-//! ([`super::lanes::brick_slots`]), and the four row reads start at `slot * BRICK_SAMPLES +
+//! (`lanes::brick_slots`), and the four row reads start at `slot * BRICK_SAMPLES +
 //! offset` with the brick's row strides; everything else is the dense path.
 
 use core::arch::x86_64::*;
