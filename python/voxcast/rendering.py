@@ -21,7 +21,7 @@ import itertools
 import json
 import math
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -531,7 +531,7 @@ class Renderer:
         transfer_function: TransferFunction | str | None = None,
         *,
         size: Any = (512, 512),
-        shading: bool = False,
+        shading: bool | Mapping[str, float] = False,
         accel: bool = True,
         sampling_rate: float = 1.0,
         early_termination: float = 0.99,
@@ -571,8 +571,8 @@ class Renderer:
             "refining": _refining(refining),
             "threads": _threads(threads),
             "kernel": kernel,
-            "shading": bool(shading),
             "background": bg,
+            **_shading(shading),
         }
         if k is not None:
             opts["k"] = int(k)
@@ -744,7 +744,7 @@ def render(
     size: Any = (512, 512),
     t: float | None = None,
     cut: dict[str, float] | None = None,
-    shading: bool = False,
+    shading: bool | Mapping[str, float] = False,
     accel: bool = True,
     sampling_rate: float = 1.0,
     early_termination: float = 0.99,
@@ -769,6 +769,12 @@ def render(
     ``early_termination`` is the opacity at which rays stop. ``threads`` stage-2 workers (default:
     every core). ``return_stats=True`` also returns a :class:`RenderStats`. ``memory`` bounds the
     prepared volume; larger stores render out of core (see :class:`Renderer`).
+
+    ``shading=True`` lights each sample with Blinn–Phong and a headlight (light along the view
+    ray, two-sided), its normal the gradient of the trilinear field by central differences one
+    voxel either side; a mapping sets the coefficients, e.g. ``{"specular": 0.4, "shininess":
+    30}`` (defaults: ambient 0.1, diffuse 0.7, specular 0.2, shininess 10, VTK's). Every kernel
+    shades; it costs six more samples per visible sample.
     """
     r = Renderer(source, t=t, cut=cut, spacing=spacing, memory=memory)
     return r.render(
@@ -788,6 +794,39 @@ def render(
         dtype=dtype,
         return_stats=return_stats,
     )
+
+
+#: Blinn–Phong coefficients ``shading=`` accepts, with their defaults (VTK's).
+SHADING_DEFAULTS = {"ambient": 0.1, "diffuse": 0.7, "specular": 0.2, "shininess": 10.0}
+
+
+def _shading(shading: Any) -> dict[str, Any]:
+    """The renderer options for ``shading=`` (False, True or a mapping of coefficients)."""
+    if shading is None or shading is False:
+        return {"shading": False}
+    if shading is True:
+        return {"shading": True, **SHADING_DEFAULTS}
+    if not isinstance(shading, Mapping):
+        raise TypeError(
+            f"shading must be True, False or a mapping of {sorted(SHADING_DEFAULTS)}, "
+            f"got {type(shading).__name__}"
+        )
+    unknown = sorted(set(shading) - set(SHADING_DEFAULTS))
+    if unknown:
+        raise ValueError(
+            f"unknown shading coefficient(s) {unknown}; expected {sorted(SHADING_DEFAULTS)}"
+        )
+    out: dict[str, Any] = {"shading": True}
+    for key, default in SHADING_DEFAULTS.items():
+        v = shading.get(key, default)
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise TypeError(f"shading {key} must be a number, got {v!r}") from None
+        if not (math.isfinite(x) and x >= 0.0):
+            raise ValueError(f"shading {key} must be finite and >= 0, got {v!r}")
+        out[key] = x
+    return out
 
 
 def kernels() -> list[str]:

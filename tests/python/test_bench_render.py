@@ -229,6 +229,11 @@ def test_quick_benchmark_with_voxcast(tmp_path: Path) -> None:
     assert fit["bricks_loaded"] == 0 and part["bricks_loaded"] > 0
     assert fit["kernel"] == voxcast.rendering.kernels()[0]
     assert "## Out of core" in (tmp_path / "README.md").read_text()
+    # Shading: every variant timed on both data sets, VTK's too when it runs.
+    for row in report["shading"]["datasets"].values():
+        med = row["median_secs"]
+        assert all(med[k] > 0 for k in ("unshaded", "shaded, scalar kernel", "shaded"))
+    assert "## Gradient shading" in (tmp_path / "README.md").read_text()
 
 
 def test_cli_knows_render_bench() -> None:

@@ -265,6 +265,53 @@ def test_accelerated_equals_reference_over_random_views(kernel: str) -> None:
             assert np.abs(img - ref).max() <= 0.0101 + 1e-4
 
 
+@pytest.mark.parametrize("kernel", [k for k in kernels() if k != "scalar"])
+def test_shaded_simd_kernels_match_the_scalar_kernel(kernel: str) -> None:
+    rng = np.random.default_rng(5)
+    vol = blobs(36)
+    r = Renderer(vol, spacing=(1.0, 0.8, 1.2), leaf_size=4)
+    for view in range(6):
+        cam = Camera.orbit(
+            vol,
+            azimuth=rng.uniform(0, 360),
+            elevation=rng.uniform(-80, 80),
+            zoom=rng.uniform(0.8, 2.5),
+            projection="orthographic" if view % 3 == 0 else "perspective",
+            spacing=(1.0, 0.8, 1.2),
+        )
+        tf = _random_tf(rng)
+        # Specular powers the kernels' own pow must get right: VTK's 10, a fraction, 0, large.
+        shading = dict(shininess=[10.0, 2.5, 0.0, 80.0][view % 4])
+        want = r.render(cam, tf, size=(41, 37), dtype="float32", kernel="scalar", shading=shading)
+        got, st = r.render(
+            cam,
+            tf,
+            size=(41, 37),
+            dtype="float32",
+            kernel=kernel,
+            shading=shading,
+            return_stats=True,
+        )
+        assert st.kernel == kernel and st.num_samples > 0
+        np.testing.assert_allclose(got, want, atol=1e-4, err_msg=f"view {view} {shading}")
+
+
+def test_shading_coefficients_are_checked() -> None:
+    vol = blobs(16)
+    r = Renderer(vol)
+    a = r.render(size=(24, 24), shading=True, dtype="float32")
+    b = r.render(size=(24, 24), shading=dict(specular=0.2), dtype="float32")
+    np.testing.assert_array_equal(a, b)  # the defaults are VTK's, as documented
+    c = r.render(size=(24, 24), shading=dict(ambient=0.6), dtype="float32")
+    assert np.abs(c - a).max() > 1e-3
+    with pytest.raises(ValueError, match="unknown shading coefficient"):
+        r.render(size=(8, 8), shading=dict(gloss=3))
+    with pytest.raises(ValueError, match="shininess must be finite and >= 0"):
+        r.render(size=(8, 8), shading=dict(shininess=-1))
+    with pytest.raises(TypeError, match="shading must be True, False or a mapping"):
+        r.render(size=(8, 8), shading="phong")
+
+
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
     mse = float(np.mean((a.astype(float) - b.astype(float)) ** 2))
     return math.inf if mse == 0 else 10 * math.log10(255.0**2 / mse)
@@ -573,7 +620,8 @@ def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
             cam, TF, size=(128, 128), dtype="float32", accel=accel, return_stats=True
         )
         np.testing.assert_array_equal(img, ref)
-        assert st.bricks_loaded > 0 and st.evictions > 0 and st.kernel == "scalar"
+        # The fastest kernel reads the brick pool too, bit-identical to its dense frame.
+        assert st.bricks_loaded > 0 and st.evictions > 0 and st.kernel == kernels()[0]
     # 4-D: fractional time steps and cuts, paged vs dense.
     field = np.stack([blobs(40) // (1 + t) for t in range(3)]).astype(np.uint8)
     s4 = voxcast.convert(field, tmp_path / "f4.zarr", progress=False)

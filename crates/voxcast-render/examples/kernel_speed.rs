@@ -4,6 +4,9 @@
 //! cargo run -p voxcast-render --release --example kernel_speed [-- N SIZE VIEWS THREADS REPS]
 //! ```
 //! `KERNELS=avx512,scalar` limits the kernels measured; `KERNEL_ONLY=1` skips the frame table.
+//! `RAW=FILE.raw DIMS=NX,NY,NZ OPACITY=V0:A0,V1:A1,..` renders a raw `u8` volume with that
+//! opacity ramp (white) instead, e.g. the render benchmark's data sets saved with
+//! `voxcast.datasets.aneurism(256).tofile(...)`.
 //!
 //! Defaults: 256³ `u8` Marschner–Lobb, 512×512, opacity ramp 0 → 0.2 over values 100–255,
 //! 8³ leaves, sample distance 1 voxel, early termination at 0.99, approximation + refining,
@@ -91,16 +94,48 @@ fn main() -> Result<(), Box<dyn Error>> {
     let (n, size, views, threads, reps) =
         (arg(0, 256), arg(1, 512), arg(2, 20), arg(3, 2), arg(4, 5));
     let t0 = Instant::now();
-    let renderer = Renderer::new(marschner_lobb(n)?, WorldFromVoxel::identity(), 8)?;
+    let raw = std::env::var("RAW").ok();
+    let (volume, tf, what) = match &raw {
+        Some(path) => {
+            let dims: Vec<usize> = std::env::var("DIMS")?
+                .split(',')
+                .map(|d| d.parse())
+                .collect::<Result<_, _>>()?;
+            let dims: [usize; 3] = dims.try_into().map_err(|_| "DIMS is NX,NY,NZ")?;
+            let opacity = std::env::var("OPACITY")?
+                .split(',')
+                .map(|p| {
+                    let (v, a) = p.split_once(':').ok_or("opacity point is VALUE:ALPHA")?;
+                    Ok((v.parse()?, a.parse()?))
+                })
+                .collect::<Result<Vec<(f64, f64)>, Box<dyn Error>>>()?;
+            let tf = TransferFunction {
+                opacity,
+                color: vec![(0.0, [1.0; 3])],
+                unit_distance: 1.0,
+            };
+            (
+                Volume::from_slice(&std::fs::read(path)?, dims, None)?,
+                tf,
+                format!("{path} {dims:?}"),
+            )
+        }
+        None => (
+            marschner_lobb(n)?,
+            TransferFunction {
+                opacity: vec![(100.0, 0.0), (255.0, 0.2)],
+                color: vec![(0.0, [1.0, 0.6, 0.2]), (255.0, [0.9, 0.9, 1.0])],
+                unit_distance: 1.0,
+            },
+            format!("{n}³ u8 Marschner–Lobb"),
+        ),
+    };
+    let n = volume.dims.iter().copied().max().unwrap_or(n);
+    let renderer = Renderer::new(volume, WorldFromVoxel::identity(), 8)?;
     println!(
-        "{n}³ u8 Marschner–Lobb built in {:.1} s; {size}² image, {threads} threads, {views} views",
+        "{what} built in {:.1} s; {size}² image, {threads} threads, {views} views",
         t0.elapsed().as_secs_f64()
     );
-    let tf = TransferFunction {
-        opacity: vec![(100.0, 0.0), (255.0, 0.2)],
-        color: vec![(0.0, [1.0, 0.6, 0.2]), (255.0, [0.9, 0.9, 1.0])],
-        unit_distance: 1.0,
-    };
     let kernels: Vec<KernelKind> = [KernelKind::Scalar, KernelKind::Avx2, KernelKind::Avx512]
         .into_iter()
         .filter(|k| k.available())

@@ -1220,6 +1220,8 @@ mod tests {
                     accel,
                     kernel: Some(kernel),
                     queue_tiles: 2,
+                    // Shading reads samples one voxel either side, across brick faces.
+                    shading: (view % 2 == 1).then(Shading::default),
                     ..Default::default()
                 };
                 // The same kernel on both: the paged read path gives the same corners, so the

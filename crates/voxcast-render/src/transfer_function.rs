@@ -121,8 +121,9 @@ pub const TABLE_LEN: usize = 4096;
 pub struct Table {
     /// Premultiplied, opacity-corrected (r·a, g·a, b·a, a) per entry.
     pub rgba: Vec<[f32; 4]>,
-    /// Unpremultiplied colour per entry (shading needs it).
-    pub color: Vec<[f32; 3]>,
+    /// Unpremultiplied colour per entry (shading needs it); the 4th float is 0, so the SIMD
+    /// kernels read entries as 16-byte rows like `rgba`.
+    pub color: Vec<[f32; 4]>,
     /// entry = round(sample * index_scale); samples are raw u8 values or u16 codes.
     pub index_scale: f32,
     /// sparse[l][i] = max corrected opacity over entries [i, i + 2^l).
@@ -164,7 +165,7 @@ impl Table {
                 (c[2] * a) as f32,
                 a as f32,
             ]);
-            color.push([c[0] as f32, c[1] as f32, c[2] as f32]);
+            color.push([c[0] as f32, c[1] as f32, c[2] as f32, 0.0]);
         }
         let mut sparse = vec![rgba.iter().map(|e| e[3]).collect::<Vec<f32>>()];
         let mut len = 1;

@@ -710,6 +710,14 @@ class VtkFixedPoint:
         self._array = arr  # numpy_to_vtk(deep=False) borrows the memory
         self.mapper.SetInputData(img)
 
+    def set_shading(self, on: bool) -> None:
+        """Gradient shading with VTK's defaults (ambient 0.1, diffuse 0.7, specular 0.2, power
+        10: voxcast's defaults too); the mapper's normals are its own (encoded, per voxel)."""
+        if on:
+            self.prop.ShadeOn()
+        else:
+            self.prop.ShadeOff()
+
     def set_transfer_function(self, tf: dict[str, Any]) -> None:
         op = self._vtkPiecewiseFunction()
         for v, a in tf["opacity"]:
@@ -1367,6 +1375,63 @@ def bench_volume_scaling(
     return out
 
 
+def bench_shading(
+    backend: Any,
+    vtk: VtkFixedPoint | None,
+    *,
+    names: Sequence[str],
+    specs: dict[str, dict[str, Any]],
+    views: Sequence[dict[str, Any]],
+    size: int,
+    threads: int,
+    repeats: int,
+) -> dict[str, Any]:
+    """ms/frame with gradient shading (Blinn–Phong headlight, voxcast's defaults = VTK's):
+    voxcast unshaded, shaded with the scalar kernel and with the fastest one, and VTK shaded and
+    unshaded on the same views. Times only: VTK shades with its own encoded per-voxel normals,
+    voxcast with central differences of the trilinear field at each sample."""
+    out: dict[str, Any] = {"views": list(views), "size": [size, size], "datasets": {}}
+    opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
+    wh = (size, size)
+    for name in names:
+        spec = specs[name]
+        vol, spacing = spec["make"]()
+        case = _Case(
+            backend, vtk, vol, spacing, TRANSFER_FUNCTIONS[name], threads=threads, repeats=repeats
+        )
+        runs: dict[str, list[float]] = {}
+        variants = {
+            "unshaded": dict(opts),
+            "shaded, scalar kernel": dict(opts, shading=True, kernel="scalar"),
+            "shaded": dict(opts, shading=True),
+        }
+        for label, o in variants.items():
+            case.vox(views[0], wh, **o)
+            runs[label] = [case.vox(v, wh, **o)[0] for v in views]
+        if vtk is not None:
+            for label, on in (("vtk unshaded", False), ("vtk shaded", True)):
+                vtk.set_shading(on)
+                case.vtk_render(views[0], wh)
+                runs[label] = [case.vtk_render(v, wh)[0] for v in views]
+            vtk.set_shading(False)
+        med = {k: common.median(v) for k, v in runs.items()}
+        row: dict[str, Any] = {
+            "secs": runs,
+            "median_secs": med,
+            "shaded_scalar_over_simd": common.speedup(med["shaded, scalar kernel"], med["shaded"]),
+            "shaded_over_unshaded": common.speedup(med["shaded"], med["unshaded"]),
+        }
+        if vtk is not None:
+            row["vtk_shaded_over_voxcast_shaded"] = common.speedup(med["vtk shaded"], med["shaded"])
+        out["datasets"][name] = row
+        _log(
+            f"== shading {name}: "
+            + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in med.items() if v is not None)
+        )
+        del case, vol
+    return out
+
+
 def bench_out_of_core(
     *,
     n: int,
@@ -2007,6 +2072,29 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
                 f"{_fmt(_num(r['stats_median'].get('num_samples')), 0)} |"
             )
         L.append("")
+    sh = report.get("shading")
+    if sh and sh.get("datasets"):
+        L.append(f"## Gradient shading ({sh['size'][0]}², median ms over the scaling views)")
+        L.append("")
+        L.append(
+            "| data set | unshaded | shaded, scalar kernel | shaded | scalar / SIMD "
+            "| shaded / unshaded | VTK unshaded | VTK shaded | VTK shaded / voxcast shaded |"
+        )
+        L.append("|---|---|---|---|---|---|---|---|---|")
+        for n, r in sh["datasets"].items():
+            m = r["median_secs"]
+            L.append(
+                f"| {n} | {_msf(m.get('unshaded'))} | {_msf(m.get('shaded, scalar kernel'))} | "
+                f"{_msf(m.get('shaded'))} | {_fmt(r.get('shaded_scalar_over_simd'), 2)} | "
+                f"{_fmt(r.get('shaded_over_unshaded'), 2)} | {_msf(m.get('vtk unshaded'))} | "
+                f"{_msf(m.get('vtk shaded'))} | {_fmt(r.get('vtk_shaded_over_voxcast_shaded'), 2)} |"
+            )
+        L.append("")
+        L.append(
+            "Times only: VTK shades with its own encoded per-voxel normals, voxcast with central "
+            "differences of the trilinear field at each sample (6 more samples)."
+        )
+        L.append("")
     ooc = report.get("out_of_core")
     if ooc and ooc.get("runs"):
         L.append(
@@ -2163,6 +2251,18 @@ def run(
                 backend,
                 vtk,
                 edges=volume_sizes,
+                views=[all_views[i] for i in scale_idx],
+                size=size,
+                threads=threads,
+                repeats=repeats,
+            )
+        shade_names = [n for n in ("foot", "aneurism") if n in report["datasets"]]
+        if shade_names:
+            report["shading"] = bench_shading(
+                backend,
+                vtk,
+                names=shade_names,
+                specs=specs,
                 views=[all_views[i] for i in scale_idx],
                 size=size,
                 threads=threads,

@@ -40,7 +40,7 @@ pub fn render_tile_avx2(
     work: &TileWork,
     out: &mut [[f32; 4]],
 ) -> TileCounters {
-    if !available() || check(ctx).is_err() {
+    if !available() || check(ctx, true).is_err() {
         return scalar::render_tile(ctx, work, out);
     }
     if let Some(pv) = ctx.paged {
@@ -48,19 +48,32 @@ pub fn render_tile_avx2(
         // SAFETY: as below, for the brick pool: `check` established 32-bit pool sample indices
         // and the pool's padding; the tile's bricks are pinned (resident, not rewritten) while
         // it renders, and samples of other bricks are never read (`brick_slots`).
-        return match pv.kind {
-            SampleKind::U8 => unsafe { render::<1, true>(ctx, work, out, pool) },
-            SampleKind::U16 => unsafe { render::<2, true>(ctx, work, out, pool) },
+        return match (pv.kind, ctx.shading.is_some()) {
+            (SampleKind::U8, false) => unsafe { render::<1, true, false>(ctx, work, out, pool) },
+            (SampleKind::U16, false) => unsafe { render::<2, true, false>(ctx, work, out, pool) },
+            (SampleKind::U8, true) => unsafe { render::<1, true, true>(ctx, work, out, pool) },
+            (SampleKind::U16, true) => unsafe { render::<2, true, true>(ctx, work, out, pool) },
         };
     }
+    let shading = ctx.shading.is_some();
     match &ctx.volume.samples {
         // SAFETY: the CPU has AVX2 and FMA (checked above), and `check` established what the
         // unchecked reads rely on: dims ≥ 2, a readable 32-bit word at every sample index
         // (`u8`: 3 bytes of padding, `u16`: 1 code), sample indices that fit `u32`, and
         // TABLE_LEN table entries.
-        Samples::U8(v) => unsafe { render::<1, false>(ctx, work, out, v.as_ptr()) },
+        Samples::U8(v) if !shading => unsafe {
+            render::<1, false, false>(ctx, work, out, v.as_ptr())
+        },
+        // SAFETY: as above.
+        Samples::U8(v) => unsafe { render::<1, false, true>(ctx, work, out, v.as_ptr()) },
         // SAFETY: as above; the pointer is to `u16` codes, read 32 bits (two codes) at a time.
-        Samples::U16(v) => unsafe { render::<2, false>(ctx, work, out, v.as_ptr().cast::<u8>()) },
+        Samples::U16(v) if !shading => unsafe {
+            render::<2, false, false>(ctx, work, out, v.as_ptr().cast::<u8>())
+        },
+        // SAFETY: as above.
+        Samples::U16(v) => unsafe {
+            render::<2, false, true>(ctx, work, out, v.as_ptr().cast::<u8>())
+        },
     }
 }
 
@@ -159,8 +172,9 @@ unsafe fn lookup(rgba: *const f32, e: __m256i) -> [__m256; 4] {
 ///
 /// # Safety
 /// For every lane, 4 bytes at `data + base * ES + {0, row_y, row_z, row_y + row_z}` are readable.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
+// `inline(always)` without `target_feature` (the two cannot be combined): only called from the
+// kernel's AVX2 functions, and kept out of line its vectors would go through the stack.
+#[inline(always)]
 unsafe fn load_rows<const ES: i32>(
     data: *const u8,
     base: __m256i,
@@ -175,6 +189,258 @@ unsafe fn load_rows<const ES: i32>(
         read_rows(data, &b, ES as usize, row_y, row_z)
             .map(|a| _mm256_loadu_si256(a.as_ptr().cast()))
     }
+}
+
+/// Cells (clamped to [0, n - 2] per axis) and fractions of voxel positions `p`, rounded as the
+/// scalar kernel's `trilinear` rounds them.
+///
+/// # Safety
+/// Only called from the kernel's AVX2 functions (`inline(always)` cannot be combined with
+/// `target_feature`).
+#[inline(always)]
+unsafe fn cell_frac(c: &Consts<'_>, p: [__m256; 3]) -> ([__m256i; 3], [__m256; 3]) {
+    // SAFETY: the caller runs with AVX2.
+    unsafe {
+        let mut cell = [c.zero_i; 3];
+        let mut frac = [c.zero; 3];
+        for a in 0..3 {
+            // max first: a NaN position becomes 0, so indices stay in bounds whatever happens.
+            let cl = _mm256_min_ps(_mm256_max_ps(p[a], c.zero), c.hi[a]);
+            cell[a] = _mm256_min_epi32(_mm256_cvttps_epi32(cl), c.max_cell[a]);
+            frac[a] = _mm256_sub_ps(cl, _mm256_cvtepi32_ps(cell[a]));
+        }
+        (cell, frac)
+    }
+}
+
+/// The trilinear samples of `cell` + `frac` (from [`cell_frac`]), from the dense volume or the
+/// brick pool. Paged lanes in `mask` (lane bits) whose brick is not resident read 0 and are
+/// counted, as in the scalar kernel.
+///
+/// # Safety
+/// Only called from the kernel's AVX2 functions, with `c` describing a volume [`check`] accepted.
+#[inline(always)]
+unsafe fn trilinear<const ES: i32, const PAGED: bool>(
+    c: &Consts<'_>,
+    cell: [__m256i; 3],
+    frac: [__m256; 3],
+    mask: u32,
+) -> __m256 {
+    // SAFETY: the caller runs with AVX2 and FMA; the reads are in bounds as stated below.
+    unsafe {
+        let (base, missing_v) = match (PAGED, c.paged) {
+            // The cell's brick holds all 8 corners (bricks store their shared high faces): its
+            // slot times BRICK_SAMPLES plus the cell's offset in the slot.
+            (true, Some(pv)) => {
+                let b = cell.map(|v| _mm256_srli_epi32::<{ BRICK_SHIFT as i32 }>(v));
+                let id = _mm256_add_epi32(
+                    b[0],
+                    _mm256_mullo_epi32(
+                        c.bd0,
+                        _mm256_add_epi32(b[1], _mm256_mullo_epi32(c.bd1, b[2])),
+                    ),
+                );
+                let l = cell.map(|v| _mm256_and_si256(v, c.brick_mask));
+                let local = _mm256_add_epi32(
+                    l[0],
+                    _mm256_mullo_epi32(
+                        c.brick_edge,
+                        _mm256_add_epi32(l[1], _mm256_mullo_epi32(c.brick_edge, l[2])),
+                    ),
+                );
+                let mut ids = [0u32; W];
+                _mm256_storeu_si256(ids.as_mut_ptr().cast(), id);
+                let slots = brick_slots(pv, &ids);
+                let slot = _mm256_loadu_si256(slots.as_ptr().cast());
+                let missing = _mm256_cmpeq_epi32(slot, _mm256_set1_epi32(-1));
+                let base = _mm256_andnot_si256(
+                    missing,
+                    _mm256_add_epi32(_mm256_mullo_epi32(slot, c.brick_samples), local),
+                );
+                (base, missing)
+            }
+            _ => (
+                _mm256_add_epi32(
+                    cell[0],
+                    _mm256_add_epi32(
+                        _mm256_mullo_epi32(cell[1], c.sy),
+                        _mm256_mullo_epi32(cell[2], c.sz),
+                    ),
+                ),
+                c.zero_i,
+            ),
+        };
+        // Cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and the 32-bit
+        // word at each row start lies in the padded buffer (`check`); paged: the offset in the
+        // slot is at most BRICK along each axis, inside the padded pool, and lanes of missing
+        // bricks read sample index 0.
+        let words = load_rows::<ES>(c.data, base, c.row_y, c.row_z);
+        let mut x = [c.zero; 4];
+        for (xr, w) in x.iter_mut().zip(words) {
+            let s0 = _mm256_cvtepi32_ps(_mm256_and_si256(w, c.low_mask));
+            let s1 = if ES == 1 {
+                _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32::<8>(w), c.low_mask))
+            } else {
+                _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(w))
+            };
+            *xr = _mm256_add_ps(s0, _mm256_mul_ps(frac[0], _mm256_sub_ps(s1, s0)));
+        }
+        let y0 = _mm256_add_ps(x[0], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[1], x[0])));
+        let y1 = _mm256_add_ps(x[2], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[3], x[2])));
+        let mut s = _mm256_add_ps(y0, _mm256_mul_ps(frac[2], _mm256_sub_ps(y1, y0)));
+        if PAGED {
+            let missing = mask & _mm256_movemask_ps(_mm256_castsi256_ps(missing_v)) as u32;
+            if missing != 0 {
+                s = _mm256_andnot_ps(_mm256_castsi256_ps(missing_v), s);
+                if let Some(pv) = c.paged {
+                    pv.note_missing_n(u64::from(missing.count_ones()));
+                }
+            }
+        }
+        s
+    }
+}
+
+/// `x^y` for `x ≥ 0` and `y > 0` (lanes), as `exp2(y · log2 x)`: relative error about 1e-6,
+/// exactly 0 at `x = 0`. `log2` from the exponent bits and a mantissa in [√½, √2) with the atanh
+/// series; `exp2` by splitting off the nearest integer power (built in the exponent bits,
+/// clamped to normal numbers: results below 2^-126 are not exact, but stay below 1e-37) and a
+/// degree-6 polynomial.
+///
+/// # Safety
+/// Only called from the kernel's AVX2 functions.
+#[inline(always)]
+unsafe fn pow_nonneg(x: __m256, y: __m256) -> __m256 {
+    // SAFETY: the caller runs with AVX2 and FMA.
+    unsafe {
+        let one = _mm256_set1_ps(1.0);
+        let bits = _mm256_castps_si256(x);
+        let e1 = _mm256_cvtepi32_ps(_mm256_sub_epi32(
+            _mm256_srli_epi32::<23>(bits),
+            _mm256_set1_epi32(127),
+        ));
+        let m1 = _mm256_castsi256_ps(_mm256_or_si256(
+            _mm256_and_si256(bits, _mm256_set1_epi32(0x007F_FFFF)),
+            _mm256_set1_epi32(0x3F80_0000),
+        ));
+        let big = _mm256_cmp_ps::<_CMP_GT_OQ>(m1, _mm256_set1_ps(std::f32::consts::SQRT_2));
+        let m = _mm256_blendv_ps(m1, _mm256_mul_ps(m1, _mm256_set1_ps(0.5)), big);
+        let e = _mm256_add_ps(e1, _mm256_and_ps(big, one));
+        // log2 m = (2 / ln 2) · atanh(s), s = (m - 1) / (m + 1), |s| ≤ 0.172.
+        let s = _mm256_div_ps(_mm256_sub_ps(m, one), _mm256_add_ps(m, one));
+        let s2 = _mm256_mul_ps(s, s);
+        let mut q = _mm256_set1_ps(1.0 / 9.0);
+        for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
+            q = _mm256_fmadd_ps(q, s2, _mm256_set1_ps(c));
+        }
+        let log2m = _mm256_mul_ps(
+            _mm256_mul_ps(s, q),
+            _mm256_set1_ps(2.0 * std::f32::consts::LOG2_E),
+        );
+        let t = _mm256_mul_ps(y, _mm256_add_ps(e, log2m));
+        let t = _mm256_min_ps(
+            _mm256_max_ps(t, _mm256_set1_ps(-126.0)),
+            _mm256_set1_ps(127.0),
+        );
+        let k = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(t);
+        let f = _mm256_mul_ps(_mm256_sub_ps(t, k), _mm256_set1_ps(std::f32::consts::LN_2));
+        // e^f for |f| ≤ ln 2 / 2: Taylor to f^6 (relative error < 2e-7).
+        let mut p = _mm256_set1_ps(1.0 / 720.0);
+        for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+            p = _mm256_fmadd_ps(p, f, _mm256_set1_ps(c));
+        }
+        let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+            _mm256_cvtps_epi32(k),
+            _mm256_set1_epi32(127),
+        )));
+        let zero = _mm256_setzero_ps();
+        _mm256_blendv_ps(
+            _mm256_mul_ps(p, scale),
+            zero,
+            _mm256_cmp_ps::<_CMP_EQ_OQ>(x, zero),
+        )
+    }
+}
+
+/// Blinn–Phong with the headlight for the lanes in `visible_v`, in the scalar kernel's `shade`
+/// arithmetic (central differences of trilinear samples one voxel either side, a two-sided
+/// `|n · l|`); returns the premultiplied (r, g, b, a) with the shaded colour.
+///
+/// # Safety
+/// Only called from the kernel's AVX2 functions, with `c` describing a volume [`check`] accepted
+/// and `e` valid entries of the colour table.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn shade<const ES: i32, const PAGED: bool>(
+    c: &Consts<'_>,
+    sh: &ShadeConsts,
+    p: [__m256; 3],
+    l: [__m256; 3],
+    e: __m256i,
+    rgba: [__m256; 4],
+    visible_v: __m256,
+) -> [__m256; 4] {
+    // SAFETY: the caller runs with AVX2 and FMA; the samples and the colour rows read are in
+    // bounds by the caller's promise.
+    unsafe {
+        let visible = _mm256_movemask_ps(visible_v) as u32;
+        let mut g = [c.zero; 3];
+        for a in 0..3 {
+            let mut hi = p;
+            let mut lo = p;
+            hi[a] = _mm256_add_ps(p[a], c.one);
+            lo[a] = _mm256_sub_ps(p[a], c.one);
+            let (ch, fh) = cell_frac(c, hi);
+            let (cl, fl) = cell_frac(c, lo);
+            let vh = trilinear::<ES, PAGED>(c, ch, fh, visible);
+            let vl = trilinear::<ES, PAGED>(c, cl, fl, visible);
+            g[a] = _mm256_div_ps(_mm256_sub_ps(vh, vl), sh.two_spacing[a]);
+        }
+        let norm = _mm256_sqrt_ps(_mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(g[0], g[0]), _mm256_mul_ps(g[1], g[1])),
+            _mm256_mul_ps(g[2], g[2]),
+        ));
+        // NaN or ≤ 1e-12: no direction, the colour times (ambient + diffuse).
+        let flat = _mm256_cmp_ps::<_CMP_NGT_UQ>(norm, sh.tiny);
+        let dot = _mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(g[0], l[0]), _mm256_mul_ps(g[1], l[1])),
+            _mm256_mul_ps(g[2], l[2]),
+        );
+        let ndl = _mm256_andnot_ps(_mm256_set1_ps(-0.0), _mm256_div_ps(dot, norm));
+        let pw = if sh.shininess_zero {
+            c.one
+        } else {
+            pow_nonneg(ndl, sh.shininess)
+        };
+        let spec = _mm256_mul_ps(sh.specular, pw);
+        let k = _mm256_add_ps(sh.ambient, _mm256_mul_ps(sh.diffuse, ndl));
+        let color = lookup(sh.color, e);
+        let mut out = rgba;
+        for ch in 0..3 {
+            // min(x, 1) returns 1 for a NaN x, like f32::min.
+            let lit = _mm256_min_ps(_mm256_add_ps(_mm256_mul_ps(color[ch], k), spec), c.one);
+            let col = _mm256_blendv_ps(lit, _mm256_mul_ps(color[ch], sh.flat), flat);
+            out[ch] = _mm256_blendv_ps(rgba[ch], _mm256_mul_ps(col, rgba[3]), visible_v);
+        }
+        out
+    }
+}
+
+/// Shading constants of a frame, in the scalar kernel's `f32` values.
+struct ShadeConsts {
+    ambient: __m256,
+    diffuse: __m256,
+    specular: __m256,
+    shininess: __m256,
+    /// ambient + diffuse (where the gradient vanishes).
+    flat: __m256,
+    /// 2 · spacing per axis: the central differences' denominators.
+    two_spacing: [__m256; 3],
+    tiny: __m256,
+    /// `x^0 = 1` for every x (powf's rule), which `exp2(0 · log2 0)` would get wrong.
+    shininess_zero: bool,
+    /// The table's unpremultiplied colours, 4 floats per entry.
+    color: *const f32,
 }
 
 /// Constants of the step loop (one tile).
@@ -216,6 +482,7 @@ struct Consts<'a> {
     brick_mask: __m256i,
     brick_edge: __m256i,
     brick_samples: __m256i,
+    shade: Option<ShadeConsts>,
 }
 
 /// 8 lanes, one ray each; lane masks are kept as bits and as all-ones lanes.
@@ -230,6 +497,8 @@ struct Group {
     hash_base: __m256i,
     /// Samples skipped by the ray so far.
     skipped: __m256i,
+    /// Unit world direction of each lane's ray (the headlight for shading).
+    l: [__m256; 3],
     active: u32,
     refine: u32,
     active_v: __m256i,
@@ -249,6 +518,7 @@ impl Group {
             acc: [_mm256_setzero_ps(); 4],
             hash_base: _mm256_setzero_si256(),
             skipped: _mm256_setzero_si256(),
+            l: [_mm256_setzero_ps(); 3],
             active: 0,
             refine: 0,
             active_v: _mm256_setzero_si256(),
@@ -272,6 +542,7 @@ impl Group {
                 for a in 0..3 {
                     self.o[a] = set_lane_f(self.o[a], l, r.origin[a]);
                     self.d[a] = set_lane_f(self.d[a], l, r.dir[a]);
+                    self.l[a] = set_lane_f(self.l[a], l, r.dir_world[a]);
                 }
                 self.k = set_lane_i(self.k, l, r.k);
                 self.k_end = set_lane_i(self.k_end, l, r.k_end);
@@ -306,7 +577,7 @@ impl Group {
     /// `c` describes a volume, table and tile work that [`check`] accepted.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn step<const ES: i32, const PAGED: bool>(
+    unsafe fn step<const ES: i32, const PAGED: bool, const SHADE: bool>(
         &mut self,
         c: &Consts<'_>,
         n: &mut Totals,
@@ -314,15 +585,9 @@ impl Group {
         // Sample positions: p = origin + (k * step) * dir, as the scalar kernel rounds them.
         let kf = u32_to_f32(self.k);
         let t = _mm256_mul_ps(kf, c.step);
-        let mut cell = [c.zero_i; 3];
-        let mut frac = [c.zero; 3];
-        for a in 0..3 {
-            let p = _mm256_add_ps(self.o[a], _mm256_mul_ps(t, self.d[a]));
-            // max first: a NaN position becomes 0, so indices stay in bounds whatever happens.
-            let cl = _mm256_min_ps(_mm256_max_ps(p, c.zero), c.hi[a]);
-            cell[a] = _mm256_min_epi32(_mm256_cvttps_epi32(cl), c.max_cell[a]);
-            frac[a] = _mm256_sub_ps(cl, _mm256_cvtepi32_ps(cell[a]));
-        }
+        let p = [0, 1, 2].map(|a| _mm256_add_ps(self.o[a], _mm256_mul_ps(t, self.d[a])));
+        // SAFETY: called from an AVX2 function.
+        let (cell, frac) = unsafe { cell_frac(c, p) };
 
         let mut take = self.active;
         let mut take_v = self.active_v;
@@ -395,79 +660,8 @@ impl Group {
         let mut term = 0u32;
         if take != 0 {
             n.samples += u64::from(take.count_ones());
-            let (base, missing_v) = match (PAGED, c.paged) {
-                // The cell's brick holds all 8 corners (bricks store their shared high faces):
-                // its slot times BRICK_SAMPLES plus the cell's offset in the slot.
-                (true, Some(pv)) => {
-                    let b = cell.map(|v| _mm256_srli_epi32::<{ BRICK_SHIFT as i32 }>(v));
-                    let id = _mm256_add_epi32(
-                        b[0],
-                        _mm256_mullo_epi32(
-                            c.bd0,
-                            _mm256_add_epi32(b[1], _mm256_mullo_epi32(c.bd1, b[2])),
-                        ),
-                    );
-                    let l = cell.map(|v| _mm256_and_si256(v, c.brick_mask));
-                    let local = _mm256_add_epi32(
-                        l[0],
-                        _mm256_mullo_epi32(
-                            c.brick_edge,
-                            _mm256_add_epi32(l[1], _mm256_mullo_epi32(c.brick_edge, l[2])),
-                        ),
-                    );
-                    let mut ids = [0u32; W];
-                    // SAFETY: `ids` holds 8 u32.
-                    unsafe { _mm256_storeu_si256(ids.as_mut_ptr().cast(), id) };
-                    let slots = brick_slots(pv, &ids);
-                    // SAFETY: `slots` holds 8 u32.
-                    let slot = unsafe { _mm256_loadu_si256(slots.as_ptr().cast()) };
-                    let missing = _mm256_cmpeq_epi32(slot, _mm256_set1_epi32(-1));
-                    let base = _mm256_andnot_si256(
-                        missing,
-                        _mm256_add_epi32(_mm256_mullo_epi32(slot, c.brick_samples), local),
-                    );
-                    (base, missing)
-                }
-                _ => (
-                    _mm256_add_epi32(
-                        cell[0],
-                        _mm256_add_epi32(
-                            _mm256_mullo_epi32(cell[1], c.sy),
-                            _mm256_mullo_epi32(cell[2], c.sz),
-                        ),
-                    ),
-                    c.zero_i,
-                ),
-            };
-            // SAFETY: cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and
-            // the 32-bit word at each row start lies in the padded buffer (`check`); paged: the
-            // offset in the slot is at most BRICK along each axis, inside the padded pool, and
-            // lanes of missing bricks read sample index 0.
-            let words = unsafe { load_rows::<ES>(c.data, base, c.row_y, c.row_z) };
-            let mut x = [c.zero; 4];
-            for (xr, w) in x.iter_mut().zip(words) {
-                let s0 = _mm256_cvtepi32_ps(_mm256_and_si256(w, c.low_mask));
-                let s1 = if ES == 1 {
-                    _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32::<8>(w), c.low_mask))
-                } else {
-                    _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(w))
-                };
-                *xr = _mm256_add_ps(s0, _mm256_mul_ps(frac[0], _mm256_sub_ps(s1, s0)));
-            }
-            let y0 = _mm256_add_ps(x[0], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[1], x[0])));
-            let y1 = _mm256_add_ps(x[2], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[3], x[2])));
-            let mut s = _mm256_add_ps(y0, _mm256_mul_ps(frac[2], _mm256_sub_ps(y1, y0)));
-            if PAGED {
-                let missing = take & _mm256_movemask_ps(_mm256_castsi256_ps(missing_v)) as u32;
-                if missing != 0 {
-                    // A brick that is not resident reads as 0 and is counted, as in the scalar
-                    // kernel.
-                    s = _mm256_andnot_ps(_mm256_castsi256_ps(missing_v), s);
-                    if let Some(pv) = c.paged {
-                        pv.note_missing_n(u64::from(missing.count_ones()));
-                    }
-                }
-            }
+            // SAFETY: `check` accepted the volume (see `trilinear`).
+            let s = unsafe { trilinear::<ES, PAGED>(c, cell, frac, take) };
             // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
             // range.
             let e = _mm256_min_epu32(
@@ -475,12 +669,18 @@ impl Group {
                 c.last_entry,
             );
             // SAFETY: every lane's e ≤ TABLE_LEN - 1 and the table has TABLE_LEN entries.
-            let rgba = unsafe { lookup(c.rgba, e) };
+            let mut rgba = unsafe { lookup(c.rgba, e) };
             let visible_v = _mm256_and_ps(
                 _mm256_cmp_ps::<_CMP_GT_OQ>(rgba[3], c.zero),
                 _mm256_castsi256_ps(take_v),
             );
             let visible = _mm256_movemask_ps(visible_v) as u32;
+            if SHADE && visible != 0 {
+                if let Some(sh) = &c.shade {
+                    // SAFETY: as for the sample above; `e` is in range for the colour table too.
+                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, self.l, e, rgba, visible_v) };
+                }
+            }
             // Lanes outside `visible` add w * 0 and stay as they are.
             let w = _mm256_sub_ps(c.one, self.acc[3]);
             for (a, v) in self.acc.iter_mut().zip(rgba) {
@@ -567,7 +767,7 @@ impl Group {
 /// The CPU supports AVX2 and FMA, `data` points to the volume's samples (or the paged volume's
 /// pool), and [`check`] accepted `ctx`.
 #[target_feature(enable = "avx2,fma")]
-unsafe fn render<const ES: i32, const PAGED: bool>(
+unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
     ctx: &KernelCtx<'_>,
     work: &TileWork,
     out: &mut [[f32; 4]],
@@ -618,6 +818,20 @@ unsafe fn render<const ES: i32, const PAGED: bool>(
         brick_mask: _mm256_set1_epi32(BRICK as i32 - 1),
         brick_edge: _mm256_set1_epi32(BRICK_EDGE as i32),
         brick_samples: _mm256_set1_epi32(BRICK_SAMPLES as i32),
+        shade: ctx.shading.filter(|_| SHADE).map(|sh| {
+            let sp = ctx.world_from_voxel.spacing;
+            ShadeConsts {
+                ambient: _mm256_set1_ps(sh.ambient),
+                diffuse: _mm256_set1_ps(sh.diffuse),
+                specular: _mm256_set1_ps(sh.specular),
+                shininess: _mm256_set1_ps(sh.shininess),
+                flat: _mm256_set1_ps(sh.ambient + sh.diffuse),
+                two_spacing: sp.map(|s| _mm256_set1_ps(2.0 * s as f32)),
+                tiny: _mm256_set1_ps(1e-12),
+                shininess_zero: sh.shininess == 0.0,
+                color: table.color.as_ptr().cast(),
+            }
+        }),
     };
     let mut feeder = Feeder::new(ctx, work);
     let mut n = Totals::default();
@@ -629,7 +843,7 @@ unsafe fn render<const ES: i32, const PAGED: bool>(
     g.sync_masks();
     while g.active != 0 {
         // SAFETY: `check` accepted the volume, table and work `c` describes.
-        let (past, term) = unsafe { g.step::<ES, PAGED>(&c, &mut n) };
+        let (past, term) = unsafe { g.step::<ES, PAGED, SHADE>(&c, &mut n) };
         if past | term != 0 {
             // SAFETY: the CPU has AVX2 (caller's promise).
             unsafe { g.events(past, term, &work.ranges, &mut feeder, out, &mut n) };

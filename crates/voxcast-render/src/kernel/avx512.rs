@@ -61,7 +61,7 @@ pub fn render_tile_avx512(
     work: &TileWork,
     out: &mut [[f32; 4]],
 ) -> TileCounters {
-    if !available() || check(ctx).is_err() {
+    if !available() || check(ctx, true).is_err() {
         return scalar::render_tile(ctx, work, out);
     }
     if let Some(pv) = ctx.paged {
@@ -69,19 +69,32 @@ pub fn render_tile_avx512(
         // SAFETY: as below, for the brick pool: `check` established 32-bit pool sample indices
         // and the pool's padding; the tile's bricks are pinned (resident, not rewritten) while
         // it renders, and samples of other bricks are never read (`brick_slots`).
-        return match pv.kind {
-            SampleKind::U8 => unsafe { render::<1, true>(ctx, work, out, pool) },
-            SampleKind::U16 => unsafe { render::<2, true>(ctx, work, out, pool) },
+        return match (pv.kind, ctx.shading.is_some()) {
+            (SampleKind::U8, false) => unsafe { render::<1, true, false>(ctx, work, out, pool) },
+            (SampleKind::U16, false) => unsafe { render::<2, true, false>(ctx, work, out, pool) },
+            (SampleKind::U8, true) => unsafe { render::<1, true, true>(ctx, work, out, pool) },
+            (SampleKind::U16, true) => unsafe { render::<2, true, true>(ctx, work, out, pool) },
         };
     }
+    let shading = ctx.shading.is_some();
     match &ctx.volume.samples {
         // SAFETY: the CPU has AVX-512 F/BW/VL/DQ and AVX2 (checked above), and `check`
         // established what the unchecked reads rely on: dims ≥ 2, a readable 32-bit word at
         // every sample index (`u8`: 3 bytes of padding, `u16`: 1 code), sample indices that fit
         // `u32`, and TABLE_LEN table entries.
-        Samples::U8(v) => unsafe { render::<1, false>(ctx, work, out, v.as_ptr()) },
+        Samples::U8(v) if !shading => unsafe {
+            render::<1, false, false>(ctx, work, out, v.as_ptr())
+        },
+        // SAFETY: as above.
+        Samples::U8(v) => unsafe { render::<1, false, true>(ctx, work, out, v.as_ptr()) },
         // SAFETY: as above; the pointer is to `u16` codes, read 32 bits (two codes) at a time.
-        Samples::U16(v) => unsafe { render::<2, false>(ctx, work, out, v.as_ptr().cast::<u8>()) },
+        Samples::U16(v) if !shading => unsafe {
+            render::<2, false, false>(ctx, work, out, v.as_ptr().cast::<u8>())
+        },
+        // SAFETY: as above.
+        Samples::U16(v) => unsafe {
+            render::<2, false, true>(ctx, work, out, v.as_ptr().cast::<u8>())
+        },
     }
 }
 
@@ -140,8 +153,10 @@ unsafe fn lookup(rgba: *const f32, e: __m512i) -> [__m512; 4] {
 ///
 /// # Safety
 /// For every lane, 4 bytes at `data + base * ES + {0, row_y, row_z, row_y + row_z}` are readable.
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq")]
+// `inline(always)` without `target_feature` (the two cannot be combined): it is only called
+// from the kernel's AVX-512 functions, and out of line (LLVM's choice once `step` grew) its
+// vectors went through the stack.
+#[inline(always)]
 unsafe fn load_rows<const ES: i32>(
     data: *const u8,
     base: __m512i,
@@ -156,6 +171,240 @@ unsafe fn load_rows<const ES: i32>(
         read_rows(data, &b, ES as usize, row_y, row_z)
             .map(|a| _mm512_loadu_epi32(a.as_ptr().cast()))
     }
+}
+
+/// Cells (clamped to [0, n - 2] per axis) and fractions of voxel positions `p`, rounded as the
+/// scalar kernel's `trilinear` rounds them.
+///
+/// # Safety
+/// Only called from the kernel's AVX-512 functions (`inline(always)` cannot be combined with
+/// `target_feature`; see `load_rows`).
+#[inline(always)]
+unsafe fn cell_frac(c: &Consts<'_>, p: [__m512; 3]) -> ([__m512i; 3], [__m512; 3]) {
+    // SAFETY: the caller runs with AVX-512 F.
+    unsafe {
+        let mut cell = [c.zero_i; 3];
+        let mut frac = [c.zero; 3];
+        for a in 0..3 {
+            // max first: a NaN position becomes 0, so indices stay in bounds whatever happens.
+            let cl = _mm512_min_ps(_mm512_max_ps(p[a], c.zero), c.hi[a]);
+            cell[a] = _mm512_min_epi32(_mm512_cvttps_epi32(cl), c.max_cell[a]);
+            frac[a] = _mm512_sub_ps(cl, _mm512_cvtepi32_ps(cell[a]));
+        }
+        (cell, frac)
+    }
+}
+
+/// The trilinear samples of `cell` + `frac` (from [`cell_frac`]), from the dense volume or the
+/// brick pool. Paged lanes in `mask` whose brick is not resident read 0 and are counted, as in
+/// the scalar kernel.
+///
+/// # Safety
+/// Only called from the kernel's AVX-512 functions, with `c` describing a volume [`check`]
+/// accepted.
+#[inline(always)]
+unsafe fn trilinear<const ES: i32, const PAGED: bool>(
+    c: &Consts<'_>,
+    cell: [__m512i; 3],
+    frac: [__m512; 3],
+    mask: __mmask16,
+) -> __m512 {
+    // SAFETY: the caller runs with AVX-512 F/BW/VL/DQ; the reads are in bounds as stated below.
+    unsafe {
+        let (base, missing) = match (PAGED, c.paged) {
+            // The cell's brick holds all 8 corners (bricks store their shared high faces): its
+            // slot times BRICK_SAMPLES plus the cell's offset in the slot.
+            (true, Some(pv)) => {
+                let b = cell.map(|v| _mm512_srli_epi32::<BRICK_SHIFT>(v));
+                let id = _mm512_add_epi32(
+                    b[0],
+                    _mm512_mullo_epi32(
+                        c.bd0,
+                        _mm512_add_epi32(b[1], _mm512_mullo_epi32(c.bd1, b[2])),
+                    ),
+                );
+                let l = cell.map(|v| _mm512_and_si512(v, c.brick_mask));
+                let local = _mm512_add_epi32(
+                    l[0],
+                    _mm512_mullo_epi32(
+                        c.brick_edge,
+                        _mm512_add_epi32(l[1], _mm512_mullo_epi32(c.brick_edge, l[2])),
+                    ),
+                );
+                let mut ids = [0u32; W];
+                _mm512_storeu_epi32(ids.as_mut_ptr().cast(), id);
+                let slots = brick_slots(pv, &ids);
+                let slot = _mm512_loadu_epi32(slots.as_ptr().cast());
+                let missing = _mm512_cmpeq_epi32_mask(slot, _mm512_set1_epi32(-1));
+                let base = _mm512_maskz_add_epi32(
+                    !missing,
+                    _mm512_mullo_epi32(slot, c.brick_samples),
+                    local,
+                );
+                (base, missing)
+            }
+            _ => (
+                _mm512_add_epi32(
+                    cell[0],
+                    _mm512_add_epi32(
+                        _mm512_mullo_epi32(cell[1], c.sy),
+                        _mm512_mullo_epi32(cell[2], c.sz),
+                    ),
+                ),
+                0,
+            ),
+        };
+        // Cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and the 32-bit
+        // word at each row start lies in the padded buffer (`check`); paged: the offset in the
+        // slot is at most BRICK along each axis, inside the padded pool, and lanes of missing
+        // bricks read sample index 0.
+        let words = load_rows::<ES>(c.data, base, c.row_y, c.row_z);
+        let mut x = [c.zero; 4];
+        for (xr, w) in x.iter_mut().zip(words) {
+            let s0 = _mm512_cvtepi32_ps(_mm512_and_si512(w, c.low_mask));
+            let s1 = if ES == 1 {
+                _mm512_cvtepi32_ps(_mm512_and_si512(_mm512_srli_epi32::<8>(w), c.low_mask))
+            } else {
+                _mm512_cvtepi32_ps(_mm512_srli_epi32::<16>(w))
+            };
+            *xr = _mm512_add_ps(s0, _mm512_mul_ps(frac[0], _mm512_sub_ps(s1, s0)));
+        }
+        let y0 = _mm512_add_ps(x[0], _mm512_mul_ps(frac[1], _mm512_sub_ps(x[1], x[0])));
+        let y1 = _mm512_add_ps(x[2], _mm512_mul_ps(frac[1], _mm512_sub_ps(x[3], x[2])));
+        let mut s = _mm512_add_ps(y0, _mm512_mul_ps(frac[2], _mm512_sub_ps(y1, y0)));
+        if PAGED && missing & mask != 0 {
+            s = _mm512_mask_mov_ps(s, missing, c.zero);
+            if let Some(pv) = c.paged {
+                pv.note_missing_n(u64::from((missing & mask).count_ones()));
+            }
+        }
+        s
+    }
+}
+
+/// `x^y` for `x ≥ 0` and `y > 0` (lanes), as `exp2(y · log2 x)`: relative error about 1e-6,
+/// exactly 0 at `x = 0`. `log2` from the exponent and a mantissa in [√½, √2) with the atanh
+/// series; `exp2` by splitting off the nearest integer power (`scalef`) and a degree-6
+/// polynomial.
+///
+/// # Safety
+/// Only called from the kernel's AVX-512 functions.
+#[inline(always)]
+unsafe fn pow_nonneg(x: __m512, y: __m512) -> __m512 {
+    // SAFETY: the caller runs with AVX-512 F.
+    unsafe {
+        let one = _mm512_set1_ps(1.0);
+        let m1 = _mm512_getmant_ps::<_MM_MANT_NORM_1_2, _MM_MANT_SIGN_ZERO>(x);
+        let e1 = _mm512_getexp_ps(x);
+        let big = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(m1, _mm512_set1_ps(std::f32::consts::SQRT_2));
+        let m = _mm512_mask_mul_ps(m1, big, m1, _mm512_set1_ps(0.5));
+        let e = _mm512_mask_add_ps(e1, big, e1, one);
+        // log2 m = (2 / ln 2) · atanh(s), s = (m - 1) / (m + 1), |s| ≤ 0.172.
+        let s = _mm512_div_ps(_mm512_sub_ps(m, one), _mm512_add_ps(m, one));
+        let s2 = _mm512_mul_ps(s, s);
+        let mut q = _mm512_set1_ps(1.0 / 9.0);
+        for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0, 1.0] {
+            q = _mm512_fmadd_ps(q, s2, _mm512_set1_ps(c));
+        }
+        let log2m = _mm512_mul_ps(
+            _mm512_mul_ps(s, q),
+            _mm512_set1_ps(2.0 * std::f32::consts::LOG2_E),
+        );
+        // x = 0: e = -inf, so t = -inf and the clamp makes the result 0.
+        let t = _mm512_mul_ps(y, _mm512_add_ps(e, log2m));
+        let t = _mm512_min_ps(
+            _mm512_max_ps(t, _mm512_set1_ps(-160.0)),
+            _mm512_set1_ps(130.0),
+        );
+        let k = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(t);
+        let f = _mm512_mul_ps(_mm512_sub_ps(t, k), _mm512_set1_ps(std::f32::consts::LN_2));
+        // e^f for |f| ≤ ln 2 / 2: Taylor to f^6 (relative error < 2e-7).
+        let mut p = _mm512_set1_ps(1.0 / 720.0);
+        for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+            p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(c));
+        }
+        _mm512_scalef_ps(p, k)
+    }
+}
+
+/// Blinn–Phong with the headlight for the lanes in `visible`, in the scalar kernel's `shade`
+/// arithmetic (central differences of trilinear samples one voxel either side, a two-sided
+/// `|n · l|`); returns the premultiplied (r, g, b, a) with the shaded colour.
+///
+/// # Safety
+/// Only called from the kernel's AVX-512 functions, with `c` describing a volume [`check`]
+/// accepted and `e` valid entries of the colour table.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn shade<const ES: i32, const PAGED: bool>(
+    c: &Consts<'_>,
+    sh: &ShadeConsts,
+    p: [__m512; 3],
+    l: [__m512; 3],
+    e: __m512i,
+    rgba: [__m512; 4],
+    visible: __mmask16,
+) -> [__m512; 4] {
+    // SAFETY: the caller runs with AVX-512 F/BW/VL/DQ; the samples and the colour rows read are
+    // in bounds by the caller's promise.
+    unsafe {
+        let mut g = [c.zero; 3];
+        for a in 0..3 {
+            let mut hi = p;
+            let mut lo = p;
+            hi[a] = _mm512_add_ps(p[a], c.one);
+            lo[a] = _mm512_sub_ps(p[a], c.one);
+            let (ch, fh) = cell_frac(c, hi);
+            let (cl, fl) = cell_frac(c, lo);
+            let vh = trilinear::<ES, PAGED>(c, ch, fh, visible);
+            let vl = trilinear::<ES, PAGED>(c, cl, fl, visible);
+            g[a] = _mm512_div_ps(_mm512_sub_ps(vh, vl), sh.two_spacing[a]);
+        }
+        let norm = _mm512_sqrt_ps(_mm512_add_ps(
+            _mm512_add_ps(_mm512_mul_ps(g[0], g[0]), _mm512_mul_ps(g[1], g[1])),
+            _mm512_mul_ps(g[2], g[2]),
+        ));
+        // NaN or ≤ 1e-12: no direction, the colour times (ambient + diffuse).
+        let flat = _mm512_cmp_ps_mask::<_CMP_NGT_UQ>(norm, sh.tiny);
+        let dot = _mm512_add_ps(
+            _mm512_add_ps(_mm512_mul_ps(g[0], l[0]), _mm512_mul_ps(g[1], l[1])),
+            _mm512_mul_ps(g[2], l[2]),
+        );
+        let ndl = _mm512_abs_ps(_mm512_div_ps(dot, norm));
+        let pw = if sh.shininess_zero {
+            c.one
+        } else {
+            pow_nonneg(ndl, sh.shininess)
+        };
+        let spec = _mm512_mul_ps(sh.specular, pw);
+        let k = _mm512_add_ps(sh.ambient, _mm512_mul_ps(sh.diffuse, ndl));
+        let color = lookup(sh.color, e);
+        let mut out = rgba;
+        for ch in 0..3 {
+            // min(x, 1) returns 1 for a NaN x, like f32::min.
+            let lit = _mm512_min_ps(_mm512_add_ps(_mm512_mul_ps(color[ch], k), spec), c.one);
+            let col = _mm512_mask_mov_ps(lit, flat, _mm512_mul_ps(color[ch], sh.flat));
+            out[ch] = _mm512_mask_mov_ps(rgba[ch], visible, _mm512_mul_ps(col, rgba[3]));
+        }
+        out
+    }
+}
+
+/// Shading constants of a frame, in the scalar kernel's `f32` values.
+struct ShadeConsts {
+    ambient: __m512,
+    diffuse: __m512,
+    specular: __m512,
+    shininess: __m512,
+    /// ambient + diffuse (where the gradient vanishes).
+    flat: __m512,
+    /// 2 · spacing per axis: the central differences' denominators.
+    two_spacing: [__m512; 3],
+    tiny: __m512,
+    /// `x^0 = 1` for every x (powf's rule), which `exp2(0 · log2 0)` would get wrong.
+    shininess_zero: bool,
+    /// The table's unpremultiplied colours, 4 floats per entry.
+    color: *const f32,
 }
 
 /// Constants of the step loop (one tile).
@@ -197,6 +446,7 @@ struct Consts<'a> {
     brick_mask: __m512i,
     brick_edge: __m512i,
     brick_samples: __m512i,
+    shade: Option<ShadeConsts>,
 }
 
 /// 16 lanes, one ray each.
@@ -211,6 +461,8 @@ struct Group {
     hash_base: __m512i,
     /// Samples skipped by the ray so far.
     skipped: __m512i,
+    /// Unit world direction of each lane's ray (the headlight for shading).
+    l: [__m512; 3],
     active: __mmask16,
     refine: __mmask16,
     lanes: [Lane; W],
@@ -228,6 +480,7 @@ impl Group {
             acc: [_mm512_setzero_ps(); 4],
             hash_base: _mm512_setzero_si512(),
             skipped: _mm512_setzero_si512(),
+            l: [_mm512_setzero_ps(); 3],
             active: 0,
             refine: 0,
             lanes: [Lane::default(); W],
@@ -249,6 +502,7 @@ impl Group {
                 for a in 0..3 {
                     self.o[a] = _mm512_mask_mov_ps(self.o[a], m, _mm512_set1_ps(r.origin[a]));
                     self.d[a] = _mm512_mask_mov_ps(self.d[a], m, _mm512_set1_ps(r.dir[a]));
+                    self.l[a] = _mm512_mask_mov_ps(self.l[a], m, _mm512_set1_ps(r.dir_world[a]));
                 }
                 self.k = _mm512_mask_mov_epi32(self.k, m, _mm512_set1_epi32(r.k as i32));
                 self.k_end =
@@ -278,7 +532,7 @@ impl Group {
     /// `c` describes a volume, table and tile work that [`check`] accepted.
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq")]
-    unsafe fn step<const ES: i32, const PAGED: bool>(
+    unsafe fn step<const ES: i32, const PAGED: bool, const SHADE: bool>(
         &mut self,
         c: &Consts<'_>,
         n: &mut Totals,
@@ -287,15 +541,9 @@ impl Group {
         // Sample positions: p = origin + (k * step) * dir, as the scalar kernel rounds them.
         let kf = _mm512_cvtepu32_ps(self.k);
         let t = _mm512_mul_ps(kf, c.step);
-        let mut cell = [c.zero_i; 3];
-        let mut frac = [c.zero; 3];
-        for a in 0..3 {
-            let p = _mm512_add_ps(self.o[a], _mm512_mul_ps(t, self.d[a]));
-            // max first: a NaN position becomes 0, so indices stay in bounds whatever happens.
-            let cl = _mm512_min_ps(_mm512_max_ps(p, c.zero), c.hi[a]);
-            cell[a] = _mm512_min_epi32(_mm512_cvttps_epi32(cl), c.max_cell[a]);
-            frac[a] = _mm512_sub_ps(cl, _mm512_cvtepi32_ps(cell[a]));
-        }
+        let p = [0, 1, 2].map(|a| _mm512_add_ps(self.o[a], _mm512_mul_ps(t, self.d[a])));
+        // SAFETY: called from an AVX-512 function.
+        let (cell, frac) = unsafe { cell_frac(c, p) };
 
         let mut take = active;
         let look = active & self.refine;
@@ -364,76 +612,8 @@ impl Group {
         let mut term: __mmask16 = 0;
         if take != 0 {
             n.samples += u64::from(take.count_ones());
-            let (base, missing) = match (PAGED, c.paged) {
-                // The cell's brick holds all 8 corners (bricks store their shared high faces):
-                // its slot times BRICK_SAMPLES plus the cell's offset in the slot.
-                (true, Some(pv)) => {
-                    let b = cell.map(|v| _mm512_srli_epi32::<BRICK_SHIFT>(v));
-                    let id = _mm512_add_epi32(
-                        b[0],
-                        _mm512_mullo_epi32(
-                            c.bd0,
-                            _mm512_add_epi32(b[1], _mm512_mullo_epi32(c.bd1, b[2])),
-                        ),
-                    );
-                    let l = cell.map(|v| _mm512_and_si512(v, c.brick_mask));
-                    let local = _mm512_add_epi32(
-                        l[0],
-                        _mm512_mullo_epi32(
-                            c.brick_edge,
-                            _mm512_add_epi32(l[1], _mm512_mullo_epi32(c.brick_edge, l[2])),
-                        ),
-                    );
-                    let mut ids = [0u32; W];
-                    // SAFETY: `ids` holds 16 u32.
-                    unsafe { _mm512_storeu_epi32(ids.as_mut_ptr().cast(), id) };
-                    let slots = brick_slots(pv, &ids);
-                    // SAFETY: `slots` holds 16 u32.
-                    let slot = unsafe { _mm512_loadu_epi32(slots.as_ptr().cast()) };
-                    let missing = _mm512_cmpeq_epi32_mask(slot, _mm512_set1_epi32(-1));
-                    let base = _mm512_maskz_add_epi32(
-                        !missing,
-                        _mm512_mullo_epi32(slot, c.brick_samples),
-                        local,
-                    );
-                    (base, missing)
-                }
-                _ => (
-                    _mm512_add_epi32(
-                        cell[0],
-                        _mm512_add_epi32(
-                            _mm512_mullo_epi32(cell[1], c.sy),
-                            _mm512_mullo_epi32(cell[2], c.sz),
-                        ),
-                    ),
-                    0,
-                ),
-            };
-            // SAFETY: cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and
-            // the 32-bit word at each row start lies in the padded buffer (`check`); paged: the
-            // offset in the slot is at most BRICK along each axis, inside the padded pool, and
-            // lanes of missing bricks read sample index 0.
-            let words = unsafe { load_rows::<ES>(c.data, base, c.row_y, c.row_z) };
-            let mut x = [c.zero; 4];
-            for (xr, w) in x.iter_mut().zip(words) {
-                let s0 = _mm512_cvtepi32_ps(_mm512_and_si512(w, c.low_mask));
-                let s1 = if ES == 1 {
-                    _mm512_cvtepi32_ps(_mm512_and_si512(_mm512_srli_epi32::<8>(w), c.low_mask))
-                } else {
-                    _mm512_cvtepi32_ps(_mm512_srli_epi32::<16>(w))
-                };
-                *xr = _mm512_add_ps(s0, _mm512_mul_ps(frac[0], _mm512_sub_ps(s1, s0)));
-            }
-            let y0 = _mm512_add_ps(x[0], _mm512_mul_ps(frac[1], _mm512_sub_ps(x[1], x[0])));
-            let y1 = _mm512_add_ps(x[2], _mm512_mul_ps(frac[1], _mm512_sub_ps(x[3], x[2])));
-            let mut s = _mm512_add_ps(y0, _mm512_mul_ps(frac[2], _mm512_sub_ps(y1, y0)));
-            if PAGED && missing & take != 0 {
-                // A brick that is not resident reads as 0 and is counted, as in the scalar kernel.
-                s = _mm512_mask_mov_ps(s, missing, c.zero);
-                if let Some(pv) = c.paged {
-                    pv.note_missing_n(u64::from((missing & take).count_ones()));
-                }
-            }
+            // SAFETY: `check` accepted the volume (see `trilinear`).
+            let s = unsafe { trilinear::<ES, PAGED>(c, cell, frac, take) };
             // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
             // range.
             let e = _mm512_min_epu32(
@@ -441,8 +621,14 @@ impl Group {
                 c.last_entry,
             );
             // SAFETY: every lane's e ≤ TABLE_LEN - 1 and the table has TABLE_LEN entries.
-            let rgba = unsafe { lookup(c.rgba, e) };
+            let mut rgba = unsafe { lookup(c.rgba, e) };
             let visible = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(take, rgba[3], c.zero);
+            if SHADE && visible != 0 {
+                if let Some(sh) = &c.shade {
+                    // SAFETY: as for the sample above; `e` is in range for the colour table too.
+                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, self.l, e, rgba, visible) };
+                }
+            }
             let w = _mm512_sub_ps(c.one, self.acc[3]);
             for (a, v) in self.acc.iter_mut().zip(rgba) {
                 *a = _mm512_mask_add_ps(*a, visible, *a, _mm512_mul_ps(w, v));
@@ -520,7 +706,7 @@ impl Group {
 /// The CPU supports AVX-512 F/BW/VL/DQ and AVX2, `data` points to the volume's samples (or the
 /// paged volume's pool), and [`check`] accepted `ctx`.
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq")]
-unsafe fn render<const ES: i32, const PAGED: bool>(
+unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
     ctx: &KernelCtx<'_>,
     work: &TileWork,
     out: &mut [[f32; 4]],
@@ -571,6 +757,20 @@ unsafe fn render<const ES: i32, const PAGED: bool>(
         brick_mask: _mm512_set1_epi32(BRICK as i32 - 1),
         brick_edge: _mm512_set1_epi32(BRICK_EDGE as i32),
         brick_samples: _mm512_set1_epi32(BRICK_SAMPLES as i32),
+        shade: ctx.shading.filter(|_| SHADE).map(|sh| {
+            let sp = ctx.world_from_voxel.spacing;
+            ShadeConsts {
+                ambient: _mm512_set1_ps(sh.ambient),
+                diffuse: _mm512_set1_ps(sh.diffuse),
+                specular: _mm512_set1_ps(sh.specular),
+                shininess: _mm512_set1_ps(sh.shininess),
+                flat: _mm512_set1_ps(sh.ambient + sh.diffuse),
+                two_spacing: sp.map(|s| _mm512_set1_ps(2.0 * s as f32)),
+                tiny: _mm512_set1_ps(1e-12),
+                shininess_zero: sh.shininess == 0.0,
+                color: table.color.as_ptr().cast(),
+            }
+        }),
     };
     let mut feeder = Feeder::new(ctx, work);
     let mut n = Totals::default();
@@ -581,7 +781,7 @@ unsafe fn render<const ES: i32, const PAGED: bool>(
     }
     while g.active != 0 {
         // SAFETY: `check` accepted the volume, table and work `c` describes.
-        let (past, term) = unsafe { g.step::<ES, PAGED>(&c, &mut n) };
+        let (past, term) = unsafe { g.step::<ES, PAGED, SHADE>(&c, &mut n) };
         if past | term != 0 {
             // SAFETY: the CPU has AVX-512 and AVX2 (caller's promise).
             unsafe { g.events(past, term, &work.ranges, &mut feeder, out, &mut n) };

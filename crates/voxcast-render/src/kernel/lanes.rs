@@ -91,6 +91,7 @@ pub(super) struct Totals {
 pub(super) struct NewRay {
     pub origin: [f32; 3],
     pub dir: [f32; 3],
+    pub dir_world: [f32; 3],
     /// First sample index and the last one of the first range.
     pub k: u32,
     pub k_end: u32,
@@ -199,6 +200,7 @@ impl<'a> Feeder<'a> {
                 return Some(NewRay {
                     origin: ray.origin,
                     dir: ray.dir,
+                    dir_world: ray.dir_world,
                     k,
                     k_end,
                     hash_base: match self.refine {
@@ -219,6 +221,8 @@ impl<'a> Feeder<'a> {
 pub(super) struct Geometry {
     pub origin: [f32; 3],
     pub dir: [f32; 3],
+    /// Unit direction in world space (shading's headlight).
+    pub dir_world: [f32; 3],
     pub k_first: u32,
     pub k_last: u32,
 }
@@ -312,6 +316,7 @@ fn pixel_rays_x4(ctx: &KernelCtx<'_>, px: [f64; 4], py: [f64; 4]) -> [Geometry; 
         a
     };
     let (o, d, k0, k1) = (o.map(lanes), d.map(lanes), lanes(k0), lanes(k1));
+    let d_w = d_w.map(lanes);
     let valid = _mm256_movemask_pd(valid);
     [0, 1, 2, 3].map(|j| {
         let (k_first, k_last) = if valid & (1 << j) != 0 {
@@ -322,6 +327,7 @@ fn pixel_rays_x4(ctx: &KernelCtx<'_>, px: [f64; 4], py: [f64; 4]) -> [Geometry; 
         Geometry {
             origin: [o[0][j] as f32, o[1][j] as f32, o[2][j] as f32],
             dir: [d[0][j] as f32, d[1][j] as f32, d[2][j] as f32],
+            dir_world: [d_w[0][j] as f32, d_w[1][j] as f32, d_w[2][j] as f32],
             k_first,
             k_last,
         }
@@ -381,9 +387,16 @@ pub(super) enum Fallback {
 /// at least 2, the sample buffer holds a 32-bit word at every sample index, every sample index
 /// (plus 4) fits a `u32`, and the table has [`TABLE_LEN`] entries. The hash and table reads
 /// are in bounds by construction (hash bases come from [`Feeder`], entries are clamped).
-pub(super) fn check(ctx: &KernelCtx<'_>) -> Result<(), Fallback> {
-    if ctx.shading.is_some() {
-        return Err(Fallback::Shading);
+pub(super) fn check(ctx: &KernelCtx<'_>, shades: bool) -> Result<(), Fallback> {
+    if let Some(s) = ctx.shading {
+        // The SIMD `pow` covers shininess ≥ 0; other values stay with `powf` in the scalar
+        // kernel.
+        let finite = [s.ambient, s.diffuse, s.specular, s.shininess]
+            .iter()
+            .all(|v| v.is_finite());
+        if !shades || !finite || s.shininess < 0.0 {
+            return Err(Fallback::Shading);
+        }
     }
     let d = ctx.volume.dims;
     if d.iter().any(|&n| n < 2) || ctx.table.rgba.len() < TABLE_LEN {
@@ -534,6 +547,7 @@ pub(super) mod test_support {
         pub dense: bool,
         /// Drop the volume's read padding: the SIMD kernel must hand the tiles to the scalar one.
         pub unpadded: bool,
+        pub shading: Option<crate::kernel::Shading>,
     }
 
     #[derive(Debug, Default)]
@@ -575,12 +589,12 @@ pub(super) mod test_support {
             termination: case.termination,
             leaf_shift: tree.leaf_size.trailing_zeros(),
             leaf_dims: tree.level_dims[0].map(|d| d as u32),
-            shading: None,
+            shading: case.shading,
             leaf_bitmap: None,
             paged: None,
         };
         // The comparison is void if the SIMD kernel would hand the tiles to the scalar one.
-        assert_eq!(super::check(&ctx), Ok(()));
+        assert_eq!(super::check(&ctx, true), Ok(()));
         let unpadded;
         let ctx = if case.unpadded {
             let mut v = volume.clone();
@@ -594,7 +608,7 @@ pub(super) mod test_support {
                 volume: &unpadded,
                 ..ctx
             };
-            assert_eq!(super::check(&ctx), Err(super::Fallback::Malformed));
+            assert_eq!(super::check(&ctx, true), Err(super::Fallback::Malformed));
             ctx
         } else {
             ctx
@@ -692,7 +706,18 @@ pub(super) mod test_support {
                     (ListMode::PerPixel, false),
                     (ListMode::Whole, false),
                 ] {
-                    for (termination, dense) in [(f32::INFINITY, false), (0.99, true), (0.6, false)]
+                    // Shading (with shininess 0, fractional and large) on some of the cases.
+                    let shading = |i: usize| {
+                        let shininess = [10.0, 0.0, 3.7, 64.0][(view + i) % 4];
+                        (view % 2 == 0).then_some(crate::kernel::Shading {
+                            shininess,
+                            ..Default::default()
+                        })
+                    };
+                    for (i, (termination, dense)) in
+                        [(f32::INFINITY, false), (0.99, true), (0.6, false)]
+                            .into_iter()
+                            .enumerate()
                     {
                         let case = Case {
                             camera,
@@ -706,6 +731,7 @@ pub(super) mod test_support {
                             termination,
                             dense,
                             unpadded: false,
+                            shading: shading(i),
                         };
                         let o = compare(&vol, &case, kernel);
                         assert!(
@@ -758,6 +784,7 @@ pub(super) mod test_support {
                             dense: true,
                             // The side view runs without read padding: scalar fallback.
                             unpadded: camera.eye[0] < 0.0,
+                            shading: (termination < 1.0).then(crate::kernel::Shading::default),
                         };
                         let o = compare(&vol, &case, kernel);
                         assert!(o.max_diff <= 1e-4, "diff {} in {case:?}", o.max_diff);
@@ -875,7 +902,7 @@ pub(super) mod test_support {
             };
             // The frame-level test (`frame::tests`) compares the images; this one makes sure
             // they came from the SIMD kernels, not from the scalar fallback.
-            assert_eq!(super::check(&ctx), Ok(()), "{kind:?}");
+            assert_eq!(super::check(&ctx, false), Ok(()), "{kind:?}");
         }
     }
 
@@ -950,6 +977,7 @@ pub(super) mod test_support {
                         let want = super::Geometry {
                             origin: r.origin,
                             dir: r.dir,
+                            dir_world: r.dir_world,
                             k_first: r.k_first,
                             k_last: r.k_last,
                         };
@@ -959,6 +987,10 @@ pub(super) mod test_support {
                             want.origin.map(f32::to_bits)
                         );
                         assert_eq!(got[j].dir.map(f32::to_bits), want.dir.map(f32::to_bits));
+                        assert_eq!(
+                            got[j].dir_world.map(f32::to_bits),
+                            want.dir_world.map(f32::to_bits)
+                        );
                         if r.k_first <= r.k_last {
                             hits += 1;
                         } else {

@@ -166,7 +166,8 @@ fn render_with<S: Fn([f32; 3]) -> f32>(
                     let mut rgba = table.rgba[e];
                     if rgba[3] > 0.0 {
                         if ctx.shading.is_some() {
-                            let c = shade(ctx, sample_at, p, &ray, table.color[e]);
+                            let [r, g, b, _] = table.color[e];
+                            let c = shade(ctx, sample_at, p, &ray, [r, g, b]);
                             rgba = [c[0] * rgba[3], c[1] * rgba[3], c[2] * rgba[3], rgba[3]];
                         }
                         let w = 1.0 - acc[3];
