@@ -21,6 +21,12 @@ def test_calm_and_turbulent_phases_are_separate_regions(tmp_path: Path) -> None:
     assert p.regions[0][0] == 0 and p.regions[-1][1] == nt
     assert all(a[1] == b[0] for a, b in zip(p.regions, p.regions[1:], strict=False))
     assert len(p.regions) >= 3
+    # No region is shorter than a leaf edge (16 steps by default): transitions join a neighbour.
+    assert min(b - a for a, b in p.regions) >= 16
+    short = entropy_profile(arr, reference_steps=30, window=4, min_region_steps=40)
+    assert len(short.regions) == 1 or min(b - a for a, b in short.regions) >= 40
+    with pytest.raises(ValueError, match="min_region_steps"):
+        entropy_profile(arr, reference_steps=30, window=4, min_region_steps=0)
 
     # the turbulent middle (tau 0.35–0.65) has a far lower spatio-temporal ratio than the ends
     def ratio_at(t: int) -> float:

@@ -30,13 +30,21 @@ def field() -> np.ndarray:
 def stores(tmp_path_factory: pytest.TempPathFactory, field: np.ndarray) -> dict[str, voxcast.Store]:
     d = tmp_path_factory.mktemp("index")
     out = {}
+    # 20 steps only: regions may be shorter than a leaf edge, so the IA index has several.
+    entropy = {"min_region_steps": 3}
     for kind in KINDS:
         out[kind] = voxcast.convert(
-            field, d / f"{kind}.zarr", layout="bricks", index=kind, leaf=8, progress=False
+            field,
+            d / f"{kind}.zarr",
+            layout="bricks",
+            index=kind,
+            leaf=8,
+            progress=False,
+            entropy=entropy,
         )
     # An index on a store of another layout: leaves are read through the planner.
     comp = voxcast.convert(field, d / "component.zarr", layout="component", progress=False)
-    comp.build_index("ia", leaf=8, progress=False)
+    comp.build_index("ia", leaf=8, progress=False, entropy=entropy)
     out["component"] = comp
     return out
 

@@ -234,8 +234,12 @@ def prepare_store(
     """Converts ``npy`` into the bricks store ``path`` with index ``kind`` (reused when a store
     from the same .npy with that index opens fine); returns (store, index, facts)."""
     import voxcast
+    from voxcast.index import plan_regions
 
     side = path.with_name(path.name + ".convert.json")
+    # The regions this voxcast plans (IA: from the entropy analysis), so a store laid out by an
+    # older rule is converted again.
+    planned = plan_regions(np.load(npy, mmap_mode="r"), kind, leaf=LEAF, max_steps=MAX_STEPS)
     want = {
         "source": str(npy),
         "source_mtime_ns": npy.stat().st_mtime_ns,
@@ -243,6 +247,7 @@ def prepare_store(
         "index": kind,
         "leaf": LEAF,
         "max_steps": MAX_STEPS,
+        "regions": [[int(a), int(b), [int(x) for x in lf]] for a, b, lf, _ in planned],
     }
     meta = _read_json(side)
     if meta is not None and all(meta.get(k) == v for k, v in want.items()) and path.is_dir():

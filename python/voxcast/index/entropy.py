@@ -11,6 +11,7 @@ array slicing), so memory is ``subvolumes × subvolume³ × window`` samples per
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -49,10 +50,14 @@ def entropy_profile(
     subvolume: int = 16,
     states: int = 16,
     seed: int = 0,
-    min_region_steps: int = 3,
+    min_region_steps: int = 16,
 ) -> EntropyProfile:
     """The entropy-ratio series and temporal regions of a 4-D ``(t, z, y, x)`` field
-    (a :class:`voxcast.Store` or anything indexable like a numpy array)."""
+    (a :class:`voxcast.Store` or anything indexable like a numpy array).
+
+    ``min_region_steps``: the shortest region in time steps (default 16, the default leaf edge).
+    A region cannot hold leaves longer than itself, so a shorter one — a transition between two
+    regimes — would cost a temporal layer of leaves of its own; it joins a neighbour instead."""
     shape = tuple(int(s) for s in source.shape)
     if len(shape) != 4:
         raise ValueError(f"the entropy analysis needs a 4-D (t, z, y, x) field, got shape {shape}")
@@ -95,7 +100,12 @@ def entropy_profile(
         entropies.append(e.tolist())
         spatial = float(e[1:].mean())
         ratios.append(spatial / float(e[0]) if e[0] > 0 else (float("inf") if spatial > 0 else 1.0))
-    segs = _native.temporal_regions(ratios, min_len=min_region_steps)
+    if int(min_region_steps) < 1:
+        raise ValueError(f"min_region_steps must be at least 1, got {min_region_steps!r}")
+    # The minimum in reference steps: regions run from one reference step to another.
+    per_ref = last_start / max(len(times) - 1, 1)
+    min_refs = max(1, math.ceil(int(min_region_steps) / per_ref)) if per_ref > 0 else 1
+    segs = _native.temporal_regions(ratios, min_len=min_refs)
     regions: list[tuple[int, int]] = []
     region_ratios: list[float] = []
     for k, (a, b) in enumerate(segs):

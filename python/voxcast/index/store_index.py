@@ -111,7 +111,8 @@ def plan_regions(
         from .entropy import entropy_profile
 
         readable = source if hasattr(source, "__getitem__") else _Boxes(source)
-        prof = entropy_profile(readable, **(entropy or {}))
+        # Regions shorter than a leaf edge join a neighbour (see `entropy_profile`).
+        prof = entropy_profile(readable, **{"min_region_steps": int(leaf), **(entropy or {})})
         regions = [
             (int(a), int(b), float(r))
             for (a, b), r in zip(prof.regions, prof.region_ratios, strict=True)

@@ -497,8 +497,9 @@ struct Group {
     hash_base: __m256i,
     /// Samples skipped by the ray so far.
     skipped: __m256i,
-    /// Unit world direction of each lane's ray (the headlight for shading).
-    l: [__m256; 3],
+    /// Unit world direction of each lane's ray per axis (the headlight for shading): plain
+    /// floats, so that refills stay three stores.
+    l: [[f32; W]; 3],
     active: u32,
     refine: u32,
     active_v: __m256i,
@@ -518,7 +519,7 @@ impl Group {
             acc: [_mm256_setzero_ps(); 4],
             hash_base: _mm256_setzero_si256(),
             skipped: _mm256_setzero_si256(),
-            l: [_mm256_setzero_ps(); 3],
+            l: [[0.0; W]; 3],
             active: 0,
             refine: 0,
             active_v: _mm256_setzero_si256(),
@@ -542,7 +543,7 @@ impl Group {
                 for a in 0..3 {
                     self.o[a] = set_lane_f(self.o[a], l, r.origin[a]);
                     self.d[a] = set_lane_f(self.d[a], l, r.dir[a]);
-                    self.l[a] = set_lane_f(self.l[a], l, r.dir_world[a]);
+                    self.l[a][l] = r.dir_world[a];
                 }
                 self.k = set_lane_i(self.k, l, r.k);
                 self.k_end = set_lane_i(self.k_end, l, r.k_end);
@@ -678,7 +679,8 @@ impl Group {
             if SHADE && visible != 0 {
                 if let Some(sh) = &c.shade {
                     // SAFETY: as for the sample above; `e` is in range for the colour table too.
-                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, self.l, e, rgba, visible_v) };
+                    let l = self.l.map(|v| unsafe { _mm256_loadu_ps(v.as_ptr()) });
+                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, l, e, rgba, visible_v) };
                 }
             }
             // Lanes outside `visible` add w * 0 and stay as they are.

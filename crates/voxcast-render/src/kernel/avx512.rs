@@ -461,8 +461,9 @@ struct Group {
     hash_base: __m512i,
     /// Samples skipped by the ray so far.
     skipped: __m512i,
-    /// Unit world direction of each lane's ray (the headlight for shading).
-    l: [__m512; 3],
+    /// Unit world direction of each lane's ray per axis (the headlight for shading): plain
+    /// floats, so that refills stay three stores.
+    l: [[f32; W]; 3],
     active: __mmask16,
     refine: __mmask16,
     lanes: [Lane; W],
@@ -480,7 +481,7 @@ impl Group {
             acc: [_mm512_setzero_ps(); 4],
             hash_base: _mm512_setzero_si512(),
             skipped: _mm512_setzero_si512(),
-            l: [_mm512_setzero_ps(); 3],
+            l: [[0.0; W]; 3],
             active: 0,
             refine: 0,
             lanes: [Lane::default(); W],
@@ -502,7 +503,7 @@ impl Group {
                 for a in 0..3 {
                     self.o[a] = _mm512_mask_mov_ps(self.o[a], m, _mm512_set1_ps(r.origin[a]));
                     self.d[a] = _mm512_mask_mov_ps(self.d[a], m, _mm512_set1_ps(r.dir[a]));
-                    self.l[a] = _mm512_mask_mov_ps(self.l[a], m, _mm512_set1_ps(r.dir_world[a]));
+                    self.l[a][l] = r.dir_world[a];
                 }
                 self.k = _mm512_mask_mov_epi32(self.k, m, _mm512_set1_epi32(r.k as i32));
                 self.k_end =
@@ -626,7 +627,8 @@ impl Group {
             if SHADE && visible != 0 {
                 if let Some(sh) = &c.shade {
                     // SAFETY: as for the sample above; `e` is in range for the colour table too.
-                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, self.l, e, rgba, visible) };
+                    let l = self.l.map(|v| unsafe { _mm512_loadu_ps(v.as_ptr()) });
+                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, l, e, rgba, visible) };
                 }
             }
             let w = _mm512_sub_ps(c.one, self.acc[3]);
