@@ -183,6 +183,22 @@ def _cut(text: str) -> dict[str, float]:
         raise argparse.ArgumentTypeError(f"--cut {text!r} is not like y=300 or t=12.5") from None
 
 
+def _shading_arg(text: str) -> dict[str, float]:
+    """``--lighting specular=0.4,shininess=30`` → the coefficients (checked by the renderer)."""
+    out: dict[str, float] = {}
+    for part in text.split(","):
+        name, sep, value = part.partition("=")
+        try:
+            if not sep or not name.strip():
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--lighting {text!r} is not like specular=0.4,shininess=30"
+            ) from None
+    return out
+
+
 def cmd_iso(a: argparse.Namespace) -> int:
     import time
 
@@ -259,7 +275,7 @@ def cmd_render(a: argparse.Namespace) -> int:
     tf = _transfer_function(a.tf) if a.tf else None
     opts: dict[str, Any] = {
         "size": a.size,
-        "shading": a.shading,
+        "shading": a.lighting if a.lighting is not None else a.shading,
         "accel": not a.reference,
         "sampling_rate": a.sampling_rate,
         "threads": a.threads,
@@ -449,6 +465,13 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
     rd.add_argument("--orbit", type=int, help="render N frames over a full turn")
     rd.add_argument("--shading", action="store_true", help="Blinn-Phong gradient shading")
+    rd.add_argument(
+        "--lighting",
+        type=_shading_arg,
+        metavar="K=V,..",
+        help="shading coefficients (implies --shading), e.g. specular=0.4,shininess=30: ambient, "
+        "diffuse, specular, shininess (defaults 0.1, 0.7, 0.2, 10)",
+    )
     rd.add_argument(
         "--sampling-rate", type=float, default=1.0, help="samples per voxel (default 1)"
     )

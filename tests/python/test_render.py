@@ -591,6 +591,17 @@ def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     err = capsys.readouterr().err
     assert err.startswith("voxcast: error:") and "missing" in err and err.count("\n") == 1
     assert main(["render", str(store.path), "-o", str(out), "--tf", "preset:nope"]) == 1
+    # Shading coefficients: applied, and bad ones are a one-line error.
+    lit = tmp_path / "lit.png"
+    args = ["render", str(store.path), "-o", str(lit), "--size", "40x30", "--azimuth", "45"]
+    assert main([*args, "--tf", str(tmp_path / "tf.json"), "--lighting", "ambient=0.9"]) == 0
+    assert not np.array_equal(np.asarray(Image.open(lit)), np.asarray(Image.open(out)))
+    capsys.readouterr()
+    assert main([*args, "--lighting", "gloss=2"]) == 1
+    err = capsys.readouterr().err
+    assert "unknown shading coefficient" in err and err.count("\n") == 1
+    with pytest.raises(SystemExit):
+        main([*args, "--lighting", "shininess"])
 
 
 def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
