@@ -7,6 +7,7 @@
 //! busy, so a frame reports stage-1 busy time, mean stage-2 busy time per worker and the time both
 //! were busy at once (the data of Figs 5.9 and 6.6).
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, TryLockError};
 use std::time::Instant;
 
@@ -181,6 +182,8 @@ pub struct Renderer {
     prepared: Mutex<Option<Arc<Prepared>>>,
     /// The last frame size's tile order.
     tile_order: Mutex<Option<Arc<TileOrder>>>,
+    /// Frames rendered (paged frames alternate the tile order by it).
+    frames: AtomicU64,
 }
 
 /// What a frame derives from its transfer function, sample distance and list level alone: the
@@ -202,6 +205,10 @@ struct TileOrder {
     width: usize,
     height: usize,
     tiles: Vec<(usize, usize)>,
+    /// The same tiles last to first: paged frames alternate the two orders, so that a frame
+    /// starts on the bricks the previous one ended with (still in the pool) instead of on the
+    /// least recently used ones, which LRU would evict just before they are needed again.
+    reversed: Vec<(usize, usize)>,
 }
 
 /// Busy intervals, seconds since the frame's start.
@@ -407,6 +414,7 @@ impl Renderer {
             tree,
             prepared: Mutex::new(None),
             tile_order: Mutex::new(None),
+            frames: AtomicU64::new(0),
         })
     }
 
@@ -432,6 +440,7 @@ impl Renderer {
             tree,
             prepared: Mutex::new(None),
             tile_order: Mutex::new(None),
+            frames: AtomicU64::new(0),
         })
     }
 
@@ -480,10 +489,12 @@ impl Renderer {
                 return t;
             }
         }
+        let tiles = tiles_in_z_order(width, height);
         let t = Arc::new(TileOrder {
             width,
             height,
-            tiles: tiles_in_z_order(width, height),
+            reversed: tiles.iter().rev().copied().collect(),
+            tiles,
         });
         if let Ok(mut g) = self.tile_order.lock() {
             *g = Some(Arc::clone(&t));
@@ -611,7 +622,12 @@ impl Renderer {
             shading: opts.shading,
         };
         let tile_order = self.tile_order(opts.width, opts.height);
-        let tiles = &tile_order.tiles;
+        let frame_number = self.frames.fetch_add(1, Ordering::Relaxed);
+        let tiles = if self.paged.is_some() && frame_number % 2 == 1 {
+            &tile_order.reversed
+        } else {
+            &tile_order.tiles
+        };
         let mut stats = FrameStats {
             num_tiles: tiles.len(),
             threads,
@@ -1240,6 +1256,23 @@ mod tests {
         assert!(
             loaded > 27 && evicted > 0,
             "{loaded} loaded, {evicted} evicted"
+        );
+        // The same view again and again: every other frame runs its tiles in the reverse order
+        // and starts on the bricks the last one ended with, so frames reload 5–8 bricks (with
+        // one order LRU evicts each brick just before it is needed: 18, all the view needs).
+        let cam = orbit(n, 30.0, 20.0, 1.0, false);
+        let opts = RenderOptions {
+            width: 160,
+            height: 130,
+            threads: 1,
+            ..Default::default()
+        };
+        let loads: Vec<u64> = (0..4)
+            .map(|_| paged_r.render(&cam, &tf, &opts).unwrap().1.bricks_loaded)
+            .collect();
+        assert!(
+            loads[1..].iter().all(|&l| l <= 10),
+            "bricks loaded per frame: {loads:?}"
         );
         let src = ArrayBricks {
             dims: [n, n, n],
