@@ -222,6 +222,7 @@ unsafe fn cell_frac(c: &Consts<'_>, p: [__m256; 3]) -> ([__m256i; 3], [__m256; 3
 #[inline(always)]
 unsafe fn trilinear<const ES: i32, const PAGED: bool>(
     c: &Consts<'_>,
+    bricks: &mut BrickCache,
     cell: [__m256i; 3],
     frac: [__m256; 3],
     mask: u32,
@@ -248,10 +249,16 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
                         _mm256_add_epi32(l[1], _mm256_mullo_epi32(c.brick_edge, l[2])),
                     ),
                 );
-                let mut ids = [0u32; W];
-                _mm256_storeu_si256(ids.as_mut_ptr().cast(), id);
-                let slots = brick_slots(pv, &ids);
-                let slot = _mm256_loadu_si256(slots.as_ptr().cast());
+                // Rays cross a brick in 32 or more steps: look the slots up only when a lane
+                // changed brick (the tile's bricks are pinned, so slots stay put within it).
+                if _mm256_movemask_epi8(_mm256_cmpeq_epi32(id, bricks.ids)) != -1 {
+                    let mut ids = [0u32; W];
+                    _mm256_storeu_si256(ids.as_mut_ptr().cast(), id);
+                    let slots = brick_slots(pv, &ids);
+                    bricks.slots = _mm256_loadu_si256(slots.as_ptr().cast());
+                    bricks.ids = id;
+                }
+                let slot = bricks.slots;
                 let missing = _mm256_cmpeq_epi32(slot, _mm256_set1_epi32(-1));
                 let base = _mm256_andnot_si256(
                     missing,
@@ -373,6 +380,7 @@ unsafe fn pow_nonneg(x: __m256, y: __m256) -> __m256 {
 #[inline(always)]
 unsafe fn shade<const ES: i32, const PAGED: bool>(
     c: &Consts<'_>,
+    bricks: &mut BrickCache,
     sh: &ShadeConsts,
     p: [__m256; 3],
     l: [__m256; 3],
@@ -392,8 +400,8 @@ unsafe fn shade<const ES: i32, const PAGED: bool>(
             lo[a] = _mm256_sub_ps(p[a], c.one);
             let (ch, fh) = cell_frac(c, hi);
             let (cl, fl) = cell_frac(c, lo);
-            let vh = trilinear::<ES, PAGED>(c, ch, fh, visible);
-            let vl = trilinear::<ES, PAGED>(c, cl, fl, visible);
+            let vh = trilinear::<ES, PAGED>(c, bricks, ch, fh, visible);
+            let vl = trilinear::<ES, PAGED>(c, bricks, cl, fl, visible);
             g[a] = _mm256_div_ps(_mm256_sub_ps(vh, vl), sh.two_spacing[a]);
         }
         let norm = _mm256_sqrt_ps(_mm256_add_ps(
@@ -424,6 +432,12 @@ unsafe fn shade<const ES: i32, const PAGED: bool>(
         }
         out
     }
+}
+
+/// The last brick ids looked up per lane and their pool slots (paged volumes; one per tile).
+struct BrickCache {
+    ids: __m256i,
+    slots: __m256i,
 }
 
 /// Shading constants of a frame, in the scalar kernel's `f32` values.
@@ -497,6 +511,7 @@ struct Group {
     hash_base: __m256i,
     /// Samples skipped by the ray so far.
     skipped: __m256i,
+    bricks: BrickCache,
     /// Unit world direction of each lane's ray per axis (the headlight for shading): plain
     /// floats, so that refills stay three stores.
     l: [[f32; W]; 3],
@@ -520,6 +535,11 @@ impl Group {
             hash_base: _mm256_setzero_si256(),
             skipped: _mm256_setzero_si256(),
             l: [[0.0; W]; 3],
+            // No brick has id u32::MAX, so the first paged sample looks its slots up.
+            bricks: BrickCache {
+                ids: _mm256_set1_epi32(-1),
+                slots: _mm256_setzero_si256(),
+            },
             active: 0,
             refine: 0,
             active_v: _mm256_setzero_si256(),
@@ -662,7 +682,7 @@ impl Group {
         if take != 0 {
             n.samples += u64::from(take.count_ones());
             // SAFETY: `check` accepted the volume (see `trilinear`).
-            let s = unsafe { trilinear::<ES, PAGED>(c, cell, frac, take) };
+            let s = unsafe { trilinear::<ES, PAGED>(c, &mut self.bricks, cell, frac, take) };
             // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
             // range.
             let e = _mm256_min_epu32(
@@ -680,7 +700,9 @@ impl Group {
                 if let Some(sh) = &c.shade {
                     // SAFETY: as for the sample above; `e` is in range for the colour table too.
                     let l = self.l.map(|v| unsafe { _mm256_loadu_ps(v.as_ptr()) });
-                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, l, e, rgba, visible_v) };
+                    rgba = unsafe {
+                        shade::<ES, PAGED>(c, &mut self.bricks, sh, p, l, e, rgba, visible_v)
+                    };
                 }
             }
             // Lanes outside `visible` add w * 0 and stay as they are.

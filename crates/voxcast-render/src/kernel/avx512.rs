@@ -205,6 +205,7 @@ unsafe fn cell_frac(c: &Consts<'_>, p: [__m512; 3]) -> ([__m512i; 3], [__m512; 3
 #[inline(always)]
 unsafe fn trilinear<const ES: i32, const PAGED: bool>(
     c: &Consts<'_>,
+    bricks: &mut BrickCache,
     cell: [__m512i; 3],
     frac: [__m512; 3],
     mask: __mmask16,
@@ -231,10 +232,16 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
                         _mm512_add_epi32(l[1], _mm512_mullo_epi32(c.brick_edge, l[2])),
                     ),
                 );
-                let mut ids = [0u32; W];
-                _mm512_storeu_epi32(ids.as_mut_ptr().cast(), id);
-                let slots = brick_slots(pv, &ids);
-                let slot = _mm512_loadu_epi32(slots.as_ptr().cast());
+                // Rays cross a brick in 32 or more steps: look the slots up only when a lane
+                // changed brick (the tile's bricks are pinned, so slots stay put within it).
+                if _mm512_cmpneq_epi32_mask(id, bricks.ids) != 0 {
+                    let mut ids = [0u32; W];
+                    _mm512_storeu_epi32(ids.as_mut_ptr().cast(), id);
+                    let slots = brick_slots(pv, &ids);
+                    bricks.slots = _mm512_loadu_epi32(slots.as_ptr().cast());
+                    bricks.ids = id;
+                }
+                let slot = bricks.slots;
                 let missing = _mm512_cmpeq_epi32_mask(slot, _mm512_set1_epi32(-1));
                 let base = _mm512_maskz_add_epi32(
                     !missing,
@@ -338,6 +345,7 @@ unsafe fn pow_nonneg(x: __m512, y: __m512) -> __m512 {
 #[inline(always)]
 unsafe fn shade<const ES: i32, const PAGED: bool>(
     c: &Consts<'_>,
+    bricks: &mut BrickCache,
     sh: &ShadeConsts,
     p: [__m512; 3],
     l: [__m512; 3],
@@ -356,8 +364,8 @@ unsafe fn shade<const ES: i32, const PAGED: bool>(
             lo[a] = _mm512_sub_ps(p[a], c.one);
             let (ch, fh) = cell_frac(c, hi);
             let (cl, fl) = cell_frac(c, lo);
-            let vh = trilinear::<ES, PAGED>(c, ch, fh, visible);
-            let vl = trilinear::<ES, PAGED>(c, cl, fl, visible);
+            let vh = trilinear::<ES, PAGED>(c, bricks, ch, fh, visible);
+            let vl = trilinear::<ES, PAGED>(c, bricks, cl, fl, visible);
             g[a] = _mm512_div_ps(_mm512_sub_ps(vh, vl), sh.two_spacing[a]);
         }
         let norm = _mm512_sqrt_ps(_mm512_add_ps(
@@ -388,6 +396,12 @@ unsafe fn shade<const ES: i32, const PAGED: bool>(
         }
         out
     }
+}
+
+/// The last brick ids looked up per lane and their pool slots (paged volumes; one per tile).
+struct BrickCache {
+    ids: __m512i,
+    slots: __m512i,
 }
 
 /// Shading constants of a frame, in the scalar kernel's `f32` values.
@@ -461,6 +475,7 @@ struct Group {
     hash_base: __m512i,
     /// Samples skipped by the ray so far.
     skipped: __m512i,
+    bricks: BrickCache,
     /// Unit world direction of each lane's ray per axis (the headlight for shading): plain
     /// floats, so that refills stay three stores.
     l: [[f32; W]; 3],
@@ -482,6 +497,11 @@ impl Group {
             hash_base: _mm512_setzero_si512(),
             skipped: _mm512_setzero_si512(),
             l: [[0.0; W]; 3],
+            // No brick has id u32::MAX, so the first paged sample looks its slots up.
+            bricks: BrickCache {
+                ids: _mm512_set1_epi32(-1),
+                slots: _mm512_setzero_si512(),
+            },
             active: 0,
             refine: 0,
             lanes: [Lane::default(); W],
@@ -614,7 +634,7 @@ impl Group {
         if take != 0 {
             n.samples += u64::from(take.count_ones());
             // SAFETY: `check` accepted the volume (see `trilinear`).
-            let s = unsafe { trilinear::<ES, PAGED>(c, cell, frac, take) };
+            let s = unsafe { trilinear::<ES, PAGED>(c, &mut self.bricks, cell, frac, take) };
             // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
             // range.
             let e = _mm512_min_epu32(
@@ -628,7 +648,9 @@ impl Group {
                 if let Some(sh) = &c.shade {
                     // SAFETY: as for the sample above; `e` is in range for the colour table too.
                     let l = self.l.map(|v| unsafe { _mm512_loadu_ps(v.as_ptr()) });
-                    rgba = unsafe { shade::<ES, PAGED>(c, sh, p, l, e, rgba, visible) };
+                    rgba = unsafe {
+                        shade::<ES, PAGED>(c, &mut self.bricks, sh, p, l, e, rgba, visible)
+                    };
                 }
             }
             let w = _mm512_sub_ps(c.one, self.acc[3]);
