@@ -77,8 +77,72 @@ unsafe impl Sync for Pool {}
 struct State {
     slot_brick: Vec<u32>,
     pins: Vec<u32>,
-    last_use: Vec<u64>,
-    clock: u64,
+    /// The unpinned slots, never used ones first, then least recently released first: an
+    /// intrusive list (`prev`/`next` per slot, `NONE` ends), so that picking a victim and
+    /// pinning or releasing a slot are O(1) whatever the pool size (a scan of every slot per
+    /// load cost O(slots): 10⁵ slots for a few GiB of pool).
+    prev: Vec<u32>,
+    next: Vec<u32>,
+    head: u32,
+    tail: u32,
+}
+
+impl State {
+    fn new(slots: usize) -> Self {
+        let n = slots as u32;
+        Self {
+            slot_brick: vec![NONE; slots],
+            pins: vec![0; slots],
+            prev: (0..n).map(|s| if s == 0 { NONE } else { s - 1 }).collect(),
+            next: (0..n)
+                .map(|s| if s + 1 == n { NONE } else { s + 1 })
+                .collect(),
+            head: if n == 0 { NONE } else { 0 },
+            tail: if n == 0 { NONE } else { n - 1 },
+        }
+    }
+
+    fn unlink(&mut self, s: u32) {
+        let (p, n) = (self.prev[s as usize], self.next[s as usize]);
+        match p {
+            NONE => self.head = n,
+            p => self.next[p as usize] = n,
+        }
+        match n {
+            NONE => self.tail = p,
+            n => self.prev[n as usize] = p,
+        }
+        self.prev[s as usize] = NONE;
+        self.next[s as usize] = NONE;
+    }
+
+    fn push_back(&mut self, s: u32) {
+        self.prev[s as usize] = self.tail;
+        self.next[s as usize] = NONE;
+        match self.tail {
+            NONE => self.head = s,
+            t => self.next[t as usize] = s,
+        }
+        self.tail = s;
+    }
+
+    /// Pins slot `s` (taking it off the evictable list on its first pin).
+    fn pin(&mut self, s: u32) {
+        if self.pins[s as usize] == 0 {
+            self.unlink(s);
+        }
+        self.pins[s as usize] += 1;
+    }
+
+    /// Unpins slot `s` (evictable again, most recently released, on its last unpin).
+    fn unpin(&mut self, s: u32) {
+        if self.pins[s as usize] > 0 {
+            self.pins[s as usize] -= 1;
+            if self.pins[s as usize] == 0 {
+                self.push_back(s);
+            }
+        }
+    }
 }
 
 #[derive(Debug, Default, Clone, Copy, serde::Serialize)]
@@ -155,12 +219,7 @@ impl PagedVolume {
             source,
             pool,
             table: (0..num_bricks).map(|_| AtomicU32::new(NONE)).collect(),
-            state: Mutex::new(State {
-                slot_brick: vec![NONE; slots],
-                pins: vec![0; slots],
-                last_use: vec![0; slots],
-                clock: 0,
-            }),
+            state: Mutex::new(State::new(slots)),
             released: Condvar::new(),
             loaded: AtomicU64::new(0),
             bytes: AtomicU64::new(0),
@@ -290,32 +349,26 @@ impl PagedVolume {
         {
             let mut st = self.state.lock().map_err(|_| poisoned())?;
             for &b in bricks {
-                st.clock += 1;
-                let now = st.clock;
                 let mapped = self.table[b as usize].load(Ordering::Acquire);
                 if mapped != NONE {
-                    st.pins[mapped as usize] += 1;
-                    st.last_use[mapped as usize] = now;
+                    st.pin(mapped);
                     continue;
                 }
+                // The least recently released unpinned slot (free ones first).
                 let slot = loop {
-                    let free = (0..self.slots)
-                        .filter(|&s| st.pins[s] == 0)
-                        .min_by_key(|&s| (st.slot_brick[s] != NONE, st.last_use[s]));
-                    match free {
-                        Some(s) => break s,
-                        None => st = self.released.wait(st).map_err(|_| poisoned())?,
+                    match st.head {
+                        NONE => st = self.released.wait(st).map_err(|_| poisoned())?,
+                        s => break s,
                     }
                 };
-                let old = st.slot_brick[slot];
+                let old = st.slot_brick[slot as usize];
                 if old != NONE {
                     self.table[old as usize].store(NONE, Ordering::Release);
                     self.evictions.fetch_add(1, Ordering::Relaxed);
                 }
-                st.slot_brick[slot] = b;
-                st.pins[slot] = 1;
-                st.last_use[slot] = now;
-                missing.push((b, slot));
+                st.slot_brick[slot as usize] = b;
+                st.pin(slot);
+                missing.push((b, slot as usize));
             }
         }
         // Read the missing bricks in one plan per batch (shared faces read once, neighbouring
@@ -362,8 +415,8 @@ impl PagedVolume {
         if let Ok(mut st) = self.state.lock() {
             for &b in bricks {
                 let s = self.table[b as usize].load(Ordering::Acquire);
-                if s != NONE && st.pins[s as usize] > 0 {
-                    st.pins[s as usize] -= 1;
+                if s != NONE {
+                    st.unpin(s);
                 }
             }
         }
@@ -554,4 +607,63 @@ pub fn bricks_for_tile(
     out.sort_unstable();
     out.dedup();
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The list as a vector, head first (and checked backwards too).
+    fn order(st: &State) -> Vec<u32> {
+        let mut out = Vec::new();
+        let mut s = st.head;
+        while s != NONE {
+            out.push(s);
+            s = st.next[s as usize];
+        }
+        let mut back = Vec::new();
+        let mut s = st.tail;
+        while s != NONE {
+            back.push(s);
+            s = st.prev[s as usize];
+        }
+        back.reverse();
+        assert_eq!(out, back, "prev and next links disagree");
+        out
+    }
+
+    proptest! {
+        /// The evictable list against a naive model: unpinned slots, never used ones in slot
+        /// order first, then by the time of their last unpin.
+        #[test]
+        fn evictable_slots_match_a_naive_model(
+            slots in 1usize..12,
+            ops in proptest::collection::vec((any::<bool>(), 0usize..12), 0..200),
+        ) {
+            let mut st = State::new(slots);
+            let mut pins = vec![0u32; slots];
+            let mut model: Vec<u32> = (0..slots as u32).collect();
+            for (pin, s) in ops {
+                let s = (s % slots) as u32;
+                if pin {
+                    st.pin(s);
+                    if pins[s as usize] == 0 {
+                        model.retain(|&m| m != s);
+                    }
+                    pins[s as usize] += 1;
+                } else {
+                    st.unpin(s);
+                    if pins[s as usize] > 0 {
+                        pins[s as usize] -= 1;
+                        if pins[s as usize] == 0 {
+                            model.push(s);
+                        }
+                    }
+                }
+                prop_assert_eq!(order(&st), model.clone());
+                prop_assert_eq!(&st.pins, &pins);
+            }
+        }
+    }
 }
