@@ -234,19 +234,30 @@ def _random_tf(rng: np.random.Generator) -> TransferFunction:
     return TransferFunction(list(zip(xs, alphas, strict=True)), cols)
 
 
+def _random_camera(
+    rng: np.random.Generator,
+    vol: np.ndarray,
+    *,
+    ortho: bool,
+    spacing: tuple[float, float, float] | None = None,
+) -> Camera:
+    return Camera.orbit(
+        vol,
+        azimuth=rng.uniform(0, 360),
+        elevation=rng.uniform(-90, 90),
+        zoom=rng.uniform(0.7, 3.0),
+        projection="orthographic" if ortho else "perspective",
+        spacing=spacing,
+    )
+
+
 @pytest.mark.parametrize("kernel", kernels())
 def test_accelerated_equals_reference_over_random_views(kernel: str) -> None:
     rng = np.random.default_rng(11)
     vol = blobs(40)
     r = Renderer(vol, leaf_size=4)
     for view in range(16):
-        cam = Camera.orbit(
-            vol,
-            azimuth=rng.uniform(0, 360),
-            elevation=rng.uniform(-90, 90),
-            zoom=rng.uniform(0.7, 3.0),
-            projection="orthographic" if view % 4 == 0 else "perspective",
-        )
+        cam = _random_camera(rng, vol, ortho=view % 4 == 0)
         tf = _random_tf(rng)
         size = (int(rng.integers(20, 70)), int(rng.integers(20, 70)))
         ref = r.render(cam, tf, size=size, accel=False, dtype="float32", kernel=kernel)
@@ -271,14 +282,7 @@ def test_shaded_simd_kernels_match_the_scalar_kernel(kernel: str) -> None:
     vol = blobs(36)
     r = Renderer(vol, spacing=(1.0, 0.8, 1.2), leaf_size=4)
     for view in range(6):
-        cam = Camera.orbit(
-            vol,
-            azimuth=rng.uniform(0, 360),
-            elevation=rng.uniform(-80, 80),
-            zoom=rng.uniform(0.8, 2.5),
-            projection="orthographic" if view % 3 == 0 else "perspective",
-            spacing=(1.0, 0.8, 1.2),
-        )
+        cam = _random_camera(rng, vol, ortho=view % 3 == 0, spacing=(1.0, 0.8, 1.2))
         tf = _random_tf(rng)
         # Specular powers the kernels' own pow must get right: VTK's 10, a fraction, 0, large.
         shading = dict(shininess=[10.0, 2.5, 0.0, 80.0][view % 4])
