@@ -355,7 +355,7 @@ where
                 let mut p = match producer.try_lock() {
                     Ok(p) => p,
                     Err(TryLockError::WouldBlock) => {
-                        crate::tile_queue::pause(&mut round);
+                        crate::tile_queue::pause_for_worker(&mut round);
                         continue;
                     }
                     // A producer panicked: no more tiles will come; stop instead of waiting.

@@ -34,6 +34,23 @@ pub(crate) fn pause(round: &mut u32) {
     }
 }
 
+/// A wait for a tile that another *worker* is producing (in-memory frames, no other threads):
+/// spin about 100 µs (a tile's stage 1 takes 3–30 µs), then yield, and sleep only after that. The
+/// short spin of [`pause`] put a waiting worker to sleep for 20 µs or more (in practice 50–100) on
+/// most waits: aneurism frames 1.13–1.14× their stage-2 busy time, 1.095× with this (fuel
+/// 1.15–1.24 → 1.13). Not for waits on the paged stage-1 thread: there a spinning worker takes
+/// the core that thread needs (paged frames 45–62 → 72–84 ms).
+pub(crate) fn pause_for_worker(round: &mut u32) {
+    *round += 1;
+    if *round < 4096 {
+        std::hint::spin_loop();
+    } else if *round < 8192 {
+        std::thread::yield_now();
+    } else {
+        std::thread::sleep(Duration::from_micros(20));
+    }
+}
+
 impl TileQueue {
     pub fn new(num_tiles: usize, capacity: usize) -> Self {
         Self {
