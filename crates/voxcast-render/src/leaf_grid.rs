@@ -20,6 +20,10 @@ use crate::camera::Vec3;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
 use crate::segment_lists::{inverse, ray_box, HASH_WORDS};
 
+/// Bit of `LeafGrid::cell_bits` set for occupied cells (the 27 neighbour bits are 0..=26).
+const OCCUPIED_BIT: u32 = 31;
+const NEIGHBOUR_BITS: u32 = (1 << 27) - 1;
+
 #[derive(Debug, Clone)]
 pub struct LeafGrid {
     pub leaf_size: f64,
@@ -27,7 +31,9 @@ pub struct LeafGrid {
     pub dims: [usize; 3],
     /// Padded dims (`dims + 4`).
     pdims: [usize; 3],
-    occupied: Vec<bool>,
+    /// Per padded cell, its `neighbours` bits with bit 31 set when the cell itself is occupied:
+    /// the walk reads one word per cell.
+    cell_bits: Vec<u32>,
     /// The 27 neighbourhood (self included) as (padded linear offset, cell offset).
     around: [Neighbour; 27],
     /// Per padded cell, bit j set when `around[j]` is occupied (0 on the outer ring, which the
@@ -125,7 +131,11 @@ impl LeafGrid {
             leaf_size: (tree.leaf_size << level) as f64,
             dims,
             pdims,
-            occupied,
+            cell_bits: neighbours
+                .iter()
+                .zip(&occupied)
+                .map(|(&nb, &occ)| nb | (u32::from(occ) << OCCUPIED_BIT))
+                .collect(),
             around,
             neighbours,
             face_bits,
@@ -199,6 +209,16 @@ impl LeafGrid {
         // occupied cell); otherwise only the face the last step brought in is new.
         let mut whole = true;
         let mut came_from: (usize, usize) = (0, 0);
+        // The padded index follows the cell with one add per step (cells stay in [-1, n], so
+        // the padded coordinates stay in [1, n + 2]).
+        let pstride = [
+            1,
+            self.pdims[0] as isize,
+            (self.pdims[0] * self.pdims[1]) as isize,
+        ];
+        let dpi = [0, 1, 2].map(|a| step[a] * pstride[a]);
+        let mut pi =
+            ((cell[0] + 2) + pstride[1] * (cell[1] + 2) + pstride[2] * (cell[2] + 2)) as usize;
         loop {
             let a = if t_max[0] <= t_max[1] && t_max[0] <= t_max[2] {
                 0
@@ -208,30 +228,31 @@ impl LeafGrid {
                 2
             };
             let t_next = t_max[a].min(t_out);
-            let pi = (cell[0] + 2) as usize
-                + self.pdims[0] * ((cell[1] + 2) as usize + self.pdims[1] * (cell[2] + 2) as usize);
-            if self.occupied[pi] {
+            let here = self.cell_bits[pi];
+            let occupied = here >> OCCUPIED_BIT != 0;
+            let near = here & NEIGHBOUR_BITS;
+            if occupied {
                 // Points near this leaf's neighbours but inside it are covered by this interval;
                 // those outside it lie in other visited leaves, which test their own neighbours.
                 push_joined(out, t, t_next);
                 if let Some(h) = hash.as_deref_mut() {
                     self.record_neighbours(pi, cell, h);
                 }
-            } else if self.neighbours[pi] != 0 && !self.exact {
+            } else if near != 0 && !self.exact {
                 // The whole leaf: a superset of its points near occupied neighbours, which
                 // refining then jumps over in stage 2 — one step here instead of 26 slab tests.
                 push_joined(out, t, t_next);
                 if let Some(h) = hash.as_deref_mut() {
                     self.record_neighbours(pi, cell, h);
                 }
-            } else if self.neighbours[pi] != 0 {
+            } else if near != 0 {
                 if let Some(h) = hash.as_deref_mut() {
                     self.record_neighbours(pi, cell, h);
                 }
                 // Each occupied neighbour's dilated box once per run of empty cells: its whole
                 // stretch of the ray is added when it first enters the neighbourhood, so later
                 // cells of the run test only the face their step brought in.
-                let mut bits = self.neighbours[pi];
+                let mut bits = near;
                 if !whole {
                     bits &= self.face_bits[came_from.0][came_from.1];
                 }
@@ -258,7 +279,7 @@ impl LeafGrid {
             }
             // An occupied cell covers its own stretch but tests no neighbours, so the next empty
             // cell must test its whole neighbourhood.
-            whole = self.occupied[pi] || (!self.exact && self.neighbours[pi] != 0);
+            whole = occupied || (!self.exact && near != 0);
             if t_next >= t_out {
                 break;
             }
@@ -268,6 +289,7 @@ impl LeafGrid {
             if cell[a] < -1 || cell[a] > self.dims[a] as isize {
                 break;
             }
+            pi = pi.wrapping_add_signed(dpi[a]);
             t_max[a] += t_delta[a];
         }
     }
