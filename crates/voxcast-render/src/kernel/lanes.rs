@@ -387,6 +387,8 @@ pub(super) enum Fallback {
 /// at least 2, the sample buffer holds a 32-bit word at every sample index, every sample index
 /// (plus 4) fits a `u32`, and the table has [`TABLE_LEN`] entries. The hash and table reads
 /// are in bounds by construction (hash bases come from [`Feeder`], entries are clamped).
+/// Paged volumes need instead pool sample indices and brick ids that fit a `u32`; shading needs
+/// `shades` (the kernel shades) and finite coefficients with shininess ≥ 0.
 pub(super) fn check(ctx: &KernelCtx<'_>, shades: bool) -> Result<(), Fallback> {
     if let Some(s) = ctx.shading {
         // The SIMD `pow` covers shininess ≥ 0; other values stay with `powf` in the scalar
