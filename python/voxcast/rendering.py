@@ -796,8 +796,9 @@ def render(
     )
 
 
-#: Blinn–Phong coefficients ``shading=`` accepts, with their defaults (VTK's).
-SHADING_DEFAULTS = {"ambient": 0.1, "diffuse": 0.7, "specular": 0.2, "shininess": 10.0}
+#: Blinn–Phong coefficients ``shading=`` accepts. Their defaults (ambient 0.1, diffuse 0.7,
+#: specular 0.2, shininess 10: VTK's) live in the native renderer, which fills in missing ones.
+SHADING_KEYS = ("ambient", "diffuse", "specular", "shininess")
 
 
 def _shading(shading: Any) -> dict[str, Any]:
@@ -805,20 +806,17 @@ def _shading(shading: Any) -> dict[str, Any]:
     if shading is None or shading is False:
         return {"shading": False}
     if shading is True:
-        return {"shading": True, **SHADING_DEFAULTS}
+        return {"shading": True}
     if not isinstance(shading, Mapping):
         raise TypeError(
-            f"shading must be True, False or a mapping of {sorted(SHADING_DEFAULTS)}, "
+            f"shading must be True, False or a mapping of {list(SHADING_KEYS)}, "
             f"got {type(shading).__name__}"
         )
-    unknown = sorted(set(shading) - set(SHADING_DEFAULTS))
+    unknown = sorted(set(shading) - set(SHADING_KEYS))
     if unknown:
-        raise ValueError(
-            f"unknown shading coefficient(s) {unknown}; expected {sorted(SHADING_DEFAULTS)}"
-        )
+        raise ValueError(f"unknown shading coefficient(s) {unknown}; expected {list(SHADING_KEYS)}")
     out: dict[str, Any] = {"shading": True}
-    for key, default in SHADING_DEFAULTS.items():
-        v = shading.get(key, default)
+    for key, v in shading.items():
         try:
             x = float(v)
         except (TypeError, ValueError):

@@ -20,9 +20,9 @@ use crate::camera::Vec3;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
 use crate::segment_lists::{inverse, ray_box, HASH_WORDS};
 
-/// Bit of `LeafGrid::cell_bits` set for occupied cells (the 27 neighbour bits are 0..=26).
-const OCCUPIED_BIT: u32 = 31;
-const NEIGHBOUR_BITS: u32 = (1 << 27) - 1;
+/// The bit of `LeafGrid::neighbours` for the cell itself (`around[13]` is the offset (0, 0, 0)):
+/// the walk reads one word per cell.
+const SELF_BIT: u32 = 1 << 13;
 
 #[derive(Debug, Clone)]
 pub struct LeafGrid {
@@ -31,9 +31,6 @@ pub struct LeafGrid {
     pub dims: [usize; 3],
     /// Padded dims (`dims + 4`).
     pdims: [usize; 3],
-    /// Per padded cell, its `neighbours` bits with bit 31 set when the cell itself is occupied:
-    /// the walk reads one word per cell.
-    cell_bits: Vec<u32>,
     /// The 27 neighbourhood (self included) as (padded linear offset, cell offset).
     around: [Neighbour; 27],
     /// Per padded cell, bit j set when `around[j]` is occupied (0 on the outer ring, which the
@@ -112,6 +109,7 @@ impl LeafGrid {
                 }
             }
         }
+        debug_assert_eq!(around[SELF_BIT.trailing_zeros() as usize], (0, [0; 3]));
         let mut neighbours = vec![0u32; n];
         for z in 1..pdims[2] - 1 {
             for y in 1..pdims[1] - 1 {
@@ -131,11 +129,6 @@ impl LeafGrid {
             leaf_size: (tree.leaf_size << level) as f64,
             dims,
             pdims,
-            cell_bits: neighbours
-                .iter()
-                .zip(&occupied)
-                .map(|(&nb, &occ)| nb | (u32::from(occ) << OCCUPIED_BIT))
-                .collect(),
             around,
             neighbours,
             face_bits,
@@ -228,9 +221,8 @@ impl LeafGrid {
                 2
             };
             let t_next = t_max[a].min(t_out);
-            let here = self.cell_bits[pi];
-            let occupied = here >> OCCUPIED_BIT != 0;
-            let near = here & NEIGHBOUR_BITS;
+            let near = self.neighbours[pi];
+            let occupied = near & SELF_BIT != 0;
             if occupied {
                 // Points near this leaf's neighbours but inside it are covered by this interval;
                 // those outside it lie in other visited leaves, which test their own neighbours.

@@ -26,12 +26,7 @@ pub struct TileQueue {
 }
 
 pub(crate) fn pause(round: &mut u32) {
-    *round += 1;
-    if *round < 128 {
-        std::hint::spin_loop();
-    } else {
-        std::thread::sleep(Duration::from_micros(20));
-    }
+    backoff(round, 128, 128);
 }
 
 /// A wait for a tile that another *worker* is producing (in-memory frames, no other threads):
@@ -41,10 +36,15 @@ pub(crate) fn pause(round: &mut u32) {
 /// 1.15–1.24 → 1.13). Not for waits on the paged stage-1 thread: there a spinning worker takes
 /// the core that thread needs (paged frames 45–62 → 72–84 ms).
 pub(crate) fn pause_for_worker(round: &mut u32) {
+    backoff(round, 4096, 8192);
+}
+
+/// Spin while `round < spin`, yield while `round < yield_until`, then sleep 20 µs per round.
+fn backoff(round: &mut u32, spin: u32, yield_until: u32) {
     *round += 1;
-    if *round < 4096 {
+    if *round < spin {
         std::hint::spin_loop();
-    } else if *round < 8192 {
+    } else if *round < yield_until {
         std::thread::yield_now();
     } else {
         std::thread::sleep(Duration::from_micros(20));
