@@ -8,7 +8,8 @@
 //! Compositing adds `w * (c & visible)`, so lanes that take no sample, or a transparent one, add
 //! `w * 0` and keep their value bit for bit.
 //!
-//! Shading, volumes whose sample indices do not fit 32 bits, and CPUs without AVX2 + FMA go to
+//! Shading and paged volumes as there. Dense volumes whose sample indices do not fit 32 bits,
+//! shading coefficients outside what the vector `pow` covers, and CPUs without AVX2 + FMA go to
 //! the scalar kernel (see [`render_tile_avx2`]).
 //!
 //! **Paged volumes** (`ctx.paged`) are read from the brick pool: a lane's brick id and its cell's
@@ -33,8 +34,9 @@ pub fn available() -> bool {
     is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
 }
 
-/// Renders one tile with AVX2, or with the scalar kernel when shading, when the CPU lacks
-/// AVX2 + FMA, or when the volume has 2^32 - 4 samples or more (32-bit sample indices).
+/// Renders one tile with AVX2, or with the scalar kernel when the CPU lacks AVX2 + FMA, when a
+/// dense volume has 2^32 - 4 samples or more (32-bit sample indices), or when the shading
+/// coefficients are not finite or the shininess is negative (see `lanes::check`).
 pub fn render_tile_avx2(
     ctx: &KernelCtx<'_>,
     work: &TileWork,

@@ -24,8 +24,12 @@
 //!   masked broadcasts. Pixel rays are set up four at a time (f64 AVX2, bit-identical to
 //!   [`KernelCtx::pixel_ray`]).
 //!
-//! Shading, volumes whose sample indices do not fit 32 bits, and CPUs without AVX-512 go to the
-//! scalar kernel (see [`render_tile_avx512`]).
+//! **Shading** (`ctx.shading`) adds the scalar kernel's Blinn–Phong for visible samples: six
+//! more trilinear samples for the gradient and a vector `pow` for the specular term.
+//!
+//! Dense volumes whose sample indices do not fit 32 bits, shading coefficients outside what the
+//! vector `pow` covers, and CPUs without AVX-512 go to the scalar kernel (see
+//! [`render_tile_avx512`]).
 //!
 //! **Paged volumes** (`ctx.paged`) are read from the brick pool: a lane's brick id and its cell's
 //! offset in the brick are vector arithmetic, the slots come from the page table
@@ -54,8 +58,9 @@ pub fn available() -> bool {
         && is_x86_feature_detected!("avx512dq")
 }
 
-/// Renders one tile with AVX-512, or with the scalar kernel when shading, when the CPU lacks
-/// AVX-512, or when the volume has 2^32 - 4 samples or more (32-bit sample indices).
+/// Renders one tile with AVX-512, or with the scalar kernel when the CPU lacks AVX-512, when a
+/// dense volume has 2^32 - 4 samples or more (32-bit sample indices), or when the shading
+/// coefficients are not finite or the shininess is negative (see `lanes::check`).
 pub fn render_tile_avx512(
     ctx: &KernelCtx<'_>,
     work: &TileWork,

@@ -168,8 +168,8 @@ pub fn render_tile(
     out: &mut [[f32; 4]],
 ) -> TileCounters {
     // The SIMD kernels check the CPU themselves (a cached flag) and hand tiles they cannot take
-    // (shading, CPUs without the feature, volumes of 2^32 - 4 samples or more) to the scalar
-    // kernel.
+    // (CPUs without the feature, dense volumes of 2^32 - 4 samples or more, shading
+    // coefficients their `pow` does not cover) to the scalar kernel.
     match kind {
         #[cfg(target_arch = "x86_64")]
         KernelKind::Avx2 => avx2::render_tile_avx2(ctx, work, out),

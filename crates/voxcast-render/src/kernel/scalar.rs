@@ -1,5 +1,5 @@
-//! The portable kernel: one ray at a time. It defines the semantics the SIMD kernels reproduce
-//! and is the only one that shades.
+//! The portable kernel: one ray at a time. It defines the semantics the SIMD kernels reproduce,
+//! shading included.
 
 use super::{KernelCtx, PixelRay, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES};
