@@ -374,7 +374,8 @@ pub(super) fn brick_slots<const W: usize>(pv: &PagedVolume, ids: &[u32; W]) -> [
 /// Why a SIMD kernel hands a tile to the scalar kernel instead.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Fallback {
-    /// Only the scalar kernel shades.
+    /// Shading coefficients the vector `pow` does not cover (non-finite, negative shininess), or
+    /// a kernel that does not shade.
     Shading,
     /// Sample indices would not fit the kernels' 32-bit lanes.
     TooLarge,
