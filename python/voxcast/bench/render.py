@@ -1433,6 +1433,7 @@ def bench_shading(
 
 
 def bench_out_of_core(
+    backend: VoxcastBackend,
     *,
     n: int,
     views: Sequence[dict[str, Any]],
@@ -1452,11 +1453,8 @@ def bench_out_of_core(
     from voxcast import datasets
 
     vol = datasets.foot(n)
-    tf_spec = TRANSFER_FUNCTIONS["foot"]
-    tf = voxcast.TransferFunction(
-        opacity=[(float(v), float(a)) for v, a in tf_spec["opacity"]],
-        color=[(float(v), tuple(float(c) for c in rgb)) for v, rgb in tf_spec["color"]],
-    )
+    tf = backend.transfer_function(TRANSFER_FUNCTIONS["foot"])
+    cams = [backend.camera(vol.shape, (1.0, 1.0, 1.0), v) for v in views]
     opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
     out: dict[str, Any] = {
         "dataset": f"foot({n})",
@@ -1480,15 +1478,6 @@ def bench_out_of_core(
             for kernel in out["kernels"]:
                 secs: list[float] = []
                 st: list[dict[str, Any]] = []
-                cams = [
-                    voxcast.Camera.orbit(
-                        r.shape,
-                        azimuth=float(v["azimuth"]),
-                        elevation=float(v["elevation"]),
-                        fov_deg=FOV_DEG,
-                    )
-                    for v in views
-                ]
                 r.render(cams[0], tf, size=(size, size), threads=threads, kernel=kernel, **opts)
                 for cam in cams:
                     best = math.inf
@@ -2270,6 +2259,7 @@ def run(
             )
         if isinstance(backend, VoxcastBackend) and volume_sizes:
             report["out_of_core"] = bench_out_of_core(
+                backend,
                 n=128 if quick else 256,
                 # Quick frames are 64²: one tile's rays cross a third of the volume.
                 part=0.75 if quick else 0.5,
