@@ -3,7 +3,8 @@
 //! ```text
 //! cargo run -p voxcast-render --release --example kernel_speed [-- N SIZE VIEWS THREADS REPS]
 //! ```
-//! `KERNELS=avx512,scalar` limits the kernels measured; `KERNEL_ONLY=1` skips the frame table.
+//! `KERNELS=avx512,scalar` limits the kernels measured; `KERNEL_ONLY=1` skips the frame table;
+//! `LEAF=4` builds the min/max tree with 4³ leaves instead of 8³ (the lists stay over 16³ nodes).
 //! `RAW=FILE.raw DIMS=NX,NY,NZ OPACITY=V0:A0,V1:A1,..` renders a raw `u8` volume with that
 //! opacity ramp (white) instead, e.g. the render benchmark's data sets saved with
 //! `voxcast.datasets.aneurism(256).tofile(...)`.
@@ -131,7 +132,8 @@ fn main() -> Result<(), Box<dyn Error>> {
         ),
     };
     let n = volume.dims.iter().copied().max().unwrap_or(n);
-    let renderer = Renderer::new(volume, WorldFromVoxel::identity(), 8)?;
+    let leaf: usize = std::env::var("LEAF").map_or(Ok(8), |v| v.parse())?;
+    let renderer = Renderer::new(volume, WorldFromVoxel::identity(), leaf)?;
     println!(
         "{what} built in {:.1} s; {size}² image, {threads} threads, {views} views",
         t0.elapsed().as_secs_f64()
@@ -193,7 +195,7 @@ fn main() -> Result<(), Box<dyn Error>> {
             let rays = camera(n, view, views, ortho).ray_gen(size, size)?;
             let wfv = renderer.world_from_voxel;
             // The renderer's defaults: lists over 16³-cell nodes, refining with the leaf bitmap.
-            let list_level = 1;
+            let list_level = (16 / leaf.min(16)).trailing_zeros() as usize;
             let list_side = renderer.tree.leaf_size << list_level;
             let k = choose_k(
                 &rays,

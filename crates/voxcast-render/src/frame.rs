@@ -22,6 +22,7 @@ use crate::segment_lists::{
     approximation_margin, choose_k, merge_intervals, tiles_in_z_order, ListMode, Stage1, TileWork,
     TILE,
 };
+use crate::tile_pixels::{to_bytes, Background};
 use crate::tile_queue::TileQueue;
 use crate::transfer_function::{Table, TransferFunction};
 use crate::volume::Volume;
@@ -148,12 +149,6 @@ pub struct Image {
     pub height: usize,
     pub rgba: Vec<[f32; 4]>,
     pub rgba8: Vec<u8>,
-}
-
-/// One straight-alpha float pixel as rounded bytes.
-#[inline]
-fn to_bytes(p: &[f32; 4]) -> [u8; 4] {
-    p.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
 }
 
 impl Image {
@@ -678,41 +673,34 @@ impl Renderer {
         let window_k = sample_window(&rays, &wfv, self.volume.dims, step);
         let pool_before = self.paged.as_ref().map(|p| p.stats());
         let mut traced = 0u64;
+        let background = Background::new(opts.background);
         // One tile through stage 2: render, release its bricks, copy it into the image.
         let process = |st: &mut WorkerState, work: TileWork| {
             let t0 = start.elapsed().as_secs_f64();
             st.first = st.first.min(t0);
-            let c = render_tile(kernel, &ctx, &work, &mut st.buf);
+            let pixels = work.width * work.height;
+            if work.ranges.is_empty() {
+                // Stage 1 found no range on any ray of the tile: every pixel is the background
+                // (the kernel would write transparent pixels; no ray needs setting up).
+                st.counters.rays += pixels as u64;
+                st.buf[..pixels].fill([0.0; 4]);
+            } else {
+                let c = render_tile(kernel, &ctx, &work, &mut st.buf);
+                st.counters.samples += c.samples;
+                st.counters.skipped_samples += c.skipped_samples;
+                st.counters.rays += c.rays;
+                st.counters.terminated_rays += c.terminated_rays;
+            }
             if let Some(pv) = &self.paged {
                 pv.release(&work.bricks);
             }
-            st.counters.samples += c.samples;
-            st.counters.skipped_samples += c.skipped_samples;
-            st.counters.rays += c.rays;
-            st.counters.terminated_rays += c.terminated_rays;
-            // Composite over the background and un-premultiply here, in parallel, while the
-            // tile is in cache.
-            let bg = opts.background;
-            for p in st.buf[..work.width * work.height].iter_mut() {
-                let w = 1.0 - p[3];
-                let a = p[3] + w * bg[3];
-                let c = [
-                    p[0] + w * bg[3] * bg[0],
-                    p[1] + w * bg[3] * bg[1],
-                    p[2] + w * bg[3] * bg[2],
-                ];
-                *p = if a > 0.0 {
-                    [c[0] / a, c[1] / a, c[2] / a, a]
-                } else {
-                    [0.0; 4]
-                };
-            }
-            let tile = &st.buf[..work.width * work.height];
-            if opts.rgba8 {
-                for (b, p) in st.bytes.iter_mut().zip(tile) {
-                    *b = to_bytes(p);
-                }
-            }
+            // Composite over the background, un-premultiply and convert here, in parallel,
+            // while the tile is in cache.
+            background.finish_tile(
+                &mut st.buf[..pixels],
+                opts.rgba8.then_some(&mut st.bytes[..pixels]),
+            );
+            let tile = &st.buf[..pixels];
             if let Ok(mut img) = image_slot.lock() {
                 let (img, img8) = &mut *img;
                 for y in 0..work.height {

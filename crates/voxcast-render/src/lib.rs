@@ -12,6 +12,7 @@
 //! | [`segment_lists`] | stage 1: per-tile ray-segment lists, approximation + refining |
 //! | [`kernel`] | stage 2: sampling, compositing, early ray termination (scalar / AVX2 / AVX-512) |
 //! | [`tile_queue`] | the bounded, lock-free hand-off of tiles from stage 1 to the workers |
+//! | [`tile_pixels`] | a rendered tile over the background, un-premultiplied, to bytes |
 //! | [`frame`] | both stages run concurrently through a bounded queue, with busy-time stats |
 
 #![cfg_attr(test, allow(clippy::unwrap_used))]
@@ -24,6 +25,7 @@ pub mod minmax_tree;
 pub mod paged_volume;
 pub mod segment_lists;
 pub mod store_bricks;
+pub mod tile_pixels;
 pub mod tile_queue;
 pub mod transfer_function;
 pub mod volume;

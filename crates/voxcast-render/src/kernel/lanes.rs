@@ -103,16 +103,27 @@ pub(super) struct NewRay {
 
 /// Hands out a tile's pixel rays in row-major order and counts them. Rays are set up four at a
 /// time with [`pixel_rays_x4`] (bit-identical to [`KernelCtx::pixel_ray`], whose f64 divisions
-/// and square root are otherwise a fifth of the SIMD kernels' time).
+/// and square root are otherwise a fifth of the SIMD kernels' time). Pixels of cells without
+/// ranges are written transparent a cell's row at a time, with no ray set up: the pixel and cell
+/// position advance by counters, not divisions (per-pixel `%`, `/` and `cell_of` were 14 % of a
+/// sparse frame's CPU time).
 #[derive(Debug)]
 pub(super) struct Feeder<'a> {
     ctx: &'a KernelCtx<'a>,
     work: &'a TileWork,
-    /// Next pixel to set up, and the set-up batch with its read position.
-    next: usize,
+    /// Next pixel to look at: tile-local column and row, its cell's column and row, and its
+    /// offsets inside the cell.
+    x: usize,
+    y: usize,
+    cx: usize,
+    cy: usize,
+    x_in_cell: usize,
+    y_in_cell: usize,
+    /// The set-up batch with its read position.
     batch: [Geometry; 4],
-    /// Pixels of the batch (those of cells with ranges; the others are written on the way).
+    /// Pixels (tile-local, row-major) and cells of the batch.
     batch_pixels: [usize; 4],
+    batch_cells: [usize; 4],
     batch_len: usize,
     batch_pos: usize,
     refine: Refine,
@@ -124,9 +135,15 @@ impl<'a> Feeder<'a> {
         Self {
             ctx,
             work,
-            next: 0,
+            x: 0,
+            y: 0,
+            cx: 0,
+            cy: 0,
+            x_in_cell: 0,
+            y_in_cell: 0,
             batch: [Geometry::default(); 4],
             batch_pixels: [0; 4],
+            batch_cells: [0; 4],
             batch_len: 0,
             batch_pos: 0,
             refine: Refine::of(ctx, work),
@@ -144,6 +161,28 @@ impl<'a> Feeder<'a> {
         }
     }
 
+    /// Moves the next pixel `n` columns on, `n` not past the end of its cell's row (or of the
+    /// tile's row), wrapping to the next row at the tile's edge.
+    #[inline]
+    fn advance(&mut self, n: usize) {
+        let w = self.work;
+        self.x += n;
+        self.x_in_cell += n;
+        if self.x_in_cell >= w.cell {
+            self.x_in_cell = 0;
+            self.cx += 1;
+        }
+        if self.x >= w.width {
+            (self.x, self.cx, self.x_in_cell) = (0, 0, 0);
+            self.y += 1;
+            self.y_in_cell += 1;
+            if self.y_in_cell >= w.cell {
+                self.y_in_cell = 0;
+                self.cy += 1;
+            }
+        }
+    }
+
     /// The next pixel ray with at least one sample to take; rays without any are written to
     /// `out` as transparent on the way.
     ///
@@ -153,42 +192,45 @@ impl<'a> Feeder<'a> {
     #[target_feature(enable = "avx2")]
     pub unsafe fn next_ray(&mut self, out: &mut [[f32; 4]]) -> Option<NewRay> {
         let w = self.work;
-        let n = w.width * w.height;
         loop {
             if self.batch_pos == self.batch_len {
-                // Pixels of cells without ranges see nothing: no ray to set up.
                 let mut len = 0;
-                while len < 4 && self.next < n {
-                    let i = self.next;
-                    self.next += 1;
-                    let cell = w.cell_of(w.x0 + i % w.width, w.y0 + i / w.width);
+                let mut px = [0.0; 4];
+                let mut py = [0.0; 4];
+                while len < 4 && self.y < w.height {
+                    let (x, y) = (self.x, self.y);
+                    let cell = self.cy * w.cells_per_row + self.cx;
                     if w.cell_offsets[cell] == w.cell_offsets[cell + 1] {
-                        self.counters.rays += 1;
-                        out[i] = [0.0; 4];
+                        // Pixels of cells without ranges see nothing: no ray to set up.
+                        let run = (w.cell - self.x_in_cell).min(w.width - x);
+                        let i = y * w.width + x;
+                        out[i..i + run].fill([0.0; 4]);
+                        self.counters.rays += run as u64;
+                        self.advance(run);
                         continue;
                     }
-                    self.batch_pixels[len] = i;
+                    self.batch_pixels[len] = y * w.width + x;
+                    self.batch_cells[len] = cell;
+                    px[len] = (w.x0 + x) as f64 + 0.5;
+                    py[len] = (w.y0 + y) as f64 + 0.5;
                     len += 1;
+                    self.advance(1);
                 }
                 if len == 0 {
                     return None;
                 }
-                let mut px = [0.0; 4];
-                let mut py = [0.0; 4];
-                for j in 0..4 {
-                    let i = self.batch_pixels[j.min(len - 1)];
-                    px[j] = (w.x0 + i % w.width) as f64 + 0.5;
-                    py[j] = (w.y0 + i / w.width) as f64 + 0.5;
+                for j in len..4 {
+                    (px[j], py[j]) = (px[len - 1], py[len - 1]);
                 }
                 self.batch = pixel_rays_x4(self.ctx, px, py);
                 self.batch_len = len;
                 self.batch_pos = 0;
             }
             let i = self.batch_pixels[self.batch_pos];
+            let cell = self.batch_cells[self.batch_pos];
             let ray = self.batch[self.batch_pos];
             self.batch_pos += 1;
             self.counters.rays += 1;
-            let cell = w.cell_of(w.x0 + i % w.width, w.y0 + i / w.width);
             let mut lane = Lane {
                 pixel: i,
                 cursor: w.cell_offsets[cell] as usize,
