@@ -347,7 +347,9 @@ class Store:
         """Counters of the last isosurface query: ``index`` (kind or None), and with an index
         ``visited_nodes``, ``active_leaves``, ``batches``, ``bytes_read``, ``requests``,
         ``block_bytes``, ``payload_bytes``, ``cache_hits``, ``traversal_secs``, ``io_secs``,
-        ``mesh_secs``, ``total_secs``, ``vertices``, ``faces``."""
+        ``mesh_secs``, ``total_secs``, ``vertices``, ``faces``, ``seam_vertices`` (vertices
+        welded across leaves) and ``seam_peak_entries`` (the most of those held at once: welding
+        keeps a vertex only until the last leaf sharing its edge is triangulated)."""
         return self._last_query
 
     def build_index(

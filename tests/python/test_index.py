@@ -181,9 +181,12 @@ def test_index_finds_exactly_the_active_leaves(
     ((axis, at),) = cut.items()
     level = 97.0
     store.isosurface(level, cut=cut, index=kind)
-    got = store.last_query["active_leaves"]
+    q = store.last_query
+    got = q["active_leaves"]
     assert got == brute_active_leaves(field, ix.regions, level, store.axis_index(axis), at)
     assert got > 0
+    # Welding holds a shared vertex only until the last leaf on its edge is triangulated.
+    assert 0 < q["seam_peak_entries"] < q["seam_vertices"] <= q["vertices"]
 
 
 def test_index_kinds_have_the_expected_shapes(stores: dict[str, voxcast.Store]) -> None:

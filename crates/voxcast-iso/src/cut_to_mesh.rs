@@ -8,12 +8,16 @@
 //! of a batch in parallel, each with the seam keys welding needs), and the caller's thread
 //! welds and consumes, with at most `queue_batches` fetched batches and one triangulated batch
 //! between them, so traversal and triangulation overlap the I/O, welding overlaps the next
-//! batch's triangulation, and memory is bounded by the batch size, not the field.
+//! batch's triangulation, and memory is bounded by the batch size, not the field. Welding keeps
+//! a vertex on a leaf face only until the last leaf sharing its grid edge has been triangulated
+//! (`CubeOwners` counts them), so the map holds the edges between done and pending leaves, not
+//! every seam of the surface.
 //!
 //! The cut volume has the three (t, z, y, x) axes other than the cut, in that order; a 3-D store
 //! without a cut is its own volume. Mesh coordinates are `(x, y, z)` = the cut volume's last,
 //! middle and first axis, in world units (spacing and origin of those axes).
 
+use std::collections::hash_map::Entry;
 use std::collections::HashMap;
 use std::sync::mpsc::sync_channel;
 use std::time::Instant;
@@ -88,6 +92,14 @@ pub struct CutStats {
     pub total_secs: f64,
     pub vertices: u64,
     pub faces: u64,
+    /// Most welding entries held at once: vertices on edges shared by leaves of which some are
+    /// triangulated and some not yet (the rest of the mesh is streamed out).
+    pub seam_peak_entries: u64,
+    /// Vertices on edges shared by several boxes (welded across leaves).
+    pub seam_vertices: u64,
+    /// Entries left when the query ended (0 unless leaves sharing an edge were not all
+    /// triangulated, e.g. a stopped query).
+    pub seam_entries_left: u64,
 }
 
 /// The cut as (axis of (t, z, y, x), position): one for a 4-D store, none for a 3-D one.
@@ -136,8 +148,8 @@ impl std::hash::Hasher for EdgeKeyHasher {
     }
 }
 
-/// Global vertex ids of the edges on leaf faces.
-type SeamMap = HashMap<u64, u32, std::hash::BuildHasherDefault<EdgeKeyHasher>>;
+/// Global vertex ids of the edges on leaf faces, with the number of leaves still to use each.
+type SeamMap = HashMap<u64, (u32, u8), std::hash::BuildHasherDefault<EdgeKeyHasher>>;
 
 /// What the traversal thread hands over: one batch of fetched leaves and its I/O accounting.
 type FetchedBatch = Result<(Vec<Fetched>, voxcast_store::IoStats)>;
@@ -147,9 +159,12 @@ type FetchedBatch = Result<(Vec<Fetched>, voxcast_store::IoStats)>;
 type MeshedBatch = Result<(
     Vec<Fetched>,
     voxcast_store::IoStats,
-    Vec<(Mesh, Vec<u64>)>,
+    Vec<(Mesh, SeamKeys)>,
     f64,
 )>;
+
+/// Per vertex of a box's mesh: its [`seam_keys`] entry and, for shared ones, [`Shared`].
+type SeamKeys = (Vec<u64>, Vec<Shared>);
 
 /// A fetched leaf: its box on the cut volume's axes and its samples.
 struct Fetched {
@@ -194,41 +209,170 @@ fn leaf_samples_to_mesh(
 /// [`seam_keys`] entry of a vertex on a halo edge that no face of the box's own cubes uses.
 const DROPPED: u64 = u64::MAX - 1;
 
+/// Which leaf owns each cube of the cut volume: a leaf owns the cubes whose lower corner it
+/// owns, and leaves tile each region's part of the field on a grid (`StoreIndex::leaf_box`).
+/// Welding counts with it how many leaves share a seam edge, so that the edge's entry is
+/// dropped once all of them have been triangulated (memory bounded by the traversal's
+/// frontier, not by the surface).
+struct CubeOwners {
+    vol_axes: [usize; 3],
+    /// The cut's (axis, plane): the owner along the cut axis is the leaf holding `plane`.
+    cut: Option<(usize, u64)>,
+    /// Cubes along the cut volume's axes.
+    cubes: [u64; 3],
+    /// Per region and (t, z, y, x) axis, the leaf coordinate of every sample coordinate (table
+    /// lookups instead of divisions: welding asks for up to four owners per seam vertex), and
+    /// the region of each step.
+    leaf_coord: Vec<[Vec<u32>; 4]>,
+    region_of_step: Vec<u32>,
+}
+
+impl CubeOwners {
+    fn new(index: &StoreIndex, vol_axes: [usize; 3], cut: Option<(usize, u64)>) -> Self {
+        let mut region_of_step = vec![0u32; index.shape[0] as usize];
+        for (r, spec) in index.regions.iter().enumerate() {
+            let end = (spec.end as usize).min(region_of_step.len());
+            for slot in &mut region_of_step[spec.start as usize..end] {
+                *slot = r as u32;
+            }
+        }
+        CubeOwners {
+            vol_axes,
+            cut,
+            cubes: vol_axes.map(|a| index.shape[a].saturating_sub(1)),
+            leaf_coord: index
+                .regions
+                .iter()
+                .map(|r| {
+                    std::array::from_fn(|a| {
+                        let (base, leaf) = (if a == 0 { r.start } else { 0 }, r.leaf[a].max(1));
+                        (0..index.shape[a])
+                            .map(|c| (c.saturating_sub(base) / leaf) as u32)
+                            .collect()
+                    })
+                })
+                .collect(),
+            region_of_step,
+        }
+    }
+
+    /// The owning leaf of the cube with lower corner `q` (cut-volume coordinates), as its
+    /// region and leaf coordinates.
+    fn owner(&self, q: [u64; 3]) -> [u32; 5] {
+        let mut p = [0u64; 4];
+        for (k, &a) in self.vol_axes.iter().enumerate() {
+            p[a] = q[k];
+        }
+        if let Some((axis, plane)) = self.cut {
+            p[axis] = plane;
+        }
+        let r = self
+            .region_of_step
+            .get(p[0] as usize)
+            .copied()
+            .unwrap_or_default();
+        let mut o = [r, 0, 0, 0, 0];
+        if let Some(tables) = self.leaf_coord.get(r as usize) {
+            for a in 0..4 {
+                o[a + 1] = tables[a].get(p[a] as usize).copied().unwrap_or_default();
+            }
+        }
+        o
+    }
+
+    /// For the grid edge at `g` (cut-volume coordinates) along cut-volume axis `along`: how many
+    /// leaves own cubes that contain it, and how many of those lie in the cube range
+    /// `[own_lo, own_hi)` (one box's own cubes).
+    fn sharing(&self, g: [u64; 3], along: usize, own_lo: [u64; 3], own_hi: [u64; 3]) -> (u8, u8) {
+        let others = match along {
+            0 => [1, 2],
+            1 => [0, 2],
+            _ => [0, 1],
+        };
+        let mut seen: [[u32; 5]; 4] = [[0; 5]; 4];
+        let (mut total, mut uses) = (0usize, 0u8);
+        for corner in 0..4u64 {
+            let mut q = g;
+            let mut valid = true;
+            for (bit, &d) in others.iter().enumerate() {
+                if corner >> bit & 1 == 1 {
+                    match g[d].checked_sub(1) {
+                        Some(v) => q[d] = v,
+                        None => valid = false,
+                    }
+                }
+                valid &= q[d] < self.cubes[d];
+            }
+            if !valid || q[along] >= self.cubes[along] {
+                continue;
+            }
+            let o = self.owner(q);
+            if seen[..total].contains(&o) {
+                continue;
+            }
+            seen[total] = o;
+            total += 1;
+            if (0..3).all(|d| own_lo[d] <= q[d] && q[d] < own_hi[d]) {
+                uses += 1;
+            }
+        }
+        (total as u8, uses)
+    }
+}
+
+/// How many leaves share a seam vertex's grid edge: in all, and in the box at hand (a box may
+/// merge several leaves).
+#[derive(Debug, Clone, Copy)]
+struct Shared {
+    total: u8,
+    uses: u8,
+}
+
 /// Per vertex of a box's mesh, what welding needs (worked out on the triangulating threads,
 /// so that the serial part is one lookup per vertex): the global key
 /// `((t·n1 + z)·n2 + y)·3 + axis` of its grid edge when the edge lies on a face of the box's
-/// cell range (shared with a neighbour box), [`CUBE_PRIVATE`] for a vertex no other box has,
-/// or [`DROPPED`]. `n12` is the cut volume's extent along its middle and last axes.
-fn seam_keys(f: &Fetched, m: &Mesh, n12: [u64; 2]) -> Vec<u64> {
+/// cell range and a cube of another box contains it (with the leaves sharing it), [`CUBE_PRIVATE`]
+/// for a vertex no other box has, or [`DROPPED`]. `n12` is the cut volume's extent along its
+/// middle and last axes.
+fn seam_keys(f: &Fetched, m: &Mesh, n12: [u64; 2], owners: &CubeOwners) -> SeamKeys {
     let [n1, n2] = n12;
     let [_, d1, d2] = f.dims;
     let (d1, d2) = (d1 as u64, d2 as u64);
     let mut keys = vec![DROPPED; m.vertices.len()];
+    let mut shared = vec![Shared { total: 0, uses: 0 }; m.vertices.len()];
     for t in &m.faces {
         for &v in t {
             keys[v as usize] = CUBE_PRIVATE;
         }
     }
     let [(z_lo, z_hi), (y_lo, y_hi), (x_lo, x_hi)] = f.cells;
-    // An edge on a face of the box's cell range (not along it) is shared with a neighbour.
+    // The box's own cubes in cut-volume coordinates.
+    let own_lo: [u64; 3] = std::array::from_fn(|k| f.cells[k].0 as u64 + f.origin[k]);
+    let own_hi: [u64; 3] = std::array::from_fn(|k| f.cells[k].1 as u64 + f.origin[k]);
+    // An edge on a face of the box's cell range (not along it) may be shared with a neighbour.
     let on_face =
         |c: u64, lo: usize, hi: usize, along: bool| !along && (c == lo as u64 || c == hi as u64);
-    for (k, &edge) in keys.iter_mut().zip(&m.edge_keys) {
+    for ((k, sh), &edge) in keys.iter_mut().zip(shared.iter_mut()).zip(&m.edge_keys) {
         if *k == DROPPED || edge == CUBE_PRIVATE {
             continue;
         }
         let axis = edge % 3;
         let cell = edge / 3;
         let (x, y, z) = (cell % d2, (cell / d2) % d1, cell / (d2 * d1));
-        let shared = on_face(x, x_lo, x_hi, axis == 0)
+        let on_a_face = on_face(x, x_lo, x_hi, axis == 0)
             || on_face(y, y_lo, y_hi, axis == 1)
             || on_face(z, z_lo, z_hi, axis == 2);
-        if shared {
+        if on_a_face {
             let g = [z + f.origin[0], y + f.origin[1], x + f.origin[2]];
-            *k = ((g[0] * n1 + g[1]) * n2 + g[2]) * 3 + axis;
+            // Mesh axis 0 (x) is the cut volume's last axis.
+            let (total, uses) = owners.sharing(g, 2 - axis as usize, own_lo, own_hi);
+            if total > uses {
+                *k = ((g[0] * n1 + g[1]) * n2 + g[2]) * 3 + axis;
+                *sh = Shared { total, uses };
+            }
         }
     }
-    keys
+    (keys, shared)
 }
 
 /// Runs the query, calling `on_batch` on the calling thread for every non-empty batch, in order.
@@ -278,6 +422,7 @@ pub fn cut_to_mesh(
     let (mesh_tx, mesh_rx) = sync_channel::<MeshedBatch>(1);
     let mut traversal = Ok(Default::default());
     let [_, n1, n2] = vshape;
+    let owners = CubeOwners::new(index, vol_axes, cut.map(|(c, _)| (c, plane)));
     // Takes the receiver so that it is dropped when triangulating stops (an error downstream):
     // the traversal thread's next send then fails and it stops too.
     let triangulate = |rx: std::sync::mpsc::Receiver<FetchedBatch>,
@@ -290,7 +435,7 @@ pub fn cut_to_mesh(
                     return Ok((leaves, io, Vec::new(), 0.0));
                 }
                 let tm = Instant::now();
-                let meshes: Vec<Result<(Mesh, Vec<u64>)>> = leaves
+                let meshes: Vec<Result<(Mesh, SeamKeys)>> = leaves
                     .par_iter()
                     .map(|f| {
                         let mesh = if dtype == voxcast_store::DataType::U8 && !two_planes {
@@ -300,7 +445,7 @@ pub fn cut_to_mesh(
                             leaf_samples_to_mesh(f, dtype, two_planes, cut, w0, w1, level, spacing)
                         }
                         .map_err(StoreError::invalid)?;
-                        let keys = seam_keys(f, &mesh, [n1, n2]);
+                        let keys = seam_keys(f, &mesh, [n1, n2], &owners);
                         Ok((mesh, keys))
                     })
                     .collect();
@@ -345,7 +490,7 @@ pub fn cut_to_mesh(
             out.mesh
                 .faces
                 .reserve_exact(meshes.iter().map(|m| m.0.faces.len()).sum());
-            for (f, (m, keys)) in leaves.iter().zip(&meshes) {
+            for (f, (m, (keys, shared))) in leaves.iter().zip(&meshes) {
                 let shift = [
                     f.origin[2] as f32 * spacing[0] + origin[0],
                     f.origin[1] as f32 * spacing[1] + origin[1],
@@ -369,7 +514,26 @@ pub fn cut_to_mesh(
                     ids.push(if key == CUBE_PRIVATE {
                         fresh()
                     } else {
-                        *seam.entry(key).or_insert_with(fresh)
+                        // The last leaf to use an edge takes its entry out: memory stays
+                        // bounded by the edges between done and pending leaves.
+                        let Shared { total, uses } = shared[v];
+                        match seam.entry(key) {
+                            Entry::Occupied(mut e) => {
+                                let (id, left) = e.get_mut();
+                                let id = *id;
+                                *left = left.saturating_sub(uses);
+                                if *left == 0 {
+                                    e.remove();
+                                }
+                                id
+                            }
+                            Entry::Vacant(e) => {
+                                let id = fresh();
+                                e.insert((id, total - uses));
+                                stats.seam_vertices += 1;
+                                id
+                            }
+                        }
                     });
                 }
                 out.mesh.faces.extend(
@@ -377,6 +541,7 @@ pub fn cut_to_mesh(
                         .iter()
                         .map(|t| [ids[t[0] as usize], ids[t[1] as usize], ids[t[2] as usize]]),
                 );
+                stats.seam_peak_entries = stats.seam_peak_entries.max(seam.len() as u64);
             }
             stats.vertices += out.mesh.vertices.len() as u64;
             stats.faces += out.mesh.faces.len() as u64;
@@ -385,6 +550,7 @@ pub fn cut_to_mesh(
                 on_batch(out)?;
             }
         }
+        stats.seam_entries_left = seam.len() as u64;
         Ok(())
     };
     let consumed = std::thread::scope(|s| {
@@ -708,6 +874,12 @@ mod tests {
                     )
                     .unwrap();
                     let what = format!("{} cut {axis}={at} depth {depth}", kind.name());
+                    // Welding drops every entry once its last leaf used it (exact counts),
+                    // and holds only part of them at any time.
+                    assert_eq!(stats.seam_entries_left, 0, "{what}");
+                    if stats.seam_vertices > 100 {
+                        assert!(stats.seam_peak_entries * 2 < stats.seam_vertices, "{what}");
+                    }
                     assert_eq!(got.faces.len(), want.faces.len(), "{what}");
                     assert_eq!(got.vertices.len(), want.vertices.len(), "{what}");
                     assert!(stats.active_leaves > 0 && stats.faces == got.faces.len() as u64);

@@ -857,6 +857,8 @@ fn cut_isosurface<'py>(
     d.set_item("total_secs", st.total_secs)?;
     d.set_item("vertices", st.vertices)?;
     d.set_item("faces", st.faces)?;
+    d.set_item("seam_vertices", st.seam_vertices)?;
+    d.set_item("seam_peak_entries", st.seam_peak_entries)?;
     Ok(d)
 }
 

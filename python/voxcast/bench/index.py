@@ -126,6 +126,8 @@ QUERY_FIELDS = (
     "wall_secs",
     "faces",
     "vertices",
+    "seam_vertices",
+    "seam_peak_entries",
     "cpu_secs",
 )
 RO_FIELDS = (
