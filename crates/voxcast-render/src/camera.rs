@@ -241,6 +241,27 @@ impl RayGen {
         }
     }
 
+    /// The image coordinates `(px, py)` of the ray through world point `p`, the inverse of
+    /// [`Self::ray_in_world`]; `None` for a perspective point not in front of the eye.
+    pub fn image_point(&self, p: Vec3) -> Option<(f64, f64)> {
+        let rel = sub(p, self.eye);
+        let (x, y) = (dot(rel, self.right), dot(rel, self.up));
+        let (u, v) = if self.orthographic {
+            (x, y)
+        } else {
+            let z = dot(rel, self.forward);
+            // Also refuses a NaN depth.
+            if z.is_nan() || z <= 0.0 {
+                return None;
+            }
+            (x / z, y / z)
+        };
+        Some((
+            (u / self.half_width + 1.0) * 0.5 * self.width as f64,
+            (1.0 - v / self.half_height) * 0.5 * self.height as f64,
+        ))
+    }
+
     /// Image-plane size of one pixel: at unit distance (perspective, an angle bound) or in
     /// world units (orthographic).
     pub fn pixel_size(&self) -> f64 {

@@ -151,6 +151,19 @@ impl LeafGrid {
         }
     }
 
+    /// The box (voxel space) outside which a walk finds nothing: only cells next to occupied
+    /// ones add anything, so walks run inside the occupied cells' bounds grown by one cell (in
+    /// a sparse volume most corner rays miss it entirely). `None` when no cell is occupied.
+    pub fn walk_box(&self) -> Option<(Vec3, Vec3)> {
+        let b = self.leaf_size;
+        self.occupied_bounds.map(|(c_lo, c_hi)| {
+            (
+                c_lo.map(|c| (c as f64 - 1.0) * b),
+                c_hi.map(|c| (c as f64 + 2.0) * b),
+            )
+        })
+    }
+
     /// Walks the ray `o + t d` (voxel space; `t ≥ 0` is world arc length) and appends the raw
     /// intervals to `out` (unmerged). With `hash`, also records every occupied leaf in the
     /// 27-neighbourhood of each visited leaf near something (a superset of the leaves whose
@@ -165,13 +178,9 @@ impl LeafGrid {
     ) {
         let b = self.leaf_size;
         let inv = inverse(d);
-        // Only cells next to occupied ones add anything: walk the occupied cells' bounds grown
-        // by one cell (in a sparse volume most corner rays miss that box entirely).
-        let Some((c_lo, c_hi)) = self.occupied_bounds else {
+        let Some((lo, hi)) = self.walk_box() else {
             return;
         };
-        let lo = c_lo.map(|c| (c as f64 - 1.0) * b);
-        let hi = c_hi.map(|c| (c as f64 + 2.0) * b);
         let Some((t_in, t_out)) = ray_box(o, inv, lo, hi) else {
             return;
         };

@@ -144,6 +144,10 @@ pub struct Stage1<'a> {
     pub margin_voxels: f64,
     /// See [`MERGE_GAP_SAMPLES`].
     pub merge_gap: u32,
+    /// Tiles whose rays' image points all lie outside this rectangle (pixels: x min, x max,
+    /// y min, y max) get empty lists without a walk; `None`: every tile is traced. See
+    /// [`Stage1::new`].
+    pub cull_rect: Option<[f64; 4]>,
     corners: Vec<Option<TracedRay>>,
     corner_cols: usize,
     grid: &'a LeafGrid,
@@ -238,6 +242,7 @@ impl<'a> Stage1<'a> {
             refining: refining && matches!(mode, ListMode::Approximate { .. }),
             margin_voxels,
             merge_gap: MERGE_GAP_SAMPLES,
+            cull_rect: cull_rect(&rays, &world_from_voxel, grid),
             corners: vec![None; n_corners],
             corner_cols,
             grid,
@@ -274,6 +279,19 @@ impl<'a> Stage1<'a> {
         self.corners[i].as_ref().unwrap_or_else(|| unreachable!())
     }
 
+    /// Whether every ray stage 1 would trace for the tile at (x0, y0) (corner rays at
+    /// multiples of `cell`, or pixel centres) misses the walk box.
+    fn culled(&self, x0: usize, y0: usize, width: usize, height: usize, cell: usize) -> bool {
+        let Some([x_min, x_max, y_min, y_max]) = self.cull_rect else {
+            return false;
+        };
+        let (x1, y1) = (
+            x0 + width.div_ceil(cell) * cell,
+            y0 + height.div_ceil(cell) * cell,
+        );
+        (x1 as f64) < x_min || (x0 as f64) > x_max || (y1 as f64) < y_min || (y0 as f64) > y_max
+    }
+
     /// Builds the work of the tile at pixel (x0, y0).
     pub fn tile(&mut self, index: usize, x0: usize, y0: usize) -> TileWork {
         let width = TILE.min(self.rays.width - x0);
@@ -296,6 +314,20 @@ impl<'a> Stage1<'a> {
             ListMode::Whole => {
                 work.ranges.push([0, u32::MAX]);
                 work.cell_offsets.push(1);
+            }
+            ListMode::PerPixel if self.culled(x0, y0, width, height, 1) => {
+                work.cell = 1;
+                work.cells_per_row = width;
+                work.cell_offsets.resize(width * height + 1, 0);
+            }
+            ListMode::Approximate { k } if self.culled(x0, y0, width, height, k) => {
+                work.cell = k;
+                work.cells_per_row = width.div_ceil(k);
+                let cells = work.cells_per_row * height.div_ceil(k);
+                work.cell_offsets.resize(cells + 1, 0);
+                if self.refining {
+                    work.hashes = vec![[0u32; HASH_WORDS]; cells];
+                }
             }
             ListMode::PerPixel => {
                 work.cell = 1;
@@ -344,6 +376,44 @@ impl<'a> Stage1<'a> {
     }
 }
 
+/// The image rectangle outside which stage 1's rays all miss the leaf grid's walk box (so
+/// their lists are empty): the bounding rectangle of the box corners' image points, with two
+/// pixels of slack for rounding. Rays through the box meet it in front of the eye, and the
+/// central (or parallel) projection of a convex box is the hull of its corners' projections.
+/// `None` (no culling) when a corner is not in front of a perspective eye; an empty rectangle
+/// when nothing is occupied.
+fn cull_rect(rays: &RayGen, wfv: &WorldFromVoxel, grid: &LeafGrid) -> Option<[f64; 4]> {
+    let Some((lo, hi)) = grid.walk_box() else {
+        return Some([
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ]);
+    };
+    let mut r = [
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for c in 0..8 {
+        let v = [0, 1, 2].map(|a| if c >> a & 1 == 0 { lo[a] } else { hi[a] });
+        let (px, py) = rays.image_point(wfv.point(v))?;
+        if !(px.is_finite() && py.is_finite()) {
+            return None;
+        }
+        r = [r[0].min(px), r[1].max(px), r[2].min(py), r[3].max(py)];
+    }
+    const SLACK_PIXELS: f64 = 2.0;
+    Some([
+        r[0] - SLACK_PIXELS,
+        r[1] + SLACK_PIXELS,
+        r[2] - SLACK_PIXELS,
+        r[3] + SLACK_PIXELS,
+    ])
+}
+
 /// Sorts and merges overlapping intervals (consumes `v`'s contents).
 pub fn merge_intervals(v: &mut Vec<(f64, f64)>) -> Vec<(f64, f64)> {
     v.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -390,6 +460,99 @@ pub fn push_ranges(intervals: &[(f64, f64)], step: f64, gap: u32, out: &mut Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Culled tiles (image rectangle outside the walk box's projection) get exactly the lists
+    /// tracing would give, for perspective and orthographic views from outside and inside.
+    #[test]
+    fn culled_tiles_equal_traced_ones() {
+        use crate::camera::{Camera, Projection};
+        use crate::transfer_function::{Table, TransferFunction};
+        use crate::volume::Volume;
+        let n = 48;
+        let mut d = vec![0u8; n * n * n];
+        for (x, y, z) in [(30, 12, 20), (31, 13, 20), (9, 40, 8)] {
+            d[x + n * (y + n * z)] = 255;
+        }
+        let vol = Volume::from_slice(&d, [n, n, n], None).unwrap();
+        let tree = MinMaxTree::build(&vol, 8);
+        let tf = TransferFunction {
+            opacity: vec![(0.0, 0.0), (200.0, 0.0), (255.0, 1.0)],
+            color: vec![(0.0, [1.0; 3])],
+            unit_distance: 1.0,
+        };
+        let table = Table::build(&tf, 255.0, |s| s, 1.0).unwrap();
+        let occ = tree.classify(&table);
+        let mut seed = 11u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let wfv = WorldFromVoxel {
+            origin: [0.0; 3],
+            spacing: [1.0, 1.0, 1.5],
+        };
+        let (mut culled, mut tiles) = (0, 0);
+        for list_level in [0, 1] {
+            let grid = LeafGrid::new(&tree, &occ, list_level);
+            for view in 0..40 {
+                let dir = [rnd() - 0.5, rnd() - 0.5, rnd() - 0.5];
+                let dist = (0.1 + 3.0 * rnd()) * n as f64 / crate::camera::norm(dir);
+                let c = [24.0, 24.0, 36.0];
+                let camera = Camera {
+                    eye: [0, 1, 2].map(|a| c[a] + dist * dir[a]),
+                    target: [0, 1, 2].map(|a| c[a] + 10.0 * (rnd() - 0.5)),
+                    up: [rnd() - 0.5, rnd() - 0.5, 1.0],
+                    projection: if view % 3 == 0 {
+                        Projection::Orthographic {
+                            height: 20.0 + 60.0 * rnd(),
+                        }
+                    } else {
+                        Projection::Perspective {
+                            fov_y_deg: 20.0 + 60.0 * rnd(),
+                        }
+                    },
+                };
+                let Ok(rays) = camera.ray_gen(72, 40) else {
+                    continue;
+                };
+                let side = (8usize << list_level) as f64;
+                for (mode, refining) in [
+                    (ListMode::PerPixel, false),
+                    (ListMode::Approximate { k: 2 }, false),
+                    (ListMode::Approximate { k: 4 }, true),
+                    (ListMode::Approximate { k: 8 }, false),
+                ] {
+                    if let ListMode::Approximate { k } = mode {
+                        if approximation_margin(&rays, &wfv, vol.dims, k) >= side {
+                            continue;
+                        }
+                    }
+                    let mut a = Stage1::new(&tree, &grid, rays, wfv, 0.7, mode, refining);
+                    let mut b = Stage1::new(&tree, &grid, rays, wfv, 0.7, mode, refining);
+                    b.cull_rect = None;
+                    for (i, &(x0, y0)) in tiles_in_z_order(72, 40).iter().enumerate() {
+                        let k = match mode {
+                            ListMode::Approximate { k } => k,
+                            _ => 1,
+                        };
+                        let (w, h) = (TILE.min(72 - x0), TILE.min(40 - y0));
+                        culled += usize::from(a.culled(x0, y0, w, h, k));
+                        tiles += 1;
+                        let (wa, wb) = (a.tile(i, x0, y0), b.tile(i, x0, y0));
+                        let what = format!("view {view} level {list_level} {mode:?} tile {i}");
+                        assert_eq!(wa.ranges, wb.ranges, "{what}");
+                        assert_eq!(wa.cell_offsets, wb.cell_offsets, "{what}");
+                        assert_eq!(wa.hashes, wb.hashes, "{what}");
+                        assert_eq!((wa.cell, wa.cells_per_row), (wb.cell, wb.cells_per_row));
+                    }
+                }
+            }
+        }
+        // The views cull some tiles and trace others.
+        assert!(culled > tiles / 20 && culled < tiles, "{culled} of {tiles}");
+    }
 
     #[test]
     fn z_order_covers_every_tile_once() {
