@@ -42,10 +42,18 @@ pub struct LeafGrid {
     pub bitmap: Vec<u64>,
     /// Cell bounds (inclusive, unpadded) of the occupied cells; `None` when there are none.
     occupied_bounds: Option<([usize; 3], [usize; 3])>,
+    /// Per block of cells (see [`BLOCKS_PER_AXIS`]) holding occupied ones, their bounds (as
+    /// above).
+    occupied_blocks: Vec<([usize; 3], [usize; 3])>,
     /// Intersect rays with the dilated boxes of occupied neighbours exactly (`true`), or take
     /// whole empty leaves next to occupied ones (`false`, cheaper, coarser).
     pub exact: bool,
 }
+
+/// Blocks per axis, at most, whose occupied bounds [`LeafGrid::walk_boxes`] reports (each at
+/// least 4 cells on edge): at most 512 boxes, so culling tiles against them costs a frame
+/// microseconds whatever the volume's size.
+pub const BLOCKS_PER_AXIS: usize = 8;
 
 /// A neighbour cell as (offset in the padded linear index, offset in cells).
 type Neighbour = (isize, [isize; 3]);
@@ -70,20 +78,35 @@ impl LeafGrid {
         let n = pdims[0] * pdims[1] * pdims[2];
         let mut occupied = vec![false; n];
         let mut occupied_bounds: Option<([usize; 3], [usize; 3])> = None;
+        let block = dims
+            .iter()
+            .map(|d| d.div_ceil(BLOCKS_PER_AXIS))
+            .max()
+            .unwrap_or(1)
+            .max(4);
+        let bdims = dims.map(|d| d.div_ceil(block));
+        let mut blocks: Vec<Option<([usize; 3], [usize; 3])>> =
+            vec![None; bdims[0] * bdims[1] * bdims[2]];
+        let grow = |b: &mut Option<([usize; 3], [usize; 3])>, c: [usize; 3]| {
+            let (lo, hi) = b.get_or_insert((c, c));
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+        };
         for z in 0..dims[2] {
             for y in 0..dims[1] {
                 for x in 0..dims[0] {
                     if occupancy.levels[level][x + dims[0] * (y + dims[1] * z)] {
                         occupied[(x + 2) + pdims[0] * ((y + 2) + pdims[1] * (z + 2))] = true;
-                        let (lo, hi) = occupied_bounds.get_or_insert(([x, y, z], [x, y, z]));
-                        for (a, c) in [x, y, z].into_iter().enumerate() {
-                            lo[a] = lo[a].min(c);
-                            hi[a] = hi[a].max(c);
-                        }
+                        grow(&mut occupied_bounds, [x, y, z]);
+                        let [bx, by, bz] = [x, y, z].map(|c| c / block);
+                        grow(&mut blocks[bx + bdims[0] * (by + bdims[1] * bz)], [x, y, z]);
                     }
                 }
             }
         }
+        let occupied_blocks = blocks.into_iter().flatten().collect();
         let leaves = &occupancy.levels[0];
         let mut bitmap = vec![0u64; leaves.len().div_ceil(64)];
         for (i, _) in leaves.iter().enumerate().filter(|(_, &b)| b) {
@@ -134,6 +157,7 @@ impl LeafGrid {
             face_bits,
             bitmap,
             occupied_bounds,
+            occupied_blocks,
             exact: true,
         }
     }
@@ -155,13 +179,24 @@ impl LeafGrid {
     /// ones add anything, so walks run inside the occupied cells' bounds grown by one cell (in
     /// a sparse volume most corner rays miss it entirely). `None` when no cell is occupied.
     pub fn walk_box(&self) -> Option<(Vec3, Vec3)> {
+        self.occupied_bounds.map(|b| self.grown(b))
+    }
+
+    /// Boxes (voxel space) whose union holds every point a walk can find anything at: per
+    /// block of cells ([`BLOCKS_PER_AXIS`]), its occupied cells' bounds grown by one cell (a
+    /// ray meets a cell next to an occupied one only inside them). Empty when nothing is
+    /// occupied.
+    pub fn walk_boxes(&self) -> impl Iterator<Item = (Vec3, Vec3)> + '_ {
+        self.occupied_blocks.iter().map(|&b| self.grown(b))
+    }
+
+    /// Inclusive cell bounds grown by one cell, in voxels.
+    fn grown(&self, (c_lo, c_hi): ([usize; 3], [usize; 3])) -> (Vec3, Vec3) {
         let b = self.leaf_size;
-        self.occupied_bounds.map(|(c_lo, c_hi)| {
-            (
-                c_lo.map(|c| (c as f64 - 1.0) * b),
-                c_hi.map(|c| (c as f64 + 2.0) * b),
-            )
-        })
+        (
+            c_lo.map(|c| (c as f64 - 1.0) * b),
+            c_hi.map(|c| (c as f64 + 2.0) * b),
+        )
     }
 
     /// Walks the ray `o + t d` (voxel space; `t ≥ 0` is world arc length) and appends the raw

@@ -144,10 +144,10 @@ pub struct Stage1<'a> {
     pub margin_voxels: f64,
     /// See [`MERGE_GAP_SAMPLES`].
     pub merge_gap: u32,
-    /// Tiles whose rays' image points all lie outside this rectangle (pixels: x min, x max,
-    /// y min, y max) get empty lists without a walk; `None`: every tile is traced. See
-    /// [`Stage1::new`].
-    pub cull_rect: Option<[f64; 4]>,
+    /// Per tile (row-major over the image's tiles), whether some ray of it may meet a walk box
+    /// ([`live_tiles`]); tiles that cannot get empty lists without a walk. `None`: every tile
+    /// is traced.
+    pub live_tiles: Option<Vec<bool>>,
     corners: Vec<Option<TracedRay>>,
     corner_cols: usize,
     grid: &'a LeafGrid,
@@ -242,7 +242,7 @@ impl<'a> Stage1<'a> {
             refining: refining && matches!(mode, ListMode::Approximate { .. }),
             margin_voxels,
             merge_gap: MERGE_GAP_SAMPLES,
-            cull_rect: cull_rect(&rays, &world_from_voxel, grid),
+            live_tiles: live_tiles(&rays, &world_from_voxel, grid),
             corners: vec![None; n_corners],
             corner_cols,
             grid,
@@ -279,17 +279,16 @@ impl<'a> Stage1<'a> {
         self.corners[i].as_ref().unwrap_or_else(|| unreachable!())
     }
 
-    /// Whether every ray stage 1 would trace for the tile at (x0, y0) (corner rays at
-    /// multiples of `cell`, or pixel centres) misses the walk box.
-    fn culled(&self, x0: usize, y0: usize, width: usize, height: usize, cell: usize) -> bool {
-        let Some([x_min, x_max, y_min, y_max]) = self.cull_rect else {
+    /// Whether every ray stage 1 would trace for the tile at (x0, y0) misses the walk boxes.
+    fn culled(&self, x0: usize, y0: usize) -> bool {
+        let Some(live) = &self.live_tiles else {
             return false;
         };
-        let (x1, y1) = (
-            x0 + width.div_ceil(cell) * cell,
-            y0 + height.div_ceil(cell) * cell,
-        );
-        (x1 as f64) < x_min || (x0 as f64) > x_max || (y1 as f64) < y_min || (y0 as f64) > y_max
+        let cols = self.rays.width.div_ceil(TILE);
+        !live
+            .get((y0 / TILE) * cols + x0 / TILE)
+            .copied()
+            .unwrap_or(true)
     }
 
     /// Builds the work of the tile at pixel (x0, y0).
@@ -315,12 +314,12 @@ impl<'a> Stage1<'a> {
                 work.ranges.push([0, u32::MAX]);
                 work.cell_offsets.push(1);
             }
-            ListMode::PerPixel if self.culled(x0, y0, width, height, 1) => {
+            ListMode::PerPixel if self.culled(x0, y0) => {
                 work.cell = 1;
                 work.cells_per_row = width;
                 work.cell_offsets.resize(width * height + 1, 0);
             }
-            ListMode::Approximate { k } if self.culled(x0, y0, width, height, k) => {
+            ListMode::Approximate { k } if self.culled(x0, y0) => {
                 work.cell = k;
                 work.cells_per_row = width.div_ceil(k);
                 let cells = work.cells_per_row * height.div_ceil(k);
@@ -376,42 +375,56 @@ impl<'a> Stage1<'a> {
     }
 }
 
-/// The image rectangle outside which stage 1's rays all miss the leaf grid's walk box (so
-/// their lists are empty): the bounding rectangle of the box corners' image points, with two
-/// pixels of slack for rounding. Rays through the box meet it in front of the eye, and the
-/// central (or parallel) projection of a convex box is the hull of its corners' projections.
-/// `None` (no culling) when a corner is not in front of a perspective eye; an empty rectangle
-/// when nothing is occupied.
-fn cull_rect(rays: &RayGen, wfv: &WorldFromVoxel, grid: &LeafGrid) -> Option<[f64; 4]> {
-    let Some((lo, hi)) = grid.walk_box() else {
-        return Some([
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        ]);
-    };
-    let mut r = [
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    ];
-    for c in 0..8 {
-        let v = [0, 1, 2].map(|a| if c >> a & 1 == 0 { lo[a] } else { hi[a] });
-        let (px, py) = rays.image_point(wfv.point(v))?;
-        if !(px.is_finite() && py.is_finite()) {
-            return None;
-        }
-        r = [r[0].min(px), r[1].max(px), r[2].min(py), r[3].max(py)];
-    }
+/// Which tiles have a ray that may meet one of the leaf grid's walk boxes (any other ray's
+/// walk finds nothing, so its lists are empty). A tile's rays (corner rays at multiples of k,
+/// or pixel centres) have image points in `[x0, x0 + TILE] × [y0, y0 + TILE]`; a ray meets a
+/// box only in front of the eye, where the central (or parallel) projection of the box is the
+/// hull of its corners' image points: each box marks the tiles that its corners' bounding
+/// rectangle, with two pixels of slack for rounding, overlaps. `None` (no culling) when a box
+/// corner is not in front of a perspective eye.
+fn live_tiles(rays: &RayGen, wfv: &WorldFromVoxel, grid: &LeafGrid) -> Option<Vec<bool>> {
     const SLACK_PIXELS: f64 = 2.0;
-    Some([
-        r[0] - SLACK_PIXELS,
-        r[1] + SLACK_PIXELS,
-        r[2] - SLACK_PIXELS,
-        r[3] + SLACK_PIXELS,
-    ])
+    let (cols, rows) = (rays.width.div_ceil(TILE), rays.height.div_ceil(TILE));
+    let mut live = vec![false; cols * rows];
+    let t = TILE as f64;
+    for (lo, hi) in grid.walk_boxes() {
+        let mut r = [
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for c in 0..8 {
+            let v = [0, 1, 2].map(|a| if c >> a & 1 == 0 { lo[a] } else { hi[a] });
+            let (px, py) = rays.image_point(wfv.point(v))?;
+            if !(px.is_finite() && py.is_finite()) {
+                return None;
+            }
+            r = [r[0].min(px), r[1].max(px), r[2].min(py), r[3].max(py)];
+        }
+        let [x_min, x_max, y_min, y_max] = [
+            r[0] - SLACK_PIXELS,
+            r[1] + SLACK_PIXELS,
+            r[2] - SLACK_PIXELS,
+            r[3] + SLACK_PIXELS,
+        ];
+        // Tiles with x0 + TILE >= x_min and x0 <= x_max (likewise in y); none when the
+        // rectangle lies outside the image.
+        let span = |lo: f64, hi: f64, n: usize| {
+            let first = ((lo - t) / t).ceil().max(0.0);
+            let last = (hi / t).floor().min(n as f64 - 1.0);
+            (first <= last).then_some((first as usize, last as usize))
+        };
+        let (Some((tx0, tx1)), Some((ty0, ty1))) =
+            (span(x_min, x_max, cols), span(y_min, y_max, rows))
+        else {
+            continue;
+        };
+        for ty in ty0..=ty1 {
+            live[ty * cols + tx0..=ty * cols + tx1].fill(true);
+        }
+    }
+    Some(live)
 }
 
 /// Sorts and merges overlapping intervals (consumes `v`'s contents).
@@ -531,14 +544,9 @@ mod tests {
                     }
                     let mut a = Stage1::new(&tree, &grid, rays, wfv, 0.7, mode, refining);
                     let mut b = Stage1::new(&tree, &grid, rays, wfv, 0.7, mode, refining);
-                    b.cull_rect = None;
+                    b.live_tiles = None;
                     for (i, &(x0, y0)) in tiles_in_z_order(72, 40).iter().enumerate() {
-                        let k = match mode {
-                            ListMode::Approximate { k } => k,
-                            _ => 1,
-                        };
-                        let (w, h) = (TILE.min(72 - x0), TILE.min(40 - y0));
-                        culled += usize::from(a.culled(x0, y0, w, h, k));
+                        culled += usize::from(a.culled(x0, y0));
                         tiles += 1;
                         let (wa, wb) = (a.tile(i, x0, y0), b.tile(i, x0, y0));
                         let what = format!("view {view} level {list_level} {mode:?} tile {i}");
