@@ -731,6 +731,27 @@ impl Renderer {
             stage1_spans = spans;
             traced = n;
         } else {
+            // A pool smaller than the volume evicts: plan the frame first (every tile's lists
+            // and bricks, a few ms against the frame's reads), so that eviction knows which
+            // brick is needed again furthest ahead (Belady) instead of guessing by recency.
+            let mut planned: Option<std::vec::IntoIter<TileWork>> = None;
+            if let Some(pv) = self.paged.as_ref().filter(|pv| pv.slots < pv.num_bricks()) {
+                let works: Vec<TileWork> = tiles
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &(x0, y0))| {
+                        let t0 = start.elapsed().as_secs_f64();
+                        let mut work = stage1.tile(i, x0, y0);
+                        traced += u64::from(work.traced_rays);
+                        work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                        stage1_spans.push((t0, start.elapsed().as_secs_f64()));
+                        work
+                    })
+                    .collect();
+                let bricks: Vec<Vec<u32>> = works.iter().map(|w| w.bricks.clone()).collect();
+                pv.plan_frame(&bricks);
+                planned = Some(works.into_iter());
+            }
             std::thread::scope(|s| {
                 for _ in 0..if inline { 0 } else { threads } {
                     s.spawn(|| {
@@ -746,10 +767,16 @@ impl Renderer {
                 for (i, &(x0, y0)) in tiles.iter().enumerate() {
                     queue.wait_for_room(i);
                     let t0 = start.elapsed().as_secs_f64();
-                    let mut work = stage1.tile(i, x0, y0);
-                    traced += u64::from(work.traced_rays);
+                    let planned_work = planned.as_mut().and_then(|p| p.next());
+                    let was_planned = planned_work.is_some();
+                    let mut work = planned_work.unwrap_or_else(|| stage1.tile(i, x0, y0));
+                    if !was_planned {
+                        traced += u64::from(work.traced_rays);
+                    }
                     if let Some(pv) = &self.paged {
-                        work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                        if !was_planned {
+                            work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                        }
                         if let Err(e) = pv.acquire(&work.bricks) {
                             stage1_error = Some(e);
                             break;
@@ -765,6 +792,9 @@ impl Renderer {
                 }
                 queue.close();
             });
+            if let Some(pv) = &self.paged {
+                pv.end_plan();
+            }
         }
         if inline && self.paged.is_some() {
             if let Ok(mut r) = worker_results.lock() {

@@ -5,7 +5,9 @@
 //! (the memory budget) holds what the frame needs; stage 1 *acquires* the bricks of each tile
 //! before handing it to stage 2 (loading the missing ones while the workers sample earlier tiles,
 //! the role DMA double-buffering plays on the Cell) and the worker *releases* them after. A brick
-//! is evicted (least recently used first) only when no queued or running tile holds it.
+//! is evicted only when no queued or running tile holds it: when the frame was planned
+//! ([`PagedVolume::plan_frame`], every tile's bricks known up front), the one needed again
+//! furthest ahead or never (Belady's rule); otherwise the least recently released.
 //!
 //! Safety protocol of the pool memory: a slot is written only by the acquiring thread between
 //! reserving it (pinned, unpublished) and publishing it in the page table; readers touch only
@@ -13,6 +15,8 @@
 //! before the reads.
 
 use std::cell::UnsafeCell;
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, HashMap};
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
@@ -73,10 +77,40 @@ struct Pool(Box<[UnsafeCell<u8>]>);
 // tile channel; no slot is written while any tile that may read it holds a pin.
 unsafe impl Sync for Pool {}
 
+/// The bricks one frame will use, tile by tile: with it, eviction is Belady's (the unpinned
+/// brick needed again furthest ahead, or never, goes first) instead of least recently released.
+#[derive(Debug, Default)]
+struct FramePlan {
+    /// Per brick the tiles (in acquire order) that use it, and how many of them have acquired.
+    uses: HashMap<u32, (Vec<u32>, usize)>,
+    /// Unpinned slots by (next use, release order): the top is the victim. Entries go stale
+    /// when their slot is pinned again (`gen` tells).
+    heap: BinaryHeap<(u32, Reverse<u64>, u32, u64)>,
+}
+
+impl FramePlan {
+    /// The tile that next uses `brick` (after those that acquired it), `NEVER` if none.
+    fn next_use(&self, brick: u32) -> u32 {
+        self.uses
+            .get(&brick)
+            .and_then(|(tiles, done)| tiles.get(*done).copied())
+            .unwrap_or(NEVER)
+    }
+}
+
+/// Next use of a brick no tile of the frame needs (or of a free slot).
+const NEVER: u32 = u32::MAX;
+
 #[derive(Debug)]
 struct State {
     slot_brick: Vec<u32>,
     pins: Vec<u32>,
+    /// Per slot, bumped on every pin from 0 (stales its plan heap entries), and the release
+    /// counter ordering its last release.
+    gen: Vec<u64>,
+    released_at: Vec<u64>,
+    releases: u64,
+    plan: Option<FramePlan>,
     /// The unpinned slots, never used ones first, then least recently released first: an
     /// intrusive list (`prev`/`next` per slot, `NONE` ends), so that picking a victim and
     /// pinning or releasing a slot are O(1) whatever the pool size (a scan of every slot per
@@ -93,6 +127,10 @@ impl State {
         Self {
             slot_brick: vec![NONE; slots],
             pins: vec![0; slots],
+            gen: vec![0; slots],
+            released_at: vec![0; slots],
+            releases: 0,
+            plan: None,
             prev: (0..n).map(|s| if s == 0 { NONE } else { s - 1 }).collect(),
             next: (0..n)
                 .map(|s| if s + 1 == n { NONE } else { s + 1 })
@@ -130,6 +168,7 @@ impl State {
     fn pin(&mut self, s: u32) {
         if self.pins[s as usize] == 0 {
             self.unlink(s);
+            self.gen[s as usize] += 1;
         }
         self.pins[s as usize] += 1;
     }
@@ -140,6 +179,70 @@ impl State {
             self.pins[s as usize] -= 1;
             if self.pins[s as usize] == 0 {
                 self.push_back(s);
+                self.releases += 1;
+                self.released_at[s as usize] = self.releases;
+                self.offer(s);
+            }
+        }
+    }
+
+    /// Puts unpinned slot `s` on the plan's heap, keyed by its brick's next use.
+    fn offer(&mut self, s: u32) {
+        let (brick, gen, at) = (
+            self.slot_brick[s as usize],
+            self.gen[s as usize],
+            self.released_at[s as usize],
+        );
+        if let Some(plan) = &mut self.plan {
+            let next = if brick == NONE {
+                NEVER
+            } else {
+                plan.next_use(brick)
+            };
+            plan.heap.push((next, Reverse(at), s, gen));
+        }
+    }
+
+    /// The slot to load a brick into: with a plan, the unpinned one used again furthest ahead
+    /// (never used ones and free ones first, ties least recently released); without, the
+    /// least recently released. `None` while every slot is pinned.
+    fn victim(&mut self) -> Option<u32> {
+        if let Some(plan) = &mut self.plan {
+            while let Some((_, _, s, gen)) = plan.heap.pop() {
+                if self.pins[s as usize] == 0 && self.gen[s as usize] == gen {
+                    return Some(s);
+                }
+            }
+        }
+        (self.head != NONE).then_some(self.head)
+    }
+
+    /// Starts a frame's plan: `tiles[i]` are the bricks tile `i` will acquire.
+    fn set_plan(&mut self, tiles: &[Vec<u32>]) {
+        let mut uses: HashMap<u32, (Vec<u32>, usize)> = HashMap::new();
+        for (i, bricks) in tiles.iter().enumerate() {
+            for &b in bricks {
+                uses.entry(b).or_default().0.push(i as u32);
+            }
+        }
+        self.plan = Some(FramePlan {
+            uses,
+            heap: BinaryHeap::new(),
+        });
+        let mut s = self.head;
+        while s != NONE {
+            self.offer(s);
+            s = self.next[s as usize];
+        }
+    }
+
+    /// Marks `bricks` as acquired by their current tile in the plan.
+    fn advance_plan(&mut self, bricks: &[u32]) {
+        if let Some(plan) = &mut self.plan {
+            for b in bricks {
+                if let Some((_, done)) = plan.uses.get_mut(b) {
+                    *done += 1;
+                }
             }
         }
     }
@@ -354,11 +457,11 @@ impl PagedVolume {
                     st.pin(mapped);
                     continue;
                 }
-                // The least recently released unpinned slot (free ones first).
+                // The victim (see `State::victim`); wait while every slot is pinned.
                 let slot = loop {
-                    match st.head {
-                        NONE => st = self.released.wait(st).map_err(|_| poisoned())?,
-                        s => break s,
+                    match st.victim() {
+                        None => st = self.released.wait(st).map_err(|_| poisoned())?,
+                        Some(s) => break s,
                     }
                 };
                 let old = st.slot_brick[slot as usize];
@@ -370,6 +473,7 @@ impl PagedVolume {
                 st.pin(slot);
                 missing.push((b, slot as usize));
             }
+            st.advance_plan(bricks);
         }
         // Read the missing bricks in one plan per batch (shared faces read once, neighbouring
         // chunks coalesced), then expand each into its slot and publish it.
@@ -408,6 +512,22 @@ impl PagedVolume {
         self.load_nanos
             .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         Ok(())
+    }
+
+    /// Plans eviction for the frame about to run: `tiles[i]` are the bricks the frame's i-th
+    /// [`Self::acquire`] will ask for. Until [`Self::end_plan`], victims are chosen by next
+    /// use (Belady's rule), not by release time.
+    pub fn plan_frame(&self, tiles: &[Vec<u32>]) {
+        if let Ok(mut st) = self.state.lock() {
+            st.set_plan(tiles);
+        }
+    }
+
+    /// Back to least-recently-released eviction (the frame's acquires are done).
+    pub fn end_plan(&self) {
+        if let Ok(mut st) = self.state.lock() {
+            st.plan = None;
+        }
     }
 
     /// Unpins bricks a finished tile held.
@@ -631,6 +751,38 @@ mod tests {
         back.reverse();
         assert_eq!(out, back, "prev and next links disagree");
         out
+    }
+
+    /// With a frame plan, eviction keeps the bricks needed again soonest (Belady); without, the
+    /// least recently released goes first and the same sequence reloads two bricks.
+    #[test]
+    fn a_frame_plan_evicts_the_brick_needed_furthest_ahead() {
+        let dims = [10 * BRICK + 1, BRICK_EDGE, BRICK_EDGE];
+        let tiles: Vec<Vec<u32>> = vec![(0..8).collect(), vec![8], vec![0], vec![9], vec![1]];
+        for planned in [true, false] {
+            let src = ArrayBricks {
+                dims,
+                kind: SampleKind::U8,
+                bytes: vec![7; dims.iter().product()],
+                value_map: (0.0, 1.0),
+            };
+            let pv = PagedVolume::new(Box::new(src), 8 * BRICK_SAMPLES).unwrap();
+            assert_eq!((pv.slots, pv.num_bricks()), (8, 10));
+            if planned {
+                pv.plan_frame(&tiles);
+            }
+            for t in &tiles {
+                pv.acquire(t).unwrap();
+                pv.release(t);
+            }
+            pv.end_plan();
+            let want = if planned { 10 } else { 12 };
+            assert_eq!(pv.stats().bricks_loaded, want, "planned: {planned}");
+            // Planned: bricks 0 and 1 stayed; the victims were bricks never used again.
+            if planned {
+                assert!(pv.slot_of(0) != NONE && pv.slot_of(1) != NONE);
+            }
+        }
     }
 
     proptest! {
