@@ -332,10 +332,30 @@ impl LeafGrid {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
+pub(crate) mod test_support {
+    use crate::minmax_tree::{MinMaxTree, Occupancy};
     use crate::transfer_function::{Table, TransferFunction};
     use crate::volume::Volume;
+
+    /// The 8³-leaf tree of an n³ `u8` volume and its occupancy under a transfer function that
+    /// sees only values above 200 (the tests' "bright voxels").
+    pub(crate) fn bright_voxels(data: &[u8], n: usize) -> (MinMaxTree, Occupancy) {
+        let vol = Volume::from_slice(data, [n, n, n], None).unwrap();
+        let tree = MinMaxTree::build(&vol, 8);
+        let tf = TransferFunction {
+            opacity: vec![(0.0, 0.0), (200.0, 0.0), (255.0, 1.0)],
+            color: vec![(0.0, [1.0; 3])],
+            unit_distance: 1.0,
+        };
+        let table = Table::build(&tf, 255.0, |s| s, 1.0).unwrap();
+        let occ = tree.classify(&table);
+        (tree, occ)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
 
     #[test]
     fn walk_covers_the_dilated_occupied_leaves_exactly_or_within_a_leaf() {
@@ -365,15 +385,7 @@ mod tests {
             ];
             d[c[0] + n * (c[1] + n * c[2])] = 255;
         }
-        let vol = Volume::from_slice(&d, [n, n, n], None).unwrap();
-        let tree = MinMaxTree::build(&vol, 8);
-        let tf = TransferFunction {
-            opacity: vec![(0.0, 0.0), (200.0, 0.0), (255.0, 1.0)],
-            color: vec![(0.0, [1.0; 3])],
-            unit_distance: 1.0,
-        };
-        let table = Table::build(&tf, 255.0, |s| s, 1.0).unwrap();
-        let occ = tree.classify(&table);
+        let (tree, occ) = test_support::bright_voxels(&d, n);
         let grid = LeafGrid::new(&tree, &occ, 0);
         let boxes: Vec<([f64; 3], [f64; 3])> = (0..occ.levels[0].len())
             .filter(|&i| occ.levels[0][i])

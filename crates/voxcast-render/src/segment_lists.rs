@@ -479,22 +479,13 @@ mod tests {
     #[test]
     fn culled_tiles_equal_traced_ones() {
         use crate::camera::{Camera, Projection};
-        use crate::transfer_function::{Table, TransferFunction};
-        use crate::volume::Volume;
         let n = 48;
         let mut d = vec![0u8; n * n * n];
         for (x, y, z) in [(30, 12, 20), (31, 13, 20), (9, 40, 8)] {
             d[x + n * (y + n * z)] = 255;
         }
-        let vol = Volume::from_slice(&d, [n, n, n], None).unwrap();
-        let tree = MinMaxTree::build(&vol, 8);
-        let tf = TransferFunction {
-            opacity: vec![(0.0, 0.0), (200.0, 0.0), (255.0, 1.0)],
-            color: vec![(0.0, [1.0; 3])],
-            unit_distance: 1.0,
-        };
-        let table = Table::build(&tf, 255.0, |s| s, 1.0).unwrap();
-        let occ = tree.classify(&table);
+        let (tree, occ) = crate::leaf_grid::test_support::bright_voxels(&d, n);
+        let dims = [n; 3];
         let mut seed = 11u64;
         let mut rnd = || {
             seed = seed
@@ -538,7 +529,7 @@ mod tests {
                     (ListMode::Approximate { k: 8 }, false),
                 ] {
                     if let ListMode::Approximate { k } = mode {
-                        if approximation_margin(&rays, &wfv, vol.dims, k) >= side {
+                        if approximation_margin(&rays, &wfv, dims, k) >= side {
                             continue;
                         }
                     }
