@@ -241,6 +241,25 @@ impl LeafGrid {
                 t_delta[a] = -b * inv[a];
             }
         }
+        // The ray's interval in the slab of cell `c` along axis `a`, dilated by `margin`: what
+        // `ray_box` computes for that axis (all of t, or nothing, when the ray runs parallel).
+        let slab = |a: usize, c: isize| -> (f64, f64) {
+            let lo = c as f64 * b - margin;
+            let hi = (c + 1) as f64 * b + margin;
+            if inv[a].is_infinite() {
+                if o[a] < lo || o[a] > hi {
+                    (f64::INFINITY, f64::NEG_INFINITY)
+                } else {
+                    (f64::NEG_INFINITY, f64::INFINITY)
+                }
+            } else {
+                let ta = (lo - o[a]) * inv[a];
+                let tb = (hi - o[a]) * inv[a];
+                (ta.min(tb), ta.max(tb))
+            }
+        };
+        let mut slabs = [[(0.0, 0.0); 3]; 3];
+        let mut slabs_at = [isize::MIN; 3];
         let mut t = t_in;
         // Whether this cell's whole neighbourhood is untested (the first cell, or one after an
         // occupied cell); otherwise only the face the last step brought in is new.
@@ -292,24 +311,30 @@ impl LeafGrid {
                 if !whole {
                     bits &= self.face_bits[came_from.0][came_from.1];
                 }
+                // A dilated neighbour box is the product of one slab per axis, and the 27
+                // neighbours share 3 slabs per axis: their ray intervals come once per axis and
+                // offset (kept from the last near cell when the walk stayed on that slab row),
+                // then each box is two max and two min (exact: the same products as a slab
+                // test of the box, and max/min do not round).
+                for a in 0..3 {
+                    let c = cell[a];
+                    let sl = &mut slabs[a];
+                    match c.wrapping_sub(slabs_at[a]) {
+                        0 => {}
+                        1 => *sl = [sl[1], sl[2], slab(a, c + 1)],
+                        -1 => *sl = [slab(a, c - 1), sl[0], sl[1]],
+                        _ => *sl = [slab(a, c - 1), slab(a, c), slab(a, c + 1)],
+                    }
+                    slabs_at[a] = c;
+                }
                 while bits != 0 {
                     let (_, dc) = self.around[bits.trailing_zeros() as usize];
                     bits &= bits - 1;
-                    let c = [cell[0] + dc[0], cell[1] + dc[1], cell[2] + dc[2]];
-                    let blo = [
-                        c[0] as f64 * b - margin,
-                        c[1] as f64 * b - margin,
-                        c[2] as f64 * b - margin,
-                    ];
-                    let bhi = [
-                        (c[0] + 1) as f64 * b + margin,
-                        (c[1] + 1) as f64 * b + margin,
-                        (c[2] + 1) as f64 * b + margin,
-                    ];
-                    if let Some((t0, t1)) = ray_box(o, inv, blo, bhi) {
-                        if t1 >= 0.0 {
-                            out.push((t0.max(0.0), t1));
-                        }
+                    let [s0, s1, s2] = [0, 1, 2].map(|a| slabs[a][(dc[a] + 1) as usize]);
+                    let t0 = s0.0.max(s1.0).max(s2.0);
+                    let t1 = s0.1.min(s1.1).min(s2.1);
+                    if t0 <= t1 && t1 >= 0.0 {
+                        out.push((t0.max(0.0), t1));
                     }
                 }
             }
