@@ -437,8 +437,9 @@ class Renderer:
     ``memory`` (bytes or ``"512M"``) bounds the prepared samples. A store whose volume does not
     fit is rendered **out of core**: bricks of 32³ cells are read through the block cache into a
     pool of that size as the frame's tiles need them (stage 1 loads a tile's bricks while stage 2
-    samples earlier tiles) and evicted least-recently-used; building the min/max tree streams the
-    volume once. ``paged=True`` forces this path, ``False`` forbids it. Numpy sources are in memory
+    samples earlier tiles); when the pool cannot hold the whole volume, each frame is planned first
+    and evicts the brick needed again furthest ahead (or never). Building the min/max tree streams
+    the volume once. ``paged=True`` forces this path, ``False`` forbids it. Numpy sources are in memory
     already and are always prepared densely.
     """
 
