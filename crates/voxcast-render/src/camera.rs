@@ -314,6 +314,34 @@ pub(crate) fn special_cameras() -> [Camera; 4] {
 mod tests {
     use super::*;
 
+    /// `image_point` inverts `ray_in_world` for points along the ray, and refuses perspective
+    /// points behind the eye.
+    #[test]
+    fn image_point_inverts_ray_in_world() {
+        for camera in special_cameras() {
+            let g = camera.ray_gen(48, 32).unwrap();
+            for (px, py) in [
+                (0.0, 0.0),
+                (47.5, 3.25),
+                (24.0, 16.0),
+                (48.0, 32.0),
+                (-5.0, 40.0),
+            ] {
+                let (o, d) = g.ray_in_world(px, py);
+                for t in [0.5, 3.0, 40.0] {
+                    let (qx, qy) = g.image_point(add(o, scale(d, t))).unwrap();
+                    assert!(
+                        (qx - px).abs() < 1e-9 && (qy - py).abs() < 1e-9,
+                        "{qx} {qy}"
+                    );
+                }
+                if !g.orthographic {
+                    assert!(g.image_point(add(o, scale(d, -1.0))).is_none());
+                }
+            }
+        }
+    }
+
     fn cam(projection: Projection) -> Camera {
         Camera {
             eye: [0.0, -10.0, 0.0],
