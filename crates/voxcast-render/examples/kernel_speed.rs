@@ -23,6 +23,8 @@
 //!   the core spent elsewhere drops out; median over the views of ms per frame on one core and
 //!   samples per second.
 
+mod common;
+
 use std::error::Error;
 use std::time::Instant;
 
@@ -103,13 +105,7 @@ fn main() -> Result<(), Box<dyn Error>> {
                 .map(|d| d.parse())
                 .collect::<Result<_, _>>()?;
             let dims: [usize; 3] = dims.try_into().map_err(|_| "DIMS is NX,NY,NZ")?;
-            let opacity = std::env::var("OPACITY")?
-                .split(',')
-                .map(|p| {
-                    let (v, a) = p.split_once(':').ok_or("opacity point is VALUE:ALPHA")?;
-                    Ok((v.parse()?, a.parse()?))
-                })
-                .collect::<Result<Vec<(f64, f64)>, Box<dyn Error>>>()?;
+            let opacity = common::parse_opacity(&std::env::var("OPACITY")?)?;
             let tf = TransferFunction {
                 opacity,
                 color: vec![(0.0, [1.0; 3])],

@@ -8,6 +8,8 @@
 //! view, views over a full turn. Prints medians over the views of ms per frame for the walks
 //! alone (every corner ray traced once) and for whole tiles (walks + lists).
 
+mod common;
+
 use std::error::Error;
 use std::time::Instant;
 
@@ -30,13 +32,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     }
     let dims = [args[1].parse()?, args[2].parse()?, args[3].parse()?];
     let data = std::fs::read(&args[0])?;
-    let opacity = args[4]
-        .split(',')
-        .map(|p| {
-            let (v, a) = p.split_once(':').ok_or("opacity point is VALUE:ALPHA")?;
-            Ok((v.parse()?, a.parse()?))
-        })
-        .collect::<Result<Vec<(f64, f64)>, Box<dyn Error>>>()?;
+    let opacity = common::parse_opacity(&args[4])?;
     let size: usize = args.get(5).map_or(Ok(512), |s| s.parse())?;
     let views: usize = args.get(6).map_or(Ok(12), |s| s.parse())?;
     let volume = Volume::from_slice(&data, dims, None)?;

@@ -721,36 +721,31 @@ impl Renderer {
         // stages alternate on it. In memory the workers do stage 1 themselves (`cooperative`).
         let inline = threads == 1;
         let mut inline_state = WorkerState::new();
-        if self.paged.is_none() {
-            let (spans, n) =
-                cooperative(start, threads, &queue, tiles, &mut stage1, &process, |st| {
-                    if let Ok(mut r) = worker_results.lock() {
-                        r.push((st.spans, st.counters, st.first));
-                    }
-                });
-            stage1_spans = spans;
-            traced = n;
-        } else {
+        if let Some(pv) = &self.paged {
+            // One tile's stage 1: its lists, then the bricks they need.
+            let mut make_work = |i: usize, (x0, y0): (usize, usize)| {
+                let mut work = stage1.tile(i, x0, y0);
+                traced += u64::from(work.traced_rays);
+                work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                work
+            };
             // A pool smaller than the volume evicts: plan the frame first (every tile's lists
             // and bricks, a few ms against the frame's reads), so that eviction knows which
             // brick is needed again furthest ahead (Belady) instead of guessing by recency.
-            let mut planned: Option<std::vec::IntoIter<TileWork>> = None;
-            if let Some(pv) = self.paged.as_ref().filter(|pv| pv.slots < pv.num_bricks()) {
+            let mut planned = Vec::new().into_iter();
+            if pv.slots < pv.num_bricks() {
                 let works: Vec<TileWork> = tiles
                     .iter()
                     .enumerate()
-                    .map(|(i, &(x0, y0))| {
+                    .map(|(i, &tile)| {
                         let t0 = start.elapsed().as_secs_f64();
-                        let mut work = stage1.tile(i, x0, y0);
-                        traced += u64::from(work.traced_rays);
-                        work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                        let work = make_work(i, tile);
                         stage1_spans.push((t0, start.elapsed().as_secs_f64()));
                         work
                     })
                     .collect();
-                let bricks: Vec<Vec<u32>> = works.iter().map(|w| w.bricks.clone()).collect();
-                pv.plan_frame(&bricks);
-                planned = Some(works.into_iter());
+                pv.plan_frame(works.iter().map(|w| w.bricks.as_slice()));
+                planned = works.into_iter();
             }
             std::thread::scope(|s| {
                 for _ in 0..if inline { 0 } else { threads } {
@@ -764,23 +759,13 @@ impl Renderer {
                         }
                     });
                 }
-                for (i, &(x0, y0)) in tiles.iter().enumerate() {
+                for (i, &tile) in tiles.iter().enumerate() {
                     queue.wait_for_room(i);
                     let t0 = start.elapsed().as_secs_f64();
-                    let planned_work = planned.as_mut().and_then(|p| p.next());
-                    let was_planned = planned_work.is_some();
-                    let mut work = planned_work.unwrap_or_else(|| stage1.tile(i, x0, y0));
-                    if !was_planned {
-                        traced += u64::from(work.traced_rays);
-                    }
-                    if let Some(pv) = &self.paged {
-                        if !was_planned {
-                            work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
-                        }
-                        if let Err(e) = pv.acquire(&work.bricks) {
-                            stage1_error = Some(e);
-                            break;
-                        }
+                    let work = planned.next().unwrap_or_else(|| make_work(i, tile));
+                    if let Err(e) = pv.acquire(&work.bricks) {
+                        stage1_error = Some(e);
+                        break;
                     }
                     stage1_spans.push((t0, start.elapsed().as_secs_f64()));
                     queue.push(i, work);
@@ -792,9 +777,16 @@ impl Renderer {
                 }
                 queue.close();
             });
-            if let Some(pv) = &self.paged {
-                pv.end_plan();
-            }
+            pv.end_plan();
+        } else {
+            let (spans, n) =
+                cooperative(start, threads, &queue, tiles, &mut stage1, &process, |st| {
+                    if let Ok(mut r) = worker_results.lock() {
+                        r.push((st.spans, st.counters, st.first));
+                    }
+                });
+            stage1_spans = spans;
+            traced = n;
         }
         if inline && self.paged.is_some() {
             if let Ok(mut r) = worker_results.lock() {

@@ -217,10 +217,10 @@ impl State {
         (self.head != NONE).then_some(self.head)
     }
 
-    /// Starts a frame's plan: `tiles[i]` are the bricks tile `i` will acquire.
-    fn set_plan(&mut self, tiles: &[Vec<u32>]) {
+    /// Starts a frame's plan: the i-th item of `tiles` are the bricks tile `i` will acquire.
+    fn set_plan<'t>(&mut self, tiles: impl IntoIterator<Item = &'t [u32]>) {
         let mut uses: HashMap<u32, (Vec<u32>, usize)> = HashMap::new();
-        for (i, bricks) in tiles.iter().enumerate() {
+        for (i, bricks) in tiles.into_iter().enumerate() {
             for &b in bricks {
                 uses.entry(b).or_default().0.push(i as u32);
             }
@@ -514,10 +514,10 @@ impl PagedVolume {
         Ok(())
     }
 
-    /// Plans eviction for the frame about to run: `tiles[i]` are the bricks the frame's i-th
-    /// [`Self::acquire`] will ask for. Until [`Self::end_plan`], victims are chosen by next
-    /// use (Belady's rule), not by release time.
-    pub fn plan_frame(&self, tiles: &[Vec<u32>]) {
+    /// Plans eviction for the frame about to run: the i-th item of `tiles` are the bricks the
+    /// frame's i-th [`Self::acquire`] will ask for. Until [`Self::end_plan`], victims are chosen
+    /// by next use (Belady's rule), not by release time.
+    pub fn plan_frame<'t>(&self, tiles: impl IntoIterator<Item = &'t [u32]>) {
         if let Ok(mut st) = self.state.lock() {
             st.set_plan(tiles);
         }
@@ -549,13 +549,8 @@ impl PagedVolume {
         self.table[brick].load(Ordering::Relaxed)
     }
 
-    /// Counts a sample whose brick was not resident (a bug if it ever happens).
-    pub fn note_missing(&self) {
-        self.missing.fetch_add(1, Ordering::Relaxed);
-    }
-
-    /// Counts `n` such samples at once (the SIMD kernels).
-    pub fn note_missing_n(&self, n: u64) {
+    /// Counts `n` samples whose brick was not resident (a bug if it ever happens).
+    pub fn note_missing(&self, n: u64) {
         self.missing.fetch_add(n, Ordering::Relaxed);
     }
 
@@ -769,7 +764,7 @@ mod tests {
             let pv = PagedVolume::new(Box::new(src), 8 * BRICK_SAMPLES).unwrap();
             assert_eq!((pv.slots, pv.num_bricks()), (8, 10));
             if planned {
-                pv.plan_frame(&tiles);
+                pv.plan_frame(tiles.iter().map(Vec::as_slice));
             }
             for t in &tiles {
                 pv.acquire(t).unwrap();

@@ -314,23 +314,13 @@ impl<'a> Stage1<'a> {
                 work.ranges.push([0, u32::MAX]);
                 work.cell_offsets.push(1);
             }
-            ListMode::PerPixel if self.culled(x0, y0) => {
-                work.cell = 1;
-                work.cells_per_row = width;
-                work.cell_offsets.resize(width * height + 1, 0);
-            }
-            ListMode::Approximate { k } if self.culled(x0, y0) => {
-                work.cell = k;
-                work.cells_per_row = width.div_ceil(k);
-                let cells = work.cells_per_row * height.div_ceil(k);
-                work.cell_offsets.resize(cells + 1, 0);
-                if self.refining {
-                    work.hashes = vec![[0u32; HASH_WORDS]; cells];
-                }
-            }
             ListMode::PerPixel => {
                 work.cell = 1;
                 work.cells_per_row = width;
+                if self.culled(x0, y0) {
+                    work.cell_offsets.resize(width * height + 1, 0);
+                    return work;
+                }
                 for py in y0..y0 + height {
                     for px in x0..x0 + width {
                         let r = self.trace(px as f64 + 0.5, py as f64 + 0.5, false);
@@ -344,6 +334,15 @@ impl<'a> Stage1<'a> {
                 work.cell = k;
                 work.cells_per_row = width.div_ceil(k);
                 let rows = height.div_ceil(k);
+                if self.culled(x0, y0) {
+                    // Every cell empty, no walk (hash tables all clear when refining).
+                    let cells = work.cells_per_row * rows;
+                    work.cell_offsets.resize(cells + 1, 0);
+                    if self.refining {
+                        work.hashes = vec![[0u32; HASH_WORDS]; cells];
+                    }
+                    return work;
+                }
                 let mut traced = 0;
                 let mut union: Vec<(f64, f64)> = Vec::new();
                 for sy in 0..rows {

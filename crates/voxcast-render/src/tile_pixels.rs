@@ -7,7 +7,7 @@
 //! of the x86_64 baseline, so no run-time dispatch). Both paths compute the same `f32`
 //! operations in the same order, so they agree bit for bit (tested).
 
-/// The background a frame composites over, with the per-pixel constants precomputed.
+/// The background a frame composites over.
 #[derive(Debug, Clone, Copy)]
 pub struct Background {
     /// Straight (r, g, b, a) in 0..1.

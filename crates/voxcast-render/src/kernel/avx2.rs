@@ -302,7 +302,7 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             if missing != 0 {
                 s = _mm256_andnot_ps(_mm256_castsi256_ps(missing_v), s);
                 if let Some(pv) = c.paged {
-                    pv.note_missing_n(u64::from(missing.count_ones()));
+                    pv.note_missing(u64::from(missing.count_ones()));
                 }
             }
         }

@@ -287,7 +287,7 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
         if PAGED && missing & mask != 0 {
             s = _mm512_mask_mov_ps(s, missing, c.zero);
             if let Some(pv) = c.paged {
-                pv.note_missing_n(u64::from((missing & mask).count_ones()));
+                pv.note_missing(u64::from((missing & mask).count_ones()));
             }
         }
         s

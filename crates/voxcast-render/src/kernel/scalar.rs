@@ -217,7 +217,7 @@ fn paged_trilinear(pv: &PagedVolume, dims: [usize; 3], p: [f32; 3]) -> f32 {
     let b = (c[0] / BRICK) + bd[0] * ((c[1] / BRICK) + bd[1] * (c[2] / BRICK));
     let slot = pv.slot_of(b);
     if slot == u32::MAX {
-        pv.note_missing();
+        pv.note_missing(1);
         return 0.0;
     }
     let l = [c[0] % BRICK, c[1] % BRICK, c[2] % BRICK];
