@@ -125,6 +125,8 @@ class NativeRenderer:
         value_range: tuple[float, float] | None = None,
     ) -> None: ...
     @staticmethod
+    def prepared_bytes(shape: tuple[int, int, int], sample_bytes: int) -> int: ...
+    @staticmethod
     def from_store(
         path: str,
         fixed: tuple[int, float] | None,

@@ -487,11 +487,18 @@ class Renderer:
         elif paged:
             raise ValueError("paged=True needs a voxcast.Store source")
         volume, sp, org, vr = _volume_of(source, t=t, cut=cut, spacing=spacing, origin=origin)
-        if volume.nbytes > 0 and volume.size * (1 if volume.dtype == np.uint8 else 2) > budget:
+        # Bricks that store their shared faces: 1.1x the samples or more (see `nbytes`).
+        prepared = (
+            _native.NativeRenderer.prepared_bytes(
+                tuple(volume.shape), 1 if volume.dtype == np.uint8 else 2
+            )
+            if volume.ndim == 3 and min(volume.shape) >= 2
+            else 0
+        )
+        if prepared > budget:
             raise ValueError(
-                f"the volume needs {volume.size * (1 if volume.dtype == np.uint8 else 2)} bytes "
-                f"prepared, more than memory={memory!r}; raise memory= (numpy sources are "
-                "rendered in memory)"
+                f"the volume needs {prepared} bytes prepared, more than memory={memory!r}; "
+                "raise memory= (numpy sources are rendered in memory)"
             )
         if value_range is not None:
             vr = (float(value_range[0]), float(value_range[1]))
@@ -514,7 +521,12 @@ class Renderer:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the prepared sample grid (the brick pool when paged)."""
+        """Bytes of the prepared sample grid (the brick pool when paged).
+
+        The grid is stored in 32³-cell bricks that repeat their shared faces, so it takes about
+        1.1x the samples (uint8: 1 byte each, other dtypes: 2-byte codes) where the cells fill
+        whole bricks (256³, 512³), more where the last bricks are mostly empty (316x370x301:
+        1.23x, 258³: 1.52x; small volumes up to 3.4x)."""
         return int(self._native.nbytes)
 
     @property

@@ -194,6 +194,17 @@ impl NativeRenderer {
     }
 
     /// A renderer over a store's bricks, loaded on demand into a pool of `memory_bytes`.
+    /// Bytes of the sample grid a volume of `shape` (z, y, x) is prepared into (`sample_bytes`:
+    /// 1 for uint8 data, 2 for every other dtype).
+    #[staticmethod]
+    fn prepared_bytes(shape: (usize, usize, usize), sample_bytes: usize) -> PyResult<usize> {
+        Volume::prepared_bytes([shape.2, shape.1, shape.0], sample_bytes).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "a volume of shape {shape:?} is too large to prepare"
+            ))
+        })
+    }
+
     #[staticmethod]
     #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz))]
     #[allow(clippy::too_many_arguments)]

@@ -201,7 +201,13 @@ fn main() -> Result<(), Box<dyn Error>> {
                 voxcast_render::frame::MAX_K,
             )
             .unwrap_or(1);
-            let mode = ListMode::Approximate { k };
+            let mode = if std::env::var("MODE").is_ok_and(|m| m == "whole") {
+                ListMode::Whole
+            } else {
+                ListMode::Approximate { k }
+            };
+            let no_refine = std::env::var("REFINE").is_ok_and(|v| v == "0");
+            let termination: f32 = std::env::var("ERT").map_or(Ok(0.99), |v| v.parse())?;
             let grid = LeafGrid::new(&renderer.tree, &occupancy, list_level);
             let mut stage1 = Stage1::new(&renderer.tree, &grid, rays, wfv, step, mode, false);
             let work: Vec<_> = tiles_in_z_order(size, size)
@@ -215,11 +221,11 @@ fn main() -> Result<(), Box<dyn Error>> {
                 rays,
                 world_from_voxel: wfv,
                 step,
-                termination: 0.99,
+                termination,
                 leaf_shift: renderer.tree.leaf_size.trailing_zeros(),
                 leaf_dims: renderer.tree.level_dims[0].map(|d| d as u32),
                 shading: None,
-                leaf_bitmap: Some(grid.bitmap.as_slice()),
+                leaf_bitmap: (!no_refine).then_some(grid.bitmap.as_slice()),
                 paged: None,
             };
             let mut buf = vec![[0f32; 4]; TILE * TILE];

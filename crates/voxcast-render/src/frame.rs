@@ -1207,10 +1207,11 @@ mod tests {
         use crate::paged_volume::{ArrayBricks, PagedVolume, SampleKind, BRICK_SAMPLES};
         let n = 70;
         let dense = blobs(n);
-        let Samples::U8(bytes) = &dense.samples else {
-            unreachable!()
-        };
-        let bytes = bytes[..n * n * n].to_vec();
+        assert!(matches!(dense.samples, Samples::U8(_)));
+        // The dense volume is brick-major; the brick source reads x-fastest bytes.
+        let bytes: Vec<u8> = (0..n * n * n)
+            .map(|i| dense.get(i % n, (i / n) % n, i / (n * n)) as u8)
+            .collect();
         let dense_r = Renderer::new(dense.clone(), WorldFromVoxel::identity(), 8).unwrap();
         let src = ArrayBricks {
             dims: [n, n, n],

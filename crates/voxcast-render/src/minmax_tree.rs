@@ -7,7 +7,7 @@
 //! the transfer function costs one pass over the (small) leaf grid, never over the volume.
 
 use crate::transfer_function::Table;
-use crate::volume::{Samples, Volume};
+use crate::volume::Volume;
 
 #[derive(Debug, Clone)]
 pub struct MinMaxTree {
@@ -37,19 +37,8 @@ impl MinMaxTree {
         ];
         let mut leaves = vec![(u16::MAX, 0u16); ld[0] * ld[1] * ld[2]];
         // One pass over the volume, x rows at a time; samples on a shared face go to both leaves.
-        let row = |y: usize, z: usize, f: &mut dyn FnMut(usize, u16)| match &volume.samples {
-            Samples::U8(v) => {
-                let base = d[0] * (y + d[1] * z);
-                for (x, s) in v[base..base + d[0]].iter().enumerate() {
-                    f(x, *s as u16);
-                }
-            }
-            Samples::U16(v) => {
-                let base = d[0] * (y + d[1] * z);
-                for (x, s) in v[base..base + d[0]].iter().enumerate() {
-                    f(x, *s);
-                }
-            }
+        let row = |y: usize, z: usize, f: &mut dyn FnMut(usize, u16)| {
+            volume.for_each_in_row(y, z, f);
         };
         let owners = |i: usize, n: usize| -> (usize, usize) {
             // Leaves whose inclusive sample range [l*b, (l+1)*b] contains sample i.

@@ -1,16 +1,34 @@
-//! The kernel's volume: a dense x-fastest grid of `u8` samples or `u16` codes.
+//! The kernel's volume: a dense grid of `u8` samples or `u16` codes, stored brick-major.
 //!
 //! Only two sample types reach the kernels: `u8` data is kept as is; every other dtype becomes a
 //! 16-bit code (`u16` and `i16` exactly, by an offset; floats and wide integers by linear
 //! quantisation over their value range, 65,536 levels, finer than the 4,096-entry transfer table
 //! can tell apart). `value = value_offset + code * value_scale` maps codes back to data units.
-//! The buffer is padded so the kernels may read one 32-bit word at any sample index: that word
-//! holds the sample and its +x neighbour (`u16`) or more (`u8`), halving the gathers.
+//!
+//! **Layout.** The cells are cut into bricks of [`BRICK_CELLS`]³ (the brick pool's shape); each
+//! brick stores its [`BRICK_SAMPLES_EDGE`]³ samples (its cells' far faces too, shared with the
+//! next brick) x fastest, and bricks follow each other every [`Volume::brick_stride`] elements in
+//! x-fastest brick order. So a cell's 8 corners always lie in one brick, 33 and 1,089 elements
+//! apart instead of a row and a slice of the whole volume: the kernels' lanes, which skipping,
+//! refills and terminations spread to different depths, share cache lines again (kernel-only
+//! AVX-512 frames 12–25 % faster than with the x-fastest layout on the render benchmark's
+//! denser data sets; docs/design/volume-rendering.md). It costs 1.1× the samples' memory where
+//! the cells fill whole bricks (257³; 256³ too), more where last bricks are mostly empty (the MRI
+//! brain 316×370×301: 1.23×, 258³: 1.52×; small grids up to 3.4×, 66³: 0.97 MB); an axis
+//! thinner than a brick is stored only as thick as it is. Renderers check it against their
+//! memory budget (`Volume::prepared_bytes`). The stride leaves
+//! room for the kernels' one 32-bit read at any corner (the sample and its +x neighbour, `u16`,
+//! or more, `u8`) and is rounded up to a cache line.
 
 use crate::RenderError;
 
-/// Samples the kernels read past the last one (one 32-bit word at the last index).
-pub const PAD_SAMPLES: usize = 4;
+/// Cells per brick edge.
+pub const BRICK_CELLS: usize = 32;
+/// `log2(BRICK_CELLS)`.
+pub const BRICK_CELLS_SHIFT: u32 = BRICK_CELLS.trailing_zeros();
+/// Samples per brick edge: the cells and their far faces (fewer along an axis thinner than a
+/// brick, see [`Volume::brick_edge`]).
+pub const BRICK_SAMPLES_EDGE: usize = BRICK_CELLS + 1;
 
 #[derive(Debug, Clone)]
 pub enum Samples {
@@ -20,8 +38,17 @@ pub enum Samples {
 
 #[derive(Debug, Clone)]
 pub struct Volume {
-    /// (nx, ny, nz): x fastest, as a C-order numpy array of shape (nz, ny, nx).
+    /// (nx, ny, nz), as a C-order numpy array of shape (nz, ny, nx).
     pub dims: [usize; 3],
+    /// Bricks per axis: `ceil((n - 1) / BRICK_CELLS)`.
+    pub brick_dims: [usize; 3],
+    /// Samples per brick edge: `min(BRICK_SAMPLES_EDGE, n)` (a grid thinner than a brick along
+    /// an axis is one brick that thick, so a slab of a few slices is not padded to 33).
+    pub brick_edge: [usize; 3],
+    /// Elements from one brick to the next: the brick's samples and 4 more (the kernels' 32-bit
+    /// read at its last corner), rounded up to a cache line.
+    pub brick_stride: usize,
+    /// Brick-major (see the module docs): `num_bricks() * brick_stride` elements.
     pub samples: Samples,
     pub value_offset: f64,
     pub value_scale: f64,
@@ -71,7 +98,30 @@ fn check_dims(dims: [usize; 3], len: usize) -> Result<(), RenderError> {
     Ok(())
 }
 
+fn brick_dims_of(dims: [usize; 3]) -> [usize; 3] {
+    dims.map(|n| n.saturating_sub(1).div_ceil(BRICK_CELLS).max(1))
+}
+
+fn brick_edge_of(dims: [usize; 3]) -> [usize; 3] {
+    dims.map(|n| n.clamp(1, BRICK_SAMPLES_EDGE))
+}
+
+fn brick_stride_of(dims: [usize; 3]) -> usize {
+    let e = brick_edge_of(dims);
+    (e[0] * e[1] * e[2] + 4).next_multiple_of(64)
+}
+
 impl Volume {
+    /// Bytes [`Volume::from_slice`] allocates for a grid of `dims` with `sample_bytes`-byte
+    /// samples (1 for `u8`, 2 for 16-bit codes); `None` on overflow.
+    pub fn prepared_bytes(dims: [usize; 3], sample_bytes: usize) -> Option<usize> {
+        brick_dims_of(dims)
+            .iter()
+            .try_fold(brick_stride_of(dims) * sample_bytes, |a, &n| {
+                a.checked_mul(n)
+            })
+    }
+
     /// Builds from an x-fastest buffer; `value_range` (data units) fixes the quantisation of
     /// non-`u8` data (computed when `None`). NaN or infinite samples are an error naming the first.
     pub fn from_slice<T: Element>(
@@ -94,23 +144,20 @@ impl Volume {
         }
         let mut out = Self {
             dims,
+            brick_dims: brick_dims_of(dims),
+            brick_edge: brick_edge_of(dims),
+            brick_stride: brick_stride_of(dims),
             samples: Samples::U8(Vec::new()),
             value_offset: 0.0,
             value_scale: 1.0,
         };
         match T::NAME {
             "uint8" => {
-                let mut v: Vec<u8> = Vec::with_capacity(data.len() + PAD_SAMPLES);
-                v.extend(data.iter().map(|x| x.to_f64() as u8));
-                v.resize(data.len() + PAD_SAMPLES, 0);
-                out.samples = Samples::U8(v);
+                out.samples = Samples::U8(out.brick_major(data, |x| x.to_f64() as u8));
             }
             "uint16" | "int16" => {
                 let offset = if T::NAME == "int16" { 32768.0 } else { 0.0 };
-                let mut v: Vec<u16> = Vec::with_capacity(data.len() + PAD_SAMPLES);
-                v.extend(data.iter().map(|x| (x.to_f64() + offset) as u16));
-                v.resize(data.len() + PAD_SAMPLES, 0);
-                out.samples = Samples::U16(v);
+                out.samples = Samples::U16(out.brick_major(data, |x| (x.to_f64() + offset) as u16));
                 out.value_offset = -offset;
             }
             _ => {
@@ -130,18 +177,44 @@ impl Volume {
                 }
                 let span = if hi > lo { hi - lo } else { 1.0 };
                 let k = 65535.0 / span;
-                let mut v: Vec<u16> = Vec::with_capacity(data.len() + PAD_SAMPLES);
-                v.extend(
-                    data.iter()
-                        .map(|x| ((x.to_f64() - lo) * k).round().clamp(0.0, 65535.0) as u16),
-                );
-                v.resize(data.len() + PAD_SAMPLES, 0);
-                out.samples = Samples::U16(v);
+                out.samples = Samples::U16(out.brick_major(data, |x| {
+                    ((x.to_f64() - lo) * k).round().clamp(0.0, 65535.0) as u16
+                }));
                 out.value_offset = lo;
                 out.value_scale = span / 65535.0;
             }
         }
         Ok(out)
+    }
+
+    /// The brick-major copy of an x-fastest buffer of `self.dims`, each sample converted once per
+    /// brick holding it. Brick samples past the grid's far faces (partial last bricks) repeat the
+    /// face, so they hold valid values although no cell reads them.
+    fn brick_major<T: Copy, U: Copy + Default>(&self, data: &[T], conv: impl Fn(T) -> U) -> Vec<U> {
+        let d = self.dims;
+        let bd = self.brick_dims;
+        let e = self.brick_edge;
+        let (row_y, row_z) = (self.row_y(), self.row_z());
+        let mut out = vec![U::default(); self.num_bricks() * self.brick_stride];
+        for (b, brick) in out.chunks_exact_mut(self.brick_stride).enumerate() {
+            let (bx, by, bz) = (b % bd[0], (b / bd[0]) % bd[1], b / (bd[0] * bd[1]));
+            let x0 = bx * BRICK_CELLS;
+            let nx = (d[0] - x0).min(e[0]);
+            for lz in 0..e[2] {
+                let z = (bz * BRICK_CELLS + lz).min(d[2] - 1);
+                for ly in 0..e[1] {
+                    let y = (by * BRICK_CELLS + ly).min(d[1] - 1);
+                    let src = &data[x0 + d[0] * (y + d[1] * z)..][..nx];
+                    let dst = &mut brick[ly * row_y + lz * row_z..][..e[0]];
+                    for (o, &v) in dst.iter_mut().zip(src) {
+                        *o = conv(v);
+                    }
+                    let last = dst[nx - 1];
+                    dst[nx..].iter_mut().for_each(|o| *o = last);
+                }
+            }
+        }
+        out
     }
 
     /// A volume that carries only its dims (the kernel context of paged frames).
@@ -153,6 +226,9 @@ impl Volume {
         };
         Self {
             dims,
+            brick_dims: brick_dims_of(dims),
+            brick_edge: brick_edge_of(dims),
+            brick_stride: brick_stride_of(dims),
             samples,
             value_offset: 0.0,
             value_scale: 1.0,
@@ -175,12 +251,83 @@ impl Volume {
         self.dims[0] * self.dims[1] * self.dims[2]
     }
 
+    pub fn num_bricks(&self) -> usize {
+        self.brick_dims.iter().product()
+    }
+
+    /// Elements from a sample to its +y neighbour within a brick.
+    #[inline]
+    pub fn row_y(&self) -> usize {
+        self.brick_edge[0]
+    }
+
+    /// Elements from a sample to its +z neighbour within a brick.
+    #[inline]
+    pub fn row_z(&self) -> usize {
+        self.brick_edge[0] * self.brick_edge[1]
+    }
+
+    /// Element index of the first corner of `cell` (each axis ≤ n - 2): its other corners are
+    /// at `+ {0, 1} + {0, row_y()} + {0, row_z()}`.
+    #[inline]
+    pub fn cell_base(&self, cell: [usize; 3]) -> usize {
+        let b = cell.map(|c| c >> BRICK_CELLS_SHIFT);
+        let l = cell.map(|c| c & (BRICK_CELLS - 1));
+        let bd = self.brick_dims;
+        (b[0] + bd[0] * (b[1] + bd[1] * b[2])) * self.brick_stride
+            + l[0]
+            + self.row_y() * l[1]
+            + self.row_z() * l[2]
+    }
+
+    /// Element index of sample (x, y, z) (one of the bricks holding it).
+    #[inline]
+    pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
+        let bd = self.brick_dims;
+        let split = |i: usize, n: usize| {
+            let b = (i >> BRICK_CELLS_SHIFT).min(n - 1);
+            (b, i - b * BRICK_CELLS)
+        };
+        let (bx, lx) = split(x, bd[0]);
+        let (by, ly) = split(y, bd[1]);
+        let (bz, lz) = split(z, bd[2]);
+        (bx + bd[0] * (by + bd[1] * bz)) * self.brick_stride
+            + lx
+            + self.row_y() * ly
+            + self.row_z() * lz
+    }
+
     #[inline]
     pub fn get(&self, x: usize, y: usize, z: usize) -> f32 {
-        let i = x + self.dims[0] * (y + self.dims[1] * z);
+        let i = self.index(x, y, z);
         match &self.samples {
             Samples::U8(v) => v[i] as f32,
             Samples::U16(v) => v[i] as f32,
+        }
+    }
+
+    /// Calls `f(x, code)` for every sample of row (y, z), x ascending.
+    pub fn for_each_in_row(&self, y: usize, z: usize, mut f: impl FnMut(usize, u16)) {
+        let bd = self.brick_dims;
+        for bx in 0..bd[0] {
+            let x0 = bx * BRICK_CELLS;
+            // Each brick gives its cells' near samples; the last one also the far face.
+            let nx = if bx + 1 == bd[0] {
+                self.dims[0] - x0
+            } else {
+                BRICK_CELLS
+            };
+            let i = self.index(x0, y, z);
+            match &self.samples {
+                Samples::U8(v) => v[i..i + nx]
+                    .iter()
+                    .enumerate()
+                    .for_each(|(l, &s)| f(x0 + l, u16::from(s))),
+                Samples::U16(v) => v[i..i + nx]
+                    .iter()
+                    .enumerate()
+                    .for_each(|(l, &s)| f(x0 + l, s)),
+            }
         }
     }
 
@@ -222,6 +369,75 @@ mod tests {
         let v = Volume::from_slice(&d, [2, 2, 2], None).unwrap();
         assert_eq!(v.sample([0.5, 0.5, 0.5]), 3.5);
         assert_eq!(v.sample([1.0, 1.0, 1.0]), 7.0);
+    }
+
+    /// Every sample reads back through `get` and `for_each_in_row`, and every cell's 8 corners
+    /// sit at `cell_base` + the brick offsets, on grids with full and partial last bricks.
+    #[test]
+    fn brick_major_layout() {
+        for dims in [
+            [2, 2, 2],
+            [9, 9, 9],
+            [33, 2, 9],
+            [40, 3, 34],
+            [5, 66, 2],
+            [34, 33, 35],
+        ] {
+            let n = dims[0] * dims[1] * dims[2];
+            let data: Vec<u16> = (0..n).map(|i| (i * 7919 % 65521) as u16).collect();
+            let v = Volume::from_slice(&data, dims, None).unwrap();
+            let Samples::U16(buf) = &v.samples else {
+                panic!("u16 data keeps u16 codes")
+            };
+            assert_eq!(buf.len(), v.num_bricks() * v.brick_stride);
+            assert_eq!(Volume::prepared_bytes(dims, 2), Some(2 * buf.len()));
+            let at = |x: usize, y: usize, z: usize| data[x + dims[0] * (y + dims[1] * z)];
+            for z in 0..dims[2] {
+                for y in 0..dims[1] {
+                    let mut seen = 0;
+                    v.for_each_in_row(y, z, |x, s| {
+                        assert_eq!(x, seen, "{dims:?}");
+                        assert_eq!(s, at(x, y, z), "{dims:?} ({x}, {y}, {z})");
+                        seen += 1;
+                    });
+                    assert_eq!(seen, dims[0]);
+                    for x in 0..dims[0] {
+                        assert_eq!(v.get(x, y, z), f32::from(at(x, y, z)));
+                    }
+                }
+            }
+            for z in 0..dims[2] - 1 {
+                for y in 0..dims[1] - 1 {
+                    for x in 0..dims[0] - 1 {
+                        let b = v.cell_base([x, y, z]);
+                        for (dz, dy, dx) in (0..8).map(|c| (c >> 2, (c >> 1) & 1, c & 1)) {
+                            let o = dx + v.row_y() * dy + v.row_z() * dz;
+                            assert_eq!(buf[b + o], at(x + dx, y + dy, z + dz), "{dims:?}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Bricks cost 1.1× the samples where the cells fill whole bricks, also for slabs thinner
+    /// than a brick; a partial last brick per axis adds up to 15 % per axis at 258 samples.
+    #[test]
+    fn prepared_memory_stays_near_the_samples() {
+        for (dims, bound) in [
+            ([257, 257, 257], 1.1),
+            ([2049, 2049, 3], 1.1),
+            ([1025, 7, 897], 1.1),
+            ([301, 370, 316], 1.25),
+            ([258, 258, 258], 1.55),
+        ] {
+            let samples = dims[0] * dims[1] * dims[2];
+            let bytes = Volume::prepared_bytes(dims, 1).unwrap();
+            assert!(
+                bytes as f64 <= bound * samples as f64,
+                "{dims:?}: {bytes} for {samples}"
+            );
+        }
     }
 
     #[test]

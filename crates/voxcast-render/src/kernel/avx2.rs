@@ -24,7 +24,7 @@ use super::{scalar, KernelCtx, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
 use crate::transfer_function::TABLE_LEN;
-use crate::volume::Samples;
+use crate::volume::{Samples, BRICK_CELLS, BRICK_CELLS_SHIFT};
 
 /// Lanes per vector.
 const W: usize = 8;
@@ -268,16 +268,30 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
                 );
                 (base, missing)
             }
-            _ => (
-                _mm256_add_epi32(
-                    cell[0],
-                    _mm256_add_epi32(
-                        _mm256_mullo_epi32(cell[1], c.sy),
-                        _mm256_mullo_epi32(cell[2], c.sz),
+            // Dense volumes are brick-major too (`volume` module docs): the cell's brick times
+            // the brick stride plus its offset in the brick.
+            _ => {
+                let b = cell.map(|v| _mm256_srli_epi32::<{ BRICK_CELLS_SHIFT as i32 }>(v));
+                let id = _mm256_add_epi32(
+                    b[0],
+                    _mm256_mullo_epi32(
+                        c.vb0,
+                        _mm256_add_epi32(b[1], _mm256_mullo_epi32(c.vb1, b[2])),
                     ),
-                ),
-                c.zero_i,
-            ),
+                );
+                let l = cell.map(|v| _mm256_and_si256(v, c.cell_mask));
+                let local = _mm256_add_epi32(
+                    l[0],
+                    _mm256_add_epi32(
+                        _mm256_mullo_epi32(l[1], c.brick_row_y),
+                        _mm256_mullo_epi32(l[2], c.brick_row_z),
+                    ),
+                );
+                (
+                    _mm256_add_epi32(_mm256_mullo_epi32(id, c.brick_stride), local),
+                    c.zero_i,
+                )
+            }
         };
         // Cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and the 32-bit
         // word at each row start lies in the padded buffer (`check`); paged: the offset in the
@@ -469,8 +483,13 @@ struct Consts<'a> {
     step: __m256,
     hi: [__m256; 3],
     max_cell: [__m256i; 3],
-    sy: __m256i,
-    sz: __m256i,
+    /// Dense volumes: bricks along x and y, the in-brick cell mask and strides.
+    vb0: __m256i,
+    vb1: __m256i,
+    cell_mask: __m256i,
+    brick_row_y: __m256i,
+    brick_row_z: __m256i,
+    brick_stride: __m256i,
     row_y: usize,
     row_z: usize,
     index_scale: __m256,
@@ -811,13 +830,21 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         step: _mm256_set1_ps(ctx.step as f32),
         hi: dims.map(|n| _mm256_set1_ps((n - 1) as f32)),
         max_cell: dims.map(|n| _mm256_set1_epi32((n - 2) as i32)),
-        sy: _mm256_set1_epi32(dims[0] as i32),
-        sz: _mm256_set1_epi32((dims[0] * dims[1]) as i32),
-        row_y: if PAGED { BRICK_EDGE } else { dims[0] } * ES as usize,
+        vb0: _mm256_set1_epi32(ctx.volume.brick_dims[0] as i32),
+        vb1: _mm256_set1_epi32(ctx.volume.brick_dims[1] as i32),
+        cell_mask: _mm256_set1_epi32(BRICK_CELLS as i32 - 1),
+        brick_row_y: _mm256_set1_epi32(ctx.volume.row_y() as i32),
+        brick_row_z: _mm256_set1_epi32(ctx.volume.row_z() as i32),
+        brick_stride: _mm256_set1_epi32(ctx.volume.brick_stride as i32),
+        row_y: if PAGED {
+            BRICK_EDGE
+        } else {
+            ctx.volume.row_y()
+        } * ES as usize,
         row_z: if PAGED {
             BRICK_EDGE * BRICK_EDGE
         } else {
-            dims[0] * dims[1]
+            ctx.volume.row_z()
         } * ES as usize,
         index_scale: _mm256_set1_ps(table.index_scale),
         half: _mm256_set1_ps(0.5),

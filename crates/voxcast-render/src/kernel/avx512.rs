@@ -43,7 +43,7 @@ use super::{scalar, KernelCtx, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
 use crate::transfer_function::TABLE_LEN;
-use crate::volume::Samples;
+use crate::volume::{Samples, BRICK_CELLS, BRICK_CELLS_SHIFT};
 
 /// Lanes per vector.
 const W: usize = 16;
@@ -255,16 +255,30 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
                 );
                 (base, missing)
             }
-            _ => (
-                _mm512_add_epi32(
-                    cell[0],
-                    _mm512_add_epi32(
-                        _mm512_mullo_epi32(cell[1], c.sy),
-                        _mm512_mullo_epi32(cell[2], c.sz),
+            // Dense volumes are brick-major too (`volume` module docs): the cell's brick times
+            // the brick stride plus its offset in the brick.
+            _ => {
+                let b = cell.map(|v| _mm512_srli_epi32::<{ BRICK_CELLS_SHIFT }>(v));
+                let id = _mm512_add_epi32(
+                    b[0],
+                    _mm512_mullo_epi32(
+                        c.vb0,
+                        _mm512_add_epi32(b[1], _mm512_mullo_epi32(c.vb1, b[2])),
                     ),
-                ),
-                0,
-            ),
+                );
+                let l = cell.map(|v| _mm512_and_si512(v, c.cell_mask));
+                let local = _mm512_add_epi32(
+                    l[0],
+                    _mm512_add_epi32(
+                        _mm512_mullo_epi32(l[1], c.brick_row_y),
+                        _mm512_mullo_epi32(l[2], c.brick_row_z),
+                    ),
+                );
+                (
+                    _mm512_add_epi32(_mm512_mullo_epi32(id, c.brick_stride), local),
+                    0,
+                )
+            }
         };
         // Cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and the 32-bit
         // word at each row start lies in the padded buffer (`check`); paged: the offset in the
@@ -436,8 +450,13 @@ struct Consts<'a> {
     step: __m512,
     hi: [__m512; 3],
     max_cell: [__m512i; 3],
-    sy: __m512i,
-    sz: __m512i,
+    /// Dense volumes: bricks along x and y, the in-brick cell mask and strides.
+    vb0: __m512i,
+    vb1: __m512i,
+    cell_mask: __m512i,
+    brick_row_y: __m512i,
+    brick_row_z: __m512i,
+    brick_stride: __m512i,
     row_y: usize,
     row_z: usize,
     index_scale: __m512,
@@ -753,13 +772,21 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         step: _mm512_set1_ps(ctx.step as f32),
         hi: dims.map(|n| _mm512_set1_ps((n - 1) as f32)),
         max_cell: dims.map(|n| _mm512_set1_epi32((n - 2) as i32)),
-        sy: _mm512_set1_epi32(dims[0] as i32),
-        sz: _mm512_set1_epi32((dims[0] * dims[1]) as i32),
-        row_y: if PAGED { BRICK_EDGE } else { dims[0] } * ES as usize,
+        vb0: _mm512_set1_epi32(ctx.volume.brick_dims[0] as i32),
+        vb1: _mm512_set1_epi32(ctx.volume.brick_dims[1] as i32),
+        cell_mask: _mm512_set1_epi32(BRICK_CELLS as i32 - 1),
+        brick_row_y: _mm512_set1_epi32(ctx.volume.row_y() as i32),
+        brick_row_z: _mm512_set1_epi32(ctx.volume.row_z() as i32),
+        brick_stride: _mm512_set1_epi32(ctx.volume.brick_stride as i32),
+        row_y: if PAGED {
+            BRICK_EDGE
+        } else {
+            ctx.volume.row_y()
+        } * ES as usize,
         row_z: if PAGED {
             BRICK_EDGE * BRICK_EDGE
         } else {
-            dims[0] * dims[1]
+            ctx.volume.row_z()
         } * ES as usize,
         index_scale: _mm512_set1_ps(table.index_scale),
         half: _mm512_set1_ps(0.5),

@@ -466,16 +466,18 @@ pub(super) fn check(ctx: &KernelCtx<'_>, shades: bool) -> Result<(), Fallback> {
         }
         return Ok(());
     }
-    let Some(n) = d[0].checked_mul(d[1]).and_then(|a| a.checked_mul(d[2])) else {
+    // Sample indices (brick * brick stride + offset in the brick) are 32-bit lanes; the
+    // buffer must hold every brick (the stride leaves room for the 32-bit read at a brick's
+    // last corner, see `volume`).
+    let Some(n) = ctx.volume.num_bricks().checked_mul(ctx.volume.brick_stride) else {
         return Err(Fallback::TooLarge);
     };
-    if n + 4 > u32::MAX as usize {
+    if n > u32::MAX as usize {
         return Err(Fallback::TooLarge);
     }
-    // A 32-bit read at sample index n - 1 touches up to 3 (u8) or 1 (u16) samples past the end.
     let ok = match &ctx.volume.samples {
-        Samples::U8(v) => v.len() >= n + 3,
-        Samples::U16(v) => v.len() > n,
+        Samples::U8(v) => v.len() >= n,
+        Samples::U16(v) => v.len() >= n,
     };
     if ok {
         Ok(())
@@ -643,10 +645,9 @@ pub(super) mod test_support {
         let unpadded;
         let ctx = if case.unpadded {
             let mut v = volume.clone();
-            let n = v.num_samples();
             match &mut v.samples {
-                Samples::U8(s) => s.truncate(n),
-                Samples::U16(s) => s.truncate(n),
+                Samples::U8(s) => s.truncate(s.len() - 1),
+                Samples::U16(s) => s.truncate(s.len() - 1),
             }
             unpadded = v;
             let ctx = KernelCtx {
@@ -721,7 +722,7 @@ pub(super) mod test_support {
         let mut worst: f32 = 0.0;
         let (mut samples, mut skipped, mut terminated, mut cases) = (0u64, 0u64, 0u64, 0usize);
         for (vi, (dims, u16_codes)) in [
-            ([37, 29, 23], false),
+            ([37, 29, 35], false),
             ([31, 40, 26], true),
             ([24, 24, 24], false),
         ]

@@ -4,10 +4,11 @@
 use super::{KernelCtx, PixelRay, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES};
 use crate::segment_lists::{leaf_hash, LeafHash, TileWork};
-use crate::volume::Samples;
+use crate::volume::{Samples, Volume};
 
 #[inline]
-fn trilinear<T: Copy + Into<f32>>(v: &[T], dims: [usize; 3], p: [f32; 3]) -> f32 {
+fn trilinear<T: Copy + Into<f32>>(volume: &Volume, v: &[T], p: [f32; 3]) -> f32 {
+    let dims = volume.dims;
     let mut i = [0usize; 3];
     let mut f = [0f32; 3];
     for a in 0..3 {
@@ -16,10 +17,8 @@ fn trilinear<T: Copy + Into<f32>>(v: &[T], dims: [usize; 3], p: [f32; 3]) -> f32
         i[a] = fl;
         f[a] = c - fl as f32;
     }
-    let sy = dims[0];
-    let sz = dims[0] * dims[1];
-    let b = i[0] + sy * i[1] + sz * i[2];
-    blend(|o| v[b + o].into(), f, sy, sz)
+    let b = volume.cell_base(i);
+    blend(|o| v[b + o].into(), f, volume.row_y(), volume.row_z())
 }
 
 /// The trilinear blend of the 8 samples at offsets {0, 1} + {0, sy} + {0, sz} from a cell's
@@ -194,9 +193,10 @@ pub fn render_tile(ctx: &KernelCtx<'_>, work: &TileWork, out: &mut [[f32; 4]]) -
     if let Some(pv) = ctx.paged {
         return render_with(&|p: [f32; 3]| paged_trilinear(pv, dims, p), ctx, work, out);
     }
-    match &ctx.volume.samples {
-        Samples::U8(v) => render_with(&|p: [f32; 3]| trilinear(v, dims, p), ctx, work, out),
-        Samples::U16(v) => render_with(&|p: [f32; 3]| trilinear(v, dims, p), ctx, work, out),
+    let vol = ctx.volume;
+    match &vol.samples {
+        Samples::U8(v) => render_with(&|p: [f32; 3]| trilinear(vol, v, p), ctx, work, out),
+        Samples::U16(v) => render_with(&|p: [f32; 3]| trilinear(vol, v, p), ctx, work, out),
     }
 }
 
