@@ -7,7 +7,9 @@
 //! `LEAF=4` builds the min/max tree with 4³ leaves instead of 8³ (the lists stay over 16³ nodes).
 //! `RAW=FILE.raw DIMS=NX,NY,NZ OPACITY=V0:A0,V1:A1,..` renders a raw `u8` volume with that
 //! opacity ramp (white) instead, e.g. the render benchmark's data sets saved with
-//! `voxcast.datasets.aneurism(256).tofile(...)`.
+//! `voxcast.datasets.aneurism(256).tofile(...)`. For the kernel-only table, `MODE=whole` gives
+//! every tile one range over the whole ray (the reference mode's lists), `REFINE=0` turns
+//! refining off and `ERT=2` early termination (any threshold above 1).
 //!
 //! Defaults: 256³ `u8` Marschner–Lobb, 512×512, opacity ramp 0 → 0.2 over values 100–255,
 //! 8³ leaves, sample distance 1 voxel, early termination at 0.99, approximation + refining,
