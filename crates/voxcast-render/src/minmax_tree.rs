@@ -7,7 +7,7 @@
 //! the transfer function costs one pass over the (small) leaf grid, never over the volume.
 
 use crate::transfer_function::Table;
-use crate::volume::Volume;
+use crate::volume::{Samples, Volume, BRICK_CELLS, BRICK_CELLS_SHIFT};
 
 #[derive(Debug, Clone)]
 pub struct MinMaxTree {
@@ -26,7 +26,53 @@ pub struct Occupancy {
     pub num_nonempty_leaves: usize,
 }
 
+/// (min, max) of leaf `l`'s samples [l·b, (l + 1)·b] per axis (clipped to the grid).
+fn leaf_range(volume: &Volume, l: [usize; 3], b: usize) -> (u16, u16) {
+    match &volume.samples {
+        Samples::U8(v) => leaf_range_of(volume, v, l, b),
+        Samples::U16(v) => leaf_range_of(volume, v, l, b),
+    }
+}
+
+fn leaf_range_of<T: Copy + Into<u16>>(
+    volume: &Volume,
+    v: &[T],
+    l: [usize; 3],
+    b: usize,
+) -> (u16, u16) {
+    let d = volume.dims;
+    let lo = l.map(|c| c * b);
+    let hi = [0, 1, 2].map(|a| ((l[a] + 1) * b).min(d[a] - 1));
+    // The brick `index` picks for the row's first sample; the run stays in it when it ends at
+    // or before that brick's far face.
+    let bx = (lo[0] >> BRICK_CELLS_SHIFT).min(volume.brick_dims[0] - 1);
+    let contiguous = hi[0] - bx * BRICK_CELLS <= BRICK_CELLS;
+    let (mut mn, mut mx) = (u16::MAX, 0u16);
+    for z in lo[2]..=hi[2] {
+        for y in lo[1]..=hi[1] {
+            if contiguous {
+                let i = volume.index(lo[0], y, z);
+                for &s in &v[i..=i + (hi[0] - lo[0])] {
+                    let s: u16 = s.into();
+                    mn = mn.min(s);
+                    mx = mx.max(s);
+                }
+            } else {
+                for x in lo[0]..=hi[0] {
+                    let s: u16 = v[volume.index(x, y, z)].into();
+                    mn = mn.min(s);
+                    mx = mx.max(s);
+                }
+            }
+        }
+    }
+    (mn, mx)
+}
+
 impl MinMaxTree {
+    /// The tree of a volume: each leaf's range from its own samples, on all cores (z slabs of
+    /// leaves). A leaf of at most 32 cells lies in one brick of the brick-major volume with its
+    /// far faces, so its rows are contiguous runs; larger leaves read sample by sample.
     pub fn build(volume: &Volume, leaf_size: usize) -> Self {
         let b = leaf_size.max(1);
         let d = volume.dims;
@@ -35,48 +81,22 @@ impl MinMaxTree {
             (d[1] - 1).div_ceil(b),
             (d[2] - 1).div_ceil(b),
         ];
-        let mut leaves = vec![(u16::MAX, 0u16); ld[0] * ld[1] * ld[2]];
-        // One pass over the volume, x rows at a time; samples on a shared face go to both leaves.
-        let row = |y: usize, z: usize, f: &mut dyn FnMut(usize, u16)| {
-            volume.for_each_in_row(y, z, f);
-        };
-        let owners = |i: usize, n: usize| -> (usize, usize) {
-            // Leaves whose inclusive sample range [l*b, (l+1)*b] contains sample i.
-            let hi = (i / b).min(n - 1);
-            let lo = if i.is_multiple_of(b) && i > 0 {
-                i / b - 1
-            } else {
-                hi
-            };
-            (lo, hi)
-        };
-        let mut row_min = vec![u16::MAX; ld[0]];
-        let mut row_max = vec![0u16; ld[0]];
-        for z in 0..d[2] {
-            let (z0, z1) = owners(z, ld[2]);
-            for y in 0..d[1] {
-                let (y0, y1) = owners(y, ld[1]);
-                row_min.iter_mut().for_each(|m| *m = u16::MAX);
-                row_max.iter_mut().for_each(|m| *m = 0);
-                row(y, z, &mut |x, s| {
-                    let (x0, x1) = owners(x, ld[0]);
-                    for lx in [x0, x1] {
-                        row_min[lx] = row_min[lx].min(s);
-                        row_max[lx] = row_max[lx].max(s);
+        let slab = ld[0] * ld[1];
+        let mut leaves = vec![(u16::MAX, 0u16); slab * ld[2]];
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .clamp(1, ld[2]);
+        let per = ld[2].div_ceil(threads) * slab;
+        std::thread::scope(|s| {
+            for (ci, chunk) in leaves.chunks_mut(per).enumerate() {
+                s.spawn(move || {
+                    for (j, e) in chunk.iter_mut().enumerate() {
+                        let i = ci * per + j;
+                        *e = leaf_range(volume, [i % ld[0], (i / ld[0]) % ld[1], i / slab], b);
                     }
                 });
-                for lz in [z0, z1] {
-                    for ly in [y0, y1] {
-                        let base = ld[0] * (ly + ld[1] * lz);
-                        for lx in 0..ld[0] {
-                            let e = &mut leaves[base + lx];
-                            e.0 = e.0.min(row_min[lx]);
-                            e.1 = e.1.max(row_max[lx]);
-                        }
-                    }
-                }
             }
-        }
+        });
         Self::from_leaves(leaves, ld, b, d)
     }
 
@@ -183,8 +203,21 @@ mod tests {
         let dims = [21, 17, 9];
         let v = volume(dims, |x, y, z| ((x * 7 + y * 13 + z * 29) % 251) as u8);
         let t = MinMaxTree::build(&v, 4);
+        assert_eq!(t.level_dims[0], [5, 4, 2]);
+        check_leaves(&v, &t);
+        assert_eq!(*t.level_dims.last().unwrap(), [1, 1, 1]);
+        assert_eq!(t.ranges.last().unwrap()[0], (0, 250));
+        // Several bricks per axis; leaves inside one brick, and 64-cell leaves across bricks.
+        let v = volume([70, 41, 35], |x, y, z| {
+            ((x * 31 + y * 17 + z * 7) % 253) as u8
+        });
+        for leaf in [8, 16, 64] {
+            check_leaves(&v, &MinMaxTree::build(&v, leaf));
+        }
+    }
+
+    fn check_leaves(v: &Volume, t: &MinMaxTree) {
         let ld = t.level_dims[0];
-        assert_eq!(ld, [5, 4, 2]);
         for lz in 0..ld[2] {
             for ly in 0..ld[1] {
                 for lx in 0..ld[0] {
@@ -204,8 +237,6 @@ mod tests {
                 }
             }
         }
-        assert_eq!(*t.level_dims.last().unwrap(), [1, 1, 1]);
-        assert_eq!(t.ranges.last().unwrap()[0], (0, 250));
     }
 
     #[test]

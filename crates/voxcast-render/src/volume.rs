@@ -190,13 +190,18 @@ impl Volume {
     /// The brick-major copy of an x-fastest buffer of `self.dims`, each sample converted once per
     /// brick holding it. Brick samples past the grid's far faces (partial last bricks) repeat the
     /// face, so they hold valid values although no cell reads them.
-    fn brick_major<T: Copy, U: Copy + Default>(&self, data: &[T], conv: impl Fn(T) -> U) -> Vec<U> {
+    fn brick_major<T: Copy + Sync, U: Copy + Default + Send>(
+        &self,
+        data: &[T],
+        conv: impl Fn(T) -> U + Sync,
+    ) -> Vec<U> {
         let d = self.dims;
         let bd = self.brick_dims;
         let e = self.brick_edge;
         let (row_y, row_z) = (self.row_y(), self.row_z());
-        let mut out = vec![U::default(); self.num_bricks() * self.brick_stride];
-        for (b, brick) in out.chunks_exact_mut(self.brick_stride).enumerate() {
+        let stride = self.brick_stride;
+        let mut out = vec![U::default(); self.num_bricks() * stride];
+        let fill = |b: usize, brick: &mut [U]| {
             let (bx, by, bz) = (b % bd[0], (b / bd[0]) % bd[1], b / (bd[0] * bd[1]));
             let x0 = bx * BRICK_CELLS;
             let nx = (d[0] - x0).min(e[0]);
@@ -213,7 +218,20 @@ impl Volume {
                     dst[nx..].iter_mut().for_each(|o| *o = last);
                 }
             }
-        }
+        };
+        // Bricks are independent: split them over the cores.
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let per = self.num_bricks().div_ceil(threads).max(1);
+        std::thread::scope(|s| {
+            for (ci, chunk) in out.chunks_mut(per * stride).enumerate() {
+                let fill = &fill;
+                s.spawn(move || {
+                    for (j, brick) in chunk.chunks_exact_mut(stride).enumerate() {
+                        fill(ci * per + j, brick);
+                    }
+                });
+            }
+        });
         out
     }
 
