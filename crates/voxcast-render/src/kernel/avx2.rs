@@ -19,7 +19,7 @@
 
 use core::arch::x86_64::*;
 
-use super::lanes::{brick_slots, check, read_rows, Feeder, Lane, Refine, Totals};
+use super::lanes::{brick_slots, check, first_visible, read_rows, Feeder, Lane, Refine, Totals};
 use super::{scalar, KernelCtx, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
@@ -496,6 +496,8 @@ struct Consts<'a> {
     half: __m256,
     last_entry: __m256i,
     termination: __m256,
+    /// The first table entry with a non-zero opacity (TABLE_LEN when there is none).
+    first_visible: __m256i,
     low_mask: __m256i,
     shift: __m128i,
     leaf_max: [__m256i; 3],
@@ -710,30 +712,38 @@ impl Group {
                 _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(s, c.index_scale), c.half)),
                 c.last_entry,
             );
-            // SAFETY: every lane's e ≤ TABLE_LEN - 1 and the table has TABLE_LEN entries.
-            let mut rgba = unsafe { lookup(c.rgba, e) };
-            let visible_v = _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GT_OQ>(rgba[3], c.zero),
-                _mm256_castsi256_ps(take_v),
+            // Lanes below the first visible entry add nothing: when no lane can, skip the
+            // table rows and the compositing.
+            let may_show = _mm256_and_si256(
+                _mm256_cmpeq_epi32(_mm256_max_epu32(e, c.first_visible), e),
+                take_v,
             );
-            let visible = _mm256_movemask_ps(visible_v) as u32;
-            if SHADE && visible != 0 {
-                if let Some(sh) = &c.shade {
-                    // SAFETY: as for the sample above; `e` is in range for the colour table too.
-                    let l = self.l.map(|v| unsafe { _mm256_loadu_ps(v.as_ptr()) });
-                    rgba = unsafe {
-                        shade::<ES, PAGED>(c, &mut self.bricks, sh, p, l, e, rgba, visible_v)
-                    };
+            if _mm256_movemask_ps(_mm256_castsi256_ps(may_show)) != 0 {
+                // SAFETY: every lane's e ≤ TABLE_LEN - 1 and the table has TABLE_LEN entries.
+                let mut rgba = unsafe { lookup(c.rgba, e) };
+                let visible_v = _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(rgba[3], c.zero),
+                    _mm256_castsi256_ps(take_v),
+                );
+                let visible = _mm256_movemask_ps(visible_v) as u32;
+                if SHADE && visible != 0 {
+                    if let Some(sh) = &c.shade {
+                        // SAFETY: as for the sample above; `e` is in range for the colour table too.
+                        let l = self.l.map(|v| unsafe { _mm256_loadu_ps(v.as_ptr()) });
+                        rgba = unsafe {
+                            shade::<ES, PAGED>(c, &mut self.bricks, sh, p, l, e, rgba, visible_v)
+                        };
+                    }
                 }
+                // Lanes outside `visible` add w * 0 and stay as they are.
+                let w = _mm256_sub_ps(c.one, self.acc[3]);
+                for (a, v) in self.acc.iter_mut().zip(rgba) {
+                    *a = _mm256_add_ps(*a, _mm256_mul_ps(w, _mm256_and_ps(v, visible_v)));
+                }
+                term = visible
+                    & _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(self.acc[3], c.termination))
+                        as u32;
             }
-            // Lanes outside `visible` add w * 0 and stay as they are.
-            let w = _mm256_sub_ps(c.one, self.acc[3]);
-            for (a, v) in self.acc.iter_mut().zip(rgba) {
-                *a = _mm256_add_ps(*a, _mm256_mul_ps(w, _mm256_and_ps(v, visible_v)));
-            }
-            term = visible
-                & _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(self.acc[3], c.termination))
-                    as u32;
             // take_v is -1 in the lanes that sampled.
             self.k = _mm256_sub_epi32(self.k, take_v);
         }
@@ -850,6 +860,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         half: _mm256_set1_ps(0.5),
         last_entry: _mm256_set1_epi32((TABLE_LEN - 1) as i32),
         termination: _mm256_set1_ps(ctx.termination),
+        first_visible: _mm256_set1_epi32(first_visible(table) as i32),
         low_mask: _mm256_set1_epi32(if ES == 1 { 0xFF } else { 0xFFFF }),
         shift: _mm_cvtsi32_si128(ctx.leaf_shift as i32),
         leaf_max: ctx

@@ -38,7 +38,7 @@
 
 use core::arch::x86_64::*;
 
-use super::lanes::{brick_slots, check, read_rows, Feeder, Lane, Refine, Totals};
+use super::lanes::{brick_slots, check, first_visible, read_rows, Feeder, Lane, Refine, Totals};
 use super::{scalar, KernelCtx, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
@@ -463,6 +463,8 @@ struct Consts<'a> {
     half: __m512,
     last_entry: __m512i,
     termination: __m512,
+    /// The first table entry with a non-zero opacity (TABLE_LEN when there is none).
+    first_visible: __m512i,
     low_mask: __m512i,
     shift: __m128i,
     leaf_max: [__m512i; 3],
@@ -665,6 +667,13 @@ impl Group {
                 _mm512_cvttps_epi32(_mm512_add_ps(_mm512_mul_ps(s, c.index_scale), c.half)),
                 c.last_entry,
             );
+            // Lanes below the first visible entry add nothing: when no lane can, skip the
+            // table rows and the compositing.
+            if _mm512_mask_cmpge_epu32_mask(take, e, c.first_visible) == 0 {
+                self.k = _mm512_mask_add_epi32(self.k, take, self.k, c.one_i);
+                let past = _mm512_mask_cmpgt_epu32_mask(active, self.k, self.k_end);
+                return (past, 0);
+            }
             // SAFETY: every lane's e ≤ TABLE_LEN - 1 and the table has TABLE_LEN entries.
             let mut rgba = unsafe { lookup(c.rgba, e) };
             let visible = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(take, rgba[3], c.zero);
@@ -792,6 +801,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         half: _mm512_set1_ps(0.5),
         last_entry: _mm512_set1_epi32((TABLE_LEN - 1) as i32),
         termination: _mm512_set1_ps(ctx.termination),
+        first_visible: _mm512_set1_epi32(first_visible(table) as i32),
         low_mask: _mm512_set1_epi32(if ES == 1 { 0xFF } else { 0xFFFF }),
         shift: _mm_cvtsi32_si128(ctx.leaf_shift as i32),
         leaf_max: ctx
