@@ -233,6 +233,9 @@ ACCEL_DEFAULTS: dict[str, Any] = {
 REFERENCE: dict[str, Any] = {"accel": False}
 #: Frames per view (median) in the thread-scaling runs.
 SCALING_REPEATS = 3
+#: Timings per view in the main VTK comparison (each renderer's median per view; the two
+#: alternate view by view): single timings on this shared machine moved the ratio by ±10 %.
+MAIN_REPEATS = 3
 
 #: The issue's VTK reference workload, measured first in every run to tell how busy the
 #: machine is: Marschner-Lobb 256^3 uint8, opacity ramp 0 -> 0.2 over values 100-255, white,
@@ -1065,10 +1068,11 @@ def bench_dataset(
     one_shot = case.one_shot(views[0], wh, **accel_opts)
     vox_secs, vtk_secs, stats = [], [], []
     err4, err1, vtk_err4 = [], [], []
+    main_reps = max(MAIN_REPEATS, case.repeats)
     for i, view in enumerate(views):
         row: dict[str, Any] = dict(view)
         if vtk is not None:
-            vs, vimg = case.vtk_render(view, wh, grab=True)
+            vs, vimg = case.vtk_render(view, wh, grab=True, repeats=main_reps)
             assert vimg is not None
             vtk_secs.append(vs)
             row["vtk_secs"] = vs
@@ -1078,7 +1082,7 @@ def bench_dataset(
             row["vtk_vs_ref4_silhouette"] = silhouette_match(vimg, ref4["images"][i], search=3)
             if i in sheet_views:
                 sheet["vtk"][i] = vimg
-        s, img, st = case.vox(view, wh, **accel_opts)
+        s, img, st = case.vox(view, wh, repeats=main_reps, **accel_opts)
         vox_secs.append(s)
         stats.append(st)
         e4, e1 = mse(img, ref4["images"][i]), mse(img, ref1["images"][i])
@@ -1095,6 +1099,7 @@ def bench_dataset(
         per_view.append(row)
     main: dict[str, Any] = {
         "size": list(wh),
+        "repeats": main_reps,
         "voxcast": {
             "options": accel_opts,
             "first_secs": vox_first,
@@ -1850,7 +1855,8 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
     L.append(
         f"- {o['views']} views (azimuth 0..360 step {360 / o['views']:g}, elevation "
         f"{o['elevation']:g}°, perspective, fov {o['fov_deg']:g}°), main image {o['size']}², "
-        f"{o['threads']} threads, {o['repeats']} timing(s) per view, sample distance "
+        f"{o['threads']} threads, {o['repeats']} timing(s) per view (the VTK comparison: the "
+        f"median of {max(MAIN_REPEATS, o['repeats'])} per view), sample distance "
         f"min(spacing) for both renderers, reference at {REF_RATE_FACTOR:g}x the rate"
     )
     v = report.get("vtk") or {}
