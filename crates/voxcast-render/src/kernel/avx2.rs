@@ -215,6 +215,42 @@ unsafe fn cell_frac(c: &Consts<'_>, p: [__m256; 3]) -> ([__m256i; 3], [__m256; 3
     }
 }
 
+/// Each lane's brick id (x fastest over bricks of 32 cells, `dims[0]` × `dims[1]` of them per
+/// z layer) and its cell's offset in the brick (`rows`: the brick's y and z strides). The dense
+/// volume and the brick pool share this brick shape.
+///
+/// # Safety
+/// Only called from the kernel's AVX2 functions (see `load_rows`).
+#[inline(always)]
+unsafe fn brick_and_offset(
+    cell: [__m256i; 3],
+    cell_mask: __m256i,
+    dims: [__m256i; 2],
+    rows: [__m256i; 2],
+) -> (__m256i, __m256i) {
+    const _: () = assert!(BRICK_SHIFT == BRICK_CELLS_SHIFT);
+    // SAFETY: the caller runs with AVX2.
+    unsafe {
+        let b = cell.map(|v| _mm256_srli_epi32::<{ BRICK_SHIFT as i32 }>(v));
+        let id = _mm256_add_epi32(
+            b[0],
+            _mm256_mullo_epi32(
+                dims[0],
+                _mm256_add_epi32(b[1], _mm256_mullo_epi32(dims[1], b[2])),
+            ),
+        );
+        let l = cell.map(|v| _mm256_and_si256(v, cell_mask));
+        let local = _mm256_add_epi32(
+            l[0],
+            _mm256_add_epi32(
+                _mm256_mullo_epi32(l[1], rows[0]),
+                _mm256_mullo_epi32(l[2], rows[1]),
+            ),
+        );
+        (id, local)
+    }
+}
+
 /// The trilinear samples of `cell` + `frac` (from [`cell_frac`]), from the dense volume or the
 /// brick pool. Paged lanes in `mask` (lane bits) whose brick is not resident read 0 and are
 /// counted, as in the scalar kernel.
@@ -235,21 +271,11 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             // The cell's brick holds all 8 corners (bricks store their shared high faces): its
             // slot times BRICK_SAMPLES plus the cell's offset in the slot.
             (true, Some(pv)) => {
-                let b = cell.map(|v| _mm256_srli_epi32::<{ BRICK_SHIFT as i32 }>(v));
-                let id = _mm256_add_epi32(
-                    b[0],
-                    _mm256_mullo_epi32(
-                        c.bd0,
-                        _mm256_add_epi32(b[1], _mm256_mullo_epi32(c.bd1, b[2])),
-                    ),
-                );
-                let l = cell.map(|v| _mm256_and_si256(v, c.brick_mask));
-                let local = _mm256_add_epi32(
-                    l[0],
-                    _mm256_mullo_epi32(
-                        c.brick_edge,
-                        _mm256_add_epi32(l[1], _mm256_mullo_epi32(c.brick_edge, l[2])),
-                    ),
+                let (id, local) = brick_and_offset(
+                    cell,
+                    c.brick_mask,
+                    [c.bd0, c.bd1],
+                    [c.brick_edge, c.brick_plane],
                 );
                 // Rays cross a brick in 32 or more steps: look the slots up only when a lane
                 // changed brick (the tile's bricks are pinned, so slots stay put within it).
@@ -271,21 +297,11 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             // Dense volumes are brick-major too (`volume` module docs): the cell's brick times
             // the brick stride plus its offset in the brick.
             _ => {
-                let b = cell.map(|v| _mm256_srli_epi32::<{ BRICK_CELLS_SHIFT as i32 }>(v));
-                let id = _mm256_add_epi32(
-                    b[0],
-                    _mm256_mullo_epi32(
-                        c.vb0,
-                        _mm256_add_epi32(b[1], _mm256_mullo_epi32(c.vb1, b[2])),
-                    ),
-                );
-                let l = cell.map(|v| _mm256_and_si256(v, c.cell_mask));
-                let local = _mm256_add_epi32(
-                    l[0],
-                    _mm256_add_epi32(
-                        _mm256_mullo_epi32(l[1], c.brick_row_y),
-                        _mm256_mullo_epi32(l[2], c.brick_row_z),
-                    ),
+                let (id, local) = brick_and_offset(
+                    cell,
+                    c.cell_mask,
+                    [c.vb0, c.vb1],
+                    [c.brick_row_y, c.brick_row_z],
                 );
                 (
                     _mm256_add_epi32(_mm256_mullo_epi32(id, c.brick_stride), local),
@@ -518,6 +534,8 @@ struct Consts<'a> {
     bd1: __m256i,
     brick_mask: __m256i,
     brick_edge: __m256i,
+    /// BRICK_EDGE², the brick pool's z stride.
+    brick_plane: __m256i,
     brick_samples: __m256i,
     shade: Option<ShadeConsts>,
 }
@@ -881,6 +899,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         bd1: _mm256_set1_epi32(ctx.paged.map_or(0, |p| p.brick_dims[1]) as i32),
         brick_mask: _mm256_set1_epi32(BRICK as i32 - 1),
         brick_edge: _mm256_set1_epi32(BRICK_EDGE as i32),
+        brick_plane: _mm256_set1_epi32((BRICK_EDGE * BRICK_EDGE) as i32),
         brick_samples: _mm256_set1_epi32(BRICK_SAMPLES as i32),
         shade: ctx.shading.filter(|_| SHADE).map(|sh| {
             let sp = ctx.world_from_voxel.spacing;
