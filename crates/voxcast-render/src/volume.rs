@@ -16,9 +16,9 @@
 //! the cells fill whole bricks (257³; 256³ too), more where last bricks are mostly empty (the MRI
 //! brain 316×370×301: 1.23×, 258³: 1.52×; small grids up to 3.4×, 66³: 0.97 MB); an axis
 //! thinner than a brick is stored only as thick as it is. Renderers check it against their
-//! memory budget (`Volume::prepared_bytes`). The stride leaves
-//! room for the kernels' one 32-bit read at any corner (the sample and its +x neighbour, `u16`,
-//! or more, `u8`) and is rounded up to a cache line.
+//! memory budget (`Volume::prepared_bytes`). The stride leaves room for the kernels' one 32-bit
+//! read at any corner (the sample and its +x neighbour, `u16`, or more, `u8`) and is rounded up
+//! to a cache line.
 
 use crate::RenderError;
 
