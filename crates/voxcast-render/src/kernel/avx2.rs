@@ -21,7 +21,7 @@ use core::arch::x86_64::*;
 
 use super::lanes::{brick_slots, check, first_visible, read_rows, Feeder, Lane, Refine, Totals};
 use super::{scalar, KernelCtx, TileCounters};
-use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
+use crate::paged_volume::{PagedVolume, SampleKind, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
 use crate::transfer_function::TABLE_LEN;
 use crate::volume::{Samples, BRICK_CELLS, BRICK_CELLS_SHIFT};
@@ -271,12 +271,7 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             // The cell's brick holds all 8 corners (bricks store their shared high faces): its
             // slot times BRICK_SAMPLES plus the cell's offset in the slot.
             (true, Some(pv)) => {
-                let (id, local) = brick_and_offset(
-                    cell,
-                    c.brick_mask,
-                    [c.bd0, c.bd1],
-                    [c.brick_edge, c.brick_plane],
-                );
+                let (id, local) = brick_and_offset(cell, c.cell_mask, c.brick_dims, c.brick_rows);
                 // Rays cross a brick in 32 or more steps: look the slots up only when a lane
                 // changed brick (the tile's bricks are pinned, so slots stay put within it).
                 if _mm256_movemask_epi8(_mm256_cmpeq_epi32(id, bricks.ids)) != -1 {
@@ -297,12 +292,7 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             // Dense volumes are brick-major too (`volume` module docs): the cell's brick times
             // the brick stride plus its offset in the brick.
             _ => {
-                let (id, local) = brick_and_offset(
-                    cell,
-                    c.cell_mask,
-                    [c.vb0, c.vb1],
-                    [c.brick_row_y, c.brick_row_z],
-                );
+                let (id, local) = brick_and_offset(cell, c.cell_mask, c.brick_dims, c.brick_rows);
                 (
                     _mm256_add_epi32(_mm256_mullo_epi32(id, c.brick_stride), local),
                     c.zero_i,
@@ -499,12 +489,11 @@ struct Consts<'a> {
     step: __m256,
     hi: [__m256; 3],
     max_cell: [__m256i; 3],
-    /// Dense volumes: bricks along x and y, the in-brick cell mask and strides.
-    vb0: __m256i,
-    vb1: __m256i,
+    /// Bricks (the dense grid's, or the pool's when paged; the same shape): bricks along x and
+    /// y, the in-brick cell mask, the in-brick y and z strides, and (dense) the brick stride.
+    brick_dims: [__m256i; 2],
     cell_mask: __m256i,
-    brick_row_y: __m256i,
-    brick_row_z: __m256i,
+    brick_rows: [__m256i; 2],
     brick_stride: __m256i,
     row_y: usize,
     row_z: usize,
@@ -530,12 +519,6 @@ struct Consts<'a> {
     rgba: *const f32,
     /// Paged volumes: the page table, brick-grid strides and the offsets within a slot.
     paged: Option<&'a PagedVolume>,
-    bd0: __m256i,
-    bd1: __m256i,
-    brick_mask: __m256i,
-    brick_edge: __m256i,
-    /// BRICK_EDGE², the brick pool's z stride.
-    brick_plane: __m256i,
     brick_samples: __m256i,
     shade: Option<ShadeConsts>,
 }
@@ -858,11 +841,20 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         step: _mm256_set1_ps(ctx.step as f32),
         hi: dims.map(|n| _mm256_set1_ps((n - 1) as f32)),
         max_cell: dims.map(|n| _mm256_set1_epi32((n - 2) as i32)),
-        vb0: _mm256_set1_epi32(ctx.volume.brick_dims[0] as i32),
-        vb1: _mm256_set1_epi32(ctx.volume.brick_dims[1] as i32),
+        brick_dims: {
+            let bd = match ctx.paged.filter(|_| PAGED) {
+                Some(pv) => pv.brick_dims,
+                None => ctx.volume.brick_dims,
+            };
+            [0, 1].map(|a| _mm256_set1_epi32(bd[a] as i32))
+        },
         cell_mask: _mm256_set1_epi32(BRICK_CELLS as i32 - 1),
-        brick_row_y: _mm256_set1_epi32(ctx.volume.row_y() as i32),
-        brick_row_z: _mm256_set1_epi32(ctx.volume.row_z() as i32),
+        brick_rows: if PAGED {
+            [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE]
+        } else {
+            [ctx.volume.row_y(), ctx.volume.row_z()]
+        }
+        .map(|r| _mm256_set1_epi32(r as i32)),
         brick_stride: _mm256_set1_epi32(ctx.volume.brick_stride as i32),
         row_y: if PAGED {
             BRICK_EDGE
@@ -895,11 +887,6 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         hashed: refine == Refine::Hashes,
         rgba: table.rgba.as_ptr().cast(),
         paged: ctx.paged.filter(|_| PAGED),
-        bd0: _mm256_set1_epi32(ctx.paged.map_or(0, |p| p.brick_dims[0]) as i32),
-        bd1: _mm256_set1_epi32(ctx.paged.map_or(0, |p| p.brick_dims[1]) as i32),
-        brick_mask: _mm256_set1_epi32(BRICK as i32 - 1),
-        brick_edge: _mm256_set1_epi32(BRICK_EDGE as i32),
-        brick_plane: _mm256_set1_epi32((BRICK_EDGE * BRICK_EDGE) as i32),
         brick_samples: _mm256_set1_epi32(BRICK_SAMPLES as i32),
         shade: ctx.shading.filter(|_| SHADE).map(|sh| {
             let sp = ctx.world_from_voxel.spacing;

@@ -40,7 +40,7 @@ use core::arch::x86_64::*;
 
 use super::lanes::{brick_slots, check, first_visible, read_rows, Feeder, Lane, Refine, Totals};
 use super::{scalar, KernelCtx, TileCounters};
-use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
+use crate::paged_volume::{PagedVolume, SampleKind, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
 use crate::transfer_function::TABLE_LEN;
 use crate::volume::{Samples, BRICK_CELLS, BRICK_CELLS_SHIFT};
@@ -257,12 +257,7 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             // The cell's brick holds all 8 corners (bricks store their shared high faces): its
             // slot times BRICK_SAMPLES plus the cell's offset in the slot.
             (true, Some(pv)) => {
-                let (id, local) = brick_and_offset(
-                    cell,
-                    c.brick_mask,
-                    [c.bd0, c.bd1],
-                    [c.brick_edge, c.brick_plane],
-                );
+                let (id, local) = brick_and_offset(cell, c.cell_mask, c.brick_dims, c.brick_rows);
                 // Rays cross a brick in 32 or more steps: look the slots up only when a lane
                 // changed brick (the tile's bricks are pinned, so slots stay put within it).
                 if _mm512_cmpneq_epi32_mask(id, bricks.ids) != 0 {
@@ -284,12 +279,7 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             // Dense volumes are brick-major too (`volume` module docs): the cell's brick times
             // the brick stride plus its offset in the brick.
             _ => {
-                let (id, local) = brick_and_offset(
-                    cell,
-                    c.cell_mask,
-                    [c.vb0, c.vb1],
-                    [c.brick_row_y, c.brick_row_z],
-                );
+                let (id, local) = brick_and_offset(cell, c.cell_mask, c.brick_dims, c.brick_rows);
                 (
                     _mm512_add_epi32(_mm512_mullo_epi32(id, c.brick_stride), local),
                     0,
@@ -466,12 +456,11 @@ struct Consts<'a> {
     step: __m512,
     hi: [__m512; 3],
     max_cell: [__m512i; 3],
-    /// Dense volumes: bricks along x and y, the in-brick cell mask and strides.
-    vb0: __m512i,
-    vb1: __m512i,
+    /// Bricks (the dense grid's, or the pool's when paged; the same shape): bricks along x and
+    /// y, the in-brick cell mask, the in-brick y and z strides, and (dense) the brick stride.
+    brick_dims: [__m512i; 2],
     cell_mask: __m512i,
-    brick_row_y: __m512i,
-    brick_row_z: __m512i,
+    brick_rows: [__m512i; 2],
     brick_stride: __m512i,
     row_y: usize,
     row_z: usize,
@@ -497,12 +486,6 @@ struct Consts<'a> {
     rgba: *const f32,
     /// Paged volumes: the page table, brick-grid strides and the offsets within a slot.
     paged: Option<&'a PagedVolume>,
-    bd0: __m512i,
-    bd1: __m512i,
-    brick_mask: __m512i,
-    brick_edge: __m512i,
-    /// BRICK_EDGE², the brick pool's z stride.
-    brick_plane: __m512i,
     brick_samples: __m512i,
     shade: Option<ShadeConsts>,
 }
@@ -799,11 +782,20 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         step: _mm512_set1_ps(ctx.step as f32),
         hi: dims.map(|n| _mm512_set1_ps((n - 1) as f32)),
         max_cell: dims.map(|n| _mm512_set1_epi32((n - 2) as i32)),
-        vb0: _mm512_set1_epi32(ctx.volume.brick_dims[0] as i32),
-        vb1: _mm512_set1_epi32(ctx.volume.brick_dims[1] as i32),
+        brick_dims: {
+            let bd = match ctx.paged.filter(|_| PAGED) {
+                Some(pv) => pv.brick_dims,
+                None => ctx.volume.brick_dims,
+            };
+            [0, 1].map(|a| _mm512_set1_epi32(bd[a] as i32))
+        },
         cell_mask: _mm512_set1_epi32(BRICK_CELLS as i32 - 1),
-        brick_row_y: _mm512_set1_epi32(ctx.volume.row_y() as i32),
-        brick_row_z: _mm512_set1_epi32(ctx.volume.row_z() as i32),
+        brick_rows: if PAGED {
+            [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE]
+        } else {
+            [ctx.volume.row_y(), ctx.volume.row_z()]
+        }
+        .map(|r| _mm512_set1_epi32(r as i32)),
         brick_stride: _mm512_set1_epi32(ctx.volume.brick_stride as i32),
         row_y: if PAGED {
             BRICK_EDGE
@@ -836,11 +828,6 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         hashed: refine == Refine::Hashes,
         rgba: table.rgba.as_ptr().cast(),
         paged: ctx.paged.filter(|_| PAGED),
-        bd0: _mm512_set1_epi32(ctx.paged.map_or(0, |p| p.brick_dims[0]) as i32),
-        bd1: _mm512_set1_epi32(ctx.paged.map_or(0, |p| p.brick_dims[1]) as i32),
-        brick_mask: _mm512_set1_epi32(BRICK as i32 - 1),
-        brick_edge: _mm512_set1_epi32(BRICK_EDGE as i32),
-        brick_plane: _mm512_set1_epi32((BRICK_EDGE * BRICK_EDGE) as i32),
         brick_samples: _mm512_set1_epi32(BRICK_SAMPLES as i32),
         shade: ctx.shading.filter(|_| SHADE).map(|sh| {
             let sp = ctx.world_from_voxel.spacing;
