@@ -43,30 +43,55 @@ fn leaf_range_of<T: Copy + Into<u16>>(
     let d = volume.dims;
     let lo = l.map(|c| c * b);
     let hi = [0, 1, 2].map(|a| ((l[a] + 1) * b).min(d[a] - 1));
-    // The brick `index` picks for the row's first sample; the run stays in it when it ends at
-    // or before that brick's far face.
-    let bx = (lo[0] >> BRICK_CELLS_SHIFT).min(volume.brick_dims[0] - 1);
-    let contiguous = hi[0] - bx * BRICK_CELLS <= BRICK_CELLS;
-    let (mut mn, mut mx) = (u16::MAX, 0u16);
-    for z in lo[2]..=hi[2] {
-        for y in lo[1]..=hi[1] {
-            if contiguous {
-                let i = volume.index(lo[0], y, z);
-                for &s in &v[i..=i + (hi[0] - lo[0])] {
-                    let s: u16 = s.into();
-                    mn = mn.min(s);
-                    mx = mx.max(s);
-                }
-            } else {
+    // The bricks `index` picks for the leaf's first sample; the leaf lies in that brick when it
+    // ends at or before the brick's far face on every axis (always, for leaves dividing 32).
+    let in_one_brick = (0..3).all(|a| {
+        let brick = (lo[a] >> BRICK_CELLS_SHIFT).min(volume.brick_dims[a] - 1);
+        hi[a] - brick * BRICK_CELLS <= BRICK_CELLS
+    });
+    let extent = [0, 1, 2].map(|a| hi[a] - lo[a] + 1);
+    if in_one_brick {
+        let base = volume.index(lo[0], lo[1], lo[2]);
+        strided_box_range(
+            |i| v[i].into(),
+            base,
+            extent,
+            [volume.row_y(), volume.row_z()],
+        )
+    } else {
+        let mut r = (u16::MAX, 0u16);
+        for z in lo[2]..=hi[2] {
+            for y in lo[1]..=hi[1] {
                 for x in lo[0]..=hi[0] {
                     let s: u16 = v[volume.index(x, y, z)].into();
-                    mn = mn.min(s);
-                    mx = mx.max(s);
+                    r = (r.0.min(s), r.1.max(s));
                 }
             }
         }
+        r
     }
-    (mn, mx)
+}
+
+/// (min, max) of the `extent` box of samples starting at element `base` of a brick whose y and
+/// z strides are `rows` (`sample(i)`: element `i`). The dense grid's leaves and the brick
+/// pool's (`PagedVolume::build_tree`) are both such boxes.
+pub(crate) fn strided_box_range(
+    sample: impl Fn(usize) -> u16,
+    base: usize,
+    extent: [usize; 3],
+    rows: [usize; 2],
+) -> (u16, u16) {
+    let mut r = (u16::MAX, 0u16);
+    for z in 0..extent[2] {
+        for y in 0..extent[1] {
+            let row = base + y * rows[0] + z * rows[1];
+            for i in row..row + extent[0] {
+                let s = sample(i);
+                r = (r.0.min(s), r.1.max(s));
+            }
+        }
+    }
+    r
 }
 
 impl MinMaxTree {
@@ -207,11 +232,12 @@ mod tests {
         check_leaves(&v, &t);
         assert_eq!(*t.level_dims.last().unwrap(), [1, 1, 1]);
         assert_eq!(t.ranges.last().unwrap()[0], (0, 250));
-        // Several bricks per axis; leaves inside one brick, and 64-cell leaves across bricks.
+        // Several bricks per axis; leaves inside one brick, 24-cell leaves some of which cross
+        // a brick face, and 64-cell leaves across bricks.
         let v = volume([70, 41, 35], |x, y, z| {
             ((x * 31 + y * 17 + z * 7) % 253) as u8
         });
-        for leaf in [8, 16, 64] {
+        for leaf in [8, 16, 24, 64] {
             check_leaves(&v, &MinMaxTree::build(&v, leaf));
         }
     }

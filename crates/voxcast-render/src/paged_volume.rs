@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
-use crate::minmax_tree::MinMaxTree;
+use crate::minmax_tree::{strided_box_range, MinMaxTree};
 use crate::RenderError;
 
 /// Cells per brick edge.
@@ -400,8 +400,7 @@ impl PagedVolume {
         for b in 0..self.num_bricks() {
             self.read_brick(b, &mut buf, &mut scratch)?;
             let (lo, size) = self.brick_box(b);
-            let get = |x: usize, y: usize, z: usize| -> u16 {
-                let i = x + BRICK_EDGE * (y + BRICK_EDGE * z);
+            let get = |i: usize| -> u16 {
                 match self.kind {
                     SampleKind::U8 => u16::from(buf[i]),
                     SampleKind::U16 => u16::from_le_bytes([buf[2 * i], buf[2 * i + 1]]),
@@ -415,18 +414,15 @@ impl PagedVolume {
                         if l[0] >= ld[0] || l[1] >= ld[1] || l[2] >= ld[2] {
                             continue;
                         }
-                        let mut r = (u16::MAX, 0u16);
                         let s = [lx * leaf_size, ly * leaf_size, lz * leaf_size];
-                        for z in s[2]..(s[2] + leaf_size + 1).min(size[2]) {
-                            for y in s[1]..(s[1] + leaf_size + 1).min(size[1]) {
-                                for x in s[0]..(s[0] + leaf_size + 1).min(size[0]) {
-                                    let v = get(x, y, z);
-                                    r.0 = r.0.min(v);
-                                    r.1 = r.1.max(v);
-                                }
-                            }
-                        }
-                        leaves[l[0] + ld[0] * (l[1] + ld[1] * l[2])] = r;
+                        let extent =
+                            [0, 1, 2].map(|a| (leaf_size + 1).min(size[a].saturating_sub(s[a])));
+                        leaves[l[0] + ld[0] * (l[1] + ld[1] * l[2])] = strided_box_range(
+                            get,
+                            s[0] + BRICK_EDGE * (s[1] + BRICK_EDGE * s[2]),
+                            extent,
+                            [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE],
+                        );
                     }
                 }
             }

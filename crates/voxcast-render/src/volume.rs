@@ -324,31 +324,6 @@ impl Volume {
         }
     }
 
-    /// Calls `f(x, code)` for every sample of row (y, z), x ascending.
-    pub fn for_each_in_row(&self, y: usize, z: usize, mut f: impl FnMut(usize, u16)) {
-        let bd = self.brick_dims;
-        for bx in 0..bd[0] {
-            let x0 = bx * BRICK_CELLS;
-            // Each brick gives its cells' near samples; the last one also the far face.
-            let nx = if bx + 1 == bd[0] {
-                self.dims[0] - x0
-            } else {
-                BRICK_CELLS
-            };
-            let i = self.index(x0, y, z);
-            match &self.samples {
-                Samples::U8(v) => v[i..i + nx]
-                    .iter()
-                    .enumerate()
-                    .for_each(|(l, &s)| f(x0 + l, u16::from(s))),
-                Samples::U16(v) => v[i..i + nx]
-                    .iter()
-                    .enumerate()
-                    .for_each(|(l, &s)| f(x0 + l, s)),
-            }
-        }
-    }
-
     /// Trilinear sample at a voxel-space point (clamped to the grid); the reference every kernel
     /// must agree with.
     pub fn sample(&self, p: [f32; 3]) -> f32 {
@@ -389,7 +364,7 @@ mod tests {
         assert_eq!(v.sample([1.0, 1.0, 1.0]), 7.0);
     }
 
-    /// Every sample reads back through `get` and `for_each_in_row`, and every cell's 8 corners
+    /// Every sample reads back through `get`, and every cell's 8 corners
     /// sit at `cell_base` + the brick offsets, on grids with full and partial last bricks.
     #[test]
     fn brick_major_layout() {
@@ -412,15 +387,12 @@ mod tests {
             let at = |x: usize, y: usize, z: usize| data[x + dims[0] * (y + dims[1] * z)];
             for z in 0..dims[2] {
                 for y in 0..dims[1] {
-                    let mut seen = 0;
-                    v.for_each_in_row(y, z, |x, s| {
-                        assert_eq!(x, seen, "{dims:?}");
-                        assert_eq!(s, at(x, y, z), "{dims:?} ({x}, {y}, {z})");
-                        seen += 1;
-                    });
-                    assert_eq!(seen, dims[0]);
                     for x in 0..dims[0] {
-                        assert_eq!(v.get(x, y, z), f32::from(at(x, y, z)));
+                        assert_eq!(
+                            v.get(x, y, z),
+                            f32::from(at(x, y, z)),
+                            "{dims:?} ({x}, {y}, {z})"
+                        );
                     }
                 }
             }

@@ -773,6 +773,13 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
     let dims = ctx.volume.dims;
     let table = ctx.table;
     let refine = Refine::of(ctx, work);
+    // In-brick y and z strides, in samples: the pool's bricks, or the dense grid's (thinner
+    // along an axis shorter than a brick).
+    let brick_rows = if PAGED {
+        [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE]
+    } else {
+        [ctx.volume.row_y(), ctx.volume.row_z()]
+    };
     let c = Consts {
         zero: _mm512_setzero_ps(),
         zero_i: _mm512_setzero_si512(),
@@ -790,23 +797,10 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
             [0, 1].map(|a| _mm512_set1_epi32(bd[a] as i32))
         },
         cell_mask: _mm512_set1_epi32(BRICK_CELLS as i32 - 1),
-        brick_rows: if PAGED {
-            [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE]
-        } else {
-            [ctx.volume.row_y(), ctx.volume.row_z()]
-        }
-        .map(|r| _mm512_set1_epi32(r as i32)),
+        brick_rows: brick_rows.map(|r| _mm512_set1_epi32(r as i32)),
         brick_stride: _mm512_set1_epi32(ctx.volume.brick_stride as i32),
-        row_y: if PAGED {
-            BRICK_EDGE
-        } else {
-            ctx.volume.row_y()
-        } * ES as usize,
-        row_z: if PAGED {
-            BRICK_EDGE * BRICK_EDGE
-        } else {
-            ctx.volume.row_z()
-        } * ES as usize,
+        row_y: brick_rows[0] * ES as usize,
+        row_z: brick_rows[1] * ES as usize,
         index_scale: _mm512_set1_ps(table.index_scale),
         half: _mm512_set1_ps(0.5),
         last_entry: _mm512_set1_epi32((TABLE_LEN - 1) as i32),
