@@ -112,6 +112,11 @@ class Store:
         return np.dtype(self._meta["dtype"])
 
     @property
+    def io_backend(self) -> str:
+        """How reads are issued: ``"io_uring"`` or ``"threads"`` (see :func:`open`)."""
+        return str(self._native.io_backend())
+
+    @property
     def layout(self) -> str:
         """Layout name, one of :data:`voxcast.LAYOUTS`."""
         return str(self._meta["layout"]["name"])
@@ -420,6 +425,7 @@ def open(
     max_gap: int | str = "64K",
     max_read: int | str = "1M",
     profile: dict[str, Any] | None = None,
+    io: str = "auto",
 ) -> Store:
     """Opens a voxcast store.
 
@@ -427,8 +433,13 @@ def open(
     where the filesystem allows (no page cache, no readahead); ``queue_depth`` reads are kept in
     flight; byte ranges closer than ``max_gap`` merge into one read, reads are split at
     ``max_read``. ``profile`` is the device model for :attr:`IoStats.modelled_secs` (default:
-    the calibrated profile, see :mod:`voxcast.device`).
+    the calibrated profile, see :mod:`voxcast.device`). ``io`` picks how reads are issued:
+    ``"io_uring"`` (one ring, a whole read plan submitted from one thread: far less CPU per
+    read), ``"threads"`` (``queue_depth`` threads, one ``pread`` each) or ``"auto"`` (io_uring
+    where the kernel allows it); :attr:`Store.io_backend` says which is in use.
     """
+    if io not in ("auto", "threads", "io_uring"):
+        raise ValueError(f"io must be 'auto', 'threads' or 'io_uring', got {io!r}")
     p = Path(path).expanduser()
     native = _native.NativeStore(
         p,
@@ -438,6 +449,7 @@ def open(
         max_gap=0 if max_gap in (0, "0") else parse_bytes(max_gap, "max_gap"),
         max_read=parse_bytes(max_read, "max_read"),
         profile_json=json.dumps(profile if profile is not None else load_profile()),
+        io=io,
     )
     return Store(native, p)
 

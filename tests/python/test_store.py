@@ -209,3 +209,21 @@ def test_a_source_passed_in_stays_open(tmp_path: Path) -> None:
     voxcast.convert(src, tmp_path / "a.zarr", progress=False)
     second = voxcast.convert(src, tmp_path / "b.zarr", layout="zorder", progress=False)
     np.testing.assert_array_equal(second[...], src.read())
+
+
+def test_both_read_backends_give_the_same_values(tmp_path: Path) -> None:
+    from voxcast import datasets
+
+    ref = datasets.time_varying((6, 16, 20, 24), dtype="uint8").read()
+    path = tmp_path / "tv.zarr"
+    voxcast.convert(ref, path, layout="zorder", progress=False)
+    stores = {io: voxcast.open(path, io=io, cache_bytes="64K") for io in ("threads", "auto")}
+    assert stores["threads"].io_backend == "threads"
+    assert stores["auto"].io_backend in ("io_uring", "threads")
+    for st in stores.values():
+        for _ in range(2):  # the second pass mixes cached blocks with reads
+            np.testing.assert_array_equal(st[...], ref)
+            np.testing.assert_array_equal(st.slice("y", 7), ref[:, :, 7])
+            np.testing.assert_array_equal(st[2:5, 3:11, ::3, 5], ref[2:5, 3:11, ::3, 5])
+    with pytest.raises(ValueError, match="io must be"):
+        voxcast.open(path, io="aio")

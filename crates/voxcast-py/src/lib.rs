@@ -21,6 +21,7 @@ use voxcast_grid::AxisSelection;
 use voxcast_index::store_index::{plan_regions, IndexKind, RegionSpec, StoreIndex};
 use voxcast_iso::cut_to_mesh::{cut_to_mesh, CutBatch, CutOptions};
 use voxcast_store::calibrate::{calibrate as run_calibration, CalibrateOptions};
+use voxcast_store::io::IoBackend;
 use voxcast_store::layout::tuned::TunedOptions;
 use voxcast_store::layout::{self, LayoutParams, PAGE_BYTES};
 use voxcast_store::{
@@ -230,7 +231,8 @@ fn read_typed<'py, T: Element>(
 #[pymethods]
 impl NativeStore {
     #[new]
-    #[pyo3(signature = (path, *, cache_bytes, direct, queue_depth, max_gap, max_read, profile_json=None))]
+    #[pyo3(signature = (path, *, cache_bytes, direct, queue_depth, max_gap, max_read, profile_json=None, io="auto"))]
+    #[allow(clippy::too_many_arguments)] // a Python constructor's keyword arguments
     fn new(
         path: PathBuf,
         cache_bytes: u64,
@@ -239,8 +241,10 @@ impl NativeStore {
         max_gap: u64,
         max_read: u64,
         profile_json: Option<&str>,
+        io: &str,
     ) -> PyResult<Self> {
         let options = ReadOptions {
+            io: IoBackend::parse(io).map_err(to_py)?,
             cache_bytes,
             direct,
             queue_depth,
@@ -258,6 +262,11 @@ impl NativeStore {
         Ok(NativeStore {
             inner: Store::open(&path, options).map_err(to_py)?,
         })
+    }
+
+    /// The I/O backend reads use: "io_uring" or "threads".
+    fn io_backend(&self) -> &'static str {
+        self.inner.io_backend()
     }
 
     /// The group's voxcast attributes as JSON.

@@ -13,6 +13,10 @@ pub struct Block {
     pub buf: Arc<AlignedBuf>,
     pub offset: usize,
     pub len: usize,
+    /// Bytes of memory the cache charges for this block: its share of the buffer it lives in
+    /// (the chunks of one read share a buffer, rounded up to whole pages), so the budget
+    /// bounds real memory, not just payload.
+    pub charge: usize,
 }
 
 impl Block {
@@ -141,19 +145,19 @@ impl Inner {
         let (key, block) = (e.key, e.block.take());
         self.map.remove(&key);
         if let Some(b) = block {
-            self.bytes -= b.len as u64;
+            self.bytes -= b.charge as u64;
         }
         self.free.push(i);
     }
 
     fn insert(&mut self, budget: u64, key: BlockKey, block: Block) {
-        if block.len as u64 > budget {
+        if block.charge as u64 > budget {
             return;
         }
         if let Some(&old) = self.map.get(&key) {
             self.remove(old);
         }
-        self.bytes += block.len as u64;
+        self.bytes += block.charge as u64;
         let entry = Entry {
             key,
             block: Some(block),
@@ -250,6 +254,7 @@ mod tests {
             buf: Arc::new(AlignedBuf::new(len)),
             offset: 0,
             len,
+            charge: len,
         }
     }
 

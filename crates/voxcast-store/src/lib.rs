@@ -10,6 +10,8 @@ pub mod device_model;
 pub mod dtype;
 pub mod error;
 pub mod io;
+#[cfg(target_os = "linux")]
+pub mod io_ring;
 pub mod layout;
 pub mod plan;
 pub mod store;

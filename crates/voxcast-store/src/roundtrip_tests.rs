@@ -10,6 +10,7 @@ use voxcast_grid::AxisSelection;
 use crate::device_model::DeviceProfile;
 use crate::dtype::DataType;
 use crate::error::StoreError;
+use crate::io::IoBackend;
 use crate::layout::{self, LayoutParams};
 use crate::plan::ReadPolicy;
 use crate::store::{ReadOptions, Store};
@@ -107,13 +108,20 @@ fn as_u16(bytes: &[u8]) -> Vec<u16> {
 
 fn check_store(path: &Path, shape: &[u64], sels: &[Vec<AxisSelection>]) {
     // Buffered and O_DIRECT files, with and without a tiny cache (the second pass then mixes
-    // cached chunks with reads).
-    for (direct, cache_bytes) in [(false, 1 << 16), (true, 0), (true, 1 << 16)] {
+    // cached chunks with reads), through both read backends (io_uring where the kernel allows).
+    for (direct, cache_bytes, io) in [
+        (false, 1 << 16, IoBackend::Auto),
+        (true, 0, IoBackend::Auto),
+        (true, 1 << 16, IoBackend::Auto),
+        (false, 1 << 16, IoBackend::Threads),
+        (true, 1 << 16, IoBackend::Threads),
+    ] {
         let store = Store::open(
             path,
             ReadOptions {
                 direct,
                 cache_bytes,
+                io,
                 ..Default::default()
             },
         )

@@ -15,7 +15,7 @@ use crate::cache::{Block, BlockCache};
 use crate::device_model::{DeviceProfile, HddModel};
 use crate::dtype::DataType;
 use crate::error::{Result, StoreError};
-use crate::io::{BufferPool, IoPool, ReadFile};
+use crate::io::{AlignedBuf, BufferPool, IoBackend, IoPool, ReadFile};
 use crate::plan::{coalesce, count_runs, ArrayIo, ByteRange, IoStats, ReadPolicy};
 use crate::strided::{copy_into_shared, AxisOffsets, SharedOut};
 use crate::zarr::metadata::{parse_array, parse_group, read_json, StoreMeta};
@@ -33,6 +33,8 @@ pub struct ReadOptions {
     pub policy: ReadPolicy,
     /// Device model used for `IoStats::modelled_secs`.
     pub profile: DeviceProfile,
+    /// How reads are issued (io_uring where available by default).
+    pub io: IoBackend,
 }
 
 impl Default for ReadOptions {
@@ -43,6 +45,7 @@ impl Default for ReadOptions {
             queue_depth: 32,
             policy: ReadPolicy::default(),
             profile: DeviceProfile::default(),
+            io: IoBackend::Auto,
         }
     }
 }
@@ -253,7 +256,7 @@ impl Store {
             dtype,
             shards,
             cache: BlockCache::new(options.cache_bytes),
-            io: IoPool::new(options.queue_depth)?,
+            io: IoPool::with_backend(options.queue_depth, options.io)?,
             // Enough idle buffers for a few queries' reads in flight.
             buffers: BufferPool::new(
                 (options.queue_depth * options.policy.max_read as usize * 4).max(64 << 20),
@@ -393,6 +396,68 @@ impl Store {
     /// Like [`Store::read`], into `out` (zero-filled, exactly the selection's size in bytes).
     pub fn read_into(&self, sel: &[AxisSelection], out: &mut [u8]) -> Result<()> {
         self.read_many(&mut [(sel, out)])
+    }
+
+    /// Step 4 of [`Store::read_many`] through the io_uring: the plan's reads from this thread,
+    /// each finished as it completes, while the pool scatters the cached blocks. `Ok(false)`
+    /// when there is no ring or another plan holds it (the caller uses the thread pool).
+    #[cfg(target_os = "linux")]
+    fn read_through_ring(
+        &self,
+        reads: &[crate::plan::Read],
+        files: &[Arc<Shard>],
+        finish: &(dyn Fn(&crate::plan::Read, AlignedBuf) -> Result<()> + Sync),
+        scatter_cached: &(dyn Fn() -> Result<()> + Sync),
+    ) -> Result<bool> {
+        let Some(ring) = &self.io.ring else {
+            return Ok(false);
+        };
+        if reads.is_empty() {
+            return Ok(false);
+        }
+        let ring_reads: Vec<crate::io_ring::RingRead<'_>> = reads
+            .iter()
+            .map(|r| crate::io_ring::RingRead {
+                file: &files[r.file].file,
+                path: &files[r.file].path,
+                offset: r.offset,
+                len: r.len as usize,
+            })
+            .collect();
+        let (read, cached) = self.io.pool.join(
+            || {
+                ring.read_all(
+                    &ring_reads,
+                    &mut |i| self.buffers.take(reads[i].len as usize),
+                    &mut |i, buf| finish(&reads[i], buf),
+                )
+            },
+            scatter_cached,
+        );
+        let used = read?;
+        cached?;
+        if !used {
+            // The ring was busy: the caller reads (and scatters the cached blocks again, which
+            // writes the same bytes).
+            return Ok(false);
+        }
+        Ok(true)
+    }
+
+    #[cfg(not(target_os = "linux"))]
+    fn read_through_ring(
+        &self,
+        _reads: &[crate::plan::Read],
+        _files: &[Arc<Shard>],
+        _finish: &(dyn Fn(&crate::plan::Read, AlignedBuf) -> Result<()> + Sync),
+        _scatter_cached: &(dyn Fn() -> Result<()> + Sync),
+    ) -> Result<bool> {
+        Ok(false)
+    }
+
+    /// The I/O backend reads use: `"io_uring"` or `"threads"`.
+    pub fn io_backend(&self) -> &'static str {
+        self.io.backend_name()
     }
 
     /// Several hyperslabs in one plan: the chunks all of them need are read once each, in storage
@@ -610,13 +675,10 @@ impl Store {
                 )))
             }
         };
-        let read_one = |r: &crate::plan::Read| -> Result<()> {
+        // A read's chunks: scatter them, and hand them to the cache.
+        let finish = |r: &crate::plan::Read, buf: AlignedBuf| -> Result<()> {
             let shard = &files[r.file];
-            let buf = Arc::new(shard.file.read_into(
-                self.buffers.take(r.len as usize),
-                r.offset,
-                &shard.path,
-            )?);
+            let buf = Arc::new(buf);
             let mut fresh = Vec::with_capacity(if use_cache { r.last - r.first } else { 0 });
             for j in &jobs[r.first..r.last] {
                 let start = (j.offset - r.offset) as usize;
@@ -642,6 +704,9 @@ impl Store {
                             buf: buf.clone(),
                             offset: start,
                             len: j.len as usize,
+                            // Its share of the buffer, rounded up (over-charging is safe).
+                            charge: (buf.footprint() as u64 * j.len).div_ceil(r.len.max(1))
+                                as usize,
                         },
                     ));
                 }
@@ -651,18 +716,29 @@ impl Store {
             }
             Ok(())
         };
+        let read_one = |r: &crate::plan::Read| -> Result<()> {
+            let shard = &files[r.file];
+            let buf =
+                shard
+                    .file
+                    .read_into(self.buffers.take(r.len as usize), r.offset, &shard.path)?;
+            finish(r, buf)
+        };
+        let scatter_cached = || {
+            cached
+                .par_iter()
+                .try_for_each(|(q, a, g, b)| scatter(*q, *a, g, b.bytes()))
+        };
         if reads.len() + cached.len() <= 1 {
             // One read: waking the pool costs more than it saves.
             reads.iter().try_for_each(read_one)?;
             cached
                 .iter()
                 .try_for_each(|(q, a, g, b)| scatter(*q, *a, g, b.bytes()))?;
-        } else {
+        } else if !self.read_through_ring(&reads, &files, &finish, &scatter_cached)? {
             self.io.pool.install(|| -> Result<()> {
                 reads.par_iter().try_for_each(read_one)?;
-                cached
-                    .par_iter()
-                    .try_for_each(|(q, a, g, b)| scatter(*q, *a, g, b.bytes()))
+                scatter_cached()
             })?;
         }
         stats.elapsed_secs = t0.elapsed().as_secs_f64();

@@ -492,6 +492,7 @@ def bench_dataset(
         store_bytes = sum(f.stat().st_size for f in common.files_under(path))
         rep["stores"][kind] = {
             "path": str(path),
+            "io_backend": st.io_backend,
             "reused": facts.get("reused", False),
             "convert_secs": facts.get("convert_secs"),
             "index_build_secs": facts.get("index_build_secs"),
@@ -1240,6 +1241,9 @@ def run(
             cold=cold,
             max_gap=max_gap,
         )
+    report["io_backends"] = sorted(
+        {s["io_backend"] for d in report["datasets"].values() for s in d["stores"].values()}
+    )
     report["cold_cache"] = {
         "method": cold.method,
         "fallback_reason": cold.fallback_reason,

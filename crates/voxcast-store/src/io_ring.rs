@@ -1,0 +1,336 @@
+//! Positioned reads through one io_uring: a whole read plan submitted from one thread with
+//! `depth` reads in flight.
+//!
+//! Why: on a virtualised flash disk a 4 KiB O_DIRECT read is cheap for the device but not for
+//! the CPU when each one is a `pread` on its own thread — a syscall, a device notification, an
+//! interrupt and a thread wake-up per read (measured here: 11–12 µs of CPU per read with 32
+//! threads, 4 µs through the ring at the same wall time). Time-cut queries issue 10⁴ such reads,
+//! and the CPU they burn is taken from triangulation. The ring batches submissions (one
+//! notification per batch) and reaps completions on the submitting thread, so nothing sleeps
+//! or spins per read.
+//!
+//! Safety rule: a buffer handed to the kernel stays owned here until its completion has been
+//! reaped; every exit path (errors included) first drains the reads in flight.
+
+use std::os::unix::io::AsRawFd;
+use std::path::Path;
+use std::sync::Mutex;
+
+use io_uring::{opcode, types, IoUring};
+
+use crate::error::{Result, StoreError};
+use crate::io::{AlignedBuf, ReadFile};
+
+/// One read of a plan.
+#[derive(Debug, Clone, Copy)]
+pub struct RingRead<'a> {
+    pub file: &'a ReadFile,
+    pub path: &'a Path,
+    pub offset: u64,
+    pub len: usize,
+}
+
+/// An io_uring for reads, shared by a store's queries (one plan at a time: a query that finds
+/// it busy reads through the thread pool instead).
+#[derive(Debug)]
+pub struct ReadRing {
+    ring: Mutex<RingCell>,
+    depth: usize,
+}
+
+struct RingCell(IoUring);
+
+impl std::fmt::Debug for RingCell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("IoUring")
+    }
+}
+
+/// Reads in flight: their buffers, indexed by the request they belong to.
+struct InFlight<'r> {
+    ring: &'r mut IoUring,
+    bufs: Vec<Option<AlignedBuf>>,
+    count: usize,
+}
+
+impl InFlight<'_> {
+    /// Waits for every read in flight (their buffers must outlive the kernel's use of them).
+    fn drain(&mut self) {
+        while self.count > 0 {
+            if let Err(e) = self.ring.submit_and_wait(1) {
+                if e.raw_os_error() == Some(libc::EINTR) {
+                    continue;
+                }
+                // The ring itself failed: the kernel may still own buffers; leak them rather
+                // than free memory it could write to.
+                for b in self.bufs.iter_mut() {
+                    if let Some(b) = b.take() {
+                        std::mem::forget(b);
+                    }
+                }
+                self.count = 0;
+                return;
+            }
+            let done: Vec<u64> = self.ring.completion().map(|c| c.user_data()).collect();
+            for i in done {
+                self.bufs[i as usize] = None;
+                self.count -= 1;
+            }
+        }
+    }
+}
+
+impl InFlight<'_> {
+    /// Queues reads from `next` on until `depth` are in flight; returns the next to queue.
+    fn fill(
+        &mut self,
+        reads: &[RingRead<'_>],
+        mut next: usize,
+        depth: usize,
+        take: &mut dyn FnMut(usize) -> AlignedBuf,
+    ) -> Result<usize> {
+        while self.count < depth && next < reads.len() {
+            let r = &reads[next];
+            let len = u32::try_from(r.len).map_err(|_| {
+                StoreError::invalid(format!("read of {} bytes is too large", r.len))
+            })?;
+            let mut buf = take(next);
+            let sqe = opcode::Read::new(
+                types::Fd(r.file.file.as_raw_fd()),
+                buf.as_mut_slice().as_mut_ptr(),
+                len,
+            )
+            .offset(r.offset)
+            .build()
+            .user_data(next as u64);
+            // SAFETY: the buffer is kept in `self.bufs` until this entry's completion is reaped
+            // (`InFlight` drains on every exit), and the file outlives the plan.
+            if unsafe { self.ring.submission().push(&sqe) }.is_err() {
+                break; // submission queue full: submit what is there first
+            }
+            self.bufs[next] = Some(buf);
+            self.count += 1;
+            next += 1;
+        }
+        Ok(next)
+    }
+}
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.drain();
+    }
+}
+
+impl ReadRing {
+    /// A ring with `depth` reads in flight, or `None` where the kernel refuses io_uring (old
+    /// kernels, seccomp filters, `kernel.io_uring_disabled`).
+    pub fn new(depth: usize) -> Option<ReadRing> {
+        let depth = depth.clamp(1, 256);
+        let ring = IoUring::new((depth as u32).next_power_of_two()).ok()?;
+        Some(ReadRing {
+            ring: Mutex::new(RingCell(ring)),
+            depth,
+        })
+    }
+
+    /// Reads every request (buffers from `take(i)`), calling `done(i, buffer)` on this thread as
+    /// each completes, in completion order; bytes past the end of a file read as 0. Returns
+    /// `Ok(false)` without reading anything when another plan holds the ring.
+    pub fn read_all(
+        &self,
+        reads: &[RingRead<'_>],
+        take: &mut dyn FnMut(usize) -> AlignedBuf,
+        done: &mut dyn FnMut(usize, AlignedBuf) -> Result<()>,
+    ) -> Result<bool> {
+        let mut guard = match self.ring.try_lock() {
+            Ok(g) => g,
+            Err(std::sync::TryLockError::WouldBlock) => return Ok(false),
+            Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
+        };
+        let mut flight = InFlight {
+            ring: &mut guard.0,
+            bufs: (0..reads.len()).map(|_| None).collect(),
+            count: 0,
+        };
+        let mut next = 0usize;
+        let mut finished = 0usize;
+        let mut ready: Vec<(usize, i32, AlignedBuf)> = Vec::with_capacity(self.depth);
+        while finished < reads.len() {
+            next = flight.fill(reads, next, self.depth, take)?;
+            match flight.ring.submit_and_wait(1) {
+                Ok(_) => {}
+                Err(e) if e.raw_os_error() == Some(libc::EINTR) => continue,
+                Err(e) => return Err(StoreError::io(reads[0].path, e)),
+            }
+            // Reaped entries are the kernel's no longer: out of `flight` before any of them is
+            // finished (an error while finishing one must not wait for the others again).
+            ready.clear();
+            let reaped: Vec<(u64, i32)> = flight
+                .ring
+                .completion()
+                .map(|c| (c.user_data(), c.result()))
+                .collect();
+            let mut unknown = false;
+            for (i, res) in reaped {
+                let i = i as usize;
+                match flight.bufs.get_mut(i).and_then(Option::take) {
+                    Some(buf) => {
+                        flight.count -= 1;
+                        ready.push((i, res, buf));
+                    }
+                    None => unknown = true,
+                }
+            }
+            if unknown {
+                return Err(StoreError::invalid("internal: unknown io_uring completion"));
+            }
+            // Keep the device busy while this thread finishes what came back.
+            next = flight.fill(reads, next, self.depth, take)?;
+            match flight.ring.submit() {
+                Ok(_) => {}
+                Err(e) if e.raw_os_error() == Some(libc::EINTR) => {}
+                Err(e) => return Err(StoreError::io(reads[0].path, e)),
+            }
+            for (i, res, mut buf) in ready.drain(..) {
+                let r = &reads[i];
+                if res < 0 {
+                    let errno = -res;
+                    if errno != libc::EINTR && errno != libc::EAGAIN {
+                        return Err(StoreError::io(
+                            r.path,
+                            std::io::Error::from_raw_os_error(errno),
+                        ));
+                    }
+                    // Interrupted: read it the plain way.
+                    buf = r.file.read_into(buf, r.offset, r.path)?;
+                } else {
+                    let got = res as usize;
+                    if got < r.len {
+                        if r.offset + got as u64 >= r.file.len {
+                            buf.as_mut_slice()[got..].fill(0); // past the end of the file
+                        } else {
+                            // A short read inside the file: read it again the plain way.
+                            buf = r.file.read_into(buf, r.offset, r.path)?;
+                        }
+                    }
+                }
+                finished += 1;
+                done(i, buf)?;
+            }
+        }
+        Ok(true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    fn file_with(bytes: &[u8]) -> tempfile::NamedTempFile {
+        let mut f = tempfile::NamedTempFile::new().expect("temp file");
+        f.write_all(bytes).expect("write");
+        f.flush().expect("flush");
+        f
+    }
+
+    #[test]
+    fn reads_every_range_with_zero_tail() {
+        let Some(ring) = ReadRing::new(4) else {
+            eprintln!("io_uring refused by this kernel: nothing to test");
+            return;
+        };
+        // Not a multiple of 4 KiB: the last read runs past the end.
+        let data: Vec<u8> = (0..(5 * 4096 + 123)).map(|i| (i * 7 % 251) as u8).collect();
+        let tmp = file_with(&data);
+        for direct in [false, true] {
+            let rf = ReadFile::open(tmp.path(), direct).expect("open");
+            let reads: Vec<RingRead<'_>> = (0..6)
+                .rev()
+                .map(|p| RingRead {
+                    file: &rf,
+                    path: tmp.path(),
+                    offset: p * 4096,
+                    len: 4096,
+                })
+                .collect();
+            let mut seen = vec![false; reads.len()];
+            let ok = ring
+                .read_all(
+                    &reads,
+                    &mut |i| AlignedBuf::new(reads[i].len),
+                    &mut |i, buf| {
+                        let off = reads[i].offset as usize;
+                        let want: Vec<u8> = (off..off + 4096)
+                            .map(|k| data.get(k).copied().unwrap_or(0))
+                            .collect();
+                        assert_eq!(buf.as_slice(), &want[..], "read {i} (direct {direct})");
+                        seen[i] = true;
+                        Ok(())
+                    },
+                )
+                .expect("read_all");
+            assert!(ok);
+            assert!(seen.iter().all(|&s| s));
+        }
+    }
+
+    #[test]
+    fn an_error_in_the_callback_drains_and_returns() {
+        let Some(ring) = ReadRing::new(8) else {
+            return;
+        };
+        let data = vec![1u8; 64 * 4096];
+        let tmp = file_with(&data);
+        let rf = ReadFile::open(tmp.path(), false).expect("open");
+        let reads: Vec<RingRead<'_>> = (0..64)
+            .map(|p| RingRead {
+                file: &rf,
+                path: tmp.path(),
+                offset: p * 4096,
+                len: 4096,
+            })
+            .collect();
+        let mut calls = 0;
+        let err = ring
+            .read_all(&reads, &mut |_| AlignedBuf::new(4096), &mut |_, _| {
+                calls += 1;
+                if calls == 3 {
+                    Err(StoreError::invalid("stop here"))
+                } else {
+                    Ok(())
+                }
+            })
+            .expect_err("the callback's error comes back");
+        assert!(err.to_string().contains("stop here"), "{err}");
+        // The ring is usable again (nothing left in flight).
+        let mut n = 0;
+        assert!(ring
+            .read_all(&reads[..5], &mut |_| AlignedBuf::new(4096), &mut |_, b| {
+                assert!(b.as_slice().iter().all(|&x| x == 1));
+                n += 1;
+                Ok(())
+            })
+            .expect("second plan"));
+        assert_eq!(n, 5);
+    }
+
+    #[test]
+    fn a_busy_ring_says_so() {
+        let Some(ring) = ReadRing::new(2) else {
+            return;
+        };
+        let _held = ring.ring.lock().expect("lock");
+        let tmp = file_with(&[0u8; 10]);
+        let rf = ReadFile::open(tmp.path(), false).expect("open");
+        let reads = [RingRead {
+            file: &rf,
+            path: tmp.path(),
+            offset: 0,
+            len: 10,
+        }];
+        let r = ring.read_all(&reads, &mut |_| AlignedBuf::new(10), &mut |_, _| Ok(()));
+        assert!(!r.expect("no error"));
+    }
+}
