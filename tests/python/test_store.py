@@ -220,10 +220,10 @@ def test_both_read_backends_give_the_same_values(tmp_path: Path) -> None:
     stores = {io: voxcast.open(path, io=io, cache_bytes="64K") for io in ("threads", "auto")}
     assert stores["threads"].io_backend == "threads"
     assert stores["auto"].io_backend in ("io_uring", "threads")
-    for st in stores.values():
+    for store in stores.values():
         for _ in range(2):  # the second pass mixes cached blocks with reads
-            np.testing.assert_array_equal(st[...], ref)
-            np.testing.assert_array_equal(st.slice("y", 7), ref[:, :, 7])
-            np.testing.assert_array_equal(st[2:5, 3:11, ::3, 5], ref[2:5, 3:11, ::3, 5])
+            np.testing.assert_array_equal(store[...], ref)
+            np.testing.assert_array_equal(store.slice("y", 7), ref[:, :, 7])
+            np.testing.assert_array_equal(store[2:5, 3:11, ::3, 5], ref[2:5, 3:11, ::3, 5])
     with pytest.raises(ValueError, match="io must be"):
         voxcast.open(path, io="aio")

@@ -235,6 +235,22 @@ mod tests {
         f
     }
 
+    /// One 4 KiB read per page index.
+    fn page_reads<'a>(
+        file: &'a ReadFile,
+        path: &'a Path,
+        pages: impl Iterator<Item = u64>,
+    ) -> Vec<RingRead<'a>> {
+        pages
+            .map(|p| RingRead {
+                file,
+                path,
+                offset: p * 4096,
+                len: 4096,
+            })
+            .collect()
+    }
+
     #[test]
     fn reads_every_range_with_zero_tail() {
         let Some(ring) = ReadRing::new(4) else {
@@ -246,15 +262,7 @@ mod tests {
         let tmp = file_with(&data);
         for direct in [false, true] {
             let rf = ReadFile::open(tmp.path(), direct).expect("open");
-            let reads: Vec<RingRead<'_>> = (0..6)
-                .rev()
-                .map(|p| RingRead {
-                    file: &rf,
-                    path: tmp.path(),
-                    offset: p * 4096,
-                    len: 4096,
-                })
-                .collect();
+            let reads = page_reads(&rf, tmp.path(), (0..6).rev());
             let mut seen = vec![false; reads.len()];
             let ok = ring
                 .read_all(
@@ -284,14 +292,7 @@ mod tests {
         let data = vec![1u8; 64 * 4096];
         let tmp = file_with(&data);
         let rf = ReadFile::open(tmp.path(), false).expect("open");
-        let reads: Vec<RingRead<'_>> = (0..64)
-            .map(|p| RingRead {
-                file: &rf,
-                path: tmp.path(),
-                offset: p * 4096,
-                len: 4096,
-            })
-            .collect();
+        let reads = page_reads(&rf, tmp.path(), 0..64);
         let mut calls = 0;
         let err = ring
             .read_all(&reads, &mut |_| AlignedBuf::new(4096), &mut |_, _| {
