@@ -227,3 +227,22 @@ def test_both_read_backends_give_the_same_values(tmp_path: Path) -> None:
             np.testing.assert_array_equal(store[2:5, 3:11, ::3, 5], ref[2:5, 3:11, ::3, 5])
     with pytest.raises(ValueError, match="io must be"):
         voxcast.open(path, io="aio")
+
+
+def test_concurrent_queries_on_one_store(tmp_path: Path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from voxcast import datasets
+
+    ref = datasets.time_varying((6, 16, 20, 24), dtype="uint8").read()
+    store = voxcast.convert(ref, tmp_path / "tv.zarr", layout="component", progress=False)
+    jobs = [(axis, a) for axis in ("t", "z", "y", "x") for a in range(0, 6, 2)] * 4
+
+    def one(job: tuple[str, int]) -> bool:
+        axis, a = job
+        j = store.axis_index(axis)
+        want = np.take(ref, a, axis=j)
+        return bool(np.array_equal(store.slice(axis, a), want))
+
+    with ThreadPoolExecutor(4) as ex:  # each plan gets its own ring (or reads through the pool)
+        assert all(ex.map(one, jobs))

@@ -308,8 +308,8 @@ impl IoPool {
         if backend == IoBackend::Uring {
             return Err(StoreError::invalid("io_uring is only available on Linux"));
         }
-        // With a ring the pool only scatters cached blocks and reads plans that find the ring
-        // busy: a few threads do.
+        // With rings the pool only scatters cached blocks (and reads where the kernel refuses
+        // one more ring): a few threads do.
         #[cfg(target_os = "linux")]
         let threads = if ring.is_some() {
             queue_depth.min(4)

@@ -1,4 +1,4 @@
-//! Positioned reads through one io_uring: a whole read plan submitted from one thread with
+//! Positioned reads through io_uring: a whole read plan submitted from one thread with
 //! `depth` reads in flight.
 //!
 //! Why: on a virtualised flash disk a 4 KiB O_DIRECT read is cheap for the device but not for
@@ -30,13 +30,16 @@ pub struct RingRead<'a> {
     pub len: usize,
 }
 
-/// An io_uring for reads, shared by a store's queries (one plan at a time: a query that finds
-/// it busy reads through the thread pool instead).
+/// io_uring instances for a store's reads: one per plan in progress, kept idle for the next
+/// (queries from several threads each get their own; a ring is a few pages of shared memory).
 #[derive(Debug)]
 pub struct ReadRing {
-    ring: Mutex<RingCell>,
+    idle: Mutex<Vec<RingCell>>,
     depth: usize,
 }
+
+/// Idle rings kept for reuse.
+const MAX_IDLE_RINGS: usize = 4;
 
 struct RingCell(IoUring);
 
@@ -51,6 +54,8 @@ struct InFlight<'r> {
     ring: &'r mut IoUring,
     bufs: Vec<Option<AlignedBuf>>,
     count: usize,
+    /// Set when the ring itself failed while reads were in flight: it must not be reused.
+    broken: bool,
 }
 
 impl InFlight<'_> {
@@ -69,6 +74,7 @@ impl InFlight<'_> {
                     }
                 }
                 self.count = 0;
+                self.broken = true;
                 return;
             }
             let done: Vec<u64> = self.ring.completion().map(|c| c.user_data()).collect();
@@ -127,32 +133,59 @@ impl ReadRing {
     /// kernels, seccomp filters, `kernel.io_uring_disabled`).
     pub fn new(depth: usize) -> Option<ReadRing> {
         let depth = depth.clamp(1, 256);
-        let ring = IoUring::new((depth as u32).next_power_of_two()).ok()?;
+        let first = Self::make(depth)?;
         Some(ReadRing {
-            ring: Mutex::new(RingCell(ring)),
+            idle: Mutex::new(vec![first]),
             depth,
         })
     }
 
+    fn make(depth: usize) -> Option<RingCell> {
+        IoUring::new((depth as u32).next_power_of_two())
+            .ok()
+            .map(RingCell)
+    }
+
     /// Reads every request (buffers from `take(i)`), calling `done(i, buffer)` on this thread as
     /// each completes, in completion order; bytes past the end of a file read as 0. Returns
-    /// `Ok(false)` without reading anything when another plan holds the ring.
+    /// `Ok(false)` without reading anything when no ring can be had (every idle one is in use
+    /// and the kernel refuses another): the caller reads another way.
     pub fn read_all(
         &self,
         reads: &[RingRead<'_>],
         take: &mut dyn FnMut(usize) -> AlignedBuf,
         done: &mut dyn FnMut(usize, AlignedBuf) -> Result<()>,
     ) -> Result<bool> {
-        let mut guard = match self.ring.try_lock() {
-            Ok(g) => g,
-            Err(std::sync::TryLockError::WouldBlock) => return Ok(false),
-            Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
+        let idle = self.idle.lock().unwrap_or_else(|p| p.into_inner()).pop();
+        let Some(mut cell) = idle.or_else(|| Self::make(self.depth)) else {
+            return Ok(false);
         };
         let mut flight = InFlight {
-            ring: &mut guard.0,
+            ring: &mut cell.0,
             bufs: (0..reads.len()).map(|_| None).collect(),
             count: 0,
+            broken: false,
         };
+        let result = self.run(&mut flight, reads, take, done);
+        flight.drain();
+        let broken = flight.broken;
+        drop(flight);
+        if !broken {
+            let mut idle = self.idle.lock().unwrap_or_else(|p| p.into_inner());
+            if idle.len() < MAX_IDLE_RINGS {
+                idle.push(cell);
+            }
+        }
+        result.map(|()| true)
+    }
+
+    fn run(
+        &self,
+        flight: &mut InFlight<'_>,
+        reads: &[RingRead<'_>],
+        take: &mut dyn FnMut(usize) -> AlignedBuf,
+        done: &mut dyn FnMut(usize, AlignedBuf) -> Result<()>,
+    ) -> Result<()> {
         let mut next = 0usize;
         let mut finished = 0usize;
         let mut ready: Vec<(usize, i32, AlignedBuf)> = Vec::with_capacity(self.depth);
@@ -219,7 +252,7 @@ impl ReadRing {
                 done(i, buf)?;
             }
         }
-        Ok(true)
+        Ok(())
     }
 }
 
@@ -318,20 +351,34 @@ mod tests {
     }
 
     #[test]
-    fn a_busy_ring_says_so() {
-        let Some(ring) = ReadRing::new(2) else {
+    fn plans_on_several_threads_each_get_a_ring() {
+        let Some(ring) = ReadRing::new(4) else {
             return;
         };
-        let _held = ring.ring.lock().expect("lock");
-        let tmp = file_with(&[0u8; 10]);
+        let data: Vec<u8> = (0..(32 * 4096)).map(|i| (i % 253) as u8).collect();
+        let tmp = file_with(&data);
         let rf = ReadFile::open(tmp.path(), false).expect("open");
-        let reads = [RingRead {
-            file: &rf,
-            path: tmp.path(),
-            offset: 0,
-            len: 10,
-        }];
-        let r = ring.read_all(&reads, &mut |_| AlignedBuf::new(10), &mut |_, _| Ok(()));
-        assert!(!r.expect("no error"));
+        let reads = page_reads(&rf, tmp.path(), 0..32);
+        std::thread::scope(|s| {
+            for _ in 0..3 {
+                s.spawn(|| {
+                    for _ in 0..20 {
+                        let mut n = 0;
+                        let used = ring
+                            .read_all(&reads, &mut |_| AlignedBuf::new(4096), &mut |i, b| {
+                                let off = i * 4096;
+                                assert_eq!(b.as_slice(), &data[off..off + 4096]);
+                                n += 1;
+                                Ok(())
+                            })
+                            .expect("plan");
+                        assert!(used, "another ring could be made");
+                        assert_eq!(n, 32);
+                    }
+                });
+            }
+        });
+        let idle = ring.idle.lock().expect("lock").len();
+        assert!((1..=MAX_IDLE_RINGS).contains(&idle), "{idle} idle rings");
     }
 }

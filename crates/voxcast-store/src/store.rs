@@ -400,7 +400,7 @@ impl Store {
 
     /// Step 4 of [`Store::read_many`] through the io_uring: the plan's reads from this thread,
     /// each finished as it completes, while the pool scatters the cached blocks. `Ok(false)`
-    /// when there is no ring or another plan holds it (the caller uses the thread pool).
+    /// when the store has no ring or the kernel refuses one more (the caller uses the pool).
     #[cfg(target_os = "linux")]
     fn read_through_ring(
         &self,
@@ -437,7 +437,7 @@ impl Store {
         let used = read?;
         cached?;
         if !used {
-            // The ring was busy: the caller reads (and scatters the cached blocks again, which
+            // No ring to be had: the caller reads (and scatters the cached blocks again, which
             // writes the same bytes).
             return Ok(false);
         }
