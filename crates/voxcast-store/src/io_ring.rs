@@ -79,8 +79,15 @@ impl InFlight<'_> {
             }
             let done: Vec<u64> = self.ring.completion().map(|c| c.user_data()).collect();
             for i in done {
-                self.bufs[i as usize] = None;
-                self.count -= 1;
+                // Only entries still in flight count (a stray completion must not underflow).
+                if self
+                    .bufs
+                    .get_mut(i as usize)
+                    .and_then(Option::take)
+                    .is_some()
+                {
+                    self.count -= 1;
+                }
             }
         }
     }
