@@ -522,14 +522,26 @@ class VoxcastReader(Reader):
 
     kind = "voxcast"
 
-    def __init__(self, name: str, path: Path, voxcast: Any, queue_depth: int | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        path: Path,
+        voxcast: Any,
+        queue_depth: int | None = None,
+        io: str = "auto",
+    ) -> None:
         super().__init__(name, path)
         self._voxcast = voxcast
         self.queue_depth = queue_depth
+        self.io_choice = io
         self.store: Any = None
 
     def open(self) -> None:
-        kwargs = {} if self.queue_depth is None else {"queue_depth": self.queue_depth}
+        kwargs: dict[str, Any] = (
+            {} if self.queue_depth is None else {"queue_depth": self.queue_depth}
+        )
+        if self.io_choice != "auto":
+            kwargs["io"] = self.io_choice
         self.store = self._voxcast.open(self.path, **kwargs)
 
     def reset(self) -> None:
@@ -558,6 +570,7 @@ class VoxcastReader(Reader):
     def describe(self) -> dict[str, Any]:
         out = super().describe()
         out["layout"] = str(getattr(self.store, "layout", self.name))
+        out["io_backend"] = getattr(self.store, "io_backend", None)
         params = getattr(self.store, "layout_params", None)
         out["layout_params"] = dict(params) if isinstance(params, dict) else params
         return out
@@ -1207,6 +1220,7 @@ def _open_readers(
     progress: bool,
     report: dict[str, Any],
     queue_depth: int | None = None,
+    io: str = "auto",
 ) -> list[Reader]:
     readers: list[Reader] = []
     skipped: dict[str, str] = report["skipped"]
@@ -1222,7 +1236,7 @@ def _open_readers(
                 try:
                     builds[layout] = build_voxcast_store(voxcast, workdir, volume, layout)
                     r: Reader = VoxcastReader(
-                        layout, Path(builds[layout]["path"]), voxcast, queue_depth
+                        layout, Path(builds[layout]["path"]), voxcast, queue_depth, io
                     )
                     r.open()
                     readers.append(r)
@@ -1272,6 +1286,7 @@ def run(
     progress: bool = True,
     cold: str = "auto",
     queue_depth: int | None = None,
+    io: str = "auto",
     odd_alphas: bool = False,
     command_line: Sequence[str] | None = None,
 ) -> dict[str, Any]:
@@ -1308,6 +1323,7 @@ def run(
             "keep": keep,
             "cold": cold,
             "queue_depth": queue_depth,
+            "io": io,
             "odd_alphas": odd_alphas,
         },
         "machine": common.machine_facts(
@@ -1319,7 +1335,7 @@ def run(
     }
     volume = ensure_volume(workdir, shape, progress=progress)
     report["volume"] = volume
-    readers = _open_readers(workdir, volume, layouts, peers, progress, report, queue_depth)
+    readers = _open_readers(workdir, volume, layouts, peers, progress, report, queue_depth, io)
     report["store_order"] = [r.name for r in readers]
     report["stores"] = {}
     for r in readers:
@@ -1484,6 +1500,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="reads in flight for voxcast stores (default: voxcast's)",
     )
     parser.add_argument(
+        "--io",
+        choices=("auto", "threads", "io_uring"),
+        default="auto",
+        help="how voxcast stores issue reads (default: io_uring where the kernel allows it)",
+    )
+    parser.add_argument(
         "--no-keep", action="store_true", help="delete volume and stores afterwards"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -1506,6 +1528,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         progress=not args.no_progress,
         cold=args.cold,
         queue_depth=args.queue_depth,
+        io=args.io,
         odd_alphas=args.odd_alphas,
         command_line=cmd,
     )
