@@ -12,7 +12,7 @@ use crate::error::{Result, StoreError};
 /// needs), allocated exactly: no alignment slack, so a one-page read holds one page.
 struct Pages {
     ptr: std::ptr::NonNull<u8>,
-    bytes: usize,
+    layout: std::alloc::Layout,
 }
 
 // SAFETY: `Pages` owns its allocation exclusively (like a `Box<[u8]>`).
@@ -21,45 +21,45 @@ unsafe impl Send for Pages {}
 unsafe impl Sync for Pages {}
 
 impl Pages {
-    fn layout(bytes: usize) -> std::alloc::Layout {
-        // `bytes` is a non-zero multiple of ALIGN (a power of two), so this cannot fail.
-        std::alloc::Layout::from_size_align(bytes, ALIGN)
-            .unwrap_or_else(|_| std::alloc::Layout::new::<[u8; ALIGN]>())
-    }
-
     /// At least `len` bytes (one page for `len` = 0).
     fn zeroed(len: usize) -> Pages {
         let bytes = len.max(1).div_ceil(ALIGN) * ALIGN;
-        let layout = Self::layout(bytes);
+        // Read sizes are bounded by the planner's `max_read`, far below isize::MAX.
+        let layout = std::alloc::Layout::from_size_align(bytes, ALIGN)
+            .unwrap_or_else(|_| std::alloc::handle_alloc_error(std::alloc::Layout::new::<u8>()));
         // SAFETY: the layout has a non-zero size.
         let raw = unsafe { std::alloc::alloc_zeroed(layout) };
         let Some(ptr) = std::ptr::NonNull::new(raw) else {
             std::alloc::handle_alloc_error(layout)
         };
-        Pages { ptr, bytes }
+        Pages { ptr, layout }
+    }
+
+    fn bytes(&self) -> usize {
+        self.layout.size()
     }
 
     fn as_slice(&self) -> &[u8] {
-        // SAFETY: `ptr` points to `bytes` initialised (zeroed, then written) bytes we own.
-        unsafe { std::slice::from_raw_parts(self.ptr.as_ptr(), self.bytes) }
+        // SAFETY: `ptr` points to `bytes()` initialised (zeroed, then written) bytes we own.
+        unsafe { std::slice::from_raw_parts(self.ptr.as_ptr(), self.bytes()) }
     }
 
     fn as_mut_slice(&mut self) -> &mut [u8] {
         // SAFETY: as above, and `&mut self` makes the access exclusive.
-        unsafe { std::slice::from_raw_parts_mut(self.ptr.as_ptr(), self.bytes) }
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.as_ptr(), self.bytes()) }
     }
 }
 
 impl Drop for Pages {
     fn drop(&mut self) {
         // SAFETY: allocated in `zeroed` with this very layout.
-        unsafe { std::alloc::dealloc(self.ptr.as_ptr(), Self::layout(self.bytes)) }
+        unsafe { std::alloc::dealloc(self.ptr.as_ptr(), self.layout) }
     }
 }
 
 impl std::fmt::Debug for Pages {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Pages({} bytes)", self.bytes)
+        write!(f, "Pages({} bytes)", self.bytes())
     }
 }
 
@@ -110,7 +110,7 @@ impl AlignedBuf {
     /// Bytes of memory this buffer holds (its length rounded up to its size class): what a
     /// cache holding it must charge.
     pub fn footprint(&self) -> usize {
-        self.storage.as_ref().map_or(0, |p| p.bytes)
+        self.storage.as_ref().map_or(0, |p| p.bytes())
     }
 }
 
@@ -168,7 +168,7 @@ impl BufferPool {
             let (lists, held) = &mut *free;
             let got = lists.get_mut(slot).and_then(Vec::pop);
             if let Some(p) = &got {
-                *held -= p.bytes;
+                *held -= p.bytes();
             }
             got
         };
@@ -180,14 +180,14 @@ impl BufferPool {
     }
 
     fn put(&self, pages: Pages) {
-        let slot = Self::slot(pages.bytes);
+        let slot = Self::slot(pages.bytes());
         let mut free = self.free.lock().unwrap_or_else(|p| p.into_inner());
         let (lists, held) = &mut *free;
-        if *held + pages.bytes <= self.max_bytes {
+        if *held + pages.bytes() <= self.max_bytes {
             if lists.len() <= slot {
                 lists.resize_with(slot + 1, Vec::new);
             }
-            *held += pages.bytes;
+            *held += pages.bytes();
             lists[slot].push(pages);
         }
     }
@@ -308,16 +308,17 @@ impl IoPool {
         if backend == IoBackend::Uring {
             return Err(StoreError::invalid("io_uring is only available on Linux"));
         }
+        #[cfg(target_os = "linux")]
+        let with_ring = ring.is_some();
+        #[cfg(not(target_os = "linux"))]
+        let with_ring = false;
         // With rings the pool only scatters cached blocks (and reads where the kernel refuses
         // one more ring): a few threads do.
-        #[cfg(target_os = "linux")]
-        let threads = if ring.is_some() {
+        let threads = if with_ring {
             queue_depth.min(4)
         } else {
             queue_depth
         };
-        #[cfg(not(target_os = "linux"))]
-        let threads = queue_depth;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("voxcast-io-{i}"))

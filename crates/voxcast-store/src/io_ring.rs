@@ -32,20 +32,102 @@ pub struct RingRead<'a> {
 
 /// io_uring instances for a store's reads: one per plan in progress, kept idle for the next
 /// (queries from several threads each get their own; a ring is a few pages of shared memory).
-#[derive(Debug)]
 pub struct ReadRing {
-    idle: Mutex<Vec<RingCell>>,
+    idle: Mutex<Vec<IoUring>>,
     depth: usize,
+}
+
+impl std::fmt::Debug for ReadRing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReadRing")
+            .field("depth", &self.depth)
+            .finish_non_exhaustive()
+    }
 }
 
 /// Idle rings kept for reuse.
 const MAX_IDLE_RINGS: usize = 4;
 
-struct RingCell(IoUring);
+impl ReadRing {
+    /// Rings with `depth` reads in flight, or `None` where the kernel refuses io_uring (old
+    /// kernels, seccomp filters, `kernel.io_uring_disabled`).
+    pub fn new(depth: usize) -> Option<ReadRing> {
+        let depth = depth.clamp(1, 256);
+        let first = Self::make(depth)?;
+        Some(ReadRing {
+            idle: Mutex::new(vec![first]),
+            depth,
+        })
+    }
 
-impl std::fmt::Debug for RingCell {
+    fn make(depth: usize) -> Option<IoUring> {
+        IoUring::new((depth as u32).next_power_of_two()).ok()
+    }
+
+    /// A ring for one plan (an idle one, or a new one); `None` when every idle ring is in use
+    /// and the kernel refuses another. It goes back to the idle list when dropped.
+    pub fn lease(&self) -> Option<RingLease<'_>> {
+        let idle = self.idle.lock().unwrap_or_else(|p| p.into_inner()).pop();
+        let ring = idle.or_else(|| Self::make(self.depth))?;
+        Some(RingLease {
+            owner: self,
+            ring: Some(ring),
+            broken: false,
+        })
+    }
+}
+
+/// One ring, held for the plans of one caller.
+pub struct RingLease<'a> {
+    owner: &'a ReadRing,
+    ring: Option<IoUring>,
+    /// The ring itself failed while reads were in flight: it must not be reused.
+    broken: bool,
+}
+
+impl std::fmt::Debug for RingLease<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("IoUring")
+        f.debug_struct("RingLease")
+            .field("broken", &self.broken)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Drop for RingLease<'_> {
+    fn drop(&mut self) {
+        if let (Some(ring), false) = (self.ring.take(), self.broken) {
+            let mut idle = self.owner.idle.lock().unwrap_or_else(|p| p.into_inner());
+            if idle.len() < MAX_IDLE_RINGS {
+                idle.push(ring);
+            }
+        }
+    }
+}
+
+impl RingLease<'_> {
+    /// Reads every request (buffers from `take(i)`), calling `done(i, buffer)` on this thread as
+    /// each completes, in completion order; bytes past the end of a file read as 0.
+    pub fn read_all(
+        &mut self,
+        reads: &[RingRead<'_>],
+        take: &mut dyn FnMut(usize) -> AlignedBuf,
+        done: &mut dyn FnMut(usize, AlignedBuf) -> Result<()>,
+    ) -> Result<()> {
+        let Some(ring) = self.ring.as_mut() else {
+            return Err(StoreError::invalid(
+                "internal: io_uring lease without a ring",
+            ));
+        };
+        let mut flight = InFlight {
+            ring,
+            bufs: (0..reads.len()).map(|_| None).collect(),
+            count: 0,
+            broken: false,
+        };
+        let result = run(&mut flight, reads, self.owner.depth, take, done);
+        flight.drain();
+        self.broken |= flight.broken;
+        result
     }
 }
 
@@ -54,43 +136,8 @@ struct InFlight<'r> {
     ring: &'r mut IoUring,
     bufs: Vec<Option<AlignedBuf>>,
     count: usize,
-    /// Set when the ring itself failed while reads were in flight: it must not be reused.
+    /// Set when the ring itself failed while reads were in flight.
     broken: bool,
-}
-
-impl InFlight<'_> {
-    /// Waits for every read in flight (their buffers must outlive the kernel's use of them).
-    fn drain(&mut self) {
-        while self.count > 0 {
-            if let Err(e) = self.ring.submit_and_wait(1) {
-                if e.raw_os_error() == Some(libc::EINTR) {
-                    continue;
-                }
-                // The ring itself failed: the kernel may still own buffers; leak them rather
-                // than free memory it could write to.
-                for b in self.bufs.iter_mut() {
-                    if let Some(b) = b.take() {
-                        std::mem::forget(b);
-                    }
-                }
-                self.count = 0;
-                self.broken = true;
-                return;
-            }
-            let done: Vec<u64> = self.ring.completion().map(|c| c.user_data()).collect();
-            for i in done {
-                // Only entries still in flight count (a stray completion must not underflow).
-                if self
-                    .bufs
-                    .get_mut(i as usize)
-                    .and_then(Option::take)
-                    .is_some()
-                {
-                    self.count -= 1;
-                }
-            }
-        }
-    }
 }
 
 impl InFlight<'_> {
@@ -127,6 +174,48 @@ impl InFlight<'_> {
         }
         Ok(next)
     }
+
+    /// Moves every completion out of the ring into `out` as (request, result, buffer): once
+    /// reaped, a buffer is the kernel's no longer. Stray completions (of no read in flight) are
+    /// skipped and reported by the return value.
+    fn reap(&mut self, out: &mut Vec<(usize, i32, AlignedBuf)>) -> bool {
+        let mut stray = false;
+        for c in self.ring.completion() {
+            let i = c.user_data() as usize;
+            match self.bufs.get_mut(i).and_then(Option::take) {
+                Some(buf) => {
+                    self.count -= 1;
+                    out.push((i, c.result(), buf));
+                }
+                None => stray = true,
+            }
+        }
+        stray
+    }
+
+    /// Waits for every read in flight (their buffers must outlive the kernel's use of them).
+    fn drain(&mut self) {
+        let mut reaped = Vec::new();
+        while self.count > 0 {
+            if let Err(e) = self.ring.submit_and_wait(1) {
+                if e.raw_os_error() == Some(libc::EINTR) {
+                    continue;
+                }
+                // The ring itself failed: the kernel may still own buffers; leak them rather
+                // than free memory it could write to.
+                for b in self.bufs.iter_mut() {
+                    if let Some(b) = b.take() {
+                        std::mem::forget(b);
+                    }
+                }
+                self.count = 0;
+                self.broken = true;
+                return;
+            }
+            self.reap(&mut reaped);
+            reaped.clear();
+        }
+    }
 }
 
 impl Drop for InFlight<'_> {
@@ -135,132 +224,62 @@ impl Drop for InFlight<'_> {
     }
 }
 
-impl ReadRing {
-    /// A ring with `depth` reads in flight, or `None` where the kernel refuses io_uring (old
-    /// kernels, seccomp filters, `kernel.io_uring_disabled`).
-    pub fn new(depth: usize) -> Option<ReadRing> {
-        let depth = depth.clamp(1, 256);
-        let first = Self::make(depth)?;
-        Some(ReadRing {
-            idle: Mutex::new(vec![first]),
-            depth,
-        })
-    }
-
-    fn make(depth: usize) -> Option<RingCell> {
-        IoUring::new((depth as u32).next_power_of_two())
-            .ok()
-            .map(RingCell)
-    }
-
-    /// Reads every request (buffers from `take(i)`), calling `done(i, buffer)` on this thread as
-    /// each completes, in completion order; bytes past the end of a file read as 0. Returns
-    /// `Ok(false)` without reading anything when no ring can be had (every idle one is in use
-    /// and the kernel refuses another): the caller reads another way.
-    pub fn read_all(
-        &self,
-        reads: &[RingRead<'_>],
-        take: &mut dyn FnMut(usize) -> AlignedBuf,
-        done: &mut dyn FnMut(usize, AlignedBuf) -> Result<()>,
-    ) -> Result<bool> {
-        let idle = self.idle.lock().unwrap_or_else(|p| p.into_inner()).pop();
-        let Some(mut cell) = idle.or_else(|| Self::make(self.depth)) else {
-            return Ok(false);
-        };
-        let mut flight = InFlight {
-            ring: &mut cell.0,
-            bufs: (0..reads.len()).map(|_| None).collect(),
-            count: 0,
-            broken: false,
-        };
-        let result = self.run(&mut flight, reads, take, done);
-        flight.drain();
-        let broken = flight.broken;
-        drop(flight);
-        if !broken {
-            let mut idle = self.idle.lock().unwrap_or_else(|p| p.into_inner());
-            if idle.len() < MAX_IDLE_RINGS {
-                idle.push(cell);
-            }
+/// The plan's loop: fill the queue, wait for one completion, reap, refill before finishing
+/// what came back (the device stays busy while this thread copies).
+fn run(
+    flight: &mut InFlight<'_>,
+    reads: &[RingRead<'_>],
+    depth: usize,
+    take: &mut dyn FnMut(usize) -> AlignedBuf,
+    done: &mut dyn FnMut(usize, AlignedBuf) -> Result<()>,
+) -> Result<()> {
+    let mut next = 0usize;
+    let mut finished = 0usize;
+    let mut ready: Vec<(usize, i32, AlignedBuf)> = Vec::with_capacity(depth);
+    while finished < reads.len() {
+        next = flight.fill(reads, next, depth, take)?;
+        match flight.ring.submit_and_wait(1) {
+            Ok(_) => {}
+            Err(e) if e.raw_os_error() == Some(libc::EINTR) => continue,
+            Err(e) => return Err(StoreError::io(reads[0].path, e)),
         }
-        result.map(|()| true)
-    }
-
-    fn run(
-        &self,
-        flight: &mut InFlight<'_>,
-        reads: &[RingRead<'_>],
-        take: &mut dyn FnMut(usize) -> AlignedBuf,
-        done: &mut dyn FnMut(usize, AlignedBuf) -> Result<()>,
-    ) -> Result<()> {
-        let mut next = 0usize;
-        let mut finished = 0usize;
-        let mut ready: Vec<(usize, i32, AlignedBuf)> = Vec::with_capacity(self.depth);
-        while finished < reads.len() {
-            next = flight.fill(reads, next, self.depth, take)?;
-            match flight.ring.submit_and_wait(1) {
-                Ok(_) => {}
-                Err(e) if e.raw_os_error() == Some(libc::EINTR) => continue,
-                Err(e) => return Err(StoreError::io(reads[0].path, e)),
-            }
-            // Reaped entries are the kernel's no longer: out of `flight` before any of them is
-            // finished (an error while finishing one must not wait for the others again).
-            ready.clear();
-            let reaped: Vec<(u64, i32)> = flight
-                .ring
-                .completion()
-                .map(|c| (c.user_data(), c.result()))
-                .collect();
-            let mut unknown = false;
-            for (i, res) in reaped {
-                let i = i as usize;
-                match flight.bufs.get_mut(i).and_then(Option::take) {
-                    Some(buf) => {
-                        flight.count -= 1;
-                        ready.push((i, res, buf));
+        if flight.reap(&mut ready) {
+            return Err(StoreError::invalid("internal: unknown io_uring completion"));
+        }
+        next = flight.fill(reads, next, depth, take)?;
+        match flight.ring.submit() {
+            Ok(_) => {}
+            Err(e) if e.raw_os_error() == Some(libc::EINTR) => {}
+            Err(e) => return Err(StoreError::io(reads[0].path, e)),
+        }
+        for (i, res, mut buf) in ready.drain(..) {
+            let r = &reads[i];
+            if res < 0 {
+                let errno = -res;
+                if errno != libc::EINTR && errno != libc::EAGAIN {
+                    return Err(StoreError::io(
+                        r.path,
+                        std::io::Error::from_raw_os_error(errno),
+                    ));
+                }
+                // Interrupted: read it the plain way.
+                buf = r.file.read_into(buf, r.offset, r.path)?;
+            } else {
+                let got = res as usize;
+                if got < r.len {
+                    if r.offset + got as u64 >= r.file.len {
+                        buf.as_mut_slice()[got..].fill(0); // past the end of the file
+                    } else {
+                        // A short read inside the file: read it again the plain way.
+                        buf = r.file.read_into(buf, r.offset, r.path)?;
                     }
-                    None => unknown = true,
                 }
             }
-            if unknown {
-                return Err(StoreError::invalid("internal: unknown io_uring completion"));
-            }
-            // Keep the device busy while this thread finishes what came back.
-            next = flight.fill(reads, next, self.depth, take)?;
-            match flight.ring.submit() {
-                Ok(_) => {}
-                Err(e) if e.raw_os_error() == Some(libc::EINTR) => {}
-                Err(e) => return Err(StoreError::io(reads[0].path, e)),
-            }
-            for (i, res, mut buf) in ready.drain(..) {
-                let r = &reads[i];
-                if res < 0 {
-                    let errno = -res;
-                    if errno != libc::EINTR && errno != libc::EAGAIN {
-                        return Err(StoreError::io(
-                            r.path,
-                            std::io::Error::from_raw_os_error(errno),
-                        ));
-                    }
-                    // Interrupted: read it the plain way.
-                    buf = r.file.read_into(buf, r.offset, r.path)?;
-                } else {
-                    let got = res as usize;
-                    if got < r.len {
-                        if r.offset + got as u64 >= r.file.len {
-                            buf.as_mut_slice()[got..].fill(0); // past the end of the file
-                        } else {
-                            // A short read inside the file: read it again the plain way.
-                            buf = r.file.read_into(buf, r.offset, r.path)?;
-                        }
-                    }
-                }
-                finished += 1;
-                done(i, buf)?;
-            }
+            finished += 1;
+            done(i, buf)?;
         }
-        Ok(())
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -305,6 +324,8 @@ mod tests {
             let reads = page_reads(&rf, tmp.path(), (0..6).rev());
             let mut seen = vec![false; reads.len()];
             let ok = ring
+                .lease()
+                .expect("a ring")
                 .read_all(
                     &reads,
                     &mut |i| AlignedBuf::new(reads[i].len),
@@ -318,6 +339,7 @@ mod tests {
                         Ok(())
                     },
                 )
+                .map(|()| true)
                 .expect("read_all");
             assert!(ok);
             assert!(seen.iter().all(|&s| s));
@@ -335,6 +357,8 @@ mod tests {
         let reads = page_reads(&rf, tmp.path(), 0..64);
         let mut calls = 0;
         let err = ring
+            .lease()
+            .expect("a ring")
             .read_all(&reads, &mut |_| AlignedBuf::new(4096), &mut |_, _| {
                 calls += 1;
                 if calls == 3 {
@@ -348,11 +372,14 @@ mod tests {
         // The ring is usable again (nothing left in flight).
         let mut n = 0;
         assert!(ring
+            .lease()
+            .expect("the ring is back")
             .read_all(&reads[..5], &mut |_| AlignedBuf::new(4096), &mut |_, b| {
                 assert!(b.as_slice().iter().all(|&x| x == 1));
                 n += 1;
                 Ok(())
             })
+            .map(|()| true)
             .expect("second plan"));
         assert_eq!(n, 5);
     }
@@ -371,7 +398,8 @@ mod tests {
                 s.spawn(|| {
                     for _ in 0..20 {
                         let mut n = 0;
-                        let used = ring
+                        let mut lease = ring.lease().expect("another ring could be made");
+                        lease
                             .read_all(&reads, &mut |_| AlignedBuf::new(4096), &mut |i, b| {
                                 let off = i * 4096;
                                 assert_eq!(b.as_slice(), &data[off..off + 4096]);
@@ -379,7 +407,6 @@ mod tests {
                                 Ok(())
                             })
                             .expect("plan");
-                        assert!(used, "another ring could be made");
                         assert_eq!(n, 32);
                     }
                 });

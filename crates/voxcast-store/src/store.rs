@@ -398,10 +398,10 @@ impl Store {
         self.read_many(&mut [(sel, out)])
     }
 
-    /// Step 4 of [`Store::read_many`] through the io_uring: the plan's reads from this thread,
-    /// each finished as it completes, while the pool scatters the cached blocks. `Ok(false)`
-    /// when the store has no ring or the kernel refuses one more (the caller uses the pool).
-    #[cfg(target_os = "linux")]
+    /// Step 4 of [`Store::read_many`] through io_uring: the plan's reads from this thread, each
+    /// finished as it completes, while the pool scatters the cached blocks. `Ok(false)`, with
+    /// nothing done, when the store has no ring or the kernel refuses one more (the caller then
+    /// uses the pool).
     fn read_through_ring(
         &self,
         reads: &[crate::plan::Read],
@@ -409,50 +409,37 @@ impl Store {
         finish: &(dyn Fn(&crate::plan::Read, AlignedBuf) -> Result<()> + Sync),
         scatter_cached: &(dyn Fn() -> Result<()> + Sync),
     ) -> Result<bool> {
-        let Some(ring) = &self.io.ring else {
-            return Ok(false);
-        };
-        if reads.is_empty() {
-            return Ok(false);
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = (reads, files, finish, scatter_cached);
+            Ok(false)
         }
-        let ring_reads: Vec<crate::io_ring::RingRead<'_>> = reads
-            .iter()
-            .map(|r| crate::io_ring::RingRead {
-                file: &files[r.file].file,
-                path: &files[r.file].path,
-                offset: r.offset,
-                len: r.len as usize,
-            })
-            .collect();
-        let (read, cached) = self.io.pool.join(
-            || {
-                ring.read_all(
-                    &ring_reads,
-                    &mut |i| self.buffers.take(reads[i].len as usize),
-                    &mut |i, buf| finish(&reads[i], buf),
-                )
-            },
-            scatter_cached,
-        );
-        let used = read?;
-        cached?;
-        if !used {
-            // No ring to be had: the caller reads (and scatters the cached blocks again, which
-            // writes the same bytes).
-            return Ok(false);
+        #[cfg(target_os = "linux")]
+        {
+            let Some(mut lease) = self.io.ring.as_ref().and_then(|r| r.lease()) else {
+                return Ok(false);
+            };
+            let ring_reads: Vec<crate::io_ring::RingRead<'_>> = reads
+                .iter()
+                .map(|r| crate::io_ring::RingRead {
+                    file: &files[r.file].file,
+                    path: &files[r.file].path,
+                    offset: r.offset,
+                    len: r.len as usize,
+                })
+                .collect();
+            let (read, cached) = self.io.pool.join(
+                || {
+                    lease.read_all(
+                        &ring_reads,
+                        &mut |i| self.buffers.take(reads[i].len as usize),
+                        &mut |i, buf| finish(&reads[i], buf),
+                    )
+                },
+                scatter_cached,
+            );
+            read.and(cached).map(|()| true)
         }
-        Ok(true)
-    }
-
-    #[cfg(not(target_os = "linux"))]
-    fn read_through_ring(
-        &self,
-        _reads: &[crate::plan::Read],
-        _files: &[Arc<Shard>],
-        _finish: &(dyn Fn(&crate::plan::Read, AlignedBuf) -> Result<()> + Sync),
-        _scatter_cached: &(dyn Fn() -> Result<()> + Sync),
-    ) -> Result<bool> {
-        Ok(false)
     }
 
     /// The I/O backend reads use: `"io_uring"` or `"threads"`.
