@@ -393,9 +393,12 @@ def _cold(st: Any, cold: common.ColdCache) -> None:
 
 
 def _cpu_secs() -> float:
-    """User + system CPU seconds of this process so far (all its threads)."""
-    t = os.times()
-    return t.user + t.system
+    """User + system CPU seconds of this process so far (all its threads).
+
+    `process_time` reads CLOCK_PROCESS_CPUTIME_ID (nanoseconds); `os.times` counts clock
+    ticks (10 ms), which reads 0.0 for the millisecond queries of a small run.
+    """
+    return time.process_time()
 
 
 def run_full(st: Any, ix: Any, level: float, cut: dict[str, float]) -> dict[str, Any]:
