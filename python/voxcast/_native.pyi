@@ -46,6 +46,18 @@ def cut_isosurface(
     read_only: bool = False,
     on_batch: Callable[[np.ndarray, np.ndarray, np.ndarray, int], None] | None = None,
 ) -> dict[str, Any]: ...
+def cut_isosurface_mesh(
+    store: NativeStore,
+    index: NativeIndex,
+    level: float,
+    cut: tuple[int, float] | None,
+    spacing_xyz: list[float],
+    origin_xyz: list[float],
+    *,
+    fetch_depth: int = 2,
+    min_batch_leaves: int = 256,
+    max_batch_leaves: int = 2048,
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], dict[str, Any]]: ...
 
 class NativeStore:
     def __init__(

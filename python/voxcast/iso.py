@@ -288,5 +288,55 @@ def _iter_isosurface(
 
 
 def isosurface(store: Any, level: float, **options: Any) -> Mesh:
-    """The whole isosurface of :func:`iter_isosurface` (same options) as one welded mesh."""
+    """The whole isosurface of :func:`iter_isosurface` (same options) as one welded mesh.
+
+    With an index and no ``callback``, the batches are appended to one mesh natively as the
+    query welds them (no list of batches, no concatenation: peak memory is the mesh plus a
+    batch); otherwise the batches are concatenated.
+    """
+    if options.get("callback") is None:
+        mesh = _indexed_mesh(store, level, **{k: v for k, v in options.items() if k != "callback"})
+        if mesh is not None:
+            return mesh
     return concatenate(list(iter_isosurface(store, level, **options)))
+
+
+def _indexed_mesh(
+    store: Any,
+    level: float,
+    *,
+    cut: dict[str, float] | None = None,
+    index: Any = "auto",
+    batch_planes: int = 32,
+    fetch_depth: int = 2,
+    batch_leaves: int = 2048,
+    min_batch_leaves: int = 256,
+) -> Mesh | None:
+    """The whole mesh of an index-driven query, or None when the query does not use an index
+    (the caller then concatenates the plane batches). Same checks as :func:`iter_isosurface`."""
+    del batch_planes  # only used without an index
+    if not np.isfinite(level):
+        raise ValueError(f"level must be a finite number, got {level!r}")
+    j, at, axes = _cut_plan(store, cut)
+    idx = _resolve_index(store, index)
+    if idx is None:
+        return None
+    vr = store.value_range
+    if vr is None or not vr[0] <= level <= vr[1]:
+        store._last_query = {"index": idx.kind, "faces": 0}
+        return Mesh()
+    sp = [store.spacing[a] for a in axes]
+    org = [store.origin[a] for a in axes]
+    (verts, normals, faces), stats = _native.cut_isosurface_mesh(
+        store._native,
+        idx._native,
+        float(level),
+        None if j is None else (j + (4 - store.ndim), float(at)),
+        [sp[2], sp[1], sp[0]],
+        [org[2], org[1], org[0]],
+        fetch_depth=int(fetch_depth),
+        min_batch_leaves=int(min_batch_leaves),
+        max_batch_leaves=int(batch_leaves),
+    )
+    store._last_query = dict(stats, index=idx.kind)
+    return Mesh(vertices=verts, faces=faces, normals=normals)

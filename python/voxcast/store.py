@@ -339,12 +339,21 @@ class Store:
         index: Any = "auto",
         fetch_depth: int = 2,
         batch_leaves: int = 2048,
+        min_batch_leaves: int = 256,
     ) -> Mesh:
-        """The whole isosurface as one welded mesh (see :meth:`iter_isosurface`)."""
+        """The whole isosurface as one welded mesh (see :meth:`iter_isosurface`). Through an
+        index, welding appends each batch to the one mesh (memory: the mesh, not the mesh plus
+        its batches); without one, the plane batches are concatenated."""
         from .iso import isosurface
 
         return isosurface(
-            self, level, cut=cut, index=index, fetch_depth=fetch_depth, batch_leaves=batch_leaves
+            self,
+            level,
+            cut=cut,
+            index=index,
+            fetch_depth=fetch_depth,
+            batch_leaves=batch_leaves,
+            min_batch_leaves=min_batch_leaves,
         )
 
     @property

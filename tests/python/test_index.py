@@ -223,6 +223,31 @@ def test_batches_stream_and_concatenate(stores: dict[str, voxcast.Store]) -> Non
     assert store.isosurface(120.5, cut={"x": 17.5}).num_faces == whole.num_faces
 
 
+@pytest.mark.parametrize("kind", [*KINDS, "component"])
+def test_whole_mesh_equals_the_concatenated_stream(
+    stores: dict[str, voxcast.Store], kind: str
+) -> None:
+    # isosurface() appends batches natively as they are welded; the streamed batches with the
+    # same parameters concatenate to exactly the same arrays.
+    store = stores[kind]
+    for cut in ({"t": 7.25}, {"z": 11}, {"y": 12.5}):
+        opts = dict(cut=cut, fetch_depth=3, batch_leaves=5, min_batch_leaves=1)
+        streamed = concatenate(list(store.iter_isosurface(120.5, **opts)))
+        batches = store.last_query["batches"]
+        whole = store.isosurface(120.5, **opts)
+        assert whole.num_faces > 0, cut
+        np.testing.assert_array_equal(whole.vertices, streamed.vertices)
+        np.testing.assert_array_equal(whole.normals, streamed.normals)
+        np.testing.assert_array_equal(whole.faces, streamed.faces)
+        q = store.last_query
+        assert q["index"] in KINDS and q["batches"] == batches > 1
+        assert q["faces"] == whole.num_faces and q["vertices"] == whole.num_vertices
+    # A callback still sees every batch (the streamed path).
+    seen: list[voxcast.MeshBatch] = []
+    with_cb = voxcast.iso.isosurface(store, 120.5, cut={"t": 7.25}, callback=seen.append)
+    assert len(seen) > 0 and sum(b.num_faces for b in seen) == with_cb.num_faces
+
+
 def test_level_outside_the_range_is_an_empty_mesh(stores: dict[str, voxcast.Store]) -> None:
     m = stores["ia"].isosurface(1e6, cut={"t": 3})
     assert m.num_faces == 0 and m.num_vertices == 0

@@ -384,6 +384,55 @@ pub fn cut_to_mesh(
     options: &CutOptions,
     on_batch: &mut dyn FnMut(CutBatch) -> Result<()>,
 ) -> Result<CutStats> {
+    run(store, index, level, cut, options, Sink::Batches(on_batch))
+}
+
+/// The whole mesh of a [`cut_to_mesh`] query: welding appends every batch to one mesh instead
+/// of handing batches out (no second copy of the mesh, no per-batch buffers). `after_batch` is
+/// called with the number of vertices so far after each batch; an error from it stops the
+/// query (e.g. an interrupt).
+pub fn cut_to_whole_mesh(
+    store: &Store,
+    index: &StoreIndex,
+    level: f32,
+    cut: Option<(usize, f64)>,
+    options: &CutOptions,
+    after_batch: &mut dyn FnMut(u64) -> Result<()>,
+) -> Result<(Mesh, CutStats)> {
+    let mut mesh = Mesh::default();
+    let stats = run(
+        store,
+        index,
+        level,
+        cut,
+        options,
+        Sink::Whole {
+            mesh: &mut mesh,
+            after_batch,
+        },
+    )?;
+    Ok((mesh, stats))
+}
+
+/// Where welded vertices and faces go.
+enum Sink<'a> {
+    /// A fresh [`CutBatch`] per batch, handed to the callback.
+    Batches(&'a mut dyn FnMut(CutBatch) -> Result<()>),
+    /// Appended to one mesh; the callback hears the vertex count after each batch.
+    Whole {
+        mesh: &'a mut Mesh,
+        after_batch: &'a mut dyn FnMut(u64) -> Result<()>,
+    },
+}
+
+fn run(
+    store: &Store,
+    index: &StoreIndex,
+    level: f32,
+    cut: Option<(usize, f64)>,
+    options: &CutOptions,
+    mut sink: Sink<'_>,
+) -> Result<CutStats> {
     let t0 = Instant::now();
     let (spacing, origin) = (options.spacing, options.origin);
     let cut = check_cut(index, cut)?;
@@ -479,17 +528,27 @@ pub fn cut_to_mesh(
                 continue;
             }
             let tm = Instant::now();
-            let mut out = CutBatch {
-                mesh: Mesh::default(),
-                first_vertex: next_id,
+            let first_vertex = next_id;
+            let mut batch = Mesh::default();
+            let batches = matches!(sink, Sink::Batches(_));
+            let out: &mut Mesh = match &mut sink {
+                Sink::Batches(_) => &mut batch,
+                Sink::Whole { mesh, .. } => mesh,
             };
-            // One allocation per output array (an upper bound: seam vertices merge).
+            // Batches: one allocation per output array (an upper bound: seam vertices merge);
+            // the whole mesh grows geometrically.
             let nv: usize = meshes.iter().map(|m| m.0.vertices.len()).sum();
-            out.mesh.vertices.reserve_exact(nv);
-            out.mesh.normals.reserve_exact(nv);
-            out.mesh
-                .faces
-                .reserve_exact(meshes.iter().map(|m| m.0.faces.len()).sum());
+            let nf: usize = meshes.iter().map(|m| m.0.faces.len()).sum();
+            if batches {
+                out.vertices.reserve_exact(nv);
+                out.normals.reserve_exact(nv);
+                out.faces.reserve_exact(nf);
+            } else {
+                out.vertices.reserve(nv);
+                out.normals.reserve(nv);
+                out.faces.reserve(nf);
+            }
+            let faces_before = out.faces.len();
             for (f, (m, (keys, shared))) in leaves.iter().zip(&meshes) {
                 let shift = [
                     f.origin[2] as f32 * spacing[0] + origin[0],
@@ -504,10 +563,9 @@ pub fn cut_to_mesh(
                     }
                     let mut fresh = || {
                         let p = m.vertices[v];
-                        out.mesh
-                            .vertices
+                        out.vertices
                             .push([p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]]);
-                        out.mesh.normals.push(m.normals[v]);
+                        out.normals.push(m.normals[v]);
                         next_id += 1;
                         (next_id - 1) as u32
                     };
@@ -536,18 +594,27 @@ pub fn cut_to_mesh(
                         }
                     });
                 }
-                out.mesh.faces.extend(
+                out.faces.extend(
                     m.faces
                         .iter()
                         .map(|t| [ids[t[0] as usize], ids[t[1] as usize], ids[t[2] as usize]]),
                 );
                 stats.seam_peak_entries = stats.seam_peak_entries.max(seam.len() as u64);
             }
-            stats.vertices += out.mesh.vertices.len() as u64;
-            stats.faces += out.mesh.faces.len() as u64;
+            let new_faces = (out.faces.len() - faces_before) as u64;
+            stats.vertices = next_id;
+            stats.faces += new_faces;
             stats.mesh_secs += triangulate_secs + tm.elapsed().as_secs_f64();
-            if !out.mesh.faces.is_empty() || !out.mesh.vertices.is_empty() {
-                on_batch(out)?;
+            match &mut sink {
+                Sink::Batches(on_batch) => {
+                    if !batch.faces.is_empty() || !batch.vertices.is_empty() {
+                        on_batch(CutBatch {
+                            mesh: batch,
+                            first_vertex,
+                        })?;
+                    }
+                }
+                Sink::Whole { after_batch, .. } => after_batch(next_id)?,
             }
         }
         stats.seam_entries_left = seam.len() as u64;
@@ -868,12 +935,37 @@ mod tests {
                         &mut |b| {
                             assert_eq!(b.first_vertex as usize, got.vertices.len());
                             got.vertices.extend(b.mesh.vertices);
+                            got.normals.extend(b.mesh.normals);
                             got.faces.extend(b.mesh.faces);
                             Ok(())
                         },
                     )
                     .unwrap();
                     let what = format!("{} cut {axis}={at} depth {depth}", kind.name());
+                    // The whole-mesh form is the concatenated batches, exactly; its callback
+                    // hears the vertex count after each batch.
+                    let mut ticks = Vec::new();
+                    let (whole, whole_stats) = cut_to_whole_mesh(
+                        &store,
+                        &index,
+                        100.5,
+                        Some((axis, at)),
+                        &options,
+                        &mut |n| {
+                            ticks.push(n);
+                            Ok(())
+                        },
+                    )
+                    .unwrap();
+                    assert_eq!(whole.vertices, got.vertices, "{what}");
+                    assert_eq!(whole.normals, got.normals, "{what}");
+                    assert_eq!(whole.faces, got.faces, "{what}");
+                    assert_eq!(ticks.len() as u64, whole_stats.batches, "{what}");
+                    assert_eq!(
+                        ticks.last().copied().unwrap_or(0),
+                        whole.vertices.len() as u64
+                    );
+                    assert_eq!(whole_stats.faces, stats.faces, "{what}");
                     // Welding drops every entry once its last leaf used it (exact counts),
                     // and holds only part of them at any time.
                     assert_eq!(stats.seam_entries_left, 0, "{what}");
@@ -966,6 +1058,19 @@ mod tests {
         });
         assert!(matches!(refused, Err(StoreError::InvalidArgument(m)) if m == "enough"));
         assert_eq!(seen, 2);
+        // The whole-mesh form stops the same way (an interrupt between batches).
+        let mut ticks = 0;
+        let stopped =
+            cut_to_whole_mesh(&store, &index, 100.5, Some((0, 1.0)), &options, &mut |_| {
+                ticks += 1;
+                if ticks == 2 {
+                    Err(StoreError::invalid("interrupted"))
+                } else {
+                    Ok(())
+                }
+            });
+        assert!(matches!(stopped, Err(StoreError::InvalidArgument(m)) if m == "interrupted"));
+        assert_eq!(ticks, 2);
         let read_only = CutOptions {
             read_only: true,
             ..options

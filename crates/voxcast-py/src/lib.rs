@@ -19,7 +19,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use voxcast_grid::AxisSelection;
 use voxcast_index::store_index::{plan_regions, IndexKind, RegionSpec, StoreIndex};
-use voxcast_iso::cut_to_mesh::{cut_to_mesh, CutBatch, CutOptions};
+use voxcast_iso::cut_to_mesh::{cut_to_mesh, cut_to_whole_mesh, CutBatch, CutOptions, CutStats};
 use voxcast_store::calibrate::{calibrate as run_calibration, CalibrateOptions};
 use voxcast_store::io::IoBackend;
 use voxcast_store::layout::tuned::TunedOptions;
@@ -828,29 +828,88 @@ fn cut_isosurface<'py>(
         origin: origin_xyz,
         ..Default::default()
     };
+    let stats = run_cut(py, store, index, level, cut, &options, |py, b| {
+        let Some(cb) = &on_batch else { return Ok(()) };
+        let (v, n, f) = mesh_to_py(py, b.mesh)?;
+        cb.call1(py, (v, n, f, b.first_vertex)).map(|_| ())
+    })?;
+    cut_stats_to_py(py, &stats)
+}
+
+/// The whole mesh of an index-driven isosurface query as `((vertices, normals, faces), stats)`.
+/// Welding appends every batch to one mesh (`cut_to_whole_mesh`), so there is no per-batch
+/// handover and no concatenation afterwards (peak memory: the mesh, not twice the mesh). Between batches it checks for signals (Ctrl-C stops it with
+/// `KeyboardInterrupt` when called from the main thread).
+#[pyfunction]
+#[pyo3(signature = (store, index, level, cut, spacing_xyz, origin_xyz, *, fetch_depth=2, min_batch_leaves=256, max_batch_leaves=2048))]
+#[allow(clippy::too_many_arguments)]
+fn cut_isosurface_mesh<'py>(
+    py: Python<'py>,
+    store: &NativeStore,
+    index: &NativeIndex,
+    level: f32,
+    cut: Option<(usize, f64)>,
+    spacing_xyz: [f32; 3],
+    origin_xyz: [f32; 3],
+    fetch_depth: usize,
+    min_batch_leaves: usize,
+    max_batch_leaves: usize,
+) -> PyResult<(MeshArrays<'py>, Bound<'py, PyDict>)> {
+    let options = CutOptions {
+        fetch_depth,
+        min_batch_leaves,
+        max_batch_leaves,
+        spacing: spacing_xyz,
+        origin: origin_xyz,
+        ..Default::default()
+    };
+    let (s, ix) = (&store.inner, &index.inner);
+    let mut interrupt: Option<PyErr> = None;
+    let result = py.detach(|| {
+        let mut after_batch = |_vertices: u64| -> voxcast_store::Result<()> {
+            Python::attach(|py| py.check_signals()).map_err(|e| {
+                interrupt = Some(e);
+                StoreError::invalid("interrupted")
+            })
+        };
+        cut_to_whole_mesh(s, ix, level, cut, &options, &mut after_batch)
+    });
+    if let Some(e) = interrupt {
+        return Err(e);
+    }
+    let (whole, stats) = result.map_err(to_py)?;
+    Ok((mesh_to_py(py, whole)?, cut_stats_to_py(py, &stats)?))
+}
+
+/// Runs `cut_to_mesh` without the GIL, handing each batch to `deliver` with the GIL held; an
+/// error from `deliver` stops the query and is the one returned.
+fn run_cut(
+    py: Python<'_>,
+    store: &NativeStore,
+    index: &NativeIndex,
+    level: f32,
+    cut: Option<(usize, f64)>,
+    options: &CutOptions,
+    mut deliver: impl FnMut(Python<'_>, CutBatch) -> PyResult<()> + Send,
+) -> PyResult<CutStats> {
     let (s, ix) = (&store.inner, &index.inner);
     let mut callback_error: Option<PyErr> = None;
     let stats = py.detach(|| {
-        let mut deliver = |b: CutBatch| -> voxcast_store::Result<()> {
-            let Some(cb) = &on_batch else { return Ok(()) };
-            Python::attach(|py| {
-                let r = mesh_to_py(py, b.mesh)
-                    .and_then(|(v, n, f)| cb.call1(py, (v, n, f, b.first_vertex)).map(|_| ()));
-                match r {
-                    Ok(()) => Ok(()),
-                    Err(e) => {
-                        callback_error = Some(e);
-                        Err(StoreError::invalid("stopped by the batch callback"))
-                    }
-                }
+        let mut on_batch = |b: CutBatch| -> voxcast_store::Result<()> {
+            Python::attach(|py| deliver(py, b)).map_err(|e| {
+                callback_error = Some(e);
+                StoreError::invalid("stopped by the batch callback")
             })
         };
-        cut_to_mesh(s, ix, level, cut, &options, &mut deliver)
+        cut_to_mesh(s, ix, level, cut, options, &mut on_batch)
     });
     if let Some(e) = callback_error {
         return Err(e);
     }
-    let st = stats.map_err(to_py)?;
+    stats.map_err(to_py)
+}
+
+fn cut_stats_to_py<'py>(py: Python<'py>, st: &CutStats) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("visited_nodes", st.visited_nodes)?;
     d.set_item("active_leaves", st.active_leaves)?;
@@ -895,5 +954,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(build_index, m)?)?;
     m.add_function(wrap_pyfunction!(load_index, m)?)?;
     m.add_function(wrap_pyfunction!(cut_isosurface, m)?)?;
+    m.add_function(wrap_pyfunction!(cut_isosurface_mesh, m)?)?;
     Ok(())
 }

@@ -402,18 +402,24 @@ def _cpu_secs() -> float:
 
 
 def run_full(st: Any, ix: Any, level: float, cut: dict[str, float]) -> dict[str, Any]:
+    """One streamed query (`iter_isosurface`, the form a viewer uses): batches are counted and
+    dropped, so the times are the query's own, without assembling one mesh afterwards."""
+    from voxcast.iso import iter_isosurface
+
     c0 = _cpu_secs()
     t0 = time.perf_counter()
-    mesh = st.isosurface(
-        level, cut=cut, index=ix, fetch_depth=FETCH_DEPTH, batch_leaves=BATCH_LEAVES
-    )
+    faces = 0
+    for batch in iter_isosurface(
+        st, level, cut=cut, index=ix, fetch_depth=FETCH_DEPTH, batch_leaves=BATCH_LEAVES
+    ):
+        faces += int(batch.num_faces)
     wall = time.perf_counter() - t0
     cpu = _cpu_secs() - c0
     q = dict(st.last_query or {})
     q["wall_secs"] = wall
     q["cpu_secs"] = cpu
-    q["mesh_faces"] = int(mesh.num_faces)
-    q.setdefault("faces", int(mesh.num_faces))
+    q["mesh_faces"] = faces
+    q.setdefault("faces", faces)
     return q
 
 
@@ -1000,7 +1006,9 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
         f"- Cold cache before every run: `{o['cold']}` on the store's files + block cache "
         f"cleared; {o['repeats']} repeats (medians); stores opened with cache {o['cache_bytes']}, "
         f"direct I/O {o['direct']}, max_gap {o['max_gap']}; fetch_depth {o['fetch_depth']}, "
-        f"batch_leaves {o['batch_leaves']}; leaf {o['leaf']}, IA max_steps {o['max_steps']}"
+        f"batch_leaves {o['batch_leaves']}; leaf {o['leaf']}, IA max_steps {o['max_steps']}; "
+        "full queries streamed (`iter_isosurface`, batches counted and dropped), read-only runs "
+        "the same traversal and reads without triangulation"
     )
     L.append(
         f"- Runtime: {report['runtime_secs'] / 60:.1f} min; face-count mismatches vs "
