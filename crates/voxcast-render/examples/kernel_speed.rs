@@ -9,7 +9,8 @@
 //! opacity ramp (white) instead, e.g. the render benchmark's data sets saved with
 //! `voxcast.datasets.aneurism(256).tofile(...)`. For the kernel-only table, `MODE=whole` gives
 //! every tile one range over the whole ray (the reference mode's lists), `REFINE=0` turns
-//! refining off and `ERT=2` early termination (any threshold above 1).
+//! refining off, `ERT=2` early termination (any threshold above 1), `LIST=8` makes the lists
+//! over 8³-cell nodes instead of 16³ and `K=4` overrides the approximation's k.
 //!
 //! Defaults: 256³ `u8` Marschner–Lobb, 512×512, opacity ramp 0 → 0.2 over values 100–255,
 //! 8³ leaves, sample distance 1 voxel, early termination at 0.99, approximation + refining,
@@ -193,7 +194,8 @@ fn main() -> Result<(), Box<dyn Error>> {
             let rays = camera(n, view, views, ortho).ray_gen(size, size)?;
             let wfv = renderer.world_from_voxel;
             // The renderer's defaults: lists over 16³-cell nodes, refining with the leaf bitmap.
-            let list_level = (16 / leaf.min(16)).trailing_zeros() as usize;
+            let list_cells: usize = std::env::var("LIST").map_or(Ok(16), |v| v.parse())?;
+            let list_level = (list_cells / leaf.min(list_cells)).trailing_zeros() as usize;
             let list_side = renderer.tree.leaf_size << list_level;
             let k = choose_k(
                 &rays,
@@ -203,6 +205,7 @@ fn main() -> Result<(), Box<dyn Error>> {
                 voxcast_render::frame::MAX_K,
             )
             .unwrap_or(1);
+            let k: usize = std::env::var("K").map_or(Ok(k), |v| v.parse())?;
             let mode = if std::env::var("MODE").is_ok_and(|m| m == "whole") {
                 ListMode::Whole
             } else {
