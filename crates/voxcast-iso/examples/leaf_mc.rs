@@ -1,7 +1,7 @@
 //! Cut-query triangulation cost: a raw `u8` volume cut into leaf boxes (cells of `LEAF`³ plus
 //! the halo a cut query reads: one sample below, two above), each triangulated on its own with
 //! `block_cells_to_mesh`, on one thread, against `volume_to_mesh` of the whole volume on one
-//! thread. `cargo run --release -p voxcast-iso --example leaf_mc -- FILE.raw NZ NY NX LEVEL [LEAF]`
+//! thread (`REPS` runs, default 3; min and median at the end). `cargo run --release -p voxcast-iso --example leaf_mc -- FILE.raw NZ NY NX LEVEL [LEAF]`
 
 use std::time::Instant;
 
@@ -12,7 +12,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let level: f32 = a[4].parse()?;
     let leaf: usize = a.get(5).map_or(Ok(16), |s| s.parse())?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    for rep in 0..3 {
+    let reps: usize = std::env::var("REPS").map_or(Ok(3), |v| v.parse())?;
+    let (mut whole_ms, mut leaf_ms) = (Vec::new(), Vec::new());
+    for rep in 0..reps {
         let t = Instant::now();
         let whole = pool.install(|| voxcast_iso::volume_to_mesh(&data, shape, level, [1.0; 3]))?;
         let whole_secs = t.elapsed().as_secs_f64();
@@ -54,6 +56,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             leaf_secs * 1e3,
             leaf_secs / whole_secs
         );
+        whole_ms.push(whole_secs * 1e3);
+        leaf_ms.push(leaf_secs * 1e3);
     }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        (v[0], v[v.len() / 2])
+    };
+    let ((w0, w1), (l0, l1)) = (med(&mut whole_ms), med(&mut leaf_ms));
+    println!("min / median ms: whole {w0:.0} / {w1:.0}, leaf boxes {l0:.0} / {l1:.0}");
     Ok(())
 }

@@ -121,6 +121,7 @@ fn centroid(mesh: &mut Mesh, ids: &[u32], record_keys: bool) -> u32 {
 const NONE: u32 = u32::MAX;
 
 /// Eight mask bytes at `i` as one word (callers check `i + 8 <= len`).
+#[cfg(test)]
 #[inline]
 fn word(m: &[u8], i: usize) -> u64 {
     let mut b = [0u8; 8];
@@ -129,6 +130,7 @@ fn word(m: &[u8], i: usize) -> u64 {
 }
 
 /// True when bytes `i..=i+8` of `row` are all equal (no x-crossing among them).
+#[cfg(test)]
 #[inline]
 fn flat9(row: &[u8], i: usize) -> bool {
     let w = word(row, i);
@@ -220,6 +222,7 @@ impl<T: Sample> Extractor<'_, T> {
     }
 
     /// Above-the-level flags of plane `z` into `out`, one byte per sample.
+    #[cfg(test)]
     fn mask(&self, z: usize, out: &mut [u8]) {
         let n = self.vol.ny * self.vol.nx;
         for (o, v) in out.iter_mut().zip(&self.vol.data[z * n..(z + 1) * n]) {
@@ -228,6 +231,7 @@ impl<T: Sample> Extractor<'_, T> {
     }
 
     /// x/y-edge vertices of plane `z` (mask `m`) into `ex` (ny·(nx−1)) and `ey` ((ny−1)·nx).
+    #[cfg(test)]
     fn plane_edges(&self, mesh: &mut Mesh, z: usize, m: &[u8], ex: &mut [u32], ey: &mut [u32]) {
         let nx = self.vol.nx;
         // Only the edges of the cubes being triangulated: x-edges x in [cx0, cx1) on rows
@@ -268,8 +272,10 @@ impl<T: Sample> Extractor<'_, T> {
         }
     }
 
-    /// Marching cubes over layers `z0..z1` on the calling thread, one cube at a time (the
-    /// reference path: [`block_to_mesh`] uses it for its edge keys).
+    /// Marching cubes over layers `z0..z1` on the calling thread, one cube at a time: the
+    /// plain reference [`Extractor::block_sweep`] is checked against (same output, bit for
+    /// bit).
+    #[cfg(test)]
     fn slab(&self, z0: usize, z1: usize) -> Mesh {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
         let mut mesh = Mesh::default();
@@ -380,6 +386,227 @@ impl<T: Sample> Extractor<'_, T> {
     }
 }
 
+/// Bits `x` in `[lo, hi)` of a row of `rw` mask words.
+fn bit_range(rw: usize, lo: usize, hi: usize) -> Vec<u64> {
+    (0..rw)
+        .map(|w| {
+            let base = w * 64;
+            let (from, to) = (
+                lo.saturating_sub(base).min(64),
+                hi.saturating_sub(base).min(64),
+            );
+            match to - from.min(to) {
+                0 => 0,
+                64 => u64::MAX,
+                n => ((1u64 << n) - 1) << from,
+            }
+        })
+        .collect()
+}
+
+impl<T: Sample> Extractor<'_, T> {
+    /// Above-the-level bits of rows `cells_y.0 ..= cells_y.1` of plane `z` into `out` (`rw`
+    /// words per row).
+    fn block_bits(&self, z: usize, rw: usize, out: &mut [u64]) {
+        let (ny, nx) = (self.vol.ny, self.vol.nx);
+        let (cy0, cy1) = self.cells_y;
+        for (r, y) in (cy0..=cy1).enumerate() {
+            let at = (z * ny + y) * nx;
+            mask_row(
+                &self.vol.data[at..at + nx],
+                self.level,
+                &mut out[r * rw..(r + 1) * rw],
+            );
+        }
+    }
+
+    /// The x- and y-edge vertices of plane `z` (bits from [`Extractor::block_bits`]) in
+    /// [`Extractor::plane_edges`]' order, and each row's first x-edge and y-edge vertex id.
+    #[allow(clippy::too_many_arguments)]
+    fn block_plane_edges(
+        &self,
+        mesh: &mut Mesh,
+        z: usize,
+        bits: &[u64],
+        rw: usize,
+        x_edges: &[u64],
+        columns: &[u64],
+        xbase: &mut [u32],
+        ybase: &mut [u32],
+    ) {
+        let (cy0, rows) = (self.cells_y.0, xbase.len());
+        for r in 0..rows {
+            let row = &bits[r * rw..(r + 1) * rw];
+            xbase[r] = mesh.vertices.len() as u32;
+            for w in 0..rw {
+                let mut c = (row[w] ^ shr1(row, w)) & x_edges[w];
+                while c != 0 {
+                    let x = w * 64 + c.trailing_zeros() as usize;
+                    c &= c - 1;
+                    self.vertex(mesh, [z, cy0 + r, x], 0);
+                }
+            }
+            if r + 1 < rows {
+                let next = &bits[(r + 1) * rw..(r + 2) * rw];
+                ybase[r] = mesh.vertices.len() as u32;
+                for w in 0..rw {
+                    let mut c = (row[w] ^ next[w]) & columns[w];
+                    while c != 0 {
+                        let x = w * 64 + c.trailing_zeros() as usize;
+                        c &= c - 1;
+                        self.vertex(mesh, [z, cy0 + r, x], 1);
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`Extractor::slab`] from bit masks, 64 samples per word: the same vertices, normals,
+    /// edge keys and faces in the same order (a test checks it bit for bit), for a fraction of
+    /// the classification cost. Vertex ids are ranks: a row's crossings of one kind are
+    /// numbered in x order from the row's first id, so a cube finds its edges' ids by
+    /// counting, as [`Sweep::layer_cubes`] does, without id arrays.
+    fn block_sweep(&self, z0: usize, z1: usize) -> Mesh {
+        let nx = self.vol.nx;
+        let (cy0, cy1) = self.cells_y;
+        let (cx0, cx1) = self.cells_x;
+        let rw = nx.div_ceil(64);
+        let rows = cy1 - cy0 + 1;
+        // x-edges and cubes at x in [cx0, cx1); y- and z-edges at x in [cx0, cx1].
+        let x_edges = bit_range(rw, cx0, cx1);
+        let columns = bit_range(rw, cx0, cx1 + 1);
+        let mut mesh = Mesh::default();
+        let (mut bits0, mut bits1) = (vec![0u64; rows * rw], vec![0u64; rows * rw]);
+        let (mut xb0, mut xb1) = (vec![0u32; rows], vec![0u32; rows]);
+        let (mut yb0, mut yb1) = (vec![0u32; rows], vec![0u32; rows]);
+        let mut zb = vec![0u32; rows];
+        self.block_bits(z0, rw, &mut bits0);
+        self.block_plane_edges(
+            &mut mesh, z0, &bits0, rw, &x_edges, &columns, &mut xb0, &mut yb0,
+        );
+        let flat = flat_table();
+        for z in z0..z1 {
+            if z == z0 + 1 {
+                // Reserve for the whole block from the first layer's output (as `slab`).
+                let layers = z1 - z0;
+                mesh.vertices.reserve(mesh.vertices.len() * layers * 5 / 4);
+                mesh.normals
+                    .reserve(mesh.vertices.capacity().saturating_sub(mesh.normals.len()));
+                if self.record_keys {
+                    mesh.edge_keys.reserve(
+                        mesh.vertices
+                            .capacity()
+                            .saturating_sub(mesh.edge_keys.len()),
+                    );
+                }
+                mesh.faces.reserve(mesh.faces.len() * layers * 5 / 4);
+            }
+            self.block_bits(z + 1, rw, &mut bits1);
+            self.block_plane_edges(
+                &mut mesh,
+                z + 1,
+                &bits1,
+                rw,
+                &x_edges,
+                &columns,
+                &mut xb1,
+                &mut yb1,
+            );
+            // Vertical edges of this layer's cubes.
+            for (r, base) in zb.iter_mut().enumerate() {
+                *base = mesh.vertices.len() as u32;
+                for w in 0..rw {
+                    let mut c = (bits0[r * rw + w] ^ bits1[r * rw + w]) & columns[w];
+                    while c != 0 {
+                        let x = w * 64 + c.trailing_zeros() as usize;
+                        c &= c - 1;
+                        self.vertex(&mut mesh, [z, cy0 + r, x], 2);
+                    }
+                }
+            }
+            for r in 0..rows - 1 {
+                let (a, b) = (
+                    &bits0[r * rw..(r + 1) * rw],
+                    &bits0[(r + 1) * rw..(r + 2) * rw],
+                );
+                let (c, d) = (
+                    &bits1[r * rw..(r + 1) * rw],
+                    &bits1[(r + 1) * rw..(r + 2) * rw],
+                );
+                // Per mask (the order of `edge_mask`): the id of its next crossing edge.
+                let mut next = [
+                    xb0[r],
+                    xb0[r + 1],
+                    xb1[r],
+                    xb1[r + 1],
+                    yb0[r],
+                    yb1[r],
+                    zb[r],
+                    zb[r + 1],
+                ];
+                for w in 0..rw {
+                    let (a0, a1, b0, b1) = (a[w], shr1(a, w), b[w], shr1(b, w));
+                    let (c0, c1, d0, d1) = (c[w], shr1(c, w), d[w], shr1(d, w));
+                    let all = a0 & a1 & b0 & b1 & c0 & c1 & d0 & d1;
+                    let any = a0 | a1 | b0 | b1 | c0 | c1 | d0 | d1;
+                    let mut act = any & !all & x_edges[w];
+                    if act == 0 {
+                        continue;
+                    }
+                    let masks = [
+                        a0 ^ a1,
+                        b0 ^ b1,
+                        c0 ^ c1,
+                        d0 ^ d1,
+                        a0 ^ b0,
+                        c0 ^ d0,
+                        a0 ^ c0,
+                        b0 ^ d0,
+                    ];
+                    while act != 0 {
+                        let bit = act.trailing_zeros();
+                        act &= act - 1;
+                        let case = ((a0 >> bit) & 1
+                            | ((a1 >> bit) & 1) << 1
+                            | ((b0 >> bit) & 1) << 2
+                            | ((b1 >> bit) & 1) << 3
+                            | ((c0 >> bit) & 1) << 4
+                            | ((c1 >> bit) & 1) << 5
+                            | ((d0 >> bit) & 1) << 6
+                            | ((d1 >> bit) & 1) << 7) as usize;
+                        let fc = &flat[case];
+                        let here: [u32; 8] =
+                            std::array::from_fn(|m| ((masks[m] >> bit) & 1) as u32);
+                        let mut ids = [NONE; 16];
+                        for &[e, m, on] in &fc.edges {
+                            let m = usize::from(m) & 7;
+                            ids[usize::from(e) & 15] = next[m] + (here[m] & u32::from(on));
+                        }
+                        for (k, lp) in fc.centers.iter().enumerate() {
+                            let mut loop_ids = [NONE; 12];
+                            for (slot, &e) in loop_ids.iter_mut().zip(lp) {
+                                *slot = ids[usize::from(e) & 15];
+                            }
+                            ids[12 + k] =
+                                centroid(&mut mesh, &loop_ids[..lp.len()], self.record_keys);
+                        }
+                        for t in &fc.tris {
+                            mesh.faces.push(t.map(|s| ids[usize::from(s) & 15]));
+                        }
+                        for (n, h) in next.iter_mut().zip(here) {
+                            *n += h;
+                        }
+                    }
+                }
+            }
+            std::mem::swap(&mut bits0, &mut bits1);
+            std::mem::swap(&mut xb0, &mut xb1);
+            std::mem::swap(&mut yb0, &mut yb1);
+        }
+        mesh
+    }
+}
+
 /// One case of the table, flattened for the row-sweeping extractor.
 struct FlatCase {
     /// Crossing edges, each as (edge, its mask in a cube row, one sample after the cube's x);
@@ -442,29 +669,34 @@ fn shr1(r: &[u64], w: usize) -> u64 {
 /// Above-the-level bits of one row of samples, 64 per word, bit `x % 64` of word `x / 64`.
 #[inline]
 fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) {
-    let mut chunks = row.chunks_exact(64);
-    for (o, c) in out.iter_mut().zip(&mut chunks) {
-        // One flag byte per sample (vectorises), then eight flags to eight bits at a time:
-        // the multiply moves byte i's low bit to bit 56 + i without carries into those bits.
-        let mut flags = [0u8; 64];
-        for (f, v) in flags.iter_mut().zip(c) {
-            *f = u8::from(v.value() > level);
-        }
+    // One flag byte per sample (vectorises), then eight flags to eight bits at a time: the
+    // multiply moves byte i's low bit to bit 56 + i without carries into those bits.
+    let pack = |flags: &[u8; 64]| -> u64 {
         let mut w = 0u64;
         for (j, f) in flags.chunks_exact(8).enumerate() {
             let mut b = [0u8; 8];
             b.copy_from_slice(f);
             w |= (u64::from_le_bytes(b).wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * j);
         }
-        *o = w;
+        w
+    };
+    let mut chunks = row.chunks_exact(64);
+    for (o, c) in out.iter_mut().zip(&mut chunks) {
+        let mut flags = [0u8; 64];
+        for (f, v) in flags.iter_mut().zip(c) {
+            *f = u8::from(v.value() > level);
+        }
+        *o = pack(&flags);
     }
     let rest = chunks.remainder();
     if !rest.is_empty() {
-        let mut w = 0u64;
-        for (i, v) in rest.iter().enumerate() {
-            w |= u64::from(v.value() > level) << i;
+        // The same packing over a zero-padded word (short rows: blocks of a cut query are
+        // mostly remainder).
+        let mut flags = [0u8; 64];
+        for (f, v) in flags.iter_mut().zip(rest) {
+            *f = u8::from(v.value() > level);
         }
-        out[row.len() / 64] = w;
+        out[row.len() / 64] = pack(&flags);
     }
 }
 
@@ -985,7 +1217,7 @@ pub fn block_cells_to_mesh<T: Sample>(
         cells_y: cells[1],
         cells_x: cells[2],
     };
-    Ok(ex.slab(cells[0].0, cells[0].1))
+    Ok(ex.block_sweep(cells[0].0, cells[0].1))
 }
 
 /// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
@@ -1246,10 +1478,90 @@ mod tests {
     }
 
     /// The cube-at-a-time reference path over the whole volume (what `block_to_mesh` runs).
+    /// The cube-at-a-time path over `cells` of a block (with edge keys when `keys`).
+    fn slab_of<T: Sample>(
+        data: &[T],
+        shape: [usize; 3],
+        cells: [(usize, usize); 3],
+        level: f32,
+        spacing: [f32; 3],
+        keys: bool,
+    ) -> Mesh {
+        let [nz, ny, nx] = shape;
+        let ex = Extractor {
+            vol: Volume { data, nz, ny, nx },
+            level,
+            spacing,
+            z_offset: 0,
+            record_keys: keys,
+            cells_y: cells[1],
+            cells_x: cells[2],
+        };
+        ex.slab(cells[0].0, cells[0].1)
+    }
+
     fn reference<T: Sample>(data: &[T], shape: [usize; 3], level: f32, spacing: [f32; 3]) -> Mesh {
-        let mut m = block_to_mesh(data, shape, level, spacing).unwrap();
-        m.edge_keys.clear();
-        m
+        slab_of(
+            data,
+            shape,
+            shape.map(|n| (0, n - 1)),
+            level,
+            spacing,
+            false,
+        )
+    }
+
+    #[test]
+    fn block_sweep_matches_the_cube_at_a_time_path_exactly() {
+        // Whole blocks and sub-boxes of cells (the rest halo), widths around word boundaries,
+        // with edge keys: vertices, normals, keys and faces equal in the same order.
+        let mut runner = proptest::test_runner::TestRunner::new(proptest::test_runner::Config {
+            cases: 96,
+            ..Default::default()
+        });
+        let shapes = [
+            [5usize, 7, 3],
+            [6, 9, 64],
+            [7, 6, 65],
+            [5, 8, 131],
+            [4, 3, 70],
+        ];
+        runner
+            .run(
+                &(
+                    0..shapes.len(),
+                    proptest::collection::vec(0u8..5, 5 * 8 * 131),
+                    0u8..4,
+                    proptest::collection::vec(0.0f64..1.0, 6),
+                ),
+                |(si, vals, level, cuts)| {
+                    let shape = shapes[si];
+                    let data = &vals[..shape.iter().product::<usize>()];
+                    let cells: [(usize, usize); 3] = std::array::from_fn(|a| {
+                        let n = shape[a] - 1;
+                        let (p, q) = (
+                            (cuts[2 * a] * n as f64) as usize,
+                            (cuts[2 * a + 1] * n as f64) as usize,
+                        );
+                        (p.min(q), p.max(q).max(p.min(q) + 1).min(n))
+                    });
+                    let lv = f32::from(level) + 0.5;
+                    let got = block_cells_to_mesh(data, shape, cells, lv, [1.0, 0.5, 2.0]).unwrap();
+                    let want = slab_of(data, shape, cells, lv, [1.0, 0.5, 2.0], true);
+                    assert_eq!(got, want, "{shape:?} {cells:?} {lv}");
+                    Ok(())
+                },
+            )
+            .unwrap();
+        for shape in [[9usize, 11, 63], [12, 9, 130]] {
+            let v = wavy(shape);
+            for level in [0.0f32, 0.35, -0.6] {
+                let cells = [(1, shape[0] - 3), (2, shape[1] - 2), (1, shape[2] - 4)];
+                let got = block_cells_to_mesh(&v, shape, cells, level, [1.0; 3]).unwrap();
+                assert!(!got.faces.is_empty());
+                assert_eq!(got, slab_of(&v, shape, cells, level, [1.0; 3], true));
+            }
+        }
     }
 
     /// A smooth field with many saddles (ambiguous faces and centre loops).
