@@ -97,6 +97,34 @@ def _resolve_index(store: Any, index: Any) -> Any:
     raise TypeError(f"index must be 'auto', None, a kind name or an Index, got {index!r}")
 
 
+def _plan_query(
+    store: Any, level: float, cut: dict[str, float] | None, index: Any
+) -> tuple[int | None, float, list[int], Any, bool]:
+    """The checks every query starts with: (cut axis or None, position, the cut volume's axes,
+    the index or None, whether ``level`` lies in the data range; if not, the query is empty and
+    ``store.last_query`` says so)."""
+    if not np.isfinite(level):
+        raise ValueError(f"level must be a finite number, got {level!r}")
+    j, at, axes = _cut_plan(store, cut)
+    idx = _resolve_index(store, index)
+    vr = store.value_range
+    in_range = vr is not None and vr[0] <= level <= vr[1]
+    if not in_range:
+        store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
+    return j, at, axes, idx, in_range
+
+
+def _native_cut(
+    store: Any, j: int | None, at: float, axes: list[int]
+) -> tuple[tuple[int, float] | None, list[float], list[float]]:
+    """The native query's cut (axis of (t, z, y, x); a 3-D store has no t), and the cut
+    volume's spacing and origin in (x, y, z) order."""
+    sp = [store.spacing[a] for a in axes]
+    org = [store.origin[a] for a in axes]
+    cut = None if j is None else (j + (4 - store.ndim), float(at))
+    return cut, [sp[2], sp[1], sp[0]], [org[2], org[1], org[0]]
+
+
 _DONE = object()
 
 
@@ -113,10 +141,7 @@ def _iter_indexed(
     min_batch_leaves: int = 256,
     read_only: bool = False,
 ) -> Iterator[MeshBatch]:
-    sp = [store.spacing[a] for a in axes]
-    org = [store.origin[a] for a in axes]
-    # Store axes → (t, z, y, x) of the index (a 3-D store has no t).
-    cut = None if j is None else (j + (4 - store.ndim), float(at))
+    cut, spacing_xyz, origin_xyz = _native_cut(store, j, at, axes)
     q: queue.Queue[Any] = queue.Queue(maxsize=4)
     stop = threading.Event()
     result: dict[str, Any] = {}
@@ -140,8 +165,8 @@ def _iter_indexed(
                 idx._native,
                 float(level),
                 cut,
-                [sp[2], sp[1], sp[0]],
-                [org[2], org[1], org[0]],
+                spacing_xyz,
+                origin_xyz,
                 fetch_depth=int(fetch_depth),
                 min_batch_leaves=int(min_batch_leaves),
                 max_batch_leaves=int(batch_leaves),
@@ -231,13 +256,8 @@ def _iter_isosurface(
     batch_leaves: int,
     min_batch_leaves: int,
 ) -> Iterator[MeshBatch]:
-    if not np.isfinite(level):
-        raise ValueError(f"level must be a finite number, got {level!r}")
-    j, at, axes = _cut_plan(store, cut)
-    idx = _resolve_index(store, index)
-    vr = store.value_range
-    if vr is None or not vr[0] <= level <= vr[1]:
-        store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
+    j, at, axes, idx, in_range = _plan_query(store, level, cut, index)
+    if not in_range:
         return
     if idx is not None:
         yield from _iter_indexed(
@@ -315,25 +335,19 @@ def _indexed_mesh(
     """The whole mesh of an index-driven query, or None when the query does not use an index
     (the caller then concatenates the plane batches). Same checks as :func:`iter_isosurface`."""
     del batch_planes  # only used without an index
-    if not np.isfinite(level):
-        raise ValueError(f"level must be a finite number, got {level!r}")
-    j, at, axes = _cut_plan(store, cut)
-    idx = _resolve_index(store, index)
+    j, at, axes, idx, in_range = _plan_query(store, level, cut, index)
     if idx is None:
         return None
-    vr = store.value_range
-    if vr is None or not vr[0] <= level <= vr[1]:
-        store._last_query = {"index": idx.kind, "faces": 0}
+    if not in_range:
         return Mesh()
-    sp = [store.spacing[a] for a in axes]
-    org = [store.origin[a] for a in axes]
+    native_cut, spacing_xyz, origin_xyz = _native_cut(store, j, at, axes)
     (verts, normals, faces), stats = _native.cut_isosurface_mesh(
         store._native,
         idx._native,
         float(level),
-        None if j is None else (j + (4 - store.ndim), float(at)),
-        [sp[2], sp[1], sp[0]],
-        [org[2], org[1], org[0]],
+        native_cut,
+        spacing_xyz,
+        origin_xyz,
         fetch_depth=int(fetch_depth),
         min_batch_leaves=int(min_batch_leaves),
         max_batch_leaves=int(batch_leaves),

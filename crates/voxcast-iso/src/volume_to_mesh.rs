@@ -289,12 +289,7 @@ impl<T: Sample> Extractor<'_, T> {
         let tab = table();
         for z in z0..z1 {
             if z == z0 + 1 {
-                // Reserve for the whole slab from the first layer's output (avoids regrowing).
-                let layers = z1 - z0;
-                mesh.vertices.reserve(mesh.vertices.len() * layers * 5 / 4);
-                mesh.normals
-                    .reserve(mesh.vertices.capacity().saturating_sub(mesh.normals.len()));
-                mesh.faces.reserve(mesh.faces.len() * layers * 5 / 4);
+                reserve_for_layers(&mut mesh, z1 - z0, self.record_keys);
             }
             self.mask(z + 1, &mut m1);
             self.plane_edges(&mut mesh, z + 1, &m1, &mut ex1, &mut ey1);
@@ -384,6 +379,82 @@ impl<T: Sample> Extractor<'_, T> {
         }
         mesh
     }
+}
+
+/// 64 cubes of a cube row (cube x at bit x % 64 of word `w`): their corner bits, rows `a`, `b`
+/// (y, y + 1) of the lower plane and `c`, `d` of the upper one, and the crossing masks of their
+/// edges in [`edge_mask`] order (x-edges limited to `x_edges`).
+struct CubeWord {
+    corners: [u64; 8],
+    masks: [u64; 8],
+}
+
+impl CubeWord {
+    #[inline]
+    fn new(rows: [&[u64]; 4], w: usize, x_edges: u64) -> Self {
+        let [a, b, c, d] = rows;
+        let k = [
+            a[w],
+            shr1(a, w),
+            b[w],
+            shr1(b, w),
+            c[w],
+            shr1(c, w),
+            d[w],
+            shr1(d, w),
+        ];
+        CubeWord {
+            corners: k,
+            masks: [
+                (k[0] ^ k[1]) & x_edges,
+                (k[2] ^ k[3]) & x_edges,
+                (k[4] ^ k[5]) & x_edges,
+                (k[6] ^ k[7]) & x_edges,
+                k[0] ^ k[2],
+                k[4] ^ k[6],
+                k[0] ^ k[4],
+                k[2] ^ k[6],
+            ],
+        }
+    }
+
+    /// The cubes among `cubes` with corners on both sides of the level.
+    #[inline]
+    fn active(&self, cubes: u64) -> u64 {
+        let all = self.corners.iter().fold(u64::MAX, |m, &c| m & c);
+        let any = self.corners.iter().fold(0, |m, &c| m | c);
+        any & !all & cubes
+    }
+
+    /// The case (corner c = x + 2y + 4z) of the cube at `bit`.
+    #[inline]
+    fn case(&self, bit: u32) -> usize {
+        self.corners
+            .iter()
+            .enumerate()
+            .fold(0, |case, (i, &c)| case | (((c >> bit) & 1) as usize) << i)
+    }
+
+    /// This cube's bit of each crossing mask (its edges at x; those one sample on are the next
+    /// cube's).
+    #[inline]
+    fn here(&self, bit: u32) -> [u32; 8] {
+        std::array::from_fn(|m| ((self.masks[m] >> bit) & 1) as u32)
+    }
+}
+
+/// Reserves room for `layers` cube layers from what the first one produced (avoids regrowing
+/// a block's mesh layer by layer).
+fn reserve_for_layers(mesh: &mut Mesh, layers: usize, keys: bool) {
+    mesh.vertices.reserve(mesh.vertices.len() * layers * 5 / 4);
+    let room = mesh.vertices.capacity();
+    mesh.normals
+        .reserve(room.saturating_sub(mesh.normals.len()));
+    if keys {
+        mesh.edge_keys
+            .reserve(room.saturating_sub(mesh.edge_keys.len()));
+    }
+    mesh.faces.reserve(mesh.faces.len() * layers * 5 / 4);
 }
 
 /// Bits `x` in `[lo, hi)` of a row of `rw` mask words.
@@ -487,19 +558,7 @@ impl<T: Sample> Extractor<'_, T> {
         let flat = flat_table();
         for z in z0..z1 {
             if z == z0 + 1 {
-                // Reserve for the whole block from the first layer's output (as `slab`).
-                let layers = z1 - z0;
-                mesh.vertices.reserve(mesh.vertices.len() * layers * 5 / 4);
-                mesh.normals
-                    .reserve(mesh.vertices.capacity().saturating_sub(mesh.normals.len()));
-                if self.record_keys {
-                    mesh.edge_keys.reserve(
-                        mesh.vertices
-                            .capacity()
-                            .saturating_sub(mesh.edge_keys.len()),
-                    );
-                }
-                mesh.faces.reserve(mesh.faces.len() * layers * 5 / 4);
+                reserve_for_layers(&mut mesh, z1 - z0, self.record_keys);
             }
             self.block_bits(z + 1, rw, &mut bits1);
             self.block_plane_edges(
@@ -544,39 +603,14 @@ impl<T: Sample> Extractor<'_, T> {
                     zb[r],
                     zb[r + 1],
                 ];
-                for w in 0..rw {
-                    let (a0, a1, b0, b1) = (a[w], shr1(a, w), b[w], shr1(b, w));
-                    let (c0, c1, d0, d1) = (c[w], shr1(c, w), d[w], shr1(d, w));
-                    let all = a0 & a1 & b0 & b1 & c0 & c1 & d0 & d1;
-                    let any = a0 | a1 | b0 | b1 | c0 | c1 | d0 | d1;
-                    let mut act = any & !all & x_edges[w];
-                    if act == 0 {
-                        continue;
-                    }
-                    let masks = [
-                        a0 ^ a1,
-                        b0 ^ b1,
-                        c0 ^ c1,
-                        d0 ^ d1,
-                        a0 ^ b0,
-                        c0 ^ d0,
-                        a0 ^ c0,
-                        b0 ^ d0,
-                    ];
+                for (w, &cubes) in x_edges.iter().enumerate() {
+                    let cw = CubeWord::new([a, b, c, d], w, cubes);
+                    let mut act = cw.active(cubes);
                     while act != 0 {
                         let bit = act.trailing_zeros();
                         act &= act - 1;
-                        let case = ((a0 >> bit) & 1
-                            | ((a1 >> bit) & 1) << 1
-                            | ((b0 >> bit) & 1) << 2
-                            | ((b1 >> bit) & 1) << 3
-                            | ((c0 >> bit) & 1) << 4
-                            | ((c1 >> bit) & 1) << 5
-                            | ((d0 >> bit) & 1) << 6
-                            | ((d1 >> bit) & 1) << 7) as usize;
-                        let fc = &flat[case];
-                        let here: [u32; 8] =
-                            std::array::from_fn(|m| ((masks[m] >> bit) & 1) as u32);
+                        let fc = &flat[cw.case(bit)];
+                        let here = cw.here(bit);
                         let mut ids = [NONE; 16];
                         for &[e, m, on] in &fc.edges {
                             let m = usize::from(m) & 7;
@@ -873,43 +907,19 @@ impl<T: Sample> Sweep<'_, '_, T> {
             }
             for w in 0..rw {
                 let xv = bits.xvalid[w];
-                let (a0, a1, b0, b1) = (a[w], shr1(a, w), b[w], shr1(b, w));
-                let (c0, c1, d0, d1) = (c[w], shr1(c, w), d[w], shr1(d, w));
-                let all = a0 & a1 & b0 & b1 & c0 & c1 & d0 & d1;
-                let any = a0 | a1 | b0 | b1 | c0 | c1 | d0 | d1;
-                let mut act = any & !all & xv;
-                if act == 0 {
-                    continue;
-                }
-                let masks = [
-                    (a0 ^ a1) & xv,
-                    (b0 ^ b1) & xv,
-                    (c0 ^ c1) & xv,
-                    (d0 ^ d1) & xv,
-                    a0 ^ b0,
-                    c0 ^ d0,
-                    a0 ^ c0,
-                    b0 ^ d0,
-                ];
+                let cw = CubeWord::new([a, b, c, d], w, xv);
+                let mut act = cw.active(xv);
                 while act != 0 {
                     let bit = act.trailing_zeros();
                     act &= act - 1;
-                    let case = ((a0 >> bit) & 1
-                        | ((a1 >> bit) & 1) << 1
-                        | ((b0 >> bit) & 1) << 2
-                        | ((b1 >> bit) & 1) << 3
-                        | ((c0 >> bit) & 1) << 4
-                        | ((c1 >> bit) & 1) << 5
-                        | ((d0 >> bit) & 1) << 6
-                        | ((d1 >> bit) & 1) << 7) as usize;
-                    let fc = &flat[case];
+                    let fc = &flat[cw.case(bit)];
                     let Some(o) = &mut out else {
                         counts.triangles += fc.tris.len();
                         counts.centroids += fc.centers.len();
                         continue;
                     };
                     // This cube's bits of each mask, and those one sample on.
-                    let here: [u32; 8] = std::array::from_fn(|m| ((masks[m] >> bit) & 1) as u32);
+                    let here = cw.here(bit);
                     let mut ids = [NONE; 16];
                     for &[e, m, on] in &fc.edges {
                         let m = usize::from(m) & 7;

@@ -838,8 +838,9 @@ fn cut_isosurface<'py>(
 
 /// The whole mesh of an index-driven isosurface query as `((vertices, normals, faces), stats)`.
 /// Welding appends every batch to one mesh (`cut_to_whole_mesh`), so there is no per-batch
-/// handover and no concatenation afterwards (peak memory: the mesh, not twice the mesh). Between batches it checks for signals (Ctrl-C stops it with
-/// `KeyboardInterrupt` when called from the main thread).
+/// handover and no concatenation afterwards (peak memory: the mesh, not twice the mesh).
+/// Between batches it checks for signals (Ctrl-C stops it with `KeyboardInterrupt` when called
+/// from the main thread).
 #[pyfunction]
 #[pyo3(signature = (store, index, level, cut, spacing_xyz, origin_xyz, *, fetch_depth=2, min_batch_leaves=256, max_batch_leaves=2048))]
 #[allow(clippy::too_many_arguments)]

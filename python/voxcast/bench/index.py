@@ -425,21 +425,19 @@ def run_full(st: Any, ix: Any, level: float, cut: dict[str, float]) -> dict[str,
 
 def run_read_only(st: Any, ix: Any, level: float, cut: dict[str, float]) -> dict[str, Any]:
     from voxcast import _native
+    from voxcast.iso import _cut_plan, _native_cut
 
-    ((axis, at),) = cut.items()
-    j = st.axis_index(axis)
-    axes = [a for a in range(st.ndim) if a != j]
-    sp = [st.spacing[a] for a in axes]
-    org = [st.origin[a] for a in axes]
+    j, at, axes = _cut_plan(st, cut)
+    native_cut, spacing_xyz, origin_xyz = _native_cut(st, j, at, axes)
     c0 = _cpu_secs()
     t0 = time.perf_counter()
     q = _native.cut_isosurface(
         st._native,
         ix._native,
         float(level),
-        (j + (4 - st.ndim), float(at)),
-        [sp[2], sp[1], sp[0]],
-        [org[2], org[1], org[0]],
+        native_cut,
+        spacing_xyz,
+        origin_xyz,
         fetch_depth=FETCH_DEPTH,
         max_batch_leaves=BATCH_LEAVES,
         read_only=True,
