@@ -435,11 +435,23 @@ impl CubeWord {
             .fold(0, |case, (i, &c)| case | (((c >> bit) & 1) as usize) << i)
     }
 
-    /// This cube's bit of each crossing mask (its edges at x; those one sample on are the next
-    /// cube's).
+    /// The vertex ids of the crossing edges of the cube at `bit` (slot = edge number; slots 12..
+    /// are left for centre vertices), from `next`, each mask's id of its next crossing, which
+    /// then moves past this cube's edges. Every crossing of a mask at x lies on cube x (or
+    /// past the last cube), so counting each active cube's bits keeps `next` exact.
     #[inline]
-    fn here(&self, bit: u32) -> [u32; 8] {
-        std::array::from_fn(|m| ((self.masks[m] >> bit) & 1) as u32)
+    fn edge_ids(&self, bit: u32, fc: &FlatCase, next: &mut [u32; 8]) -> [u32; 16] {
+        // This cube's bit of each mask (its edges at x; those one sample on come after them).
+        let here: [u32; 8] = std::array::from_fn(|m| ((self.masks[m] >> bit) & 1) as u32);
+        let mut ids = [NONE; 16];
+        for &[e, m, on] in &fc.edges {
+            let m = usize::from(m) & 7;
+            ids[usize::from(e) & 15] = next[m] + (here[m] & u32::from(on));
+        }
+        for (n, h) in next.iter_mut().zip(here) {
+            *n += h;
+        }
+        ids
     }
 }
 
@@ -610,12 +622,7 @@ impl<T: Sample> Extractor<'_, T> {
                         let bit = act.trailing_zeros();
                         act &= act - 1;
                         let fc = &flat[cw.case(bit)];
-                        let here = cw.here(bit);
-                        let mut ids = [NONE; 16];
-                        for &[e, m, on] in &fc.edges {
-                            let m = usize::from(m) & 7;
-                            ids[usize::from(e) & 15] = next[m] + (here[m] & u32::from(on));
-                        }
+                        let mut ids = cw.edge_ids(bit, fc, &mut next);
                         for (k, lp) in fc.centers.iter().enumerate() {
                             let mut loop_ids = [NONE; 12];
                             for (slot, &e) in loop_ids.iter_mut().zip(lp) {
@@ -626,9 +633,6 @@ impl<T: Sample> Extractor<'_, T> {
                         }
                         for t in &fc.tris {
                             mesh.faces.push(t.map(|s| ids[usize::from(s) & 15]));
-                        }
-                        for (n, h) in next.iter_mut().zip(here) {
-                            *n += h;
                         }
                     }
                 }
@@ -918,13 +922,7 @@ impl<T: Sample> Sweep<'_, '_, T> {
                         counts.centroids += fc.centers.len();
                         continue;
                     };
-                    // This cube's bits of each mask, and those one sample on.
-                    let here = cw.here(bit);
-                    let mut ids = [NONE; 16];
-                    for &[e, m, on] in &fc.edges {
-                        let m = usize::from(m) & 7;
-                        ids[usize::from(e) & 15] = next[m] + (here[m] & u32::from(on));
-                    }
+                    let mut ids = cw.edge_ids(bit, fc, &mut next);
                     for (k, lp) in fc.centers.iter().enumerate() {
                         let at = o.cent_at + counts.centroids;
                         let x = w * 64 + bit as usize;
@@ -935,9 +933,6 @@ impl<T: Sample> Sweep<'_, '_, T> {
                     for t in &fc.tris {
                         o.faces[counts.triangles] = t.map(|s| ids[usize::from(s) & 15]);
                         counts.triangles += 1;
-                    }
-                    for (n, h) in next.iter_mut().zip(here) {
-                        *n += h;
                     }
                 }
             }
