@@ -6,7 +6,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+import voxcast
 from voxcast import datasets
 from voxcast.bench import index as bench_index
 
@@ -85,3 +87,25 @@ def test_jets_box_split_is_bit_identical() -> None:
     )
     np.testing.assert_array_equal(datasets.jets((6, 20, 18, 22), seed=1).read(), full)
     assert not np.array_equal(datasets.jets((6, 20, 18, 22), seed=2).read(), full)
+
+
+@pytest.mark.parametrize("shape", [(40, 24, 20, 28), (12, 17, 9, 33)])
+def test_series_sweep_leaf_counts_match_built_indexes(
+    tmp_path: Path, shape: tuple[int, int, int, int]
+) -> None:
+    # The sweep's leaf counts come from the region planner alone; a built index of the same
+    # field must have exactly that many leaves.
+    st = voxcast.convert(
+        datasets.time_varying(shape, dtype="uint8"),
+        tmp_path / "f.zarr",
+        layout="component",
+        progress=False,
+    )
+    (row,) = bench_index.series_sweep([("time_varying", shape, "uint8")], leaf=8)
+    for kind in ("ia", "2n"):
+        ix = st.build_index(kind, leaf=8, progress=False)
+        assert row[kind]["leaves"] == ix.num_leaves, kind
+        assert [(g["start"], g["end"]) for g in row[kind]["regions"]] == [
+            (r["start"], r["end"]) for r in ix.regions
+        ]
+    assert row["ia_over_2n_leaves"] == row["ia"]["leaves"] / row["2n"]["leaves"]

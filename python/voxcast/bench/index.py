@@ -1301,6 +1301,48 @@ def _print_summary(report: dict[str, Any]) -> None:
     _log(f"runtime {report['runtime_secs']:.0f} s")
 
 
+#: Shapes of the series-length sweep (about 4 GB each; the first is dataset a).
+SERIES_SHAPES: tuple[tuple[str, tuple[int, int, int, int], str], ...] = (
+    ("time_varying", (80, 256, 448, 448), "uint8"),
+    ("time_varying", (160, 256, 320, 320), "uint8"),
+    ("time_varying", (256, 256, 256, 256), "uint8"),
+    ("time_varying", (320, 192, 256, 256), "uint8"),
+    ("time_varying", (400, 160, 256, 256), "uint8"),
+    ("jets", (800, 112, 112, 112), "float32"),
+)
+
+
+def series_sweep(
+    shapes: Sequence[tuple[str, tuple[int, int, int, int], str]] = SERIES_SHAPES,
+    leaf: int = 16,
+) -> list[dict[str, Any]]:
+    """IA against 2^n leaf counts for fields of the same generators and size but different
+    series lengths, from the region planner alone (it reads only the entropy analysis' sample
+    boxes, so no store is written): the leaf count is each region's temporal layers times the
+    spatial leaves. Index sizes follow leaf counts (nodes per leaf: 1.27-1.29 on dataset a)."""
+    from voxcast import datasets
+    from voxcast.index.store_index import plan_regions
+
+    out = []
+    for gen, shape, dtype in shapes:
+        src = getattr(datasets, gen)(shape, dtype=dtype)
+        spatial = math.prod(math.ceil(n / leaf) for n in shape[1:])
+        row: dict[str, Any] = {"generator": gen, "shape": list(shape), "dtype": dtype}
+        row["nbytes"] = math.prod(shape) * np.dtype(dtype).itemsize
+        for kind in ("ia", "2n"):
+            regs = plan_regions(src, kind, leaf=leaf)
+            layers = sum(math.ceil((b - a) / lf[0]) for a, b, lf, _ in regs)
+            row[kind] = {
+                "leaves": layers * spatial,
+                "regions": [
+                    {"start": a, "end": b, "leaf_steps": lf[0], "ratio": r} for a, b, lf, r in regs
+                ],
+            }
+        row["ia_over_2n_leaves"] = row["ia"]["leaves"] / row["2n"]["leaves"]
+        out.append(row)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(
@@ -1320,7 +1362,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--quick", action="store_true", help="tiny shapes, for smoke tests")
     p.add_argument("--datasets", default=None, help="comma-separated subset of a,b")
+    p.add_argument(
+        "--series-sweep",
+        action="store_true",
+        help="only estimate IA / 2^n leaf counts over series lengths (no stores; --json saves)",
+    )
     a = p.parse_args(args)
+    if a.series_sweep:
+        rows = series_sweep()
+        for r in rows:
+            regions = ", ".join(
+                f"{g['start']}-{g['end']}: {g['leaf_steps']} steps (ratio {g['ratio']:.2f})"
+                for g in r["ia"]["regions"]
+            )
+            _log(
+                f"{r['generator']}{tuple(r['shape'])} {r['dtype']} {r['nbytes'] / 1e9:.2f} GB: "
+                f"IA/2^n leaves {r['ia_over_2n_leaves']:.2f} | IA regions {regions}"
+            )
+        if a.json:
+            common.write_json_atomic(a.json, {"series_sweep": rows})
+        return 0
     repeats = a.repeats if a.repeats is not None else (1 if a.quick else 3)
     n_levels = a.levels if a.levels is not None else (2 if a.quick else 4)
     if repeats < 1 or n_levels < 1:
