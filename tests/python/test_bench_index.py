@@ -101,7 +101,8 @@ def test_series_sweep_leaf_counts_match_built_indexes(
         layout="component",
         progress=False,
     )
-    (row,) = bench_index.series_sweep([("time_varying", shape, "uint8")], leaf=8)
+    spec = {"generator": "time_varying", "shape": shape, "kwargs": {"dtype": "uint8"}}
+    (row,) = bench_index.series_sweep([spec], leaf=8)
     for kind in ("ia", "2n"):
         ix = st.build_index(kind, leaf=8, progress=False)
         assert row[kind]["leaves"] == ix.num_leaves, kind

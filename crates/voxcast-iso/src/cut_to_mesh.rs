@@ -530,24 +530,17 @@ fn run(
             let tm = Instant::now();
             let first_vertex = next_id;
             let mut batch = Mesh::default();
-            let batches = matches!(sink, Sink::Batches(_));
             let out: &mut Mesh = match &mut sink {
                 Sink::Batches(_) => &mut batch,
                 Sink::Whole { mesh, .. } => mesh,
             };
-            // Batches: one allocation per output array (an upper bound: seam vertices merge);
-            // the whole mesh grows geometrically.
+            // An upper bound (seam vertices merge): a fresh batch gets exactly this, the whole
+            // mesh grows geometrically.
             let nv: usize = meshes.iter().map(|m| m.0.vertices.len()).sum();
-            let nf: usize = meshes.iter().map(|m| m.0.faces.len()).sum();
-            if batches {
-                out.vertices.reserve_exact(nv);
-                out.normals.reserve_exact(nv);
-                out.faces.reserve_exact(nf);
-            } else {
-                out.vertices.reserve(nv);
-                out.normals.reserve(nv);
-                out.faces.reserve(nf);
-            }
+            out.vertices.reserve(nv);
+            out.normals.reserve(nv);
+            out.faces
+                .reserve(meshes.iter().map(|m| m.0.faces.len()).sum());
             let faces_before = out.faces.len();
             for (f, (m, (keys, shared))) in leaves.iter().zip(&meshes) {
                 let shift = [

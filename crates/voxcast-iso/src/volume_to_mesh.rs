@@ -521,25 +521,31 @@ impl<T: Sample> Extractor<'_, T> {
         for r in 0..rows {
             let row = &bits[r * rw..(r + 1) * rw];
             xbase[r] = mesh.vertices.len() as u32;
-            for w in 0..rw {
-                let mut c = (row[w] ^ shr1(row, w)) & x_edges[w];
-                while c != 0 {
-                    let x = w * 64 + c.trailing_zeros() as usize;
-                    c &= c - 1;
-                    self.vertex(mesh, [z, cy0 + r, x], 0);
-                }
-            }
+            let xs = (0..rw).map(|w| (row[w] ^ shr1(row, w)) & x_edges[w]);
+            self.block_row_vertices(mesh, [z, cy0 + r], 0, xs);
             if r + 1 < rows {
                 let next = &bits[(r + 1) * rw..(r + 2) * rw];
                 ybase[r] = mesh.vertices.len() as u32;
-                for w in 0..rw {
-                    let mut c = (row[w] ^ next[w]) & columns[w];
-                    while c != 0 {
-                        let x = w * 64 + c.trailing_zeros() as usize;
-                        c &= c - 1;
-                        self.vertex(mesh, [z, cy0 + r, x], 1);
-                    }
-                }
+                let ys = (0..rw).map(|w| (row[w] ^ next[w]) & columns[w]);
+                self.block_row_vertices(mesh, [z, cy0 + r], 1, ys);
+            }
+        }
+    }
+
+    /// The vertices on the crossing edges of row (z, y) along `axis` (0 = x, 1 = y, 2 = z),
+    /// bit x % 64 of word x / 64 of `crossings` marking the edge from x, in x order.
+    fn block_row_vertices(
+        &self,
+        mesh: &mut Mesh,
+        [z, y]: [usize; 2],
+        axis: usize,
+        crossings: impl Iterator<Item = u64>,
+    ) {
+        for (w, mut c) in crossings.enumerate() {
+            while c != 0 {
+                let x = w * 64 + c.trailing_zeros() as usize;
+                c &= c - 1;
+                self.vertex(mesh, [z, y, x], axis);
             }
         }
     }
@@ -586,14 +592,8 @@ impl<T: Sample> Extractor<'_, T> {
             // Vertical edges of this layer's cubes.
             for (r, base) in zb.iter_mut().enumerate() {
                 *base = mesh.vertices.len() as u32;
-                for w in 0..rw {
-                    let mut c = (bits0[r * rw + w] ^ bits1[r * rw + w]) & columns[w];
-                    while c != 0 {
-                        let x = w * 64 + c.trailing_zeros() as usize;
-                        c &= c - 1;
-                        self.vertex(&mut mesh, [z, cy0 + r, x], 2);
-                    }
-                }
+                let zs = (0..rw).map(|w| (bits0[r * rw + w] ^ bits1[r * rw + w]) & columns[w]);
+                self.block_row_vertices(&mut mesh, [z, cy0 + r], 2, zs);
             }
             for r in 0..rows - 1 {
                 let (a, b) = (

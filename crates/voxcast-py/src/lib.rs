@@ -19,7 +19,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use voxcast_grid::AxisSelection;
 use voxcast_index::store_index::{plan_regions, IndexKind, RegionSpec, StoreIndex};
-use voxcast_iso::cut_to_mesh::{cut_to_mesh, cut_to_whole_mesh, CutBatch, CutOptions, CutStats};
+use voxcast_iso::cut_to_mesh::{cut_to_mesh, cut_to_whole_mesh, CutOptions, CutStats};
 use voxcast_store::calibrate::{calibrate as run_calibration, CalibrateOptions};
 use voxcast_store::io::IoBackend;
 use voxcast_store::layout::tuned::TunedOptions;
@@ -828,12 +828,18 @@ fn cut_isosurface<'py>(
         origin: origin_xyz,
         ..Default::default()
     };
-    let stats = run_cut(py, store, index, level, cut, &options, |py, b| {
-        let Some(cb) = &on_batch else { return Ok(()) };
-        let (v, n, f) = mesh_to_py(py, b.mesh)?;
-        cb.call1(py, (v, n, f, b.first_vertex)).map(|_| ())
-    })?;
-    cut_stats_to_py(py, &stats)
+    let (s, ix) = (&store.inner, &index.inner);
+    let mut python = PythonInQuery::default();
+    let stats = py.detach(|| {
+        cut_to_mesh(s, ix, level, cut, &options, &mut |b| {
+            python.run("stopped by the batch callback", |py| {
+                let Some(cb) = &on_batch else { return Ok(()) };
+                let (v, n, f) = mesh_to_py(py, b.mesh)?;
+                cb.call1(py, (v, n, f, b.first_vertex)).map(|_| ())
+            })
+        })
+    });
+    cut_stats_to_py(py, &python.finish(stats)?)
 }
 
 /// The whole mesh of an index-driven isosurface query as `((vertices, normals, faces), stats)`.
@@ -865,49 +871,43 @@ fn cut_isosurface_mesh<'py>(
         ..Default::default()
     };
     let (s, ix) = (&store.inner, &index.inner);
-    let mut interrupt: Option<PyErr> = None;
+    let mut python = PythonInQuery::default();
     let result = py.detach(|| {
-        let mut after_batch = |_vertices: u64| -> voxcast_store::Result<()> {
-            Python::attach(|py| py.check_signals()).map_err(|e| {
-                interrupt = Some(e);
-                StoreError::invalid("interrupted")
-            })
-        };
-        cut_to_whole_mesh(s, ix, level, cut, &options, &mut after_batch)
+        cut_to_whole_mesh(s, ix, level, cut, &options, &mut |_vertices| {
+            python.run("interrupted", |py| py.check_signals())
+        })
     });
-    if let Some(e) = interrupt {
-        return Err(e);
-    }
-    let (whole, stats) = result.map_err(to_py)?;
+    let (whole, stats) = python.finish(result)?;
     Ok((mesh_to_py(py, whole)?, cut_stats_to_py(py, &stats)?))
 }
 
-/// Runs `cut_to_mesh` without the GIL, handing each batch to `deliver` with the GIL held; an
-/// error from `deliver` stops the query and is the one returned.
-fn run_cut(
-    py: Python<'_>,
-    store: &NativeStore,
-    index: &NativeIndex,
-    level: f32,
-    cut: Option<(usize, f64)>,
-    options: &CutOptions,
-    mut deliver: impl FnMut(Python<'_>, CutBatch) -> PyResult<()> + Send,
-) -> PyResult<CutStats> {
-    let (s, ix) = (&store.inner, &index.inner);
-    let mut callback_error: Option<PyErr> = None;
-    let stats = py.detach(|| {
-        let mut on_batch = |b: CutBatch| -> voxcast_store::Result<()> {
-            Python::attach(|py| deliver(py, b)).map_err(|e| {
-                callback_error = Some(e);
-                StoreError::invalid("stopped by the batch callback")
-            })
-        };
-        cut_to_mesh(s, ix, level, cut, options, &mut on_batch)
-    });
-    if let Some(e) = callback_error {
-        return Err(e);
+/// Python code a native query runs from its callbacks (with the GIL, while the query itself
+/// runs without): the first Python error stops the query and is the one returned.
+#[derive(Default)]
+struct PythonInQuery {
+    error: Option<PyErr>,
+}
+
+impl PythonInQuery {
+    /// Runs `f` with the GIL; its error becomes `stopped` for the query and is kept.
+    fn run(
+        &mut self,
+        stopped: &str,
+        f: impl FnOnce(Python<'_>) -> PyResult<()>,
+    ) -> voxcast_store::Result<()> {
+        Python::attach(f).map_err(|e| {
+            self.error = Some(e);
+            StoreError::invalid(stopped)
+        })
     }
-    stats.map_err(to_py)
+
+    /// The query's result, or the Python error that stopped it.
+    fn finish<R>(self, result: voxcast_store::Result<R>) -> PyResult<R> {
+        match self.error {
+            Some(e) => Err(e),
+            None => result.map_err(to_py),
+        }
+    }
 }
 
 fn cut_stats_to_py<'py>(py: Python<'py>, st: &CutStats) -> PyResult<Bound<'py, PyDict>> {

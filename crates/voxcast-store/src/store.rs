@@ -711,17 +711,12 @@ impl Store {
                     .read_into(self.buffers.take(r.len as usize), r.offset, &shard.path)?;
             finish(r, buf)
         };
-        let scatter_cached = || {
-            cached
-                .par_iter()
-                .try_for_each(|(q, a, g, b)| scatter(*q, *a, g, b.bytes()))
-        };
+        let scatter_one = |(q, a, g, b): &(_, _, _, Block)| scatter(*q, *a, g, b.bytes());
+        let scatter_cached = || cached.par_iter().try_for_each(scatter_one);
         if reads.len() + cached.len() <= 1 {
             // One read: waking the pool costs more than it saves.
             reads.iter().try_for_each(read_one)?;
-            cached
-                .iter()
-                .try_for_each(|(q, a, g, b)| scatter(*q, *a, g, b.bytes()))?;
+            cached.iter().try_for_each(scatter_one)?;
         } else if !self.read_through_ring(&reads, &files, &finish, &scatter_cached)? {
             self.io.pool.install(|| -> Result<()> {
                 reads.par_iter().try_for_each(read_one)?;

@@ -1301,33 +1301,37 @@ def _print_summary(report: dict[str, Any]) -> None:
     _log(f"runtime {report['runtime_secs']:.0f} s")
 
 
-#: Shapes of the series-length sweep (about 4 GB each; the first is dataset a).
-SERIES_SHAPES: tuple[tuple[str, tuple[int, int, int, int], str], ...] = (
-    ("time_varying", (80, 256, 448, 448), "uint8"),
-    ("time_varying", (160, 256, 320, 320), "uint8"),
-    ("time_varying", (256, 256, 256, 256), "uint8"),
-    ("time_varying", (320, 192, 256, 256), "uint8"),
-    ("time_varying", (400, 160, 256, 256), "uint8"),
-    ("jets", (800, 112, 112, 112), "float32"),
-)
+def series_specs() -> list[dict[str, Any]]:
+    """Fields of the series-length sweep, about 4 GB each: dataset a, the same generator over
+    longer series, and a long jets series (specs as :func:`dataset_specs` gives them)."""
+    a = dataset_specs(False)["a"]
+    longer = [
+        (160, 256, 320, 320),
+        (256, 256, 256, 256),
+        (320, 192, 256, 256),
+        (400, 160, 256, 256),
+    ]
+    jets = {"generator": "jets", "shape": (800, 112, 112, 112), "kwargs": {"dtype": "float32"}}
+    return [a, *({**a, "shape": shape} for shape in longer), jets]
 
 
 def series_sweep(
-    shapes: Sequence[tuple[str, tuple[int, int, int, int], str]] = SERIES_SHAPES,
-    leaf: int = 16,
+    specs: Sequence[dict[str, Any]] | None = None, leaf: int = 16
 ) -> list[dict[str, Any]]:
     """IA against 2^n leaf counts for fields of the same generators and size but different
-    series lengths, from the region planner alone (it reads only the entropy analysis' sample
-    boxes, so no store is written): the leaf count is each region's temporal layers times the
-    spatial leaves. Index sizes follow leaf counts (nodes per leaf: 1.27-1.29 on dataset a)."""
-    from voxcast import datasets
+    series lengths (default :func:`series_specs`), from the region planner alone (it reads only
+    the entropy analysis' sample boxes, so no store is written): the leaf count is each
+    region's temporal layers times the spatial leaves. Index sizes follow leaf counts (nodes
+    per leaf: 1.27-1.29 on dataset a)."""
     from voxcast.index.store_index import plan_regions
 
     out = []
-    for gen, shape, dtype in shapes:
-        src = getattr(datasets, gen)(shape, dtype=dtype)
+    for spec in series_specs() if specs is None else specs:
+        shape = tuple(spec["shape"])
+        dtype = spec["kwargs"]["dtype"]
+        src = _make_source(spec)
         spatial = math.prod(math.ceil(n / leaf) for n in shape[1:])
-        row: dict[str, Any] = {"generator": gen, "shape": list(shape), "dtype": dtype}
+        row: dict[str, Any] = {"generator": spec["generator"], "shape": list(shape), "dtype": dtype}
         row["nbytes"] = math.prod(shape) * np.dtype(dtype).itemsize
         for kind in ("ia", "2n"):
             regs = plan_regions(src, kind, leaf=leaf)

@@ -237,6 +237,12 @@ SCALING_REPEATS = 3
 #: alternate view by view): single timings on this shared machine moved the ratio by ±10 %.
 MAIN_REPEATS = 3
 
+
+def main_repeats(repeats: int) -> int:
+    """Timings per view in the main VTK comparison for a run of ``repeats`` per view."""
+    return max(MAIN_REPEATS, repeats)
+
+
 #: The issue's VTK reference workload, measured first in every run to tell how busy the
 #: machine is: Marschner-Lobb 256^3 uint8, opacity ramp 0 -> 0.2 over values 100-255, white,
 #: 512^2, 2 threads, sample distance 1; 87 ms per frame over a full turn when it was measured.
@@ -1068,7 +1074,7 @@ def bench_dataset(
     one_shot = case.one_shot(views[0], wh, **accel_opts)
     vox_secs, vtk_secs, stats = [], [], []
     err4, err1, vtk_err4 = [], [], []
-    main_reps = max(MAIN_REPEATS, case.repeats)
+    main_reps = main_repeats(case.repeats)
     for i, view in enumerate(views):
         row: dict[str, Any] = dict(view)
         if vtk is not None:
@@ -1856,7 +1862,7 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
         f"- {o['views']} views (azimuth 0..360 step {360 / o['views']:g}, elevation "
         f"{o['elevation']:g}°, perspective, fov {o['fov_deg']:g}°), main image {o['size']}², "
         f"{o['threads']} threads, {o['repeats']} timing(s) per view (the VTK comparison: the "
-        f"median of {max(MAIN_REPEATS, o['repeats'])} per view), sample distance "
+        f"median of {main_repeats(o['repeats'])} per view), sample distance "
         f"min(spacing) for both renderers, reference at {REF_RATE_FACTOR:g}x the rate"
     )
     v = report.get("vtk") or {}

@@ -267,11 +267,13 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
 ) -> __m256 {
     // SAFETY: the caller runs with AVX2 and FMA; the reads are in bounds as stated below.
     unsafe {
+        // Dense volumes and the brick pool share the brick shape: each lane's brick and its
+        // cell's offset in it.
+        let (id, local) = brick_and_offset(cell, c.cell_mask, c.brick_dims, c.brick_rows);
         let (base, missing_v) = match (PAGED, c.paged) {
             // The cell's brick holds all 8 corners (bricks store their shared high faces): its
             // slot times BRICK_SAMPLES plus the cell's offset in the slot.
             (true, Some(pv)) => {
-                let (id, local) = brick_and_offset(cell, c.cell_mask, c.brick_dims, c.brick_rows);
                 // Rays cross a brick in 32 or more steps: look the slots up only when a lane
                 // changed brick (the tile's bricks are pinned, so slots stay put within it).
                 if _mm256_movemask_epi8(_mm256_cmpeq_epi32(id, bricks.ids)) != -1 {
@@ -291,13 +293,10 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             }
             // Dense volumes are brick-major too (`volume` module docs): the cell's brick times
             // the brick stride plus its offset in the brick.
-            _ => {
-                let (id, local) = brick_and_offset(cell, c.cell_mask, c.brick_dims, c.brick_rows);
-                (
-                    _mm256_add_epi32(_mm256_mullo_epi32(id, c.brick_stride), local),
-                    c.zero_i,
-                )
-            }
+            _ => (
+                _mm256_add_epi32(_mm256_mullo_epi32(id, c.brick_stride), local),
+                c.zero_i,
+            ),
         };
         // Cells are clamped to [0, n - 2] per axis, so every row's x + 1 ≤ n - 1 and the 32-bit
         // word at each row start lies in the padded buffer (`check`); paged: the offset in the
