@@ -20,7 +20,7 @@ def test_quick_index_bench(tmp_path: Path) -> None:
     assert report["benchmark"] == "isosurface-index"
     assert report["mismatches_total"] == 0
     assert "machine" in report and report["command"].startswith("python -m voxcast.bench.index")
-    assert set(report["datasets"]) == {"a", "b"}
+    assert set(report["datasets"]) == {"a", "b", "c"}
     for d in report["datasets"].values():
         assert d["mismatches"] == []
         assert set(d["stores"]) == {"ia", "2n", "tbon"}

@@ -2,7 +2,7 @@
 hyperplane-cut isosurface queries (Kim 2008, §4.4, Tables 4.1 and 4.2).
 
     python -m voxcast.bench.index [--workdir DIR] [--json PATH] [--plots DIR] [--summary PATH]
-        [--cold fadvise|drop_caches|auto] [--repeats 3] [--levels 4] [--quick] [--datasets a,b]
+        [--cold fadvise|drop_caches|auto] [--repeats 3] [--levels 4] [--quick] [--datasets a,b,c]
 
 Data sets (generated once into the work directory as ``.npy`` files, then converted three
 times, ``layout="bricks"`` with index ``ia``, ``2n`` and ``tbon``):
@@ -10,7 +10,10 @@ times, ``layout="bricks"`` with index ``ia``, ``2n`` and ``tbon``):
 * ``a``: :func:`voxcast.datasets.time_varying` ``(80, 256, 448, 448)`` uint8 (4.1 GB): calm,
   turbulent, calm phases (the Richtmyer-Meshkov stand-in);
 * ``b``: :func:`voxcast.datasets.jets` ``(200, 96, 96, 96)`` float32 (0.7 GB): rising plumes with
-  steady, fast, steady and moderate phases (the Five Jets stand-in).
+  steady, fast, steady and moderate phases (the Five Jets stand-in);
+* ``c``: the same jets over a long series, ``(800, 112, 112, 112)`` float32 (4.5 GB): the Five
+  Jets data of Fig. 4.5 (2000 steps of 128^3 float32 in the paper) at a size this machine's disk
+  holds three times over, regions of clearly different entropy ratio, each hundreds of steps long.
 
 Per data set: the entropy-ratio series and its temporal regions; the three indexes' sizes; and
 for several isovalues (spread between the 20th and 80th percentile of sampled values) times
@@ -157,9 +160,9 @@ def _log(msg: str) -> None:
 def dataset_specs(quick: bool) -> dict[str, dict[str, Any]]:
     """name -> generator description (function name in :mod:`voxcast.datasets` and arguments)."""
     shapes = (
-        {"a": (12, 32, 48, 48), "b": (16, 32, 32, 32)}
+        {"a": (12, 32, 48, 48), "b": (16, 32, 32, 32), "c": (48, 32, 32, 32)}
         if quick
-        else {"a": (80, 256, 448, 448), "b": (200, 96, 96, 96)}
+        else {"a": (80, 256, 448, 448), "b": (200, 96, 96, 96), "c": (800, 112, 112, 112)}
     )
     return {
         "a": {
@@ -173,6 +176,12 @@ def dataset_specs(quick: bool) -> dict[str, dict[str, Any]]:
             "shape": shapes["b"],
             "kwargs": {"dtype": "float32", "seed": 0},
             "stands_for": "Five Jets (float32, four phases)",
+        },
+        "c": {
+            "generator": "jets",
+            "shape": shapes["c"],
+            "kwargs": {"dtype": "float32", "seed": 0},
+            "stands_for": "Five Jets at scale (float32, four phases over a long series, Fig. 4.5)",
         },
     }
 
@@ -1365,7 +1374,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="voxcast.open max_gap (read merging; default 0: pages only)",
     )
     p.add_argument("--quick", action="store_true", help="tiny shapes, for smoke tests")
-    p.add_argument("--datasets", default=None, help="comma-separated subset of a,b")
+    p.add_argument("--datasets", default=None, help="comma-separated subset of a,b,c")
     p.add_argument(
         "--series-sweep",
         action="store_true",
