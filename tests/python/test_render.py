@@ -488,6 +488,8 @@ def test_edge_cases_and_errors() -> None:
     vol = blobs(16)
     with pytest.raises(ValueError, match="exceeds the limit"):
         voxcast.render(vol, size=(100000, 10))
+    with pytest.raises(ValueError, match="threads must be at most 256, got 257"):
+        voxcast.render(vol, size=(8, 8), threads=257)
     nan = vol.astype(np.float32)
     nan[3, 4, 5] = np.nan
     with pytest.raises(ValueError, match=r"NaN.*\(z, y, x\) = \(3, 4, 5\)"):

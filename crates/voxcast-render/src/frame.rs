@@ -300,6 +300,9 @@ fn sample_window(
     ]
 }
 
+/// The most stage-2 workers a frame may ask for (each is a thread started for the frame).
+pub const MAX_THREADS: usize = 256;
+
 /// Stage 1 and stage 2 on the same `threads` threads, for in-memory volumes: every thread
 /// claims the next tile number and, when that tile is not produced yet and no other thread is
 /// producing, produces tiles up to it itself (pushing each as it is done, so threads waiting
@@ -522,6 +525,12 @@ impl Renderer {
             return Err(RenderError::InvalidArgument(format!(
                 "image size {}x{} exceeds the limit of {MAX_IMAGE_EDGE} pixels per edge",
                 opts.width, opts.height
+            )));
+        }
+        if opts.threads > MAX_THREADS {
+            return Err(RenderError::InvalidArgument(format!(
+                "threads must be at most {MAX_THREADS}, got {}",
+                opts.threads
             )));
         }
         if !(opts.sampling_rate > 0.0 && opts.sampling_rate <= 64.0) {

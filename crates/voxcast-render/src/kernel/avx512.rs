@@ -38,7 +38,7 @@
 
 use core::arch::x86_64::*;
 
-use super::lanes::{brick_slots, check, first_visible, read_rows, Feeder, Lane, Refine, Totals};
+use super::lanes::{brick_slots, check, read_rows, Feeder, Lane, Refine, Totals};
 use super::{scalar, KernelCtx, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK_EDGE, BRICK_SAMPLES, BRICK_SHIFT};
 use crate::segment_lists::{TileWork, HASH_BITS, HASH_MUL};
@@ -804,7 +804,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         half: _mm512_set1_ps(0.5),
         last_entry: _mm512_set1_epi32((TABLE_LEN - 1) as i32),
         termination: _mm512_set1_ps(ctx.termination),
-        first_visible: _mm512_set1_epi32(first_visible(table) as i32),
+        first_visible: _mm512_set1_epi32(table.first_visible as i32),
         low_mask: _mm512_set1_epi32(if ES == 1 { 0xFF } else { 0xFFFF }),
         shift: _mm_cvtsi32_si128(ctx.leaf_shift as i32),
         leaf_max: ctx

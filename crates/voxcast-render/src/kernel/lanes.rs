@@ -11,7 +11,7 @@
 use super::{KernelCtx, TileCounters};
 use crate::paged_volume::{PagedVolume, BRICK_SAMPLES};
 use crate::segment_lists::{TileWork, HASH_WORDS};
-use crate::transfer_function::{Table, TABLE_LEN};
+use crate::transfer_function::TABLE_LEN;
 use crate::volume::Samples;
 
 /// Scalar state of the ray in one lane.
@@ -403,17 +403,6 @@ pub(super) unsafe fn read_rows<const W: usize>(
         }
     }
     r
-}
-
-/// The first table entry with a non-zero opacity (`TABLE_LEN` when there is none): samples
-/// below it are invisible, so a SIMD step whose sampling lanes all fall below it skips the
-/// table rows and the compositing (aneurism kernel-only frames about 10 % faster).
-pub(super) fn first_visible(table: &Table) -> usize {
-    table
-        .rgba
-        .iter()
-        .position(|e| e[3] > 0.0)
-        .unwrap_or(TABLE_LEN)
 }
 
 /// The pool slots of the bricks `ids` (one per lane) of a paged volume, `u32::MAX` where a
