@@ -780,8 +780,9 @@ def render(
     ``min(spacing) / r`` world units. ``accel=False`` is the reference mode (no skipping, no early
     termination, no approximation); ``approximation``/``refining``/``k`` tune stage 1;
     ``early_termination`` is the opacity at which rays stop. ``threads`` stage-2 workers (default:
-    every core; at most 256). ``return_stats=True`` also returns a :class:`RenderStats`. ``memory`` bounds the
-    prepared volume; larger stores render out of core (see :class:`Renderer`).
+    every core; at most 256). ``return_stats=True`` also returns a :class:`RenderStats`.
+    ``memory`` bounds the prepared volume; larger stores render out of core (see
+    :class:`Renderer`).
 
     ``shading=True`` lights each sample with Blinn–Phong and a headlight (light along the view
     ray, two-sided), its normal the gradient of the trilinear field by central differences one

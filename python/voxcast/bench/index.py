@@ -1320,7 +1320,7 @@ def series_specs() -> list[dict[str, Any]]:
         (320, 192, 256, 256),
         (400, 160, 256, 256),
     ]
-    jets = {"generator": "jets", "shape": (800, 112, 112, 112), "kwargs": {"dtype": "float32"}}
+    jets = dataset_specs(False)["c"]
     return [a, *({**a, "shape": shape} for shape in longer), jets]
 
 
