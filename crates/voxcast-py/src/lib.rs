@@ -800,6 +800,25 @@ fn load_index(py: Python<'_>, store: &NativeStore, kind: &str) -> PyResult<Nativ
     })
 }
 
+/// The options both cut queries take from their Python arguments.
+fn cut_options(
+    fetch_depth: usize,
+    [min_batch_leaves, max_batch_leaves]: [usize; 2],
+    read_only: bool,
+    spacing_xyz: [f32; 3],
+    origin_xyz: [f32; 3],
+) -> CutOptions {
+    CutOptions {
+        fetch_depth,
+        min_batch_leaves,
+        max_batch_leaves,
+        read_only,
+        spacing: spacing_xyz,
+        origin: origin_xyz,
+        ..Default::default()
+    }
+}
+
 /// Runs an index-driven isosurface query; `on_batch(vertices, normals, faces, first_vertex)` is
 /// called for every batch (with the GIL; the query itself runs without it). Returns the stats.
 #[pyfunction]
@@ -819,15 +838,8 @@ fn cut_isosurface<'py>(
     read_only: bool,
     on_batch: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let options = CutOptions {
-        fetch_depth,
-        min_batch_leaves,
-        max_batch_leaves,
-        read_only,
-        spacing: spacing_xyz,
-        origin: origin_xyz,
-        ..Default::default()
-    };
+    let batches = [min_batch_leaves, max_batch_leaves];
+    let options = cut_options(fetch_depth, batches, read_only, spacing_xyz, origin_xyz);
     let (s, ix) = (&store.inner, &index.inner);
     let mut python = PythonInQuery::default();
     let stats = py.detach(|| {
@@ -862,14 +874,8 @@ fn cut_isosurface_mesh<'py>(
     min_batch_leaves: usize,
     max_batch_leaves: usize,
 ) -> PyResult<(MeshArrays<'py>, Bound<'py, PyDict>)> {
-    let options = CutOptions {
-        fetch_depth,
-        min_batch_leaves,
-        max_batch_leaves,
-        spacing: spacing_xyz,
-        origin: origin_xyz,
-        ..Default::default()
-    };
+    let batches = [min_batch_leaves, max_batch_leaves];
+    let options = cut_options(fetch_depth, batches, false, spacing_xyz, origin_xyz);
     let (s, ix) = (&store.inner, &index.inner);
     let mut python = PythonInQuery::default();
     let result = py.detach(|| {
