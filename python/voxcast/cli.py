@@ -292,6 +292,7 @@ def cmd_render(a: argparse.Namespace) -> int:
             zoom=a.zoom,
             projection=a.projection,
             spacing=r.spacing,
+            origin=r.origin,
         )
         img, st = r.render(cam, tf, return_stats=True, **opts)
         path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")

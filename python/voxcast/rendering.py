@@ -54,26 +54,31 @@ def _vec3(v: Sequence[float], what: str) -> tuple[float, float, float]:
     return (a[0], a[1], a[2])
 
 
-def _spatial_shape_and_spacing(
-    shape_or_store: Any, spacing: Sequence[float] | None
-) -> tuple[tuple[int, int, int], tuple[float, float, float]]:
+def _spatial_geometry(
+    shape_or_store: Any, spacing: Sequence[float] | None, origin: Sequence[float] | None
+) -> tuple[tuple[int, int, int], tuple[float, float, float], tuple[float, float, float]]:
+    """(z, y, x) shape, spacing and origin of what a camera is placed around: a Store's last
+    three axes (its own spacing and origin unless given), else a shape or array at
+    ``spacing`` (default 1) and ``origin`` (default 0)."""
     from .store import Store
 
     if isinstance(shape_or_store, Store):
         shape = tuple(shape_or_store.shape[-3:])
         sp = tuple(shape_or_store.spacing[-3:]) if spacing is None else tuple(spacing)
-    elif isinstance(shape_or_store, np.ndarray):
-        shape = tuple(shape_or_store.shape)
-        sp = (1.0, 1.0, 1.0) if spacing is None else tuple(spacing)
+        org = tuple(shape_or_store.origin[-3:]) if origin is None else tuple(origin)
     else:
-        shape = tuple(int(s) for s in shape_or_store)
+        if isinstance(shape_or_store, np.ndarray):
+            shape = tuple(shape_or_store.shape)
+        else:
+            shape = tuple(int(s) for s in shape_or_store)
         sp = (1.0, 1.0, 1.0) if spacing is None else tuple(spacing)
+        org = (0.0, 0.0, 0.0) if origin is None else tuple(origin)
     if len(shape) != 3 or any(s < 1 for s in shape):
         raise ValueError(f"expected a 3-D (z, y, x) shape, got {shape}")
     spz = _vec3(sp, "spacing")
     if any(s <= 0 for s in spz):
         raise ValueError(f"spacing must be > 0, got {sp}")
-    return (int(shape[0]), int(shape[1]), int(shape[2])), spz
+    return (int(shape[0]), int(shape[1]), int(shape[2])), spz, _vec3(org, "origin")
 
 
 @dataclass(frozen=True)
@@ -138,18 +143,24 @@ class Camera:
         projection: str = "perspective",
         fov_deg: float = 30.0,
         spacing: Sequence[float] | None = None,
+        origin: Sequence[float] | None = None,
     ) -> Camera:
         """A camera on a sphere around the volume's centre, looking at it (angles in degrees).
 
-        ``shape_or_store``: a (z, y, x) shape, a 3-D numpy array or a Store (its last three axes
-        and spacing). Azimuth turns about world +z, starting on the −y side; elevation lifts
-        toward +z. At ``zoom=1`` the volume's bounding sphere just fits the view.
+        ``shape_or_store``: a (z, y, x) shape, a 3-D numpy array or a Store (its last three axes,
+        spacing and origin). ``spacing`` and ``origin`` (numpy axis order) place the volume in
+        world space as the renderer does: voxel ``[z, y, x]`` at ``origin + (x, y, z) * spacing``
+        (defaults 1 and 0 for shapes and arrays); :meth:`Renderer.camera` passes its own. Azimuth
+        turns about world +z, starting on the −y side; elevation lifts toward +z. At ``zoom=1``
+        the volume's bounding sphere just fits the view.
         """
-        (nz, ny, nx), (sz, sy, sx) = _spatial_shape_and_spacing(shape_or_store, spacing)
+        (nz, ny, nx), (sz, sy, sx), (oz, oy, ox) = _spatial_geometry(
+            shape_or_store, spacing, origin
+        )
         if not (math.isfinite(zoom) and zoom > 0):
             raise ValueError(f"zoom must be > 0, got {zoom}")
         ext = ((nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz)
-        center = (ext[0] / 2, ext[1] / 2, ext[2] / 2)
+        center = (ox + ext[0] / 2, oy + ext[1] / 2, oz + ext[2] / 2)
         radius = max(0.5 * math.sqrt(sum(e * e for e in ext)), 1e-9)
         az, el = math.radians(azimuth), math.radians(elevation)
         e = (math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el))
@@ -178,8 +189,9 @@ def orbit_cameras(
     start: float = 0.0,
     projection: str = "perspective",
     spacing: Sequence[float] | None = None,
+    origin: Sequence[float] | None = None,
 ) -> list[Camera]:
-    """``n`` cameras evenly spaced over a full turn in azimuth."""
+    """``n`` cameras evenly spaced over a full turn in azimuth (see :meth:`Camera.orbit`)."""
     if n < 1:
         raise ValueError(f"need at least one view, got {n}")
     return [
@@ -190,6 +202,7 @@ def orbit_cameras(
             zoom=zoom,
             projection=projection,
             spacing=spacing,
+            origin=origin,
         )
         for i in range(n)
     ]
@@ -535,8 +548,9 @@ class Renderer:
         return self._native.paged_info is not None
 
     def camera(self, **orbit: Any) -> Camera:
-        """``Camera.orbit`` around this volume."""
-        return Camera.orbit(self.shape, spacing=self.spacing, **orbit)
+        """``Camera.orbit`` around this volume, as placed in world space (its spacing and
+        origin)."""
+        return Camera.orbit(self.shape, spacing=self.spacing, origin=self.origin, **orbit)
 
     def render(
         self,
@@ -614,7 +628,7 @@ class Renderer:
         """Renders ``n`` frames over a full turn (a generator; keyword arguments as
         :meth:`render`)."""
         for cam in orbit_cameras(
-            self.shape, n, elevation=elevation, zoom=zoom, spacing=self.spacing
+            self.shape, n, elevation=elevation, zoom=zoom, spacing=self.spacing, origin=self.origin
         ):
             yield self.render(cam, **kwargs)
 
@@ -767,6 +781,7 @@ def render(
     threads: int | None = None,
     kernel: str = "auto",
     spacing: Sequence[float] | None = None,
+    origin: Sequence[float] | None = None,
     background: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
     dtype: str = "uint8",
     return_stats: bool = False,
@@ -774,7 +789,8 @@ def render(
 ) -> Any:
     """Ray-casts ``source`` (a 3-D numpy array or a Store) into an ``(h, w, 4)`` RGBA image.
 
-    ``camera`` defaults to ``Camera.orbit(source, azimuth=30, elevation=20)``;
+    ``camera`` defaults to an orbit at azimuth 30°, elevation 20° around the volume rendered (the
+    time step or cut, at its spacing and origin; :meth:`Renderer.camera`);
     ``transfer_function`` to the ``"ramp"`` preset over the data's value range (a preset name is
     accepted too). ``size`` is (width, height). ``sampling_rate`` r samples every
     ``min(spacing) / r`` world units. ``accel=False`` is the reference mode (no skipping, no early
@@ -782,7 +798,8 @@ def render(
     ``early_termination`` is the opacity at which rays stop. ``threads`` stage-2 workers (default:
     every core; at most 256). ``return_stats=True`` also returns a :class:`RenderStats`.
     ``memory`` bounds the prepared volume; larger stores render out of core (see
-    :class:`Renderer`).
+    :class:`Renderer`). ``spacing`` and ``origin`` (numpy axis order) override a Store's and
+    place a numpy array (defaults 1 and 0).
 
     ``shading=True`` lights each sample with Blinn–Phong and a headlight (light along the view
     ray, two-sided), its normal the gradient of the trilinear field by central differences one
@@ -790,7 +807,7 @@ def render(
     30}`` (defaults: ambient 0.1, diffuse 0.7, specular 0.2, shininess 10, VTK's). Every kernel
     shades; it costs six more samples per visible sample.
     """
-    r = Renderer(source, t=t, cut=cut, spacing=spacing, memory=memory)
+    r = Renderer(source, t=t, cut=cut, spacing=spacing, origin=origin, memory=memory)
     return r.render(
         camera,
         transfer_function,

@@ -542,6 +542,73 @@ def test_renderer_orbit_and_stats() -> None:
     assert r.nbytes >= vol.size
 
 
+def _alpha_centroid(img: np.ndarray) -> tuple[float, float]:
+    """(x, y) pixel centroid of an RGBA image's alpha."""
+    a = img[..., 3].astype(np.float64)
+    ys, xs = np.indices(a.shape)
+    return float((xs * a).sum() / a.sum()), float((ys * a).sum() / a.sum())
+
+
+def _ball(n: int) -> np.ndarray:
+    """A centred, symmetric ball (its image from an orbit camera is centred at any angle)."""
+    c = (n - 1) / 2.0
+    z, y, x = np.indices((n, n, n))
+    r = np.sqrt((x - c) ** 2 + (y - c) ** 2 + (z - c) ** 2)
+    return np.where(r < n / 3.0, 200, 0).astype(np.uint8)
+
+
+# An MNI-like origin (the demo's MRI brain: (-69.5, -107, -75) mm), far larger than the volume.
+ORIGIN = (-69.5, -107.0, -75.0)
+BALL_TF = TransferFunction(opacity=[(0, 0.0), (100, 0.0), (200, 0.2)], color=[(0, (1, 1, 1))])
+
+
+def test_default_camera_looks_at_a_volume_placed_off_the_world_origin(tmp_path: Path) -> None:
+    vol = _ball(24)
+    placed = Renderer(vol, origin=ORIGIN, spacing=(0.5, 0.5, 0.5))
+    at_zero = Renderer(vol, spacing=(0.5, 0.5, 0.5))
+    for az in (0.0, 30.0, 150.0):
+        img = placed.render(placed.camera(azimuth=az, elevation=15), BALL_TF, size=(48, 48))
+        ref = at_zero.render(at_zero.camera(azimuth=az, elevation=15), BALL_TF, size=(48, 48))
+        cx, cy = _alpha_centroid(img)
+        assert abs(cx - 23.5) < 0.5 and abs(cy - 23.5) < 0.5, (az, cx, cy)
+        # A translation of volume and camera together: the same image up to rounding.
+        assert np.abs(img.astype(int) - ref.astype(int)).max() <= 2
+    # The default camera of render() and Renderer.render() is that orbit too.
+    for img in (
+        placed.render(transfer_function=BALL_TF, size=(48, 48)),
+        voxcast.render(vol, transfer_function=BALL_TF, size=(48, 48), origin=ORIGIN),
+    ):
+        cx, cy = _alpha_centroid(img)
+        assert abs(cx - 23.5) < 0.5 and abs(cy - 23.5) < 0.5
+    # A store carries its origin: Camera.orbit(store) and Renderer(store) both use it.
+    store = voxcast.convert(
+        vol, tmp_path / "o.zarr", spacing=(0.5, 0.5, 0.5), origin=ORIGIN, progress=False
+    )
+    cam = Camera.orbit(store, azimuth=30, elevation=15)
+    want = [o + 11.5 * 0.5 for o in ORIGIN[::-1]]
+    assert np.allclose(cam.target, want)
+    r = Renderer(store)
+    assert np.allclose(r.camera(azimuth=30, elevation=15).target, want)
+    cx, cy = _alpha_centroid(r.render(transfer_function=BALL_TF, size=(48, 48)))
+    assert abs(cx - 23.5) < 0.5 and abs(cy - 23.5) < 0.5
+    # The CLI's orbit is the renderer's.
+    from PIL import Image
+
+    from voxcast.cli import main
+
+    BALL_TF.save(tmp_path / "ball.json")
+    png = tmp_path / "o.png"
+    argv = ["render", str(store.path), "-o", str(png), "--size", "48x48", "--azimuth", "30"]
+    assert main([*argv, "--tf", str(tmp_path / "ball.json")]) == 0
+    cx, cy = _alpha_centroid(np.asarray(Image.open(png)))
+    assert abs(cx - 23.5) < 0.5 and abs(cy - 23.5) < 0.5
+    # Shapes and arrays default to the world origin; an explicit origin moves the target.
+    assert np.allclose(Camera.orbit((24, 24, 24)).target, (11.5, 11.5, 11.5))
+    assert np.allclose(Camera.orbit(vol, origin=(1, 2, 3)).target, (14.5, 13.5, 12.5))
+    with pytest.raises(ValueError, match="origin"):
+        Camera.orbit(vol, origin=(0, float("nan"), 0))
+
+
 def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from PIL import Image
 
