@@ -21,6 +21,23 @@ box is read):
 
 ``spacing`` and ``origin`` always follow the presented (NumPy) axis order.
 
+World frame
+-----------
+voxcast grids are axis-aligned with positive steps: sample ``[.., z, y, x]`` lies at
+``origin + (x, y, z) * spacing``. Files whose header places the voxel axes otherwise are
+presented in their world frame, logically (a box is read from the matching file box, then
+reversed / transposed):
+
+* NIfTI affines and NRRD ``space directions`` that reverse a voxel axis (radiological LAS,
+  LPS) or permute the axes (sagittal or coronal acquisitions): each spatial axis is presented
+  along its world axis (NIfTI: RAS+; NRRD: the header's ``space``), increasing, with the
+  origin at its smallest coordinate -- the grid nibabel's ``as_closest_canonical`` gives.
+  The source's name says what was reoriented (``voxcast info`` shows it).
+* xarray / NetCDF axes with evenly spaced *descending* coordinates (latitude 90 to -90) are
+  presented ascending, their origin the smallest value.
+* An oblique affine (voxel axes not aligned with world axes) warns: the voxel axes are kept
+  with their spacing, and the rotation and origin are dropped.
+
 Copy rules
 ----------
 Opening a source reads only metadata (headers, chunk indices), except where noted: gzip /
@@ -135,25 +152,106 @@ def _positive_or_one(values: Sequence[Any]) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _aligned_origin(
-    directions: np.ndarray, world_origin: Sequence[float]
-) -> list[float | None] | None:
-    """Per-axis origin for an axis-aligned direction matrix.
+class _WorldFrame:
+    """How to present a grid whose voxel axes are aligned with world axes, some reversed or
+    permuted, so that every spatial axis runs along +world: presented axis ``p`` (NumPy order)
+    reads inner axis ``perm[p]``, reversed where ``flip[p]``; ``spacing`` / ``origin`` are the
+    presented axes' (``None`` for a non-spatial axis: the caller's value stays)."""
 
-    ``directions[a]`` is the world-space step along voxel axis ``a`` (a row of NaN for a
-    non-spatial axis, which gets ``None``).  Returns ``None`` when some spatial axis is not
-    aligned with a single world axis (an oblique grid has no per-axis origin).
+    def __init__(
+        self,
+        perm: tuple[int, ...],
+        flip: tuple[bool, ...],
+        spacing: tuple[float | None, ...],
+        origin: tuple[float | None, ...],
+        world_axes: tuple[int | None, ...],
+    ) -> None:
+        self.perm, self.flip, self.spacing, self.origin = perm, flip, spacing, origin
+        #: Per presented axis, the world axis (0 = first world axis) it runs along.
+        self.world_axes = world_axes
+        #: What :meth:`describe` says instead (frames not made from a direction matrix).
+        self.note: str | None = None
+
+    @property
+    def is_identity(self) -> bool:
+        return self.perm == tuple(range(len(self.perm))) and not any(self.flip)
+
+    def describe(self, shape: Sequence[int]) -> str:
+        """e.g. ``"voxel axes reoriented to the world axes: x reversed"``."""
+        if self.note is not None:
+            return self.note
+        names = "xyz"
+        parts = []
+        nd = len(self.perm)
+        if self.perm != tuple(range(nd)):
+            order = ", ".join(
+                f"{names[w]}=axis {nd - 1 - self.perm[p]}"
+                for p, w in sorted(
+                    ((p, w) for p, w in enumerate(self.world_axes) if w is not None),
+                    key=lambda pw: pw[1],
+                )
+            )
+            parts.append(f"axes permuted ({order}, fastest first)")
+        flipped = [
+            names[w] for p, w in enumerate(self.world_axes) if w is not None and self.flip[p]
+        ]
+        if flipped:
+            parts.append(f"{', '.join(sorted(flipped))} reversed")
+        return "voxel axes reoriented to the world axes: " + "; ".join(parts)
+
+
+def _world_frame(
+    directions: np.ndarray, world_origin: Sequence[float], sizes: Sequence[int]
+) -> _WorldFrame | None:
+    """The presentation of a grid with world steps ``directions[a]`` along voxel axis ``a``
+    (fastest axis first, as NIfTI and NRRD list them; a row of NaN for a non-spatial axis) and
+    ``sizes`` samples per axis, that makes every spatial axis run along +world in world-axis
+    order (first world axis fastest, so it becomes the last NumPy axis, ``x``).
+
+    Non-spatial axes keep their places; spatial axes trade places among themselves. Returns
+    ``None`` when some spatial axis is not aligned with exactly one world axis, or two share
+    one (an oblique or degenerate grid, which has no per-axis placement).
     """
-    out: list[float | None] = []
-    for row in np.asarray(directions, dtype=np.float64):
-        if not np.all(np.isfinite(row)):
-            out.append(None)
-            continue
-        nz = np.flatnonzero(row)
+    rows = np.asarray(directions, dtype=np.float64)
+    nd = len(sizes)
+    spatial = [a for a in range(nd) if a < len(rows) and np.all(np.isfinite(rows[a]))]
+    world_of: dict[int, int] = {}
+    for a in spatial:
+        nz = np.flatnonzero(rows[a])
         if nz.size != 1:
             return None
-        out.append(float(world_origin[int(nz[0])]))
-    return out
+        world_of[a] = int(nz[0])
+    if len(set(world_of.values())) != len(world_of):
+        return None
+    # Spatial positions (fastest first) filled in world-axis order.
+    by_world = sorted(spatial, key=lambda a: world_of[a])
+    src_of = list(range(nd))  # fastest-first position q reads voxel axis src_of[q]
+    for q, a in zip(spatial, by_world, strict=True):
+        src_of[q] = a
+    flip_ff, spacing_ff, origin_ff, world_ff = [], [], [], []
+    for q in range(nd):
+        a = src_of[q]
+        if a in world_of:
+            b = world_of[a]
+            step = float(rows[a][b])
+            flip_ff.append(step < 0)
+            spacing_ff.append(abs(step))
+            first = float(world_origin[b])
+            origin_ff.append(first + (sizes[a] - 1) * step if step < 0 else first)
+            world_ff.append(b)
+        else:
+            flip_ff.append(False)
+            spacing_ff.append(None)
+            origin_ff.append(None)
+            world_ff.append(None)
+    # To NumPy order: position q fastest-first is NumPy axis nd - 1 - q.
+    return _WorldFrame(
+        perm=tuple(nd - 1 - src_of[nd - 1 - p] for p in range(nd)),
+        flip=tuple(flip_ff[::-1]),
+        spacing=tuple(spacing_ff[::-1]),
+        origin=tuple(origin_ff[::-1]),
+        world_axes=tuple(world_ff[::-1]),
+    )
 
 
 def _natural_key(name: str) -> list[Any]:
@@ -376,6 +474,109 @@ class Source(abc.ABC):
         return f"<{type(self).__name__} {self.name}: shape={self.shape}, dtype={self.dtype}{extra}>"
 
 
+class _Reoriented(Source):
+    """``inner`` with its axes permuted and reversed by a :class:`_WorldFrame` (logically:
+    a box is read from the matching inner box, then reversed and transposed)."""
+
+    def __init__(
+        self,
+        inner: Source,
+        frame: _WorldFrame,
+        *,
+        spacing: Sequence[float] | None,
+        origin: Sequence[float] | None,
+        dims: Sequence[str] | None,
+    ) -> None:
+        shape = tuple(inner.shape[i] for i in frame.perm)
+        super().__init__(
+            shape,
+            inner.dtype,
+            name=f"{inner.name} ({frame.describe(shape)})",
+            dims=dims,
+            spacing=spacing,
+            origin=origin,
+        )
+        self._inner = inner
+        self._frame = frame
+
+    def _read(self, box: Box) -> np.ndarray:
+        perm, flip = self._frame.perm, self._frame.flip
+        inner_box: list[slice] = [slice(0, 0)] * len(perm)
+        for p, sl in enumerate(box):
+            i = perm[p]
+            n = self._inner.shape[i]
+            inner_box[i] = slice(n - sl.stop, n - sl.start) if flip[p] else sl
+        out = self._inner.read(tuple(inner_box))
+        out = np.transpose(out, perm)
+        return out[tuple(slice(None, None, -1) if f else slice(None) for f in flip)]
+
+    def close(self) -> None:
+        self._inner.close()
+        super().close()
+
+
+def _placement(
+    directions: np.ndarray,
+    world_origin: Sequence[float],
+    shape: Sequence[int],
+    spacing: Sequence[float] | None,
+    origin: Sequence[float] | None,
+    name: str,
+) -> tuple[_WorldFrame | None, tuple[float, ...] | None, tuple[float, ...] | None]:
+    """Where a header's direction matrix (rows fastest axis first) puts a grid presented in
+    NumPy order with ``shape`` (the file's axes reversed): the frame that makes every spatial
+    axis run along +world (``None`` when no reordering is needed) and the presented spacing and
+    origin (spatial axes from the matrix, other axes from ``spacing`` / ``origin``). An oblique
+    matrix warns and keeps the voxel axes, ``spacing`` and no origin (voxcast grids are
+    axis-aligned)."""
+    nd = len(shape)
+    frame = _world_frame(directions, world_origin, tuple(shape)[::-1])
+    if frame is None:
+        import warnings
+
+        warnings.warn(
+            f"{name}: the voxel axes are not aligned with the world axes (an oblique grid); "
+            "voxcast keeps the voxel axes with their spacing and drops the rotation and the "
+            "origin",
+            stacklevel=4,
+        )
+        return None, None if spacing is None else tuple(spacing), None
+    sp = list(spacing) if spacing is not None else [1.0] * nd
+    org = [0.0] * nd
+    for p in range(nd):
+        fs, fo = frame.spacing[p], frame.origin[p]
+        if fs is not None and fo is not None:
+            sp[p], org[p] = fs, fo
+        elif origin is not None:
+            org[p] = float(origin[p])
+    return (None if frame.is_identity else frame), _positive_or_one(sp), tuple(org)
+
+
+def _oriented(
+    source: Source,
+    frame: _WorldFrame | None,
+    *,
+    dims: Sequence[str] | None,
+    spacing: Sequence[float] | None,
+    origin: Sequence[float] | None,
+) -> Source:
+    """``source`` (built without geometry) presented in ``frame`` with the presented axes'
+    ``dims``, ``spacing`` and ``origin``; without a frame, ``source`` itself given them."""
+    if frame is not None:
+        return _Reoriented(source, frame, dims=dims, spacing=spacing, origin=origin)
+    # Validated like a constructor's arguments.
+    Source.__init__(
+        source,
+        source.shape,
+        source.dtype,
+        name=source.name,
+        dims=dims,
+        spacing=spacing,
+        origin=origin,
+    )
+    return source
+
+
 # --------------------------------------------------------------------------------------
 # concrete sources
 # --------------------------------------------------------------------------------------
@@ -434,17 +635,22 @@ class _DaskSource(Source):
         return np.asarray(self._array[box].compute())
 
 
-def _xarray_geometry(da: Any) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None]:
-    """Spacing/origin from evenly spaced 1-D numeric coordinates of a DataArray.
+def _xarray_geometry(
+    da: Any,
+) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None, tuple[bool, ...]]:
+    """Spacing/origin from evenly spaced 1-D numeric coordinates of a DataArray, and which
+    axes have descending coordinates (presented reversed, so that the origin is their
+    smallest value and samples run along +coordinate, like every voxcast axis).
 
     Axes without such a coordinate get spacing 1.0 and origin 0.0; if no axis has one,
     both are ``None``.
     """
     spacing: list[float] = []
     origin: list[float] = []
+    descending: list[bool] = []
     found = False
     for dim in da.dims:
-        step, first = 1.0, 0.0
+        step, first, down = 1.0, 0.0, False
         coord = da.coords[dim] if dim in da.coords else None
         if coord is not None and coord.ndim == 1 and np.issubdtype(coord.dtype, np.number):
             values = np.asarray(coord.values, dtype=np.float64)
@@ -457,12 +663,15 @@ def _xarray_geometry(da: Any) -> tuple[tuple[float, ...] | None, tuple[float, ..
                     and diffs[0] != 0
                     and np.allclose(diffs, diffs[0], rtol=1e-6, atol=0.0)
                 ):
-                    step, first, found = float(abs(diffs[0])), float(values[0]), True
+                    down = bool(diffs[0] < 0)
+                    step, found = float(abs(diffs[0])), True
+                    first = float(values[-1] if down else values[0])
         spacing.append(step)
         origin.append(first)
+        descending.append(down)
     if not found:
-        return None, None
-    return tuple(spacing), tuple(origin)
+        return None, None, tuple(descending)
+    return tuple(spacing), tuple(origin), tuple(descending)
 
 
 class _XarraySource(Source):
@@ -473,20 +682,33 @@ class _XarraySource(Source):
     """
 
     def __init__(self, da: Any, *, name: str, owner: Any = None) -> None:
-        spacing, origin = _xarray_geometry(da)
-        super().__init__(
-            da.shape,
-            da.dtype,
-            name=name,
-            dims=[str(d) for d in da.dims],
-            spacing=spacing,
-            origin=origin,
-        )
+        super().__init__(da.shape, da.dtype, name=name)
         self._da = da
         self._owner = owner
 
     def _read(self, box: Box) -> np.ndarray:
         return np.asarray(self._da.variable[box].values)
+
+    @classmethod
+    def open(cls, da: Any, *, name: str, owner: Any = None) -> Source:
+        """The DataArray with its coordinates' geometry, descending axes reversed."""
+        spacing, origin, descending = _xarray_geometry(da)
+        dims = [str(d) for d in da.dims]
+        frame = None
+        if any(descending):
+            nd = len(da.shape)
+            frame = _WorldFrame(
+                perm=tuple(range(nd)),
+                flip=descending,
+                spacing=(None,) * nd,
+                origin=(None,) * nd,
+                world_axes=(None,) * nd,
+            )
+            down = ", ".join(d for d, f in zip(dims, descending, strict=True) if f)
+            frame.note = f"descending coordinates presented ascending: {down}"
+        return _oriented(
+            cls(da, name=name, owner=owner), frame, dims=dims, spacing=spacing, origin=origin
+        )
 
     def close(self) -> None:
         if not self._closed and self._owner is not None:
@@ -533,16 +755,20 @@ class _NiftiSource(Source):
         ndim = len(nshape)
         zooms = _positive_or_one(img.header.get_zooms()[:ndim])
         dims: tuple[str, ...] | None = {3: ("z", "y", "x"), 4: ("t", "z", "y", "x")}.get(ndim)
+        spacing: tuple[float, ...] | None = zooms[::-1]
         origin: tuple[float, ...] | None = None
+        #: How the voxel axes are presented in the affine's world (RAS+) axes; None: as stored.
+        self.frame: _WorldFrame | None = None
         affine = img.affine
         if affine is not None and ndim >= 3:
-            per_axis = _aligned_origin(np.asarray(affine)[:3, :3].T, np.asarray(affine)[:3, 3])
-            if per_axis is not None:
-                origin = tuple(0.0 if o is None else o for o in per_axis) + (0.0,) * (ndim - 3)
-                origin = origin[::-1]
-        super().__init__(
-            nshape[::-1], dtype, name=name, dims=dims, spacing=zooms[::-1], origin=origin
-        )
+            # Rows: the world step along voxel axis i, j, k (then non-spatial axes).
+            rows = np.full((ndim, 3), np.nan)
+            rows[:3] = np.asarray(affine, dtype=np.float64)[:3, :3].T
+            self.frame, spacing, origin = _placement(
+                rows, np.asarray(affine)[:3, 3], nshape[::-1], spacing, None, name
+            )
+        self.geometry = {"dims": dims, "spacing": spacing, "origin": origin}
+        super().__init__(nshape[::-1], dtype, name=name)
         self._img = img
         self._proxy = proxy
 
@@ -689,13 +915,21 @@ for _names, _np in (
 
 
 def _nrrd_geometry(
-    header: dict[str, Any], ndim: int
-) -> tuple[tuple[str, ...] | None, tuple[float, ...] | None, tuple[float, ...] | None]:
-    """dims, spacing, origin of an NRRD header, in NRRD axis order (fastest first)."""
+    header: dict[str, Any], sizes: Sequence[int], name: str
+) -> tuple[
+    _WorldFrame | None,
+    tuple[str, ...] | None,
+    tuple[float, ...] | None,
+    tuple[float, ...] | None,
+]:
+    """The world frame (see :func:`_placement`) and the presented (NumPy order) dims, spacing
+    and origin of an NRRD header (which lists the fastest axis first)."""
+    ndim = len(sizes)
     dims: tuple[str, ...] | None = None
     labels = header.get("labels")
     kinds = header.get("kinds")
-    if labels is not None and len(labels) == ndim and all(str(x).strip() for x in labels):
+    labelled = labels is not None and len(labels) == ndim and all(str(x).strip() for x in labels)
+    if labelled:
         dims = tuple(str(x) for x in labels)
     elif ndim == 3:
         dims = ("x", "y", "z")
@@ -714,17 +948,32 @@ def _nrrd_geometry(
             float(np.linalg.norm(row)) if np.all(np.isfinite(row)) else math.nan for row in dirs
         ]
         spacing = _positive_or_one(norms)
-    if directions is not None and header.get("space origin") is not None:
-        per_axis = _aligned_origin(np.asarray(directions, dtype=np.float64), header["space origin"])
-        if per_axis is not None:
-            origin = tuple(0.0 if o is None else o for o in per_axis)
-    elif header.get("axis mins") is not None:
+    if header.get("axis mins") is not None and (
+        directions is None or header.get("space origin") is None
+    ):
         mins = [float(v) for v in header["axis mins"]]
         origin = tuple(v if math.isfinite(v) else 0.0 for v in mins)
     for v in (spacing, origin):
         if v is not None and len(v) != ndim:
-            return dims, None, None
-    return dims, spacing, origin
+            spacing = origin = None
+
+    def rev(v: Sequence[Any] | None) -> tuple[Any, ...] | None:
+        return None if v is None else tuple(v)[::-1]
+
+    dims_np, spacing_np, origin_np = rev(dims), rev(spacing), rev(origin)
+    frame: _WorldFrame | None = None
+    if directions is not None and header.get("space origin") is not None:
+        rows = np.asarray(directions, dtype=np.float64)
+        space_origin = np.asarray(header["space origin"], dtype=np.float64)
+        if rows.ndim == 2 and len(rows) == ndim and rows.shape[1] == len(space_origin):
+            frame, spacing_np, origin_np = _placement(
+                rows, space_origin, tuple(sizes)[::-1], spacing_np, None, name
+            )
+            if frame is not None and labelled and dims_np is not None:
+                # The file's labels name its axes: they move with them (default names name
+                # positions, which now are the world's axes).
+                dims_np = tuple(dims_np[i] for i in frame.perm)
+    return frame, dims_np, spacing_np, origin_np
 
 
 def _open_nrrd(path: str) -> Source:
@@ -737,7 +986,6 @@ def _open_nrrd(path: str) -> Source:
             raise ValueError(f"{name}: invalid NRRD header: {exc}") from exc
         header_end = fh.tell()
         sizes = [int(n) for n in header["sizes"]]
-        ndim = len(sizes)
         type_name = str(header.get("type", "")).strip().lower()
         if type_name not in _NRRD_TYPES:
             raise TypeError(
@@ -751,17 +999,13 @@ def _open_nrrd(path: str) -> Source:
                 raise ValueError(f"{name}: multi-byte data need an 'endian' field")
             file_dtype = file_dtype.newbyteorder("<" if endian == "little" else ">")
         _check_dtype(file_dtype, name)
-        dims, spacing, origin = _nrrd_geometry(header, ndim)
-        geometry: dict[str, Any] = {
-            "dims": None if dims is None else dims[::-1],
-            "spacing": None if spacing is None else spacing[::-1],
-            "origin": None if origin is None else origin[::-1],
-        }
+        frame, dims, spacing, origin = _nrrd_geometry(header, sizes, name)
+        geometry: dict[str, Any] = {"dims": dims, "spacing": spacing, "origin": origin}
         shape = tuple(sizes[::-1])
 
         if encoding != "raw":
             data = nrrd.read(path, index_order="C")[0]
-            return ArraySource(np.ascontiguousarray(data), name=name, **geometry)
+            return _oriented(ArraySource(np.ascontiguousarray(data), name=name), frame, **geometry)
 
         data_file = header.get("data file", header.get("datafile"))
         line_skip = int(header.get("line skip", header.get("lineskip", 0)))
@@ -803,7 +1047,7 @@ def _open_nrrd(path: str) -> Source:
             f"{max(start, 0) + nbytes} ({nbytes} data bytes at offset {max(start, 0)})"
         )
     mm = np.memmap(data_path, dtype=file_dtype, mode="r", offset=start, shape=shape)
-    return ArraySource(mm, name=name, **geometry)
+    return _oriented(ArraySource(mm, name=name), frame, **geometry)
 
 
 def _hdf5_datasets(h5py: ModuleType, group: Any) -> list[tuple[str, Any]]:
@@ -945,7 +1189,7 @@ def _open_netcdf(path: str, variable: str | None) -> Source:
         )
     try:
         var, da = _select_variable(ds, variable, name)
-        return _XarraySource(da, name=f"{name} variable {var}", owner=ds)
+        return _XarraySource.open(da, name=f"{name} variable {var}", owner=ds)
     except BaseException:
         ds.close()
         raise
@@ -1134,7 +1378,8 @@ def _open_path(
     if kind == "npy":
         return _open_npy(path), kind
     if kind == "nifti":
-        return _NiftiSource(path), kind
+        nii = _NiftiSource(path)
+        return _oriented(nii, nii.frame, **nii.geometry), kind
     if kind == "nrrd":
         return _open_nrrd(path), kind
     if kind == "hdf5":
@@ -1181,10 +1426,10 @@ def _open_object(source: Any, *, dataset: str | None, variable: str | None) -> t
         return _DaskSource(source, name=f"dask array {source.shape} {source.dtype}"), "dask"
     if _module_class(source, "xarray", "DataArray"):
         label = f" {source.name!r}" if source.name is not None else ""
-        return _XarraySource(source, name=f"xarray DataArray{label} {source.dims}"), "xarray"
+        return _XarraySource.open(source, name=f"xarray DataArray{label} {source.dims}"), "xarray"
     if _module_class(source, "xarray", "Dataset"):
         var, da = _select_variable(source, variable, "xarray Dataset")
-        return _XarraySource(da, name=f"xarray Dataset variable {var}"), "xarray-dataset"
+        return _XarraySource.open(da, name=f"xarray Dataset variable {var}"), "xarray-dataset"
     if _module_class(source, "zarr", "Array") or _module_class(source, "zarr", "Group"):
         label = getattr(source, "path", "") or getattr(getattr(source, "store", None), "root", "")
         return _open_zarr_object(

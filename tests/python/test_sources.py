@@ -274,6 +274,114 @@ def test_nifti_axis_reversal_and_geometry(tmp_path: Path) -> None:
         )
 
 
+# Affines whose voxel axes run against or across the world axes (RAS+): radiological LAS,
+# a sagittal acquisition with permuted axes, and both with a 4th (time) axis.
+REORIENTED_AFFINES = {
+    "LAS": [[-2.0, 0, 0, 90.0], [0, 2.0, 0, -126.0], [0, 0, 2.0, -72.0]],
+    "permuted": [[0, 0, -1.5, 60.0], [2.0, 0, 0, -100.0], [0, -0.5, 0, 40.0]],
+    "flipped-all": [[-1.0, 0, 0, 5.0], [0, -3.0, 0, 6.0], [0, 0, -0.25, 7.0]],
+}
+
+
+@pytest.mark.parametrize("name", sorted(REORIENTED_AFFINES))
+@pytest.mark.parametrize("four_d", [False, True])
+def test_nifti_voxel_axes_are_presented_in_the_world_frame(
+    tmp_path: Path, name: str, four_d: bool
+) -> None:
+    """The presented grid equals nibabel's closest canonical (RAS+) image, sample for sample,
+    and its spacing and origin place every voxel where the file's affine does."""
+    import nibabel as nib
+
+    affine = np.eye(4)
+    affine[:3] = REORIENTED_AFFINES[name]
+    shape = (7, 5, 3, 2) if four_d else (7, 5, 3)
+    data = RNG.integers(0, 255, size=shape, dtype=np.uint8)
+    img = nib.Nifti1Image(data, affine)
+    if four_d:
+        img.header.set_zooms((*np.abs(affine[:3, :3]).sum(axis=0), 0.5))
+    path = tmp_path / f"{name}.nii.gz"
+    nib.save(img, str(path))
+    canon = nib.as_closest_canonical(nib.load(str(path)))
+    assert nib.aff2axcodes(canon.affine) == ("R", "A", "S")
+    want = np.asarray(canon.dataobj).T  # (t,) z, y, x
+    with open_source(path) as src:
+        assert src.shape == want.shape
+        np.testing.assert_array_equal(src.read(), want)
+        box = tuple(slice(n // 3, max(n // 3 + 1, n - 1)) for n in want.shape)
+        np.testing.assert_array_equal(src.read(box), want[box])
+        sp = src.spacing[-3:][::-1]  # x, y, z
+        org = src.origin[-3:][::-1]
+        np.testing.assert_allclose(np.diag(canon.affine)[:3], sp)
+        np.testing.assert_allclose(canon.affine[:3, 3], org)
+        # Independently: voxel (i, j, k) of the file lies at affine @ (i, j, k, 1); find it
+        # in the presented grid at (world - origin) / spacing.
+        for ijk in [(0, 0, 0), (6, 4, 2), (3, 1, 2)]:
+            world = (affine @ [*ijk, 1.0])[:3]
+            x, y, z = np.rint((world - np.array(org)) / np.array(sp)).astype(int)
+            got = src.read()[(0, z, y, x) if four_d else (z, y, x)]
+            assert got == data[(*ijk, 0) if four_d else ijk]
+        assert src.dims == (("t",) if four_d else ()) + ("z", "y", "x")
+        assert "reoriented" in src.name
+        if four_d:
+            assert src.spacing[0] == 0.5 and src.origin[0] == 0.0
+
+
+def test_nifti_ras_stays_as_stored_and_oblique_warns(tmp_path: Path) -> None:
+    import nibabel as nib
+
+    data = RNG.integers(0, 255, size=(4, 3, 2), dtype=np.uint8)
+    nib.save(nib.Nifti1Image(data, np.diag([1.0, 2.0, 3.0, 1.0])), str(tmp_path / "ras.nii"))
+    with open_source(tmp_path / "ras.nii") as src:
+        assert "reoriented" not in src.name
+        np.testing.assert_array_equal(src.read(), data.T)
+    c, s_ = np.cos(0.3), np.sin(0.3)
+    oblique = np.array([[c, -s_, 0, 1.0], [s_, c, 0, 2.0], [0, 0, 1.0, 3.0], [0, 0, 0, 1]])
+    nib.save(nib.Nifti1Image(data, oblique), str(tmp_path / "obl.nii"))
+    with pytest.warns(UserWarning, match="oblique"):
+        src = open_source(tmp_path / "obl.nii")
+    with src:
+        assert src.origin is None
+        np.testing.assert_array_equal(src.read(), data.T)
+
+
+def test_nrrd_negative_directions_are_presented_ascending(tmp_path: Path) -> None:
+    import nrrd
+
+    data = RNG.integers(0, 60000, size=(3, 4, 5), dtype=np.uint16)  # z, y, x (C order)
+    header = {
+        "encoding": "raw",
+        "space": "left-posterior-superior",
+        # x steps -0.5 from 10, y +2 from -4, z -1 from 3 (fastest axis first)
+        "space directions": [[-0.5, 0, 0], [0, 2.0, 0], [0, 0, -1.0]],
+        "space origin": [10.0, -4.0, 3.0],
+    }
+    nrrd.write(str(tmp_path / "n.nrrd"), data, header, index_order="C")
+    with open_source(tmp_path / "n.nrrd") as src:
+        np.testing.assert_array_equal(src.read(), data[::-1, :, ::-1])
+        assert src.spacing == (1.0, 2.0, 0.5)
+        assert src.origin == (1.0, -4.0, 8.0)  # z: 3 - 2, x: 10 - 4 * 0.5
+        np.testing.assert_array_equal(
+            src.read((slice(0, 1), slice(1, 3), slice(0, 2))), data[::-1, :, ::-1][0:1, 1:3, 0:2]
+        )
+
+
+def test_xarray_descending_coordinates_are_presented_ascending() -> None:
+    import xarray as xr
+
+    data = RNG.random((3, 4, 5), dtype=np.float32)
+    da = xr.DataArray(
+        data,
+        dims=("z", "lat", "lon"),
+        coords={"z": [0.0, 1.0, 2.0], "lat": [60.0, 30.0, 0.0, -30.0], "lon": np.arange(5.0)},
+    )
+    src = open_source(da)
+    np.testing.assert_array_equal(src.read(), data[:, ::-1, :])
+    assert src.spacing == (1.0, 30.0, 1.0)
+    assert src.origin == (0.0, -30.0, 0.0)
+    assert src.dims == ("z", "lat", "lon")
+    assert "lat" in src.name
+
+
 def test_nifti_4d_dims(opened: dict[str, tuple[Source, np.ndarray]]) -> None:
     src, _ = opened["nifti-gz-4d"]
     assert src.dims == ("t", "z", "y", "x")
