@@ -57,6 +57,9 @@ def cmd_convert(a: argparse.Namespace) -> int:
     priority: list[str | int] | None = None
     if a.priority:
         priority = [int(p) if p.isdigit() else p for p in _names(a.priority)]
+    if Path(a.dst).expanduser().exists() and not a.overwrite:
+        # The library's message names its keyword; the shell's user needs the flag.
+        raise FileExistsError(f"{a.dst}: already exists (pass --overwrite to replace it)")
     store = voxcast.convert(
         a.src,
         a.dst,
@@ -66,6 +69,7 @@ def cmd_convert(a: argparse.Namespace) -> int:
         memory=a.memory,
         overwrite=a.overwrite,
         spacing=a.spacing,
+        origin=a.origin,
         priority=priority,
         progress=not a.no_progress,
         shape=a.shape,
@@ -396,6 +400,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--memory", default=None, help="conversion memory budget, e.g. 512M (default 1G)"
     )
     c.add_argument("--spacing", type=_floats, help="voxel spacing per axis, comma-separated")
+    c.add_argument(
+        "--origin",
+        type=_floats,
+        help="world position of the first sample per axis, comma-separated",
+    )
     c.add_argument(
         "--shape", type=_shape, help="raw input: shape in numpy order, e.g. 800x1216x2048"
     )

@@ -84,13 +84,37 @@ class Store:
     """
 
     def __init__(self, native: Any, path: Path) -> None:
-        self._native = native
+        self._handle: Any = native
         self.path = path
         self._meta: dict[str, Any] = json.loads(native.meta_json())
         self._arrays: list[dict[str, Any]] = json.loads(native.arrays_json())
         self._last_io: IoStats | None = None
         self._last_query: dict[str, Any] | None = None
         self._indexes: dict[str, tuple[Any, Index]] = {}
+
+    # -- lifetime ----------------------------------------------------------------------------
+    @property
+    def _native(self) -> Any:
+        if self._handle is None:
+            raise ValueError(f"{self.path}: the store is closed")
+        return self._handle
+
+    def close(self) -> None:
+        """Releases the store's files and caches (idempotent); queries afterwards raise
+        ``ValueError``. Description properties (shape, dims, ...) stay readable. Indexes and
+        renderers made from the store keep what they hold."""
+        self._handle = None
+        self._indexes.clear()
+
+    @property
+    def closed(self) -> bool:
+        return self._handle is None
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # -- description -------------------------------------------------------------------------
     @property

@@ -92,7 +92,7 @@ def test_png_with_window_level(tmp_path: Path) -> None:
         (["info", "/nonexistent/store.zarr"], "not found"),
         (["slice", "STORE", "--axis", "w", "--at", "0", "-o", "OUT.npy"], "unknown axis"),
         (["slice", "STORE", "--axis", "x", "--at", "99", "-o", "OUT.npy"], "outside axis"),
-        (["convert", "NPY", "STORE", "--no-progress"], "already exists"),
+        (["convert", "NPY", "STORE", "--no-progress"], "already exists (pass --overwrite"),
         (
             ["convert", "RAW", "DST", "--shape", "4x4x4", "--dtype", "uint8", "--no-progress"],
             "bytes",
@@ -146,3 +146,22 @@ def test_iso_command(npy: Path, tmp_path: Path) -> None:
     assert bad.returncode == 1 and "outside" in bad.stderr
     bad = run("iso", str(store), "--level", "1", "--cut", "t", "-o", str(out), check=False)
     assert bad.returncode == 2
+
+
+def test_convert_spacing_and_origin(npy: Path, tmp_path: Path) -> None:
+    import voxcast
+
+    dst = tmp_path / "o.zarr"
+    run(
+        "convert",
+        str(npy),
+        str(dst),
+        "--no-progress",
+        "--spacing",
+        "1,2,3,4",
+        "--origin",
+        "0,-5,6.5,7",
+    )
+    with voxcast.open(dst) as s:
+        assert s.spacing == (1.0, 2.0, 3.0, 4.0)
+        assert s.origin == (0.0, -5.0, 6.5, 7.0)

@@ -246,3 +246,21 @@ def test_concurrent_queries_on_one_store(tmp_path: Path) -> None:
 
     with ThreadPoolExecutor(4) as ex:  # each plan gets its own ring (or reads through the pool)
         assert all(ex.map(one, jobs))
+
+
+def test_store_is_a_context_manager_and_refuses_queries_once_closed(tmp_path: Path) -> None:
+    vol = np.arange(4 * 5 * 6, dtype=np.uint8).reshape(4, 5, 6)
+    voxcast.convert(vol, tmp_path / "c.zarr", progress=False)
+    with voxcast.open(tmp_path / "c.zarr") as s:
+        assert not s.closed
+        np.testing.assert_array_equal(s.read(), vol)
+    assert s.closed and s.shape == (4, 5, 6)
+    with pytest.raises(ValueError, match="closed"):
+        s.read()
+    with pytest.raises(ValueError, match="closed"):
+        s.slice("z", 1)
+    s.close()  # idempotent
+    # The files are released: the store can be replaced at once.
+    voxcast.convert(vol[::-1].copy(), tmp_path / "c.zarr", progress=False, overwrite=True)
+    with voxcast.open(tmp_path / "c.zarr") as s2:
+        np.testing.assert_array_equal(s2.read(), vol[::-1])
