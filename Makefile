@@ -10,7 +10,7 @@ PY    := $(VENV)/bin/python
 RUST_SOURCES := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml pyproject.toml
 PY_DEPS := "maturin>=1.16,<2" numpy tqdm pillow matplotlib pytest hypothesis ruff scipy \
            nibabel pynrrd h5py "zarr>=3" tensorstore tifffile xarray h5netcdf netCDF4 "dask[array]" \
-           trimesh scikit-image vtk
+           trimesh scikit-image vtk mypy
 
 .PHONY: demo test test-rust test-python bench lint fmt build sysdeps clean
 
@@ -63,11 +63,12 @@ bench: build sysdeps
 	mkdir -p bench-out/render
 	$(VENV)/bin/voxcast bench render --json bench-out/render/render.json --plots bench-out/render
 
-lint: $(VENV)/.deps
+lint: build
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets --quiet -- -D warnings
 	$(VENV)/bin/ruff check python tests/python
 	$(VENV)/bin/ruff format --check python tests/python
+	$(PY) -m mypy.stubtest voxcast._native
 
 fmt: $(VENV)/.deps
 	cargo fmt --all

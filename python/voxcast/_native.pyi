@@ -5,8 +5,37 @@ from os import PathLike
 from typing import Any
 
 import numpy as np
+from typing_extensions import Self, final
 
 LAYOUTS: list[str]
+
+__all__ = [
+    "LAYOUTS",
+    "MAX_IMAGE_EDGE",
+    "CorruptIndexError",
+    "CorruptStoreError",
+    "NativeIndex",
+    "NativeMeshStream",
+    "NativeRenderer",
+    "NativeStore",
+    "NativeWriter",
+    "StaleIndexError",
+    "StoreFormatError",
+    "VoxcastError",
+    "build_index",
+    "calibrate",
+    "cut_isosurface",
+    "cut_isosurface_mesh",
+    "default_profile",
+    "lloyd_max",
+    "load_index",
+    "marching_cubes",
+    "plan_index_regions",
+    "plan_layout",
+    "render_kernels",
+    "subvolume_entropies",
+    "temporal_regions",
+]
 
 class VoxcastError(Exception): ...
 class StoreFormatError(VoxcastError): ...
@@ -14,6 +43,7 @@ class CorruptStoreError(StoreFormatError): ...
 class CorruptIndexError(CorruptStoreError): ...
 class StaleIndexError(StoreFormatError): ...
 
+@final
 class NativeIndex:
     def info_json(self) -> str: ...
 
@@ -59,9 +89,10 @@ def cut_isosurface_mesh(
     max_batch_leaves: int = 2048,
 ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], dict[str, Any]]: ...
 
+@final
 class NativeStore:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         path: str | PathLike[str],
         *,
         cache_bytes: int,
@@ -71,7 +102,7 @@ class NativeStore:
         max_read: int,
         profile_json: str | None = None,
         io: str = "auto",
-    ) -> None: ...
+    ) -> Self: ...
     def io_backend(self) -> str: ...
     def meta_json(self) -> str: ...
     def arrays_json(self) -> str: ...
@@ -82,9 +113,10 @@ class NativeStore:
     def files(self) -> list[str]: ...
     def direct(self) -> bool: ...
 
+@final
 class NativeWriter:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         path: str | PathLike[str],
         *,
         shape: list[int],
@@ -96,7 +128,7 @@ class NativeWriter:
         memory: int,
         overwrite: bool,
         source: str | None = None,
-    ) -> None: ...
+    ) -> Self: ...
     @property
     def tile_shape(self) -> list[int]: ...
     def write_tile(self, origin: list[int], tile: np.ndarray) -> None: ...
@@ -117,8 +149,9 @@ def temporal_regions(
     ratios: list[float], *, penalty: float | None = None, min_len: int = 3
 ) -> list[tuple[int, int]]: ...
 
+@final
 class NativeMeshStream:
-    def __init__(self, level: float, spacing_xyz: list[float]) -> None: ...
+    def __new__(cls, level: float, spacing_xyz: list[float]) -> Self: ...
     def push(
         self, volume: np.ndarray, first_plane: int, layer_start: int, layer_end: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
@@ -129,15 +162,16 @@ MAX_IMAGE_EDGE: int
 
 def render_kernels() -> list[str]: ...
 
+@final
 class NativeRenderer:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         volume: np.ndarray,
         spacing_xyz: tuple[float, float, float],
         origin_xyz: tuple[float, float, float],
         leaf_size: int,
         value_range: tuple[float, float] | None = None,
-    ) -> None: ...
+    ) -> Self: ...
     @staticmethod
     def prepared_bytes(shape: tuple[int, int, int], sample_bytes: int) -> int: ...
     @staticmethod
