@@ -69,6 +69,7 @@ lint: build
 	$(VENV)/bin/ruff check python tests/python
 	$(VENV)/bin/ruff format --check python tests/python
 	$(PY) -m mypy.stubtest voxcast._native
+	$(PY) -m mypy
 
 fmt: $(VENV)/.deps
 	cargo fmt --all

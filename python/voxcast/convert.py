@@ -59,7 +59,7 @@ def _layout_spec(
     dims: Sequence[str],
     priority: Sequence[str | int] | None,
     cell_bytes: int | None,
-    max_cell_bytes: int | None,
+    max_cell_bytes: int | str | None,
     profile: dict[str, Any] | None,
     other_alpha_weight: float | None = None,
 ) -> dict[str, Any]:

@@ -846,7 +846,7 @@ def _capsule_union(
     np.minimum(view, dist, out=view)
 
 
-def _occupancy(sd: np.ndarray, width: float) -> np.ndarray:
+def _occupancy(sd: np.ndarray, width: float | np.floating[Any]) -> np.ndarray:
     """Anti-aliased inside indicator ``clip(0.5 - sd / width, 0, 1)`` (float32)."""
     occ = sd * np.float32(-1.0 / width)
     occ += np.float32(0.5)

@@ -166,7 +166,7 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         print(f"  (MRI brain skipped: {exc})")
         brain = None
     if brain is not None:
-        src = brain
+        src: object = brain
         if quick:
             src = np.ascontiguousarray(brain.read()[::2, ::2, ::2])
         comp, _ = _build(
@@ -206,7 +206,8 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
     )
     level = 0.5 * sum(tv.value_range or (0.0, 1.0))
     iso_rows = []
-    for cut in ({"t": (shape[0] - 1) / 2}, {"y": shape[2] // 2}):
+    cuts: tuple[dict[str, float], ...] = ({"t": (shape[0] - 1) / 2}, {"y": shape[2] // 2})
+    for cut in cuts:
         ((name, at),) = cut.items()
         bricks.clear_cache()
         t0 = time.perf_counter()

@@ -57,7 +57,7 @@ def _atomic_target(path: Path) -> tuple[int, str]:
     return tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
 
 
-def _write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> Path:
+def _write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> Path:
     """Calls ``write`` on a temporary file beside ``path``, then renames it into place (nothing
     half-written is ever left under ``path``)."""
     fd, tmp = _atomic_target(path)

@@ -482,8 +482,9 @@ class Renderer:
                 paged = need > budget
             if paged:
                 vr = source.value_range if value_range is None else value_range
-                self.shape = shape
-                self.spacing, self.origin = sp, org
+                self.shape: tuple[int, int, int] = shape
+                self.spacing: tuple[float, float, float] = sp
+                self.origin: tuple[float, float, float] = org
                 self.dtype = source.dtype
                 self._native = _native.NativeRenderer.from_store(
                     str(source.path),
@@ -495,7 +496,7 @@ class Renderer:
                     sp[::-1],
                     org[::-1],
                 )
-                self.value_range = _value_range_of(self._native, vr)
+                self.value_range: tuple[float, float] = _value_range_of(self._native, vr)
                 return
         elif paged:
             raise ValueError("paged=True needs a voxcast.Store source")
@@ -515,16 +516,16 @@ class Renderer:
             )
         if value_range is not None:
             vr = (float(value_range[0]), float(value_range[1]))
-        self.shape: tuple[int, int, int] = tuple(volume.shape)  # type: ignore[assignment]
-        self.spacing: tuple[float, float, float] = sp
-        self.origin: tuple[float, float, float] = org
+        self.shape = tuple(volume.shape)
+        self.spacing = sp
+        self.origin = org
         self.dtype = volume.dtype
         self._native = _native.NativeRenderer(
             volume, sp[::-1], org[::-1], int(leaf_size), None if vr is None else vr
         )
         if vr is None:
             vr = (float(volume.min()), float(volume.max())) if volume.size else (0.0, 1.0)
-        self.value_range: tuple[float, float] = vr
+        self.value_range = vr
 
     def __repr__(self) -> str:
         return (
@@ -667,7 +668,7 @@ def _store_plan(
     cut: dict[str, float] | None,
     spacing: Sequence[float] | None,
     origin: Sequence[float] | None,
-) -> tuple[tuple[int, int, int], tuple[float, ...], tuple[float, ...], Any, int]:
+) -> tuple[tuple[int, int, int], tuple[float, float, float], tuple[float, float, float], Any, int]:
     """Shape, spacing and origin (z, y, x) of the volume a store renders, the fixed axis and
     position (4-D), and bytes per prepared sample."""
     if st.ndim == 3:

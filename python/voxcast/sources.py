@@ -201,7 +201,7 @@ class _WorldFrame:
 
 
 def _world_frame(
-    directions: np.ndarray, world_origin: Sequence[float], sizes: Sequence[int]
+    directions: np.ndarray, world_origin: Sequence[float] | np.ndarray, sizes: Sequence[int]
 ) -> _WorldFrame | None:
     """The presentation of a grid with world steps ``directions[a]`` along voxel axis ``a``
     (fastest axis first, as NIfTI and NRRD list them; a row of NaN for a non-spatial axis) and
@@ -228,7 +228,10 @@ def _world_frame(
     src_of = list(range(nd))  # fastest-first position q reads voxel axis src_of[q]
     for q, a in zip(spatial, by_world, strict=True):
         src_of[q] = a
-    flip_ff, spacing_ff, origin_ff, world_ff = [], [], [], []
+    flip_ff: list[bool] = []
+    spacing_ff: list[float | None] = []
+    origin_ff: list[float | None] = []
+    world_ff: list[int | None] = []
     for q in range(nd):
         a = src_of[q]
         if a in world_of:
@@ -517,7 +520,7 @@ class _Reoriented(Source):
 
 def _placement(
     directions: np.ndarray,
-    world_origin: Sequence[float],
+    world_origin: Sequence[float] | np.ndarray,
     shape: Sequence[int],
     spacing: Sequence[float] | None,
     origin: Sequence[float] | None,
@@ -767,7 +770,7 @@ class _NiftiSource(Source):
             self.frame, spacing, origin = _placement(
                 rows, np.asarray(affine)[:3, 3], nshape[::-1], spacing, None, name
             )
-        self.geometry = {"dims": dims, "spacing": spacing, "origin": origin}
+        self.geometry: dict[str, Any] = {"dims": dims, "spacing": spacing, "origin": origin}
         super().__init__(nshape[::-1], dtype, name=name)
         self._img = img
         self._proxy = proxy
@@ -929,7 +932,7 @@ def _nrrd_geometry(
     labels = header.get("labels")
     kinds = header.get("kinds")
     labelled = labels is not None and len(labels) == ndim and all(str(x).strip() for x in labels)
-    if labelled:
+    if labelled and labels is not None:
         dims = tuple(str(x) for x in labels)
     elif ndim == 3:
         dims = ("x", "y", "z")

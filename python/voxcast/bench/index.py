@@ -61,7 +61,7 @@ PERCENTILE_RANGE = (20.0, 80.0)
 
 #: What the dissertation reports (§4.4): Table 4.1 (IA-2^n / 2^n, Richtmyer-Meshkov), Table 4.2
 #: (IA-2^n / T-BON, Richtmyer-Meshkov and Jet) and the index size ratios stated in the text.
-PAPER = {
+PAPER: dict[str, dict[str, Any]] = {
     "table_4_1": {
         "ia/2n": {
             "richtmyer_meshkov": {
@@ -347,7 +347,7 @@ def cut_volume(arr: np.ndarray, axis: int, at: float) -> np.ndarray:
     neighbouring planes interpolated in float32 as ``(1 - w) a + w b``."""
     lo = math.floor(at)
     w = float(at) - lo
-    take = [slice(None)] * 4
+    take: list[slice | int] = [slice(None)] * 4
     if w == 0.0:
         take[axis] = lo
         return np.ascontiguousarray(arr[tuple(take)])

@@ -266,6 +266,7 @@ def _brain(stride: int) -> tuple[np.ndarray, tuple[float, ...]]:
     from voxcast import datasets
 
     src = datasets.mri_brain("ch2better")
+    assert src.spacing is not None  # a NIfTI source always has its zooms' spacing
     spacing = tuple(float(s) * stride for s in src.spacing)
     src.close()
     vol = datasets.mri_brain_array("ch2better")
@@ -654,7 +655,7 @@ class VtkFixedPoint:
         self._vtkImageData = vtkImageData
         self._vtkPiecewiseFunction = vtkPiecewiseFunction
         self._vtkColorTransferFunction = vtkColorTransferFunction
-        window = None
+        window: vtkRenderWindow | None = None
         if not os.environ.get("DISPLAY"):
             try:
                 from vtkmodules.vtkRenderingOpenGL2 import vtkEGLRenderWindow
@@ -879,7 +880,9 @@ class _Case:
             )
         if self.premultiplied is None:
             self.premultiplied = looks_premultiplied([img])
-        return float(common.median(secs)), over_black(img, self.premultiplied), st
+        med = common.median(secs)
+        assert med is not None  # at least one run, and perf_counter differences are finite
+        return float(med), over_black(img, self.premultiplied), st
 
     def one_shot(self, view: dict[str, Any], size: tuple[int, int], **options: Any) -> float | None:
         """Seconds of one frame through the backend's one-shot path (None if it has none)."""
@@ -916,7 +919,9 @@ class _Case:
         n = self.repeats if repeats is None else max(1, int(repeats))
         secs = [self.vtk.render() for _ in range(n)]
         img = self.vtk.image().astype(np.float64) if grab else None
-        return float(common.median(secs)), img
+        med = common.median(secs)
+        assert med is not None  # n >= 1 renders, and perf_counter differences are finite
+        return float(med), img
 
     def _pose(self, view: dict[str, Any]) -> dict[str, Any]:
         return orbit_pose(
@@ -1078,10 +1083,10 @@ def bench_dataset(
     for i, view in enumerate(views):
         row: dict[str, Any] = dict(view)
         if vtk is not None:
-            vs, vimg = case.vtk_render(view, wh, grab=True, repeats=main_reps)
+            vtk_s, vimg = case.vtk_render(view, wh, grab=True, repeats=main_reps)
             assert vimg is not None
-            vtk_secs.append(vs)
-            row["vtk_secs"] = vs
+            vtk_secs.append(vtk_s)
+            row["vtk_secs"] = vtk_s
             m = mse(vimg, ref4["images"][i])
             vtk_err4.append(m)
             row["vtk_psnr_vs_ref4"] = psnr_from_mse(m)
@@ -1362,7 +1367,7 @@ def bench_volume_scaling(
             s, _, stats = case.vox(view, wh, **opts)
             vs.append(s)
             st.append(stats)
-        row = {
+        row: dict[str, Any] = {
             "n": n,
             "voxels": int(vol.size),
             "generate_secs": gen,
@@ -1653,7 +1658,7 @@ def plot(report: dict[str, Any], plot_dir: Path) -> list[Path]:
         ax.bar(xs, meds, wdt, color=color, alpha=0.75, label=label)
         for j, n in enumerate(names):
             secs = (dss[n]["main"].get(tool) or {}).get("secs") or []
-            jitter = np.linspace(-0.12, 0.12, len(secs)) if secs else []
+            jitter: np.ndarray | list[float] = np.linspace(-0.12, 0.12, len(secs)) if secs else []
             ax.scatter(xs[j] + jitter, [s * 1e3 for s in secs], s=5, color="k", zorder=3)
     for j, n in enumerate(names):
         sp = dss[n]["main"].get("speedup_vs_vtk")
@@ -1721,12 +1726,12 @@ def plot(report: dict[str, Any], plot_dir: Path) -> list[Path]:
     # thread scaling
     fig, ax = plt.subplots(figsize=(1.6 * len(names) + 3, 3.6))
     for k, (tool, color) in enumerate((("voxcast", "tab:blue"), ("vtk", "tab:gray"))):
-        vals = [
+        speedups = [
             _num(((dss[n]["main"]["thread_scaling"].get(tool)) or {}).get("speedup")) for n in names
         ]
         ax.bar(
             x + (k - 0.5) * 0.38,
-            [np.nan if v is None else v for v in vals],
+            [np.nan if v is None else v for v in speedups],
             0.38,
             color=color,
             label=tool,
@@ -1799,7 +1804,9 @@ def contact_sheet(sheets: dict[str, dict[str, Any]], path: Path, tile: int = 192
                 if img is None:
                     continue
                 arr = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-                im = Image.fromarray(arr, "RGB").resize((tile, tile), Image.BILINEAR)
+                # PIL.Image sets its module-level filter constants through globals(), which mypy
+                # cannot see; Image.Resampling would need Pillow >= 9.1 (we allow >= 9).
+                im = Image.fromarray(arr, "RGB").resize((tile, tile), Image.BILINEAR)  # type: ignore[attr-defined]
                 x0, y0 = col * tile, r * (tile + label_h)
                 sheet.paste(im, (x0, y0 + label_h))
                 draw.text(
@@ -2176,6 +2183,7 @@ def run(
     sheet_idx = _subset(nviews, SHEET_VIEWS)
     if backend is None:
         backend = VoxcastBackend()
+    vtk_error: str | None
     vtk, vtk_error = (None, "disabled (--no-vtk)")
     if use_vtk:
         vtk, vtk_error = _open_vtk()

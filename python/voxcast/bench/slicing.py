@@ -37,7 +37,7 @@ import sys
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -373,7 +373,9 @@ def build_zarr_peer(
         "overwrite": True,
     }
     try:
-        arr = zarr.create_array(**kwargs, config={"write_empty_chunks": True})
+        # zarr-python 3 needs Python >= 3.11: checked as 3.10, its ArrayConfigParams (built on
+        # typing.NotRequired) loses its keys and rejects this valid dict.
+        arr = zarr.create_array(**kwargs, config={"write_empty_chunks": True})  # type: ignore[arg-type]
     except TypeError:  # older zarr-python without per-array config
         arr = zarr.create_array(**kwargs)
     src = np.load(volume["path"], mmap_mode="r")
@@ -696,7 +698,7 @@ def _supercell_edge(params: Any, ndim: int = 3) -> tuple[int | None, str | None]
     if not isinstance(params, dict):
         return None, None
 
-    def numbers(value: Any) -> bool:
+    def numbers(value: Any) -> TypeGuard[Sequence[float]]:
         return (
             isinstance(value, (list, tuple))
             and bool(value)
@@ -821,9 +823,9 @@ def compute_ratios(
         ts_axis, ts_secs = _worst_axis(medians, "tensorstore", res)
         per_store = {}
         for store in stores:
-            axis, secs = _worst_axis(medians, store, res)
+            worst_axis, secs = _worst_axis(medians, store, res)
             per_store[store] = {
-                "worst_axis": axis,
+                "worst_axis": worst_axis,
                 "worst_secs": secs,
                 "tensorstore_worst_over_this": common.speedup(ts_secs, secs),
             }

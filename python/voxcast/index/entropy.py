@@ -89,14 +89,14 @@ def entropy_profile(
     cuts = np.asarray(thresholds, dtype=np.float64)
     entropies: list[list[float]] = []
     ratios: list[float] = []
-    for row in data:
+    for data_row in data:
         e = np.zeros(4)
-        for d in row:
+        for d in data_row:
             q = np.ascontiguousarray(
                 np.searchsorted(cuts, np.nan_to_num(d, nan=-np.inf), side="right"), dtype=np.uint16
             )
             e += np.asarray(_native.subvolume_entropies(q, len(levels)))
-        e /= len(row)
+        e /= len(data_row)
         entropies.append(e.tolist())
         spatial = float(e[1:].mean())
         ratios.append(spatial / float(e[0]) if e[0] > 0 else (float("inf") if spatial > 0 else 1.0))
