@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use voxcast_index::store_index::{selection, LeafRef, StoreIndex};
 use voxcast_store::{Result, Store, StoreError};
 
-use crate::volume_to_mesh::{block_cells_to_mesh, Mesh, CUBE_PRIVATE};
+use crate::volume_to_mesh::{block_cells_to_mesh, edge_of_key, Mesh, CUBE_PRIVATE};
 
 /// How a cut query runs.
 #[derive(Debug, Clone)]
@@ -336,8 +336,6 @@ struct Shared {
 /// middle and last axes.
 fn seam_keys(f: &Fetched, m: &Mesh, n12: [u64; 2], owners: &CubeOwners) -> SeamKeys {
     let [n1, n2] = n12;
-    let [_, d1, d2] = f.dims;
-    let (d1, d2) = (d1 as u64, d2 as u64);
     let mut keys = vec![DROPPED; m.vertices.len()];
     let mut shared = vec![Shared { total: 0, uses: 0 }; m.vertices.len()];
     for t in &m.faces {
@@ -356,9 +354,7 @@ fn seam_keys(f: &Fetched, m: &Mesh, n12: [u64; 2], owners: &CubeOwners) -> SeamK
         if *k == DROPPED || edge == CUBE_PRIVATE {
             continue;
         }
-        let axis = edge % 3;
-        let cell = edge / 3;
-        let (x, y, z) = (cell % d2, (cell / d2) % d1, cell / (d2 * d1));
+        let (z, y, x, axis) = edge_of_key(edge);
         let on_a_face = on_face(x, x_lo, x_hi, axis == 0)
             || on_face(y, y_lo, y_hi, axis == 1)
             || on_face(z, z_lo, z_hi, axis == 2);

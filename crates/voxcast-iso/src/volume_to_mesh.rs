@@ -17,10 +17,33 @@ pub struct Mesh {
     pub vertices: Vec<[f32; 3]>,
     pub normals: Vec<[f32; 3]>,
     pub faces: Vec<[u32; 3]>,
-    /// Per vertex, only from [`block_to_mesh`]: the grid edge it lies on,
-    /// `((z·ny + y)·nx + x)·3 + axis` (axis 0 = x, 1 = y, 2 = z; `(z, y, x)` the edge's lower
-    /// end), or [`CUBE_PRIVATE`] for a vertex inside one cube. Empty otherwise.
+    /// Per vertex, only from [`block_to_mesh`]: the grid edge it lies on, packed as
+    /// [`edge_key`] (`(z, y, x)` the edge's lower end in the block, axis 0 = x, 1 = y, 2 = z),
+    /// or [`CUBE_PRIVATE`] for a vertex inside one cube. Empty otherwise.
     pub edge_keys: Vec<u64>,
+}
+
+/// Bits per coordinate in an [`edge_key`]: blocks up to 2^20 samples per axis.
+pub const EDGE_KEY_BITS: u32 = 20;
+
+/// The [`Mesh::edge_keys`] entry of the edge from `(z, y, x)` along `axis`: bit fields
+/// `axis | x << 2 | y << 22 | z << 42`, so that decoding is shifts (a linear index needed two
+/// divisions per vertex, a few per cent of a cut query).
+#[inline]
+pub fn edge_key(z: u64, y: u64, x: u64, axis: u64) -> u64 {
+    axis | x << 2 | y << (2 + EDGE_KEY_BITS) | z << (2 + 2 * EDGE_KEY_BITS)
+}
+
+/// `(z, y, x, axis)` of an [`edge_key`].
+#[inline]
+pub fn edge_of_key(key: u64) -> (u64, u64, u64, u64) {
+    let mask = (1u64 << EDGE_KEY_BITS) - 1;
+    (
+        key >> (2 + 2 * EDGE_KEY_BITS),
+        (key >> (2 + EDGE_KEY_BITS)) & mask,
+        (key >> 2) & mask,
+        key & 3,
+    )
 }
 
 /// [`Mesh::edge_keys`] entry of a vertex private to one cube (the centre of an ambiguous case).
@@ -213,10 +236,12 @@ impl<T: Sample> Extractor<'_, T> {
         mesh.vertices.push(pos);
         mesh.normals.push(n);
         if self.record_keys {
-            let (ny, nx) = (self.vol.ny as u64, self.vol.nx as u64);
-            let (z, y, x) = (p0[0] as u64, p0[1] as u64, p0[2] as u64);
-            mesh.edge_keys
-                .push(((z * ny + y) * nx + x) * 3 + axis as u64);
+            mesh.edge_keys.push(edge_key(
+                p0[0] as u64,
+                p0[1] as u64,
+                p0[2] as u64,
+                axis as u64,
+            ));
         }
         (mesh.vertices.len() - 1) as u32
     }
@@ -1210,6 +1235,12 @@ pub fn block_cells_to_mesh<T: Sample>(
             nz * ny * nx
         ));
     }
+    if shape.iter().any(|&n| n > 1 << EDGE_KEY_BITS) {
+        return Err(format!(
+            "block shape {shape:?} exceeds {} samples per axis (edge keys)",
+            1u64 << EDGE_KEY_BITS
+        ));
+    }
     if nz < 2 || ny < 2 || nx < 2 || level.is_nan() {
         return Ok(Mesh::default());
     }
@@ -1668,5 +1699,35 @@ mod tests {
             .unwrap()
             .faces
             .is_empty());
+    }
+
+    #[test]
+    fn edge_keys_round_trip_and_name_the_vertex_edge() {
+        let max = (1u64 << EDGE_KEY_BITS) - 1;
+        for (z, y, x, a) in [(0, 0, 0, 0), (1, 2, 3, 2), (max, 0, max, 1), (5, max, 7, 0)] {
+            assert_eq!(edge_of_key(edge_key(z, y, x, a)), (z, y, x, a));
+            assert_ne!(edge_key(z, y, x, a), CUBE_PRIVATE);
+        }
+        // Every vertex of a block lies on the edge its key names: at its lower end plus the
+        // crossing's fraction along the edge's axis.
+        let n = 12;
+        let m = block_to_mesh(&sphere(n, true), [n, n, n], -6.0, [1.0; 3]).unwrap();
+        assert!(!m.vertices.is_empty());
+        for (v, &k) in m.vertices.iter().zip(&m.edge_keys) {
+            if k == CUBE_PRIVATE {
+                continue;
+            }
+            let (z, y, x, a) = edge_of_key(k);
+            let lower = [x as f32, y as f32, z as f32];
+            for i in 0..3 {
+                let d = v[i] - lower[i];
+                if i == a as usize {
+                    assert!((0.0..=1.0).contains(&d), "{v:?} off edge {k}");
+                } else {
+                    assert_eq!(d, 0.0, "{v:?} off edge {k}");
+                }
+            }
+        }
+        assert!(block_to_mesh(&[0u8; 8], [2, 2, 2], 0.5, [1.0; 3]).is_ok());
     }
 }
