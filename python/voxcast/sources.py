@@ -1315,6 +1315,8 @@ def _kind_of(path: str, raw_params: bool) -> str:
     p = Path(path)
     low = p.name.lower()
     if p.is_dir():
+        if _is_voxcast_store(p):
+            return "voxcast"
         if any((p / m).exists() for m in _ZARR_MARKERS) or low.endswith(".zarr"):
             return "zarr"
         return "tiffdir"
@@ -1349,6 +1351,46 @@ def _kind_of(path: str, raw_params: bool) -> str:
 
 
 _H5_PATH = re.compile(r"^(?P<file>.+\.(?:h5|hdf5|he5|hdf)):(?P<ds>.+)$", re.IGNORECASE)
+
+
+def _is_voxcast_store(path: Path) -> bool:
+    """Whether ``path`` is a voxcast store: a Zarr v3 group whose attributes hold ``voxcast``."""
+    meta = path / "zarr.json"
+    if not meta.is_file():
+        return False
+    try:
+        import json
+
+        with open(meta, encoding="utf-8") as fh:
+            attrs = json.load(fh).get("attributes", {})
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(attrs, dict) and "voxcast" in attrs
+
+
+class _VoxcastSource(Source):
+    """A voxcast store read as the field it holds (whatever its layout): converting it writes
+    the same field in another layout. ``owned``: opened here, closed with the source."""
+
+    def __init__(self, store: Any, *, owned: bool) -> None:
+        super().__init__(
+            store.shape,
+            store.dtype,
+            name=f"voxcast store {store.path} (layout {store.layout})",
+            dims=store.dims,
+            spacing=store.spacing,
+            origin=store.origin,
+        )
+        self._store = store
+        self._owned = owned
+
+    def _read(self, box: Box) -> np.ndarray:
+        return np.asarray(self._store[box])
+
+    def close(self) -> None:
+        if not self._closed and self._owned:
+            self._store.close()
+        super().close()
 
 
 def _open_path(
@@ -1387,6 +1429,10 @@ def _open_path(
         return _open_nrrd(path), kind
     if kind == "hdf5":
         return _open_hdf5(path, dataset), kind
+    if kind == "voxcast":
+        from .store import open as open_store
+
+        return _VoxcastSource(open_store(path), owned=True), kind
     if kind == "zarr":
         return _open_zarr(path, dataset), kind
     if kind == "netcdf":
@@ -1417,6 +1463,10 @@ def _module_class(obj: Any, module: str, cls: str) -> bool:
 
 
 def _open_object(source: Any, *, dataset: str | None, variable: str | None) -> tuple[Source, str]:
+    from .store import Store
+
+    if isinstance(source, Store):
+        return _VoxcastSource(source, owned=False), "voxcast"
     if isinstance(source, np.ndarray):
         kind = "memmap" if isinstance(source, np.memmap) else "numpy"
         name = f"NumPy {'memmap' if kind == 'memmap' else 'array'} {source.shape} {source.dtype}"
@@ -1459,7 +1509,7 @@ def open_source(
 ) -> Source:
     """Open ``source`` as a :class:`Source` (lazily: only metadata are read).
 
-    ``source`` may be a :class:`Source` (returned as is), a NumPy array or memmap, a dask
+    ``source`` may be a :class:`Source` (returned as is), a voxcast ``Store``, a NumPy array or memmap, a dask
     array, an xarray DataArray, an xarray Dataset (with ``variable=``), a Zarr array or
     group, an h5py dataset or group, or a path:
 
@@ -1476,6 +1526,7 @@ def open_source(
     ``.nrrd .nhdr``                             raw encoding memory-mapped (attached or
                                                 detached data); gzip etc. loaded whole
     ``.h5 .hdf5 .he5`` or ``file.h5:/path``     h5py; ``dataset=`` unless only one dataset
+    a voxcast store (or a ``Store``)            the field it holds, any layout (re-layout)
     Zarr directory / ``.zarr``                  ``zarr.open`` read-only; ``dataset=`` in groups
     ``.nc .nc4 .cdf``                           ``xarray.open_dataset(chunks=None)``;
                                                 ``variable=`` unless one variable with >= 2 dims

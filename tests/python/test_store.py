@@ -264,3 +264,41 @@ def test_store_is_a_context_manager_and_refuses_queries_once_closed(tmp_path: Pa
     voxcast.convert(vol[::-1].copy(), tmp_path / "c.zarr", progress=False, overwrite=True)
     with voxcast.open(tmp_path / "c.zarr") as s2:
         np.testing.assert_array_equal(s2.read(), vol[::-1])
+
+
+@pytest.mark.parametrize("as_object", [False, True])
+def test_a_store_converts_into_another_layout(tmp_path: Path, as_object: bool) -> None:
+    rng = np.random.default_rng(7)
+    vol = rng.integers(0, 255, size=(5, 9, 10, 11), dtype=np.uint8)
+    first = voxcast.convert(
+        vol,
+        tmp_path / "a.zarr",
+        layout="component",
+        dims=("t", "z", "y", "x"),
+        spacing=(0.5, 1, 2, 3),
+        origin=(10, -1, -2, -3),
+        progress=False,
+    )
+    src = first if as_object else tmp_path / "a.zarr"
+    with voxcast.convert(src, tmp_path / "b.zarr", layout="zorder", progress=False) as second:
+        np.testing.assert_array_equal(second.read(), vol)
+        assert second.layout == "zorder"
+        assert (second.dims, second.spacing, second.origin) == (
+            first.dims,
+            first.spacing,
+            first.origin,
+        )
+    # A Store passed in stays open; the one opened from a path is closed again.
+    assert not first.closed
+    np.testing.assert_array_equal(first.slice("t", 2), vol[2])
+    first.close()
+    # In place, as a new layout: the old store is read while the new one is written beside it.
+    with voxcast.convert(
+        tmp_path / "a.zarr",
+        tmp_path / "a.zarr",
+        layout="lexicographic",
+        overwrite=True,
+        progress=False,
+    ) as again:
+        assert again.layout == "lexicographic"
+        np.testing.assert_array_equal(again.read(), vol)
