@@ -166,7 +166,7 @@ class Store:
 
     @property
     def value_range(self) -> tuple[float, float] | None:
-        """(min, max) of the stored values, NaN ignored."""
+        """(min, max) of the finite stored values (NaN and ±inf ignored); None if there are none."""
         r = self._meta.get("value_range")
         return None if r is None else (float(r[0]), float(r[1]))
 

@@ -302,3 +302,14 @@ def test_a_store_converts_into_another_layout(tmp_path: Path, as_object: bool) -
     ) as again:
         assert again.layout == "lexicographic"
         np.testing.assert_array_equal(again.read(), vol)
+
+
+def test_stores_of_fields_with_nan_or_infinities_open_and_read_back(tmp_path: Path) -> None:
+    vol = np.linspace(-1, 1, 4 * 5 * 6, dtype=np.float32).reshape(4, 5, 6)
+    vol[0, 0, 0], vol[1, 2, 3], vol[3, 4, 5] = np.inf, np.nan, -np.inf
+    voxcast.convert(vol, tmp_path / "f.zarr", progress=False)
+    with voxcast.open(tmp_path / "f.zarr") as s:
+        # The range of the finite samples; the samples themselves are kept as they were.
+        lo, hi = s.value_range
+        assert math.isfinite(lo) and math.isfinite(hi) and -1 <= lo < hi <= 1
+        np.testing.assert_array_equal(s.read(), vol)

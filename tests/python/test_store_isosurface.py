@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -92,3 +93,24 @@ def test_empty_and_errors(field4: tuple[np.ndarray, voxcast.Store], tmp_path: Pa
     s3 = voxcast.convert(np.zeros((4, 4, 4), np.float32), tmp_path / "z.zarr", progress=False)
     with pytest.raises(ValueError, match="cut only 4-D"):
         s3.isosurface(0.5, cut={"x": 1})
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_samples_are_a_clear_error_not_nan_vertices(tmp_path: Path, bad: float) -> None:
+    z, y, x = np.indices((20, 20, 20))
+    ball = np.sqrt((x - 10.0) ** 2 + (y - 10.0) ** 2 + (z - 10.0) ** 2).astype(np.float32)
+    ball[2, 3, 4] = bad  # far from the surface at level 6
+    with pytest.raises(ValueError, match=r"NaN or infinite.*\(2, 3, 4\)"):
+        voxcast.marching_cubes(ball, 6.0)
+    store = voxcast.convert(ball, tmp_path / "b.zarr", progress=False)
+    with pytest.raises(ValueError, match=r"NaN or infinite.*\(2, 3, 4\)"):
+        store.isosurface(6.0)
+    field = np.stack([ball, ball, ball])
+    s4 = voxcast.convert(field, tmp_path / "f.zarr", layout="bricks", progress=False)
+    s4.build_index(kind="ia", progress=False)
+    for cut, place in (({"t": 1.5}, "(1, 2, 3, 4)"), ({"z": 2}, "(0, 2, 3, 4)")):
+        with pytest.raises(ValueError, match=rf"NaN or infinite.*{re.escape(place)}"):
+            s4.isosurface(6.0, cut=cut)
+    # A cut that does not reach the sample is fine, and its mesh is finite.
+    m = s4.isosurface(6.0, cut={"z": 12})
+    assert len(m.faces) > 0 and np.isfinite(m.vertices).all() and np.isfinite(m.normals).all()

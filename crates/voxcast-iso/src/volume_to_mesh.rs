@@ -51,13 +51,36 @@ pub const CUBE_PRIVATE: u64 = u64::MAX;
 
 /// Values a volume may hold.
 pub trait Sample: Copy + Send + Sync {
+    /// Integer types: every value is a finite `f32` (no check needed).
+    const ALWAYS_FINITE: bool;
     fn value(self) -> f32;
 }
 
 macro_rules! sample {
-    ($($t:ty),*) => { $(impl Sample for $t { #[inline] fn value(self) -> f32 { self as f32 } })* };
+    ($finite:expr; $($t:ty),*) => { $(impl Sample for $t {
+        const ALWAYS_FINITE: bool = $finite;
+        #[inline] fn value(self) -> f32 { self as f32 }
+    })* };
 }
-sample!(u8, u16, i16, f32, f64);
+sample!(true; u8, u16, i16);
+sample!(false; f32, f64);
+
+/// The error for a volume with NaN or infinite samples (or `f64` values beyond `f32`'s range),
+/// naming the first in C order: marching cubes would make vertices and normals of them.
+fn non_finite_error<T: Sample>(data: &[T], shape: [usize; 3], z_offset: usize) -> String {
+    let [_, ny, nx] = shape;
+    let count = data.iter().filter(|v| !v.value().is_finite()).count();
+    let at = data
+        .iter()
+        .position(|v| !v.value().is_finite())
+        .unwrap_or(0);
+    let (z, y, x) = (at / (ny * nx) + z_offset, (at / nx) % ny, at % nx);
+    format!(
+        "volume has {count} NaN or infinite samples, the first at (z, y, x) = ({z}, {y}, {x}); \
+         replace them first (e.g. numpy.nan_to_num, with a value on the side of the level \
+         they stand for)"
+    )
+}
 
 struct Volume<'a, T> {
     data: &'a [T],
@@ -175,6 +198,11 @@ struct Extractor<'a, T> {
 }
 
 impl<T: Sample> Extractor<'_, T> {
+    fn non_finite(&self) -> String {
+        let v = &self.vol;
+        non_finite_error(v.data, [v.nz, v.ny, v.nx], self.z_offset)
+    }
+
     /// Position and unit normal of the crossing on the edge from `p0 = (z, y, x)` one step
     /// along `axis` (0 = x, 1 = y, 2 = z).
     #[inline]
@@ -515,17 +543,20 @@ fn bit_range(rw: usize, lo: usize, hi: usize) -> Vec<u64> {
 impl<T: Sample> Extractor<'_, T> {
     /// Above-the-level bits of rows `cells_y.0 ..= cells_y.1` of plane `z` into `out` (`rw`
     /// words per row).
-    fn block_bits(&self, z: usize, rw: usize, out: &mut [u64]) {
+    /// Whether every sample of those rows is finite.
+    fn block_bits(&self, z: usize, rw: usize, out: &mut [u64]) -> bool {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
         let (cy0, cy1) = self.cells_y;
+        let mut finite = true;
         for (r, y) in (cy0..=cy1).enumerate() {
             let at = (z * ny + y) * nx;
-            mask_row(
+            finite &= mask_row(
                 &self.vol.data[at..at + nx],
                 self.level,
                 &mut out[r * rw..(r + 1) * rw],
             );
         }
+        finite
     }
 
     /// The x- and y-edge vertices of plane `z` (bits from [`Extractor::block_bits`]) in
@@ -580,7 +611,7 @@ impl<T: Sample> Extractor<'_, T> {
     /// the classification cost. Vertex ids are ranks: a row's crossings of one kind are
     /// numbered in x order from the row's first id, so a cube finds its edges' ids by
     /// counting, as [`Sweep::layer_cubes`] does, without id arrays.
-    fn block_sweep(&self, z0: usize, z1: usize) -> Mesh {
+    fn block_sweep(&self, z0: usize, z1: usize) -> Result<Mesh, String> {
         let nx = self.vol.nx;
         let (cy0, cy1) = self.cells_y;
         let (cx0, cx1) = self.cells_x;
@@ -594,7 +625,9 @@ impl<T: Sample> Extractor<'_, T> {
         let (mut xb0, mut xb1) = (vec![0u32; rows], vec![0u32; rows]);
         let (mut yb0, mut yb1) = (vec![0u32; rows], vec![0u32; rows]);
         let mut zb = vec![0u32; rows];
-        self.block_bits(z0, rw, &mut bits0);
+        if !self.block_bits(z0, rw, &mut bits0) {
+            return Err(self.non_finite());
+        }
         self.block_plane_edges(
             &mut mesh, z0, &bits0, rw, &x_edges, &columns, &mut xb0, &mut yb0,
         );
@@ -603,7 +636,9 @@ impl<T: Sample> Extractor<'_, T> {
             if z == z0 + 1 {
                 reserve_for_layers(&mut mesh, z1 - z0, self.record_keys);
             }
-            self.block_bits(z + 1, rw, &mut bits1);
+            if !self.block_bits(z + 1, rw, &mut bits1) {
+                return Err(self.non_finite());
+            }
             self.block_plane_edges(
                 &mut mesh,
                 z + 1,
@@ -666,7 +701,7 @@ impl<T: Sample> Extractor<'_, T> {
             std::mem::swap(&mut xb0, &mut xb1);
             std::mem::swap(&mut yb0, &mut yb1);
         }
-        mesh
+        Ok(mesh)
     }
 }
 
@@ -729,9 +764,10 @@ fn shr1(r: &[u64], w: usize) -> u64 {
     (r[w] >> 1) | hi
 }
 
-/// Above-the-level bits of one row of samples, 64 per word, bit `x % 64` of word `x / 64`.
+/// Above-the-level bits of one row of samples, 64 per word, bit `x % 64` of word `x / 64`;
+/// whether every sample is finite.
 #[inline]
-fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) {
+fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) -> bool {
     // One flag byte per sample (vectorises), then eight flags to eight bits at a time: the
     // multiply moves byte i's low bit to bit 56 + i without carries into those bits.
     let pack = |flags: &[u8; 64]| -> u64 {
@@ -744,10 +780,16 @@ fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) {
         w
     };
     let mut chunks = row.chunks_exact(64);
+    // Float samples: a finiteness flag in the same pass (one more compare per sample).
+    let mut finite = 1u8;
     for (o, c) in out.iter_mut().zip(&mut chunks) {
         let mut flags = [0u8; 64];
         for (f, v) in flags.iter_mut().zip(c) {
-            *f = u8::from(v.value() > level);
+            let x = v.value();
+            *f = u8::from(x > level);
+            if !T::ALWAYS_FINITE {
+                finite &= u8::from(x.is_finite());
+            }
         }
         *o = pack(&flags);
     }
@@ -757,10 +799,15 @@ fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) {
         // mostly remainder).
         let mut flags = [0u8; 64];
         for (f, v) in flags.iter_mut().zip(rest) {
-            *f = u8::from(v.value() > level);
+            let x = v.value();
+            *f = u8::from(x > level);
+            if !T::ALWAYS_FINITE {
+                finite &= u8::from(x.is_finite());
+            }
         }
         out[row.len() / 64] = pack(&flags);
     }
+    finite != 0
 }
 
 /// The volume's above-the-level bits, plane by plane, each row padded to `rw` words (padding
@@ -1025,6 +1072,7 @@ impl<T: Sample> Extractor<'_, T> {
         let mut xcnt = vec![0u32; np * ny];
         let mut ycnt = vec![0u32; np * ny];
         let plane = ny * nx;
+        let non_finite = std::sync::atomic::AtomicBool::new(false);
         words
             .par_chunks_mut(ny * rw)
             .zip(xcnt.par_chunks_mut(ny))
@@ -1032,8 +1080,12 @@ impl<T: Sample> Extractor<'_, T> {
             .enumerate()
             .for_each(|(q, ((bw, xc), yc))| {
                 let data = &self.vol.data[(l0 + q) * plane..(l0 + q + 1) * plane];
+                let mut finite = true;
                 for (row, out) in data.chunks_exact(nx).zip(bw.chunks_exact_mut(rw)) {
-                    mask_row(row, self.level, out);
+                    finite &= mask_row(row, self.level, out);
+                }
+                if !finite {
+                    non_finite.store(true, std::sync::atomic::Ordering::Relaxed);
                 }
                 for y in 0..ny {
                     let r = &bw[y * rw..(y + 1) * rw];
@@ -1049,6 +1101,16 @@ impl<T: Sample> Extractor<'_, T> {
                     }
                 }
             });
+        // Before any vertex is made: the classification read the sweep's planes; the planes
+        // around them only feed gradients (normals), checked here.
+        let outside = |z: usize| self.vol.data[z * plane..(z + 1) * plane].iter();
+        if non_finite.into_inner()
+            || (0..l0)
+                .chain(l1 + 1..self.vol.nz)
+                .any(|z| outside(z).any(|v| !T::ALWAYS_FINITE && !v.value().is_finite()))
+        {
+            return Err(self.non_finite());
+        }
         let sweep = Sweep {
             ex: self,
             bits: Bits {
@@ -1244,6 +1306,10 @@ pub fn block_cells_to_mesh<T: Sample>(
     if nz < 2 || ny < 2 || nx < 2 || level.is_nan() {
         return Ok(Mesh::default());
     }
+    // The whole block, halo included (its samples feed the normals); blocks are small.
+    if !T::ALWAYS_FINITE && data.iter().any(|v| !v.value().is_finite()) {
+        return Err(non_finite_error(data, shape, 0));
+    }
     let ex = Extractor {
         vol: Volume { data, nz, ny, nx },
         level,
@@ -1253,7 +1319,7 @@ pub fn block_cells_to_mesh<T: Sample>(
         cells_y: cells[1],
         cells_x: cells[2],
     };
-    Ok(ex.block_sweep(cells[0].0, cells[0].1))
+    ex.block_sweep(cells[0].0, cells[0].1)
 }
 
 /// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
@@ -1729,5 +1795,35 @@ mod tests {
             }
         }
         assert!(block_to_mesh(&[0u8; 8], [2, 2, 2], 0.5, [1.0; 3]).is_ok());
+    }
+
+    #[test]
+    fn non_finite_samples_are_refused_with_their_place() {
+        let n = 12;
+        let mut v = sphere(n, true);
+        v[(3 * n + 4) * n + 5] = f32::NAN;
+        let e = volume_to_mesh(&v, [n, n, n], -4.0, [1.0; 3]).unwrap_err();
+        assert!(
+            e.contains("1 NaN or infinite") && e.contains("(3, 4, 5)"),
+            "{e}"
+        );
+        let e = block_to_mesh(&v, [n, n, n], -4.0, [1.0; 3]).unwrap_err();
+        assert!(e.contains("(3, 4, 5)"), "{e}");
+        // In a block's halo (outside its cells) it would still reach the normals.
+        let e = block_cells_to_mesh(&v, [n, n, n], [(4, 10), (5, 10), (6, 10)], -4.0, [1.0; 3])
+            .unwrap_err();
+        assert!(e.contains("(3, 4, 5)"), "{e}");
+        // A streamed slab: a plane that only feeds gradients counts too; z is the volume's.
+        let mut slab = sphere(n, true)[..4 * n * n].to_vec();
+        slab[n * n] = f32::INFINITY;
+        let mut stream = MeshStream::new(-4.0, [1.0; 3]).unwrap();
+        let e = stream.push(&slab, [4, n, n], 5, 6..8).unwrap_err();
+        assert!(e.contains("(6, 0, 0)"), "{e}");
+        // f64 beyond f32's range would become infinite vertices.
+        let mut big: Vec<f64> = sphere(n, true).iter().map(|&x| f64::from(x)).collect();
+        big[0] = 1e300;
+        assert!(volume_to_mesh(&big, [n, n, n], -4.0, [1.0; 3]).is_err());
+        // Finite volumes are unaffected.
+        assert!(volume_to_mesh(&sphere(n, true), [n, n, n], -4.0, [1.0; 3]).is_ok());
     }
 }

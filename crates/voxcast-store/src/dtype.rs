@@ -70,8 +70,8 @@ impl DataType {
         }
     }
 
-    /// `(min, max)` of `bytes` (native-endian elements of this type), NaNs ignored; `None` if no
-    /// finite or integer value was seen.
+    /// `(min, max)` of the finite values of `bytes` (native-endian elements of this type): NaN
+    /// and ±inf ignored; `None` if no finite or integer value was seen.
     pub fn value_range(self, bytes: &[u8]) -> Option<(f64, f64)> {
         fn fold<const N: usize>(bytes: &[u8], conv: impl Fn([u8; N]) -> f64) -> Option<(f64, f64)> {
             let mut lo = f64::INFINITY;
@@ -80,7 +80,11 @@ impl DataType {
                 let mut a = [0u8; N];
                 a.copy_from_slice(c);
                 let v = conv(a);
-                // NaN fails both comparisons and so is ignored.
+                // The range of the finite samples: NaN and ±inf (missing data, overflow) would
+                // make it useless, and ±inf is not valid JSON in the store's metadata.
+                if !v.is_finite() {
+                    continue;
+                }
                 if v < lo {
                     lo = v;
                 }
@@ -117,14 +121,26 @@ mod tests {
     }
 
     #[test]
-    fn value_range_ignores_nan() {
-        let v: Vec<u8> = [1.0f32, f32::NAN, -3.0, 2.5]
-            .iter()
-            .flat_map(|x| x.to_ne_bytes())
-            .collect();
+    fn value_range_ignores_nan_and_infinities() {
+        let v: Vec<u8> = [
+            1.0f32,
+            f32::NAN,
+            -3.0,
+            f32::INFINITY,
+            2.5,
+            f32::NEG_INFINITY,
+        ]
+        .iter()
+        .flat_map(|x| x.to_ne_bytes())
+        .collect();
         assert_eq!(DataType::F32.value_range(&v), Some((-3.0, 2.5)));
         let all_nan: Vec<u8> = [f32::NAN; 3].iter().flat_map(|x| x.to_ne_bytes()).collect();
         assert_eq!(DataType::F32.value_range(&all_nan), None);
+        let inf: Vec<u8> = [f64::INFINITY, 7.0]
+            .iter()
+            .flat_map(|x| x.to_ne_bytes())
+            .collect();
+        assert_eq!(DataType::F64.value_range(&inf), Some((7.0, 7.0)));
         assert_eq!(
             DataType::I16.value_range(&[0xff, 0xff, 5, 0]),
             Some((-1.0, 5.0))
