@@ -152,6 +152,8 @@ pub struct Stage1<'a> {
     corner_cols: usize,
     grid: &'a LeafGrid,
     scratch: Vec<(f64, f64)>,
+    /// A subtile's union of its corners' intervals (kept between tiles: no allocation each).
+    union: Vec<(f64, f64)>,
 }
 
 /// Upper bound of the distance from the eye to the volume (for Proposition 1 and the margin).
@@ -247,6 +249,7 @@ impl<'a> Stage1<'a> {
             corner_cols,
             grid,
             scratch: Vec::new(),
+            union: Vec::new(),
         }
     }
 
@@ -344,7 +347,7 @@ impl<'a> Stage1<'a> {
                     return work;
                 }
                 let mut traced = 0;
-                let mut union: Vec<(f64, f64)> = Vec::new();
+                let mut union = std::mem::take(&mut self.union);
                 for sy in 0..rows {
                     for sx in 0..work.cells_per_row {
                         let (cx, cy) = (x0 / k + sx, y0 / k + sy);
@@ -359,8 +362,8 @@ impl<'a> Stage1<'a> {
                                 }
                             }
                         }
-                        let merged = merge_intervals(&mut union);
-                        push_ranges(&merged, self.step, self.merge_gap, &mut work.ranges);
+                        merge_in_place(&mut union);
+                        push_ranges(&union, self.step, self.merge_gap, &mut work.ranges);
                         work.cell_offsets.push(work.ranges.len() as u32);
                         if self.refining {
                             work.hashes.push(hash);
@@ -368,6 +371,7 @@ impl<'a> Stage1<'a> {
                     }
                 }
                 work.traced_rays = traced;
+                self.union = union;
             }
         }
         work
@@ -428,16 +432,27 @@ fn live_tiles(rays: &RayGen, wfv: &WorldFromVoxel, grid: &LeafGrid) -> Option<Ve
 
 /// Sorts and merges overlapping intervals (consumes `v`'s contents).
 pub fn merge_intervals(v: &mut Vec<(f64, f64)>) -> Vec<(f64, f64)> {
-    v.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut out: Vec<(f64, f64)> = Vec::with_capacity(v.len());
-    for &(a, b) in v.iter() {
-        match out.last_mut() {
-            Some(last) if a <= last.1 => last.1 = last.1.max(b),
-            _ => out.push((a, b)),
-        }
-    }
+    merge_in_place(v);
+    let out = v.clone();
     v.clear();
     out
+}
+
+/// Sorts `v` and merges its overlapping intervals in place (no allocation: stage 1 merges a
+/// list per traced ray and per subtile).
+pub fn merge_in_place(v: &mut Vec<(f64, f64)>) {
+    v.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let mut n = 0;
+    for i in 0..v.len() {
+        let (a, b) = v[i];
+        if n > 0 && a <= v[n - 1].1 {
+            v[n - 1].1 = v[n - 1].1.max(b);
+        } else {
+            v[n] = (a, b);
+            n += 1;
+        }
+    }
+    v.truncate(n);
 }
 
 /// Ranges closer than this many samples are joined: stepping through a short gap (whose empty
