@@ -67,6 +67,20 @@ fn push_joined(out: &mut Vec<(f64, f64)>, t0: f64, t1: f64) {
     }
 }
 
+/// Appends [t0, t1], or widens the last interval to the union when the two overlap: the same
+/// union after merging, with far fewer intervals to sort (a walk's neighbour boxes along a run
+/// of cells overlap one another in t).
+#[inline]
+fn push_union(out: &mut Vec<(f64, f64)>, t0: f64, t1: f64) {
+    match out.last_mut() {
+        Some(last) if t0 <= last.1 && t1 >= last.0 => {
+            last.0 = last.0.min(t0);
+            last.1 = last.1.max(t1);
+        }
+        _ => out.push((t0, t1)),
+    }
+}
+
 impl LeafGrid {
     /// The grid of tree level `level` (nodes of `leaf_size << level` cells); the bitmap is always
     /// of the leaves (level 0), which stage 2 skips at.
@@ -334,7 +348,7 @@ impl LeafGrid {
                     let t0 = s0.0.max(s1.0).max(s2.0);
                     let t1 = s0.1.min(s1.1).min(s2.1);
                     if t0 <= t1 && t1 >= 0.0 {
-                        out.push((t0.max(0.0), t1));
+                        push_union(out, t0.max(0.0), t1);
                     }
                 }
             }
