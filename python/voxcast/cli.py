@@ -208,13 +208,27 @@ def cmd_iso(a: argparse.Namespace) -> int:
 
     import voxcast
 
-    store = voxcast.open(a.store)
+    source, geometry = _render_source(a.store)
+    cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
+    if not isinstance(source, voxcast.Store):
+        # A file: the in-memory marching cubes at the file's spacing and origin.
+        if a.cut is not None:
+            raise ValueError(f"{a.store}: --cut applies to 4-D stores (convert the file first)")
+        t0 = time.perf_counter()
+        mesh = voxcast.marching_cubes(source, a.level, **geometry)
+        secs = time.perf_counter() - t0
+        mesh.save(a.output)
+        print(
+            f"{a.output}: level {a.level:g}: {mesh.num_faces} triangles, {mesh.num_vertices} "
+            f"vertices in {secs:.2f} s (the file in memory)"
+        )
+        return 0
+    store = source
     index: Any = "auto" if a.index is None else (None if a.index == "none" else a.index)
     t0 = time.perf_counter()
     mesh = store.isosurface(a.level, cut=a.cut, index=index, fetch_depth=a.fetch_depth)
     secs = time.perf_counter() - t0
     mesh.save(a.output)
-    cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     q = store.last_query or {}
     via = (
         f" via the {q['index']} index ({q.get('active_leaves', 0)} active leaves, "
@@ -251,19 +265,26 @@ def _transfer_function(text: str) -> Any:
     return TransferFunction.load(text)
 
 
-def _render_source(path: str) -> Any:
-    """A store directory, or any file `voxcast convert` reads (loaded into memory)."""
+def _render_source(path: str) -> tuple[Any, dict[str, Any]]:
+    """A voxcast store, or any input `voxcast convert` reads (loaded into memory), with the
+    geometry the file records (spacing, origin: the store carries its own)."""
     import voxcast
 
+    from .sources import _is_voxcast_store, open_source
+
     p = Path(path)
-    if (p / "zarr.json").exists():
-        return voxcast.open(p)
+    if _is_voxcast_store(p):
+        return voxcast.open(p), {}
     if not p.exists():
         raise FileNotFoundError(f"{path}: no such store or file")
-    from .sources import open_source
-
-    src = open_source(path)
-    return src.read()
+    with open_source(path) as src:
+        if src.ndim != 3:
+            raise ValueError(
+                f"{src.name}: has shape {src.shape}; a {src.ndim}-D file renders after "
+                "`voxcast convert` (a store takes --t / --cut)"
+            )
+        geometry = {"spacing": src.spacing, "origin": src.origin}
+        return src.read(), geometry
 
 
 def cmd_render(a: argparse.Namespace) -> int:
@@ -272,9 +293,9 @@ def cmd_render(a: argparse.Namespace) -> int:
     from .imaging import save_image
     from .rendering import Camera, Renderer
 
-    source = _render_source(a.store)
+    source, geometry = _render_source(a.store)
     t0 = time.perf_counter()
-    r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf, memory=a.memory)
+    r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, **geometry)
     prep = time.perf_counter() - t0
     tf = _transfer_function(a.tf) if a.tf else None
     opts: dict[str, Any] = {
@@ -441,8 +462,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vmax", type=float)
     s.set_defaults(fn=cmd_slice)
 
-    iso = sub.add_parser("iso", help="write the isosurface of a store or a 4-D cut as a mesh file")
-    iso.add_argument("store")
+    iso = sub.add_parser(
+        "iso",
+        help="write the isosurface of a store (or of any 3-D file convert reads) or of a 4-D "
+        "cut as a mesh file",
+    )
+    iso.add_argument("store", help="a voxcast store, or a file (read into memory)")
     iso.add_argument("--level", required=True, type=float, help="isovalue in data units")
     iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
     iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj or .vtp")

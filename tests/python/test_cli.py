@@ -165,3 +165,47 @@ def test_convert_spacing_and_origin(npy: Path, tmp_path: Path) -> None:
     with voxcast.open(dst) as s:
         assert s.spacing == (1.0, 2.0, 3.0, 4.0)
         assert s.origin == (0.0, -5.0, 6.5, 7.0)
+
+
+def test_files_render_and_mesh_at_their_own_spacing_and_origin(tmp_path: Path) -> None:
+    """`voxcast render FILE` / `voxcast iso FILE` keep the geometry the file records."""
+    import nibabel as nib
+    import trimesh
+    from PIL import Image
+
+    import voxcast
+
+    z, y, x = np.indices((24, 20, 16))
+    ball = (100 * np.exp(-((x - 8) ** 2 + (y - 10) ** 2 + ((z - 12) / 2.0) ** 2) / 20)).astype(
+        np.uint8
+    )
+    affine = np.diag([1.0, 1.5, 0.75, 1.0])  # x, y, z steps (NIfTI i, j, k)
+    affine[:3, 3] = [10.0, -20.0, 30.0]
+    nib.save(nib.Nifti1Image(ball.T.copy(), affine), str(tmp_path / "b.nii.gz"))
+    spacing, origin = (0.75, 1.5, 1.0), (30.0, -20.0, 10.0)  # z, y, x
+
+    mesh_path = tmp_path / "b.ply"
+    run("iso", str(tmp_path / "b.nii.gz"), "--level", "50", "-o", str(mesh_path))
+    got = trimesh.load(mesh_path, process=False)
+    want = voxcast.marching_cubes(ball, 50, spacing=spacing, origin=origin)
+    np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-4)
+    assert len(got.faces) == want.num_faces > 0
+
+    png = tmp_path / "b.png"
+    run("render", str(tmp_path / "b.nii.gz"), "-o", str(png), "--size", "40x30")
+    r = voxcast.Renderer(ball, spacing=spacing, origin=origin)
+    ref = r.render(r.camera(azimuth=30, elevation=20), size=(40, 30), background=(0, 0, 0, 1))
+    np.testing.assert_array_equal(np.asarray(Image.open(png)), ref)
+    # A file is 3-D; cuts belong to stores.
+    proc = run(
+        "iso",
+        str(tmp_path / "b.nii.gz"),
+        "--level",
+        "50",
+        "--cut",
+        "t=1",
+        "-o",
+        str(mesh_path),
+        check=False,
+    )
+    assert proc.returncode == 1 and "--cut applies to 4-D stores" in proc.stderr
