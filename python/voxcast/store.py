@@ -474,6 +474,15 @@ def open(
     if io not in ("auto", "threads", "io_uring"):
         raise ValueError(f"io must be 'auto', 'threads' or 'io_uring', got {io!r}")
     p = Path(path).expanduser()
+    if (p / "zarr.json").is_file():
+        from .sources import _is_voxcast_store
+
+        if not _is_voxcast_store(p):
+            # Plain Zarr (an array or a group without voxcast's attributes): say what to do.
+            raise _native.StoreFormatError(
+                f"{p}: a Zarr store, but not a voxcast store; convert it first "
+                f"(voxcast.convert({str(p)!r}, 'out.zarr') or `voxcast convert {p} out.zarr`)"
+            )
     native = _native.NativeStore(
         p,
         cache_bytes=0 if cache_bytes in (0, "0") else parse_bytes(cache_bytes, "cache_bytes"),

@@ -313,3 +313,13 @@ def test_stores_of_fields_with_nan_or_infinities_open_and_read_back(tmp_path: Pa
         lo, hi = s.value_range
         assert math.isfinite(lo) and math.isfinite(hi) and -1 <= lo < hi <= 1
         np.testing.assert_array_equal(s.read(), vol)
+
+
+def test_opening_a_plain_zarr_array_says_to_convert_it(tmp_path: Path) -> None:
+    import zarr
+
+    zarr.create_array(tmp_path / "plain.zarr", shape=(4, 4, 4), dtype="uint8", chunks=(2, 2, 2))
+    with pytest.raises(voxcast.StoreFormatError, match="not a voxcast store; convert it"):
+        voxcast.open(tmp_path / "plain.zarr")
+    with voxcast.convert(tmp_path / "plain.zarr", tmp_path / "s.zarr", progress=False) as s:
+        assert s.shape == (4, 4, 4)
