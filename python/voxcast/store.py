@@ -449,6 +449,22 @@ class Store:
         return self.path / "index" / f"{kind}.vxi"
 
 
+def _plain_zarr(path: Path) -> bool:
+    """Whether ``path`` holds readable Zarr v3 metadata without voxcast's attributes (damaged
+    metadata is left to the native reader, which names the problem)."""
+    try:
+        with (path / "zarr.json").open(encoding="utf-8") as fh:
+            meta = json.load(fh)
+    except (OSError, ValueError):
+        return False
+    attrs = meta.get("attributes") if isinstance(meta, dict) else None
+    return (
+        isinstance(meta, dict)
+        and meta.get("zarr_format") == 3
+        and not (isinstance(attrs, dict) and "voxcast" in attrs)
+    )
+
+
 def open(
     path: str | os.PathLike[str],
     *,
@@ -474,15 +490,12 @@ def open(
     if io not in ("auto", "threads", "io_uring"):
         raise ValueError(f"io must be 'auto', 'threads' or 'io_uring', got {io!r}")
     p = Path(path).expanduser()
-    if (p / "zarr.json").is_file():
-        from .sources import _is_voxcast_store
-
-        if not _is_voxcast_store(p):
-            # Plain Zarr (an array or a group without voxcast's attributes): say what to do.
-            raise _native.StoreFormatError(
-                f"{p}: a Zarr store, but not a voxcast store; convert it first "
-                f"(voxcast.convert({str(p)!r}, 'out.zarr') or `voxcast convert {p} out.zarr`)"
-            )
+    if _plain_zarr(p):
+        # Plain Zarr (an array or a group without voxcast's attributes): say what to do.
+        raise _native.StoreFormatError(
+            f"{p}: a Zarr store, but not a voxcast store; convert it first "
+            f"(voxcast.convert({str(p)!r}, 'out.zarr') or `voxcast convert {p} out.zarr`)"
+        )
     native = _native.NativeStore(
         p,
         cache_bytes=0 if cache_bytes in (0, "0") else parse_bytes(cache_bytes, "cache_bytes"),
