@@ -270,10 +270,10 @@ def _render_source(path: str) -> tuple[Any, dict[str, Any]]:
     geometry the file records (spacing, origin: the store carries its own)."""
     import voxcast
 
-    from .sources import _is_voxcast_store, open_source
+    from .sources import open_source, zarr_node_kind
 
     p = Path(path)
-    if _is_voxcast_store(p):
+    if zarr_node_kind(p) == "voxcast":
         return voxcast.open(p), {}
     if not p.exists():
         raise FileNotFoundError(f"{path}: no such store or file")

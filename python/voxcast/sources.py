@@ -176,7 +176,7 @@ class _WorldFrame:
     def is_identity(self) -> bool:
         return self.perm == tuple(range(len(self.perm))) and not any(self.flip)
 
-    def describe(self, shape: Sequence[int]) -> str:
+    def describe(self) -> str:
         """e.g. ``"voxel axes reoriented to the world axes: x reversed"``."""
         if self.note is not None:
             return self.note
@@ -494,7 +494,7 @@ class _Reoriented(Source):
         super().__init__(
             shape,
             inner.dtype,
-            name=f"{inner.name} ({frame.describe(shape)})",
+            name=f"{inner.name} ({frame.describe()})",
             dims=dims,
             spacing=spacing,
             origin=origin,
@@ -563,21 +563,17 @@ def _oriented(
     spacing: Sequence[float] | None,
     origin: Sequence[float] | None,
 ) -> Source:
-    """``source`` (built without geometry) presented in ``frame`` with the presented axes'
-    ``dims``, ``spacing`` and ``origin``; without a frame, ``source`` itself given them."""
-    if frame is not None:
-        return _Reoriented(source, frame, dims=dims, spacing=spacing, origin=origin)
-    # Validated like a constructor's arguments.
-    Source.__init__(
-        source,
-        source.shape,
-        source.dtype,
-        name=source.name,
-        dims=dims,
-        spacing=spacing,
-        origin=origin,
-    )
-    return source
+    """``source`` presented in ``frame`` with the presented axes' ``dims``, ``spacing`` and
+    ``origin``; without a frame, ``source`` itself (built with that geometry)."""
+    if frame is None:
+        return source
+    return _Reoriented(source, frame, dims=dims, spacing=spacing, origin=origin)
+
+
+def _geometry_unless(frame: _WorldFrame | None, geometry: dict[str, Any]) -> dict[str, Any]:
+    """The constructor geometry of a source that ``frame`` may wrap: its own when no frame
+    applies, none when the wrapper presents it."""
+    return geometry if frame is None else {}
 
 
 # --------------------------------------------------------------------------------------
@@ -684,8 +680,8 @@ class _XarraySource(Source):
     is closed by :meth:`close`.
     """
 
-    def __init__(self, da: Any, *, name: str, owner: Any = None) -> None:
-        super().__init__(da.shape, da.dtype, name=name)
+    def __init__(self, da: Any, *, name: str, owner: Any = None, **geometry: Any) -> None:
+        super().__init__(da.shape, da.dtype, name=name, **geometry)
         self._da = da
         self._owner = owner
 
@@ -709,9 +705,9 @@ class _XarraySource(Source):
             )
             down = ", ".join(d for d, f in zip(dims, descending, strict=True) if f)
             frame.note = f"descending coordinates presented ascending: {down}"
-        return _oriented(
-            cls(da, name=name, owner=owner), frame, dims=dims, spacing=spacing, origin=origin
-        )
+        geometry: dict[str, Any] = {"dims": dims, "spacing": spacing, "origin": origin}
+        inner = cls(da, name=name, owner=owner, **_geometry_unless(frame, geometry))
+        return _oriented(inner, frame, **geometry)
 
     def close(self) -> None:
         if not self._closed and self._owner is not None:
@@ -771,7 +767,9 @@ class _NiftiSource(Source):
                 rows, np.asarray(affine)[:3, 3], nshape[::-1], spacing, None, name
             )
         self.geometry: dict[str, Any] = {"dims": dims, "spacing": spacing, "origin": origin}
-        super().__init__(nshape[::-1], dtype, name=name)
+        super().__init__(
+            nshape[::-1], dtype, name=name, **_geometry_unless(self.frame, self.geometry)
+        )
         self._img = img
         self._proxy = proxy
 
@@ -1008,7 +1006,10 @@ def _open_nrrd(path: str) -> Source:
 
         if encoding != "raw":
             data = nrrd.read(path, index_order="C")[0]
-            return _oriented(ArraySource(np.ascontiguousarray(data), name=name), frame, **geometry)
+            arr = ArraySource(
+                np.ascontiguousarray(data), name=name, **_geometry_unless(frame, geometry)
+            )
+            return _oriented(arr, frame, **geometry)
 
         data_file = header.get("data file", header.get("datafile"))
         line_skip = int(header.get("line skip", header.get("lineskip", 0)))
@@ -1050,7 +1051,9 @@ def _open_nrrd(path: str) -> Source:
             f"{max(start, 0) + nbytes} ({nbytes} data bytes at offset {max(start, 0)})"
         )
     mm = np.memmap(data_path, dtype=file_dtype, mode="r", offset=start, shape=shape)
-    return _oriented(ArraySource(mm, name=name), frame, **geometry)
+    return _oriented(
+        ArraySource(mm, name=name, **_geometry_unless(frame, geometry)), frame, **geometry
+    )
 
 
 def _hdf5_datasets(h5py: ModuleType, group: Any) -> list[tuple[str, Any]]:
@@ -1315,7 +1318,7 @@ def _kind_of(path: str, raw_params: bool) -> str:
     p = Path(path)
     low = p.name.lower()
     if p.is_dir():
-        if _is_voxcast_store(p):
+        if zarr_node_kind(p) == "voxcast":
             return "voxcast"
         if any((p / m).exists() for m in _ZARR_MARKERS) or low.endswith(".zarr"):
             return "zarr"
@@ -1353,19 +1356,23 @@ def _kind_of(path: str, raw_params: bool) -> str:
 _H5_PATH = re.compile(r"^(?P<file>.+\.(?:h5|hdf5|he5|hdf)):(?P<ds>.+)$", re.IGNORECASE)
 
 
-def _is_voxcast_store(path: Path) -> bool:
-    """Whether ``path`` is a voxcast store: a Zarr v3 group whose attributes hold ``voxcast``."""
-    meta = path / "zarr.json"
-    if not meta.is_file():
-        return False
+def zarr_node_kind(path: Path) -> str | None:
+    """What ``path/zarr.json`` describes: ``"voxcast"`` (a voxcast store: its attributes hold
+    ``voxcast``), ``"zarr"`` (other Zarr v3 metadata) or ``None`` (none, or unreadable: the
+    readers that open it name the problem)."""
     try:
         import json
 
-        with open(meta, encoding="utf-8") as fh:
-            attrs = json.load(fh).get("attributes", {})
-    except (OSError, ValueError, AttributeError):
-        return False
-    return isinstance(attrs, dict) and "voxcast" in attrs
+        with open(path / "zarr.json", encoding="utf-8") as fh:
+            meta = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict):
+        return None
+    attrs = meta.get("attributes")
+    if isinstance(attrs, dict) and "voxcast" in attrs:
+        return "voxcast"
+    return "zarr" if meta.get("zarr_format") == 3 else None
 
 
 class _VoxcastSource(Source):

@@ -449,22 +449,6 @@ class Store:
         return self.path / "index" / f"{kind}.vxi"
 
 
-def _plain_zarr(path: Path) -> bool:
-    """Whether ``path`` holds readable Zarr v3 metadata without voxcast's attributes (damaged
-    metadata is left to the native reader, which names the problem)."""
-    try:
-        with (path / "zarr.json").open(encoding="utf-8") as fh:
-            meta = json.load(fh)
-    except (OSError, ValueError):
-        return False
-    attrs = meta.get("attributes") if isinstance(meta, dict) else None
-    return (
-        isinstance(meta, dict)
-        and meta.get("zarr_format") == 3
-        and not (isinstance(attrs, dict) and "voxcast" in attrs)
-    )
-
-
 def open(
     path: str | os.PathLike[str],
     *,
@@ -490,7 +474,9 @@ def open(
     if io not in ("auto", "threads", "io_uring"):
         raise ValueError(f"io must be 'auto', 'threads' or 'io_uring', got {io!r}")
     p = Path(path).expanduser()
-    if _plain_zarr(p):
+    from .sources import zarr_node_kind
+
+    if zarr_node_kind(p) == "zarr":
         # Plain Zarr (an array or a group without voxcast's attributes): say what to do.
         raise _native.StoreFormatError(
             f"{p}: a Zarr store, but not a voxcast store; convert it first "
