@@ -195,14 +195,6 @@ fn leaf_samples_to_mesh(
         let (vals, interp) = &mut *scratch.borrow_mut();
         vals.clear();
         dtype.extend_f32(&f.bytes, vals);
-        if matches!(
-            dtype,
-            voxcast_store::DataType::F32 | voxcast_store::DataType::F64
-        ) {
-            if let Some(i) = vals.iter().position(|v| !v.is_finite()) {
-                return Err(non_finite_in_box(f, cut, two_planes, i));
-            }
-        }
         let block: &[f32] = if two_planes {
             interpolate(vals, f, cut.map_or(0, |c| c.0), w0, w1, interp);
             interp
@@ -210,7 +202,14 @@ fn leaf_samples_to_mesh(
             vals
         };
         debug_assert_eq!(block.len(), f.dims.iter().product::<usize>());
-        block_cells_to_mesh(block, f.dims, f.cells, level, spacing)
+        // Marching cubes refuses non-finite samples; name the first by its place in the store
+        // (its own message knows only the block).
+        block_cells_to_mesh(block, f.dims, f.cells, level, spacing).map_err(|e| {
+            match vals.iter().position(|v| !v.is_finite()) {
+                Some(i) => non_finite_in_box(f, cut, two_planes, i),
+                None => e,
+            }
+        })
     })
 }
 
