@@ -208,7 +208,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
 
     import voxcast
 
-    source, geometry = _render_source(a.store)
+    source, geometry = _store_or_file(a.store)
     cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     if not isinstance(source, voxcast.Store):
         # A file: the in-memory marching cubes at the file's spacing and origin.
@@ -265,7 +265,7 @@ def _transfer_function(text: str) -> Any:
     return TransferFunction.load(text)
 
 
-def _render_source(path: str) -> tuple[Any, dict[str, Any]]:
+def _store_or_file(path: str) -> tuple[Any, dict[str, Any]]:
     """A voxcast store, or any input `voxcast convert` reads (loaded into memory), with the
     geometry the file records (spacing, origin: the store carries its own)."""
     import voxcast
@@ -291,9 +291,9 @@ def cmd_render(a: argparse.Namespace) -> int:
     import time
 
     from .imaging import save_image
-    from .rendering import Camera, Renderer
+    from .rendering import Renderer
 
-    source, geometry = _render_source(a.store)
+    source, geometry = _store_or_file(a.store)
     t0 = time.perf_counter()
     r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, **geometry)
     prep = time.perf_counter() - t0
@@ -310,15 +310,7 @@ def cmd_render(a: argparse.Namespace) -> int:
     frames = a.orbit or 1
     for i in range(frames):
         az = a.azimuth + 360.0 * i / frames
-        cam = Camera.orbit(
-            r.shape,
-            azimuth=az,
-            elevation=a.elevation,
-            zoom=a.zoom,
-            projection=a.projection,
-            spacing=r.spacing,
-            origin=r.origin,
-        )
+        cam = r.camera(azimuth=az, elevation=a.elevation, zoom=a.zoom, projection=a.projection)
         img, st = r.render(cam, tf, return_stats=True, **opts)
         path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")
         save_image(img, path)
