@@ -543,20 +543,18 @@ fn bit_range(rw: usize, lo: usize, hi: usize) -> Vec<u64> {
 impl<T: Sample> Extractor<'_, T> {
     /// Above-the-level bits of rows `cells_y.0 ..= cells_y.1` of plane `z` into `out` (`rw`
     /// words per row).
-    /// Whether every sample of those rows is finite.
-    fn block_bits(&self, z: usize, rw: usize, out: &mut [u64]) -> bool {
+    /// (Blocks are checked for non-finite samples whole, halo included, before the sweep.)
+    fn block_bits(&self, z: usize, rw: usize, out: &mut [u64]) {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
         let (cy0, cy1) = self.cells_y;
-        let mut finite = true;
         for (r, y) in (cy0..=cy1).enumerate() {
             let at = (z * ny + y) * nx;
-            finite &= mask_row(
+            mask_row(
                 &self.vol.data[at..at + nx],
                 self.level,
                 &mut out[r * rw..(r + 1) * rw],
             );
         }
-        finite
     }
 
     /// The x- and y-edge vertices of plane `z` (bits from [`Extractor::block_bits`]) in
@@ -611,7 +609,7 @@ impl<T: Sample> Extractor<'_, T> {
     /// the classification cost. Vertex ids are ranks: a row's crossings of one kind are
     /// numbered in x order from the row's first id, so a cube finds its edges' ids by
     /// counting, as [`Sweep::layer_cubes`] does, without id arrays.
-    fn block_sweep(&self, z0: usize, z1: usize) -> Result<Mesh, String> {
+    fn block_sweep(&self, z0: usize, z1: usize) -> Mesh {
         let nx = self.vol.nx;
         let (cy0, cy1) = self.cells_y;
         let (cx0, cx1) = self.cells_x;
@@ -625,9 +623,7 @@ impl<T: Sample> Extractor<'_, T> {
         let (mut xb0, mut xb1) = (vec![0u32; rows], vec![0u32; rows]);
         let (mut yb0, mut yb1) = (vec![0u32; rows], vec![0u32; rows]);
         let mut zb = vec![0u32; rows];
-        if !self.block_bits(z0, rw, &mut bits0) {
-            return Err(self.non_finite());
-        }
+        self.block_bits(z0, rw, &mut bits0);
         self.block_plane_edges(
             &mut mesh, z0, &bits0, rw, &x_edges, &columns, &mut xb0, &mut yb0,
         );
@@ -636,9 +632,7 @@ impl<T: Sample> Extractor<'_, T> {
             if z == z0 + 1 {
                 reserve_for_layers(&mut mesh, z1 - z0, self.record_keys);
             }
-            if !self.block_bits(z + 1, rw, &mut bits1) {
-                return Err(self.non_finite());
-            }
+            self.block_bits(z + 1, rw, &mut bits1);
             self.block_plane_edges(
                 &mut mesh,
                 z + 1,
@@ -701,7 +695,7 @@ impl<T: Sample> Extractor<'_, T> {
             std::mem::swap(&mut xb0, &mut xb1);
             std::mem::swap(&mut yb0, &mut yb1);
         }
-        Ok(mesh)
+        mesh
     }
 }
 
@@ -1319,7 +1313,7 @@ pub fn block_cells_to_mesh<T: Sample>(
         cells_y: cells[1],
         cells_x: cells[2],
     };
-    ex.block_sweep(cells[0].0, cells[0].1)
+    Ok(ex.block_sweep(cells[0].0, cells[0].1))
 }
 
 /// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
