@@ -793,7 +793,10 @@ class _TiffZarrSource(Source):
         shape = tuple(arr.shape)
         self._expand = len(shape) == 2
         super().__init__(
-            (1, *shape) if self._expand else shape, arr.dtype, name=f"TIFF file {path}"
+            (1, *shape) if self._expand else shape,
+            arr.dtype,
+            name=f"TIFF file {path}",
+            spacing=None if self._expand else _tiff_spacing(tif, series, len(shape)),
         )
         self._tif = tif
         self._store = store
@@ -817,9 +820,15 @@ class _TiffPagesSource(Source):
     in the box's axis-0 range, each one whole."""
 
     def __init__(
-        self, name: str, shape: tuple[int, ...], dtype: np.dtype, loaders: list[Any], closer: Any
+        self,
+        name: str,
+        shape: tuple[int, ...],
+        dtype: np.dtype,
+        loaders: list[Any],
+        closer: Any,
+        spacing: tuple[float, ...] | None = None,
     ) -> None:
-        super().__init__(shape, dtype, name=name)
+        super().__init__(shape, dtype, name=name, spacing=spacing)
         self._loaders = loaders
         self._closer = closer
         self._lock = threading.Lock()
@@ -1201,6 +1210,50 @@ def _open_netcdf(path: str, variable: str | None) -> Source:
         raise
 
 
+def _tiff_spacing(tif: Any, series: Any, ndim: int) -> tuple[float, ...] | None:
+    """Voxel spacing (NumPy order, ``ndim`` axes) that an OME-TIFF (``PhysicalSize*``) or an
+    ImageJ TIFF (``spacing`` for z, the x/y resolution tags in its unit) records for its image
+    series, axes named by the series (``ZYX``, ``TZYX``...); ``None`` when the file does not
+    record a z step (x/y alone would leave the grid's proportions unknown) or the axes are
+    not those."""
+    axes = str(getattr(series, "axes", "")).upper()
+    if len(axes) != ndim or not axes.endswith("YX"):
+        return None
+    step: dict[str, float] = {}
+    if getattr(tif, "is_ome", False) and tif.ome_metadata:
+        import xml.etree.ElementTree as ET
+
+        try:
+            root = ET.fromstring(tif.ome_metadata)
+        except ET.ParseError:
+            return None
+        pixels = next((e for e in root.iter() if e.tag.endswith("Pixels")), None)
+        if pixels is None:
+            return None
+        units = {pixels.get(f"PhysicalSize{a}Unit", "µm") for a in "XYZ"}
+        if len(units) != 1:
+            return None  # mixed units: no common voxel shape
+        for a in "XYZ":
+            v = pixels.get(f"PhysicalSize{a}")
+            if v is not None:
+                step[a] = float(v)
+    elif getattr(tif, "is_imagej", False) and tif.imagej_metadata:
+        meta = tif.imagej_metadata
+        if "spacing" in meta:
+            step["Z"] = float(meta["spacing"])
+        page = tif.pages[0]
+        for a, tag in (("X", "XResolution"), ("Y", "YResolution")):
+            t = page.tags.get(tag)
+            if t is not None:
+                num, den = t.value
+                if num > 0 and den > 0:
+                    step[a] = den / num  # pixels per unit -> units per pixel
+    if "Z" not in step:
+        return None
+    out = tuple(step.get(a, 1.0) for a in axes)
+    return out if all(math.isfinite(v) and v > 0 for v in out) else None
+
+
 def _open_tiff_file(path: str) -> Source:
     tifffile = _import("tifffile", "tifffile", "TIFF files")
     try:
@@ -1229,7 +1282,10 @@ def _open_tiff_file(path: str) -> Source:
                 items = list(enumerate(pages))
             else:
                 arr = first.asarray()
-                src = ArraySource(arr if arr.ndim >= 3 else arr[None], name=f"TIFF file {path}")
+                sp = _tiff_spacing(tif, first, arr.ndim) if arr.ndim >= 3 else None
+                src = ArraySource(
+                    arr if arr.ndim >= 3 else arr[None], name=f"TIFF file {path}", spacing=sp
+                )
                 tif.close()
                 return src
         else:
@@ -1247,8 +1303,9 @@ def _open_tiff_file(path: str) -> Source:
                     f"{np.dtype(it.dtype)}, expected {page_shape} and {dtype} like page 0"
                 )
         loaders = [it.asarray for _, it in items]
+        spacing = _tiff_spacing(tif, first, 3) if len(series) == 1 and first.ndim == 3 else None
         return _TiffPagesSource(
-            f"TIFF file {path}", (len(items), *page_shape), dtype, loaders, tif.close
+            f"TIFF file {path}", (len(items), *page_shape), dtype, loaders, tif.close, spacing
         )
     except BaseException:
         tif.close()

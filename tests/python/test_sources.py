@@ -804,3 +804,29 @@ def test_home_expansion(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None
     monkeypatch.setenv("HOME", str(tmp_path))
     np.save(tmp_path / "h.npy", A3_U8)
     np.testing.assert_array_equal(open_source("~/h.npy").read(), A3_U8)
+
+
+def test_tiff_voxel_spacing_from_imagej_and_ome_metadata(tmp_path: Path) -> None:
+    """Microscopy stacks record their voxel size: ImageJ's z `spacing` with x/y resolution in
+    its unit, OME's PhysicalSizeX/Y/Z. Without a z step the spacing stays unknown."""
+    import tifffile
+
+    data = RNG.integers(0, 255, size=(5, 6, 7), dtype=np.uint8)
+    tifffile.imwrite(
+        tmp_path / "ij.tif",
+        data,
+        imagej=True,
+        resolution=(1 / 0.5, 1 / 0.25),  # pixels per unit, x then y
+        metadata={"spacing": 2.0, "unit": "um", "axes": "ZYX"},
+    )
+    tifffile.imwrite(
+        tmp_path / "ome.tif",
+        data,
+        ome=True,
+        metadata={"axes": "ZYX", "PhysicalSizeX": 0.3, "PhysicalSizeY": 0.4, "PhysicalSizeZ": 1.2},
+    )
+    tifffile.imwrite(tmp_path / "plain.tif", data, resolution=(3.0, 3.0))
+    for name, spacing in (("ij", (2.0, 0.25, 0.5)), ("ome", (1.2, 0.4, 0.3)), ("plain", None)):
+        with open_source(tmp_path / f"{name}.tif") as src:
+            assert src.spacing == spacing, name
+            np.testing.assert_array_equal(src.read(), data)
