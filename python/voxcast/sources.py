@@ -1594,7 +1594,8 @@ def open_source(
     Zarr directory / ``.zarr``                  ``zarr.open`` read-only; ``dataset=`` in groups
     ``.nc .nc4 .cdf``                           ``xarray.open_dataset(chunks=None)``;
                                                 ``variable=`` unless one variable with >= 2 dims
-    ``.tif .tiff``                              tifffile; pages stacked along axis 0
+    ``.tif .tiff``                              tifffile; pages stacked along axis 0; voxel
+                                                size from OME or ImageJ metadata
     directory of ``.tif`` files                 one 2-D image per slice, natural name order
     ==========================================  ===============================================
 
