@@ -1102,6 +1102,42 @@ def _h5_dims(ds: Any) -> tuple[str, ...] | None:
     return tuple(labels) if labels and all(labels) else None
 
 
+#: Array attributes that record voxel spacing / origin (NumPy axis order), as microscopy and
+#: simulation tools write them (``element_size_um``: ilastik, vigra, Fiji's HDF5 plugin).
+_SPACING_ATTRS = ("element_size_um", "spacing", "voxel_size")
+_ORIGIN_ATTRS = ("origin", "offset")
+
+
+def _attr_geometry(
+    attrs: Any, ndim: int
+) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None]:
+    """Spacing and origin from an HDF5 dataset's or Zarr array's attributes: the first of
+    :data:`_SPACING_ATTRS` / :data:`_ORIGIN_ATTRS` holding ``ndim`` numbers, or 3 for the
+    spatial axes of a 4-D array (its first axis then gets spacing 1 and origin 0). Values
+    that are not positive and finite (spacing) or finite (origin) are ignored."""
+
+    def numbers(keys: tuple[str, ...]) -> tuple[float, ...] | None:
+        for k in keys:
+            try:
+                v = np.asarray(attrs[k], dtype=np.float64).ravel()
+            except (KeyError, TypeError, ValueError):
+                continue
+            if len(v) == ndim or (ndim == 4 and len(v) == 3):
+                return tuple(float(x) for x in v)
+        return None
+
+    spacing = numbers(_SPACING_ATTRS)
+    if spacing is not None and not all(math.isfinite(v) and v > 0 for v in spacing):
+        spacing = None
+    origin = numbers(_ORIGIN_ATTRS)
+    if origin is not None and not all(math.isfinite(v) for v in origin):
+        origin = None
+    if ndim == 4:
+        spacing = None if spacing is None else (1.0,) * (4 - len(spacing)) + spacing
+        origin = None if origin is None else (0.0,) * (4 - len(origin)) + origin
+    return spacing, origin
+
+
 def _open_hdf5_group(obj: Any, dataset: str | None, name: str, closer: Any) -> Source:
     h5py = _import("h5py", "h5py", "HDF5 files")
     try:
@@ -1117,7 +1153,15 @@ def _open_hdf5_group(obj: Any, dataset: str | None, name: str, closer: Any) -> S
             ds, ds_name = target, dataset
         else:
             ds_name, ds = _pick(_hdf5_datasets(h5py, obj), "dataset", name, "dataset")
-        return ArraySource(ds, name=f"{name} dataset {ds_name}", dims=_h5_dims(ds), closer=closer)
+        spacing, origin = _attr_geometry(ds.attrs, ds.ndim)
+        return ArraySource(
+            ds,
+            name=f"{name} dataset {ds_name}",
+            dims=_h5_dims(ds),
+            spacing=spacing,
+            origin=origin,
+            closer=closer,
+        )
     except BaseException:
         if closer is not None:
             closer()
@@ -1156,7 +1200,8 @@ def _open_zarr_object(obj: Any, dataset: str | None, name: str) -> Source:
     names = getattr(getattr(arr, "metadata", None), "dimension_names", None)
     if names is not None and len(names) == arr.ndim and all(n is not None for n in names):
         dims = tuple(str(n) for n in names)
-    return ArraySource(arr, name=name, dims=dims)
+    spacing, origin = _attr_geometry(arr.attrs, arr.ndim)
+    return ArraySource(arr, name=name, dims=dims, spacing=spacing, origin=origin)
 
 
 def _open_zarr(path: str, dataset: str | None) -> Source:
@@ -1589,7 +1634,8 @@ def open_source(
     ``.nii .nii.gz`` (and Analyze ``.hdr/.img``)  nibabel, axes reversed to ``(k, j, i)``
     ``.nrrd .nhdr``                             raw encoding memory-mapped (attached or
                                                 detached data); gzip etc. loaded whole
-    ``.h5 .hdf5 .he5`` or ``file.h5:/path``     h5py; ``dataset=`` unless only one dataset
+    ``.h5 .hdf5 .he5`` or ``file.h5:/path``     h5py; ``dataset=`` unless only one dataset;
+                                                spacing from ``element_size_um`` etc.
     a voxcast store (or a ``Store``)            the field it holds, any layout (re-layout)
     Zarr directory / ``.zarr``                  ``zarr.open`` read-only; ``dataset=`` in groups
     ``.nc .nc4 .cdf``                           ``xarray.open_dataset(chunks=None)``;

@@ -830,3 +830,29 @@ def test_tiff_voxel_spacing_from_imagej_and_ome_metadata(tmp_path: Path) -> None
         with open_source(tmp_path / f"{name}.tif") as src:
             assert src.spacing == spacing, name
             np.testing.assert_array_equal(src.read(), data)
+
+
+def test_hdf5_and_zarr_voxel_size_attributes(tmp_path: Path) -> None:
+    import h5py
+    import zarr
+
+    data = RNG.random((4, 5, 6), dtype=np.float32)
+    with h5py.File(tmp_path / "v.h5", "w") as f:
+        f.create_dataset("ilastik", data=data).attrs["element_size_um"] = [2.0, 0.5, 0.5]
+        d4 = f.create_dataset("series", data=np.stack([data, data]))
+        d4.attrs["spacing"] = [3.0, 1.0, 1.0]  # the spatial axes of a (t, z, y, x) array
+        d4.attrs["origin"] = [-1.0, 0.0, 2.5]
+        f.create_dataset("bad", data=data).attrs["spacing"] = [0.0, 1.0, 1.0]
+    with open_source(tmp_path / "v.h5", dataset="ilastik") as src:
+        assert src.spacing == (2.0, 0.5, 0.5) and src.origin is None
+    with open_source(tmp_path / "v.h5", dataset="series") as src:
+        assert src.spacing == (1.0, 3.0, 1.0, 1.0)
+        assert src.origin == (0.0, -1.0, 0.0, 2.5)
+    with open_source(tmp_path / "v.h5", dataset="bad") as src:
+        assert src.spacing is None  # a zero step is no voxel size
+    z = zarr.create_array(tmp_path / "a.zarr", shape=data.shape, dtype="float32")
+    z[:] = data
+    z.attrs.update({"voxel_size": [1.5, 1.0, 1.0], "offset": [10, 20, 30]})
+    with open_source(tmp_path / "a.zarr") as src:
+        assert src.spacing == (1.5, 1.0, 1.0) and src.origin == (10.0, 20.0, 30.0)
+        np.testing.assert_array_equal(src.read(), data)
