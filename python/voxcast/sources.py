@@ -1192,15 +1192,62 @@ def _open_zarr_object(obj: Any, dataset: str | None, name: str) -> Source:
                 raise ValueError(f"{name}: {dataset!r} {what} (available: {_describe(arrays)})")
             key, arr = dataset.strip("/"), target
         else:
+            ome = _ome_level0(obj)
+            if ome is not None:
+                key, scale, translation = ome
+                arr = obj[key]
+                name = f"{name} (OME-Zarr) array {key}"
+                return _with_attr_geometry(arr, name, scale, translation)
             key, arr = _pick(arrays, "array", f"{name} (a group)", "dataset")
         name = f"{name} array {key}"
     else:
         arr = obj
+    return _with_attr_geometry(arr, name, *_attr_geometry(arr.attrs, arr.ndim))
+
+
+def _ome_level0(
+    group: Any,
+) -> tuple[str, tuple[float, ...] | None, tuple[float, ...] | None] | None:
+    """An OME-Zarr (NGFF 0.4 or 0.5) image group's full-resolution array: its path and the
+    scale and translation of its coordinate transformations (NumPy axis order); ``None`` for
+    other groups."""
+    attrs = dict(group.attrs)
+    ms = attrs.get("multiscales") or (attrs.get("ome") or {}).get("multiscales")
+    if not ms:
+        return None
+    try:
+        level = ms[0]["datasets"][0]
+        key = str(level["path"])
+        if key not in group:
+            return None
+    except (TypeError, KeyError, IndexError):
+        return None
+    scale = translation = None
+    for t in level.get("coordinateTransformations", []) or []:
+        if t.get("type") == "scale" and "scale" in t:
+            scale = tuple(float(v) for v in t["scale"])
+        elif t.get("type") == "translation" and "translation" in t:
+            translation = tuple(float(v) for v in t["translation"])
+    return key, scale, translation
+
+
+def _with_attr_geometry(
+    arr: Any, name: str, spacing: tuple[float, ...] | None, origin: tuple[float, ...] | None
+) -> Source:
+    """An array source with the given geometry where it fits the array (one value per axis,
+    positive finite steps, finite origin), else none."""
+    if spacing is not None and (
+        len(spacing) != arr.ndim or not all(math.isfinite(v) and v > 0 for v in spacing)
+    ):
+        spacing = None
+    if origin is not None and (
+        len(origin) != arr.ndim or not all(math.isfinite(v) for v in origin)
+    ):
+        origin = None
     dims = None
     names = getattr(getattr(arr, "metadata", None), "dimension_names", None)
     if names is not None and len(names) == arr.ndim and all(n is not None for n in names):
         dims = tuple(str(n) for n in names)
-    spacing, origin = _attr_geometry(arr.attrs, arr.ndim)
     return ArraySource(arr, name=name, dims=dims, spacing=spacing, origin=origin)
 
 
@@ -1637,7 +1684,8 @@ def open_source(
     ``.h5 .hdf5 .he5`` or ``file.h5:/path``     h5py; ``dataset=`` unless only one dataset;
                                                 spacing from ``element_size_um`` etc.
     a voxcast store (or a ``Store``)            the field it holds, any layout (re-layout)
-    Zarr directory / ``.zarr``                  ``zarr.open`` read-only; ``dataset=`` in groups
+    Zarr directory / ``.zarr``                  ``zarr.open`` read-only; ``dataset=`` in groups;
+                                                OME-Zarr: full resolution, its scale/translation
     ``.nc .nc4 .cdf``                           ``xarray.open_dataset(chunks=None)``;
                                                 ``variable=`` unless one variable with >= 2 dims
     ``.tif .tiff``                              tifffile; pages stacked along axis 0; voxel

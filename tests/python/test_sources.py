@@ -856,3 +856,34 @@ def test_hdf5_and_zarr_voxel_size_attributes(tmp_path: Path) -> None:
     with open_source(tmp_path / "a.zarr") as src:
         assert src.spacing == (1.5, 1.0, 1.0) and src.origin == (10.0, 20.0, 30.0)
         np.testing.assert_array_equal(src.read(), data)
+
+
+def test_ome_zarr_opens_at_full_resolution_with_its_scale(tmp_path: Path) -> None:
+    import zarr
+
+    data = RNG.integers(0, 60000, size=(6, 8, 10), dtype=np.uint16)
+    g = zarr.open_group(tmp_path / "img.ome.zarr", mode="w")
+    g.create_array("0", shape=data.shape, dtype=data.dtype)[:] = data
+    g.create_array("1", shape=(3, 4, 5), dtype=data.dtype)[:] = data[::2, ::2, ::2]
+    axes = [{"name": a, "type": "space", "unit": "micrometer"} for a in "zyx"]
+
+    def level(path: str, s: float) -> dict[str, Any]:
+        return {
+            "path": path,
+            "coordinateTransformations": [
+                {"type": "scale", "scale": [2.0 * s, 0.5 * s, 0.5 * s]},
+                {"type": "translation", "translation": [1.0, 2.0, 3.0]},
+            ],
+        }
+
+    g.attrs["ome"] = {
+        "version": "0.5",
+        "multiscales": [{"axes": axes, "datasets": [level("0", 1), level("1", 2)]}],
+    }
+    with open_source(tmp_path / "img.ome.zarr") as src:
+        assert "OME-Zarr" in src.name and src.shape == data.shape
+        assert src.spacing == (2.0, 0.5, 0.5) and src.origin == (1.0, 2.0, 3.0)
+        np.testing.assert_array_equal(src.read(), data)
+    # Another level on request, as any array of the group.
+    with open_source(tmp_path / "img.ome.zarr", dataset="1") as src:
+        assert src.shape == (3, 4, 5)
