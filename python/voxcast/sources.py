@@ -35,8 +35,9 @@ reversed / transposed):
   The source's name says what was reoriented (``voxcast info`` shows it).
 * xarray / NetCDF axes with evenly spaced *descending* coordinates (latitude 90 to -90) are
   presented ascending, their origin the smallest value.
-* An oblique affine (voxel axes not aligned with world axes) warns: the voxel axes are kept
-  with their spacing, and the rotation and origin are dropped.
+* An oblique affine (voxel axes rotated against the world axes, as scanners often tilt
+  slices) is placed along the closest world axes like ``as_closest_canonical``, from the first
+  voxel's position, with a warning giving the angle: the rotation itself is dropped.
 
 Copy rules
 ----------
@@ -171,6 +172,8 @@ class _WorldFrame:
         self.world_axes = world_axes
         #: What :meth:`describe` says instead (frames not made from a direction matrix).
         self.note: str | None = None
+        #: Largest angle between a voxel axis and the world axis it is placed along (degrees).
+        self.obliquity_deg = 0.0
 
     @property
     def is_identity(self) -> bool:
@@ -208,19 +211,28 @@ def _world_frame(
     ``sizes`` samples per axis, that makes every spatial axis run along +world in world-axis
     order (first world axis fastest, so it becomes the last NumPy axis, ``x``).
 
-    Non-spatial axes keep their places; spatial axes trade places among themselves. Returns
-    ``None`` when some spatial axis is not aligned with exactly one world axis, or two share
-    one (an oblique or degenerate grid, which has no per-axis placement).
+    Non-spatial axes keep their places; spatial axes trade places among themselves. A slightly
+    rotated grid (scanners often tilt the slices a few degrees) is placed along the closest
+    world axes, as nibabel's ``as_closest_canonical`` orders it, with the step lengths as
+    spacing; :attr:`_WorldFrame.obliquity_deg` says how far off it was (the rotation itself
+    cannot be kept: voxcast grids are axis-aligned). Returns ``None`` when two voxel axes are
+    closest to the same world axis or a step is zero (a degenerate grid).
     """
     rows = np.asarray(directions, dtype=np.float64)
     nd = len(sizes)
     spatial = [a for a in range(nd) if a < len(rows) and np.all(np.isfinite(rows[a]))]
     world_of: dict[int, int] = {}
+    steps: dict[int, float] = {}
+    obliquity = 0.0
     for a in spatial:
-        nz = np.flatnonzero(rows[a])
-        if nz.size != 1:
+        norm = float(np.linalg.norm(rows[a]))
+        if norm == 0.0:
             return None
-        world_of[a] = int(nz[0])
+        b = int(np.argmax(np.abs(rows[a])))
+        world_of[a] = b
+        steps[a] = math.copysign(norm, rows[a][b])
+        cos = min(1.0, abs(float(rows[a][b])) / norm)
+        obliquity = max(obliquity, math.degrees(math.acos(cos)))
     if len(set(world_of.values())) != len(world_of):
         return None
     # Spatial positions (fastest first) filled in world-axis order.
@@ -236,7 +248,7 @@ def _world_frame(
         a = src_of[q]
         if a in world_of:
             b = world_of[a]
-            step = float(rows[a][b])
+            step = steps[a]
             flip_ff.append(step < 0)
             spacing_ff.append(abs(step))
             first = float(world_origin[b])
@@ -248,13 +260,15 @@ def _world_frame(
             origin_ff.append(None)
             world_ff.append(None)
     # To NumPy order: position q fastest-first is NumPy axis nd - 1 - q.
-    return _WorldFrame(
+    frame = _WorldFrame(
         perm=tuple(nd - 1 - src_of[nd - 1 - p] for p in range(nd)),
         flip=tuple(flip_ff[::-1]),
         spacing=tuple(spacing_ff[::-1]),
         origin=tuple(origin_ff[::-1]),
         world_axes=tuple(world_ff[::-1]),
     )
+    frame.obliquity_deg = obliquity
+    return frame
 
 
 def _natural_key(name: str) -> list[Any]:
@@ -530,20 +544,27 @@ def _placement(
     NumPy order with ``shape`` (the file's axes reversed): the frame that makes every spatial
     axis run along +world (``None`` when no reordering is needed) and the presented spacing and
     origin (spatial axes from the matrix, other axes from ``spacing`` / ``origin``). An oblique
-    matrix warns and keeps the voxel axes, ``spacing`` and no origin (voxcast grids are
-    axis-aligned)."""
+    matrix warns (it is placed along the closest world axes); a degenerate one warns and keeps
+    the voxel axes, ``spacing`` and no origin (voxcast grids are axis-aligned)."""
+    import warnings
+
     nd = len(shape)
     frame = _world_frame(directions, world_origin, tuple(shape)[::-1])
     if frame is None:
-        import warnings
-
         warnings.warn(
-            f"{name}: the voxel axes are not aligned with the world axes (an oblique grid); "
-            "voxcast keeps the voxel axes with their spacing and drops the rotation and the "
-            "origin",
+            f"{name}: the header's voxel axes are degenerate (two along one world axis, or a "
+            "zero step); voxcast keeps the voxel axes with their spacing and no origin",
             stacklevel=4,
         )
         return None, None if spacing is None else tuple(spacing), None
+    if frame.obliquity_deg > 0.01:
+        warnings.warn(
+            f"{name}: the voxel axes are up to {frame.obliquity_deg:.2f}° off the world axes "
+            "(an oblique grid); voxcast places them along the closest world axes from the "
+            "first voxel's position and drops the rotation (resample the file first where "
+            "world positions must be exact)",
+            stacklevel=4,
+        )
     sp = list(spacing) if spacing is not None else [1.0] * nd
     org = [0.0] * nd
     for p in range(nd):

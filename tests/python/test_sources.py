@@ -334,14 +334,28 @@ def test_nifti_ras_stays_as_stored_and_oblique_warns(tmp_path: Path) -> None:
     with open_source(tmp_path / "ras.nii") as src:
         assert "reoriented" not in src.name
         np.testing.assert_array_equal(src.read(), data.T)
-    c, s_ = np.cos(0.3), np.sin(0.3)
-    oblique = np.array([[c, -s_, 0, 1.0], [s_, c, 0, 2.0], [0, 0, 1.0, 3.0], [0, 0, 0, 1]])
+    # Slices tilted 5° about z, the y axis reversed: placed along the closest world axes (the
+    # grid as_closest_canonical orders), step lengths as spacing, the angle in the warning.
+    c, s_ = np.cos(np.radians(5)), np.sin(np.radians(5))
+    oblique = np.array(
+        [[2 * c, 3 * s_, 0, 1.0], [2 * s_, -3 * c, 0, 2.0], [0, 0, 1.5, 3.0], [0, 0, 0, 1]]
+    )
     nib.save(nib.Nifti1Image(data, oblique), str(tmp_path / "obl.nii"))
-    with pytest.warns(UserWarning, match="oblique"):
+    with pytest.warns(UserWarning, match=r"5\.00° off the world axes"):
         src = open_source(tmp_path / "obl.nii")
+    canon = np.asarray(nib.as_closest_canonical(nib.load(str(tmp_path / "obl.nii"))).dataobj)
     with src:
-        assert src.origin is None
-        np.testing.assert_array_equal(src.read(), data.T)
+        np.testing.assert_array_equal(src.read(), canon.T)
+        np.testing.assert_allclose(src.spacing, (1.5, 3.0, 2.0))
+        # y reversed, steps of 3 from the first voxel's y = 2: the presented first row (the
+        # file's last, index 2) sits at 2 - 3 · 2.
+        np.testing.assert_allclose(src.origin, (3.0, 2.0 - 3.0 * 2, 1.0))
+    # Two voxel axes along one world axis: no placement at all.
+    degenerate = np.array([[1.0, 1.0, 0, 0], [0.1, 0.1, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1]])
+    nib.save(nib.Nifti1Image(data, degenerate), str(tmp_path / "deg.nii"))
+    with pytest.warns(UserWarning, match="degenerate"), open_source(tmp_path / "deg.nii") as d:
+        assert d.origin is None
+        np.testing.assert_array_equal(d.read(), data.T)
 
 
 def test_nrrd_negative_directions_are_presented_ascending(tmp_path: Path) -> None:
