@@ -1147,15 +1147,24 @@ def _attr_geometry(
                 return tuple(float(x) for x in v)
         return None
 
-    spacing = numbers(_SPACING_ATTRS)
-    if spacing is not None and not all(math.isfinite(v) and v > 0 for v in spacing):
-        spacing = None
-    origin = numbers(_ORIGIN_ATTRS)
-    if origin is not None and not all(math.isfinite(v) for v in origin):
-        origin = None
+    spacing, origin = numbers(_SPACING_ATTRS), numbers(_ORIGIN_ATTRS)
     if ndim == 4:
         spacing = None if spacing is None else (1.0,) * (4 - len(spacing)) + spacing
         origin = None if origin is None else (0.0,) * (4 - len(origin)) + origin
+    return _usable_geometry(spacing, origin, ndim)
+
+
+def _usable_geometry(
+    spacing: tuple[float, ...] | None, origin: tuple[float, ...] | None, ndim: int
+) -> tuple[tuple[float, ...] | None, tuple[float, ...] | None]:
+    """Recorded spacing and origin where they fit an ``ndim``-axis array (one value per axis;
+    positive finite steps, a finite origin), else ``None``: metadata, not a reason to fail."""
+    if spacing is not None and (
+        len(spacing) != ndim or not all(math.isfinite(v) and v > 0 for v in spacing)
+    ):
+        spacing = None
+    if origin is not None and (len(origin) != ndim or not all(math.isfinite(v) for v in origin)):
+        origin = None
     return spacing, origin
 
 
@@ -1255,16 +1264,9 @@ def _ome_level0(
 def _with_attr_geometry(
     arr: Any, name: str, spacing: tuple[float, ...] | None, origin: tuple[float, ...] | None
 ) -> Source:
-    """An array source with the given geometry where it fits the array (one value per axis,
-    positive finite steps, finite origin), else none."""
-    if spacing is not None and (
-        len(spacing) != arr.ndim or not all(math.isfinite(v) and v > 0 for v in spacing)
-    ):
-        spacing = None
-    if origin is not None and (
-        len(origin) != arr.ndim or not all(math.isfinite(v) for v in origin)
-    ):
-        origin = None
+    """A Zarr array source with its dimension names and the given geometry where it fits the
+    array (:func:`_usable_geometry`)."""
+    spacing, origin = _usable_geometry(spacing, origin, arr.ndim)
     dims = None
     names = getattr(getattr(arr, "metadata", None), "dimension_names", None)
     if names is not None and len(names) == arr.ndim and all(n is not None for n in names):
