@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,12 +34,18 @@ def _floats(text: str) -> list[float]:
         ) from None
 
 
-def _at(text: str) -> float | int:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--at {text!r} is not a number") from None
-    return int(v) if v.is_integer() else v
+def _position(option: str) -> Any:
+    def parse(text: str) -> float | int:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} {text!r} is not a number") from None
+        return int(v) if v.is_integer() else v
+
+    return parse
+
+
+_at = _position("--at")
 
 
 def _k_arg(text: str) -> int | str | list[int]:
@@ -163,14 +170,40 @@ def cmd_slice(a: argparse.Namespace) -> int:
     from .imaging import save_slice
 
     store = voxcast.open(a.store)
-    data = store.slice(a.axis, a.at, resolution=a.resolution)
+    j = store.axis_index(a.axis)
+    fixed = {j} | ({0} if a.t is not None else set())
+    image = Path(a.output).suffix.lower() == ".png"
+    if image and store.ndim - len(fixed) != 2:
+        if store.ndim == 4 and j == 0:
+            hint = f"slice a spatial axis at that time, e.g. --axis z --at 10 --t {a.at:g}"
+        elif store.ndim == 4:
+            hint = "give --t for one time step, e.g. --t 0"
+        else:
+            hint = "write .npy or .tif instead"
+        raise ValueError(
+            f"a PNG needs a 2-D section, but {store.dims[j]}={a.at:g} of this {store.ndim}-D "
+            f"store is {store.ndim - len(fixed)}-D: {hint}"
+        )
+    data = store.slice(a.axis, a.at, resolution=a.resolution, t=a.t)
+    step = 2 if a.resolution == "half" else 1
+    spacing = tuple(s * step for i, s in enumerate(store.spacing) if i not in fixed)
     save_slice(
-        data, a.output, cmap=a.cmap, window=a.window, level=a.level, vmin=a.vmin, vmax=a.vmax
+        data,
+        a.output,
+        cmap=a.cmap,
+        window=a.window,
+        level=a.level,
+        vmin=a.vmin,
+        vmax=a.vmax,
+        pixel_spacing=(spacing[-2], spacing[-1])
+        if data.ndim >= 2 and a.aspect == "physical"
+        else None,
     )
     io = store.last_io
     assert io is not None
+    at_t = "" if a.t is None else f" {store.dims[0]}={a.t:g}"
     print(
-        f"{a.output}: {a.axis}={a.at} {a.resolution} {tuple(data.shape)} in "
+        f"{a.output}: {store.dims[j]}={a.at:g}{at_t} {a.resolution} {tuple(data.shape)} in "
         f"{io.elapsed_secs * 1e3:.2f} ms, read {format_bytes(io.bytes_read)} in {io.requests} "
         f"requests (effectiveness {io.effectiveness:.2f}, contiguity {io.contiguity:.3g})"
     )
@@ -441,12 +474,26 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true")
     i.set_defaults(fn=cmd_info)
 
-    s = sub.add_parser("slice", help="write an axis-aligned slice as PNG or .npy")
+    s = sub.add_parser("slice", help="write an axis-aligned slice as PNG, TIFF or .npy")
     s.add_argument("store")
     s.add_argument("--axis", required=True, help="axis name (x, y, z, t) or index")
     s.add_argument("--at", required=True, type=_at, help="position; fractional values interpolate")
+    s.add_argument(
+        "--t",
+        type=_position("--t"),
+        help="4-D stores: also fix the time axis (a 2-D section at that time; fractional "
+        "values interpolate)",
+    )
     s.add_argument("--resolution", default="full", choices=("full", "half"))
-    s.add_argument("-o", "--output", required=True, help="out.png or out.npy")
+    s.add_argument("-o", "--output", required=True, help="out.png, out.tif or out.npy")
+    s.add_argument(
+        "--aspect",
+        default="physical",
+        choices=("physical", "sample"),
+        help="PNG pixel aspect: physical (square pixels in world units: the axis with the "
+        "larger spacing is stretched; default) or sample (one pixel per sample); .tif records "
+        "the spacing as its resolution with physical",
+    )
     s.add_argument("--cmap", default="gray", help="matplotlib colormap for PNG (default gray)")
     s.add_argument("--window", type=float, help="display window width (with --level)")
     s.add_argument("--level", type=float, help="display window centre (with --window)")
@@ -562,6 +609,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("voxcast: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`voxcast info STORE | head`): stop quietly like other Unix
+        # tools, and keep Python from reporting the flush of the closed pipe at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
     except (OSError, ValueError, TypeError, IndexError, KeyError, ImportError) as exc:
         print(f"voxcast: error: {exc}", file=sys.stderr)
         return 1

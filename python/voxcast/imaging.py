@@ -1,12 +1,14 @@
-"""Slices to images: colormaps with window/level, PNG and .npy output (written atomically)."""
+"""Slices to images: colormaps with window/level, PNG, TIFF and .npy output (written atomically)."""
 
 from __future__ import annotations
 
+import importlib
+import io
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -71,6 +73,23 @@ def _write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> Path:
     return path
 
 
+#: Slice output formats by suffix.
+SLICE_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
+
+
+def physical_size(shape: tuple[int, int], pixel_spacing: tuple[float, float]) -> tuple[int, int]:
+    """(rows, cols) of an image of a ``shape`` slice with square pixels: the axis with the
+    larger spacing is stretched by its ratio to the smaller one (each at least 1 pixel)."""
+    sp = tuple(float(s) for s in pixel_spacing)
+    if len(sp) != 2 or not all(np.isfinite(s) and s > 0 for s in sp):
+        raise ValueError(f"pixel_spacing must be two positive numbers, got {pixel_spacing!r}")
+    unit = min(sp)
+    return (
+        max(1, round(shape[0] * sp[0] / unit)),
+        max(1, round(shape[1] * sp[1] / unit)),
+    )
+
+
 def save_slice(
     data: np.ndarray,
     path: str | os.PathLike[str],
@@ -82,23 +101,64 @@ def save_slice(
     vmax: float | None = None,
     flip_vertical: bool = True,
     min_pixels: int = 0,
+    pixel_spacing: tuple[float, float] | None = None,
 ) -> Path:
-    """Writes a slice as ``.png`` (colormapped; row 0 at the bottom unless ``flip_vertical`` is
-    False; small slices enlarged by whole pixels until the longer side is ≥ ``min_pixels``) or
-    ``.npy`` (raw values), via a temporary file renamed into place."""
+    """Writes a 2-D slice, chosen by the suffix, via a temporary file renamed into place:
+
+    - ``.png``: colormapped; row 0 at the bottom unless ``flip_vertical`` is False. With
+      ``pixel_spacing`` (the spacing of the slice's rows and columns) the image has the
+      physical aspect: the more coarsely sampled axis is stretched by the spacing ratio
+      (nearest sample, no invented values; :func:`physical_size`). Small images are then
+      enlarged by whole pixels until the longer side is ≥ ``min_pixels``.
+    - ``.tif``/``.tiff``: the raw values (needs the optional package ``tifffile``), row 0 first
+      like ``.npy``; a 3-D array becomes a stack of pages along its first axis. ``pixel_spacing``
+      (of the last two axes) becomes the TIFF resolution (pixels per unit) when given.
+    - ``.npy``: the raw values.
+    """
     from PIL import Image
 
     p = Path(path)
     suffix = p.suffix.lower()
-    if suffix not in (".png", ".npy"):
-        raise ValueError(f"{p}: output must end in .png or .npy")
+    if suffix not in SLICE_SUFFIXES:
+        raise ValueError(f"{p}: output must end in {', '.join(SLICE_SUFFIXES)}")
+    if suffix == ".png" and data.ndim != 2:
+        raise ValueError(f"a PNG needs a 2-D slice, got shape {data.shape}")
+    if suffix in (".tif", ".tiff") and data.ndim not in (2, 3):
+        raise ValueError(f"a TIFF needs a 2-D slice or a 3-D stack, got shape {data.shape}")
+    size = physical_size(data.shape, pixel_spacing) if pixel_spacing is not None else None
+    tifffile: Any = None
+    if suffix in (".tif", ".tiff"):
+        try:
+            tifffile = importlib.import_module("tifffile")
+        except ImportError as exc:
+            raise ImportError(
+                "writing TIFF needs the optional package 'tifffile' (pip install tifffile)"
+            ) from exc
 
     def write(f: BinaryIO) -> None:
         if suffix == ".npy":
             np.save(f, data)
+        elif tifffile is not None:
+            extra: dict[str, object] = {}
+            if pixel_spacing is not None:
+                # TIFF resolution is (x, y) in pixels per unit: columns, then rows.
+                # The unit is the store's own (unknown here), so ResolutionUnit says none.
+                extra["resolution"] = (1.0 / pixel_spacing[1], 1.0 / pixel_spacing[0])
+                extra["resolutionunit"] = 1
+            # Through memory: tifffile takes a file object's `name` for a path, and one from
+            # os.fdopen is named by its descriptor.
+            buf = io.BytesIO()
+            tifffile.imwrite(buf, np.ascontiguousarray(data), **extra)
+            f.write(buf.getbuffer())
         else:
             lo, hi = window_to_range(data, window=window, level=level, vmin=vmin, vmax=vmax)
             rgb = to_rgb(data, cmap=cmap, vmin=lo, vmax=hi)
+            if size is not None and size != rgb.shape[:2]:
+                # Nearest sample along each axis: row i of the image shows data row
+                # floor((i + 0.5) · n / rows), so each sample spans its physical extent.
+                rows = ((np.arange(size[0]) + 0.5) * rgb.shape[0] / size[0]).astype(np.intp)
+                cols = ((np.arange(size[1]) + 0.5) * rgb.shape[1] / size[1]).astype(np.intp)
+                rgb = rgb[rows[:, None], cols[None, :]]
             longest = max(rgb.shape[0], rgb.shape[1], 1)
             up = rgb
             if min_pixels > longest:

@@ -226,12 +226,19 @@ class Store:
         self._last_io = IoStats(**self._native.last_io())
         return out
 
-    def slice(self, axis: str | int, at: float, *, resolution: str = "full") -> np.ndarray:
+    def slice(
+        self, axis: str | int, at: float, *, resolution: str = "full", t: float | None = None
+    ) -> np.ndarray:
         """The (n−1)-D slice ``axis = at``, remaining axes in store order.
 
         ``at`` on a grid value returns stored samples (fast when ``at ≡ 0 mod k`` in component
         layouts, correct for any). A fractional ``at`` linearly interpolates the two
         neighbouring slices (float32 output, float64 for float64 stores).
+
+        ``t`` (4-D stores, with a spatial ``axis``) also fixes the time axis (the first), so the
+        result is the 2-D section ``axis = at`` at time ``t``: a fractional ``t`` interpolates
+        the two neighbouring time steps (bilinearly with a fractional ``at``). Only the time
+        steps and planes the section needs are read.
 
         ``resolution="half"`` returns every other sample along each remaining axis: the
         sub-lattice of **odd** indices ``1, 3, 5, …`` (``field[at, 1::2, 1::2]`` for a z-slice).
@@ -242,35 +249,52 @@ class Store:
         j = self.axis_index(axis)
         if resolution not in RESOLUTIONS:
             raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
-        if isinstance(at, bool) or not isinstance(at, numbers.Real):
-            raise TypeError(f"at must be a number, got {at!r}")
-        n = self.shape[j]
-        pos = float(at)
-        if not math.isfinite(pos) or pos < 0 or pos > n - 1:
-            raise IndexError(
-                f"at={at} is outside axis {self.dims[j]!r}, whose grid values run 0..{n - 1}"
-            )
+        fixed = {j: self._position(j, at, "at")}
+        if t is not None:
+            if self.ndim != 4:
+                raise ValueError(f"t= applies to 4-D stores; this store is {self.ndim}-D")
+            if j == 0:
+                raise ValueError(
+                    f"t= fixes the time axis {self.dims[0]!r}, which is the sliced axis already; "
+                    "slice a spatial axis (e.g. axis='z') at time t"
+                )
+            fixed[0] = self._position(0, t, "t")
         sel: list[tuple[int, int, int]] = []
         for a, size in enumerate(self.shape):
-            if a == j:
-                sel.append((0, 0, 1))
+            if a in fixed:
+                lo = math.floor(fixed[a])
+                sel.append((lo, lo + (1 if fixed[a] == lo else 2), 1))
             elif resolution == "half":
                 sel.append((1, size, 2) if size > 1 else (0, size, 1))
             else:
                 sel.append((0, size, 1))
-        lo = math.floor(pos)
-        w = pos - lo
-        if w == 0.0:
-            sel[j] = (lo, lo + 1, 1)
-            out = self._read(sel)
-            # The sliced axis has length 1: dropping it is a free reshape, not a copy.
-            return out.reshape(out.shape[:j] + out.shape[j + 1 :])
-        sel[j] = (lo, lo + 2, 1)
-        both = self._read(sel)
+        out = self._read(sel)
+        if all(pos.is_integer() for pos in fixed.values()):
+            # The fixed axes have length 1: dropping them is a free reshape, not a copy.
+            return out.reshape(tuple(n for a, n in enumerate(out.shape) if a not in fixed))
         ftype = np.float64 if self.dtype == np.float64 else np.float32
-        a0 = np.take(both, 0, axis=j).astype(ftype)
-        a1 = np.take(both, 1, axis=j).astype(ftype)
-        return ((1.0 - w) * a0 + w * a1).astype(ftype, copy=False)
+        # Interpolate along the fixed axes from the last, so earlier axis numbers stay valid.
+        for a in sorted(fixed, reverse=True):
+            w = fixed[a] - math.floor(fixed[a])
+            if w == 0.0:
+                out = np.take(out, 0, axis=a)
+                continue
+            a0 = np.take(out, 0, axis=a).astype(ftype)
+            a1 = np.take(out, 1, axis=a).astype(ftype)
+            out = (1.0 - w) * a0 + w * a1
+        return out.astype(ftype, copy=False)
+
+    def _position(self, j: int, at: Any, name: str) -> float:
+        """``at`` checked as a position on axis ``j`` (a finite number in its grid range)."""
+        if isinstance(at, bool) or not isinstance(at, numbers.Real):
+            raise TypeError(f"{name} must be a number, got {at!r}")
+        n = self.shape[j]
+        pos = float(at)
+        if not math.isfinite(pos) or pos < 0 or pos > n - 1:
+            raise IndexError(
+                f"{name}={at} is outside axis {self.dims[j]!r}, whose grid values run 0..{n - 1}"
+            )
+        return pos
 
     def __getitem__(self, key: Any) -> np.ndarray:
         """Numpy-style basic indexing: integers (negative allowed), slices with any step, and

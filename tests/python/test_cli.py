@@ -60,6 +60,58 @@ def test_convert_info_slice(npy: Path, tmp_path: Path) -> None:
     assert not (tmp_path / "t.png").exists()
 
 
+def test_sections_of_a_4d_store_as_png_and_tiff(npy: Path, tmp_path: Path) -> None:
+    import tifffile
+
+    dst = tmp_path / "s.zarr"
+    run("convert", str(npy), str(dst), "--no-progress", "--spacing", "1,4,1,0.5")
+    arr = np.load(npy).astype(np.float64)
+    # z = 3 at t = 2.5: a 2-D section; physical aspect by default (y spacing 1, x 0.5: each
+    # y row shows twice as tall as an x column is wide).
+    png = tmp_path / "z.png"
+    out = run("slice", str(dst), "--axis", "z", "--at", "3", "--t", "2.5", "-o", str(png))
+    assert "z=3 t=2.5" in out.stdout
+    assert np.asarray(Image.open(png)).shape == (2 * 12, 14, 3)
+    run("slice", str(dst), "--axis", "z", "--at", "3", "--t", "2", "--aspect", "sample",
+        "-o", str(png))  # fmt: skip
+    assert np.asarray(Image.open(png)).shape == (12, 14, 3)
+    # y = 5 at t = 1: rows are z (spacing 4), columns x (0.5): rows stretched 8x.
+    run("slice", str(dst), "--axis", "y", "--at", "5", "--t", "1", "-o", str(png))
+    assert np.asarray(Image.open(png)).shape == (8 * 10, 14, 3)
+    # TIFF keeps the raw values (the bilinear section here) and the spacing as resolution.
+    tif = tmp_path / "z.tif"
+    run("slice", str(dst), "--axis", "z", "--at", "3", "--t", "2.5", "-o", str(tif))
+    np.testing.assert_allclose(tifffile.imread(tif), 0.5 * (arr[2, 3] + arr[3, 3]), atol=1e-4)
+    with tifffile.TiffFile(tif) as f:
+        tags = f.pages[0].tags
+        assert tags["XResolution"].value == (2, 1) and tags["YResolution"].value == (1, 1)
+    # A t-slice is 3-D: a TIFF stack, but not a PNG; the message says what to give.
+    run("slice", str(dst), "--axis", "t", "--at", "4", "-o", str(tif))
+    np.testing.assert_array_equal(tifffile.imread(tif), arr[4])
+    for args, hint in (
+        (["--axis", "z", "--at", "3"], "give --t for one time step"),
+        (["--axis", "t", "--at", "1"], "--axis z --at 10 --t 1"),
+    ):
+        bad = run("slice", str(dst), *args, "-o", str(tmp_path / "bad.png"), check=False)
+        assert bad.returncode == 1 and hint in bad.stderr and len(bad.stderr.splitlines()) == 1
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_a_closed_pipe_ends_quietly(npy: Path, tmp_path: Path) -> None:
+    dst = tmp_path / "s.zarr"
+    run("convert", str(npy), str(dst), "--no-progress")
+    # The reader is gone before the command writes (as `voxcast info STORE | head -0`).
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "voxcast.cli", "info", str(dst)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141 and err == ""
+
+
 def test_png_with_window_level(tmp_path: Path) -> None:
     arr = np.linspace(0, 1000, 20 * 30 * 40, dtype=np.float32).reshape(20, 30, 40)
     np.save(tmp_path / "v.npy", arr)

@@ -156,6 +156,64 @@ def test_4d_defaults_and_time_slices(tmp_path: Path) -> None:
     assert store.value_range == (0.0, float(arr.max()))
 
 
+def _bilinear_section(arr: np.ndarray, j: int, at: float, t: float) -> np.ndarray:
+    """Reference: the section axis j = at at time t by numpy, weights from the definition."""
+
+    def lerp(a: np.ndarray, axis: int, pos: float) -> np.ndarray:
+        lo = int(np.floor(pos))
+        w = pos - lo
+        hi = min(lo + 1, a.shape[axis] - 1)
+        a0 = np.take(a, lo, axis=axis).astype(np.float64)
+        return a0 if w == 0 else (1 - w) * a0 + w * np.take(a, hi, axis=axis)
+
+    return lerp(lerp(arr, j, at), 0, t)
+
+
+@pytest.mark.parametrize("layout", ["component", "zorder"])
+def test_sections_of_4d_stores_at_a_time(tmp_path: Path, layout: str) -> None:
+    rng = np.random.default_rng(7)
+    arr = rng.integers(0, 255, size=(5, 6, 7, 9), dtype=np.uint8)
+    store = voxcast.convert(arr, tmp_path / "s.zarr", layout=layout, progress=False)
+    for j, name in ((1, "z"), (2, "y"), (3, "x")):
+        for at, t in ((2, 3), (2.25, 3), (2, 1.5), (3.75, 0.5), (0, 4), (arr.shape[j] - 1, 4)):
+            got = store.slice(name, at, t=t)
+            want = _bilinear_section(arr, j, at, t)
+            assert (
+                got.shape
+                == want.shape
+                == tuple(n for a, n in enumerate(arr.shape) if a not in (0, j))
+            )
+            if float(at).is_integer() and float(t).is_integer():
+                # Grid positions: the stored samples themselves, in the store's dtype.
+                assert got.dtype == np.uint8
+                np.testing.assert_array_equal(got, want)
+            else:
+                assert got.dtype == np.float32
+                np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-4)
+            half = store.slice(name, at, t=t, resolution="half")
+            np.testing.assert_allclose(half, want[1::2, 1::2], rtol=1e-6, atol=1e-4)
+    # A section asks only for the samples it needs: one z plane of two time steps.
+    store.clear_cache()
+    store.slice("z", 3, t=1.5)
+    io = store.last_io
+    assert io is not None and io.payload_bytes == 2 * 7 * 9
+
+
+def test_section_errors(tmp_path: Path, stores3: dict[str, voxcast.Store]) -> None:
+    arr = np.zeros((3, 4, 5, 6), dtype=np.float32)
+    store = voxcast.convert(arr, tmp_path / "e.zarr", progress=False)
+    with pytest.raises(IndexError, match=r"t=3 is outside axis 't'.*0\.\.2"):
+        store.slice("z", 1, t=3)
+    with pytest.raises(IndexError, match=r"t=-0\.5"):
+        store.slice("z", 1, t=-0.5)
+    with pytest.raises(TypeError, match="t must be a number"):
+        store.slice("z", 1, t="1")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="sliced axis already"):
+        store.slice("t", 1, t=1)
+    with pytest.raises(ValueError, match="t= applies to 4-D stores; this store is 3-D"):
+        stores3["component"].slice("z", 1, t=0)
+
+
 def test_nan_is_stored_and_ignored_by_value_range(tmp_path: Path) -> None:
     arr = np.ones((4, 5, 6), dtype=np.float32)
     arr[1, 2, 3] = np.nan
