@@ -209,11 +209,20 @@ class Store:
 
     # -- queries -----------------------------------------------------------------------------
     def axis_index(self, axis: str | int) -> int:
-        """Position of ``axis`` (a name from :attr:`dims` or an integer, negative allowed)."""
+        """Position of ``axis``: a name from :attr:`dims`, an integer (negative allowed), or a
+        role name ``t``, ``z``, ``y``, ``x`` for the axes in (t, z, y, x) order (the last
+        ``ndim`` of them), so ``"t"`` is a 4-D store's first axis whatever its source called
+        it (``time``, ``Time``, ``step``). A role name only stands in for an axis whose own name
+        is not a role name, so it never picks an axis named otherwise by a role."""
         if isinstance(axis, str):
-            if axis not in self.dims:
-                raise ValueError(f"unknown axis {axis!r}: this store's axes are {list(self.dims)}")
-            return self.dims.index(axis)
+            if axis in self.dims:
+                return self.dims.index(axis)
+            roles = ("t", "z", "y", "x")[-self.ndim :] if self.ndim <= 4 else ()
+            if axis in roles:
+                j = roles.index(axis)
+                if self.dims[j] not in ("t", "z", "y", "x"):
+                    return j
+            raise ValueError(f"unknown axis {axis!r}: this store's axes are {list(self.dims)}")
         if isinstance(axis, numbers.Integral) and not isinstance(axis, bool):
             a = int(axis)
             if not -self.ndim <= a < self.ndim:

@@ -214,6 +214,28 @@ def test_section_errors(tmp_path: Path, stores3: dict[str, voxcast.Store]) -> No
         stores3["component"].slice("z", 1, t=0)
 
 
+def test_role_names_stand_in_for_other_axis_names(tmp_path: Path) -> None:
+    arr = np.arange(3 * 4 * 5 * 6, dtype=np.float32).reshape(3, 4, 5, 6)
+    sim = voxcast.convert(
+        arr, tmp_path / "sim.zarr", dims=("time", "depth", "lat", "lon"), progress=False
+    )
+    assert [sim.axis_index(r) for r in ("t", "z", "y", "x")] == [0, 1, 2, 3]
+    assert sim.axis_index("time") == 0 and sim.axis_index("lon") == 3
+    np.testing.assert_array_equal(sim.slice("t", 2), arr[2])
+    np.testing.assert_array_equal(sim.slice("x", 1, t=2), arr[2, :, :, 1])
+    # The contract's cut names work on such stores too, for isosurfaces and rendering.
+    mesh = sim.isosurface(150.5, cut={"t": 1})
+    assert mesh.num_faces > 0
+    assert mesh.num_faces == voxcast.marching_cubes(arr[1], 150.5).num_faces
+    # A role name never picks an axis that a role already names: in (t, y, x), z is unknown.
+    series = voxcast.convert(arr[:, 0], tmp_path / "ts.zarr", dims=("t", "y", "x"), progress=False)
+    assert series.axis_index("t") == 0
+    with pytest.raises(
+        ValueError, match=r"unknown axis 'z': this store's axes are \['t', 'y', 'x'\]"
+    ):
+        series.axis_index("z")
+
+
 def test_nan_is_stored_and_ignored_by_value_range(tmp_path: Path) -> None:
     arr = np.ones((4, 5, 6), dtype=np.float32)
     arr[1, 2, 3] = np.nan
