@@ -323,7 +323,7 @@ def _store_or_file(path: str) -> tuple[Any, dict[str, Any]]:
 def cmd_render(a: argparse.Namespace) -> int:
     import time
 
-    from .imaging import save_image
+    from .imaging import gif_frame, save_animation, save_image
     from .rendering import Renderer
 
     source, geometry = _store_or_file(a.store)
@@ -340,18 +340,34 @@ def cmd_render(a: argparse.Namespace) -> int:
         "background": a.background,
     }
     out = Path(a.output)
-    frames = a.orbit or 1
+    frames = 1 if a.orbit is None else a.orbit
+    if frames < 1:
+        raise ValueError(f"--orbit needs at least 1 frame, got {frames}")
+    if not (a.fps > 0):
+        raise ValueError(f"--fps must be positive, got {a.fps:g}")
+    animate = out.suffix.lower() == ".gif"
+    if not animate and out.suffix.lower() not in (".png", ".npy"):
+        raise ValueError(f"{out}: output must end in .png, .npy or .gif (an animation)")
+    gif: list[Any] = []
     for i in range(frames):
         az = a.azimuth + 360.0 * i / frames
         cam = r.camera(azimuth=az, elevation=a.elevation, zoom=a.zoom, projection=a.projection)
         img, st = r.render(cam, tf, return_stats=True, **opts)
-        path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")
-        save_image(img, path)
+        if animate:
+            gif.append(gif_frame(img, a.background))
+            name = f"{out} frame {i + 1}/{frames}"
+        else:
+            path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")
+            save_image(img, path)
+            name = str(path)
         print(
-            f"{path}: {img.shape[1]}x{img.shape[0]} azimuth {az:g} elevation {a.elevation:g} in "
+            f"{name}: {img.shape[1]}x{img.shape[0]} azimuth {az:g} elevation {a.elevation:g} in "
             f"{st.frame_secs * 1e3:.1f} ms ({st.kernel}, {st.mode}, k={st.k}, {st.threads} threads, "
             f"{st.num_samples / 1e6:.2f} M samples)"
         )
+    if animate:
+        save_animation(gif, out, fps=a.fps)
+        print(f"wrote {out}: {frames} frames at {a.fps:g} fps")
     how = f"out of core, {format_bytes(r.nbytes)} brick pool" if r.paged else "in memory"
     print(f"prepared {r.shape} {r.dtype} volume ({how}) in {prep:.2f} s")
     return 0
@@ -524,7 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-o",
         "--output",
         required=True,
-        help="frame.png (or .npy); with --orbit N, frame_000.png ...",
+        help="frame.png (or .npy); with --orbit N, frame_000.png ... or one animated turn.gif",
     )
     rd.add_argument("--azimuth", type=float, default=30.0, help="degrees about +z (default 30)")
     rd.add_argument("--elevation", type=float, default=20.0, help="degrees (default 20)")
@@ -538,6 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. x=100")
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
     rd.add_argument("--orbit", type=int, help="render N frames over a full turn")
+    rd.add_argument(
+        "--fps", type=float, default=12.0, help="frames per second of a .gif (default 12)"
+    )
     rd.add_argument("--shading", action="store_true", help="Blinn-Phong gradient shading")
     rd.add_argument(
         "--lighting",

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import importlib
 import io
+import math
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -238,6 +239,51 @@ def save_mesh_preview(
     p = Path(path)
     img = render_mesh_preview(vertices, faces, **kwargs)  # type: ignore[arg-type]
     return _write_atomic(p, lambda f: Image.fromarray(img).save(f, format="PNG"))
+
+
+def gif_frame(image: np.ndarray, background: Sequence[float] = (0.0, 0.0, 0.0)) -> Any:
+    """One ``(h, w, 3|4)`` uint8 frame as a 256-colour PIL image for an animated GIF: RGBA is
+    composited over the opaque ``background`` (r, g, b in 0..1) first, since GIF has no partial
+    transparency. One byte per pixel, so an animation's frames can be kept until it is saved."""
+    from PIL import Image
+
+    arr = np.asarray(image)
+    if arr.ndim != 3 or arr.shape[2] not in (3, 4) or arr.dtype != np.uint8:
+        raise ValueError(f"expected an (h, w, 3|4) uint8 image, got {arr.dtype} {arr.shape}")
+    rgb = arr[..., :3].astype(np.float32)
+    if arr.shape[2] == 4:
+        alpha = arr[..., 3:].astype(np.float32) / 255.0
+        bg = np.asarray(background[:3], dtype=np.float32) * 255.0
+        rgb = rgb * alpha + bg * (1.0 - alpha)
+    frame = Image.fromarray(np.clip(rgb + 0.5, 0, 255).astype(np.uint8), mode="RGB")
+    return frame.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+
+
+def save_animation(frames: Sequence[Any], path: str | os.PathLike[str], *, fps: float) -> Path:
+    """Writes frames from :func:`gif_frame` as an animated GIF that loops forever, ``fps``
+    frames per second, via a temporary file renamed into place."""
+    p = Path(path)
+    if p.suffix.lower() != ".gif":
+        raise ValueError(f"{p}: an animation must end in .gif")
+    if not frames:
+        raise ValueError("an animation needs at least one frame")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    # GIF delays are whole hundredths of a second.
+    delay_ms = max(20, round(100.0 / fps) * 10)
+
+    def write(f: BinaryIO) -> None:
+        frames[0].save(
+            f,
+            format="GIF",
+            save_all=True,
+            append_images=list(frames[1:]),
+            duration=delay_ms,
+            loop=0,
+            disposal=1,
+        )
+
+    return _write_atomic(p, write)
 
 
 def save_image(image: np.ndarray, path: str | os.PathLike[str]) -> Path:

@@ -609,6 +609,39 @@ def test_default_camera_looks_at_a_volume_placed_off_the_world_origin(tmp_path: 
         Camera.orbit(vol, origin=(0, float("nan"), 0))
 
 
+def test_cli_render_orbit_as_animated_gif(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from PIL import Image, ImageSequence
+
+    from voxcast.cli import main
+
+    store = voxcast.convert(blobs(20), tmp_path / "s.zarr", progress=False)
+    TF.save(tmp_path / "tf.json")
+    gif = tmp_path / "turn.gif"
+    base = ["render", str(store.path), "--size", "40x30", "--tf", str(tmp_path / "tf.json")]
+    bg = ["--background", "0.2,0.4,0.6,0"]
+    assert main([*base, "-o", str(gif), "--orbit", "4", "--fps", "10", *bg]) == 0
+    assert "wrote" in capsys.readouterr().out and not list(tmp_path.glob("turn_*"))
+    with Image.open(gif) as im:
+        assert (im.n_frames, im.size, im.info["loop"], im.info["duration"]) == (4, (40, 30), 0, 100)
+        frames = [np.asarray(f.convert("RGB"), dtype=np.int16) for f in ImageSequence.Iterator(im)]
+    # Each frame is the PNG of that view, over the (opaque) background, up to the palette.
+    for i, frame in enumerate(frames):
+        png = tmp_path / "v.png"
+        assert main([*base, "-o", str(png), "--azimuth", str(30 + 90 * i), *bg]) == 0
+        rgba = np.asarray(Image.open(png), dtype=np.float64)
+        alpha = rgba[..., 3:] / 255.0
+        want = rgba[..., :3] * alpha + np.array([0.2, 0.4, 0.6]) * 255.0 * (1 - alpha)
+        assert np.abs(frame - want).mean() < 3.0 and np.abs(frame - want).max() <= 40
+    assert np.abs(frames[0] - frames[1]).max() > 40  # the views differ
+    capsys.readouterr()
+    assert main([*base, "-o", str(gif), "--orbit", "0"]) == 1
+    assert "--orbit needs at least 1 frame" in capsys.readouterr().err
+    assert main([*base, "-o", str(tmp_path / "f.jpg")]) == 1
+    assert ".gif (an animation)" in capsys.readouterr().err
+
+
 def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from PIL import Image
 
