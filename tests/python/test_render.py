@@ -748,6 +748,23 @@ def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
             None, TF, size=(96, 96), dtype="float32"
         )
         np.testing.assert_array_equal(a, b)
+    # Every sample type a store holds: 16-bit codes as stored (int16 offset by 32768), floats
+    # quantised over the value range, paged equal to dense.
+    base = blobs(40).astype(np.float64)
+    for dtype, field3 in (
+        ("uint16", base * 250.0),
+        ("int16", base * 250.0 - 30000.0),
+        ("float32", base / 7.0 - 3.0),
+    ):
+        st3 = voxcast.convert(field3.astype(dtype), tmp_path / f"{dtype}.zarr", progress=False)
+        lo, hi = st3.value_range or (0.0, 1.0)
+        tf = TransferFunction(opacity=[(lo, 0.0), (lo + 0.2 * (hi - lo), 0.0), (hi, 0.3)])
+        a = Renderer(st3).render(None, tf, size=(64, 64), dtype="float32")
+        b = Renderer(st3, memory="600K", paged=True).render(
+            None, tf, size=(64, 64), dtype="float32"
+        )
+        assert a[..., 3].max() > 0.1, dtype
+        np.testing.assert_array_equal(a, b, err_msg=dtype)
     with pytest.raises(ValueError, match="at least 8"):
         Renderer(store, memory="100K")
     with pytest.raises(ValueError, match="paged=True needs"):

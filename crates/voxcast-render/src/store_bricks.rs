@@ -243,6 +243,28 @@ impl StoreBricks {
             let first = before * planes * n_after + after;
             (first, first + (planes - 1) * n_after)
         };
+        if planes == 1 && self.range.is_none() {
+            // Integer samples as stored (the common case, and a frame's bricks pass through
+            // here): no detour through f32; the same values as the loop below.
+            match (self.kind, self.i16_offset) {
+                (SampleKind::U8, _) => out[..count].copy_from_slice(&bytes[..count]),
+                (SampleKind::U16, offset) => {
+                    for (o, b) in out[..2 * count]
+                        .chunks_exact_mut(2)
+                        .zip(bytes.chunks_exact(2))
+                    {
+                        let b = [b[0], b[1]];
+                        let c = if offset {
+                            (i32::from(i16::from_ne_bytes(b)) + 32768) as u16
+                        } else {
+                            u16::from_ne_bytes(b)
+                        };
+                        o.copy_from_slice(&c.to_le_bytes());
+                    }
+                }
+            }
+            return Ok(());
+        }
         let mut vals: Vec<f32> = Vec::with_capacity(bytes.len() / dtype.size());
         dtype.extend_f32(bytes, &mut vals);
         // One plane: the buffer's store order is already x fastest over the remaining axes.
