@@ -574,7 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument(
         "--memory",
         default="1G",
-        help="budget for the prepared volume; larger stores render out of core (default 1G)",
+        help="budget for the prepared volume; larger stores render out of core, through a "
+        "block cache of a quarter of it more (default 1G)",
     )
     rd.add_argument(
         "--background",

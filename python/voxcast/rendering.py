@@ -448,12 +448,13 @@ class Renderer:
     (``{"x": 100}`` etc.: the 3-D volume of the hyperplane cut, its axes in store order).
 
     ``memory`` (bytes or ``"512M"``) bounds the prepared samples. A store whose volume does not
-    fit is rendered **out of core**: bricks of 32³ cells are read through the block cache into a
-    pool of that size as the frame's tiles need them (stage 1 loads a tile's bricks while stage 2
-    samples earlier tiles); when the pool cannot hold the whole volume, each frame is planned first
-    and evicts the brick needed again furthest ahead (or never). Building the min/max tree streams
-    the volume once. ``paged=True`` forces this path, ``False`` forbids it. Numpy sources are in memory
-    already and are always prepared densely.
+    fit is rendered **out of core**: bricks of 32³ cells are read into a pool of that size as the
+    frame's tiles need them (stage 1 loads a tile's bricks while stage 2 samples earlier tiles),
+    through the store's block cache, which takes a quarter of ``memory`` more (at least 1 MiB, at
+    most 64 MiB). When the pool cannot hold the whole volume, each frame is planned first and
+    evicts the brick needed again furthest ahead (or never). Building the min/max tree streams
+    the volume once. ``paged=True`` forces this path, ``False`` forbids it. Numpy sources are in
+    memory already and are always prepared densely.
     """
 
     def __init__(
