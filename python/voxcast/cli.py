@@ -447,7 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("convert", help="convert a field into a voxcast store")
     c.add_argument(
-        "src", help="input: .npy, raw, .nii[.gz], .nrrd, .h5, .zarr, .nc, .tif or a TIFF directory"
+        "src",
+        help="input: .npy, raw, .nii[.gz], .nrrd, .h5, .zarr, .nc, .tif, a TIFF directory or a "
+        "DICOM series (its directory)",
     )
     c.add_argument("dst", help="store directory to create")
     c.add_argument("--layout", default="component", choices=LAYOUTS)
@@ -473,7 +475,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--dtype", help="raw input: dtype, e.g. uint8 or >u2")
     c.add_argument("--order", default="C", choices=("C", "F"), help="raw input: C or F order")
     c.add_argument("--offset", type=int, default=0, help="raw input: header bytes to skip")
-    c.add_argument("--dataset", help="HDF5/Zarr group: the array's path")
+    c.add_argument(
+        "--dataset",
+        help="HDF5/Zarr group: the array's path; DICOM: the series number or UID",
+    )
     c.add_argument("--variable", help="NetCDF: the variable")
     c.add_argument("--overwrite", action="store_true", help="replace an existing destination")
     c.add_argument("--no-progress", action="store_true")

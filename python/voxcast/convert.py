@@ -182,7 +182,8 @@ def convert(
 
     ``source``: a path (.npy, raw with ``shape``/``dtype``/``order``/``offset``, .nii/.nii.gz,
     .nrrd/.nhdr, HDF5 with ``dataset``, a Zarr array, NetCDF with ``variable``, a TIFF stack or
-    a directory of TIFFs), a numpy/dask/xarray array, or a :class:`voxcast.sources.Source`.
+    a directory of TIFFs, a DICOM series: its directory, with ``dataset`` to pick one of several
+    series), a numpy/dask/xarray array, or a :class:`voxcast.sources.Source`.
 
     ``layout``: one of :data:`voxcast.LAYOUTS` — ``"component"`` (the dissertation's layout with
     parameter ``k``), ``"tuned"`` (the same components with supercells chosen by the device

@@ -28,9 +28,10 @@ voxcast grids are axis-aligned with positive steps: sample ``[.., z, y, x]`` lie
 presented in their world frame, logically (a box is read from the matching file box, then
 reversed / transposed):
 
-* NIfTI affines and NRRD ``space directions`` that reverse a voxel axis (radiological LAS,
-  LPS) or permute the axes (sagittal or coronal acquisitions): each spatial axis is presented
-  along its world axis (NIfTI: RAS+; NRRD: the header's ``space``), increasing, with the
+* NIfTI affines, NRRD ``space directions`` and DICOM image planes that reverse a voxel axis
+  (radiological LAS, LPS) or permute the axes (sagittal or coronal acquisitions): each spatial
+  axis is presented along its world axis (NIfTI: RAS+; NRRD: the header's ``space``; DICOM:
+  the patient's LPS), increasing, with the
   origin at its smallest coordinate -- the grid nibabel's ``as_closest_canonical`` gives.
   The source's name says what was reoriented (``voxcast info`` shows it).
 * xarray / NetCDF axes with evenly spaced *descending* coordinates (latitude 90 to -90) are
@@ -835,10 +836,10 @@ class _TiffZarrSource(Source):
         super().close()
 
 
-class _TiffPagesSource(Source):
-    """A stack of 2-D TIFF images (the series of one file, or one file per slice of a
-    directory); slice ``i`` along axis 0 is image ``i``.  ``read`` decodes only the images
-    in the box's axis-0 range, each one whole."""
+class _PagesSource(Source):
+    """A stack of 2-D images (the series of one TIFF file, one TIFF file per slice of a
+    directory, a DICOM series); slice ``i`` along axis 0 is what ``loaders[i]()`` returns.
+    ``read`` decodes only the images in the box's axis-0 range, each one whole."""
 
     def __init__(
         self,
@@ -848,8 +849,11 @@ class _TiffPagesSource(Source):
         loaders: list[Any],
         closer: Any,
         spacing: tuple[float, ...] | None = None,
+        *,
+        dims: Sequence[str] | None = None,
+        origin: tuple[float, ...] | None = None,
     ) -> None:
-        super().__init__(shape, dtype, name=name, spacing=spacing)
+        super().__init__(shape, dtype, name=name, spacing=spacing, dims=dims, origin=origin)
         self._loaders = loaders
         self._closer = closer
         self._lock = threading.Lock()
@@ -1419,7 +1423,7 @@ def _open_tiff_file(path: str) -> Source:
                 )
         loaders = [it.asarray for _, it in items]
         spacing = _tiff_spacing(tif, first, 3) if len(series) == 1 and first.ndim == 3 else None
-        return _TiffPagesSource(
+        return _PagesSource(
             f"TIFF file {path}", (len(items), *page_shape), dtype, loaders, tif.close, spacing
         )
     except BaseException:
@@ -1459,7 +1463,253 @@ def _open_tiff_dir(path: str, files: list[str]) -> Source:
     def loader(f: str) -> Any:
         return lambda: tifffile.imread(f).reshape(shape)
 
-    return _TiffPagesSource(name, (len(files), *shape), dtype, [loader(f) for f in files], None)
+    return _PagesSource(name, (len(files), *shape), dtype, [loader(f) for f in files], None)
+
+
+def _is_dicom_file(path: str) -> bool:
+    """A DICOM Part 10 file: 128 bytes of preamble, then ``DICM``."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(128)
+            return fh.read(4) == b"DICM"
+    except OSError:
+        return False
+
+
+def _has_dicom(path: str) -> bool:
+    """Whether a DICOM file lies anywhere under directory ``path`` (stops at the first)."""
+    for root, _dirs, files in os.walk(path):
+        if any(_is_dicom_file(os.path.join(root, f)) for f in files):
+            return True
+    return False
+
+
+def _dicom_files(path: str) -> list[str]:
+    """The DICOM files under ``path`` (a directory, searched recursively, as scanners and PACS
+    export studies in nested folders), in name order."""
+    found: list[str] = []
+    for root, dirs, files in os.walk(path):
+        dirs.sort(key=_natural_key)
+        for f in sorted(files, key=_natural_key):
+            full = os.path.join(root, f)
+            if _is_dicom_file(full):
+                found.append(full)
+    return found
+
+
+class _DicomSlice:
+    """What a DICOM image's header says about its place in a volume."""
+
+    def __init__(self, path: str, ds: Any) -> None:
+        self.path = path
+        self.series = str(getattr(ds, "SeriesInstanceUID", ""))
+        self.number = getattr(ds, "SeriesNumber", None)
+        self.description = str(getattr(ds, "SeriesDescription", "") or "")
+        self.frames = int(getattr(ds, "NumberOfFrames", 1) or 1)
+        self.rows = int(ds.Rows)
+        self.cols = int(ds.Columns)
+        self.samples = int(getattr(ds, "SamplesPerPixel", 1) or 1)
+        self.bits = int(ds.BitsAllocated)
+        self.stored = int(getattr(ds, "BitsStored", self.bits) or self.bits)
+        self.signed = int(getattr(ds, "PixelRepresentation", 0) or 0) == 1
+        self.slope = float(getattr(ds, "RescaleSlope", 1.0) or 1.0)
+        self.intercept = float(getattr(ds, "RescaleIntercept", 0.0) or 0.0)
+        ipp = getattr(ds, "ImagePositionPatient", None)
+        iop = getattr(ds, "ImageOrientationPatient", None)
+        ps = getattr(ds, "PixelSpacing", None)
+        #: Whether the image says where it lies (position, orientation and pixel spacing).
+        self.geometric = ipp is not None and iop is not None and ps is not None
+        self.position = np.asarray([float(v) for v in ipp] if ipp is not None else [0.0] * 3)
+        self.orientation = np.asarray(
+            [float(v) for v in iop] if iop is not None else [1.0, 0, 0, 0, 1, 0]
+        )
+        self.pixel_spacing = (float(ps[0]), float(ps[1])) if ps is not None else (1.0, 1.0)
+        gap = getattr(ds, "SpacingBetweenSlices", None) or getattr(ds, "SliceThickness", None)
+        #: The slice spacing a single image claims (a one-image series has no other).
+        self.thickness = abs(float(gap)) if gap else 1.0
+
+
+def _dicom_series_label(sl: _DicomSlice, count: int) -> str:
+    desc = f" {sl.description!r}" if sl.description else ""
+    return f"series {sl.number}{desc} ({count} images, UID {sl.series})"
+
+
+def _open_dicom(path: str, series: str | None) -> Source:
+    """A DICOM series (classic single-frame images: CT, MR, PET ...) as a volume in patient
+    coordinates (LPS, millimetres), like NRRD's space: slices sorted along the slice normal,
+    spacing from ``PixelSpacing`` and the slice positions, origin from the first slice's
+    ``ImagePositionPatient``, axes reoriented to the patient axes as for NIfTI. Stored values
+    are rescaled (``RescaleSlope``/``RescaleIntercept``: CT in Hounsfield units); integers stay
+    integers (``int16`` for CT) where the rescale keeps them exact, else ``float32``. ``path``
+    is a directory (searched recursively) or one file of the series; ``series`` picks one of
+    several series by ``SeriesNumber`` or ``SeriesInstanceUID``."""
+    pydicom = _import("pydicom", "pydicom", "DICOM series")
+    where = os.path.dirname(path) if os.path.isfile(path) else path
+    name = f"DICOM series in {where}"
+    files = _dicom_files(where)
+    if not files:
+        raise ValueError(f"{where}: no DICOM files (none starts with the DICM marker)")
+    slices: list[_DicomSlice] = []
+    for f in files:
+        try:
+            ds = pydicom.dcmread(f, stop_before_pixels=True)
+        except Exception as exc:
+            raise ValueError(f"{name}: {f} cannot be read by pydicom: {exc}") from exc
+        # DICOMDIR indexes, structured reports, presentation states: no pixels.
+        if "Rows" in ds and "Columns" in ds and "BitsAllocated" in ds:
+            slices.append(_DicomSlice(f, ds))
+    if not slices:
+        raise ValueError(f"{name}: none of its {len(files)} DICOM files holds an image")
+    by_series: dict[str, list[_DicomSlice]] = {}
+    for sl in slices:
+        by_series.setdefault(sl.series, []).append(sl)
+    if os.path.isfile(path) and series is None:
+        own = next((sl.series for sl in slices if os.path.samefile(sl.path, path)), None)
+        if own is None:
+            raise ValueError(f"{path}: a DICOM file without an image")
+        series = own
+    if series is not None:
+        picked = [
+            uid
+            for uid, group in by_series.items()
+            if series == uid or series == str(group[0].number)
+        ]
+        if len(picked) != 1:
+            known = "; ".join(_dicom_series_label(g[0], len(g)) for g in by_series.values())
+            what = "no" if not picked else "more than one"
+            raise ValueError(f"{name}: {what} series matches {series!r}; it holds {known}")
+        group = by_series[picked[0]]
+    elif len(by_series) > 1:
+        known = "; ".join(_dicom_series_label(g[0], len(g)) for g in by_series.values())
+        raise ValueError(
+            f"{name}: holds {len(by_series)} series ({known}); pick one with dataset= "
+            "(--dataset), its series number or UID"
+        )
+    else:
+        group = next(iter(by_series.values()))
+    name = f"DICOM {_dicom_series_label(group[0], len(group))} in {where}"
+    first = group[0]
+    if any(sl.frames > 1 for sl in group):
+        raise ValueError(
+            f"{name}: multi-frame images are not supported; export the series as single-frame "
+            "images, or convert it to NIfTI first (e.g. with dcm2niix)"
+        )
+    if first.samples != 1:
+        raise ValueError(
+            f"{name}: colour images ({first.samples} samples per pixel) are not supported"
+        )
+    for sl in group:
+        if (sl.rows, sl.cols, sl.bits, sl.signed) != (
+            first.rows,
+            first.cols,
+            first.bits,
+            first.signed,
+        ):
+            raise ValueError(
+                f"{name}: {sl.path} is {sl.rows}x{sl.cols} ({sl.bits}-bit), unlike "
+                f"{first.path} ({first.rows}x{first.cols}, {first.bits}-bit)"
+            )
+    raw = {
+        (8, False): np.dtype(np.uint8),
+        (16, False): np.dtype(np.uint16),
+        (16, True): np.dtype(np.int16),
+    }.get((first.bits, first.signed))
+    if raw is None:
+        raise TypeError(
+            f"{name}: {first.bits}-bit {'signed' if first.signed else 'unsigned'} pixels are not "
+            f"supported (8-bit unsigned and 16-bit images are)"
+        )
+    # Geometry: every image must say where it is, in the same orientation.
+    rows = None
+    world_origin = None
+    if all(sl.geometric for sl in group):
+        iop = first.orientation
+        if any(not np.allclose(sl.orientation, iop, atol=1e-4) for sl in group):
+            raise ValueError(f"{name}: its images have different orientations (a localizer?)")
+        if any(sl.pixel_spacing != first.pixel_spacing for sl in group):
+            raise ValueError(f"{name}: its images have different pixel spacings")
+        row_dir, col_dir = iop[:3], iop[3:]
+        normal = np.cross(row_dir, col_dir)
+        group = sorted(group, key=lambda sl: float(np.dot(sl.position, normal)))
+        where_along = np.array([float(np.dot(sl.position, normal)) for sl in group])
+        if len(group) > 1:
+            gaps = np.diff(where_along)
+            if np.any(gaps <= 1e-4):
+                k = int(np.argmin(gaps))
+                raise ValueError(
+                    f"{name}: {group[k].path} and {group[k + 1].path} lie at the same slice "
+                    "position (several echoes, phases or acquisitions in one series?)"
+                )
+            if float(gaps.max() - gaps.min()) > 1e-3 + 0.01 * float(gaps.mean()):
+                raise ValueError(
+                    f"{name}: the slices are not evenly spaced (gaps {gaps.min():.4g} to "
+                    f"{gaps.max():.4g} mm: missing images?)"
+                )
+            step = (group[-1].position - group[0].position) / (len(group) - 1)
+        else:
+            step = normal * (group[0].thickness or 1.0)
+        dr, dc = first.pixel_spacing  # between rows, between columns
+        # World steps along the voxel axes, fastest first: column i, row j, slice k.
+        rows = np.stack([row_dir * dc, col_dir * dr, step])
+        world_origin = group[0].position
+    else:
+        # No patient geometry (secondary captures, old exports): the file order, spacing 1.
+        group = sorted(group, key=lambda sl: _natural_key(os.path.basename(sl.path)))
+    slopes = {sl.slope for sl in group}
+    intercepts = {sl.intercept for sl in group}
+    exact = slopes == {1.0} and len(intercepts) == 1 and float(next(iter(intercepts))).is_integer()
+    if exact:
+        inter = int(next(iter(intercepts)))
+        lo = (-(1 << (first.stored - 1)) if first.signed else 0) + inter
+        hi = ((1 << (first.stored - 1)) - 1 if first.signed else (1 << first.stored) - 1) + inter
+        dtype = next(
+            (
+                np.dtype(t)
+                for t in ("uint8", "uint16", "int16")
+                if np.iinfo(t).min <= lo and hi <= np.iinfo(t).max
+            ),
+            np.dtype(np.float32),
+        )
+    else:
+        dtype = np.dtype(np.float32)
+    shape = (len(group), first.rows, first.cols)
+
+    def loader(sl: _DicomSlice) -> Any:
+        def load() -> np.ndarray:
+            ds = None
+            try:
+                ds = pydicom.dcmread(sl.path)
+                pix = ds.pixel_array
+            except Exception as exc:
+                syntax = getattr(getattr(ds, "file_meta", None), "TransferSyntaxUID", None)
+                hint = (
+                    f" (transfer syntax {syntax.name}: install pylibjpeg or gdcm for "
+                    "compressed images)"
+                    if syntax is not None and getattr(syntax, "is_compressed", False)
+                    else ""
+                )
+                raise ValueError(f"{name}: cannot decode {sl.path}{hint}: {exc}") from exc
+            if pix.shape != (first.rows, first.cols):
+                raise ValueError(f"{name}: {sl.path} decodes to shape {pix.shape}")
+            if sl.slope == 1.0 and sl.intercept == 0.0:
+                return pix.astype(dtype, copy=False)
+            if dtype.kind != "f":
+                return (pix.astype(np.int64) + int(sl.intercept)).astype(dtype)
+            return (pix.astype(np.float64) * sl.slope + sl.intercept).astype(np.float32)
+
+        return load
+
+    dims = ("z", "y", "x")
+    spacing: tuple[float, ...] | None = None
+    origin: tuple[float, ...] | None = None
+    frame: _WorldFrame | None = None
+    if rows is not None and world_origin is not None:
+        frame, spacing, origin = _placement(rows, world_origin, shape, None, None, name)
+    geometry: dict[str, Any] = {"dims": dims, "spacing": spacing, "origin": origin}
+    inner = _PagesSource(
+        name, shape, dtype, [loader(sl) for sl in group], None, **_geometry_unless(frame, geometry)
+    )
+    return _oriented(inner, frame, **geometry)
 
 
 # --------------------------------------------------------------------------------------
@@ -1494,6 +1744,10 @@ def _kind_of(path: str, raw_params: bool) -> str:
             return "voxcast"
         if any((p / m).exists() for m in _ZARR_MARKERS) or low.endswith(".zarr"):
             return "zarr"
+        with os.scandir(p) as entries:
+            tiffs = any(e.is_file() and e.name.lower().endswith(_TIFF_SUFFIXES) for e in entries)
+        if not tiffs and _has_dicom(path):
+            return "dicom"
         return "tiffdir"
     if low.endswith(".npy"):
         return "npy"
@@ -1513,6 +1767,8 @@ def _kind_of(path: str, raw_params: bool) -> str:
         return "netcdf"
     if low.endswith(_TIFF_SUFFIXES):
         return "tiff"
+    if low.endswith(".dcm") or _is_dicom_file(path):
+        return "dicom"
     sniffed = _sniff(path)
     if sniffed is not None:
         return sniffed
@@ -1520,7 +1776,8 @@ def _kind_of(path: str, raw_params: bool) -> str:
         return "raw"
     raise ValueError(
         f"{path}: unrecognised file format (known: .npy, .raw/.bin/.dat/.img, .nii/.nii.gz, "
-        ".nrrd/.nhdr, .h5/.hdf5/.he5, .nc/.nc4/.cdf, .tif/.tiff, Zarr or TIFF directories); "
+        ".nrrd/.nhdr, .h5/.hdf5/.he5, .nc/.nc4/.cdf, .tif/.tiff, DICOM, Zarr or TIFF or DICOM "
+        "directories); "
         "for a headerless raw file pass shape= and dtype="
     )
 
@@ -1618,6 +1875,8 @@ def _open_path(
         return _open_netcdf(path, variable), kind
     if kind == "tiff":
         return _open_tiff_file(path), kind
+    if kind == "dicom":
+        return _open_dicom(path, dataset), kind
     files = sorted(
         (
             e.name
@@ -1629,7 +1888,7 @@ def _open_path(
     if not files:
         raise ValueError(
             f"directory {path}: neither a Zarr store (no zarr.json/.zarray/.zgroup) nor a "
-            "directory of .tif/.tiff files"
+            "directory of .tif/.tiff files or DICOM images"
         )
     return _open_tiff_dir(path, [os.path.join(path, f) for f in files]), kind
 
@@ -1714,14 +1973,18 @@ def open_source(
     ``.tif .tiff``                              tifffile; pages stacked along axis 0; voxel
                                                 size from OME or ImageJ metadata
     directory of ``.tif`` files                 one 2-D image per slice, natural name order
+    DICOM directory (searched recursively) or   pydicom; one series (``dataset=``: its number
+    one file of a series (``.dcm`` or by its    or UID, when there are several), slices sorted
+    ``DICM`` marker)                            along their normal, rescaled (CT: HU), in
+                                                patient coordinates (LPS mm)
     ==========================================  ===============================================
 
     Files without a known extension are recognised by content (NumPy, HDF5, NetCDF-3,
-    NRRD, TIFF magic) or, if ``shape=`` and ``dtype=`` are given, read as raw.
+    NRRD, TIFF, DICOM magic) or, if ``shape=`` and ``dtype=`` are given, read as raw.
 
     For self-describing sources, ``shape=`` and ``dtype=`` (if given) are checks: a
     mismatch raises ValueError.  ``order``/``offset`` apply to raw files only, ``dataset``
-    to HDF5/Zarr and ``variable`` to NetCDF/xarray Datasets; passing them elsewhere raises
+    to HDF5/Zarr/DICOM and ``variable`` to NetCDF/xarray Datasets; passing them elsewhere raises
     ValueError.
 
     Raises FileNotFoundError for missing paths, ValueError for missing parameters or
@@ -1775,9 +2038,11 @@ def _check_params(
         return
     if str(order).upper() != "C" or int(offset) != 0:
         raise ValueError(f"{src.name}: order= and offset= apply to raw files only")
-    if dataset is not None and kind not in ("hdf5", "zarr"):
+    if dataset is not None and kind not in ("hdf5", "zarr", "dicom"):
         hint = " (use variable= for NetCDF/xarray)" if kind in ("netcdf", "xarray-dataset") else ""
-        raise ValueError(f"{src.name}: dataset= applies to HDF5 and Zarr sources only{hint}")
+        raise ValueError(
+            f"{src.name}: dataset= applies to HDF5 and Zarr sources and DICOM series only{hint}"
+        )
     if variable is not None and kind not in ("netcdf", "xarray-dataset"):
         hint = " (use dataset= for HDF5/Zarr)" if kind in ("hdf5", "zarr") else ""
         raise ValueError(
