@@ -6,11 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pydicom
 import pytest
 
 import voxcast
-
-pydicom = pytest.importorskip("pydicom")
 
 
 def write_series(
