@@ -209,7 +209,8 @@ def orbit_cameras(
 
 
 _PRESETS: dict[str, dict[str, Any]] = {
-    # Positions are fractions of the value range; opacities per unit world length.
+    # Positions are fractions of the value range (unless "relative" is False); opacities per
+    # unit world length.
     "ramp": {
         "opacity": [(0.0, 0.0), (100 / 255, 0.0), (1.0, 0.2)],
         "color": [(0.0, (0.23, 0.3, 0.75)), (0.5, (0.87, 0.87, 0.87)), (1.0, (0.7, 0.02, 0.15))],
@@ -224,6 +225,37 @@ _PRESETS: dict[str, dict[str, Any]] = {
         "opacity": [(0.0, 0.0), (0.2, 0.0), (0.3, 0.05), (0.45, 0.1), (0.6, 0.6), (1.0, 0.9)],
         "color": [(0.0, (0.6, 0.2, 0.1)), (0.35, (0.9, 0.55, 0.45)), (1.0, (1.0, 1.0, 0.9))],
         "doc": "CT: translucent skin and muscle, opaque bone.",
+    },
+    # Absolute presets: positions in the data's own units (here Hounsfield units, which DICOM
+    # CT series convert to), opacities per millimetre.
+    "ct-bone-hu": {
+        "opacity": [(-1024.0, 0.0), (150.0, 0.0), (300.0, 0.15), (700.0, 0.7), (3071.0, 0.95)],
+        "color": [(150.0, (0.85, 0.6, 0.45)), (500.0, (0.95, 0.88, 0.75)), (1500.0, (1, 1, 0.95))],
+        "doc": "CT in Hounsfield units: everything below 150 HU hidden, bone (300 HU and up) "
+        "opaque and ivory.",
+        "relative": False,
+    },
+    "ct-soft-tissue-hu": {
+        "opacity": [
+            (-1024.0, 0.0),
+            (-600.0, 0.0),
+            (-400.0, 0.004),
+            (-100.0, 0.006),
+            (40.0, 0.02),
+            (150.0, 0.04),
+            (300.0, 0.4),
+            (1000.0, 0.9),
+        ],
+        "color": [
+            (-600.0, (0.75, 0.6, 0.45)),
+            (-100.0, (0.9, 0.8, 0.5)),
+            (40.0, (0.8, 0.3, 0.25)),
+            (300.0, (0.95, 0.9, 0.8)),
+            (1000.0, (1.0, 1.0, 0.95)),
+        ],
+        "doc": "CT in Hounsfield units: air hidden, fat (around -100 HU) and muscle (around "
+        "40 HU) translucent, bone opaque.",
+        "relative": False,
     },
     "mri": {
         "opacity": [(0.0, 0.0), (0.15, 0.0), (0.4, 0.04), (0.7, 0.12), (1.0, 0.35)],
@@ -304,11 +336,13 @@ class TransferFunction:
     @classmethod
     def preset(cls, name: str, value_range: tuple[float, float] | None = None) -> TransferFunction:
         """A named preset (see :attr:`PRESETS`), in data units over ``value_range`` or, without
-        it, relative to whatever data it renders."""
+        it, relative to whatever data it renders. Presets ending in ``-hu`` are absolute, in
+        Hounsfield units (``value_range`` does not move them): for CT as DICOM series convert
+        it."""
         if name not in _PRESETS:
             raise ValueError(f"unknown preset {name!r}; choose from {', '.join(_PRESETS)}")
         p = _PRESETS[name]
-        tf = cls(p["opacity"], p["color"], relative=True)
+        tf = cls(p["opacity"], p["color"], relative=p.get("relative", True))
         return tf if value_range is None else tf.resolve(value_range)
 
     @staticmethod

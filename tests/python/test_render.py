@@ -469,7 +469,13 @@ def test_transfer_function_json_and_presets(tmp_path: Path) -> None:
     assert json.loads(p.read_text())["opacity"][2] == [120.0, 0.3]
     for name in TransferFunction.PRESETS:
         tf = TransferFunction.preset(name, value_range=(10.0, 20.0))
-        assert not tf.relative and tf.opacity[0][0] >= 10.0 and tf.opacity[-1][0] <= 20.0
+        assert not tf.relative
+        if name.endswith("-hu"):
+            # Absolute: in Hounsfield units whatever the range (air hidden, bone opaque).
+            assert tf == TransferFunction.preset(name) == TransferFunction.preset(name, (0, 1))
+            assert tf.opacity[0] == (-1024.0, 0.0) and max(a for _, a in tf.opacity) >= 0.9
+        else:
+            assert tf.opacity[0][0] >= 10.0 and tf.opacity[-1][0] <= 20.0
     with pytest.raises(ValueError, match="unknown preset"):
         TransferFunction.preset("nope")
     bad = tmp_path / "bad.json"
