@@ -9,7 +9,8 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 RUST_SOURCES := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml pyproject.toml
 PY_DEPS := "maturin>=1.16,<2" numpy tqdm pillow matplotlib pytest hypothesis ruff scipy \
-           nibabel pynrrd pydicom h5py "zarr>=3" tensorstore tifffile xarray h5netcdf netCDF4 "dask[array]" \
+           nibabel pynrrd pydicom pylibjpeg pylibjpeg-libjpeg pylibjpeg-openjpeg h5py "zarr>=3" \
+           tensorstore tifffile xarray h5netcdf netCDF4 "dask[array]" \
            trimesh scikit-image vtk mypy
 
 .PHONY: demo test test-rust test-python bench lint fmt build sysdeps clean

@@ -1683,8 +1683,8 @@ def _open_dicom(path: str, series: str | None) -> Source:
             except Exception as exc:
                 syntax = getattr(getattr(ds, "file_meta", None), "TransferSyntaxUID", None)
                 hint = (
-                    f" (transfer syntax {syntax.name}: install pylibjpeg or gdcm for "
-                    "compressed images)"
+                    f" (transfer syntax {syntax.name}: its decoder may be missing; pip install "
+                    "pylibjpeg pylibjpeg-libjpeg pylibjpeg-openjpeg)"
                     if syntax is not None and getattr(syntax, "is_compressed", False)
                     else ""
                 )

@@ -221,3 +221,30 @@ def test_a_real_scanner_file(tmp_path: Path) -> None:
         (float(ds.SliceThickness), float(ds.PixelSpacing[0]), float(ds.PixelSpacing[1]))
     )
     assert store.origin == pytest.approx([float(v) for v in ds.ImagePositionPatient][::-1])
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        "MR_small_RLE.dcm",
+        "MR_small_bigendian.dcm",
+        "MR_small_implicit.dcm",
+        "MR_small_jp2klossless.dcm",
+        "MR_small_jpeg_ls_lossless.dcm",
+    ],
+)
+def test_encodings_as_exports_carry_them(tmp_path: Path, variant: str) -> None:
+    """The same MR image in the encodings scanners and PACS export (RLE, big-endian, implicit
+    VR, JPEG 2000 and JPEG-LS lossless, the last two through the pylibjpeg plugins): the same
+    voxels as the uncompressed file."""
+    import shutil
+
+    from pydicom.data import get_testdata_file
+
+    ref = pydicom.dcmread(get_testdata_file("MR_small.dcm")).pixel_array
+    src = get_testdata_file(variant)
+    assert src is not None
+    (tmp_path / "in").mkdir()
+    shutil.copy(src, tmp_path / "in" / variant)
+    store = voxcast.convert(tmp_path / "in", tmp_path / "v.zarr", progress=False)
+    np.testing.assert_array_equal(store.read()[0], ref)
