@@ -212,8 +212,8 @@ class Store:
         """Position of ``axis``: a name from :attr:`dims`, an integer (negative allowed), or a
         role name ``t``, ``z``, ``y``, ``x`` for the axes in (t, z, y, x) order (the last
         ``ndim`` of them), so ``"t"`` is a 4-D store's first axis whatever its source called
-        it (``time``, ``Time``, ``step``). A role name only stands in for an axis whose own name
-        is not a role name, so it never picks an axis named otherwise by a role."""
+        it (``time``, ``Time``, ``step``). A role name stands in only for an axis whose own
+        name is not a role name: in a store with axes ``(t, y, x)``, ``"z"`` is unknown."""
         if isinstance(axis, str):
             if axis in self.dims:
                 return self.dims.index(axis)
