@@ -1544,7 +1544,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
     is a directory (searched recursively) or one file of the series; ``series`` picks one of
     several series by ``SeriesNumber`` or ``SeriesInstanceUID``."""
     pydicom = _import("pydicom", "pydicom", "DICOM series")
-    where = os.path.dirname(path) if os.path.isfile(path) else path
+    where = os.path.dirname(os.path.abspath(path)) if os.path.isfile(path) else path
     name = f"DICOM series in {where}"
     files = _dicom_files(where)
     if not files:

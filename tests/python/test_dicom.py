@@ -106,7 +106,9 @@ def check_placement(
         np.testing.assert_array_equal(got, values(pix))  # type: ignore[operator]
 
 
-def test_axial_ct_series_in_hounsfield_units(tmp_path: Path) -> None:
+def test_axial_ct_series_in_hounsfield_units(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     rng = np.random.default_rng(5)
     stored = rng.integers(0, 4096, size=(7, 10, 12), dtype=np.uint16)
     folder = tmp_path / "export" / "PATIENT" / "SER3"
@@ -126,9 +128,12 @@ def test_axial_ct_series_in_hounsfield_units(tmp_path: Path) -> None:
         pixel_spacing=(0.8, 0.6),
         values=lambda p: p.astype(np.int64) - 1024,
     )
-    # One file of the series stands for its series.
+    # One file of the series stands for its series (also as a bare name in the folder).
     one = voxcast.convert(folder / "IM0003", tmp_path / "one.zarr", progress=False)
     np.testing.assert_array_equal(one.read(), store.read())
+    monkeypatch.chdir(folder)
+    bare = voxcast.convert("IM0001", tmp_path / "bare.zarr", progress=False)
+    np.testing.assert_array_equal(bare.read(), store.read())
 
 
 @pytest.mark.parametrize(
