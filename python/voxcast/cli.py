@@ -128,9 +128,82 @@ def _index_info(store: Any, kind: str) -> dict[str, Any]:
     }
 
 
+def _open_store(path: str, command: str) -> Any:
+    """The voxcast store at ``path``; for any other input `voxcast convert` reads, a one-line
+    error that says so and how to convert it (instead of the store reader's complaint about
+    missing store metadata)."""
+    import voxcast
+
+    from .sources import zarr_node_kind
+
+    p = Path(path)
+    if p.exists() and zarr_node_kind(p) != "voxcast" and not (p / "zarr.json").exists():
+        try:
+            from .sources import open_source
+
+            with open_source(path) as src:
+                what = f"{src.name}, shape {src.shape} {src.dtype}"
+        except Exception:
+            what = None
+        if what is not None:
+            raise ValueError(
+                f"{path}: not a voxcast store but {what}; `voxcast {command}` reads stores: "
+                f"convert it first (voxcast convert {path} STORE.zarr)"
+            )
+    return voxcast.open(path)
+
+
+def _source_info(path: str) -> dict[str, Any] | None:
+    """What `voxcast convert` would read from ``path`` (metadata only), or None for a store
+    or a path nothing reads."""
+    from .sources import open_source, zarr_node_kind
+
+    p = Path(path)
+    if not p.exists() or zarr_node_kind(p) == "voxcast" or (p / "zarr.json").is_file():
+        return None
+    try:
+        src = open_source(path)
+    except (ValueError, TypeError):
+        return None
+    from .store import _default_dims
+
+    with src:
+        nd = src.ndim
+        # What the store would record: the file's geometry, else convert's defaults.
+        return {
+            "path": str(p),
+            "source": src.name,
+            "dims": list(src.dims) if src.dims else list(_default_dims(nd)),
+            "shape": list(src.shape),
+            "dtype": src.dtype.name,
+            "nbytes": src.nbytes,
+            "spacing": list(src.spacing) if src.spacing else [1.0] * nd,
+            "origin": list(src.origin) if src.origin else [0.0] * nd,
+            "recorded": {"spacing": src.spacing is not None, "origin": src.origin is not None},
+        }
+
+
 def cmd_info(a: argparse.Namespace) -> int:
     import voxcast
 
+    src = _source_info(a.store)
+    if src is not None:
+        # A file `voxcast convert` reads: what the store would hold, without converting.
+        if a.json:
+            print(json.dumps(src, indent=2))
+            return 0
+        dims, rec = src["dims"], src["recorded"]
+        print(f"{src['path']}  (not a voxcast store: `voxcast convert` reads it as below)")
+        print(f"  source     {src['source']}")
+        print(
+            "  shape      " + "  ".join(f"{d}={n}" for d, n in zip(dims, src["shape"], strict=True))
+        )
+        print(f"  dtype      {src['dtype']}   size {format_bytes(src['nbytes'])}")
+        print(
+            f"  spacing    {src['spacing']}{'' if rec['spacing'] else ' (not recorded)'}   "
+            f"origin {src['origin']}{'' if rec['origin'] else ' (not recorded)'}"
+        )
+        return 0
     store = voxcast.open(a.store)
     info = _info(store)
     if a.json:
@@ -165,11 +238,9 @@ def cmd_info(a: argparse.Namespace) -> int:
 
 
 def cmd_slice(a: argparse.Namespace) -> int:
-    import voxcast
-
     from .imaging import save_slice
 
-    store = voxcast.open(a.store)
+    store = _open_store(a.store, "slice")
     j = store.axis_index(a.axis)
     fixed = {j} | ({0} if a.t is not None else set())
     image = Path(a.output).suffix.lower() == ".png"
@@ -383,11 +454,9 @@ def _regions_text(regions: list[dict[str, Any]]) -> str:
 
 
 def cmd_index(a: argparse.Namespace) -> int:
-    import voxcast
-
     from .index.store_index import KINDS
 
-    store = voxcast.open(a.store)
+    store = _open_store(a.store, "index")
     for kind in KINDS if a.kind == "all" else (a.kind,):
         ix = store.build_index(kind, leaf=a.leaf, memory=a.memory, progress=not a.no_progress)
         print(

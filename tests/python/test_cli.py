@@ -97,6 +97,38 @@ def test_sections_of_a_4d_store_as_png_and_tiff(npy: Path, tmp_path: Path) -> No
     assert not (tmp_path / "bad.png").exists()
 
 
+def test_info_describes_a_file_before_it_is_converted(npy: Path, tmp_path: Path) -> None:
+    import nibabel as nib
+
+    nii = tmp_path / "b.nii.gz"
+    affine = np.diag([0.5, 0.75, 2.0, 1.0])
+    affine[:3, 3] = (-10.0, 20.0, 5.0)
+    nib.save(nib.Nifti1Image(np.zeros((6, 5, 4), dtype=np.int16), affine), nii)
+    info = json.loads(run("info", str(nii), "--json").stdout)
+    assert info["shape"] == [4, 5, 6] and info["dims"] == ["z", "y", "x"]
+    assert info["dtype"] == "int16" and info["recorded"] == {"spacing": True, "origin": True}
+    assert info["spacing"] == [2.0, 0.75, 0.5] and info["origin"] == [5.0, 20.0, -10.0]
+    # The store convert writes records the same.
+    run("convert", str(nii), str(tmp_path / "b.zarr"), "--no-progress")
+    stored = json.loads(run("info", str(tmp_path / "b.zarr"), "--json").stdout)
+    assert {k: stored[k] for k in ("dims", "shape", "dtype", "spacing", "origin")} == {
+        k: info[k] for k in ("dims", "shape", "dtype", "spacing", "origin")
+    }
+    text = run("info", str(npy)).stdout
+    assert "not a voxcast store" in text and "t=6  z=10  y=12  x=14" in text
+    assert "(not recorded)" in text
+    # Commands that need a store say what the file is and how to convert it.
+    for args in (
+        ["slice", str(npy), "--axis", "z", "--at", "1", "-o", str(tmp_path / "s.npy")],
+        ["index", str(npy)],
+    ):
+        bad = run(*args, check=False)
+        assert bad.returncode == 1 and len(bad.stderr.splitlines()) == 1
+        assert (
+            "not a voxcast store but NumPy file" in bad.stderr and "voxcast convert" in bad.stderr
+        )
+
+
 def test_a_closed_pipe_ends_quietly(npy: Path, tmp_path: Path) -> None:
     dst = tmp_path / "s.zarr"
     run("convert", str(npy), str(dst), "--no-progress")
