@@ -242,6 +242,8 @@ def cmd_slice(a: argparse.Namespace) -> int:
 
     store = _open_store(a.store, "slice")
     j = store.axis_index(a.axis)
+    if a.t is not None and store.ndim != 4:
+        raise ValueError(f"--t applies to 4-D stores; this store is {store.ndim}-D")
     fixed = {j} | ({0} if a.t is not None else set())
     image = Path(a.output).suffix.lower() == ".png"
     if image and store.ndim - len(fixed) != 2:
@@ -706,8 +708,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         # The reader went away (`voxcast info STORE | head`): stop quietly like other Unix
         # tools, and keep Python from reporting the flush of the closed pipe at exit.
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout is not a file (captured, replaced)
+            pass
         return 141
     except (OSError, ValueError, TypeError, IndexError, KeyError, ImportError) as exc:
         print(f"voxcast: error: {exc}", file=sys.stderr)
