@@ -1529,6 +1529,34 @@ class _DicomSlice:
         self.thickness = abs(float(gap)) if gap else 1.0
 
 
+def _main_stack(group: list[_DicomSlice], name: str) -> list[_DicomSlice]:
+    """The images of a series that form its volume: those sharing the most common plane
+    (orientation and image size). Scout and localizer images that scanners store in the same
+    series lie in other planes; they are left out with a warning naming how many."""
+    import warnings
+
+    def plane(sl: _DicomSlice) -> tuple[Any, ...]:
+        return (sl.rows, sl.cols, *np.round(sl.orientation, 4).tolist())
+
+    counts: dict[tuple[Any, ...], int] = {}
+    for sl in group:
+        counts[plane(sl)] = counts.get(plane(sl), 0) + 1
+    if len(counts) == 1:
+        return group
+    main, n = max(counts.items(), key=lambda kv: kv[1])
+    if n < 2 or list(counts.values()).count(n) > 1:
+        raise ValueError(
+            f"{name}: its images lie in {len(counts)} different planes (orientations or image "
+            "sizes) with no main stack among them"
+        )
+    warnings.warn(
+        f"{name}: left out {len(group) - n} images in other planes than its main stack of {n} "
+        "(localizers or scouts?)",
+        stacklevel=4,
+    )
+    return [sl for sl in group if plane(sl) == main]
+
+
 def _dicom_series_label(sl: _DicomSlice, count: int) -> str:
     desc = f" {sl.description!r}" if sl.description else ""
     return f"series {sl.number}{desc} ({count} images, UID {sl.series})"
@@ -1588,6 +1616,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
     else:
         group = next(iter(by_series.values()))
     name = f"DICOM {_dicom_series_label(group[0], len(group))} in {where}"
+    group = _main_stack(group, name)
     first = group[0]
     if any(sl.frames > 1 for sl in group):
         raise ValueError(
@@ -1624,8 +1653,6 @@ def _open_dicom(path: str, series: str | None) -> Source:
     world_origin = None
     if all(sl.geometric for sl in group):
         iop = first.orientation
-        if any(not np.allclose(sl.orientation, iop, atol=1e-4) for sl in group):
-            raise ValueError(f"{name}: its images have different orientations (a localizer?)")
         if any(sl.pixel_spacing != first.pixel_spacing for sl in group):
             raise ValueError(f"{name}: its images have different pixel spacings")
         row_dir, col_dir = iop[:3], iop[3:]

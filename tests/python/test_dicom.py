@@ -27,6 +27,8 @@ def write_series(
     series_number: int = 3,
     order: list[int] | None = None,
     positions: list[tuple[float, float, float]] | None = None,
+    series_uid: str | None = None,
+    prefix: str = "IM",
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Writes ``stored`` (slices, rows, cols) as single-frame CT images, file i holding slice
     ``order[i]``; returns per slice its ImagePositionPatient and the stored pixels."""
@@ -34,7 +36,7 @@ def write_series(
     from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
     folder.mkdir(parents=True, exist_ok=True)
-    series_uid = generate_uid()
+    series_uid = series_uid or generate_uid()
     n = len(stored)
     order = list(range(n)) if order is None else order
     out = []
@@ -72,7 +74,7 @@ def write_series(
         ds.RescaleIntercept = intercept
         ds.PixelData = np.ascontiguousarray(stored[k], dtype="<u2").tobytes()
         # Names as PACS exports them: no suffix, nested folders.
-        ds.save_as(folder / f"IM{i:04d}", enforce_file_format=True)
+        ds.save_as(folder / f"{prefix}{i:04d}", enforce_file_format=True)
         out.append((np.asarray(pos), stored[k]))
     return out
 
@@ -179,6 +181,25 @@ def test_float_rescale_and_series_choice(tmp_path: Path) -> None:
     np.testing.assert_array_equal(seven.read(), (stored[:3] % 4096).astype(np.int16) - 1024)
     with pytest.raises(ValueError, match="no series matches '9'"):
         voxcast.convert(tmp_path / "d", tmp_path / "9.zarr", dataset="9", progress=False)
+
+
+def test_localizers_in_the_series_are_left_out(tmp_path: Path) -> None:
+    stored = np.random.default_rng(9).integers(0, 4096, size=(6, 8, 8), dtype=np.uint16)
+    write_series(tmp_path / "s", stored, series_uid="1.2.3.4")
+    # Two scout images in the same series: another plane (coronal), one of another size.
+    write_series(
+        tmp_path / "s",
+        stored[:1],
+        series_uid="1.2.3.4",
+        col_dir=(0.0, 0.0, -1.0),
+        prefix="SCOUT",
+    )
+    write_series(tmp_path / "s", stored[:1, :4], series_uid="1.2.3.4", prefix="SMALL")
+    with pytest.warns(
+        UserWarning, match="left out 2 images in other planes than its main stack of 6"
+    ):
+        store = voxcast.convert(tmp_path / "s", tmp_path / "s.zarr", progress=False)
+    np.testing.assert_array_equal(store.read(), stored.astype(np.int16) - 1024)
 
 
 def test_broken_series_are_refused(tmp_path: Path) -> None:
