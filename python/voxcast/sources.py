@@ -1498,25 +1498,39 @@ def _dicom_files(path: str) -> list[str]:
 
 
 class _DicomSlice:
-    """What a DICOM image's header says about its place in a volume."""
+    """What a DICOM header says about one image (a file, or one frame of a multi-frame file)
+    and its place in a volume. ``frame``: the frame's index in its file (``None``: a
+    single-frame file). ``geometry`` (position, orientation, pixel spacing, thickness) and
+    ``rescale`` (slope, intercept) override the top-level attributes, as a multi-frame file's
+    functional groups do."""
 
-    def __init__(self, path: str, ds: Any) -> None:
+    def __init__(
+        self,
+        path: str,
+        ds: Any,
+        frame: int | None = None,
+        geometry: dict[str, Any] | None = None,
+        rescale: tuple[float, float] | None = None,
+    ) -> None:
         self.path = path
+        self.frame = frame
         self.series = str(getattr(ds, "SeriesInstanceUID", ""))
         self.number = getattr(ds, "SeriesNumber", None)
         self.description = str(getattr(ds, "SeriesDescription", "") or "")
-        self.frames = int(getattr(ds, "NumberOfFrames", 1) or 1)
         self.rows = int(ds.Rows)
         self.cols = int(ds.Columns)
         self.samples = int(getattr(ds, "SamplesPerPixel", 1) or 1)
         self.bits = int(ds.BitsAllocated)
         self.stored = int(getattr(ds, "BitsStored", self.bits) or self.bits)
         self.signed = int(getattr(ds, "PixelRepresentation", 0) or 0) == 1
-        self.slope = float(getattr(ds, "RescaleSlope", 1.0) or 1.0)
-        self.intercept = float(getattr(ds, "RescaleIntercept", 0.0) or 0.0)
-        ipp = getattr(ds, "ImagePositionPatient", None)
-        iop = getattr(ds, "ImageOrientationPatient", None)
-        ps = getattr(ds, "PixelSpacing", None)
+        if rescale is None:
+            rescale = (
+                float(getattr(ds, "RescaleSlope", 1.0) or 1.0),
+                float(getattr(ds, "RescaleIntercept", 0.0) or 0.0),
+            )
+        self.slope, self.intercept = rescale
+        g = geometry if geometry is not None else _plane_of(ds)
+        ipp, iop, ps, gap = g["position"], g["orientation"], g["pixel_spacing"], g["thickness"]
         #: Whether the image says where it lies (position, orientation and pixel spacing).
         self.geometric = ipp is not None and iop is not None and ps is not None
         self.position = np.asarray([float(v) for v in ipp] if ipp is not None else [0.0] * 3)
@@ -1524,9 +1538,85 @@ class _DicomSlice:
             [float(v) for v in iop] if iop is not None else [1.0, 0, 0, 0, 1, 0]
         )
         self.pixel_spacing = (float(ps[0]), float(ps[1])) if ps is not None else (1.0, 1.0)
-        gap = getattr(ds, "SpacingBetweenSlices", None) or getattr(ds, "SliceThickness", None)
         #: The slice spacing a single image claims (a one-image series has no other).
         self.thickness = abs(float(gap)) if gap else 1.0
+
+
+def _plane_of(item: Any) -> dict[str, Any]:
+    """Position, orientation, pixel spacing and slice spacing as an image's top-level
+    attributes give them (``None`` where absent)."""
+    gap = getattr(item, "SpacingBetweenSlices", None) or getattr(item, "SliceThickness", None)
+    return {
+        "position": getattr(item, "ImagePositionPatient", None),
+        "orientation": getattr(item, "ImageOrientationPatient", None),
+        "pixel_spacing": getattr(item, "PixelSpacing", None),
+        "thickness": gap,
+    }
+
+
+def _dicom_frames(path: str, ds: Any) -> list[_DicomSlice]:
+    """The images of one DICOM file: itself, or each frame of a multi-frame file placed by its
+    functional groups (enhanced CT/MR/PET: per-frame ``PlanePositionSequence``, shared or
+    per-frame orientation, pixel measures and rescale) or by ``GridFrameOffsetVector`` (RT Dose:
+    offsets along the slice normal from ``ImagePositionPatient``, values times
+    ``DoseGridScaling``, in Gy)."""
+    n = int(getattr(ds, "NumberOfFrames", 1) or 1)
+    if n <= 1:
+        return [_DicomSlice(path, ds)]
+    shared = (
+        ds.SharedFunctionalGroupsSequence[0] if "SharedFunctionalGroupsSequence" in ds else None
+    )
+    per = ds.PerFrameFunctionalGroupsSequence if "PerFrameFunctionalGroupsSequence" in ds else None
+    if per is not None and len(per) == n:
+
+        def find(i: int, seq: str, attr: str) -> Any:
+            for group in (per[i], shared):
+                if group is not None and seq in group and len(group[seq].value):
+                    v = getattr(group[seq].value[0], attr, None)
+                    if v is not None:
+                        return v
+            return None
+
+        frames = []
+        for i in range(n):
+            slope = find(i, "PixelValueTransformationSequence", "RescaleSlope")
+            inter = find(i, "PixelValueTransformationSequence", "RescaleIntercept")
+            gap = find(i, "PixelMeasuresSequence", "SpacingBetweenSlices") or find(
+                i, "PixelMeasuresSequence", "SliceThickness"
+            )
+            geometry = {
+                "position": find(i, "PlanePositionSequence", "ImagePositionPatient"),
+                "orientation": find(i, "PlaneOrientationSequence", "ImageOrientationPatient"),
+                "pixel_spacing": find(i, "PixelMeasuresSequence", "PixelSpacing"),
+                "thickness": gap,
+            }
+            rescale = (
+                (float(slope or 1.0), float(inter or 0.0))
+                if slope is not None or inter is not None
+                else None
+            )
+            frames.append(_DicomSlice(path, ds, i, geometry, rescale))
+        return frames
+    offsets = getattr(ds, "GridFrameOffsetVector", None)
+    top = _plane_of(ds)
+    if offsets is not None and len(offsets) == n and top["orientation"] is not None:
+        iop = np.asarray([float(v) for v in top["orientation"]])
+        normal = np.cross(iop[:3], iop[3:])
+        base = np.asarray([float(v) for v in top["position"] or (0.0, 0.0, 0.0)])
+        # Relative offsets start at 0; absolute ones at the first frame's own coordinate.
+        rel = np.asarray([float(v) for v in offsets])
+        rel = rel - rel[0]
+        scale = float(getattr(ds, "DoseGridScaling", 1.0) or 1.0)
+        slope = float(getattr(ds, "RescaleSlope", 1.0) or 1.0) * scale
+        inter = float(getattr(ds, "RescaleIntercept", 0.0) or 0.0) * scale
+        return [
+            _DicomSlice(path, ds, i, {**top, "position": base + rel[i] * normal}, (slope, inter))
+            for i in range(n)
+        ]
+    raise ValueError(
+        f"{path}: a multi-frame image ({n} frames) without per-frame positions; convert it to "
+        "NIfTI first (e.g. with dcm2niix)"
+    )
 
 
 def _main_stack(group: list[_DicomSlice], name: str) -> list[_DicomSlice]:
@@ -1563,8 +1653,9 @@ def _dicom_series_label(sl: _DicomSlice, count: int) -> str:
 
 
 def _open_dicom(path: str, series: str | None) -> Source:
-    """A DICOM series (classic single-frame images: CT, MR, PET ...) as a volume in patient
-    coordinates (LPS, millimetres), like NRRD's space: slices sorted along the slice normal,
+    """A DICOM series (single-frame images, or multi-frame files: enhanced CT/MR/PET, RT Dose)
+    as a volume in patient coordinates (LPS, millimetres), like NRRD's space: slices sorted
+    along the slice normal,
     spacing from ``PixelSpacing`` and the slice positions, origin from the first slice's
     ``ImagePositionPatient``, axes reoriented to the patient axes as for NIfTI. Stored values
     are rescaled (``RescaleSlope``/``RescaleIntercept``: CT in Hounsfield units); integers stay
@@ -1572,6 +1663,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
     is a directory (searched recursively) or one file of the series; ``series`` picks one of
     several series by ``SeriesNumber`` or ``SeriesInstanceUID``."""
     pydicom = _import("pydicom", "pydicom", "DICOM series")
+    pixels = _import("pydicom.pixels", "pydicom", "DICOM series")
     where = os.path.dirname(os.path.abspath(path)) if os.path.isfile(path) else path
     name = f"DICOM series in {where}"
     files = _dicom_files(where)
@@ -1585,7 +1677,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
             raise ValueError(f"{name}: {f} cannot be read by pydicom: {exc}") from exc
         # DICOMDIR indexes, structured reports, presentation states: no pixels.
         if "Rows" in ds and "Columns" in ds and "BitsAllocated" in ds:
-            slices.append(_DicomSlice(f, ds))
+            slices.extend(_dicom_frames(f, ds))
     if not slices:
         raise ValueError(f"{name}: none of its {len(files)} DICOM files holds an image")
     by_series: dict[str, list[_DicomSlice]] = {}
@@ -1618,11 +1710,6 @@ def _open_dicom(path: str, series: str | None) -> Source:
     name = f"DICOM {_dicom_series_label(group[0], len(group))} in {where}"
     group = _main_stack(group, name)
     first = group[0]
-    if any(sl.frames > 1 for sl in group):
-        raise ValueError(
-            f"{name}: multi-frame images are not supported; export the series as single-frame "
-            "images, or convert it to NIfTI first (e.g. with dcm2niix)"
-        )
     if first.samples != 1:
         raise ValueError(
             f"{name}: colour images ({first.samples} samples per pixel) are not supported"
@@ -1638,15 +1725,16 @@ def _open_dicom(path: str, series: str | None) -> Source:
                 f"{name}: {sl.path} is {sl.rows}x{sl.cols} ({sl.bits}-bit), unlike "
                 f"{first.path} ({first.rows}x{first.cols}, {first.bits}-bit)"
             )
-    raw = {
-        (8, False): np.dtype(np.uint8),
-        (16, False): np.dtype(np.uint16),
-        (16, True): np.dtype(np.int16),
-    }.get((first.bits, first.signed))
-    if raw is None:
+    if (first.bits, first.signed) not in (
+        (8, False),
+        (16, False),
+        (16, True),
+        (32, False),
+        (32, True),
+    ):
         raise TypeError(
             f"{name}: {first.bits}-bit {'signed' if first.signed else 'unsigned'} pixels are not "
-            f"supported (8-bit unsigned and 16-bit images are)"
+            f"supported (8-bit unsigned, 16- and 32-bit images are)"
         )
     # Geometry: every image must say where it is, in the same orientation.
     rows = None
@@ -1689,13 +1777,15 @@ def _open_dicom(path: str, series: str | None) -> Source:
         inter = int(next(iter(intercepts)))
         lo = (-(1 << (first.stored - 1)) if first.signed else 0) + inter
         hi = ((1 << (first.stored - 1)) - 1 if first.signed else (1 << first.stored) - 1) + inter
+        # The smallest stored type that holds every value exactly: floats hold integers
+        # exactly up to 2^24 (float32) and 2^53 (float64).
         dtype = next(
             (
                 np.dtype(t)
                 for t in ("uint8", "uint16", "int16")
                 if np.iinfo(t).min <= lo and hi <= np.iinfo(t).max
             ),
-            np.dtype(np.float32),
+            np.dtype(np.float32 if max(-lo, hi) <= 1 << 24 else np.float64),
         )
     else:
         dtype = np.dtype(np.float32)
@@ -1705,8 +1795,12 @@ def _open_dicom(path: str, series: str | None) -> Source:
         def load() -> np.ndarray:
             ds = None
             try:
-                ds = pydicom.dcmread(sl.path)
-                pix = ds.pixel_array
+                if sl.frame is None:
+                    ds = pydicom.dcmread(sl.path)
+                    pix = ds.pixel_array
+                else:
+                    # One frame decoded, not the whole multi-frame file.
+                    pix = pixels.pixel_array(sl.path, index=sl.frame)
             except Exception as exc:
                 syntax = getattr(getattr(ds, "file_meta", None), "TransferSyntaxUID", None)
                 hint = (
@@ -1720,7 +1814,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
                 raise ValueError(f"{name}: {sl.path} decodes to shape {pix.shape}")
             if sl.slope == 1.0 and sl.intercept == 0.0:
                 return pix.astype(dtype, copy=False)
-            if dtype.kind != "f":
+            if dtype.kind != "f" or exact:
                 return (pix.astype(np.int64) + int(sl.intercept)).astype(dtype)
             return (pix.astype(np.float64) * sl.slope + sl.intercept).astype(np.float32)
 

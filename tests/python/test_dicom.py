@@ -274,3 +274,82 @@ def test_encodings_as_exports_carry_them(tmp_path: Path, variant: str) -> None:
     shutil.copy(src, tmp_path / "in" / variant)
     store = voxcast.convert(tmp_path / "in", tmp_path / "v.zarr", progress=False)
     np.testing.assert_array_equal(store.read()[0], ref)
+
+
+def test_rt_dose_grid_is_a_volume_in_gray(tmp_path: Path) -> None:
+    """pydicom's RT Dose file: one multi-frame file, frames placed by GridFrameOffsetVector,
+    32-bit values times DoseGridScaling."""
+    import shutil
+
+    from pydicom.data import get_testdata_file
+
+    src = get_testdata_file("rtdose.dcm")
+    assert src is not None
+    shutil.copy(src, tmp_path / "dose.dcm")
+    ds = pydicom.dcmread(src)
+    store = voxcast.convert(tmp_path / "dose.dcm", tmp_path / "dose.zarr", progress=False)
+    assert store.dtype == np.float32 and store.shape == (15, 10, 10)
+    np.testing.assert_allclose(store.read(), ds.pixel_array * float(ds.DoseGridScaling), rtol=1e-6)
+    offsets = [float(v) for v in ds.GridFrameOffsetVector]
+    assert store.spacing == pytest.approx(
+        (offsets[1] - offsets[0], *[float(v) for v in ds.PixelSpacing])
+    )
+    assert store.origin == pytest.approx([float(v) for v in ds.ImagePositionPatient][::-1])
+
+
+def test_enhanced_multiframe_is_sorted_by_its_frame_positions(tmp_path: Path) -> None:
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.sequence import Sequence
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    rng = np.random.default_rng(10)
+    stored = rng.integers(0, 4096, size=(5, 6, 7), dtype=np.uint16)
+    order = [2, 4, 0, 3, 1]  # frame i of the file holds slice order[i]
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.4.1"  # Enhanced MR Image Storage
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = meta.MediaStorageSOPClassUID
+    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds.SeriesInstanceUID = generate_uid()
+    ds.SeriesNumber = 11
+    ds.Rows, ds.Columns = 6, 7
+    ds.NumberOfFrames = 5
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 12, 11, 0
+
+    def item(**kw: object) -> Dataset:
+        d = Dataset()
+        for k, v in kw.items():
+            setattr(d, k, v)
+        return d
+
+    shared = item(
+        PlaneOrientationSequence=Sequence([item(ImageOrientationPatient=[1, 0, 0, 0, 1, 0])]),
+        PixelMeasuresSequence=Sequence([item(PixelSpacing=[0.9, 0.7], SliceThickness=3.0)]),
+        PixelValueTransformationSequence=Sequence(
+            [item(RescaleSlope=2.0, RescaleIntercept=-5.0, RescaleType="US")]
+        ),
+    )
+    ds.SharedFunctionalGroupsSequence = Sequence([shared])
+    ds.PerFrameFunctionalGroupsSequence = Sequence(
+        [
+            item(PlanePositionSequence=Sequence([item(ImagePositionPatient=[4.0, -2.0, 3.0 * k])]))
+            for k in order
+        ]
+    )
+    ds.PixelData = np.ascontiguousarray(stored[order], dtype="<u2").tobytes()
+    ds.save_as(tmp_path / "mr.dcm", enforce_file_format=True)
+    store = voxcast.convert(tmp_path / "mr.dcm", tmp_path / "mr.zarr", progress=False)
+    assert store.dtype == np.float32  # slope 2: not integers of the stored type
+    np.testing.assert_allclose(store.read(), stored * 2.0 - 5.0)
+    assert store.spacing == pytest.approx((3.0, 0.9, 0.7))
+    assert store.origin == pytest.approx((0.0, -2.0, 4.0))
+    # Frames that say nothing of where they lie are refused by name.
+    del ds.PerFrameFunctionalGroupsSequence
+    ds.save_as(tmp_path / "bare.dcm", enforce_file_format=True)
+    with pytest.raises(ValueError, match=r"bare\.dcm: a multi-frame image \(5 frames\) without"):
+        voxcast.convert(tmp_path / "bare.dcm", tmp_path / "bare.zarr", progress=False)
