@@ -1541,6 +1541,11 @@ class _DicomSlice:
         #: The slice spacing a single image claims (a one-image series has no other).
         self.thickness = abs(float(gap)) if gap else 1.0
 
+    @property
+    def label(self) -> str:
+        """The file, and the frame in it, for messages."""
+        return self.path if self.frame is None else f"{self.path} (frame {self.frame})"
+
 
 def _plane_of(item: Any) -> dict[str, Any]:
     """Position, orientation, pixel spacing and slice spacing as an image's top-level
@@ -1655,13 +1660,12 @@ def _dicom_series_label(sl: _DicomSlice, count: int) -> str:
 def _open_dicom(path: str, series: str | None) -> Source:
     """A DICOM series (single-frame images, or multi-frame files: enhanced CT/MR/PET, RT Dose)
     as a volume in patient coordinates (LPS, millimetres), like NRRD's space: slices sorted
-    along the slice normal,
-    spacing from ``PixelSpacing`` and the slice positions, origin from the first slice's
-    ``ImagePositionPatient``, axes reoriented to the patient axes as for NIfTI. Stored values
-    are rescaled (``RescaleSlope``/``RescaleIntercept``: CT in Hounsfield units); integers stay
-    integers (``int16`` for CT) where the rescale keeps them exact, else ``float32``. ``path``
-    is a directory (searched recursively) or one file of the series; ``series`` picks one of
-    several series by ``SeriesNumber`` or ``SeriesInstanceUID``."""
+    along the slice normal, spacing from ``PixelSpacing`` and the slice positions, origin from
+    the first slice's ``ImagePositionPatient``, axes reoriented to the patient axes as for
+    NIfTI. Stored values are rescaled (``RescaleSlope``/``RescaleIntercept``: CT in Hounsfield
+    units); integers stay integers (``int16`` for CT) where the rescale keeps them exact, else
+    ``float32``. ``path`` is a directory (searched recursively) or one file of the series;
+    ``series`` picks one of several series by ``SeriesNumber`` or ``SeriesInstanceUID``."""
     pydicom = _import("pydicom", "pydicom", "DICOM series")
     pixels = _import("pydicom.pixels", "pydicom", "DICOM series")
     where = os.path.dirname(os.path.abspath(path)) if os.path.isfile(path) else path
@@ -1722,8 +1726,8 @@ def _open_dicom(path: str, series: str | None) -> Source:
             first.signed,
         ):
             raise ValueError(
-                f"{name}: {sl.path} is {sl.rows}x{sl.cols} ({sl.bits}-bit), unlike "
-                f"{first.path} ({first.rows}x{first.cols}, {first.bits}-bit)"
+                f"{name}: {sl.label} is {sl.rows}x{sl.cols} ({sl.bits}-bit), unlike "
+                f"{first.label} ({first.rows}x{first.cols}, {first.bits}-bit)"
             )
     if (first.bits, first.signed) not in (
         (8, False),
@@ -1736,7 +1740,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
             f"{name}: {first.bits}-bit {'signed' if first.signed else 'unsigned'} pixels are not "
             f"supported (8-bit unsigned, 16- and 32-bit images are)"
         )
-    # Geometry: every image must say where it is, in the same orientation.
+    # Geometry: every image of the stack (one plane, `_main_stack`) says where it lies.
     rows = None
     world_origin = None
     if all(sl.geometric for sl in group):
@@ -1752,7 +1756,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
             if np.any(gaps <= 1e-4):
                 k = int(np.argmin(gaps))
                 raise ValueError(
-                    f"{name}: {group[k].path} and {group[k + 1].path} lie at the same slice "
+                    f"{name}: {group[k].label} and {group[k + 1].label} lie at the same slice "
                     "position (several echoes, phases or acquisitions in one series?)"
                 )
             if float(gaps.max() - gaps.min()) > 1e-3 + 0.01 * float(gaps.mean()):
@@ -1809,9 +1813,9 @@ def _open_dicom(path: str, series: str | None) -> Source:
                     if syntax is not None and getattr(syntax, "is_compressed", False)
                     else ""
                 )
-                raise ValueError(f"{name}: cannot decode {sl.path}{hint}: {exc}") from exc
+                raise ValueError(f"{name}: cannot decode {sl.label}{hint}: {exc}") from exc
             if pix.shape != (first.rows, first.cols):
-                raise ValueError(f"{name}: {sl.path} decodes to shape {pix.shape}")
+                raise ValueError(f"{name}: {sl.label} decodes to shape {pix.shape}")
             if sl.slope == 1.0 and sl.intercept == 0.0:
                 return pix.astype(dtype, copy=False)
             if dtype.kind != "f" or exact:
