@@ -237,10 +237,63 @@ def cmd_info(a: argparse.Namespace) -> int:
     return 0
 
 
+class _FileField:
+    """A file `voxcast convert` reads, sliced as it is (box by box, nothing converted): what
+    `voxcast slice` needs of a store."""
+
+    def __init__(self, src: Any) -> None:
+        from .store import _default_dims
+
+        self.src = src
+        self.ndim = src.ndim
+        self.shape = src.shape
+        self.dtype = src.dtype
+        self.dims = tuple(src.dims) if src.dims else _default_dims(src.ndim)
+        self.spacing = tuple(src.spacing) if src.spacing else (1.0,) * src.ndim
+        self.last_io = None
+
+    def axis_index(self, axis: str | int) -> int:
+        from .store import axis_index
+
+        return axis_index(self.dims, axis)
+
+    def _read(self, sel: list[tuple[int, int, int]]) -> Any:
+        out = self.src.read(tuple(slice(start, stop) for start, stop, _ in sel))
+        return out[tuple(slice(None, None, step) for _, _, step in sel)]
+
+    def slice(self, axis: str | int, at: float, *, resolution: str, t: float | None) -> Any:
+        from .store import section
+
+        j = self.axis_index(axis)
+        return section(
+            self._read, self.shape, self.dims, self.dtype, j, at, resolution=resolution, t=t
+        )
+
+
+def _store_or_field(path: str) -> Any:
+    """The voxcast store at ``path``, or a file convert reads as a :class:`_FileField`."""
+    import voxcast
+
+    from .sources import open_source, zarr_node_kind
+
+    p = Path(path)
+    if p.exists() and zarr_node_kind(p) != "voxcast" and not (p / "zarr.json").exists():
+        try:
+            src = open_source(path)
+        except (ValueError, TypeError):
+            src = None
+        if src is not None:
+            return _FileField(src)
+    return voxcast.open(path)
+
+
 def cmd_slice(a: argparse.Namespace) -> int:
+    import time
+
     from .imaging import save_slice
 
-    store = _open_store(a.store, "slice")
+    store = _store_or_field(a.store)
+    t0 = time.perf_counter()
     j = store.axis_index(a.axis)
     if a.t is not None and store.ndim != 4:
         raise ValueError(f"--t applies to 4-D stores; this store is {store.ndim}-D")
@@ -273,12 +326,18 @@ def cmd_slice(a: argparse.Namespace) -> int:
         else None,
     )
     io = store.last_io
-    assert io is not None
     at_t = "" if a.t is None else f" {store.dims[0]}={a.t:g}"
+    head = f"{a.output}: {store.dims[j]}={a.at:g}{at_t} {a.resolution} {tuple(data.shape)} in "
+    if io is None:
+        print(
+            f"{head}{(time.perf_counter() - t0) * 1e3:.2f} ms, read from {store.src.name} "
+            "(not a voxcast store)"
+        )
+        return 0
     print(
-        f"{a.output}: {store.dims[j]}={a.at:g}{at_t} {a.resolution} {tuple(data.shape)} in "
-        f"{io.elapsed_secs * 1e3:.2f} ms, read {format_bytes(io.bytes_read)} in {io.requests} "
-        f"requests (effectiveness {io.effectiveness:.2f}, contiguity {io.contiguity:.3g})"
+        f"{head}{io.elapsed_secs * 1e3:.2f} ms, read {format_bytes(io.bytes_read)} in "
+        f"{io.requests} requests (effectiveness {io.effectiveness:.2f}, contiguity "
+        f"{io.contiguity:.3g})"
     )
     return 0
 
@@ -567,7 +626,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.set_defaults(fn=cmd_info)
 
     s = sub.add_parser("slice", help="write an axis-aligned slice as PNG, TIFF or .npy")
-    s.add_argument("store")
+    s.add_argument("store", help="a voxcast store, or a file `voxcast convert` reads (as it is)")
     s.add_argument("--axis", required=True, help="axis name (x, y, z, t) or index")
     s.add_argument("--at", required=True, type=_at, help="position; fractional values interpolate")
     s.add_argument(

@@ -15,7 +15,7 @@ import json
 import math
 import numbers
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -74,6 +74,93 @@ def _default_dims(ndim: int) -> tuple[str, ...]:
     if ndim == 2:
         return ("y", "x")
     return tuple(f"d{i}" for i in range(ndim))
+
+
+def axis_index(dims: Sequence[str], axis: str | int) -> int:
+    """Position of ``axis`` among ``dims``: a name, an integer (negative allowed) or a role
+    name (see :meth:`Store.axis_index`)."""
+    ndim = len(dims)
+    if isinstance(axis, str):
+        if axis in dims:
+            return list(dims).index(axis)
+        roles = ("t", "z", "y", "x")[-ndim:] if ndim <= 4 else ()
+        if axis in roles:
+            j = roles.index(axis)
+            if dims[j] not in ("t", "z", "y", "x"):
+                return j
+        raise ValueError(f"unknown axis {axis!r}: this store's axes are {list(dims)}")
+    if isinstance(axis, numbers.Integral) and not isinstance(axis, bool):
+        a = int(axis)
+        if not -ndim <= a < ndim:
+            raise ValueError(f"axis {a} does not exist: this store has {ndim} axes")
+        return a % ndim
+    raise TypeError(f"axis must be a name from {list(dims)} or an integer, got {axis!r}")
+
+
+def _position(shape: Sequence[int], dims: Sequence[str], j: int, at: Any, name: str) -> float:
+    """``at`` checked as a position on axis ``j`` (a finite number in its grid range)."""
+    if isinstance(at, bool) or not isinstance(at, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {at!r}")
+    n = shape[j]
+    pos = float(at)
+    if not math.isfinite(pos) or pos < 0 or pos > n - 1:
+        raise IndexError(
+            f"{name}={at} is outside axis {dims[j]!r}, whose grid values run 0..{n - 1}"
+        )
+    return pos
+
+
+def section(
+    read: Callable[[list[tuple[int, int, int]]], np.ndarray],
+    shape: Sequence[int],
+    dims: Sequence[str],
+    dtype: np.dtype,
+    j: int,
+    at: float,
+    *,
+    resolution: str = "full",
+    t: float | None = None,
+) -> np.ndarray:
+    """What :meth:`Store.slice` returns, for any field ``read`` gives hyperslabs of
+    (``read(sel)``, ``sel`` one ``(start, stop, step)`` per axis): the slice ``axis j = at``,
+    also at time ``t`` for 4-D fields, interpolated where positions are fractional."""
+    ndim = len(shape)
+    if resolution not in RESOLUTIONS:
+        raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
+    fixed = {j: _position(shape, dims, j, at, "at")}
+    if t is not None:
+        if ndim != 4:
+            raise ValueError(f"t= applies to 4-D stores; this store is {ndim}-D")
+        if j == 0:
+            raise ValueError(
+                f"t= fixes the time axis {dims[0]!r}, which is the sliced axis already; "
+                "slice a spatial axis (e.g. axis='z') at time t"
+            )
+        fixed[0] = _position(shape, dims, 0, t, "t")
+    sel: list[tuple[int, int, int]] = []
+    for a, size in enumerate(shape):
+        if a in fixed:
+            lo = math.floor(fixed[a])
+            sel.append((lo, lo + (1 if fixed[a] == lo else 2), 1))
+        elif resolution == "half":
+            sel.append((1, size, 2) if size > 1 else (0, size, 1))
+        else:
+            sel.append((0, size, 1))
+    out = read(sel)
+    if all(pos.is_integer() for pos in fixed.values()):
+        # The fixed axes have length 1: dropping them is a free reshape, not a copy.
+        return out.reshape(tuple(n for a, n in enumerate(out.shape) if a not in fixed))
+    ftype = np.float64 if dtype == np.float64 else np.float32
+    # Interpolate along the fixed axes from the last, so earlier axis numbers stay valid.
+    for a in sorted(fixed, reverse=True):
+        w = fixed[a] - math.floor(fixed[a])
+        if w == 0.0:
+            out = np.take(out, 0, axis=a)
+            continue
+        a0 = np.take(out, 0, axis=a).astype(ftype)
+        a1 = np.take(out, 1, axis=a).astype(ftype)
+        out = (1.0 - w) * a0 + w * a1
+    return out.astype(ftype, copy=False)
 
 
 class Store:
@@ -214,21 +301,7 @@ class Store:
         ``ndim`` of them), so ``"t"`` is a 4-D store's first axis whatever its source called
         it (``time``, ``Time``, ``step``). A role name stands in only for an axis whose own
         name is not a role name: in a store with axes ``(t, y, x)``, ``"z"`` is unknown."""
-        if isinstance(axis, str):
-            if axis in self.dims:
-                return self.dims.index(axis)
-            roles = ("t", "z", "y", "x")[-self.ndim :] if self.ndim <= 4 else ()
-            if axis in roles:
-                j = roles.index(axis)
-                if self.dims[j] not in ("t", "z", "y", "x"):
-                    return j
-            raise ValueError(f"unknown axis {axis!r}: this store's axes are {list(self.dims)}")
-        if isinstance(axis, numbers.Integral) and not isinstance(axis, bool):
-            a = int(axis)
-            if not -self.ndim <= a < self.ndim:
-                raise ValueError(f"axis {a} does not exist: this store has {self.ndim} axes")
-            return a % self.ndim
-        raise TypeError(f"axis must be a name from {list(self.dims)} or an integer, got {axis!r}")
+        return axis_index(self.dims, axis)
 
     def _read(self, sel: list[tuple[int, int, int]]) -> np.ndarray:
         out = self._native.read(sel)
@@ -255,55 +328,16 @@ class Store:
         one contiguous run; other layouts and positions return the same sub-lattice from the
         full data.
         """
-        j = self.axis_index(axis)
-        if resolution not in RESOLUTIONS:
-            raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
-        fixed = {j: self._position(j, at, "at")}
-        if t is not None:
-            if self.ndim != 4:
-                raise ValueError(f"t= applies to 4-D stores; this store is {self.ndim}-D")
-            if j == 0:
-                raise ValueError(
-                    f"t= fixes the time axis {self.dims[0]!r}, which is the sliced axis already; "
-                    "slice a spatial axis (e.g. axis='z') at time t"
-                )
-            fixed[0] = self._position(0, t, "t")
-        sel: list[tuple[int, int, int]] = []
-        for a, size in enumerate(self.shape):
-            if a in fixed:
-                lo = math.floor(fixed[a])
-                sel.append((lo, lo + (1 if fixed[a] == lo else 2), 1))
-            elif resolution == "half":
-                sel.append((1, size, 2) if size > 1 else (0, size, 1))
-            else:
-                sel.append((0, size, 1))
-        out = self._read(sel)
-        if all(pos.is_integer() for pos in fixed.values()):
-            # The fixed axes have length 1: dropping them is a free reshape, not a copy.
-            return out.reshape(tuple(n for a, n in enumerate(out.shape) if a not in fixed))
-        ftype = np.float64 if self.dtype == np.float64 else np.float32
-        # Interpolate along the fixed axes from the last, so earlier axis numbers stay valid.
-        for a in sorted(fixed, reverse=True):
-            w = fixed[a] - math.floor(fixed[a])
-            if w == 0.0:
-                out = np.take(out, 0, axis=a)
-                continue
-            a0 = np.take(out, 0, axis=a).astype(ftype)
-            a1 = np.take(out, 1, axis=a).astype(ftype)
-            out = (1.0 - w) * a0 + w * a1
-        return out.astype(ftype, copy=False)
-
-    def _position(self, j: int, at: Any, name: str) -> float:
-        """``at`` checked as a position on axis ``j`` (a finite number in its grid range)."""
-        if isinstance(at, bool) or not isinstance(at, numbers.Real):
-            raise TypeError(f"{name} must be a number, got {at!r}")
-        n = self.shape[j]
-        pos = float(at)
-        if not math.isfinite(pos) or pos < 0 or pos > n - 1:
-            raise IndexError(
-                f"{name}={at} is outside axis {self.dims[j]!r}, whose grid values run 0..{n - 1}"
-            )
-        return pos
+        return section(
+            self._read,
+            self.shape,
+            self.dims,
+            self.dtype,
+            self.axis_index(axis),
+            at,
+            resolution=resolution,
+            t=t,
+        )
 
     def __getitem__(self, key: Any) -> np.ndarray:
         """Numpy-style basic indexing: integers (negative allowed), slices with any step, and

@@ -117,16 +117,18 @@ def test_info_describes_a_file_before_it_is_converted(npy: Path, tmp_path: Path)
     text = run("info", str(npy)).stdout
     assert "not a voxcast store" in text and "t=6  z=10  y=12  x=14" in text
     assert "(not recorded)" in text
-    # Commands that need a store say what the file is and how to convert it.
-    for args in (
-        ["slice", str(npy), "--axis", "z", "--at", "1", "-o", str(tmp_path / "s.npy")],
-        ["index", str(npy)],
-    ):
-        bad = run(*args, check=False)
-        assert bad.returncode == 1 and len(bad.stderr.splitlines()) == 1
-        assert (
-            "not a voxcast store but NumPy file" in bad.stderr and "voxcast convert" in bad.stderr
-        )
+    # `slice` reads a file as it is; `index` needs a store and says how to convert the file.
+    arr = np.load(npy).astype(np.float64)
+    sec = tmp_path / "s.npy"
+    out = run("slice", str(npy), "--axis", "z", "--at", "1.5", "--t", "2", "-o", str(sec))
+    assert "(not a voxcast store)" in out.stdout
+    np.testing.assert_allclose(np.load(sec), 0.5 * (arr[2, 1] + arr[2, 2]))
+    half = tmp_path / "h.npy"
+    run("slice", str(npy), "--axis", "t", "--at", "3", "--resolution", "half", "-o", str(half))
+    np.testing.assert_array_equal(np.load(half), arr[3, 1::2, 1::2, 1::2])
+    bad = run("index", str(npy), check=False)
+    assert bad.returncode == 1 and len(bad.stderr.splitlines()) == 1
+    assert "not a voxcast store but NumPy file" in bad.stderr and "voxcast convert" in bad.stderr
 
 
 def test_a_closed_pipe_ends_quietly(npy: Path, tmp_path: Path) -> None:
