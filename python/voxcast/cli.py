@@ -660,7 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
     iso.add_argument("store", help="a voxcast store, or a file (read into memory)")
     iso.add_argument("--level", required=True, type=float, help="isovalue in data units")
     iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
-    iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj or .vtp")
+    iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj, .vtp or .stl")
     iso.add_argument(
         "--index",
         choices=("ia", "2n", "tbon", "none"),

@@ -20,7 +20,7 @@ import numpy as np
 
 from .imaging import _write_atomic
 
-FORMATS = (".ply", ".obj", ".glb", ".vtp")
+FORMATS = (".ply", ".obj", ".glb", ".vtp", ".stl")
 
 
 @dataclass
@@ -67,12 +67,14 @@ class Mesh:
         return bool(np.all(counts == 1) and np.all(np.isin(rev, uniq)))
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Writes the mesh by extension: ``.ply`` (binary), ``.obj``, ``.glb`` (glTF 2.0 binary)
-        or ``.vtp`` (VTK XML PolyData) — readable by trimesh, VTK and ParaView. Written to a
-        temporary name and renamed, so a failed write leaves no partial file."""
+        """Writes the mesh by extension: ``.ply`` (binary), ``.obj``, ``.glb`` (glTF 2.0 binary),
+        ``.vtp`` (VTK XML PolyData) — readable by trimesh, VTK and ParaView — or ``.stl``
+        (binary; for 3-D printing and CAD: unwelded triangles with their facet normals, which
+        readers weld again by position). Written to a temporary name and renamed, so a failed
+        write leaves no partial file."""
         p = Path(path)
         suffix = p.suffix.lower()
-        writers = {".ply": _ply, ".obj": _obj, ".glb": _glb, ".vtp": _vtp}
+        writers = {".ply": _ply, ".obj": _obj, ".glb": _glb, ".vtp": _vtp, ".stl": _stl}
         if suffix not in writers:
             raise ValueError(
                 f"{p}: unknown mesh format {suffix!r}; use one of {', '.join(FORMATS)}"
@@ -132,6 +134,22 @@ def _ply(m: Mesh) -> bytes:
     rec["n"] = 3
     rec["i"] = m.faces
     return header + verts + rec.tobytes()
+
+
+def _stl(m: Mesh) -> bytes:
+    """Binary STL: an 80-byte header (not starting with ``solid``, which marks ASCII STL), the
+    triangle count, then per triangle its unit facet normal (the right-hand normal of its
+    winding, so outward like the vertex normals), its three corners and a zero attribute."""
+    v = m.vertices.astype(np.float64)
+    a, b, c = (v[m.faces[:, i]] for i in range(3))
+    n = np.cross(b - a, c - a)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    rec = np.zeros(m.num_faces, dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    rec["n"] = n
+    rec["v"] = np.stack([a, b, c], axis=1)
+    header = b"binary STL written by voxcast".ljust(80, b" ")
+    return header + struct.pack("<I", m.num_faces) + rec.tobytes()
 
 
 def _obj(m: Mesh) -> bytes:

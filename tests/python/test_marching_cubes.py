@@ -119,11 +119,32 @@ def test_vtp_reads_in_vtk(tmp_path: Path) -> None:
     np.testing.assert_allclose(vtk_to_numpy(poly.GetPointData().GetNormals()), m.normals, atol=1e-6)
 
 
+def test_stl_for_printing_welds_back_to_the_same_closed_surface(tmp_path: Path) -> None:
+    import trimesh
+
+    m = voxcast.marching_cubes(-datasets.sphere((24, 24, 24)), -8.0)
+    path = m.save(tmp_path / "s.stl")
+    assert path.stat().st_size == 84 + 50 * m.num_faces
+    assert not path.read_bytes().startswith(b"solid")  # binary, not ASCII STL
+    loaded = trimesh.load(path, force="mesh")  # trimesh merges the unwelded corners
+    assert len(loaded.faces) == m.num_faces and len(loaded.vertices) == m.num_vertices
+    assert loaded.is_watertight and loaded.is_winding_consistent
+    assert abs(loaded.volume - _signed_volume(m)) < 1e-4 * abs(_signed_volume(m))
+    assert abs(loaded.area - m.area()) < 1e-4 * m.area()
+    # The facet normals point out of the solid, as its winding does.
+    raw = np.frombuffer(
+        path.read_bytes()[84:], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]
+    )
+    centre = raw["v"].mean(axis=1) - raw["v"].reshape(-1, 3).mean(axis=0)
+    assert np.all(np.einsum("ij,ij->i", raw["n"], centre) > 0)
+    assert np.allclose(np.linalg.norm(raw["n"], axis=1), 1.0, atol=1e-5)
+
+
 def test_empty_mesh_saves_and_bad_extension(tmp_path: Path) -> None:
     empty = voxcast.marching_cubes(np.zeros((4, 4, 4), np.uint8), 3.0)
     assert empty.num_faces == 0 and empty.area() == 0.0
-    for ext in (".ply", ".obj", ".glb", ".vtp"):
+    for ext in (".ply", ".obj", ".glb", ".vtp", ".stl"):
         assert empty.save(tmp_path / f"e{ext}").stat().st_size > 0
     with pytest.raises(ValueError, match="unknown mesh format"):
-        empty.save(tmp_path / "e.stl")
-    assert not (tmp_path / "e.stl").exists()
+        empty.save(tmp_path / "e.off")
+    assert not (tmp_path / "e.off").exists()
