@@ -78,16 +78,26 @@ def _write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> Path:
 SLICE_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
 
 
+#: The longest side a physical-aspect image is stretched to (unless the slice is longer).
+MAX_STRETCHED_PIXELS = 8192
+
+
 def physical_size(shape: tuple[int, int], pixel_spacing: tuple[float, float]) -> tuple[int, int]:
     """(rows, cols) of an image of a ``shape`` slice with square pixels: the axis with the
-    larger spacing is stretched by its ratio to the smaller one (each at least 1 pixel)."""
+    larger spacing is stretched by its ratio to the smaller one (each at least 1 pixel). An
+    extreme ratio (a stack of few thin sections far apart) stretches the longer side to at
+    most :data:`MAX_STRETCHED_PIXELS`, keeping the image's memory bounded: its pixels are
+    then as square as that allows."""
     sp = tuple(float(s) for s in pixel_spacing)
     if len(sp) != 2 or not all(np.isfinite(s) and s > 0 for s in sp):
         raise ValueError(f"pixel_spacing must be two positive numbers, got {pixel_spacing!r}")
     unit = min(sp)
+    size = [shape[0] * sp[0] / unit, shape[1] * sp[1] / unit]
+    limit = max(MAX_STRETCHED_PIXELS, shape[0], shape[1])
+    scale = min(1.0, limit / max(size))
     return (
-        max(1, round(shape[0] * sp[0] / unit)),
-        max(1, round(shape[1] * sp[1] / unit)),
+        max(1, min(limit, round(max(size[0] * scale, min(shape[0], limit))))),
+        max(1, min(limit, round(max(size[1] * scale, min(shape[1], limit))))),
     )
 
 

@@ -131,6 +131,19 @@ def test_info_describes_a_file_before_it_is_converted(npy: Path, tmp_path: Path)
     assert "not a voxcast store but NumPy file" in bad.stderr and "voxcast convert" in bad.stderr
 
 
+def test_physical_aspect_stretches_within_a_bound() -> None:
+    from voxcast.imaging import MAX_STRETCHED_PIXELS, physical_size
+
+    assert physical_size((10, 20), (1.0, 1.0)) == (10, 20)
+    assert physical_size((10, 20), (4.0, 1.0)) == (40, 20)
+    assert physical_size((10, 20), (1.0, 0.5)) == (20, 20)
+    # Few sections far apart: the stretch stops at the bound, no axis shrinks below its samples.
+    assert physical_size((100, 512), (1000.0, 1.0)) == (MAX_STRETCHED_PIXELS, 512)
+    assert physical_size((9000, 20), (1.0, 1.0)) == (9000, 20)
+    with pytest.raises(ValueError, match="two positive numbers"):
+        physical_size((3, 3), (0.0, 1.0))
+
+
 def test_a_closed_pipe_ends_quietly(npy: Path, tmp_path: Path) -> None:
     dst = tmp_path / "s.zarr"
     run("convert", str(npy), str(dst), "--no-progress")
