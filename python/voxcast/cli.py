@@ -452,12 +452,33 @@ def _store_or_file(path: str) -> tuple[Any, dict[str, Any]]:
         return src.read(), geometry
 
 
+#: The most memory an animated GIF's frames may take while they are collected.
+GIF_MAX_BYTES = 1 << 30
+
+
 def cmd_render(a: argparse.Namespace) -> int:
     import time
 
     from .imaging import gif_frame, save_animation, save_image
     from .rendering import Renderer
 
+    out = Path(a.output)
+    frames = 1 if a.orbit is None else a.orbit
+    if frames < 1:
+        raise ValueError(f"--orbit needs at least 1 frame, got {frames}")
+    if not (a.fps > 0):
+        raise ValueError(f"--fps must be positive, got {a.fps:g}")
+    animate = out.suffix.lower() == ".gif"
+    if not animate and out.suffix.lower() not in (".png", ".npy"):
+        raise ValueError(f"{out}: output must end in .png, .npy or .gif (an animation)")
+    # A GIF's frames are kept (one byte a pixel) until it is written.
+    gif_bytes = frames * a.size[0] * a.size[1]
+    if animate and gif_bytes > GIF_MAX_BYTES:
+        raise ValueError(
+            f"{out}: {frames} frames of {a.size[0]}x{a.size[1]} would hold "
+            f"{format_bytes(gif_bytes)} until the GIF is written (at most "
+            f"{format_bytes(GIF_MAX_BYTES)}); render fewer or smaller frames, or PNG frames"
+        )
     source, geometry = _store_or_file(a.store)
     t0 = time.perf_counter()
     r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, **geometry)
@@ -471,15 +492,6 @@ def cmd_render(a: argparse.Namespace) -> int:
         "threads": a.threads,
         "background": a.background,
     }
-    out = Path(a.output)
-    frames = 1 if a.orbit is None else a.orbit
-    if frames < 1:
-        raise ValueError(f"--orbit needs at least 1 frame, got {frames}")
-    if not (a.fps > 0):
-        raise ValueError(f"--fps must be positive, got {a.fps:g}")
-    animate = out.suffix.lower() == ".gif"
-    if not animate and out.suffix.lower() not in (".png", ".npy"):
-        raise ValueError(f"{out}: output must end in .png, .npy or .gif (an animation)")
     gif: list[Any] = []
     for i in range(frames):
         az = a.azimuth + 360.0 * i / frames

@@ -646,6 +646,10 @@ def test_cli_render_orbit_as_animated_gif(
     assert "--orbit needs at least 1 frame" in capsys.readouterr().err
     assert main([*base, "-o", str(tmp_path / "f.jpg")]) == 1
     assert ".gif (an animation)" in capsys.readouterr().err
+    # The frames a GIF collects are bounded, refused before anything is read.
+    big = ["render", str(tmp_path / "missing"), "-o", str(gif), "--orbit", "2000", "--size", "1024"]
+    assert main(big) == 1
+    assert "would hold 2.0 GiB until the GIF is written" in capsys.readouterr().err
 
 
 def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
