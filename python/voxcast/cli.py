@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -342,6 +343,28 @@ def cmd_slice(a: argparse.Namespace) -> int:
     return 0
 
 
+def _t_arg(text: str) -> float | list[float]:
+    """``12.5`` → that time; ``0:79`` or ``0:79:0.5`` → the times from START to STOP (included)
+    by STEP."""
+    parts = text.split(":")
+    try:
+        nums = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--t {text!r} is not a time or START:STOP[:STEP]"
+        ) from None
+    if len(nums) == 1:
+        return nums[0]
+    if len(nums) > 3:
+        raise argparse.ArgumentTypeError(f"--t {text!r} is not a time or START:STOP[:STEP]")
+    start, stop = nums[0], nums[1]
+    step = nums[2] if len(nums) == 3 else 1.0
+    if not (step > 0 and stop >= start) or not all(map(math.isfinite, nums)):
+        raise argparse.ArgumentTypeError(f"--t {text!r}: needs STOP >= START and a positive STEP")
+    count = math.floor((stop - start) / step + 1e-9) + 1
+    return [start + i * step for i in range(count)]
+
+
 def _cut(text: str) -> dict[str, float]:
     name, sep, value = text.partition("=")
     try:
@@ -463,7 +486,10 @@ def cmd_render(a: argparse.Namespace) -> int:
     from .rendering import Renderer
 
     out = Path(a.output)
-    frames = 1 if a.orbit is None else a.orbit
+    times: list[float] | None = a.t if isinstance(a.t, list) else None
+    if times is not None and a.orbit is not None:
+        raise ValueError("--t START:STOP animates time with a fixed camera; leave out --orbit")
+    frames = len(times) if times is not None else 1 if a.orbit is None else a.orbit
     if frames < 1:
         raise ValueError(f"--orbit needs at least 1 frame, got {frames}")
     if not (a.fps > 0):
@@ -480,8 +506,19 @@ def cmd_render(a: argparse.Namespace) -> int:
             f"{format_bytes(GIF_MAX_BYTES)}); render fewer or smaller frames, or PNG frames"
         )
     source, geometry = _store_or_file(a.store)
+    if times is not None and getattr(source, "ndim", 0) == 4:
+        # The whole range before the first frame, not at the step that falls outside it.
+        last = source.shape[0] - 1
+        if times[0] < 0 or times[-1] > last:
+            raise ValueError(
+                f"--t {times[0]:g}:{times[-1]:g} reaches outside the store's time steps 0..{last}"
+            )
     t0 = time.perf_counter()
-    r = Renderer(source, t=a.t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, **geometry)
+
+    def prepare(t: float | None) -> Renderer:
+        return Renderer(source, t=t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, **geometry)
+
+    r = prepare(times[0] if times is not None else a.t)
     prep = time.perf_counter() - t0
     tf = _transfer_function(a.tf) if a.tf else None
     opts: dict[str, Any] = {
@@ -494,7 +531,10 @@ def cmd_render(a: argparse.Namespace) -> int:
     }
     gif: list[Any] = []
     for i in range(frames):
-        az = a.azimuth + 360.0 * i / frames
+        az = a.azimuth + (360.0 * i / frames if times is None else 0.0)
+        if times is not None and i > 0:
+            # The next time step: its volume (the store's value range, so colours hold still).
+            r = prepare(times[i])
         cam = r.camera(azimuth=az, elevation=a.elevation, zoom=a.zoom, projection=a.projection)
         img, st = r.render(cam, tf, return_stats=True, **opts)
         if animate:
@@ -504,8 +544,9 @@ def cmd_render(a: argparse.Namespace) -> int:
             path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")
             save_image(img, path)
             name = str(path)
+        when = f"t {times[i]:g} " if times is not None else ""
         print(
-            f"{name}: {img.shape[1]}x{img.shape[0]} azimuth {az:g} elevation {a.elevation:g} in "
+            f"{name}: {img.shape[1]}x{img.shape[0]} {when}azimuth {az:g} elevation {a.elevation:g} in "
             f"{st.frame_secs * 1e3:.1f} ms ({st.kernel}, {st.mode}, k={st.k}, {st.threads} threads, "
             f"{st.num_samples / 1e6:.2f} M samples)"
         )
@@ -697,7 +738,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--tf", help="preset:NAME (or NAME) or a transfer-function JSON file (default preset:ramp)"
     )
     g = rd.add_mutually_exclusive_group()
-    g.add_argument("--t", type=float, help="time step of a 4-D store (fractional interpolates)")
+    g.add_argument(
+        "--t",
+        type=_t_arg,
+        help="time step of a 4-D store (fractional interpolates), or START:STOP[:STEP] for one "
+        "frame per time (STOP included; default step 1) with a fixed camera",
+    )
     g.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. x=100")
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
     rd.add_argument("--orbit", type=int, help="render N frames over a full turn")

@@ -652,6 +652,41 @@ def test_cli_render_orbit_as_animated_gif(
     assert "would hold 2.0 GiB until the GIF is written" in capsys.readouterr().err
 
 
+def test_cli_render_time_series_animation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from PIL import Image, ImageSequence
+
+    from voxcast.cli import main
+
+    field = np.stack([np.roll(blobs(24), 3 * t, axis=2) for t in range(4)])
+    store = voxcast.convert(field, tmp_path / "f.zarr", progress=False)
+    TF.save(tmp_path / "tf.json")
+    base = ["render", str(store.path), "--size", "32", "--tf", str(tmp_path / "tf.json")]
+    gif = tmp_path / "t.gif"
+    assert main([*base, "-o", str(gif), "--t", "0:2:0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "frame 5/5" in out and "t 1.5 azimuth 30" in out
+    with Image.open(gif) as im:
+        frames = [np.asarray(f.convert("RGB"), dtype=np.int16) for f in ImageSequence.Iterator(im)]
+    assert len(frames) == 5
+    # Frame i is the (fractional) time step t_i from the same camera.
+    for i, t in enumerate((0, 0.5, 1, 1.5, 2)):
+        png = tmp_path / "one.png"
+        assert main([*base, "-o", str(png), "--t", str(t)]) == 0
+        rgba = np.asarray(Image.open(png), dtype=np.float64)
+        want = rgba[..., :3] * rgba[..., 3:] / 255.0
+        assert np.abs(frames[i] - want).mean() < 3.0
+    assert np.abs(frames[0] - frames[4]).max() > 40  # the field moves
+    capsys.readouterr()
+    assert main([*base, "-o", str(gif), "--t", "0:3", "--orbit", "4"]) == 1
+    assert "leave out --orbit" in capsys.readouterr().err
+    assert main([*base, "-o", str(gif), "--t", "1:7"]) == 1
+    assert "reaches outside the store's time steps 0..3" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*base, "-o", str(gif), "--t", "2:1"])
+
+
 def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from PIL import Image
 
