@@ -311,9 +311,11 @@ def cmd_slice(a: argparse.Namespace) -> int:
             f"a PNG needs a 2-D section, but {store.dims[j]}={a.at:g} of this {store.ndim}-D "
             f"store is {store.ndim - len(fixed)}-D: {hint}"
         )
-    data = store.slice(a.axis, a.at, resolution=a.resolution, t=a.t)
     step = 2 if a.resolution == "half" else 1
     spacing = tuple(s * step for i, s in enumerate(store.spacing) if i not in fixed)
+    if isinstance(a.t, list):
+        return _slice_series(a, store, j, a.t, spacing)
+    data = store.slice(a.axis, a.at, resolution=a.resolution, t=a.t)
     save_slice(
         data,
         a.output,
@@ -339,6 +341,71 @@ def cmd_slice(a: argparse.Namespace) -> int:
         f"{head}{io.elapsed_secs * 1e3:.2f} ms, read {format_bytes(io.bytes_read)} in "
         f"{io.requests} requests (effectiveness {io.effectiveness:.2f}, contiguity "
         f"{io.contiguity:.3g})"
+    )
+    return 0
+
+
+#: The most memory the sections of a time series may take while they are collected.
+SERIES_MAX_BYTES = 1 << 30
+
+
+def _slice_series(
+    a: argparse.Namespace, store: Any, j: int, times: list[float], spacing: tuple[float, ...]
+) -> int:
+    """``voxcast slice --t START:STOP``: the section at each time, as one animated GIF, PNG
+    frames (one display range for all, so they compare) or one ``.npy``/``.tif`` stack."""
+    import numpy as np
+
+    from .imaging import gif_frame, save_animation, save_slice, slice_image, window_to_range
+
+    last = store.shape[0] - 1
+    if times[0] < 0 or times[-1] > last:
+        raise ValueError(
+            f"--t {times[0]:g}:{times[-1]:g} reaches outside the store's time steps 0..{last}"
+        )
+    out = Path(a.output)
+    suffix = out.suffix.lower()
+    if suffix not in (".gif", ".png", ".npy", ".tif", ".tiff"):
+        raise ValueError(f"{out}: output must end in .gif, .png, .npy or .tif")
+    fixed_axes = {0, j}
+    plane = [n for i, n in enumerate(store.shape) if i not in fixed_axes]
+    if a.resolution == "half":
+        plane = [n // 2 if n > 1 else n for n in plane]
+    need = len(times) * int(np.prod(plane)) * 4
+    if need > SERIES_MAX_BYTES:
+        raise ValueError(
+            f"{out}: {len(times)} sections of {'x'.join(map(str, plane))} would hold "
+            f"{format_bytes(need)} while collected (at most {format_bytes(SERIES_MAX_BYTES)}); "
+            "take fewer times"
+        )
+    sections = [store.slice(a.axis, a.at, resolution=a.resolution, t=t) for t in times]
+    stack = np.stack(sections)
+    if suffix in (".npy", ".tif", ".tiff"):
+        save_slice(stack, out, pixel_spacing=(spacing[-2], spacing[-1]))
+        print(f"{out}: {store.dims[j]}={a.at:g} at {len(times)} times, stack {stack.shape}")
+        return 0
+    lo, hi = window_to_range(stack, window=a.window, level=a.level, vmin=a.vmin, vmax=a.vmax)
+    images = [
+        slice_image(
+            sec,
+            cmap=a.cmap,
+            vmin=lo,
+            vmax=hi,
+            pixel_spacing=(spacing[-2], spacing[-1]) if a.aspect == "physical" else None,
+        )
+        for sec in sections
+    ]
+    if suffix == ".gif":
+        save_animation([gif_frame(im) for im in images], out, fps=a.fps)
+        print(f"wrote {out}: {store.dims[j]}={a.at:g} at {len(times)} times, {a.fps:g} fps")
+        return 0
+    from .imaging import save_image
+
+    for i, im in enumerate(images):
+        save_image(im, out.with_name(f"{out.stem}_{i:03d}{out.suffix}"))
+    print(
+        f"wrote {out.stem}_000{out.suffix} .. {out.stem}_{len(images) - 1:03d}{out.suffix}: "
+        f"{store.dims[j]}={a.at:g} at {len(times)} times (display range {lo:g}..{hi:g})"
     )
     return 0
 
@@ -684,9 +751,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--at", required=True, type=_at, help="position; fractional values interpolate")
     s.add_argument(
         "--t",
-        type=_position("--t"),
+        type=_t_arg,
         help="4-D stores: also fix the time axis (a 2-D section at that time; fractional "
-        "values interpolate)",
+        "values interpolate), or START:STOP[:STEP] for the section over time: an animated "
+        ".gif, PNG frames with one display range, or a .npy/.tif stack",
+    )
+    s.add_argument(
+        "--fps", type=float, default=12.0, help="frames per second of a .gif (default 12)"
     )
     s.add_argument("--resolution", default="full", choices=("full", "half"))
     s.add_argument("-o", "--output", required=True, help="out.png, out.tif or out.npy")

@@ -136,7 +136,6 @@ def save_slice(
         raise ValueError(f"a PNG needs a 2-D slice, got shape {data.shape}")
     if suffix in (".tif", ".tiff") and data.ndim not in (2, 3):
         raise ValueError(f"a TIFF needs a 2-D slice or a 3-D stack, got shape {data.shape}")
-    size = physical_size(data.shape, pixel_spacing) if pixel_spacing is not None else None
     tifffile: Any = None
     if suffix in (".tif", ".tiff"):
         try:
@@ -163,21 +162,46 @@ def save_slice(
             f.write(buf.getbuffer())
         else:
             lo, hi = window_to_range(data, window=window, level=level, vmin=vmin, vmax=vmax)
-            rgb = to_rgb(data, cmap=cmap, vmin=lo, vmax=hi)
-            if size is not None and size != rgb.shape[:2]:
-                # Nearest sample along each axis: row i of the image shows data row
-                # floor((i + 0.5) · n / rows), so each sample spans its physical extent.
-                rows = ((np.arange(size[0]) + 0.5) * rgb.shape[0] / size[0]).astype(np.intp)
-                cols = ((np.arange(size[1]) + 0.5) * rgb.shape[1] / size[1]).astype(np.intp)
-                rgb = rgb[rows[:, None], cols[None, :]]
-            longest = max(rgb.shape[0], rgb.shape[1], 1)
-            up = rgb
-            if min_pixels > longest:
-                f_up = -(-min_pixels // longest)
-                up = np.repeat(np.repeat(rgb, f_up, axis=0), f_up, axis=1)
-            Image.fromarray(up[::-1] if flip_vertical else up).save(f, format="PNG")
+            rgb = slice_image(
+                data,
+                cmap=cmap,
+                vmin=lo,
+                vmax=hi,
+                pixel_spacing=pixel_spacing,
+                flip_vertical=flip_vertical,
+                min_pixels=min_pixels,
+            )
+            Image.fromarray(rgb).save(f, format="PNG")
 
     return _write_atomic(p, write)
+
+
+def slice_image(
+    data: np.ndarray,
+    *,
+    cmap: str,
+    vmin: float,
+    vmax: float,
+    pixel_spacing: tuple[float, float] | None = None,
+    flip_vertical: bool = True,
+    min_pixels: int = 0,
+) -> np.ndarray:
+    """The ``(h, w, 3)`` uint8 image :func:`save_slice` writes as PNG for a 2-D slice and a
+    display range: colormapped, in physical aspect with ``pixel_spacing``, enlarged by whole
+    pixels to ``min_pixels``, row 0 at the bottom unless ``flip_vertical`` is False."""
+    rgb = to_rgb(data, cmap=cmap, vmin=vmin, vmax=vmax)
+    size = physical_size(data.shape, pixel_spacing) if pixel_spacing is not None else None
+    if size is not None and size != rgb.shape[:2]:
+        # Nearest sample along each axis: row i of the image shows data row
+        # floor((i + 0.5) · n / rows), so each sample spans its physical extent.
+        rows = ((np.arange(size[0]) + 0.5) * rgb.shape[0] / size[0]).astype(np.intp)
+        cols = ((np.arange(size[1]) + 0.5) * rgb.shape[1] / size[1]).astype(np.intp)
+        rgb = rgb[rows[:, None], cols[None, :]]
+    longest = max(rgb.shape[0], rgb.shape[1], 1)
+    if min_pixels > longest:
+        f_up = -(-min_pixels // longest)
+        rgb = np.repeat(np.repeat(rgb, f_up, axis=0), f_up, axis=1)
+    return np.ascontiguousarray(rgb[::-1] if flip_vertical else rgb)
 
 
 def render_mesh_preview(

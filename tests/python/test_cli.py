@@ -97,6 +97,59 @@ def test_sections_of_a_4d_store_as_png_and_tiff(npy: Path, tmp_path: Path) -> No
     assert not (tmp_path / "bad.png").exists()
 
 
+def test_a_section_over_time(tmp_path: Path) -> None:
+    from PIL import Image
+
+    t, _, y, x = np.mgrid[0:5, 0:4, 0:6, 0:7].astype(np.float32)
+    field = 10.0 * t + y + 0.1 * x  # brighter with time
+    np.save(tmp_path / "f.npy", field)
+    store = tmp_path / "f.zarr"
+    run("convert", str(tmp_path / "f.npy"), str(store), "--no-progress")
+    times = [0.0, 1.5, 3.0, 4.0]
+    # A stack of sections: the bilinear section at each time.
+    run(
+        "slice",
+        str(store),
+        "--axis",
+        "z",
+        "--at",
+        "2.5",
+        "--t",
+        "0:4:1.5",
+        "-o",
+        str(tmp_path / "s.npy"),
+    )
+    np.testing.assert_allclose(
+        np.load(tmp_path / "s.npy"), [10.0 * ti + y[0, 0] + 0.1 * x[0, 0] for ti in times[:3]]
+    )
+    # Frames share one display range, so later (brighter) times look brighter.
+    out = run(
+        "slice", str(store), "--axis", "z", "--at", "1", "--t", "0:4", "-o", str(tmp_path / "p.png")
+    )
+    assert "display range" in out.stdout
+    means = [np.asarray(Image.open(tmp_path / f"p_{i:03d}.png")).mean() for i in range(5)]
+    assert means == sorted(means) and means[-1] > means[0] + 100
+    run(
+        "slice", str(store), "--axis", "x", "--at", "3", "--t", "1:3", "-o", str(tmp_path / "a.gif")
+    )
+    with Image.open(tmp_path / "a.gif") as im:
+        assert im.n_frames == 3
+    bad = run(
+        "slice",
+        str(store),
+        "--axis",
+        "z",
+        "--at",
+        "1",
+        "--t",
+        "2:6",
+        "-o",
+        str(tmp_path / "b.gif"),
+        check=False,
+    )
+    assert bad.returncode == 1 and "reaches outside the store's time steps 0..4" in bad.stderr
+
+
 def test_info_describes_a_file_before_it_is_converted(npy: Path, tmp_path: Path) -> None:
     import nibabel as nib
 
