@@ -358,11 +358,7 @@ def _slice_series(
 
     from .imaging import gif_frame, save_animation, save_slice, slice_image, window_to_range
 
-    last = store.shape[0] - 1
-    if times[0] < 0 or times[-1] > last:
-        raise ValueError(
-            f"--t {times[0]:g}:{times[-1]:g} reaches outside the store's time steps 0..{last}"
-        )
+    _check_times(times, store.shape[0])
     out = Path(a.output)
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".png", ".npy", ".tif", ".tiff"):
@@ -408,6 +404,14 @@ def _slice_series(
         f"{store.dims[j]}={a.at:g} at {len(times)} times (display range {lo:g}..{hi:g})"
     )
     return 0
+
+
+def _check_times(times: list[float], steps: int) -> None:
+    """A ``--t START:STOP`` range checked whole, before the first frame is made."""
+    if times[0] < 0 or times[-1] > steps - 1:
+        raise ValueError(
+            f"--t {times[0]:g}:{times[-1]:g} reaches outside the store's time steps 0..{steps - 1}"
+        )
 
 
 def _t_arg(text: str) -> float | list[float]:
@@ -574,12 +578,7 @@ def cmd_render(a: argparse.Namespace) -> int:
         )
     source, geometry = _store_or_file(a.store)
     if times is not None and getattr(source, "ndim", 0) == 4:
-        # The whole range before the first frame, not at the step that falls outside it.
-        last = source.shape[0] - 1
-        if times[0] < 0 or times[-1] > last:
-            raise ValueError(
-                f"--t {times[0]:g}:{times[-1]:g} reaches outside the store's time steps 0..{last}"
-            )
+        _check_times(times, source.shape[0])
     t0 = time.perf_counter()
 
     def prepare(t: float | None) -> Renderer:
