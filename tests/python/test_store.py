@@ -199,6 +199,39 @@ def test_sections_of_4d_stores_at_a_time(tmp_path: Path, layout: str) -> None:
     assert io is not None and io.payload_bytes == 2 * 7 * 9
 
 
+@settings(
+    max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_random_sections_at_random_times(
+    tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
+) -> None:
+    """Any layout, dtype and k: the section of a spatial axis at a (fractional) position and
+    time equals the bilinear reference, full and half resolution."""
+    shape = tuple(data.draw(st.lists(st.integers(2, 9), min_size=4, max_size=4), label="shape"))
+    dtype = data.draw(st.sampled_from(DTYPES), label="dtype")
+    layout = data.draw(st.sampled_from(list(voxcast.LAYOUTS)), label="layout")
+    k = data.draw(st.integers(2, 3), label="k")
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    arr = _random_field(rng, shape, dtype)
+    store = voxcast.convert(
+        arr, tmp_path_factory.mktemp("sec") / "s.zarr", layout=layout, k=k, progress=False
+    )
+    j = data.draw(st.integers(1, 3), label="axis")
+    quarter = st.integers(0, 4 * (shape[j] - 1)).map(lambda q: q / 4)
+    at = data.draw(quarter, label="at")
+    t = data.draw(st.integers(0, 4 * (shape[0] - 1)).map(lambda q: q / 4), label="t")
+    want = _bilinear_section(arr.astype(np.float64), j, at, t)
+    got = store.slice(j, at, t=t)
+    # float32 interpolation: a few units in the last place of the largest value.
+    tol = 4e-7 * max(1.0, float(np.abs(arr.astype(np.float64)).max()))
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=tol)
+    if float(at).is_integer() and float(t).is_integer():
+        assert got.dtype == arr.dtype
+    half = store.slice(j, at, t=t, resolution="half")
+    np.testing.assert_allclose(half, want[1::2, 1::2], rtol=1e-6, atol=tol)
+
+
 def test_section_errors(tmp_path: Path, stores3: dict[str, voxcast.Store]) -> None:
     arr = np.zeros((3, 4, 5, 6), dtype=np.float32)
     store = voxcast.convert(arr, tmp_path / "e.zarr", progress=False)
