@@ -80,7 +80,7 @@ def _render_section(
 ) -> list[str]:
     """Renders the brain from three sides, a fractional time step and a cut of the 4-D field, and
     one out-of-core frame; returns the report lines."""
-    from .imaging import save_image
+    from .imaging import gif_frame, save_animation, save_image
     from .rendering import Camera, Renderer, TransferFunction
 
     size = (128, 128) if quick else (512, 512)
@@ -143,6 +143,22 @@ def _render_section(
         tf4,
         f"field4d-x{shape[3] // 2}",
         f"4-D field, cut x={shape[3] // 2} (t, z, y)",
+    )
+    # The field over its time steps, from one camera (`voxcast render --t 0:N -o x.gif`): each
+    # step read and prepared, colours over the store's value range.
+    t0 = time.perf_counter()
+    gif = []
+    for step in range(shape[0]):
+        rs = Renderer(field, t=step)
+        img = rs.render(
+            rs.camera(azimuth=35, elevation=25), tf4, size=size, background=(0, 0, 0, 1)
+        )
+        gif.append(gif_frame(img))
+    path = save_animation(gif, out / "render-field4d-evolve.gif", fps=6)
+    rows.append(
+        f"  {'4-D field over its ' + str(shape[0]) + ' time steps':<34} "
+        f"{(time.perf_counter() - t0) * 1e3 / shape[0]:7.1f} ms a step (read, prepare, render) "
+        f"→ {path.name}"
     )
     if frames:
         from .imaging import save_image as _save
@@ -250,6 +266,7 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         print(r)
     print()
     print(
-        f"PNGs in {out}/ ; stores in {stores_dir}/ (try: voxcast info {stores_dir}/field4d-component.zarr)"
+        f"PNGs and a GIF in {out}/ ; stores in {stores_dir}/ (try: voxcast info "
+        f"{stores_dir}/field4d-component.zarr)"
     )
     return 0

@@ -282,6 +282,9 @@ def test_demo_quick(tmp_path: Path) -> None:
     assert len(list((tmp_path / "demo").glob("*.glb"))) == 2
     pngs = sorted((tmp_path / "demo").glob("*.png"))
     assert len(pngs) >= 6
+    # The 4-D field over its time steps: one frame per step (8 in the quick demo).
+    with Image.open(tmp_path / "demo" / "render-field4d-evolve.gif") as gif:
+        assert gif.n_frames == 8
 
 
 def test_iso_command(npy: Path, tmp_path: Path) -> None:
