@@ -129,44 +129,56 @@ def _index_info(store: Any, kind: str) -> dict[str, Any]:
     }
 
 
+def _open_input(path: str) -> Any | None:
+    """The source `voxcast convert` would read at ``path``, or None where the store reader is
+    the one to ask (and to name what is wrong): a voxcast store, anything holding a
+    ``zarr.json``, a path that does not exist, and a directory with no readable input in it
+    (an interrupted conversion, say). A recognised input's own errors (several DICOM series, a
+    missing ``dataset=``) are raised."""
+    from .sources import _TIFF_SUFFIXES, _kind_of, open_source
+
+    p = Path(path)
+    if not p.exists() or (p / "zarr.json").exists():
+        return None
+    try:
+        kind = _kind_of(str(p), False)
+    except ValueError:
+        return None
+    if kind == "voxcast":
+        return None
+    if kind == "tiffdir" and not any(
+        name.lower().endswith(_TIFF_SUFFIXES) for name in os.listdir(p)
+    ):
+        return None
+    return open_source(path)
+
+
 def _open_store(path: str, command: str) -> Any:
     """The voxcast store at ``path``; for any other input `voxcast convert` reads, a one-line
     error that says so and how to convert it (instead of the store reader's complaint about
     missing store metadata)."""
     import voxcast
 
-    from .sources import zarr_node_kind
-
-    p = Path(path)
-    if p.exists() and zarr_node_kind(p) != "voxcast" and not (p / "zarr.json").exists():
-        try:
-            from .sources import open_source
-
-            with open_source(path) as src:
-                what = f"{src.name}, shape {src.shape} {src.dtype}"
-        except Exception:
-            what = None
-        if what is not None:
-            raise ValueError(
-                f"{path}: not a voxcast store but {what}; `voxcast {command}` reads stores: "
-                f"convert it first (voxcast convert {path} STORE.zarr)"
-            )
+    src = _open_input(path)
+    if src is not None:
+        with src:
+            what = f"{src.name}, shape {src.shape} {src.dtype}"
+        raise ValueError(
+            f"{path}: not a voxcast store but {what}; `voxcast {command}` reads stores: "
+            f"convert it first (voxcast convert {path} STORE.zarr)"
+        )
     return voxcast.open(path)
 
 
 def _source_info(path: str) -> dict[str, Any] | None:
     """What `voxcast convert` would read from ``path`` (metadata only), or None for a store
     or a path nothing reads."""
-    from .sources import open_source, zarr_node_kind
+    from .store import _default_dims
 
     p = Path(path)
-    if not p.exists() or zarr_node_kind(p) == "voxcast" or (p / "zarr.json").is_file():
+    src = _open_input(path)
+    if src is None:
         return None
-    try:
-        src = open_source(path)
-    except (ValueError, TypeError):
-        return None
-    from .store import _default_dims
 
     with src:
         nd = src.ndim
@@ -275,17 +287,8 @@ def _store_or_field(path: str) -> Any:
     """The voxcast store at ``path``, or a file convert reads as a :class:`_FileField`."""
     import voxcast
 
-    from .sources import open_source, zarr_node_kind
-
-    p = Path(path)
-    if p.exists() and zarr_node_kind(p) != "voxcast" and not (p / "zarr.json").exists():
-        try:
-            src = open_source(path)
-        except (ValueError, TypeError):
-            src = None
-        if src is not None:
-            return _FileField(src)
-    return voxcast.open(path)
+    src = _open_input(path)
+    return voxcast.open(path) if src is None else _FileField(src)
 
 
 def cmd_slice(a: argparse.Namespace) -> int:

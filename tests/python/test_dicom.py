@@ -166,7 +166,9 @@ def test_reoriented_series_are_placed_by_their_headers(
     )
 
 
-def test_float_rescale_and_series_choice(tmp_path: Path) -> None:
+def test_float_rescale_and_series_choice(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     stored = np.random.default_rng(7).integers(0, 60000, size=(4, 6, 5), dtype=np.uint16)
     write_series(tmp_path / "d" / "a", stored, slope=0.25, intercept=-10.5, bits_stored=16)
     write_series(tmp_path / "d" / "b", stored[:3] % 4096, series_number=7)
@@ -181,6 +183,15 @@ def test_float_rescale_and_series_choice(tmp_path: Path) -> None:
     np.testing.assert_array_equal(seven.read(), (stored[:3] % 4096).astype(np.int16) - 1024)
     with pytest.raises(ValueError, match="no series matches '9'"):
         voxcast.convert(tmp_path / "d", tmp_path / "9.zarr", dataset="9", progress=False)
+    # The command line says the same of the folder (not that it lacks store metadata).
+    from voxcast.cli import main
+
+    capsys.readouterr()
+    slice_args = ["--axis", "z", "--at", "0", "-o", str(tmp_path / "s.npy")]
+    for args in (["info", str(tmp_path / "d")], ["slice", str(tmp_path / "d"), *slice_args]):
+        assert main(args) == 1
+        err = capsys.readouterr().err
+        assert "holds 2 series" in err and err.count("\n") == 1
 
 
 def test_localizers_in_the_series_are_left_out(tmp_path: Path) -> None:
