@@ -129,16 +129,21 @@ def _index_info(store: Any, kind: str) -> dict[str, Any]:
     }
 
 
-def _open_input(path: str) -> Any | None:
+def _open_input(path: str, dataset: str | None = None) -> Any | None:
     """The source `voxcast convert` would read at ``path``, or None where the store reader is
     the one to ask (and to name what is wrong): a voxcast store, anything holding a
     ``zarr.json``, a path that does not exist, and a directory with no readable input in it
     (an interrupted conversion, say). A recognised input's own errors (several DICOM series, a
-    missing ``dataset=``) are raised."""
-    from .sources import _TIFF_SUFFIXES, _kind_of, open_source
+    missing ``dataset=``) are raised. ``dataset``: an HDF5/Zarr array's path or a DICOM
+    series, as for `voxcast convert --dataset`."""
+    from .sources import _TIFF_SUFFIXES, _kind_of, open_source, zarr_node_kind
 
     p = Path(path)
-    if not p.exists() or (p / "zarr.json").exists():
+    if not p.exists():
+        return None
+    if (p / "zarr.json").exists():
+        if dataset is not None and zarr_node_kind(p) == "voxcast":
+            raise ValueError(f"{path}: --dataset applies to files convert reads, not to stores")
         return None
     try:
         kind = _kind_of(str(p), False)
@@ -150,7 +155,7 @@ def _open_input(path: str) -> Any | None:
         name.lower().endswith(_TIFF_SUFFIXES) for name in os.listdir(p)
     ):
         return None
-    return open_source(path)
+    return open_source(path, dataset=dataset)
 
 
 def _open_store(path: str, command: str) -> Any:
@@ -170,13 +175,13 @@ def _open_store(path: str, command: str) -> Any:
     return voxcast.open(path)
 
 
-def _source_info(path: str) -> dict[str, Any] | None:
+def _source_info(path: str, dataset: str | None = None) -> dict[str, Any] | None:
     """What `voxcast convert` would read from ``path`` (metadata only), or None for a store
     or a path nothing reads."""
     from .store import _default_dims
 
     p = Path(path)
-    src = _open_input(path)
+    src = _open_input(path, dataset)
     if src is None:
         return None
 
@@ -199,7 +204,7 @@ def _source_info(path: str) -> dict[str, Any] | None:
 def cmd_info(a: argparse.Namespace) -> int:
     import voxcast
 
-    src = _source_info(a.store)
+    src = _source_info(a.store, a.dataset)
     if src is not None:
         # A file `voxcast convert` reads: what the store would hold, without converting.
         if a.json:
@@ -283,11 +288,11 @@ class _FileField:
         )
 
 
-def _store_or_field(path: str) -> Any:
+def _store_or_field(path: str, dataset: str | None = None) -> Any:
     """The voxcast store at ``path``, or a file convert reads as a :class:`_FileField`."""
     import voxcast
 
-    src = _open_input(path)
+    src = _open_input(path, dataset)
     return voxcast.open(path) if src is None else _FileField(src)
 
 
@@ -296,7 +301,7 @@ def cmd_slice(a: argparse.Namespace) -> int:
 
     from .imaging import save_slice
 
-    store = _store_or_field(a.store)
+    store = _store_or_field(a.store, a.dataset)
     t0 = time.perf_counter()
     j = store.axis_index(a.axis)
     if a.t is not None and store.ndim != 4:
@@ -470,7 +475,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
 
     import voxcast
 
-    source, geometry = _store_or_file(a.store)
+    source, geometry = _store_or_file(a.store, a.dataset)
     cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     if not isinstance(source, voxcast.Store):
         # A file: the in-memory marching cubes at the file's spacing and origin.
@@ -527,7 +532,7 @@ def _transfer_function(text: str) -> Any:
     return TransferFunction.load(text)
 
 
-def _store_or_file(path: str) -> tuple[Any, dict[str, Any]]:
+def _store_or_file(path: str, dataset: str | None = None) -> tuple[Any, dict[str, Any]]:
     """A voxcast store, or any input `voxcast convert` reads (loaded into memory), with the
     geometry the file records (spacing, origin: the store carries its own)."""
     import voxcast
@@ -536,10 +541,12 @@ def _store_or_file(path: str) -> tuple[Any, dict[str, Any]]:
 
     p = Path(path)
     if zarr_node_kind(p) == "voxcast":
+        if dataset is not None:
+            raise ValueError(f"{path}: --dataset applies to files convert reads, not to stores")
         return voxcast.open(p), {}
     if not p.exists():
         raise FileNotFoundError(f"{path}: no such store or file")
-    with open_source(path) as src:
+    with open_source(path, dataset=dataset) as src:
         if src.ndim != 3:
             raise ValueError(
                 f"{src.name}: has shape {src.shape}; a {src.ndim}-D file renders after "
@@ -579,7 +586,7 @@ def cmd_render(a: argparse.Namespace) -> int:
             f"{format_bytes(gif_bytes)} until the GIF is written (at most "
             f"{format_bytes(GIF_MAX_BYTES)}); render fewer or smaller frames, or PNG frames"
         )
-    source, geometry = _store_or_file(a.store)
+    source, geometry = _store_or_file(a.store, a.dataset)
     if times is not None and getattr(source, "ndim", 0) == 4:
         _check_times(times, source.shape[0])
     t0 = time.perf_counter()
@@ -745,6 +752,10 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="describe a store")
     i.add_argument("store")
     i.add_argument("--json", action="store_true")
+    i.add_argument(
+        "--dataset",
+        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+    )
     i.set_defaults(fn=cmd_info)
 
     s = sub.add_parser("slice", help="write an axis-aligned slice as PNG, TIFF or .npy")
@@ -762,6 +773,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--fps", type=float, default=12.0, help="frames per second of a .gif (default 12)"
     )
     s.add_argument("--resolution", default="full", choices=("full", "half"))
+    s.add_argument(
+        "--dataset",
+        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+    )
     s.add_argument("-o", "--output", required=True, help="out.png, out.tif or out.npy")
     s.add_argument(
         "--aspect",
@@ -785,6 +800,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     iso.add_argument("store", help="a voxcast store, or a file (read into memory)")
     iso.add_argument("--level", required=True, type=float, help="isovalue in data units")
+    iso.add_argument(
+        "--dataset",
+        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+    )
     iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
     iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj, .vtp or .stl")
     iso.add_argument(
@@ -819,6 +838,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. x=100")
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
+    rd.add_argument(
+        "--dataset",
+        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+    )
     rd.add_argument("--orbit", type=int, help="render N frames over a full turn")
     rd.add_argument(
         "--fps", type=float, default=12.0, help="frames per second of a .gif (default 12)"

@@ -192,6 +192,20 @@ def test_float_rescale_and_series_choice(
         assert main(args) == 1
         err = capsys.readouterr().err
         assert "holds 2 series" in err and err.count("\n") == 1
+    # --dataset picks the series there too, for info, slice, render and iso alike.
+    assert main(["info", str(tmp_path / "d"), "--dataset", "7", "--json"]) == 0
+    assert '"shape": [\n    3,' in capsys.readouterr().out
+    assert main(["slice", str(tmp_path / "d"), "--dataset", "7", *slice_args]) == 0
+    np.testing.assert_array_equal(
+        np.load(tmp_path / "s.npy"), (stored[0] % 4096).astype(int) - 1024
+    )
+    png = str(tmp_path / "r.png")
+    assert main(["render", str(tmp_path / "d"), "--dataset", "3", "-o", png, "--size", "16"]) == 0
+    ply = str(tmp_path / "m.ply")
+    assert main(["iso", str(tmp_path / "d"), "--dataset", "7", "--level", "0", "-o", ply]) == 0
+    capsys.readouterr()
+    assert main(["info", str(tmp_path / "7.zarr"), "--dataset", "7"]) == 1
+    assert "--dataset applies to files" in capsys.readouterr().err
 
 
 def test_localizers_in_the_series_are_left_out(tmp_path: Path) -> None:
