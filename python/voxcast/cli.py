@@ -131,9 +131,9 @@ def _index_info(store: Any, kind: str) -> dict[str, Any]:
 
 def _open_input(path: str, dataset: str | None = None) -> Any | None:
     """The source `voxcast convert` would read at ``path``, or None where the store reader is
-    the one to ask (and to name what is wrong): a voxcast store, anything holding a
-    ``zarr.json``, a path that does not exist, and a directory with no readable input in it
-    (an interrupted conversion, say). A recognised input's own errors (several DICOM series, a
+    the one to ask (and to name what is wrong): a voxcast store, an unreadable ``zarr.json``,
+    a path that does not exist, and a directory with no readable input in it (an interrupted
+    conversion, say). A recognised input's own errors (several DICOM series, a
     missing ``dataset=``) are raised. ``dataset``: an HDF5/Zarr array's path or a DICOM
     series, as for `voxcast convert --dataset`."""
     from .sources import _TIFF_SUFFIXES, _kind_of, open_source, zarr_node_kind
@@ -141,10 +141,13 @@ def _open_input(path: str, dataset: str | None = None) -> Any | None:
     p = Path(path)
     if not p.exists():
         return None
-    if (p / "zarr.json").exists():
-        if dataset is not None and zarr_node_kind(p) == "voxcast":
+    node = zarr_node_kind(p)
+    if node == "voxcast":
+        if dataset is not None:
             raise ValueError(f"{path}: --dataset applies to files convert reads, not to stores")
         return None
+    if node is None and (p / "zarr.json").exists():
+        return None  # unreadable metadata: the store reader says what is wrong with it
     try:
         kind = _kind_of(str(p), False)
     except ValueError:
@@ -537,16 +540,12 @@ def _store_or_file(path: str, dataset: str | None = None) -> tuple[Any, dict[str
     geometry the file records (spacing, origin: the store carries its own)."""
     import voxcast
 
-    from .sources import open_source, zarr_node_kind
-
-    p = Path(path)
-    if zarr_node_kind(p) == "voxcast":
-        if dataset is not None:
-            raise ValueError(f"{path}: --dataset applies to files convert reads, not to stores")
-        return voxcast.open(p), {}
-    if not p.exists():
+    if not Path(path).exists():
         raise FileNotFoundError(f"{path}: no such store or file")
-    with open_source(path, dataset=dataset) as src:
+    src = _open_input(path, dataset)
+    if src is None:
+        return voxcast.open(path), {}
+    with src:
         if src.ndim != 3:
             raise ValueError(
                 f"{src.name}: has shape {src.shape}; a {src.ndim}-D file renders after "
@@ -696,6 +695,10 @@ def cmd_bench(a: argparse.Namespace, rest: list[str]) -> int:
     raise ValueError(f"unknown benchmark {a.which!r}")
 
 
+#: `--dataset` of the commands that also read files.
+DATASET_HELP = "a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .convert import LAYOUTS
 
@@ -754,7 +757,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true")
     i.add_argument(
         "--dataset",
-        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+        help=DATASET_HELP,
     )
     i.set_defaults(fn=cmd_info)
 
@@ -775,7 +778,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resolution", default="full", choices=("full", "half"))
     s.add_argument(
         "--dataset",
-        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+        help=DATASET_HELP,
     )
     s.add_argument("-o", "--output", required=True, help="out.png, out.tif or out.npy")
     s.add_argument(
@@ -802,7 +805,7 @@ def build_parser() -> argparse.ArgumentParser:
     iso.add_argument("--level", required=True, type=float, help="isovalue in data units")
     iso.add_argument(
         "--dataset",
-        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+        help=DATASET_HELP,
     )
     iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
     iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj, .vtp or .stl")
@@ -840,7 +843,7 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
     rd.add_argument(
         "--dataset",
-        help="a file's HDF5/Zarr array path or DICOM series (number or UID), as for convert",
+        help=DATASET_HELP,
     )
     rd.add_argument("--orbit", type=int, help="render N frames over a full turn")
     rd.add_argument(

@@ -1476,25 +1476,16 @@ def _is_dicom_file(path: str) -> bool:
         return False
 
 
-def _has_dicom(path: str) -> bool:
-    """Whether a DICOM file lies anywhere under directory ``path`` (stops at the first)."""
-    for root, _dirs, files in os.walk(path):
-        if any(_is_dicom_file(os.path.join(root, f)) for f in files):
-            return True
-    return False
-
-
-def _dicom_files(path: str) -> list[str]:
+def _dicom_files(path: str) -> Iterator[str]:
     """The DICOM files under ``path`` (a directory, searched recursively, as scanners and PACS
-    export studies in nested folders), in name order."""
-    found: list[str] = []
+    export studies in nested folders), in name order, found lazily (so the first answers
+    whether there is one)."""
     for root, dirs, files in os.walk(path):
         dirs.sort(key=_natural_key)
         for f in sorted(files, key=_natural_key):
             full = os.path.join(root, f)
             if _is_dicom_file(full):
-                found.append(full)
-    return found
+                yield full
 
 
 class _DicomSlice:
@@ -1670,7 +1661,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
     pixels = _import("pydicom.pixels", "pydicom", "DICOM series")
     where = os.path.dirname(os.path.abspath(path)) if os.path.isfile(path) else path
     name = f"DICOM series in {where}"
-    files = _dicom_files(where)
+    files = list(_dicom_files(where))
     if not files:
         raise ValueError(f"{where}: no DICOM files (none starts with the DICM marker)")
     slices: list[_DicomSlice] = []
@@ -1692,6 +1683,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
         if own is None:
             raise ValueError(f"{path}: a DICOM file without an image")
         series = own
+    known = "; ".join(_dicom_series_label(g[0], len(g)) for g in by_series.values())
     if series is not None:
         picked = [
             uid
@@ -1699,12 +1691,10 @@ def _open_dicom(path: str, series: str | None) -> Source:
             if series == uid or series == str(group[0].number)
         ]
         if len(picked) != 1:
-            known = "; ".join(_dicom_series_label(g[0], len(g)) for g in by_series.values())
             what = "no" if not picked else "more than one"
             raise ValueError(f"{name}: {what} series matches {series!r}; it holds {known}")
         group = by_series[picked[0]]
     elif len(by_series) > 1:
-        known = "; ".join(_dicom_series_label(g[0], len(g)) for g in by_series.values())
         raise ValueError(
             f"{name}: holds {len(by_series)} series ({known}); pick one with dataset= "
             "(--dataset), its series number or UID"
@@ -1718,16 +1708,12 @@ def _open_dicom(path: str, series: str | None) -> Source:
         raise ValueError(
             f"{name}: colour images ({first.samples} samples per pixel) are not supported"
         )
+    # One plane (`_main_stack`): the same image size; the pixel type must match as well.
     for sl in group:
-        if (sl.rows, sl.cols, sl.bits, sl.signed) != (
-            first.rows,
-            first.cols,
-            first.bits,
-            first.signed,
-        ):
+        if (sl.bits, sl.signed) != (first.bits, first.signed):
             raise ValueError(
-                f"{name}: {sl.label} is {sl.rows}x{sl.cols} ({sl.bits}-bit), unlike "
-                f"{first.label} ({first.rows}x{first.cols}, {first.bits}-bit)"
+                f"{name}: {sl.label} has {sl.bits}-bit pixels, unlike {first.label} "
+                f"({first.bits}-bit)"
             )
     if (first.bits, first.signed) not in (
         (8, False),
@@ -1749,8 +1735,10 @@ def _open_dicom(path: str, series: str | None) -> Source:
             raise ValueError(f"{name}: its images have different pixel spacings")
         row_dir, col_dir = iop[:3], iop[3:]
         normal = np.cross(row_dir, col_dir)
-        group = sorted(group, key=lambda sl: float(np.dot(sl.position, normal)))
-        where_along = np.array([float(np.dot(sl.position, normal)) for sl in group])
+        along = np.array([float(np.dot(sl.position, normal)) for sl in group])
+        order = np.argsort(along, kind="stable")
+        group = [group[k] for k in order]
+        where_along = along[order]
         if len(group) > 1:
             gaps = np.diff(where_along)
             if np.any(gaps <= 1e-4):
@@ -1871,7 +1859,7 @@ def _kind_of(path: str, raw_params: bool) -> str:
             return "zarr"
         with os.scandir(p) as entries:
             tiffs = any(e.is_file() and e.name.lower().endswith(_TIFF_SUFFIXES) for e in entries)
-        if not tiffs and _has_dicom(path):
+        if not tiffs and next(_dicom_files(path), None) is not None:
             return "dicom"
         return "tiffdir"
     if low.endswith(".npy"):

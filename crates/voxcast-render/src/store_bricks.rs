@@ -225,27 +225,10 @@ impl StoreBricks {
         bytes: &[u8],
         out: &mut [u8],
     ) -> Result<(), RenderError> {
-        let dtype = self.store.dtype();
         let count = size[0] * size[1] * size[2];
-        // The remaining axes keep their store order, so output index i (x fastest) splits into
-        // the part over axes before the fixed one and the part over axes after it; plane p of
-        // the store-order buffer sits between them: i_before · (planes · n_after) + p · n_after
-        // + i_after.
-        let n_after: usize = match self.fixed {
-            Some((a, _)) => (0..3)
-                .filter(|&v| self.axes[v] > a)
-                .map(|v| size[v])
-                .product(),
-            None => count,
-        };
-        let plane_of = |i: usize| -> (usize, usize) {
-            let (before, after) = (i / n_after, i % n_after);
-            let first = before * planes * n_after + after;
-            (first, first + (planes - 1) * n_after)
-        };
-        if planes == 1 && self.range.is_none() {
-            // Integer samples as stored (the common case, and a frame's bricks pass through
-            // here): no detour through f32; the same values as the loop below.
+        let Some((vlo, vhi)) = self.range else {
+            // Integer samples as stored (`open` quantises every fractional position, so here
+            // there is one plane): copied, no detour through f32.
             match (self.kind, self.i16_offset) {
                 (SampleKind::U8, _) => out[..count].copy_from_slice(&bytes[..count]),
                 (SampleKind::U16, offset) => {
@@ -264,41 +247,45 @@ impl StoreBricks {
                 }
             }
             return Ok(());
-        }
+        };
+        // Quantised to 16-bit codes over the value range (floats, interpolated planes).
+        // The remaining axes keep their store order, so output index i (x fastest) splits into
+        // the part over axes before the fixed one and the part over axes after it; plane p of
+        // the store-order buffer sits between them: i_before · (planes · n_after) + p · n_after
+        // + i_after.
+        let n_after: usize = match self.fixed {
+            Some((a, _)) => (0..3)
+                .filter(|&v| self.axes[v] > a)
+                .map(|v| size[v])
+                .product(),
+            None => count,
+        };
+        let plane_of = |i: usize| -> (usize, usize) {
+            let (before, after) = (i / n_after, i % n_after);
+            let first = before * planes * n_after + after;
+            (first, first + (planes - 1) * n_after)
+        };
+        let dtype = self.store.dtype();
         let mut vals: Vec<f32> = Vec::with_capacity(bytes.len() / dtype.size());
         dtype.extend_f32(bytes, &mut vals);
-        // One plane: the buffer's store order is already x fastest over the remaining axes.
-        let plain = planes == 1;
+        let span = if vhi > vlo { vhi - vlo } else { 1.0 };
         for i in 0..count {
-            let (e0, e1) = if plain { (i, i) } else { plane_of(i) };
-            match (self.kind, self.range) {
-                (SampleKind::U8, _) => out[i] = vals[e0] as u8,
-                (SampleKind::U16, None) => {
-                    let c = if self.i16_offset {
-                        (vals[e0] as f64 + 32768.0) as u16
-                    } else {
-                        vals[e0] as u16
-                    };
-                    out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
-                }
-                (SampleKind::U16, Some((vlo, vhi))) => {
-                    let v = if planes == 2 {
-                        // Same arithmetic as the dense path (float32 interpolation).
-                        (((1.0 - w) as f32) * vals[e0] + (w as f32) * vals[e1]) as f64
-                    } else {
-                        vals[e0] as f64
-                    };
-                    if !v.is_finite() {
-                        return Err(RenderError::InvalidData(format!(
-                            "the store holds NaN or infinite values near (x, y, z) = {:?}; rendering needs finite data",
-                            lo
-                        )));
-                    }
-                    let span = if vhi > vlo { vhi - vlo } else { 1.0 };
-                    let c = ((v - vlo) * (65535.0 / span)).round().clamp(0.0, 65535.0) as u16;
-                    out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
-                }
+            let v = if planes == 2 {
+                let (e0, e1) = plane_of(i);
+                // Same arithmetic as the dense path (float32 interpolation).
+                (((1.0 - w) as f32) * vals[e0] + (w as f32) * vals[e1]) as f64
+            } else {
+                // One plane: the buffer's store order is already x fastest.
+                vals[i] as f64
+            };
+            if !v.is_finite() {
+                return Err(RenderError::InvalidData(format!(
+                    "the store holds NaN or infinite values near (x, y, z) = {:?}; rendering needs finite data",
+                    lo
+                )));
             }
+            let c = ((v - vlo) * (65535.0 / span)).round().clamp(0.0, 65535.0) as u16;
+            out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
         }
         Ok(())
     }
