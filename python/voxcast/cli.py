@@ -89,7 +89,9 @@ def cmd_convert(a: argparse.Namespace) -> int:
         index=a.index,
         leaf=a.leaf,
     )
-    print(f"wrote {store.path} ({format_bytes(store.nbytes)}, layout {store.layout})")
+    print(
+        f"wrote {store.path} ({format_bytes(store.nbytes)} {store.dtype}, layout {store.layout})"
+    )
     for kind in store.indexes:
         ix = store.index(kind)
         print(
@@ -197,6 +199,7 @@ def _source_info(path: str, dataset: str | None = None) -> dict[str, Any] | None
             "dims": list(src.dims) if src.dims else list(_default_dims(nd)),
             "shape": list(src.shape),
             "dtype": src.dtype.name,
+            "file_dtype": src.file_dtype.name,
             "nbytes": src.nbytes,
             "spacing": list(src.spacing) if src.spacing else [1.0] * nd,
             "origin": list(src.origin) if src.origin else [0.0] * nd,
@@ -219,7 +222,13 @@ def cmd_info(a: argparse.Namespace) -> int:
         print(
             "  shape      " + "  ".join(f"{d}={n}" for d, n in zip(dims, src["shape"], strict=True))
         )
-        print(f"  dtype      {src['dtype']}   size {format_bytes(src['nbytes'])}")
+        dtype = src["dtype"]
+        if src["file_dtype"] != dtype:
+            wide = src["file_dtype"] in ("int32", "uint32", "int64", "uint64")
+            dtype = f"{src['file_dtype']} (read as {dtype}" + (
+                "; convert stores the smallest integer type holding its range)" if wide else ")"
+            )
+        print(f"  dtype      {dtype}   size {format_bytes(src['nbytes'])}")
         print(
             f"  spacing    {src['spacing']}{'' if rec['spacing'] else ' (not recorded)'}   "
             f"origin {src['origin']}{'' if rec['origin'] else ' (not recorded)'}"
@@ -268,7 +277,8 @@ class _FileField:
         self.src = src
         self.ndim = src.ndim
         self.shape = src.shape
-        self.dtype = src.dtype
+        # Samples keep the file's type (int32 labels stay int32), booleans read as 0/1 uint8.
+        self.dtype = src.dtype if src.file_dtype.kind == "b" else src.file_dtype
         self.dims = tuple(src.dims) if src.dims else _default_dims(src.ndim)
         self.spacing = tuple(src.spacing) if src.spacing else (1.0,) * src.ndim
         self.last_io = None
@@ -280,7 +290,8 @@ class _FileField:
 
     def _read(self, sel: list[tuple[int, int, int]]) -> Any:
         out = self.src.read(tuple(slice(start, stop) for start, stop, _ in sel))
-        return out[tuple(slice(None, None, step) for _, _, step in sel)]
+        # Exact: the values came from self.dtype (read() checked wide integers).
+        return out[tuple(slice(None, None, step) for _, _, step in sel)].astype(self.dtype)
 
     def slice(self, axis: str | int, at: float, *, resolution: str, t: float | None) -> Any:
         from .store import section

@@ -13,6 +13,7 @@ complete: a failed or interrupted conversion never leaves a store that opens as 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -24,7 +25,7 @@ import numpy as np
 from . import _native
 from ._units import parse_bytes
 from .device import load_profile
-from .sources import Source, iter_boxes, open_source
+from .sources import Source, _wide_int, iter_boxes, open_source
 from .store import Store, _default_dims
 from .store import open as open_store
 
@@ -195,6 +196,12 @@ def convert(
     from the entropy analysis, options in ``entropy``, leaves of at most ``max_steps`` steps),
     ``"2n"`` or ``"tbon"``).
 
+    Samples are stored as read (:data:`voxcast.sources.SUPPORTED_DTYPES`), booleans, ``int8``
+    and ``float16`` widened without change (:data:`voxcast.sources.PROMOTED_DTYPES`); 32/64-bit
+    integers (label volumes) are first scanned once for their range and stored as the smallest
+    of uint8, uint16 and int16 that holds it, else as float64, which is exact below 2**53 (a
+    larger value raises ValueError naming it and where it is).
+
     ``index`` (any layout) also builds that isosurface index right after conversion (see
     :meth:`voxcast.Store.build_index`).
 
@@ -248,10 +255,14 @@ def convert(
 
             check_kind(index)
         mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
+        show = sys.stderr.isatty() if progress is None else progress
+        stored = src.dtype
+        if _wide_int(src.file_dtype):
+            stored = _narrowest(src, mem, show)
         writer = _native.NativeWriter(
             dst,
             shape=[int(s) for s in src.shape],
-            dtype=src.dtype.name,
+            dtype=stored.name,
             dims=list(names),
             spacing=list(sp),
             origin=list(org),
@@ -263,7 +274,6 @@ def convert(
         try:
             tile = [int(t) for t in writer.tile_shape]
             boxes = list(iter_boxes(src.shape, tile))
-            show = sys.stderr.isatty() if progress is None else progress
             bar = None
             if show:
                 from tqdm.auto import tqdm
@@ -272,7 +282,8 @@ def convert(
                     total=src.nbytes, unit="B", unit_scale=True, desc=f"convert → {dst.name}"
                 )
             for box in boxes:
-                data = np.ascontiguousarray(src.read(box))
+                # The cast is exact: narrowed integers lie within the stored type's range.
+                data = np.ascontiguousarray(src.read(box), dtype=stored)
                 writer.write_tile([b.start for b in box], data)
                 if bar is not None:
                     bar.update(data.nbytes)
@@ -290,6 +301,40 @@ def convert(
     if index is not None:
         store.build_index(index, progress=progress, entropy=entropy)
     return store
+
+
+def _narrowest(src: Source, memory: int, progress: bool) -> np.dtype:
+    """The smallest of uint8, uint16 and int16 that holds every value of ``src`` (32/64-bit
+    integers, read as float64), else float64: one pass over the source in slabs of at most
+    ``memory / 2`` bytes."""
+    rest = math.prod(src.shape[1:]) * 8
+    box: list[int | None] = [max(1, (memory // 2) // max(rest, 1)), *src.shape[1:]]
+    # A plane larger than the budget is split along the next axes as well.
+    for a in range(1, len(box)):
+        held = math.prod(int(b) for b in box if b is not None) * 8
+        if held <= memory // 2:
+            break
+        over = -(-held // (memory // 2))
+        box[a] = max(1, int(src.shape[a]) // over)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=src.size, unit="", unit_scale=True, desc="scan integer range")
+    lo, hi = math.inf, -math.inf
+    for b in iter_boxes(src.shape, box):
+        part = src.read(b)
+        if part.size:
+            lo, hi = min(lo, float(part.min())), max(hi, float(part.max()))
+        if bar is not None:
+            bar.update(part.size)
+    if bar is not None:
+        bar.close()
+    for dt in ("uint8", "uint16", "int16"):
+        info = np.iinfo(dt)
+        if info.min <= lo and hi <= info.max:
+            return np.dtype(dt)
+    return np.dtype("float64")
 
 
 class _ShapeOnly:

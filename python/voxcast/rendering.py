@@ -795,6 +795,8 @@ def _volume_of(
         raise ValueError(f"a rendered volume needs at least 2 samples per axis, got {vol.shape}")
     if vol.dtype == np.bool_:
         vol = vol.astype(np.uint8)
+    elif vol.dtype == np.float16:
+        vol = vol.astype(np.float32)  # exact
     vol = np.ascontiguousarray(vol)
     return vol, sp, org, value_range  # type: ignore[return-value]
 

@@ -71,6 +71,8 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "EXACT_INT_LIMIT",
+    "PROMOTED_DTYPES",
     "SUPPORTED_DTYPES",
     "ArraySource",
     "Box",
@@ -83,6 +85,27 @@ __all__ = [
 SUPPORTED_DTYPES: tuple[np.dtype, ...] = tuple(
     np.dtype(t) for t in ("uint8", "uint16", "int16", "float32", "float64")
 )
+
+#: File sample types read through a wider supported type, each value unchanged: booleans as
+#: 0/1 ``uint8``, ``int8`` as ``int16``, ``float16`` as ``float32``, and 32/64-bit integers
+#: (label volumes) as ``float64``, exact below 2**53 in magnitude (every read checks it and
+#: raises ValueError naming the value and where it is). :func:`voxcast.convert` narrows the
+#: wide integers again to the smallest of uint8/uint16/int16 that holds their range.
+PROMOTED_DTYPES: dict[np.dtype, np.dtype] = {
+    np.dtype(a): np.dtype(b)
+    for a, b in (
+        ("bool", "uint8"),
+        ("int8", "int16"),
+        ("float16", "float32"),
+        ("uint32", "float64"),
+        ("int32", "float64"),
+        ("uint64", "float64"),
+        ("int64", "float64"),
+    )
+}
+
+#: Integers read as float64 are exact while their magnitude stays below this.
+EXACT_INT_LIMIT = 2**53
 
 Box = tuple[slice, ...]
 
@@ -111,22 +134,53 @@ def _import(module: str, package: str, what: str) -> ModuleType:
 
 
 def _supported_list() -> str:
-    return ", ".join(str(d) for d in SUPPORTED_DTYPES)
+    return ", ".join(str(d) for d in (*SUPPORTED_DTYPES, *PROMOTED_DTYPES))
 
 
-def _check_dtype(dtype: Any, name: str) -> np.dtype:
-    """Return the native-byte-order form of ``dtype`` or raise TypeError naming ``name``."""
+def _native_dtype(dtype: Any, name: str) -> np.dtype:
+    """``dtype`` in native byte order, or TypeError naming ``name``."""
     try:
         dt = np.dtype(dtype)
     except TypeError as exc:
         raise TypeError(
             f"{name}: unsupported dtype {dtype!r}; supported: {_supported_list()}"
         ) from exc
-    native = dt.newbyteorder("=") if dt.byteorder not in ("=", "|") else dt
+    return dt.newbyteorder("=") if dt.byteorder not in ("=", "|") else dt
+
+
+def _check_dtype(dtype: Any, name: str) -> np.dtype:
+    """The supported dtype samples of ``dtype`` are read as (itself, or its entry in
+    :data:`PROMOTED_DTYPES`), or TypeError naming ``name``."""
+    native = _native_dtype(dtype, name)
     for ok in SUPPORTED_DTYPES:
         if native == ok:
             return ok
-    raise TypeError(f"{name}: unsupported dtype {dt}; supported: {_supported_list()}")
+    promoted = PROMOTED_DTYPES.get(native)
+    if promoted is not None and native.fields is None:
+        return promoted
+    raise TypeError(f"{name}: unsupported dtype {native}; supported: {_supported_list()}")
+
+
+def _wide_int(dtype: np.dtype) -> bool:
+    return dtype.kind in "iu" and dtype.itemsize >= 4
+
+
+def _check_exact(out: np.ndarray, box: Box, name: str) -> None:
+    """Raise ValueError if a value of ``out`` (read from 32/64-bit integers) is too large for
+    float64 to hold exactly."""
+    lo, hi = out.min(), out.max()
+    if hi < EXACT_INT_LIMIT and lo > -EXACT_INT_LIMIT:
+        return
+    bad = out >= EXACT_INT_LIMIT if hi >= EXACT_INT_LIMIT else out <= -EXACT_INT_LIMIT
+    at = tuple(
+        int(i) + s.start
+        for i, s in zip(np.unravel_index(int(np.argmax(bad)), out.shape), box, strict=True)
+    )
+    value = int(hi if hi >= EXACT_INT_LIMIT else lo)
+    raise ValueError(
+        f"{name}: the integer {value} at index {at} is beyond 2**53, which float64 (the type "
+        "32/64-bit integers are read as) cannot hold exactly"
+    )
 
 
 def _as_shape(shape: Any, name: str) -> tuple[int, ...]:
@@ -328,6 +382,9 @@ class Source(abc.ABC):
     dtype:
         The sample type of every array :meth:`read` returns: one of
         :data:`SUPPORTED_DTYPES`, native byte order.
+    file_dtype:
+        The type the samples have in the source, native byte order: :attr:`dtype`, or a
+        key of :data:`PROMOTED_DTYPES` whose values read as :attr:`dtype` unchanged.
     dims:
         Axis names when the format knows them (xarray / NetCDF dims, Zarr v3
         ``dimension_names``, ``("z", "y", "x")`` for NIfTI and NRRD), else ``None``.
@@ -363,6 +420,7 @@ class Source(abc.ABC):
         self.name = name
         self.shape = _as_shape(shape, name)
         self.dtype = _check_dtype(dtype, name)
+        self.file_dtype = _native_dtype(dtype, name)
         self.dims = None if dims is None else tuple(str(d) for d in dims)
         self.spacing = _floats(spacing)
         self.origin = _floats(origin)
@@ -453,6 +511,8 @@ class Source(abc.ABC):
                 f"{self.name}: internal error, read {nbox!r} gave shape {out.shape}, "
                 f"expected {expected}"
             )
+        if _wide_int(self.file_dtype):
+            _check_exact(out, nbox, self.name)
         if (
             out.dtype != self.dtype
             or not out.flags.c_contiguous
@@ -2163,7 +2223,7 @@ def _check_params(
         )
     if shape is not None and _as_shape(shape, src.name) != src.shape:
         raise ValueError(f"{src.name}: has shape {src.shape}, but shape={tuple(shape)!r} was given")
-    if dtype is not None and _check_dtype(dtype, src.name) != src.dtype:
+    if dtype is not None and _native_dtype(dtype, src.name) != src.file_dtype:
         raise ValueError(
-            f"{src.name}: has dtype {src.dtype}, but dtype={np.dtype(dtype)} was given"
+            f"{src.name}: has dtype {src.file_dtype}, but dtype={np.dtype(dtype)} was given"
         )

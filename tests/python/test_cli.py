@@ -184,6 +184,24 @@ def test_info_describes_a_file_before_it_is_converted(npy: Path, tmp_path: Path)
     assert "not a voxcast store but NumPy file" in bad.stderr and "voxcast convert" in bad.stderr
 
 
+def test_label_volumes_keep_their_values(tmp_path: Path) -> None:
+    """An int32 label file: info names both types, slice keeps int32, convert stores uint16."""
+    labels = np.arange(4 * 5 * 6, dtype=np.int32).reshape(4, 5, 6) * 500
+    path = tmp_path / "labels.npy"
+    np.save(path, labels)
+    info = json.loads(run("info", str(path), "--json").stdout)
+    assert info["file_dtype"] == "int32" and info["dtype"] == "float64"
+    assert "int32 (read as float64; convert stores the smallest" in run("info", str(path)).stdout
+    sec = tmp_path / "s.npy"
+    run("slice", str(path), "--axis", "y", "--at", "2", "-o", str(sec))
+    assert np.load(sec).dtype == np.int32
+    np.testing.assert_array_equal(np.load(sec), labels[:, 2])
+    out = run("convert", str(path), str(tmp_path / "l.zarr"), "--no-progress").stdout
+    assert "uint16" in out
+    run("slice", str(tmp_path / "l.zarr"), "--axis", "x", "--at", "5", "-o", str(sec))
+    np.testing.assert_array_equal(np.load(sec), labels[:, :, 5])
+
+
 def test_physical_aspect_stretches_within_a_bound() -> None:
     from voxcast.imaging import MAX_STRETCHED_PIXELS, physical_size
 

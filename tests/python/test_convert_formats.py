@@ -122,3 +122,47 @@ def test_format_converts(tmp_path: Path, fmt: str) -> None:
     np.testing.assert_array_equal(store[...], FIELD)
     np.testing.assert_array_equal(store.slice("x", 6), FIELD[:, :, 6])
     np.testing.assert_array_equal(store.slice("z", 4, resolution="half"), FIELD[4, 1::2, 1::2])
+
+
+@pytest.mark.parametrize(
+    ("values", "dtype", "stored"),
+    [
+        ((0, 1), "bool", "uint8"),
+        ((-128, 127), "int8", "int16"),
+        ((-1.5, 65504.0), "float16", "float32"),
+        ((0, 255), "uint32", "uint8"),
+        ((0, 256), "int32", "uint16"),
+        ((0, 65535), "uint64", "uint16"),
+        ((-1, 255), "int32", "int16"),
+        ((-32768, 32767), "int64", "int16"),
+        ((0, 65536), "uint32", "float64"),
+        ((-(2**53) + 1, 2**53 - 1), "int64", "float64"),
+    ],
+)
+def test_promoted_types_convert_exactly(
+    tmp_path: Path, values: tuple[float, float], dtype: str, stored: str
+) -> None:
+    """Label volumes and masks: each type is stored as the smallest one holding its values
+    (integers by their range, found in a first pass), and every value comes back unchanged."""
+    rng = np.random.default_rng(5)
+    lo, hi = values
+    arr = rng.integers(0, 2, size=(9, 12, 14)).astype(dtype)
+    if dtype != "bool":
+        arr = np.where(arr > 0, np.array(hi, dtype), np.array(lo, dtype))
+        arr[0, 0, 1:4] = np.array([lo, hi, lo], dtype)
+    path = tmp_path / "v.npy"
+    np.save(path, arr)
+    # A small memory budget: the range pass reads the file in several slabs.
+    store = voxcast.convert(path, tmp_path / "out.zarr", memory="16K", progress=False)
+    assert store.dtype == np.dtype(stored)
+    back = store[...]
+    assert np.array_equal(back.astype(np.float64), arr.astype(np.float64))
+    assert store.value_range == (float(arr.min()), float(arr.max()))
+
+
+def test_wide_integers_beyond_float64_fail_conversion(tmp_path: Path) -> None:
+    arr = np.zeros((9, 12, 14), np.uint64)
+    arr[7, 3, 2] = 2**60
+    with pytest.raises(ValueError, match=r"integer 1152921504606846976 at index \(7, 3, 2\)"):
+        voxcast.convert(arr, tmp_path / "out.zarr", progress=False)
+    assert not (tmp_path / "out.zarr").exists()

@@ -46,8 +46,8 @@ def test_destination_exists(tmp_path: Path, small: voxcast.Store) -> None:
 
 
 def test_unsupported_dtype_and_layout(tmp_path: Path) -> None:
-    with pytest.raises(TypeError, match="int64"):
-        voxcast.convert(np.zeros((3, 3), np.int64), tmp_path / "a.zarr", progress=False)
+    with pytest.raises(TypeError, match="complex128"):
+        voxcast.convert(np.zeros((3, 3), np.complex128), tmp_path / "a.zarr", progress=False)
     with pytest.raises(ValueError, match="unknown layout 'hilbert'"):
         voxcast.convert(
             np.zeros((3, 3), np.uint8), tmp_path / "b.zarr", layout="hilbert", progress=False

@@ -601,28 +601,85 @@ def test_raw_bad_order(tmp_path: Path) -> None:
         open_source(path, shape=(2, 2, 2), dtype="u1", order="K")
 
 
-@pytest.mark.parametrize("dtype", ["int32", "uint32", "int8", "complex64", "bool", "float16"])
+@pytest.mark.parametrize("dtype", ["complex64", "timedelta64[s]", "U3", "int16,int16"])
 def test_unsupported_dtype(tmp_path: Path, dtype: str) -> None:
     arr = np.zeros((2, 3, 4), dtype=dtype)
-    with pytest.raises(
-        TypeError, match=r"unsupported dtype.*uint8, uint16, int16, float32, float64"
-    ):
+    with pytest.raises(TypeError, match=r"unsupported dtype.*uint8, uint16, int16, float32"):
         open_source(arr)
     arr.tofile(tmp_path / "x.raw")
     with pytest.raises(TypeError, match=r"x\.raw.*unsupported dtype"):
         open_source(tmp_path / "x.raw", shape=arr.shape, dtype=dtype)
 
 
-def test_unsupported_dtype_in_files(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("dtype", "read_as"),
+    [
+        ("bool", "uint8"),
+        ("int8", "int16"),
+        ("float16", "float32"),
+        ("uint32", "float64"),
+        ("int32", "float64"),
+        ("uint64", "float64"),
+        (">i8", "float64"),
+    ],
+)
+def test_promoted_dtype(tmp_path: Path, dtype: str, read_as: str) -> None:
+    """Types without a store type of their own read through a wider one, values unchanged."""
+    rng = np.random.default_rng(3)
+    arr = (rng.random((3, 4, 5)) * 100).astype(dtype)
+    if np.dtype(dtype).kind == "i":
+        arr = (arr - 50).astype(dtype)
+    for src in (
+        open_source(arr),
+        open_source(_save(tmp_path / "x.npy", arr)),
+        open_source(_raw(tmp_path / "x.raw", arr), shape=arr.shape, dtype=dtype),
+    ):
+        with src:
+            assert src.dtype == np.dtype(read_as)
+            assert src.file_dtype == np.dtype(dtype).newbyteorder("=")
+            out = src.read()
+            assert out.dtype == np.dtype(read_as)
+            assert np.array_equal(out, arr.astype(read_as))
+            assert np.array_equal(out.astype(np.float64), arr.astype(np.float64))
+
+
+def _save(path: Path, arr: np.ndarray) -> Path:
+    np.save(path, arr)
+    return path
+
+
+def _raw(path: Path, arr: np.ndarray) -> Path:
+    arr.tofile(path)
+    return path
+
+
+@pytest.mark.parametrize("value", [2**53, -(2**53), 2**63 - 1])
+def test_wide_integers_beyond_float64_are_refused(value: int) -> None:
+    arr = np.zeros((3, 4, 5), np.int64)
+    arr[1, 2, 3] = value
+    src = open_source(arr)
+    # A box without it reads; the one with it names the value and where it is.
+    assert not src.read((slice(0, 1), slice(None), slice(None))).any()
+    with pytest.raises(ValueError, match=rf"integer {value} at index \(1, 2, 3\).*2\*\*53"):
+        src.read()
+
+
+def test_promoted_dtypes_in_files(tmp_path: Path) -> None:
     import h5py
 
-    _nifti(tmp_path / "i.nii", np.zeros((3, 4, 5), dtype=np.int32), (1.0, 1.0, 1.0))
-    with pytest.raises(TypeError, match=r"NIfTI file .*i\.nii.*int32"):
-        open_source(tmp_path / "i.nii")
+    labels = np.arange(60, dtype=np.int32).reshape(3, 4, 5) * 1000
+    _nifti(tmp_path / "i.nii", labels, (1.0, 1.0, 1.0))
+    with open_source(tmp_path / "i.nii") as src:
+        assert src.file_dtype == np.int32
+        assert np.array_equal(src.read(), labels.transpose(2, 1, 0))
     with h5py.File(tmp_path / "i.h5", "w") as f:
-        f["v"] = np.zeros((2, 2, 2), dtype=np.int64)
-    with pytest.raises(TypeError, match=r"i\.h5.*int64"):
-        open_source(tmp_path / "i.h5")
+        f["v"] = labels.astype(np.int64)
+    with open_source(tmp_path / "i.h5") as src:
+        assert src.file_dtype == np.int64
+        assert np.array_equal(src.read(), labels)
+    # dtype= checks the file's own type, not the type it reads as.
+    with pytest.raises(ValueError, match="has dtype int64, but dtype=float64"):
+        open_source(tmp_path / "i.h5", dtype="float64")
 
 
 @pytest.mark.parametrize("obj", [[1, 2, 3], 3.0, {"a": 1}, object()])
