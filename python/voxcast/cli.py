@@ -89,9 +89,7 @@ def cmd_convert(a: argparse.Namespace) -> int:
         index=a.index,
         leaf=a.leaf,
     )
-    print(
-        f"wrote {store.path} ({format_bytes(store.nbytes)} {store.dtype}, layout {store.layout})"
-    )
+    print(f"wrote {store.path} ({format_bytes(store.nbytes)} {store.dtype}, layout {store.layout})")
     for kind in store.indexes:
         ix = store.index(kind)
         print(
@@ -714,7 +712,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .convert import LAYOUTS
 
     p = argparse.ArgumentParser(
-        prog="voxcast", description="Out-of-core slicing of 3-D/4-D fields in Zarr v3."
+        prog="voxcast",
+        description=(
+            "Out-of-core slicing, isosurfaces and volume rendering of 3-D/4-D fields, "
+            "in stores that are plain Zarr v3."
+        ),
     )
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -763,7 +765,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--leaf", type=int, default=16, help="bricks: spatial brick/leaf size")
     c.set_defaults(fn=cmd_convert)
 
-    i = sub.add_parser("info", help="describe a store")
+    i = sub.add_parser(
+        "info", help="describe a store, or a file convert reads (without converting)"
+    )
     i.add_argument("store")
     i.add_argument("--json", action="store_true")
     i.add_argument(

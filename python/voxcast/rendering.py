@@ -816,6 +816,7 @@ def render(
     approximation: bool = True,
     refining: bool | str = True,
     k: int | None = None,
+    list_leaf: int | None = None,
     threads: int | None = None,
     kernel: str = "auto",
     spacing: Sequence[float] | None = None,
@@ -832,7 +833,9 @@ def render(
     ``transfer_function`` to the ``"ramp"`` preset over the data's value range (a preset name is
     accepted too). ``size`` is (width, height). ``sampling_rate`` r samples every
     ``min(spacing) / r`` world units. ``accel=False`` is the reference mode (no skipping, no early
-    termination, no approximation); ``approximation``/``refining``/``k`` tune stage 1;
+    termination, no approximation); ``approximation``/``refining``/``k``/``list_leaf`` tune
+    stage 1 (``list_leaf``: edge in voxels of the nodes it walks, by default 16, doubled until
+    at most 32 span the longest axis);
     ``early_termination`` is the opacity at which rays stop. ``threads`` stage-2 workers (default:
     every core; at most 256). ``return_stats=True`` also returns a :class:`RenderStats`.
     ``memory`` bounds the prepared volume; larger stores render out of core (see
@@ -857,6 +860,7 @@ def render(
         approximation=approximation,
         refining=refining,
         k=k,
+        list_leaf=list_leaf,
         threads=threads,
         kernel=kernel,
         background=background,

@@ -763,9 +763,11 @@ def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
     dense = voxcast.render(
         store, camera=cam, transfer_function=TF, size=(128, 128), dtype="float32"
     )
-    r = Renderer(store, memory="900K")  # 1 MB of samples, a pool of 25 of its 64 bricks
-    assert r.paged and r.nbytes <= 900 * 1024 + 16
-    for accel in (True, False):
+    loaded = {}
+    # 1 MB of samples in 64 bricks; pools of 14 and 25 (a reference tile needs 16 bricks).
+    for accel, memory in ((True, 500), (False, 900)):
+        r = Renderer(store, memory=f"{memory}K")
+        assert r.paged and r.nbytes <= memory * 1024 + 16
         ref = (
             dense
             if accel
@@ -784,6 +786,9 @@ def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
         np.testing.assert_array_equal(img, ref)
         # The fastest kernel reads the brick pool too, bit-identical to its dense frame.
         assert st.bricks_loaded > 0 and st.evictions > 0 and st.kernel == kernels()[0]
+        loaded[accel] = st.bricks_loaded
+    # Refining samples only non-empty leaves, so only their bricks are read.
+    assert loaded[True] < loaded[False]
     # 4-D: fractional time steps and cuts, paged vs dense.
     field = np.stack([blobs(40) // (1 + t) for t in range(3)]).astype(np.uint8)
     s4 = voxcast.convert(field, tmp_path / "f4.zarr", progress=False)
@@ -810,9 +815,32 @@ def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
         )
         assert a[..., 3].max() > 0.1, dtype
         np.testing.assert_array_equal(a, b, err_msg=dtype)
+    # Shaded: the gradient reads a voxel beyond the non-empty leaves, into bricks that hold
+    # none, which the tiles must load too.
+    for az in range(0, 360, 45):
+        cam = Camera.orbit(store, azimuth=az, elevation=25, zoom=1.4)
+        a = Renderer(store).render(cam, TF, size=(96, 96), dtype="float32", shading=True)
+        b = Renderer(store, memory="900K").render(
+            cam, TF, size=(96, 96), dtype="float32", shading=True
+        )
+        np.testing.assert_array_equal(a, b, err_msg=f"azimuth {az}")
     with pytest.raises(ValueError, match="at least 8"):
         Renderer(store, memory="100K")
     with pytest.raises(ValueError, match="paged=True needs"):
         Renderer(vol, paged=True)
     with pytest.raises(ValueError, match="raise memory"):
         Renderer(vol, memory="10K")
+
+
+def test_list_nodes_coarsen_for_long_volumes() -> None:
+    """Stage 1 walks nodes of 16 voxels, doubled until at most 32 span the longest axis; an
+    explicit ``list_leaf`` wins, and the image does not depend on it."""
+    vol = np.zeros((12, 12, 1030), np.uint8)
+    vol[4:8, 4:8, 100:900] = 200
+    img, st = voxcast.render(vol, size=(96, 32), return_stats=True, dtype="float32")
+    assert st.list_leaf == 64
+    fine, st16 = voxcast.render(
+        vol, size=(96, 32), list_leaf=16, return_stats=True, dtype="float32"
+    )
+    assert st16.list_leaf == 16 and img[..., 3].max() > 0.1
+    np.testing.assert_allclose(img, fine, atol=2e-3)

@@ -57,8 +57,8 @@ pub struct RenderOptions {
     pub refining: Refining,
     /// Subtile edge for the approximation; `None` picks the largest Proposition 1 allows.
     pub k: Option<usize>,
-    /// Edge (cells) of the nodes stage 1 walks; `None` is [`DEFAULT_LIST_LEAF`]. Coarser lists
-    /// cost stage 1 less; stage 2 still skips at the tree's leaves.
+    /// Edge (cells) of the nodes stage 1 walks; `None` is [`default_list_leaf`] of the volume.
+    /// Coarser lists cost stage 1 less; stage 2 still skips at the tree's leaves.
     pub list_leaf: Option<usize>,
     /// Join a subtile's ranges closer than this many samples (`None`: the default).
     pub merge_gap: Option<u32>,
@@ -258,8 +258,26 @@ fn overlap_length(a: Spans, b: Spans) -> f64 {
 }
 
 pub const DEFAULT_LEAF_SIZE: usize = 8;
-/// Default edge of the nodes stage 1 walks.
+/// Smallest default edge of the nodes stage 1 walks.
 pub const DEFAULT_LIST_LEAF: usize = 16;
+/// Most list nodes per axis by default: stage 1's cost grows as the cube of the nodes per axis
+/// (corner rays as their square, through Proposition 1's k, and the cells each walks), stage 2's
+/// loosely with the node size.
+pub const MAX_LIST_NODES_PER_AXIS: usize = 32;
+
+/// The default list-node edge for a volume: [`DEFAULT_LIST_LEAF`], doubled until at most
+/// [`MAX_LIST_NODES_PER_AXIS`] nodes span its longest axis. Measured at 512² (foot analogue,
+/// 2 threads, medians of 12 views): 512³ 19.2 ms a frame with 16³ nodes against 23.0 with 32³;
+/// 1024³ 36.2 ms with 16³ (stage 1 28.4 ms, above stage 2's 15.2) against 27.9 with 32³
+/// (stage 1 6.5 ms); with the opaque foot function 212.8 against 205.5 ms.
+pub fn default_list_leaf(dims: [usize; 3]) -> usize {
+    let longest = dims.iter().copied().max().unwrap_or(1);
+    let mut side = DEFAULT_LIST_LEAF;
+    while longest.div_ceil(side) > MAX_LIST_NODES_PER_AXIS {
+        side *= 2;
+    }
+    side
+}
 /// Largest approximation k tried (Proposition 1 picks the largest that holds for the camera).
 /// 16 (one corner ray per tile corner) where the camera allows it cuts stage 1 to a third
 /// (aneurism 512²: 3.9 → 1.3 ms, foot 3.1 → 1.0 ms) for a wider margin that refining skips.
@@ -570,7 +588,7 @@ impl Renderer {
         } else {
             let want = opts
                 .list_leaf
-                .unwrap_or(DEFAULT_LIST_LEAF)
+                .unwrap_or_else(|| default_list_leaf(self.tree.volume_dims))
                 .max(self.tree.leaf_size);
             ((want / self.tree.leaf_size).ilog2() as usize).min(self.tree.num_levels() - 1)
         };
@@ -731,11 +749,25 @@ impl Renderer {
         let inline = threads == 1;
         let mut inline_state = WorkerState::new();
         if let Some(pv) = &self.paged {
+            // With exact refining stage 2 samples only inside non-empty leaves, so a tile needs
+            // only the bricks of its frustum that hold some (1024³ foot analogue, 512², a 256 MiB
+            // pool: 8,180 bricks read a frame → none, all needed ones stay resident; 788 → 46 ms).
+            let needed = ctx.leaf_bitmap.is_some().then(|| {
+                pv.bricks_for_leaves(
+                    self.tree.leaf_size,
+                    self.tree.level_dims[0],
+                    &occupancy.levels[0],
+                    opts.shading.is_some(),
+                )
+            });
             // One tile's stage 1: its lists, then the bricks they need.
             let mut make_work = |i: usize, (x0, y0): (usize, usize)| {
                 let mut work = stage1.tile(i, x0, y0);
                 traced += u64::from(work.traced_rays);
                 work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
+                if let Some(needed) = &needed {
+                    work.bricks.retain(|&b| needed[b as usize]);
+                }
                 work
             };
             // A pool smaller than the volume evicts: plan the frame first (every tile's lists
@@ -862,6 +894,15 @@ mod tests {
     use super::*;
     use crate::camera::Projection;
     use crate::volume::Samples;
+
+    #[test]
+    fn list_nodes_coarsen_with_the_volume() {
+        assert_eq!(default_list_leaf([64, 64, 64]), 16);
+        assert_eq!(default_list_leaf([512, 300, 200]), 16);
+        assert_eq!(default_list_leaf([1024, 1024, 1024]), 32);
+        assert_eq!(default_list_leaf([100, 1025, 100]), 64);
+        assert_eq!(default_list_leaf([4096, 2048, 2048]), 128);
+    }
 
     /// A few blobs in empty space: lots of skippable leaves, sharp and soft edges.
     pub(crate) fn blobs(n: usize) -> Volume {

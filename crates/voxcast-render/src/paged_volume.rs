@@ -720,6 +720,57 @@ pub fn bricks_for_tile(
     out
 }
 
+impl PagedVolume {
+    /// Per brick, whether stage 2 can read it when it samples only inside non-empty leaves
+    /// (exact bitmap refining): the bricks holding a cell of a non-empty leaf (`occupied`, per
+    /// leaf of `leaf_size` cells on a `leaf_dims` grid), and with `shading` those holding a cell
+    /// one voxel beyond one (the central differences read samples ±1 voxel away). The tile's
+    /// brick list keeps only these: a tile's frustum crosses many bricks whose leaves are all
+    /// transparent under the transfer function.
+    pub fn bricks_for_leaves(
+        &self,
+        leaf_size: usize,
+        leaf_dims: [usize; 3],
+        occupied: &[bool],
+        shading: bool,
+    ) -> Vec<bool> {
+        let bd = self.brick_dims;
+        let mut needed = vec![false; self.num_bricks()];
+        let grow = usize::from(shading);
+        // Cells (inclusive) of leaf `l` along axis `a`: the kernels map a cell to the leaf
+        // `cell / leaf_size`, clamped to the last leaf, and cells run to dims − 2.
+        let cells = |a: usize, l: usize| -> (usize, usize) {
+            let last_cell = self.dims[a].saturating_sub(2);
+            let lo = l * leaf_size;
+            let hi = if l + 1 == leaf_dims[a] {
+                last_cell
+            } else {
+                ((l + 1) * leaf_size - 1).min(last_cell)
+            };
+            (lo.saturating_sub(grow), (hi + grow).min(last_cell))
+        };
+        for (i, _) in occupied.iter().enumerate().filter(|(_, &o)| o) {
+            let l = [
+                i % leaf_dims[0],
+                (i / leaf_dims[0]) % leaf_dims[1],
+                i / (leaf_dims[0] * leaf_dims[1]),
+            ];
+            let r = [0, 1, 2].map(|a| {
+                let (lo, hi) = cells(a, l[a]);
+                (lo / BRICK, (hi / BRICK).min(bd[a] - 1))
+            });
+            for z in r[2].0..=r[2].1 {
+                for y in r[1].0..=r[1].1 {
+                    for x in r[0].0..=r[0].1 {
+                        needed[x + bd[0] * (y + bd[1] * z)] = true;
+                    }
+                }
+            }
+        }
+        needed
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -774,6 +825,43 @@ mod tests {
                 assert!(pv.slot_of(0) != NONE && pv.slot_of(1) != NONE);
             }
         }
+    }
+
+    /// The bricks a frame may read when it samples only inside non-empty leaves: those holding
+    /// their cells, and with shading those a voxel beyond (across brick faces).
+    #[test]
+    fn bricks_for_leaves_hold_the_leaves_cells_and_the_gradients_reach() {
+        // 3 × 2 × 1 bricks; 8³ leaves on a 12 × 8 × 4 grid (the last leaf along x holds the
+        // cells up to dims − 2 = 93).
+        let dims = [3 * BRICK - 1, 2 * BRICK + 1, BRICK + 1];
+        let src = ArrayBricks {
+            dims,
+            kind: SampleKind::U8,
+            bytes: vec![0; dims.iter().product()],
+            value_map: (0.0, 1.0),
+        };
+        let pv = PagedVolume::new(Box::new(src), 8 * BRICK_SAMPLES).unwrap();
+        assert_eq!(pv.brick_dims, [3, 2, 1]);
+        let leaf_dims = [12, 8, 4];
+        let leaf = |x: usize, y: usize, z: usize| x + 12 * (y + 8 * z);
+        let bricks = |occupied: &[usize], shading: bool| -> Vec<usize> {
+            let mut o = vec![false; 12 * 8 * 4];
+            for &l in occupied {
+                o[l] = true;
+            }
+            let needed = pv.bricks_for_leaves(8, leaf_dims, &o, shading);
+            (0..needed.len()).filter(|&b| needed[b]).collect()
+        };
+        assert_eq!(bricks(&[], true), Vec::<usize>::new());
+        // A leaf inside brick (1, 0, 0), away from its faces: that brick, shaded or not.
+        assert_eq!(bricks(&[leaf(5, 1, 1)], false), vec![1]);
+        assert_eq!(bricks(&[leaf(5, 1, 1)], true), vec![1]);
+        // The last leaf of brick (0, 0, 0) along x and y touches bricks (1, 0, 0), (0, 1, 0)
+        // and (1, 1, 0) a voxel away.
+        assert_eq!(bricks(&[leaf(3, 3, 0)], false), vec![0]);
+        assert_eq!(bricks(&[leaf(3, 3, 0)], true), vec![0, 1, 3, 4]);
+        // The last leaf along x (cells 88..=93) lies in the last brick.
+        assert_eq!(bricks(&[leaf(11, 0, 0)], true), vec![2]);
     }
 
     proptest! {
