@@ -481,8 +481,9 @@ class Renderer:
     ``t=`` (a time step; fractional values interpolate the two neighbouring steps) or ``cut=``
     (``{"x": 100}`` etc.: the 3-D volume of the hyperplane cut, its axes in store order).
 
-    ``memory`` (bytes or ``"512M"``) bounds the prepared samples. A store whose volume does not
-    fit is rendered **out of core**: bricks of 32³ cells are read into a pool of that size as the
+    ``memory`` (bytes or ``"512M"``) bounds the prepared samples. A store is rendered in memory
+    when the volume read whole plus its prepared bricks (about 1.1× the samples, as 8- or 16-bit
+    codes) fit; otherwise **out of core**: bricks of 32³ cells are read into a pool of that size as the
     frame's tiles need them (stage 1 loads a tile's bricks while stage 2 samples earlier tiles),
     through the store's block cache, which takes a quarter of ``memory`` more (at least 1 MiB, at
     most 64 MiB). When the pool cannot hold the whole volume, each frame is planned first and
@@ -512,9 +513,21 @@ class Renderer:
         if isinstance(source, Store):
             plan = _store_plan(source, t=t, cut=cut, spacing=spacing, origin=origin)
             shape, sp, org, fixed, item = plan
-            need = int(np.prod(shape)) * item
+            # In memory the volume is read whole (as stored, or as floats at a fractional
+            # position) and then prepared as bricks with shared faces: both are held at once.
+            fractional = fixed is not None and not float(fixed[1]).is_integer()
+            read_item = max(source.dtype.itemsize, 4) if fractional else source.dtype.itemsize
+            need = int(np.prod(shape)) * read_item + _native.NativeRenderer.prepared_bytes(
+                shape, item
+            )
             if paged is None:
                 paged = need > budget
+            elif not paged and need > budget:
+                raise ValueError(
+                    f"rendering this store in memory needs {need} bytes (the read volume and its "
+                    f"prepared bricks), more than memory={memory!r}; raise memory= or leave "
+                    "paged=None to render it out of core"
+                )
             if paged:
                 vr = source.value_range if value_range is None else value_range
                 self.shape: tuple[int, int, int] = shape

@@ -844,3 +844,20 @@ def test_list_nodes_coarsen_for_long_volumes() -> None:
     )
     assert st16.list_leaf == 16 and img[..., 3].max() > 0.1
     np.testing.assert_allclose(img, fine, atol=2e-3)
+
+
+def test_a_store_whose_samples_just_fit_renders_out_of_core(tmp_path: Path) -> None:
+    """In memory a store is read whole and then prepared (bricks with shared faces, more than
+    its samples): when both do not fit the budget it renders out of core, it does not fail."""
+    vol = blobs(100)
+    store = voxcast.convert(vol, tmp_path / "s.zarr", progress=False)
+    budget = store.nbytes + 4096
+    r = Renderer(store, memory=budget)
+    assert r.paged
+    cam = Camera.orbit(store, azimuth=20, elevation=30)
+    np.testing.assert_array_equal(
+        r.render(cam, TF, size=(64, 64)), Renderer(store).render(cam, TF, size=(64, 64))
+    )
+    with pytest.raises(ValueError, match=r"in memory needs \d+ bytes.*paged=None"):
+        Renderer(store, memory=budget, paged=False)
+    assert not Renderer(store, memory=4 * store.nbytes).paged

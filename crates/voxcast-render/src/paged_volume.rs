@@ -368,22 +368,6 @@ impl PagedVolume {
         (lo, size)
     }
 
-    /// Reads brick `b` into a `BRICK_EDGE`³ buffer (x fastest), zero beyond the volume.
-    fn read_brick(
-        &self,
-        b: usize,
-        out: &mut [u8],
-        scratch: &mut Vec<u8>,
-    ) -> Result<(), RenderError> {
-        let (lo, size) = self.brick_box(b);
-        let e = self.kind.bytes();
-        scratch.clear();
-        scratch.resize(size[0] * size[1] * size[2] * e, 0);
-        self.source.read_box(lo, size, scratch)?;
-        expand_brick(scratch, size, e, out);
-        Ok(())
-    }
-
     /// Builds the min/max tree by streaming every brick once through a scratch buffer (the pool
     /// is not used). `leaf_size` must divide [`BRICK`].
     pub fn build_tree(&self, leaf_size: usize) -> Result<MinMaxTree, RenderError> {
@@ -394,35 +378,57 @@ impl PagedVolume {
         }
         let ld = self.dims.map(|n| (n - 1).div_ceil(leaf_size));
         let mut leaves = vec![(u16::MAX, 0u16); ld[0] * ld[1] * ld[2]];
-        let mut buf = vec![0u8; BRICK_SAMPLES * self.kind.bytes()];
-        let mut scratch = Vec::new();
+        let e = self.kind.bytes();
+        let mut buf = vec![0u8; BRICK_SAMPLES * e];
         let per = BRICK / leaf_size;
-        for b in 0..self.num_bricks() {
-            self.read_brick(b, &mut buf, &mut scratch)?;
-            let (lo, size) = self.brick_box(b);
-            let get = |i: usize| -> u16 {
-                match self.kind {
-                    SampleKind::U8 => u16::from(buf[i]),
-                    SampleKind::U16 => u16::from_le_bytes([buf[2 * i], buf[2 * i + 1]]),
-                }
-            };
-            let l0 = lo.map(|v| v / leaf_size);
-            for lz in 0..per {
-                for ly in 0..per {
-                    for lx in 0..per {
-                        let l = [l0[0] + lx, l0[1] + ly, l0[2] + lz];
-                        if l[0] >= ld[0] || l[1] >= ld[1] || l[2] >= ld[2] {
-                            continue;
+        // Up to 64 consecutive bricks (along x, then y) per read plan: the chunks they share
+        // (their faces, and chunks wider than a brick) are read once, and neighbouring chunks
+        // coalesce; the scratch stays a few MiB. 1024³ from a zorder store, warm page cache:
+        // 7.0–8.5 s with a plan per brick, 3.6–3.8 s.
+        const GROUP: usize = 64;
+        let n = self.num_bricks();
+        let mut scratch: Vec<Vec<u8>> = Vec::new();
+        for first in (0..n).step_by(GROUP) {
+            let boxes: Vec<([usize; 3], [usize; 3])> = (first..(first + GROUP).min(n))
+                .map(|b| self.brick_box(b))
+                .collect();
+            scratch.resize_with(boxes.len(), Vec::new);
+            for (s, (_, size)) in scratch.iter_mut().zip(&boxes) {
+                s.clear();
+                s.resize(size.iter().product::<usize>() * e, 0);
+            }
+            {
+                let mut outs: Vec<&mut [u8]> =
+                    scratch.iter_mut().map(|s| s.as_mut_slice()).collect();
+                self.source.read_boxes(&boxes, &mut outs)?;
+            }
+            for (b, ((lo, size), bytes)) in (first..).zip(boxes.iter().copied().zip(&scratch)) {
+                debug_assert_eq!(self.brick_box(b), (lo, size));
+                expand_brick(bytes, size, e, &mut buf);
+                let get = |i: usize| -> u16 {
+                    match self.kind {
+                        SampleKind::U8 => u16::from(buf[i]),
+                        SampleKind::U16 => u16::from_le_bytes([buf[2 * i], buf[2 * i + 1]]),
+                    }
+                };
+                let l0 = lo.map(|v| v / leaf_size);
+                for lz in 0..per {
+                    for ly in 0..per {
+                        for lx in 0..per {
+                            let l = [l0[0] + lx, l0[1] + ly, l0[2] + lz];
+                            if l[0] >= ld[0] || l[1] >= ld[1] || l[2] >= ld[2] {
+                                continue;
+                            }
+                            let s = [lx * leaf_size, ly * leaf_size, lz * leaf_size];
+                            let extent = [0, 1, 2]
+                                .map(|a| (leaf_size + 1).min(size[a].saturating_sub(s[a])));
+                            leaves[l[0] + ld[0] * (l[1] + ld[1] * l[2])] = strided_box_range(
+                                get,
+                                s[0] + BRICK_EDGE * (s[1] + BRICK_EDGE * s[2]),
+                                extent,
+                                [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE],
+                            );
                         }
-                        let s = [lx * leaf_size, ly * leaf_size, lz * leaf_size];
-                        let extent =
-                            [0, 1, 2].map(|a| (leaf_size + 1).min(size[a].saturating_sub(s[a])));
-                        leaves[l[0] + ld[0] * (l[1] + ld[1] * l[2])] = strided_box_range(
-                            get,
-                            s[0] + BRICK_EDGE * (s[1] + BRICK_EDGE * s[2]),
-                            extent,
-                            [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE],
-                        );
                     }
                 }
             }
@@ -825,6 +831,44 @@ mod tests {
                 assert!(pv.slot_of(0) != NONE && pv.slot_of(1) != NONE);
             }
         }
+    }
+
+    /// The tree streamed from bricks (read in groups of plans) equals the one built from the
+    /// whole array, on dims that are no multiple of a brick and more bricks than one group.
+    #[test]
+    fn the_streamed_tree_equals_the_dense_one() {
+        let dims = [3 * BRICK + 7, 2 * BRICK + 2, 11 * BRICK + 4];
+        // A smooth ramp with noise: leaf ranges differ from leaf to leaf.
+        let mut seed = 17u64;
+        let mut bytes = Vec::with_capacity(dims.iter().product());
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    bytes.push(((x / 3 + y / 2 + z / 5) % 200 + (seed >> 61) as usize) as u8);
+                }
+            }
+        }
+        let dense = MinMaxTree::build(
+            &crate::volume::Volume::from_slice(&bytes, dims, None).unwrap(),
+            8,
+        );
+        let pv = PagedVolume::new(
+            Box::new(ArrayBricks {
+                dims,
+                kind: SampleKind::U8,
+                bytes,
+                value_map: (0.0, 1.0),
+            }),
+            8 * BRICK_SAMPLES,
+        )
+        .unwrap();
+        assert!(pv.num_bricks() > 64);
+        let streamed = pv.build_tree(8).unwrap();
+        assert_eq!(streamed.level_dims, dense.level_dims);
+        assert_eq!(streamed.ranges, dense.ranges);
     }
 
     /// The bricks a frame may read when it samples only inside non-empty leaves: those holding
