@@ -195,6 +195,12 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
     Ok(())
 }
 
+/// In plans reading at least this many bytes, reads covering at least
+/// [`PARALLEL_SCATTER_CHUNKS`] chunks scatter them in parallel.
+/// (Unit tests take every plan this way, so the round-trip tests cover it.)
+const PARALLEL_SCATTER_BYTES: u64 = if cfg!(test) { 1 } else { 128 << 20 };
+const PARALLEL_SCATTER_CHUNKS: usize = if cfg!(test) { 2 } else { 16 };
+
 impl Store {
     pub fn open(root: &Path, options: ReadOptions) -> Result<Store> {
         if cfg!(target_endian = "big") {
@@ -662,12 +668,12 @@ impl Store {
                 )))
             }
         };
+        let parallel_scatter = stats.bytes_read >= PARALLEL_SCATTER_BYTES;
         // A read's chunks: scatter them, and hand them to the cache.
         let finish = |r: &crate::plan::Read, buf: AlignedBuf| -> Result<()> {
             let shard = &files[r.file];
             let buf = Arc::new(buf);
-            let mut fresh = Vec::with_capacity(if use_cache { r.last - r.first } else { 0 });
-            for j in &jobs[r.first..r.last] {
+            let one = |j: &Job| -> Result<Option<((u32, u64), Block)>> {
                 let start = (j.offset - r.offset) as usize;
                 let end = start + j.len as usize;
                 if j.offset + j.len > shard.data_end || end > buf.len() {
@@ -684,8 +690,8 @@ impl Store {
                     scatter(*q, j.array, g, bytes)?;
                     more = *next;
                 }
-                if use_cache {
-                    fresh.push((
+                Ok(use_cache.then(|| {
+                    (
                         (j.array as u32, j.chunk_key),
                         Block {
                             buf: buf.clone(),
@@ -695,11 +701,23 @@ impl Store {
                             charge: (buf.footprint() as u64 * j.len).div_ceil(r.len.max(1))
                                 as usize,
                         },
-                    ));
-                }
-            }
+                    )
+                }))
+            };
+            let chunks = &jobs[r.first..r.last];
+            // The ring reaps completions on one thread: in large plans a read's chunks are
+            // scattered by the whole pool (its other reads stay in flight meanwhile), else one
+            // core copied a whole-volume read (1 GiB from a component store, warm cache:
+            // 2.35–2.8 → 1.9–2.05 s; zorder 0.74–2.6 → 0.61–1.66 s). Not in small plans: the
+            // ring thread then reaps late, and cold 1024² slices took 10–20 % longer.
+            let fresh: Vec<_> = if parallel_scatter && chunks.len() >= PARALLEL_SCATTER_CHUNKS {
+                chunks.par_iter().map(one).collect::<Result<_>>()?
+            } else {
+                chunks.iter().map(one).collect::<Result<_>>()?
+            };
             if use_cache {
-                self.cache.insert_many(fresh);
+                self.cache
+                    .insert_many(fresh.into_iter().flatten().collect());
             }
             Ok(())
         };
