@@ -7,6 +7,7 @@ one, voxcast uses the figures measured on its reference machine (``source == "de
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -14,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from . import _native
+from ._files import new_file_mode
 from ._units import parse_bytes
 
 
@@ -68,6 +70,8 @@ def calibrate(
         dst = profile_path()
         dst.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=".device-", suffix=".json")
+        with contextlib.suppress(OSError):
+            os.fchmod(fd, new_file_mode())  # mkstemp creates 0600
         with os.fdopen(fd, "w") as f:
             json.dump(prof, f, indent=2)
         os.replace(tmp, dst)

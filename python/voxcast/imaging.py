@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import io
 import math
@@ -12,6 +13,8 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+
+from ._files import new_file_mode
 
 
 def window_to_range(
@@ -57,7 +60,11 @@ def to_rgb(data: np.ndarray, *, cmap: str = "gray", vmin: float, vmax: float) ->
 
 def _atomic_target(path: Path) -> tuple[int, str]:
     path.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    # mkstemp creates 0600: the renamed file gets the mode any other new file would.
+    with contextlib.suppress(OSError):
+        os.fchmod(fd, new_file_mode())
+    return fd, tmp
 
 
 def _write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> Path:

@@ -112,3 +112,30 @@ def test_shard_byte_damage_is_caught_or_harmless(
         assert out.shape == store.shape
     except EXPECTED:
         pass
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
+def test_written_files_get_the_mode_of_any_new_file(tmp_path: Path, umask: int) -> None:
+    """Outputs are written to a temporary file and renamed: they must not keep mkstemp's 0600."""
+    import os
+    import stat
+
+    from voxcast.imaging import save_image, save_slice
+
+    mesh = voxcast.marching_cubes(voxcast.datasets.sphere((16, 16, 16)), 0.5)
+    old = os.umask(umask)
+    try:
+        paths = [
+            save_image(np.zeros((4, 4, 4), np.uint8), tmp_path / "a.png"),
+            save_slice(np.zeros((4, 5), np.float32), tmp_path / "s.npy"),
+            mesh.save(tmp_path / "m.ply"),
+            mesh.save(tmp_path / "m.glb"),
+        ]
+        plain = tmp_path / "plain"
+        plain.write_bytes(b"")
+    finally:
+        os.umask(old)
+    want = stat.S_IMODE(plain.stat().st_mode)
+    assert want == 0o666 & ~umask
+    for p in paths:
+        assert stat.S_IMODE(Path(p).stat().st_mode) == want, p

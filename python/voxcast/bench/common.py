@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from .._files import new_file_mode
+
 __all__ = [
     "BlockDeviceStats",
     "ColdCache",
@@ -221,7 +223,7 @@ def write_json_atomic(path: Path | str, obj: Any, *, indent: int | None = 1) -> 
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with contextlib.suppress(OSError):
-            os.fchmod(fd, 0o644)  # mkstemp creates 0600; reports are meant to be shared
+            os.fchmod(fd, new_file_mode())  # mkstemp creates 0600; reports are meant to be shared
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
             fh.write("\n")
