@@ -279,6 +279,7 @@ class _FileField:
         self.dtype = src.dtype if src.file_dtype.kind == "b" else src.file_dtype
         self.dims = tuple(src.dims) if src.dims else _default_dims(src.ndim)
         self.spacing = tuple(src.spacing) if src.spacing else (1.0,) * src.ndim
+        self.origin = tuple(src.origin) if src.origin else (0.0,) * src.ndim
         self.last_io = None
 
     def axis_index(self, axis: str | int) -> int:
@@ -308,12 +309,49 @@ def _store_or_field(path: str, dataset: str | None = None) -> Any:
     return voxcast.open(path) if src is None else _FileField(src)
 
 
+def _grid_position(field: Any, axis: str | int, value: float, option: str, world: bool) -> float:
+    """``value`` on ``axis`` as a grid position: converted from world units (origin + index ×
+    spacing) with ``--world``; otherwise, outside the grid but inside the axis's world range,
+    an error that says ``--world`` reads it so."""
+    from .store import world_to_grid
+
+    j = field.axis_index(axis)
+    n = field.shape[j]
+    if world:
+        return world_to_grid(value, field.origin[j], field.spacing[j])
+    if not 0 <= value <= n - 1:
+        lo, hi = sorted((field.origin[j], field.origin[j] + (n - 1) * field.spacing[j]))
+        if lo <= value <= hi and (lo, hi) != (0.0, float(n - 1)):
+            raise IndexError(
+                f"{option} {field.dims[j]}={value:g} is outside the grid positions 0..{n - 1}; "
+                f"in world units {field.dims[j]} runs {lo:g}..{hi:g}: add --world to give "
+                "positions in world units"
+            )
+    return value
+
+
+def _world_positions(a: argparse.Namespace, field: Any) -> None:
+    """Turns the command's positions (--at, --t, --cut) into grid positions (see
+    `_grid_position`), in place."""
+    world = bool(getattr(a, "world", False))
+    if getattr(a, "at", None) is not None:
+        a.at = _grid_position(field, a.axis, a.at, "--at", world)
+    if getattr(a, "t", None) is not None and field.ndim == 4:
+        if isinstance(a.t, list):
+            a.t = [_grid_position(field, 0, t, "--t", world) for t in a.t]
+        else:
+            a.t = _grid_position(field, 0, a.t, "--t", world)
+    if getattr(a, "cut", None) is not None and field.ndim == 4:
+        a.cut = {k: _grid_position(field, k, v, "--cut", world) for k, v in a.cut.items()}
+
+
 def cmd_slice(a: argparse.Namespace) -> int:
     import time
 
     from .imaging import save_slice
 
     store = _store_or_field(a.store, a.dataset)
+    _world_positions(a, store)
     t0 = time.perf_counter()
     j = store.axis_index(a.axis)
     if a.t is not None and store.ndim != 4:
@@ -456,6 +494,12 @@ def _t_arg(text: str) -> float | list[float]:
     return [start + i * step for i in range(count)]
 
 
+WORLD_HELP = (
+    "positions (--at, --t, --cut) in world units, origin + index × spacing (the store's "
+    "coordinates, e.g. degrees of latitude), instead of grid positions"
+)
+
+
 def _cut(text: str) -> dict[str, float]:
     name, sep, value = text.partition("=")
     try:
@@ -488,7 +532,6 @@ def cmd_iso(a: argparse.Namespace) -> int:
     import voxcast
 
     source, geometry = _store_or_file(a.store, a.dataset)
-    cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     if not isinstance(source, voxcast.Store):
         # A file: the in-memory marching cubes at the file's spacing and origin.
         if a.cut is not None:
@@ -503,6 +546,8 @@ def cmd_iso(a: argparse.Namespace) -> int:
         )
         return 0
     store = source
+    _world_positions(a, store)
+    cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     index: Any = "auto" if a.index is None else (None if a.index == "none" else a.index)
     t0 = time.perf_counter()
     mesh = store.isosurface(a.level, cut=a.cut, index=index, fetch_depth=a.fetch_depth)
@@ -595,6 +640,9 @@ def cmd_render(a: argparse.Namespace) -> int:
             f"{format_bytes(GIF_MAX_BYTES)}); render fewer or smaller frames, or PNG frames"
         )
     source, geometry = _store_or_file(a.store, a.dataset)
+    if getattr(source, "ndim", 0) == 4:
+        _world_positions(a, source)
+        times = a.t if isinstance(a.t, list) else None
     if times is not None and getattr(source, "ndim", 0) == 4:
         _check_times(times, source.shape[0])
     t0 = time.perf_counter()
@@ -781,6 +829,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--axis", required=True, help="axis name (x, y, z, t) or index")
     s.add_argument("--at", required=True, type=_at, help="position; fractional values interpolate")
     s.add_argument(
+        "--world",
+        action="store_true",
+        help=WORLD_HELP,
+    )
+    s.add_argument(
         "--t",
         type=_t_arg,
         help="4-D stores: also fix the time axis (a 2-D section at that time; fractional "
@@ -823,6 +876,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=DATASET_HELP,
     )
     iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
+    iso.add_argument("--world", action="store_true", help=WORLD_HELP)
     iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj, .vtp or .stl")
     iso.add_argument(
         "--index",
@@ -855,6 +909,7 @@ def build_parser() -> argparse.ArgumentParser:
         "frame per time (STOP included; default step 1) with a fixed camera",
     )
     g.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. x=100")
+    rd.add_argument("--world", action="store_true", help=WORLD_HELP)
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
     rd.add_argument(
         "--dataset",

@@ -110,6 +110,12 @@ def _position(shape: Sequence[int], dims: Sequence[str], j: int, at: Any, name: 
     return pos
 
 
+def world_to_grid(coordinate: float, origin: float, spacing: float) -> float:
+    """The grid position (fractional index) of a world coordinate along an axis whose samples
+    lie at ``origin + index × spacing``."""
+    return (float(coordinate) - float(origin)) / float(spacing)
+
+
 def section(
     read: Callable[[list[tuple[int, int, int]]], np.ndarray],
     shape: Sequence[int],
@@ -295,6 +301,13 @@ class Store:
         return f"<voxcast.Store {str(self.path)!r} ({dims}) {self.dtype} layout={self.layout}>"
 
     # -- queries -----------------------------------------------------------------------------
+    def grid_position(self, axis: str | int, coordinate: float) -> float:
+        """The grid position (fractional index, what :meth:`slice`, ``t=`` and ``cut=`` take) of
+        a world coordinate on ``axis``: ``(coordinate − origin) / spacing``, e.g.
+        ``store.slice("lat", store.grid_position("lat", 45.0))``."""
+        j = self.axis_index(axis)
+        return world_to_grid(coordinate, self.origin[j], self.spacing[j])
+
     def axis_index(self, axis: str | int) -> int:
         """Position of ``axis``: a name from :attr:`dims`, an integer (negative allowed), or a
         role name ``t``, ``z``, ``y``, ``x`` for the axes in (t, z, y, x) order (the last

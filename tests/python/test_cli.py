@@ -382,3 +382,52 @@ def test_files_render_and_mesh_at_their_own_spacing_and_origin(tmp_path: Path) -
         check=False,
     )
     assert proc.returncode == 1 and "--cut applies to 4-D stores" in proc.stderr
+
+
+def test_positions_in_world_units(tmp_path: Path) -> None:
+    """--world reads --at, --t and --cut as coordinates (origin + index × spacing); a grid
+    position outside the grid but inside the world range says so."""
+    import xarray as xr
+
+    rng = np.random.default_rng(4)
+    data = rng.random((5, 4, 19, 36)).astype(np.float32)
+    da = xr.DataArray(
+        data,
+        dims=("time", "lev", "lat", "lon"),
+        coords={
+            "time": np.linspace(0.0, 1.0, 5),
+            "lev": np.arange(4.0),
+            "lat": np.linspace(90.0, -90.0, 19),
+            "lon": np.arange(0.0, 360.0, 10.0),
+        },
+        name="temp",
+    )
+    nc = tmp_path / "c.nc"
+    da.to_dataset().to_netcdf(nc)
+    store = tmp_path / "c.zarr"
+    run("convert", str(nc), str(store), "--no-progress")
+    ascending = data[:, :, ::-1, :]  # latitude is stored ascending, -90 first
+    sec = tmp_path / "s.npy"
+    run("slice", str(store), "--axis", "lat", "--at", "40", "--t", "0.5", "--world", "-o", str(sec))
+    np.testing.assert_array_equal(np.load(sec), ascending[2, :, 13, :])
+    # Between grid values: interpolated, like a fractional grid position.
+    run(
+        "slice", str(store), "--axis", "lon", "--at", "15", "--t", "0.25", "--world", "-o", str(sec)
+    )
+    np.testing.assert_allclose(
+        np.load(sec), 0.5 * (ascending[1, :, :, 1] + ascending[1, :, :, 2]), rtol=1e-6
+    )
+    bad = run(
+        "slice", str(store), "--axis", "lat", "--at", "45", "--t", "0", "-o", "x.npy", check=False
+    )
+    assert bad.returncode == 1 and len(bad.stderr.splitlines()) == 1
+    assert "lat runs -90..90: add --world" in bad.stderr
+    mesh = tmp_path / "m.ply"
+    out = run("iso", str(store), "--level", "0.5", "--cut", "lat=45", "--world", "-o", str(mesh))
+    assert "cut lat=13.5:" in out.stdout
+    png = tmp_path / "r.png"
+    run("render", str(store), "--t", "0.5", "--world", "--size", "64x64", "-o", str(png))
+    import voxcast
+
+    s = voxcast.open(store)
+    assert s.grid_position("lat", 45.0) == 13.5 and s.grid_position("time", 0.5) == 2.0
