@@ -32,6 +32,8 @@ pub const BRICK_SHIFT: u32 = BRICK.trailing_zeros();
 pub const BRICK_EDGE: usize = BRICK + 1;
 pub const BRICK_SAMPLES: usize = BRICK_EDGE * BRICK_EDGE * BRICK_EDGE;
 const NONE: u32 = u32::MAX;
+/// Bricks per read plan while the min/max tree streams the volume.
+const TREE_READ_GROUP: usize = 256;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SampleKind {
@@ -381,15 +383,15 @@ impl PagedVolume {
         let e = self.kind.bytes();
         let mut buf = vec![0u8; BRICK_SAMPLES * e];
         let per = BRICK / leaf_size;
-        // Up to 64 consecutive bricks (along x, then y) per read plan: the chunks they share
-        // (their faces, and chunks wider than a brick) are read once, and neighbouring chunks
-        // coalesce; the scratch stays a few MiB. 1024³ from a zorder store, warm page cache:
-        // 7.0–8.5 s with a plan per brick, 3.6–3.8 s.
-        const GROUP: usize = 64;
+        // Up to TREE_READ_GROUP consecutive bricks (along x, then y) per read plan: the chunks
+        // they share (their faces, and chunks wider than a brick) are read once, and
+        // neighbouring chunks coalesce; the scratch stays under 20 MiB. 1024³, warm page cache, a 256 MiB pool:
+        // zorder 7.0–8.5 s with a plan per brick, 3.7 s with 64 per plan, 3.4 s with 256
+        // (component store 6.4 and 5.8 s; 1,024 per plan gained 0.1–0.3 s more).
         let n = self.num_bricks();
         let mut scratch: Vec<Vec<u8>> = Vec::new();
-        for first in (0..n).step_by(GROUP) {
-            let boxes: Vec<([usize; 3], [usize; 3])> = (first..(first + GROUP).min(n))
+        for first in (0..n).step_by(TREE_READ_GROUP) {
+            let boxes: Vec<([usize; 3], [usize; 3])> = (first..(first + TREE_READ_GROUP).min(n))
                 .map(|b| self.brick_box(b))
                 .collect();
             scratch.resize_with(boxes.len(), Vec::new);
@@ -837,7 +839,7 @@ mod tests {
     /// whole array, on dims that are no multiple of a brick and more bricks than one group.
     #[test]
     fn the_streamed_tree_equals_the_dense_one() {
-        let dims = [3 * BRICK + 7, 2 * BRICK + 2, 11 * BRICK + 4];
+        let dims = [3 * BRICK + 7, 2 * BRICK + 2, 24 * BRICK + 4];
         // A smooth ramp with noise: leaf ranges differ from leaf to leaf.
         let mut seed = 17u64;
         let mut bytes = Vec::with_capacity(dims.iter().product());
@@ -865,7 +867,7 @@ mod tests {
             8 * BRICK_SAMPLES,
         )
         .unwrap();
-        assert!(pv.num_bricks() > 64);
+        assert!(pv.num_bricks() > TREE_READ_GROUP);
         let streamed = pv.build_tree(8).unwrap();
         assert_eq!(streamed.level_dims, dense.level_dims);
         assert_eq!(streamed.ranges, dense.ranges);
