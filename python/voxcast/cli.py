@@ -231,6 +231,7 @@ def cmd_info(a: argparse.Namespace) -> int:
             f"  spacing    {src['spacing']}{'' if rec['spacing'] else ' (not recorded)'}   "
             f"origin {src['origin']}{'' if rec['origin'] else ' (not recorded)'}"
         )
+        print("  world      " + _world_extents(dims, src["shape"], src["origin"], src["spacing"]))
         return 0
     store = voxcast.open(a.store)
     info = _info(store)
@@ -244,6 +245,10 @@ def cmd_info(a: argparse.Namespace) -> int:
     )
     print(f"  dtype      {info['dtype']}   size {format_bytes(store.nbytes)}")
     print(f"  spacing    {info['spacing']}   origin {info['origin']}")
+    print(
+        "  world      "
+        + _world_extents(info["dims"], info["shape"], info["origin"], info["spacing"])
+    )
     print(f"  values     {info['value_range']}")
     print(f"  layout     {info['layout']}" + (f" (k={info['k']})" if info["k"] else ""))
     if info["source"]:
@@ -263,6 +268,14 @@ def cmd_info(a: argparse.Namespace) -> int:
             f"{ix['num_leaves']} leaves ({_regions_text(ix['regions'])})"
         )
     return 0
+
+
+def _world_extents(dims: Any, shape: Any, origin: Any, spacing: Any) -> str:
+    """Each axis's coordinate range, first to last sample (what --world positions address)."""
+    return "  ".join(
+        f"{d}={o:g}..{o + (n - 1) * sp:g}"
+        for d, n, o, sp in zip(dims, shape, origin, spacing, strict=True)
+    )
 
 
 class _FileField:

@@ -422,6 +422,9 @@ def test_positions_in_world_units(tmp_path: Path) -> None:
     )
     assert bad.returncode == 1 and len(bad.stderr.splitlines()) == 1
     assert "lat runs -90..90: add --world" in bad.stderr
+    assert (
+        "world      time=0..1  lev=0..3  lat=-90..90  lon=0..350" in run("info", str(store)).stdout
+    )
     mesh = tmp_path / "m.ply"
     out = run("iso", str(store), "--level", "0.5", "--cut", "lat=45", "--world", "-o", str(mesh))
     assert "cut lat=13.5:" in out.stdout
