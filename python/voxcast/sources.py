@@ -171,15 +171,14 @@ def _check_exact(out: np.ndarray, box: Box, name: str) -> None:
     lo, hi = out.min(), out.max()
     if hi < EXACT_INT_LIMIT and lo > -EXACT_INT_LIMIT:
         return
-    bad = out >= EXACT_INT_LIMIT if hi >= EXACT_INT_LIMIT else out <= -EXACT_INT_LIMIT
+    first = int(np.argmax((out >= EXACT_INT_LIMIT) | (out <= -EXACT_INT_LIMIT)))
     at = tuple(
-        int(i) + s.start
-        for i, s in zip(np.unravel_index(int(np.argmax(bad)), out.shape), box, strict=True)
+        int(i) + s.start for i, s in zip(np.unravel_index(first, out.shape), box, strict=True)
     )
-    value = int(hi if hi >= EXACT_INT_LIMIT else lo)
+    value = int(out.flat[first])
     raise ValueError(
-        f"{name}: the integer {value} at index {at} is beyond 2**53, which float64 (the type "
-        "32/64-bit integers are read as) cannot hold exactly"
+        f"{name}: the integer {value} at index {at} is 2**53 or more in magnitude, beyond the "
+        "range where float64 (the type 32/64-bit integers are read as) holds every integer"
     )
 
 
