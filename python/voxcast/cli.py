@@ -557,6 +557,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
             f"{a.output}: level {a.level:g}: {mesh.num_faces} triangles, {mesh.num_vertices} "
             f"vertices in {secs:.2f} s (the file in memory)"
         )
+        print("  " + _mesh_measures(mesh))
         return 0
     store = source
     _world_positions(a, store)
@@ -577,7 +578,18 @@ def cmd_iso(a: argparse.Namespace) -> int:
         f"{a.output}: level {a.level:g}{cut}: {mesh.num_faces} triangles, {mesh.num_vertices} vertices "
         f"in {secs:.2f} s{via}"
     )
+    print("  " + _mesh_measures(mesh))
     return 0
+
+
+def _mesh_measures(mesh: Any) -> str:
+    """Area, and the enclosed volume where the surface is closed (world units)."""
+    if not mesh.num_faces:
+        return "empty: the level is outside the values"
+    text = f"area {mesh.area():.6g}"
+    if mesh.is_watertight():
+        return text + f", closed, encloses a volume of {mesh.volume():.6g}"
+    return text + ", open (it meets the volume's boundary): no enclosed volume"
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -54,6 +54,32 @@ class Mesh:
         a, b, c = (v[self.faces[:, i]] for i in range(3))
         return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
 
+    def volume(self) -> float:
+        """The volume the surface encloses (world units cubed), by the divergence theorem:
+        positive where the enclosed region lies above the level (an organ, a bone), negative
+        where it lies below (a cavity, a void). Only a closed surface encloses a volume: an
+        open one (a surface reaching the volume's boundary, see :meth:`is_watertight`) raises
+        ValueError."""
+        if not self.is_watertight():
+            raise ValueError(
+                "the mesh is not closed (some edge is not shared by exactly two faces, e.g. "
+                "where the surface meets the volume's boundary), so it encloses no volume"
+            )
+        v = self.vertices.astype(np.float64)
+        a, b, c = (v[self.faces[:, i]] for i in range(3))
+        return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+    def bounds(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The (min, max) corners of the vertices' bounding box (world units); ValueError for a
+        mesh without vertices."""
+        if not len(self.vertices):
+            raise ValueError("an empty mesh has no bounds")
+        lo, hi = self.vertices.min(axis=0), self.vertices.max(axis=0)
+        return (
+            (float(lo[0]), float(lo[1]), float(lo[2])),
+            (float(hi[0]), float(hi[1]), float(hi[2])),
+        )
+
     def is_watertight(self) -> bool:
         """Every edge is shared by exactly two faces, traversed once in each direction."""
         if not len(self.faces):

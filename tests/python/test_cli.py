@@ -315,6 +315,17 @@ def test_iso_command(npy: Path, tmp_path: Path) -> None:
     assert "triangles" in proc.stdout
     mesh = trimesh.load(out, force="mesh", process=False)
     assert len(mesh.faces) > 0
+    assert "open (it meets the volume's boundary)" in proc.stdout  # (t+z+y+x) % 251: planes
+    # A closed surface: its area and the volume it encloses, against trimesh's.
+    ball = tmp_path / "ball.npy"
+    z, y, x = np.mgrid[:24, :24, :24]
+    np.save(ball, (100 - ((z - 11.5) ** 2 + (y - 11.5) ** 2 + (x - 11.5) ** 2)).astype(np.float32))
+    closed = run("iso", str(ball), "--level", "0", "-o", str(tmp_path / "b.ply")).stdout
+    tm = trimesh.load(tmp_path / "b.ply", force="mesh", process=False)
+    area = float(closed.split("  area ")[1].split(",")[0])
+    assert area == pytest.approx(tm.area, rel=1e-4) and "closed, encloses a volume of" in closed
+    enclosed = float(closed.split("encloses a volume of ")[1].split()[0])
+    assert enclosed == pytest.approx(tm.volume, rel=1e-4) and enclosed > 0
     bad = run("iso", str(store), "--level", "1", "--cut", "t=99", "-o", str(out), check=False)
     assert bad.returncode == 1 and "outside" in bad.stderr
     bad = run("iso", str(store), "--level", "1", "--cut", "t", "-o", str(out), check=False)

@@ -148,3 +148,24 @@ def test_empty_mesh_saves_and_bad_extension(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown mesh format"):
         empty.save(tmp_path / "e.off")
     assert not (tmp_path / "e.off").exists()
+
+
+def test_enclosed_volume_bounds_and_open_surfaces() -> None:
+    """Mesh.volume against the analytic ball and its sign for a cavity; an open surface
+    encloses nothing; bounds against the sphere's extent."""
+    r = 20.0
+    vol = datasets.sphere((56, 56, 56))  # distance from the centre
+    ball = voxcast.marching_cubes(-vol, -r)  # values above the level inside
+    analytic = 4 / 3 * np.pi * r**3
+    assert abs(ball.volume() - analytic) / analytic < 0.01
+    cavity = voxcast.marching_cubes(vol, r)  # the same sphere, enclosing values below
+    assert cavity.volume() == pytest.approx(-ball.volume(), rel=1e-9)
+    (lo, hi) = ball.bounds()
+    centre = 27.5
+    assert np.allclose(lo, centre - r, atol=0.2) and np.allclose(hi, centre + r, atol=0.2)
+    cut = voxcast.marching_cubes(-vol[:, :, :28], -r)  # half a ball: open at x = 27
+    assert not cut.is_watertight()
+    with pytest.raises(ValueError, match="not closed"):
+        cut.volume()
+    with pytest.raises(ValueError, match="no bounds"):
+        voxcast.Mesh().bounds()
