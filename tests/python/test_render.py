@@ -861,3 +861,50 @@ def test_a_store_whose_samples_just_fit_renders_out_of_core(tmp_path: Path) -> N
     with pytest.raises(ValueError, match=r"in memory needs \d+ bytes.*paged=None"):
         Renderer(store, memory=budget, paged=False)
     assert not Renderer(store, memory=4 * store.nbytes).paged
+
+
+def _crc32c(data: bytes) -> int:
+    """CRC-32C (Castagnoli, reflected 0x82F63B78), bit by bit: an independent reference."""
+    crc = 0xFFFFFFFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0x82F63B78 if crc & 1 else 0)
+    return crc ^ 0xFFFFFFFF
+
+
+def test_paged_renderers_keep_the_leaf_ranges_in_the_store(tmp_path: Path) -> None:
+    """The min/max leaves a paged renderer streams are kept in STORE/render/ and read back by
+    the next renderer of the same volume, which then streams nothing; a damaged file, or one of
+    another store, is ignored and rewritten."""
+    store = voxcast.convert(blobs(60), tmp_path / "a.zarr", progress=False)
+    cam = Camera.orbit(store, azimuth=30, elevation=20)
+    dense = Renderer(store).render(cam, TF, size=(48, 48))
+    r = Renderer(store, paged=True, memory="600K")
+    np.testing.assert_array_equal(r.render(cam, TF, size=(48, 48)), dense)
+    (kept,) = (tmp_path / "a.zarr" / "render").glob("leaf-ranges-8-*.bin")
+    data = kept.read_bytes()
+    assert data[:8] == b"VXLRG001" and int.from_bytes(data[-4:], "little") == _crc32c(data[:-4])
+    count = int.from_bytes(data[44:52], "little")
+    assert count == 8**3 and len(data) == 52 + 4 * count + 4  # (59 / 8 rounded up)³ leaves
+
+    # A valid file whose leaves are all empty (min = max = 0): the next renderer believes it.
+    empty = data[:52] + bytes(4 * count)
+    kept.write_bytes(empty + _crc32c(empty).to_bytes(4, "little"))
+    img = Renderer(store, paged=True, memory="600K").render(cam, TF, size=(48, 48))
+    assert img[..., 3].max() == 0
+    # One flipped byte: the file is ignored, the volume streamed again and the file rewritten.
+    broken = bytearray(data)
+    broken[100] ^= 0xFF
+    kept.write_bytes(bytes(broken))
+    img = Renderer(store, paged=True, memory="600K").render(cam, TF, size=(48, 48))
+    np.testing.assert_array_equal(img, dense)
+    assert kept.read_bytes() == data
+    # The file of another store (same shape, other values) is not this store's.
+    other = voxcast.convert(blobs(60) // 2, tmp_path / "b.zarr", progress=False)
+    (tmp_path / "b.zarr" / "render").mkdir()
+    (tmp_path / "b.zarr" / "render" / kept.name).write_bytes(data)
+    theirs = Renderer(other).render(cam, TF, size=(48, 48))
+    img = Renderer(other, paged=True, memory="600K").render(cam, TF, size=(48, 48))
+    np.testing.assert_array_equal(img, theirs)
+    assert (tmp_path / "b.zarr" / "render" / kept.name).read_bytes() != data

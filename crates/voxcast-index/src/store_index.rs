@@ -186,20 +186,9 @@ const MAGIC: &[u8; 8] = b"VXIDX001";
 /// Ranges of one (z, y) row of leaves.
 type RowRanges = ((u64, u64), Vec<(f32, f32)>);
 
-/// The store's identity: a CRC32C over its group and array metadata (which include the id each
-/// conversion writes), as hex.
+/// The store's identity (see [`Store::identity`]).
 pub fn store_identity(store: &Store) -> Result<String> {
-    let mut crc = 0u32;
-    let mut add = |path: PathBuf| -> Result<()> {
-        let bytes = std::fs::read(&path).map_err(|e| StoreError::io(&path, e))?;
-        crc = crc32c::crc32c_append(crc, &bytes);
-        Ok(())
-    };
-    add(store.root().join("zarr.json"))?;
-    for a in store.arrays() {
-        add(store.root().join(&a.name).join("zarr.json"))?;
-    }
-    Ok(format!("{crc:08x}"))
+    store.identity()
 }
 
 /// The field shape as (t, z, y, x).

@@ -60,6 +60,15 @@ pub trait BrickSource: Send + Sync + std::fmt::Debug {
     fn value_map(&self) -> (f64, f64);
     fn read_box(&self, lo: [usize; 3], size: [usize; 3], out: &mut [u8])
         -> Result<(), RenderError>;
+    /// The leaf ranges (min, max per leaf of `leaf_size` cells, `count` of them, in the order
+    /// [`PagedVolume::build_tree`] makes them) an earlier [`Self::save_leaf_ranges`] kept for
+    /// exactly this data, if any: streaming the volume again is then skipped.
+    fn load_leaf_ranges(&self, _leaf_size: usize, _count: usize) -> Option<Vec<(u16, u16)>> {
+        None
+    }
+    /// Keeps the leaf ranges for the next renderer of the same data; best effort (a source that
+    /// cannot keep them drops them).
+    fn save_leaf_ranges(&self, _leaf_size: usize, _leaves: &[(u16, u16)]) {}
     /// Several boxes at once (`outs[i]` for `boxes[i]` = (lo, size)); sources that can plan
     /// the reads together override it.
     fn read_boxes(
@@ -379,7 +388,11 @@ impl PagedVolume {
             )));
         }
         let ld = self.dims.map(|n| (n - 1).div_ceil(leaf_size));
-        let mut leaves = vec![(u16::MAX, 0u16); ld[0] * ld[1] * ld[2]];
+        let count = ld[0] * ld[1] * ld[2];
+        if let Some(leaves) = self.source.load_leaf_ranges(leaf_size, count) {
+            return Ok(MinMaxTree::from_leaves(leaves, ld, leaf_size, self.dims));
+        }
+        let mut leaves = vec![(u16::MAX, 0u16); count];
         let e = self.kind.bytes();
         let mut buf = vec![0u8; BRICK_SAMPLES * e];
         let per = BRICK / leaf_size;
@@ -435,6 +448,7 @@ impl PagedVolume {
                 }
             }
         }
+        self.source.save_leaf_ranges(leaf_size, &leaves);
         Ok(MinMaxTree::from_leaves(leaves, ld, leaf_size, self.dims))
     }
 

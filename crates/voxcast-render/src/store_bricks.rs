@@ -109,9 +109,103 @@ impl StoreBricks {
     }
 }
 
+/// Leaf-range files: magic, then the store identity (8 hex digits), leaf size (u32), volume dims
+/// (3 × u64), leaf count (u64), the (min, max) pairs (u16 each), all little-endian, and a
+/// CRC32C of everything before it.
+const LEAF_RANGES_MAGIC: &[u8; 8] = b"VXLRG001";
+
+impl StoreBricks {
+    /// Where the leaf ranges of this very volume (store, fixed axis and position, sample
+    /// domain) and leaf size are kept: `STORE/render/leaf-ranges-L-KEY.bin`.
+    fn leaf_ranges_path(&self, leaf_size: usize) -> std::path::PathBuf {
+        let what = format!(
+            "{:?}|{:?}|{:?}|{:?}|{}",
+            self.axes, self.fixed, self.range, self.kind, self.i16_offset
+        );
+        let key = crc32c::crc32c(what.as_bytes());
+        self.store
+            .root()
+            .join("render")
+            .join(format!("leaf-ranges-{leaf_size}-{key:08x}.bin"))
+    }
+
+    fn leaf_ranges_header(&self, identity: &str, leaf_size: usize, count: usize) -> Vec<u8> {
+        let mut h = Vec::with_capacity(8 + 8 + 4 + 24 + 8);
+        h.extend_from_slice(LEAF_RANGES_MAGIC);
+        h.extend_from_slice(identity.as_bytes());
+        h.extend_from_slice(&(leaf_size as u32).to_le_bytes());
+        for d in self.dims {
+            h.extend_from_slice(&(d as u64).to_le_bytes());
+        }
+        h.extend_from_slice(&(count as u64).to_le_bytes());
+        h
+    }
+}
+
 impl BrickSource for StoreBricks {
     fn dims(&self) -> [usize; 3] {
         self.dims
+    }
+
+    /// A file another renderer of this volume wrote, when it is intact and its store identity is
+    /// the store's (a re-converted store, a damaged or foreign file: `None`, and the tree is
+    /// streamed again).
+    fn load_leaf_ranges(&self, leaf_size: usize, count: usize) -> Option<Vec<(u16, u16)>> {
+        let identity = self.store.identity().ok()?;
+        let bytes = std::fs::read(self.leaf_ranges_path(leaf_size)).ok()?;
+        let head = self.leaf_ranges_header(&identity, leaf_size, count);
+        let body = head.len() + 4 * count;
+        if bytes.len() != body + 4 || bytes[..head.len()] != head[..] {
+            return None;
+        }
+        let crc = u32::from_le_bytes(bytes[body..].try_into().ok()?);
+        if crc32c::crc32c(&bytes[..body]) != crc {
+            return None;
+        }
+        Some(
+            bytes[head.len()..body]
+                .chunks_exact(4)
+                .map(|c| {
+                    (
+                        u16::from_le_bytes([c[0], c[1]]),
+                        u16::from_le_bytes([c[2], c[3]]),
+                    )
+                })
+                .collect(),
+        )
+    }
+
+    /// Written beside the store's data under a temporary name and renamed; a store that cannot
+    /// be written to (read-only media, permissions) just keeps none.
+    fn save_leaf_ranges(&self, leaf_size: usize, leaves: &[(u16, u16)]) {
+        let Ok(identity) = self.store.identity() else {
+            return;
+        };
+        let mut bytes = self.leaf_ranges_header(&identity, leaf_size, leaves.len());
+        bytes.reserve(4 * leaves.len() + 4);
+        for &(lo, hi) in leaves {
+            bytes.extend_from_slice(&lo.to_le_bytes());
+            bytes.extend_from_slice(&hi.to_le_bytes());
+        }
+        let crc = crc32c::crc32c(&bytes);
+        bytes.extend_from_slice(&crc.to_le_bytes());
+        let path = self.leaf_ranges_path(leaf_size);
+        let Some(dir) = path.parent() else {
+            return;
+        };
+        let tmp = dir.join(format!(
+            ".{}.{}.tmp",
+            path.file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or("leaf-ranges"),
+            std::process::id()
+        ));
+        let written = std::fs::create_dir_all(dir)
+            .and_then(|()| std::fs::write(&tmp, &bytes))
+            .and_then(|()| std::fs::rename(&tmp, &path));
+        if written.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
     }
 
     fn kind(&self) -> SampleKind {

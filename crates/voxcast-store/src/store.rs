@@ -274,6 +274,23 @@ impl Store {
         })
     }
 
+    /// The store's identity: a CRC32C over its group and array metadata (which include the id
+    /// each conversion writes), as hex. Files derived from a store (isosurface indexes, cached
+    /// min/max trees) record it, so that a re-converted store at the same path is detected.
+    pub fn identity(&self) -> Result<String> {
+        let mut crc = 0u32;
+        let mut add = |path: PathBuf| -> Result<()> {
+            let bytes = std::fs::read(&path).map_err(|e| StoreError::io(&path, e))?;
+            crc = crc32c::crc32c_append(crc, &bytes);
+            Ok(())
+        };
+        add(self.root().join("zarr.json"))?;
+        for a in self.arrays() {
+            add(self.root().join(&a.name).join("zarr.json"))?;
+        }
+        Ok(format!("{crc:08x}"))
+    }
+
     pub fn root(&self) -> &Path {
         &self.root
     }
