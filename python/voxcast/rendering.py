@@ -488,7 +488,8 @@ class Renderer:
     through the store's block cache, which takes a quarter of ``memory`` more (at least 1 MiB, at
     most 64 MiB). When the pool cannot hold the whole volume, each frame is planned first and
     evicts the brick needed again furthest ahead (or never). Building the min/max tree streams
-    the volume once; its leaves are then kept in ``STORE/render/`` (4 bytes a leaf of 8³ cells:
+    the volume once; its leaves are then kept in ``STORE/render/`` (3-D stores, whole time steps
+    and grid-plane cuts of 4-D ones; 4 bytes a leaf of 8³ cells:
     8 MiB for 1024³; delete freely), so the next renderer of the same volume — a later
     ``voxcast render`` — starts at once (1024³: 3.4 s → 0.01 s). A re-converted store or a damaged
     file is detected (store identity, CRC32C) and the volume streamed again; a store that cannot

@@ -908,3 +908,9 @@ def test_paged_renderers_keep_the_leaf_ranges_in_the_store(tmp_path: Path) -> No
     img = Renderer(other, paged=True, memory="600K").render(cam, TF, size=(48, 48))
     np.testing.assert_array_equal(img, theirs)
     assert (tmp_path / "b.zarr" / "render" / kept.name).read_bytes() != data
+    # 4-D: whole steps are kept, fractional ones (each rendered once, as a rule) are not.
+    field = np.stack([blobs(40) // (1 + t) for t in range(3)]).astype(np.uint8)
+    s4 = voxcast.convert(field, tmp_path / "f4.zarr", progress=False)
+    for t in (1, 1.5):
+        Renderer(s4, t=t, paged=True, memory="2M").render(None, TF, size=(32, 32))
+    assert len(list((tmp_path / "f4.zarr" / "render").glob("leaf-ranges-*.bin"))) == 1

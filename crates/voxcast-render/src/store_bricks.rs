@@ -117,6 +117,12 @@ const LEAF_RANGES_MAGIC: &[u8; 8] = b"VXLRG001";
 impl StoreBricks {
     /// Where the leaf ranges of this very volume (store, fixed axis and position, sample
     /// domain) and leaf size are kept: `STORE/render/leaf-ranges-L-KEY.bin`.
+    /// Whether this volume's leaf ranges are worth keeping: 3-D stores and whole steps or grid
+    /// planes of 4-D ones (a file per fractional position would pile up, each used once).
+    fn keeps_leaf_ranges(&self) -> bool {
+        self.fixed.is_none_or(|(_, at)| at.fract() == 0.0)
+    }
+
     fn leaf_ranges_path(&self, leaf_size: usize) -> std::path::PathBuf {
         let what = format!(
             "{:?}|{:?}|{:?}|{:?}|{}",
@@ -151,6 +157,9 @@ impl BrickSource for StoreBricks {
     /// the store's (a re-converted store, a damaged or foreign file: `None`, and the tree is
     /// streamed again).
     fn load_leaf_ranges(&self, leaf_size: usize, count: usize) -> Option<Vec<(u16, u16)>> {
+        if !self.keeps_leaf_ranges() {
+            return None;
+        }
         let identity = self.store.identity().ok()?;
         let bytes = std::fs::read(self.leaf_ranges_path(leaf_size)).ok()?;
         let head = self.leaf_ranges_header(&identity, leaf_size, count);
@@ -178,6 +187,9 @@ impl BrickSource for StoreBricks {
     /// Written beside the store's data under a temporary name and renamed; a store that cannot
     /// be written to (read-only media, permissions) just keeps none.
     fn save_leaf_ranges(&self, leaf_size: usize, leaves: &[(u16, u16)]) {
+        if !self.keeps_leaf_ranges() {
+            return;
+        }
         let Ok(identity) = self.store.identity() else {
             return;
         };
