@@ -235,9 +235,17 @@ def convert(
         org = tuple(float(o) for o in (origin or src.origin or (0.0,) * ndim))
         if len(sp) != ndim or len(org) != ndim:
             raise ValueError(f"spacing and origin need {ndim} values each")
+        mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
+        show = sys.stderr.isatty() if progress is None else progress
+        # What the store holds: the samples as read, or wide integers narrowed (exactly).
+        data: Source = src
+        if _wide_int(src.file_dtype):
+            narrow = _narrowest(src, mem, show)
+            if narrow != src.dtype:
+                data = _CastSource(src, narrow)
         if layout == "bricks":
             index = index or "ia"
-            spec = _bricks_spec(src, index, leaf=leaf, max_steps=max_steps, entropy=entropy)
+            spec = _bricks_spec(data, index, leaf=leaf, max_steps=max_steps, entropy=entropy)
         else:
             spec = _layout_spec(
                 layout,
@@ -254,15 +262,10 @@ def convert(
             from .index.store_index import check_kind
 
             check_kind(index)
-        mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
-        show = sys.stderr.isatty() if progress is None else progress
-        stored = src.dtype
-        if _wide_int(src.file_dtype):
-            stored = _narrowest(src, mem, show)
         writer = _native.NativeWriter(
             dst,
             shape=[int(s) for s in src.shape],
-            dtype=stored.name,
+            dtype=data.dtype.name,
             dims=list(names),
             spacing=list(sp),
             origin=list(org),
@@ -279,14 +282,13 @@ def convert(
                 from tqdm.auto import tqdm
 
                 bar = tqdm(
-                    total=src.nbytes, unit="B", unit_scale=True, desc=f"convert → {dst.name}"
+                    total=data.nbytes, unit="B", unit_scale=True, desc=f"convert → {dst.name}"
                 )
             for box in boxes:
-                # The cast is exact: narrowed integers lie within the stored type's range.
-                data = np.ascontiguousarray(src.read(box), dtype=stored)
-                writer.write_tile([b.start for b in box], data)
+                tile_data = np.ascontiguousarray(data.read(box))
+                writer.write_tile([b.start for b in box], tile_data)
                 if bar is not None:
-                    bar.update(data.nbytes)
+                    bar.update(tile_data.nbytes)
             if bar is not None:
                 bar.close()
             writer.finish()
@@ -301,6 +303,25 @@ def convert(
     if index is not None:
         store.build_index(index, progress=progress, entropy=entropy)
     return store
+
+
+class _CastSource(Source):
+    """``src`` read as ``dtype``: wide integers narrowed to a type that holds all their values
+    (found by :func:`_narrowest`), so the cast is exact."""
+
+    def __init__(self, src: Source, dtype: np.dtype) -> None:
+        super().__init__(
+            src.shape,
+            dtype,
+            name=src.name,
+            dims=src.dims,
+            spacing=src.spacing,
+            origin=src.origin,
+        )
+        self._src = src
+
+    def _read(self, box: Any) -> np.ndarray:
+        return self._src.read(box).astype(self.dtype)
 
 
 def _narrowest(src: Source, memory: int, progress: bool) -> np.dtype:
