@@ -589,7 +589,7 @@ def _mesh_measures(mesh: Any) -> str:
     text = f"area {mesh.area():.6g}"
     if mesh.is_watertight():
         return text + f", closed, encloses a volume of {mesh.volume():.6g}"
-    return text + ", open (it meets the volume's boundary): no enclosed volume"
+    return text + ", open (it meets the volume's boundary or missing samples): no enclosed volume"
 
 
 def _size(text: str) -> tuple[int, int]:

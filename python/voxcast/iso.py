@@ -35,6 +35,12 @@ def marching_cubes(
     mesh's coordinates are in (x, y, z) order (see :mod:`voxcast.mesh`). A level outside the data
     range gives an empty mesh. Other dtypes are converted to float32 (a copy); non-contiguous
     arrays are copied to C order. Runs on all cores (the output does not depend on their number).
+
+    NaN and infinite samples are **missing data** (a land mask, a region outside the scan):
+    cubes with a missing corner get no triangles and edges with a missing end no vertex, so the
+    surface ends, open, one cube short of them; normals beside them use one-sided differences.
+    (``float64`` values too large for ``float32``, in which the kernel works, raise ValueError
+    instead of becoming missing.)
     """
     arr = np.asarray(volume)
     if arr.ndim != 3:
@@ -42,6 +48,8 @@ def marching_cubes(
     if arr.dtype.name not in _NATIVE_DTYPES or not arr.dtype.isnative:
         arr = arr.astype(np.float32)
     arr = np.ascontiguousarray(arr)
+    if arr.dtype == np.float64:
+        _check_float32_range(arr)
     sp = (1.0, 1.0, 1.0) if spacing is None else tuple(float(s) for s in spacing)
     org = (0.0, 0.0, 0.0) if origin is None else tuple(float(o) for o in origin)
     if len(sp) != 3 or len(org) != 3:
@@ -51,7 +59,38 @@ def marching_cubes(
     verts, normals, faces = _native.marching_cubes(arr, float(level), [sp[2], sp[1], sp[0]])
     if any(org):
         verts = verts + np.asarray([org[2], org[1], org[0]], dtype=np.float32)
-    return Mesh(vertices=verts, faces=faces, normals=normals)
+    return _drop_unreferenced(Mesh(vertices=verts, faces=faces, normals=normals))
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _check_float32_range(arr: np.ndarray) -> None:
+    """ValueError naming the first finite float64 value beyond float32's range (it would turn
+    into a missing, infinite sample)."""
+    big = np.isfinite(arr) & (np.abs(arr) > _FLOAT32_MAX)
+    if big.any():
+        at = tuple(int(i) for i in np.unravel_index(int(np.argmax(big)), arr.shape))
+        raise ValueError(
+            f"the volume holds {arr[at]:g} at (z, y, x) = {at}, beyond float32's range, in "
+            "which marching cubes works; rescale the data"
+        )
+
+
+def _drop_unreferenced(mesh: Mesh) -> Mesh:
+    """The mesh without vertices no face uses (edges next to missing samples whose cubes all
+    touch them), faces renumbered; the same mesh when there are none."""
+    n = mesh.num_vertices
+    used = np.zeros(n, dtype=bool)
+    used[mesh.faces.reshape(-1)] = True
+    if used.all():
+        return mesh
+    new_id = np.cumsum(used, dtype=np.int64) - 1
+    return Mesh(
+        vertices=mesh.vertices[used],
+        faces=new_id[mesh.faces].astype(np.uint32),
+        normals=mesh.normals[used],
+    )
 
 
 def _cut_plan(store: Any, cut: dict[str, float] | None) -> tuple[int | None, float, list[int]]:
@@ -108,6 +147,11 @@ def _plan_query(
     j, at, axes = _cut_plan(store, cut)
     idx = _resolve_index(store, index)
     vr = store.value_range
+    if vr is not None and max(abs(vr[0]), abs(vr[1])) > _FLOAT32_MAX:
+        raise ValueError(
+            f"the store's values reach {max(abs(vr[0]), abs(vr[1])):g}, beyond float32's range, "
+            "in which marching cubes works; convert a rescaled copy"
+        )
     in_range = vr is not None and vr[0] <= level <= vr[1]
     if not in_range:
         store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
@@ -223,6 +267,10 @@ def iter_isosurface(
     position interpolates the two neighbouring planes (or time steps). Vertices are (x, y, z)
     world coordinates of the cut volume's three axes (last axis first), from the store's
     spacing and origin. A level outside the data range gives no batches.
+
+    NaN and infinite samples are missing data, as in :func:`marching_cubes`; batches may then
+    hold vertices that no face uses (on edges whose cubes all touch missing samples), which
+    :func:`isosurface` drops.
     """
     gen = _iter_isosurface(
         store,
@@ -317,8 +365,8 @@ def isosurface(store: Any, level: float, **options: Any) -> Mesh:
     if options.get("callback") is None:
         mesh = _indexed_mesh(store, level, **{k: v for k, v in options.items() if k != "callback"})
         if mesh is not None:
-            return mesh
-    return concatenate(list(iter_isosurface(store, level, **options)))
+            return _drop_unreferenced(mesh)
+    return _drop_unreferenced(concatenate(list(iter_isosurface(store, level, **options))))
 
 
 def _indexed_mesh(

@@ -315,7 +315,7 @@ def test_iso_command(npy: Path, tmp_path: Path) -> None:
     assert "triangles" in proc.stdout
     mesh = trimesh.load(out, force="mesh", process=False)
     assert len(mesh.faces) > 0
-    assert "open (it meets the volume's boundary)" in proc.stdout  # (t+z+y+x) % 251: planes
+    assert "open (it meets the volume's boundary" in proc.stdout  # (t+z+y+x) % 251: planes
     # A closed surface: its area and the volume it encloses, against trimesh's.
     ball = tmp_path / "ball.npy"
     z, y, x = np.mgrid[:24, :24, :24]

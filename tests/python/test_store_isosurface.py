@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
@@ -95,22 +94,89 @@ def test_empty_and_errors(field4: tuple[np.ndarray, voxcast.Store], tmp_path: Pa
         s3.isosurface(0.5, cut={"x": 1})
 
 
+def _triangles(mesh: voxcast.Mesh) -> np.ndarray:
+    """The mesh's triangles as rows of their corner positions, each row's corners sorted."""
+    t = mesh.vertices[mesh.faces].astype(np.float64)  # (F, 3 corners, 3)
+    order = np.lexsort((t[:, :, 2], t[:, :, 1], t[:, :, 0]), axis=-1)
+    return np.take_along_axis(t, order[:, :, None], axis=1).reshape(-1, 9)
+
+
+def _assert_same_triangles(a: voxcast.Mesh, b: np.ndarray | voxcast.Mesh, msg: str = "") -> None:
+    """The same triangles up to float rounding: each one's nearest counterpart (all nine
+    coordinates) within 1e-4, one to one."""
+    from scipy.spatial import cKDTree
+
+    ta = _triangles(a)
+    tb = b if isinstance(b, np.ndarray) else _triangles(b)
+    assert ta.shape == tb.shape, (msg, ta.shape, tb.shape)
+    dist, nearest = cKDTree(tb).query(ta)
+    assert dist.max() < 1e-4, (msg, dist.max())
+    assert len(np.unique(nearest)) == len(ta), msg
+
+
+def _without_cubes_touching(
+    mesh: voxcast.Mesh, samples: list[tuple[int, int, int]]
+) -> voxcast.Mesh:
+    """``mesh`` (unit spacing, origin 0) without the triangles of the cubes that have one of
+    ``samples`` (z, y, x) as a corner: each triangle's cube from its centroid."""
+    c = mesh.vertices[mesh.faces].mean(axis=1)[:, ::-1]  # (z, y, x)
+    cube = np.floor(c).astype(np.int64)
+    keep = np.ones(len(cube), dtype=bool)
+    for s in samples:
+        d = np.asarray(s)[None, :] - cube
+        keep &= ~np.all((d == 0) | (d == 1), axis=1)
+    return voxcast.Mesh(vertices=mesh.vertices, faces=mesh.faces[keep], normals=mesh.normals)
+
+
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_non_finite_samples_are_a_clear_error_not_nan_vertices(tmp_path: Path, bad: float) -> None:
+def test_missing_samples_leave_out_the_cubes_that_touch_them(tmp_path: Path, bad: float) -> None:
+    """NaN and ±inf are missing data, on every path (numpy, a store read whole, index cuts of
+    a 4-D store, fractional ones included): the mesh is the complete field's without the
+    triangles of the cubes that touch a missing sample, with finite vertices and normals and
+    no vertex left unused; away from it the surface stays closed."""
+    # No sample exactly at the level, so that no vertex sits on a grid point and each
+    # triangle's centroid lies inside its cube (the reference finds cubes by centroids).
+    LEVEL = 6.03
     z, y, x = np.indices((20, 20, 20))
     ball = np.sqrt((x - 10.0) ** 2 + (y - 10.0) ** 2 + (z - 10.0) ** 2).astype(np.float32)
-    ball[2, 3, 4] = bad  # far from the surface at level 6
-    with pytest.raises(ValueError, match=r"NaN or infinite.*\(2, 3, 4\)"):
-        voxcast.marching_cubes(ball, 6.0)
-    store = voxcast.convert(ball, tmp_path / "b.zarr", progress=False)
-    with pytest.raises(ValueError, match=r"NaN or infinite.*\(2, 3, 4\)"):
-        store.isosurface(6.0)
-    field = np.stack([ball, ball, ball])
+    holed = ball.copy()
+    holed[10, 10, 4] = bad  # next to the sphere of radius 6.03
+    complete = voxcast.marching_cubes(ball, LEVEL)
+    want = _triangles(_without_cubes_touching(complete, [(10, 10, 4)]))
+    assert len(want) < complete.num_faces
+    m = voxcast.marching_cubes(holed, LEVEL)
+    _assert_same_triangles(m, want)
+    assert np.isfinite(m.vertices).all() and np.isfinite(m.normals).all()
+    assert len(np.unique(m.faces)) == m.num_vertices  # none unused
+    assert not m.is_watertight()  # open at the hole, one cube around the sample
+    store = voxcast.convert(holed, tmp_path / "b.zarr", progress=False)
+    _assert_same_triangles(store.isosurface(LEVEL), want)
+    # 4-D through the IA index: a spatial cut through the sample, and a fractional time cut
+    # (interpolating a step with the missing sample: missing too).
+    field = np.stack([ball, holed, ball])
     s4 = voxcast.convert(field, tmp_path / "f.zarr", layout="bricks", progress=False)
     s4.build_index(kind="ia", progress=False)
-    for cut, place in (({"t": 1.5}, "(1, 2, 3, 4)"), ({"z": 2}, "(0, 2, 3, 4)")):
-        with pytest.raises(ValueError, match=rf"NaN or infinite.*{re.escape(place)}"):
-            s4.isosurface(6.0, cut=cut)
-    # A cut that does not reach the sample is fine, and its mesh is finite.
-    m = s4.isosurface(6.0, cut={"z": 12})
-    assert len(m.faces) > 0 and np.isfinite(m.vertices).all() and np.isfinite(m.normals).all()
+    for cut, volume in (
+        ({"z": 10}, field[:, 10]),
+        ({"t": 1.5}, 0.5 * (field[1] + field[2])),
+    ):
+        got = s4.isosurface(LEVEL, cut=cut)
+        assert s4.last_query["index"] == "ia"
+        ref = voxcast.marching_cubes(volume.astype(np.float32), LEVEL)
+        _assert_same_triangles(got, ref, str(cut))
+        assert np.isfinite(got.normals).all() and len(np.unique(got.faces)) == got.num_vertices
+    # Two missing patches a sample apart: the edges between them, whose cubes all touch one,
+    # carry vertices no face uses; whole meshes leave those out.
+    holed2 = ball.copy()
+    holed2[7:14, 7:14, 4] = bad
+    holed2[7:14, 7:14, 6] = bad
+    lost = [tuple(int(i) for i in ix) for ix in np.argwhere(~np.isfinite(holed2))]
+    want2 = _triangles(_without_cubes_touching(complete, lost))
+    for got in (
+        voxcast.marching_cubes(holed2, LEVEL),
+        voxcast.convert(holed2, tmp_path / "b2.zarr", progress=False).isosurface(LEVEL),
+    ):
+        _assert_same_triangles(got, want2)
+        assert len(np.unique(got.faces)) == got.num_vertices
+    with pytest.raises(ValueError, match="beyond float32's range"):
+        voxcast.marching_cubes(np.where(ball > 9, 1e300, ball.astype(np.float64)), LEVEL)

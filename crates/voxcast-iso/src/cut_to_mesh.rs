@@ -202,53 +202,10 @@ fn leaf_samples_to_mesh(
             vals
         };
         debug_assert_eq!(block.len(), f.dims.iter().product::<usize>());
-        // Marching cubes refuses non-finite samples; name the first by its place in the store
-        // (its own message knows only the block).
-        block_cells_to_mesh(block, f.dims, f.cells, level, spacing).map_err(|e| {
-            match vals.iter().position(|v| !v.is_finite()) {
-                Some(i) => non_finite_in_box(f, cut, two_planes, i),
-                None => e,
-            }
-        })
+        // Non-finite samples are missing data: the block's sweep leaves out the cubes and
+        // edges that touch them.
+        block_cells_to_mesh(block, f.dims, f.cells, level, spacing)
     })
-}
-
-/// The error for the non-finite sample at `i` of a fetched box's values (C order over the
-/// store's (t, z, y, x) box, the cut axis holding its one or two planes), named by its place in
-/// the store: marching cubes would make vertices and normals of it.
-fn non_finite_in_box(f: &Fetched, cut: Option<(usize, f64)>, two_planes: bool, i: usize) -> String {
-    let mut shape = [1usize; 4];
-    let mut origin = [0u64; 4];
-    let vol_axes: Vec<usize> = (0..4)
-        .filter(|&a| cut.map_or(a != 0, |c| a != c.0))
-        .collect();
-    for (k, &a) in vol_axes.iter().enumerate() {
-        shape[a] = f.dims[k];
-        origin[a] = f.origin[k];
-    }
-    if let Some((c, at)) = cut {
-        shape[c] = if two_planes { 2 } else { 1 };
-        origin[c] = at.floor() as u64;
-    }
-    let mut rest = i;
-    let mut at = [0u64; 4];
-    for a in (0..4).rev() {
-        at[a] = origin[a] + (rest % shape[a]) as u64;
-        rest /= shape[a];
-    }
-    let place = if cut.is_some() {
-        format!(
-            "(t, z, y, x) = ({}, {}, {}, {})",
-            at[0], at[1], at[2], at[3]
-        )
-    } else {
-        format!("(z, y, x) = ({}, {}, {})", at[1], at[2], at[3])
-    };
-    format!(
-        "the store holds NaN or infinite samples, e.g. at {place}; isosurfaces need finite \
-         samples (convert a copy with them replaced, e.g. numpy.nan_to_num with a value on the \
-         side of the level they stand for)"
-    )
 }
 
 /// [`seam_keys`] entry of a vertex on a halo edge that no face of the box's own cubes uses.

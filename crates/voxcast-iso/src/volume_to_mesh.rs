@@ -65,23 +65,6 @@ macro_rules! sample {
 sample!(true; u8, u16, i16);
 sample!(false; f32, f64);
 
-/// The error for a volume with NaN or infinite samples (or `f64` values beyond `f32`'s range),
-/// naming the first in C order: marching cubes would make vertices and normals of them.
-fn non_finite_error<T: Sample>(data: &[T], shape: [usize; 3], z_offset: usize) -> String {
-    let [_, ny, nx] = shape;
-    let count = data.iter().filter(|v| !v.value().is_finite()).count();
-    let at = data
-        .iter()
-        .position(|v| !v.value().is_finite())
-        .unwrap_or(0);
-    let (z, y, x) = (at / (ny * nx) + z_offset, (at / nx) % ny, at % nx);
-    format!(
-        "volume has {count} NaN or infinite samples, the first at (z, y, x) = ({z}, {y}, {x}); \
-         replace them first (e.g. numpy.nan_to_num, with a value on the side of the level \
-         they stand for)"
-    )
-}
-
 struct Volume<'a, T> {
     data: &'a [T],
     nz: usize,
@@ -93,6 +76,35 @@ impl<T: Sample> Volume<'_, T> {
     #[inline]
     fn at(&self, z: usize, y: usize, x: usize) -> f32 {
         self.data[(z * self.ny + y) * self.nx + x].value()
+    }
+
+    /// [`Volume::gradient`] where neighbours may be missing (non-finite): per axis the central
+    /// difference if both neighbours are there, else the one-sided one with the neighbour that
+    /// is, else 0; `(z, y, x)` itself is finite.
+    fn gradient_finite(&self, z: usize, y: usize, x: usize) -> [f32; 3] {
+        let c = self.at(z, y, x);
+        let p = [z, y, x];
+        let n = [self.nz, self.ny, self.nx];
+        let mut g = [0f32; 3];
+        for (out, a) in g.iter_mut().zip([2usize, 1, 0]) {
+            let side = |d: isize| -> Option<f32> {
+                let i = p[a] as isize + d;
+                if i < 0 || i as usize >= n[a] {
+                    return None;
+                }
+                let mut q = p;
+                q[a] = i as usize;
+                let v = self.at(q[0], q[1], q[2]);
+                v.is_finite().then_some(v)
+            };
+            *out = match (side(-1), side(1)) {
+                (Some(lo), Some(hi)) => 0.5 * (hi - lo),
+                (None, Some(hi)) => hi - c,
+                (Some(lo), None) => c - lo,
+                (None, None) => 0.0,
+            };
+        }
+        g
     }
 
     /// Central-difference gradient (one-sided at the border), in index units, (x, y, z) order.
@@ -198,11 +210,6 @@ struct Extractor<'a, T> {
 }
 
 impl<T: Sample> Extractor<'_, T> {
-    fn non_finite(&self) -> String {
-        let v = &self.vol;
-        non_finite_error(v.data, [v.nz, v.ny, v.nx], self.z_offset)
-    }
-
     /// Position and unit normal of the crossing on the edge from `p0 = (z, y, x)` one step
     /// along `axis` (0 = x, 1 = y, 2 = z).
     #[inline]
@@ -231,6 +238,16 @@ impl<T: Sample> Extractor<'_, T> {
             (
                 self.vol.gradient(p0[0], p0[1], p0[2]),
                 self.vol.gradient(p1[0], p1[1], p1[2]),
+            )
+        };
+        // Next to missing samples: differences that skip them (an edge with a vertex has
+        // finite ends, so its own difference is always there).
+        let (g0, g1) = if T::ALWAYS_FINITE || g0.iter().chain(&g1).all(|g| g.is_finite()) {
+            (g0, g1)
+        } else {
+            (
+                self.vol.gradient_finite(p0[0], p0[1], p0[2]),
+                self.vol.gradient_finite(p1[0], p1[1], p1[2]),
             )
         };
         let t = if v1 != v0 {
@@ -434,40 +451,81 @@ impl<T: Sample> Extractor<'_, T> {
     }
 }
 
+/// The two corners (indices into [`CubeWord::corners`]) each mask's edges join.
+const MASK_ENDS: [(usize, usize); 8] = [
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (6, 7),
+    (0, 2),
+    (4, 6),
+    (0, 4),
+    (2, 6),
+];
+
 /// 64 cubes of a cube row (cube x at bit x % 64 of word `w`): their corner bits, rows `a`, `b`
 /// (y, y + 1) of the lower plane and `c`, `d` of the upper one, and the crossing masks of their
 /// edges in [`edge_mask`] order (x-edges limited to `x_edges`).
 struct CubeWord {
     corners: [u64; 8],
     masks: [u64; 8],
+    /// Cubes whose eight corners are all finite (every cube when the volume is).
+    valid: u64,
+}
+
+/// The 8 corner words (in [`CubeWord::corners`] order) of rows `a, b` (lower plane) and `c, d`.
+#[inline]
+fn corner_words([a, b, c, d]: [&[u64]; 4], w: usize) -> [u64; 8] {
+    [
+        a[w],
+        shr1(a, w),
+        b[w],
+        shr1(b, w),
+        c[w],
+        shr1(c, w),
+        d[w],
+        shr1(d, w),
+    ]
 }
 
 impl CubeWord {
+    /// `finite`: the finiteness bits of the same rows where the volume has NaN or infinite
+    /// samples (missing data): edges with a non-finite end carry no vertex, and cubes with a
+    /// non-finite corner no triangles.
     #[inline]
-    fn new(rows: [&[u64]; 4], w: usize, x_edges: u64) -> Self {
-        let [a, b, c, d] = rows;
-        let k = [
-            a[w],
-            shr1(a, w),
-            b[w],
-            shr1(b, w),
-            c[w],
-            shr1(c, w),
-            d[w],
-            shr1(d, w),
+    fn new(rows: [&[u64]; 4], w: usize, x_edges: u64, finite: Option<[&[u64]; 4]>) -> Self {
+        let k = corner_words(rows, w);
+        let mut masks = [
+            (k[0] ^ k[1]) & x_edges,
+            (k[2] ^ k[3]) & x_edges,
+            (k[4] ^ k[5]) & x_edges,
+            (k[6] ^ k[7]) & x_edges,
+            k[0] ^ k[2],
+            k[4] ^ k[6],
+            k[0] ^ k[4],
+            k[2] ^ k[6],
         ];
+        let mut valid = u64::MAX;
+        if let Some(f) = finite {
+            let f = corner_words(f, w);
+            for (m, (i, j)) in masks.iter_mut().zip(MASK_ENDS) {
+                *m &= f[i] & f[j];
+            }
+            valid = f.iter().fold(u64::MAX, |v, &x| v & x);
+        }
         CubeWord {
             corners: k,
-            masks: [
-                (k[0] ^ k[1]) & x_edges,
-                (k[2] ^ k[3]) & x_edges,
-                (k[4] ^ k[5]) & x_edges,
-                (k[6] ^ k[7]) & x_edges,
-                k[0] ^ k[2],
-                k[4] ^ k[6],
-                k[0] ^ k[4],
-                k[2] ^ k[6],
-            ],
+            masks,
+            valid,
+        }
+    }
+
+    /// Moves `next` past the crossings of the cube at `bit`, emitting nothing (a cube with a
+    /// non-finite corner: its finite edges' vertices keep their ids).
+    #[inline]
+    fn skip(&self, bit: u32, next: &mut [u32; 8]) {
+        for (n, m) in next.iter_mut().zip(self.masks) {
+            *n += ((m >> bit) & 1) as u32;
         }
     }
 
@@ -557,14 +615,26 @@ impl<T: Sample> Extractor<'_, T> {
         }
     }
 
-    /// The x- and y-edge vertices of plane `z` (bits from [`Extractor::block_bits`]) in
-    /// [`Extractor::plane_edges`]' order, and each row's first x-edge and y-edge vertex id.
+    /// Finiteness bits of the same rows (blocks with missing samples).
+    fn block_finite(&self, z: usize, rw: usize, out: &mut [u64]) {
+        let (ny, nx) = (self.vol.ny, self.vol.nx);
+        let (cy0, cy1) = self.cells_y;
+        for (r, y) in (cy0..=cy1).enumerate() {
+            let at = (z * ny + y) * nx;
+            finite_row(&self.vol.data[at..at + nx], &mut out[r * rw..(r + 1) * rw]);
+        }
+    }
+
+    /// The x- and y-edge vertices of plane `z` (bits from [`Extractor::block_bits`], and
+    /// `finite` ones where samples are missing) in [`Extractor::plane_edges`]' order, and each
+    /// row's first x-edge and y-edge vertex id.
     #[allow(clippy::too_many_arguments)]
     fn block_plane_edges(
         &self,
         mesh: &mut Mesh,
         z: usize,
         bits: &[u64],
+        finite: Option<&[u64]>,
         rw: usize,
         x_edges: &[u64],
         columns: &[u64],
@@ -574,13 +644,24 @@ impl<T: Sample> Extractor<'_, T> {
         let (cy0, rows) = (self.cells_y.0, xbase.len());
         for r in 0..rows {
             let row = &bits[r * rw..(r + 1) * rw];
+            let f = finite.map(|f| &f[r * rw..(r + 1) * rw]);
             xbase[r] = mesh.vertices.len() as u32;
-            let xs = (0..rw).map(|w| (row[w] ^ shr1(row, w)) & x_edges[w]);
+            let xs = (0..rw).map(|w| {
+                let c = (row[w] ^ shr1(row, w)) & x_edges[w];
+                f.map_or(c, |f| c & f[w] & shr1(f, w))
+            });
             self.block_row_vertices(mesh, [z, cy0 + r], 0, xs);
             if r + 1 < rows {
                 let next = &bits[(r + 1) * rw..(r + 2) * rw];
+                let f1 = finite.map(|f| &f[(r + 1) * rw..(r + 2) * rw]);
                 ybase[r] = mesh.vertices.len() as u32;
-                let ys = (0..rw).map(|w| (row[w] ^ next[w]) & columns[w]);
+                let ys = (0..rw).map(|w| {
+                    let c = (row[w] ^ next[w]) & columns[w];
+                    match (f, f1) {
+                        (Some(f), Some(f1)) => c & f[w] & f1[w],
+                        _ => c,
+                    }
+                });
                 self.block_row_vertices(mesh, [z, cy0 + r], 1, ys);
             }
         }
@@ -609,7 +690,7 @@ impl<T: Sample> Extractor<'_, T> {
     /// the classification cost. Vertex ids are ranks: a row's crossings of one kind are
     /// numbered in x order from the row's first id, so a cube finds its edges' ids by
     /// counting, as [`Sweep::layer_cubes`] does, without id arrays.
-    fn block_sweep(&self, z0: usize, z1: usize) -> Mesh {
+    fn block_sweep(&self, z0: usize, z1: usize, missing: bool) -> Mesh {
         let nx = self.vol.nx;
         let (cy0, cy1) = self.cells_y;
         let (cx0, cx1) = self.cells_x;
@@ -623,9 +704,26 @@ impl<T: Sample> Extractor<'_, T> {
         let (mut xb0, mut xb1) = (vec![0u32; rows], vec![0u32; rows]);
         let (mut yb0, mut yb1) = (vec![0u32; rows], vec![0u32; rows]);
         let mut zb = vec![0u32; rows];
+        // Finiteness bits of the two planes, where samples are missing.
+        let (mut fin0, mut fin1) = if missing {
+            (vec![u64::MAX; rows * rw], vec![u64::MAX; rows * rw])
+        } else {
+            (Vec::new(), Vec::new())
+        };
         self.block_bits(z0, rw, &mut bits0);
+        if missing {
+            self.block_finite(z0, rw, &mut fin0);
+        }
         self.block_plane_edges(
-            &mut mesh, z0, &bits0, rw, &x_edges, &columns, &mut xb0, &mut yb0,
+            &mut mesh,
+            z0,
+            &bits0,
+            missing.then_some(fin0.as_slice()),
+            rw,
+            &x_edges,
+            &columns,
+            &mut xb0,
+            &mut yb0,
         );
         let flat = flat_table();
         for z in z0..z1 {
@@ -633,10 +731,14 @@ impl<T: Sample> Extractor<'_, T> {
                 reserve_for_layers(&mut mesh, z1 - z0, self.record_keys);
             }
             self.block_bits(z + 1, rw, &mut bits1);
+            if missing {
+                self.block_finite(z + 1, rw, &mut fin1);
+            }
             self.block_plane_edges(
                 &mut mesh,
                 z + 1,
                 &bits1,
+                missing.then_some(fin1.as_slice()),
                 rw,
                 &x_edges,
                 &columns,
@@ -646,7 +748,15 @@ impl<T: Sample> Extractor<'_, T> {
             // Vertical edges of this layer's cubes.
             for (r, base) in zb.iter_mut().enumerate() {
                 *base = mesh.vertices.len() as u32;
-                let zs = (0..rw).map(|w| (bits0[r * rw + w] ^ bits1[r * rw + w]) & columns[w]);
+                let zs = (0..rw).map(|w| {
+                    let i = r * rw + w;
+                    let c = (bits0[i] ^ bits1[i]) & columns[w];
+                    if missing {
+                        c & fin0[i] & fin1[i]
+                    } else {
+                        c
+                    }
+                });
                 self.block_row_vertices(&mut mesh, [z, cy0 + r], 2, zs);
             }
             for r in 0..rows - 1 {
@@ -669,12 +779,24 @@ impl<T: Sample> Extractor<'_, T> {
                     zb[r],
                     zb[r + 1],
                 ];
+                let finite = missing.then(|| {
+                    [
+                        &fin0[r * rw..(r + 1) * rw],
+                        &fin0[(r + 1) * rw..(r + 2) * rw],
+                        &fin1[r * rw..(r + 1) * rw],
+                        &fin1[(r + 1) * rw..(r + 2) * rw],
+                    ]
+                });
                 for (w, &cubes) in x_edges.iter().enumerate() {
-                    let cw = CubeWord::new([a, b, c, d], w, cubes);
+                    let cw = CubeWord::new([a, b, c, d], w, cubes, finite);
                     let mut act = cw.active(cubes);
                     while act != 0 {
                         let bit = act.trailing_zeros();
                         act &= act - 1;
+                        if (cw.valid >> bit) & 1 == 0 {
+                            cw.skip(bit, &mut next);
+                            continue;
+                        }
                         let fc = &flat[cw.case(bit)];
                         let mut ids = cw.edge_ids(bit, fc, &mut next);
                         for (k, lp) in fc.centers.iter().enumerate() {
@@ -692,6 +814,7 @@ impl<T: Sample> Extractor<'_, T> {
                 }
             }
             std::mem::swap(&mut bits0, &mut bits1);
+            std::mem::swap(&mut fin0, &mut fin1);
             std::mem::swap(&mut xb0, &mut xb1);
             std::mem::swap(&mut yb0, &mut yb1);
         }
@@ -804,6 +927,16 @@ fn mask_row<T: Sample>(row: &[T], level: f32, out: &mut [u64]) -> bool {
     finite != 0
 }
 
+/// Finiteness bits of one row (bit x set when sample x is finite), padding bits clear.
+fn finite_row<T: Sample>(row: &[T], out: &mut [u64]) {
+    out.fill(0);
+    for (x, v) in row.iter().enumerate() {
+        if v.value().is_finite() {
+            out[x / 64] |= 1 << (x % 64);
+        }
+    }
+}
+
 /// The volume's above-the-level bits, plane by plane, each row padded to `rw` words (padding
 /// bits clear), and the word masks of valid x-edges / cubes (`x < nx − 1`).
 struct Bits {
@@ -811,6 +944,8 @@ struct Bits {
     ny: usize,
     rw: usize,
     xvalid: Vec<u64>,
+    /// Finiteness bits in the same layout, where the volume has non-finite samples.
+    finite: Option<Vec<u64>>,
 }
 
 impl Bits {
@@ -819,12 +954,33 @@ impl Bits {
         let i = (plane * self.ny + y) * self.rw;
         &self.words[i..i + self.rw]
     }
-}
 
-/// Crossing x-edges of a row, word `w`.
-#[inline]
-fn xcross(bits: &Bits, r: &[u64], w: usize) -> u64 {
-    (r[w] ^ shr1(r, w)) & bits.xvalid[w]
+    #[inline]
+    fn finite_row(&self, plane: usize, y: usize) -> Option<&[u64]> {
+        let i = (plane * self.ny + y) * self.rw;
+        self.finite.as_ref().map(|f| &f[i..i + self.rw])
+    }
+
+    /// Crossing x-edges of row `y` of `plane`, word `w` (edges with both ends finite).
+    #[inline]
+    fn xcross(&self, plane: usize, y: usize, w: usize) -> u64 {
+        let r = self.row(plane, y);
+        let c = (r[w] ^ shr1(r, w)) & self.xvalid[w];
+        match self.finite_row(plane, y) {
+            Some(f) => c & f[w] & shr1(f, w),
+            None => c,
+        }
+    }
+
+    /// Crossing edges between row (`p0`, `y0`) and row (`p1`, `y1`) (a y- or z-edge), word `w`.
+    #[inline]
+    fn cross(&self, (p0, y0): (usize, usize), (p1, y1): (usize, usize), w: usize) -> u64 {
+        let c = self.row(p0, y0)[w] ^ self.row(p1, y1)[w];
+        match (self.finite_row(p0, y0), self.finite_row(p1, y1)) {
+            (Some(f0), Some(f1)) => c & f0[w] & f1[w],
+            _ => c,
+        }
+    }
 }
 
 /// Centroid vertices and triangles of one cube layer.
@@ -895,9 +1051,8 @@ impl<T: Sample> Sweep<'_, '_, T> {
         let bits = &self.bits;
         let (ny, z) = (self.ex.vol.ny, q + self.l0);
         for y in 0..ny {
-            let r = bits.row(q, y);
             for w in 0..bits.rw {
-                let mut c = xcross(bits, r, w);
+                let mut c = bits.xcross(q, y, w);
                 while c != 0 {
                     let x = w * 64 + c.trailing_zeros() as usize;
                     c &= c - 1;
@@ -906,9 +1061,8 @@ impl<T: Sample> Sweep<'_, '_, T> {
                 }
             }
             if y + 1 < ny {
-                let r1 = bits.row(q, y + 1);
                 for w in 0..bits.rw {
-                    let mut c = r[w] ^ r1[w];
+                    let mut c = bits.cross((q, y), (q, y + 1), w);
                     while c != 0 {
                         let x = w * 64 + c.trailing_zeros() as usize;
                         c &= c - 1;
@@ -933,9 +1087,8 @@ impl<T: Sample> Sweep<'_, '_, T> {
         let bits = &self.bits;
         let z = li + self.l0;
         for y in 0..self.ex.vol.ny {
-            let (r0, r1) = (bits.row(li, y), bits.row(li + 1, y));
             for w in 0..bits.rw {
-                let mut c = r0[w] ^ r1[w];
+                let mut c = bits.cross((li, y), (li + 1, y), w);
                 while c != 0 {
                     let x = w * 64 + c.trailing_zeros() as usize;
                     c &= c - 1;
@@ -975,13 +1128,26 @@ impl<T: Sample> Sweep<'_, '_, T> {
                     o.ids.zbase[p0 + y + 1],
                 ];
             }
+            let finite = match (
+                bits.finite_row(li, y),
+                bits.finite_row(li, y + 1),
+                bits.finite_row(li + 1, y),
+                bits.finite_row(li + 1, y + 1),
+            ) {
+                (Some(fa), Some(fb), Some(fc), Some(fd)) => Some([fa, fb, fc, fd]),
+                _ => None,
+            };
             for w in 0..rw {
                 let xv = bits.xvalid[w];
-                let cw = CubeWord::new([a, b, c, d], w, xv);
+                let cw = CubeWord::new([a, b, c, d], w, xv, finite);
                 let mut act = cw.active(xv);
                 while act != 0 {
                     let bit = act.trailing_zeros();
                     act &= act - 1;
+                    if (cw.valid >> bit) & 1 == 0 {
+                        cw.skip(bit, &mut next);
+                        continue;
+                    }
                     let fc = &flat[cw.case(bit)];
                     let Some(o) = &mut out else {
                         counts.triangles += fc.tris.len();
@@ -1095,16 +1261,21 @@ impl<T: Sample> Extractor<'_, T> {
                     }
                 }
             });
-        // Before any vertex is made: the classification read the sweep's planes; the planes
-        // around them only feed gradients (normals), checked here.
-        let outside = |z: usize| self.vol.data[z * plane..(z + 1) * plane].iter();
-        if non_finite.into_inner()
-            || (0..l0)
-                .chain(l1 + 1..self.vol.nz)
-                .any(|z| outside(z).any(|v| !T::ALWAYS_FINITE && !v.value().is_finite()))
-        {
-            return Err(self.non_finite());
-        }
+        // Non-finite samples are missing data: edges with a non-finite end carry no vertex and
+        // cubes with a non-finite corner no triangles, so the surface stops at the cubes next
+        // to them (open there). The sweep's planes then also get finiteness bits, and the
+        // crossing counts are taken again with them.
+        let finite = non_finite.into_inner().then(|| {
+            let mut f = vec![0u64; np * ny * rw];
+            f.par_chunks_mut(ny * rw).enumerate().for_each(|(q, fw)| {
+                let data = &self.vol.data[(l0 + q) * plane..(l0 + q + 1) * plane];
+                for (row, out) in data.chunks_exact(nx).zip(fw.chunks_exact_mut(rw)) {
+                    finite_row(row, out);
+                }
+            });
+            f
+        });
+        let missing = finite.is_some();
         let sweep = Sweep {
             ex: self,
             bits: Bits {
@@ -1112,9 +1283,26 @@ impl<T: Sample> Extractor<'_, T> {
                 ny,
                 rw,
                 xvalid,
+                finite,
             },
             l0,
         };
+        if missing {
+            let bits = &sweep.bits;
+            xcnt.par_chunks_mut(ny)
+                .zip(ycnt.par_chunks_mut(ny))
+                .enumerate()
+                .for_each(|(q, (xc, yc))| {
+                    for y in 0..ny {
+                        xc[y] = (0..rw).map(|w| bits.xcross(q, y, w).count_ones()).sum();
+                        if y + 1 < ny {
+                            yc[y] = (0..rw)
+                                .map(|w| bits.cross((q, y), (q, y + 1), w).count_ones())
+                                .sum();
+                        }
+                    }
+                });
+        }
         // Pass 2: z-edge crossings per row, centroids and triangles per layer.
         let mut zcnt = vec![0u32; nl * ny];
         let mut layer = vec![LayerCounts::default(); nl];
@@ -1123,8 +1311,9 @@ impl<T: Sample> Extractor<'_, T> {
             .enumerate()
             .for_each(|(li, (zc, lc))| {
                 for (y, n) in zc.iter_mut().enumerate() {
-                    let (r0, r1) = (sweep.bits.row(li, y), sweep.bits.row(li + 1, y));
-                    *n = r0.iter().zip(r1).map(|(a, b)| (a ^ b).count_ones()).sum();
+                    *n = (0..rw)
+                        .map(|w| sweep.bits.cross((li, y), (li + 1, y), w).count_ones())
+                        .sum();
                 }
                 *lc = sweep.layer_cubes(li, None);
             });
@@ -1300,10 +1489,9 @@ pub fn block_cells_to_mesh<T: Sample>(
     if nz < 2 || ny < 2 || nx < 2 || level.is_nan() {
         return Ok(Mesh::default());
     }
-    // The whole block, halo included (its samples feed the normals); blocks are small.
-    if !T::ALWAYS_FINITE && data.iter().any(|v| !v.value().is_finite()) {
-        return Err(non_finite_error(data, shape, 0));
-    }
+    // Missing (non-finite) samples anywhere in the block, halo included (its samples feed the
+    // normals): the sweep then masks edges and cubes that touch them.
+    let missing = !T::ALWAYS_FINITE && data.iter().any(|v| !v.value().is_finite());
     let ex = Extractor {
         vol: Volume { data, nz, ny, nx },
         level,
@@ -1313,7 +1501,7 @@ pub fn block_cells_to_mesh<T: Sample>(
         cells_y: cells[1],
         cells_x: cells[2],
     };
-    Ok(ex.block_sweep(cells[0].0, cells[0].1))
+    Ok(ex.block_sweep(cells[0].0, cells[0].1, missing))
 }
 
 /// Marching cubes over a volume that arrives in slabs of planes (along its first axis), in
@@ -1791,33 +1979,103 @@ mod tests {
         assert!(block_to_mesh(&[0u8; 8], [2, 2, 2], 0.5, [1.0; 3]).is_ok());
     }
 
+    /// The triangles of `m` as sorted corner triples (positions to 1e-4), with the cube
+    /// (z, y, x) each lies in (its centroid's cell; unit spacing).
+    fn triangles_by_cube(m: &Mesh) -> Vec<([usize; 3], [[i64; 3]; 3])> {
+        let key = |v: [f32; 3]| v.map(|c| (c * 1e4).round() as i64);
+        let mut out: Vec<_> = m
+            .faces
+            .iter()
+            .map(|f| {
+                let p = f.map(|i| m.vertices[i as usize]);
+                let c = [0, 1, 2].map(|a| (p[0][a] + p[1][a] + p[2][a]) / 3.0);
+                let mut t = p.map(key);
+                t.sort_unstable();
+                ([c[2] as usize, c[1] as usize, c[0] as usize], t)
+            })
+            .collect();
+        out.sort_unstable();
+        out
+    }
+
+    /// Non-finite samples are missing data: the mesh is the finite field's without the
+    /// triangles of cubes with a missing corner, no vertex or normal is non-finite, and no
+    /// vertex goes unused where whole meshes are returned; every path agrees.
     #[test]
-    fn non_finite_samples_are_refused_with_their_place() {
-        let n = 12;
-        let mut v = sphere(n, true);
-        v[(3 * n + 4) * n + 5] = f32::NAN;
-        let e = volume_to_mesh(&v, [n, n, n], -4.0, [1.0; 3]).unwrap_err();
-        assert!(
-            e.contains("1 NaN or infinite") && e.contains("(3, 4, 5)"),
-            "{e}"
-        );
-        let e = block_to_mesh(&v, [n, n, n], -4.0, [1.0; 3]).unwrap_err();
-        assert!(e.contains("(3, 4, 5)"), "{e}");
-        // In a block's halo (outside its cells) it would still reach the normals.
-        let e = block_cells_to_mesh(&v, [n, n, n], [(4, 10), (5, 10), (6, 10)], -4.0, [1.0; 3])
-            .unwrap_err();
-        assert!(e.contains("(3, 4, 5)"), "{e}");
-        // A streamed slab: a plane that only feeds gradients counts too; z is the volume's.
-        let mut slab = sphere(n, true)[..4 * n * n].to_vec();
-        slab[n * n] = f32::INFINITY;
-        let mut stream = MeshStream::new(-4.0, [1.0; 3]).unwrap();
-        let e = stream.push(&slab, [4, n, n], 5, 6..8).unwrap_err();
-        assert!(e.contains("(6, 0, 0)"), "{e}");
-        // f64 beyond f32's range would become infinite vertices.
-        let mut big: Vec<f64> = sphere(n, true).iter().map(|&x| f64::from(x)).collect();
+    fn missing_samples_leave_out_the_cubes_that_touch_them() {
+        const LEVEL: f32 = -7.0;
+        let n = 20;
+        let full = sphere(n, true);
+        let mut v = full.clone();
+        let idx = |z: usize, y: usize, x: usize| (z * n + y) * n + x;
+        // A hole through the shell, a lone sample inside, an infinity on the border.
+        for z in 8..12 {
+            for y in 0..6 {
+                v[idx(z, y, 9)] = f32::NAN;
+            }
+        }
+        v[idx(10, 10, 3)] = f32::NAN;
+        v[idx(0, 9, 9)] = f32::INFINITY;
+        let missing = |z: usize, y: usize, x: usize| !v[idx(z, y, x)].is_finite();
+        let cube_missing = |[z, y, x]: [usize; 3]| {
+            (0..8).any(|c| missing(z + (c >> 2), y + ((c >> 1) & 1), x + (c & 1)))
+        };
+        let reference: Vec<_> =
+            triangles_by_cube(&volume_to_mesh(&full, [n, n, n], LEVEL, [1.0; 3]).unwrap())
+                .into_iter()
+                .filter(|(cube, _)| !cube_missing(*cube))
+                .collect();
+        assert!(reference.len() > 1000);
+        let whole = volume_to_mesh(&v, [n, n, n], LEVEL, [1.0; 3]).unwrap();
+        let block = block_to_mesh(&v, [n, n, n], LEVEL, [1.0; 3]).unwrap();
+        let mut stream = MeshStream::new(LEVEL, [1.0; 3]).unwrap();
+        let mut streamed = Mesh::default();
+        for (z0, z1) in [(0, 7), (7, 13), (13, n - 1)] {
+            let part = stream
+                .push(&v[z0 * n * n..], [n - z0, n, n], z0, z0..z1)
+                .unwrap();
+            streamed.vertices.extend(part.vertices);
+            streamed.normals.extend(part.normals);
+            streamed.faces.extend(part.faces);
+        }
+        for (name, m) in [
+            ("whole", &whole),
+            ("block", &block),
+            ("streamed", &streamed),
+        ] {
+            assert_eq!(triangles_by_cube(m), reference, "{name}");
+            assert!(
+                m.vertices
+                    .iter()
+                    .chain(&m.normals)
+                    .flatten()
+                    .all(|c| c.is_finite()),
+                "{name}: non-finite vertex or normal"
+            );
+            let unit = m.normals.iter().all(|q| {
+                let l = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+                (l - 1.0).abs() < 1e-4
+            });
+            assert!(unit, "{name}: normals not unit length");
+        }
+        // Normals away from the missing samples are the finite field's.
+        let finite_mesh = volume_to_mesh(&full, [n, n, n], LEVEL, [1.0; 3]).unwrap();
+        let far = |p: [f32; 3]| p[1] > 9.0 && p[2] < 5.0; // y > 9, z < 5: two samples away
+        let normal_at = |m: &Mesh, p: [f32; 3]| {
+            m.vertices
+                .iter()
+                .position(|&q| q == p)
+                .map(|i| m.normals[i])
+        };
+        let mut compared = 0;
+        for &p in whole.vertices.iter().filter(|&&p| far(p)) {
+            assert_eq!(normal_at(&whole, p), normal_at(&finite_mesh, p));
+            compared += 1;
+        }
+        assert!(compared > 50);
+        // f64 beyond f32's range becomes infinite, i.e. missing (the Python layer refuses it).
+        let mut big: Vec<f64> = full.iter().map(|&x| f64::from(x)).collect();
         big[0] = 1e300;
-        assert!(volume_to_mesh(&big, [n, n, n], -4.0, [1.0; 3]).is_err());
-        // Finite volumes are unaffected.
-        assert!(volume_to_mesh(&sphere(n, true), [n, n, n], -4.0, [1.0; 3]).is_ok());
+        assert!(volume_to_mesh(&big, [n, n, n], LEVEL, [1.0; 3]).is_ok());
     }
 }
