@@ -184,6 +184,7 @@ class NativeRenderer:
         leaf_size: int,
         spacing_xyz: tuple[float, float, float],
         origin_xyz: tuple[float, float, float],
+        fill: float | None = None,
     ) -> NativeRenderer: ...
     def render(
         self, camera_json: str, tf_json: str, options_json: str, float_output: bool

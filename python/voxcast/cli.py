@@ -673,7 +673,9 @@ def cmd_render(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
 
     def prepare(t: float | None) -> Renderer:
-        return Renderer(source, t=t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, **geometry)
+        return Renderer(
+            source, t=t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, nan=a.nan, **geometry
+        )
 
     r = prepare(times[0] if times is not None else a.t)
     prep = time.perf_counter() - t0
@@ -935,6 +937,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. x=100")
     rd.add_argument("--world", action="store_true", help=WORLD_HELP)
+    rd.add_argument(
+        "--nan",
+        type=float,
+        metavar="VALUE",
+        help="render NaN/infinite (missing) samples as VALUE, e.g. one the transfer function "
+        "leaves transparent (default: they are an error)",
+    )
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
     rd.add_argument(
         "--dataset",

@@ -493,7 +493,10 @@ class Renderer:
     8 MiB for 1024³; delete freely), so the next renderer of the same volume — a later
     ``voxcast render`` — starts at once (1024³: 3.4 s → 0.01 s). A re-converted store or a damaged
     file is detected (store identity, CRC32C) and the volume streamed again; a store that cannot
-    be written to keeps none. ``paged=True`` forces this path, ``False`` forbids it. Numpy sources are in
+    be written to keeps none. ``paged=True`` forces this path, ``False`` forbids it.
+
+    ``nan``: the value NaN and infinite (missing) samples are rendered as; without it they
+    are an error. The value range (and so the 16-bit codes of float data) grows to hold it. Numpy sources are in
     memory already and are always prepared densely.
     """
 
@@ -509,11 +512,17 @@ class Renderer:
         value_range: tuple[float, float] | None = None,
         memory: int | str = "1G",
         paged: bool | None = None,
+        nan: float | None = None,
     ) -> None:
         from ._units import parse_bytes
         from .store import Store
 
         budget = parse_bytes(memory, "memory")
+        if nan is not None and (isinstance(nan, bool) or not np.isfinite(nan)):
+            raise ValueError(
+                f"nan= must be a finite number (the value missing samples take), got {nan!r}"
+            )
+        fill = None if nan is None else float(nan)
         self.last_stats: RenderStats | None = None
         if isinstance(source, Store):
             plan = _store_plan(source, t=t, cut=cut, spacing=spacing, origin=origin)
@@ -534,7 +543,7 @@ class Renderer:
                     "paged=None to render it out of core"
                 )
             if paged:
-                vr = source.value_range if value_range is None else value_range
+                vr = _with_fill(source.value_range if value_range is None else value_range, fill)
                 self.shape: tuple[int, int, int] = shape
                 self.spacing: tuple[float, float, float] = sp
                 self.origin: tuple[float, float, float] = org
@@ -548,12 +557,16 @@ class Renderer:
                     int(leaf_size),
                     sp[::-1],
                     org[::-1],
+                    fill,
                 )
                 self.value_range: tuple[float, float] = _value_range_of(self._native, vr)
                 return
         elif paged:
             raise ValueError("paged=True needs a voxcast.Store source")
         volume, sp, org, vr = _volume_of(source, t=t, cut=cut, spacing=spacing, origin=origin)
+        if fill is not None and volume.dtype.kind == "f":
+            volume = np.where(np.isfinite(volume), volume, volume.dtype.type(fill))
+            vr = _with_fill(vr, fill)
         # Bricks that store their shared faces: 1.1x the samples or more (see `nbytes`).
         prepared = (
             _native.NativeRenderer.prepared_bytes(
@@ -568,7 +581,7 @@ class Renderer:
                 "raise memory= (numpy sources are rendered in memory)"
             )
         if value_range is not None:
-            vr = (float(value_range[0]), float(value_range[1]))
+            vr = _with_fill((float(value_range[0]), float(value_range[1])), fill)
         self.shape = tuple(volume.shape)
         self.spacing = sp
         self.origin = org
@@ -707,6 +720,13 @@ def _resolve_tf(tf: TransferFunction | str | None, value_range: tuple[float, flo
     return tf.resolve(value_range)
 
 
+def _with_fill(vr: Any, fill: float | None) -> Any:
+    """The value range ``vr`` grown to hold the value missing samples take."""
+    if vr is None or fill is None:
+        return vr
+    return (min(float(vr[0]), fill), max(float(vr[1]), fill))
+
+
 def _value_range_of(native: Any, vr: Any) -> tuple[float, float]:
     if vr is not None:
         return (float(vr[0]), float(vr[1]))
@@ -843,6 +863,7 @@ def render(
     dtype: str = "uint8",
     return_stats: bool = False,
     memory: int | str = "1G",
+    nan: float | None = None,
 ) -> Any:
     """Ray-casts ``source`` (a 3-D numpy array or a Store) into an ``(h, w, 4)`` RGBA image.
 
@@ -857,7 +878,9 @@ def render(
     ``early_termination`` is the opacity at which rays stop. ``threads`` stage-2 workers (default:
     every core; at most 256). ``return_stats=True`` also returns a :class:`RenderStats`.
     ``memory`` bounds the prepared volume; larger stores render out of core (see
-    :class:`Renderer`). ``spacing`` and ``origin`` (numpy axis order) override a Store's and
+    :class:`Renderer`). NaN and infinite samples are an error unless ``nan=`` gives the value
+    they are rendered as (pick one the transfer function leaves transparent, e.g. below the
+    data: trilinear samples next to them blend toward it). ``spacing`` and ``origin`` (numpy axis order) override a Store's and
     place a numpy array (defaults 1 and 0).
 
     ``shading=True`` lights each sample with Blinn–Phong and a headlight (light along the view
@@ -866,7 +889,7 @@ def render(
     30}`` (defaults: ambient 0.1, diffuse 0.7, specular 0.2, shininess 10, VTK's). Every kernel
     shades; it costs six more samples per visible sample.
     """
-    r = Renderer(source, t=t, cut=cut, spacing=spacing, origin=origin, memory=memory)
+    r = Renderer(source, t=t, cut=cut, spacing=spacing, origin=origin, memory=memory, nan=nan)
     return r.render(
         camera,
         transfer_function,

@@ -914,3 +914,35 @@ def test_paged_renderers_keep_the_leaf_ranges_in_the_store(tmp_path: Path) -> No
     for t in (1, 1.5):
         Renderer(s4, t=t, paged=True, memory="2M").render(None, TF, size=(32, 32))
     assert len(list((tmp_path / "f4.zarr" / "render").glob("leaf-ranges-*.bin"))) == 1
+
+
+def test_missing_samples_render_as_the_value_nan_gives(tmp_path: Path) -> None:
+    """nan= renders NaN/inf samples as a value, in memory and out of core alike, the same as
+    the array with them replaced; without it they are an error naming nan=."""
+    vol = blobs(60).astype(np.float32) / 10.0
+    holed = vol.copy()
+    holed[20:40, 25:35, 10:50] = np.nan
+    holed[5, 5, 5] = np.inf
+    filled = np.where(np.isfinite(holed), holed, np.float32(-1.0))
+    tf = TransferFunction(opacity=[(-1.0, 0.0), (5.0, 0.0), (25.5, 0.4)])
+    cam = Camera.orbit(holed.shape, azimuth=40, elevation=25)
+    want = voxcast.render(filled, camera=cam, transfer_function=tf, size=(64, 64), dtype="float32")
+    got = voxcast.render(
+        holed, camera=cam, transfer_function=tf, size=(64, 64), dtype="float32", nan=-1.0
+    )
+    np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValueError, match=r"NaN or infinite.*nan="):
+        voxcast.render(holed, camera=cam, transfer_function=tf, size=(64, 64))
+    store = voxcast.convert(holed, tmp_path / "h.zarr", progress=False)
+    dense = Renderer(store, nan=-1.0).render(cam, tf, size=(64, 64), dtype="float32")
+    paged = Renderer(store, nan=-1.0, paged=True, memory="600K")
+    assert paged.paged
+    np.testing.assert_array_equal(paged.render(cam, tf, size=(64, 64), dtype="float32"), dense)
+    filled_store = voxcast.convert(filled, tmp_path / "f.zarr", progress=False)
+    np.testing.assert_array_equal(
+        Renderer(filled_store).render(cam, tf, size=(64, 64), dtype="float32"), dense
+    )
+    with pytest.raises(ValueError, match=r"NaN or infinite.*nan="):
+        Renderer(store, paged=True, memory="600K").render(cam, tf, size=(64, 64))
+    with pytest.raises(ValueError, match="must be a finite number"):
+        Renderer(store, nan=float("nan"))

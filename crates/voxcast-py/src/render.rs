@@ -206,7 +206,7 @@ impl NativeRenderer {
     }
 
     #[staticmethod]
-    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz))]
+    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None))]
     #[allow(clippy::too_many_arguments)]
     fn from_store(
         py: Python<'_>,
@@ -218,11 +218,12 @@ impl NativeRenderer {
         leaf_size: usize,
         spacing_xyz: [f64; 3],
         origin_xyz: [f64; 3],
+        fill: Option<f64>,
     ) -> PyResult<Self> {
         let wfv = WorldFromVoxel::new(spacing_xyz, origin_xyz).map_err(to_py)?;
         let inner = py
             .detach(|| {
-                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes)?;
+                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill)?;
                 let pv = PagedVolume::new(Box::new(src), memory_bytes)?;
                 Renderer::new_paged(pv, wfv, leaf_size)
             })

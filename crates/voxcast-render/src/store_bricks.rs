@@ -23,6 +23,8 @@ pub struct StoreBricks {
     /// Quantisation range (16-bit codes of floats or interpolated steps).
     range: Option<(f64, f64)>,
     i16_offset: bool,
+    /// The value missing (non-finite) samples are rendered as; `None`: they are an error.
+    fill: Option<f64>,
 }
 
 fn store_err(e: voxcast_store::StoreError) -> RenderError {
@@ -38,7 +40,13 @@ impl StoreBricks {
         fixed: Option<(usize, f64)>,
         value_range: Option<(f64, f64)>,
         cache_bytes: u64,
+        fill: Option<f64>,
     ) -> Result<Self, RenderError> {
+        if fill.is_some_and(|f| !f.is_finite()) {
+            return Err(RenderError::InvalidArgument(format!(
+                "the value for missing samples must be finite, got {fill:?}"
+            )));
+        }
         let store = Store::open(
             path,
             ReadOptions {
@@ -97,6 +105,11 @@ impl StoreBricks {
                 (SampleKind::U16, Some(r), false)
             }
         };
+        // The quantisation range holds the fill value too.
+        let range = match (range, fill) {
+            (Some((lo, hi)), Some(f)) => Some((lo.min(f), hi.max(f))),
+            (r, _) => r,
+        };
         Ok(Self {
             store,
             axes,
@@ -105,6 +118,7 @@ impl StoreBricks {
             kind,
             range,
             i16_offset,
+            fill,
         })
     }
 }
@@ -125,8 +139,8 @@ impl StoreBricks {
 
     fn leaf_ranges_path(&self, leaf_size: usize) -> std::path::PathBuf {
         let what = format!(
-            "{:?}|{:?}|{:?}|{:?}|{}",
-            self.axes, self.fixed, self.range, self.kind, self.i16_offset
+            "{:?}|{:?}|{:?}|{:?}|{}|{:?}",
+            self.axes, self.fixed, self.range, self.kind, self.i16_offset, self.fill
         );
         let key = crc32c::crc32c(what.as_bytes());
         self.store
@@ -384,12 +398,17 @@ impl StoreBricks {
                 // One plane: the buffer's store order is already x fastest.
                 vals[i] as f64
             };
-            if !v.is_finite() {
-                return Err(RenderError::InvalidData(format!(
-                    "the store holds NaN or infinite values near (x, y, z) = {:?}; rendering needs finite data",
-                    lo
-                )));
-            }
+            let v = match (v.is_finite(), self.fill) {
+                (true, _) => v,
+                (false, Some(f)) => f,
+                (false, None) => {
+                    return Err(RenderError::InvalidData(format!(
+                        "the store holds NaN or infinite values near (x, y, z) = {lo:?}; \
+                         rendering needs finite data: pass nan= (--nan) to render them as a \
+                         value, e.g. one the transfer function leaves transparent"
+                    )))
+                }
+            };
             let c = ((v - vlo) * (65535.0 / span)).round().clamp(0.0, 65535.0) as u16;
             out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
         }

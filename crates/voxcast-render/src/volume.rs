@@ -139,7 +139,8 @@ impl Volume {
             let count = data.iter().filter(|v| !v.to_f64().is_finite()).count();
             return Err(RenderError::InvalidData(format!(
                 "volume has {count} NaN or infinite samples, the first at (z, y, x) = ({z}, {y}, {x}); \
-                 replace them first (e.g. numpy.nan_to_num)"
+                 render them as a value with nan= (--nan), e.g. one the transfer function leaves \
+                 transparent, or replace them first (numpy.nan_to_num)"
             )));
         }
         let mut out = Self {
