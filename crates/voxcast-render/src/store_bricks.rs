@@ -219,12 +219,16 @@ impl BrickSource for StoreBricks {
         let Some(dir) = path.parent() else {
             return;
         };
+        // A name of its own per writer (renderers of one store may be built on several
+        // threads or processes at once): the last rename wins, each file whole.
+        static WRITERS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let tmp = dir.join(format!(
-            ".{}.{}.tmp",
+            ".{}.{}.{}.tmp",
             path.file_name()
                 .and_then(|n| n.to_str())
                 .unwrap_or("leaf-ranges"),
-            std::process::id()
+            std::process::id(),
+            WRITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
         ));
         let written = std::fs::create_dir_all(dir)
             .and_then(|()| std::fs::write(&tmp, &bytes))
