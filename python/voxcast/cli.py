@@ -222,7 +222,11 @@ def cmd_info(a: argparse.Namespace) -> int:
         )
         dtype = src["dtype"]
         if src["file_dtype"] != dtype:
-            wide = src["file_dtype"] in ("int32", "uint32", "int64", "uint64")
+            import numpy as np
+
+            from .sources import _wide_int
+
+            wide = _wide_int(np.dtype(src["file_dtype"]))
             dtype = f"{src['file_dtype']} (read as {dtype}" + (
                 "; convert stores the smallest integer type holding its range)" if wide else ")"
             )

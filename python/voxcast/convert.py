@@ -328,15 +328,14 @@ def _narrowest(src: Source, memory: int, progress: bool) -> np.dtype:
     """The smallest of uint8, uint16 and int16 that holds every value of ``src`` (32/64-bit
     integers, read as float64), else float64: one pass over the source in slabs of at most
     ``memory / 2`` bytes."""
-    rest = math.prod(src.shape[1:]) * 8
-    box: list[int | None] = [max(1, (memory // 2) // max(rest, 1)), *src.shape[1:]]
-    # A plane larger than the budget is split along the next axes as well.
-    for a in range(1, len(box)):
-        held = math.prod(int(b) for b in box if b is not None) * 8
-        if held <= memory // 2:
+    # A C-order box of at most memory / 2 bytes: whole trailing axes and a run of the first
+    # one, or, where one index of an axis is already too large, a run of the next.
+    budget, box = memory // 2, [int(n) for n in src.shape]
+    for a in range(len(box)):
+        inner = math.prod(box[a + 1 :]) * src.dtype.itemsize
+        if inner * box[a] <= budget:
             break
-        over = -(-held // (memory // 2))
-        box[a] = max(1, int(src.shape[a]) // over)
+        box[a] = max(1, budget // max(inner, 1))
     bar = None
     if progress:
         from tqdm.auto import tqdm

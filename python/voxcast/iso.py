@@ -108,15 +108,11 @@ def _cut_plan(store: Any, cut: dict[str, float] | None) -> tuple[int | None, flo
             f"a cut of a {store.ndim}-D store is not a 3-D volume: cut only 4-D stores"
         )
     ((axis, at),) = cut.items()
+    from .store import _position
+
     j = store.axis_index(axis)
-    if isinstance(at, bool) or not isinstance(at, (int, float, np.integer, np.floating)):
-        raise TypeError(f"cut position must be a number, got {at!r}")
-    n = store.shape[j]
-    if not np.isfinite(at) or not 0 <= float(at) <= n - 1:
-        raise IndexError(
-            f"cut {store.dims[j]}={at} is outside the axis, whose grid values run 0..{n - 1}"
-        )
-    return j, float(at), [a for a in range(4) if a != j]
+    at = _position(store.shape, store.dims, j, at, f"cut {store.dims[j]}")
+    return j, at, [a for a in range(4) if a != j]
 
 
 def _resolve_index(store: Any, index: Any) -> Any:

@@ -493,11 +493,11 @@ class Renderer:
     8 MiB for 1024³; delete freely), so the next renderer of the same volume — a later
     ``voxcast render`` — starts at once (1024³: 3.4 s → 0.01 s). A re-converted store or a damaged
     file is detected (store identity, CRC32C) and the volume streamed again; a store that cannot
-    be written to keeps none. ``paged=True`` forces this path, ``False`` forbids it.
+    be written to keeps none. ``paged=True`` forces this path, ``False`` forbids it. Numpy
+    sources are in memory already and are always prepared densely.
 
     ``nan``: the value NaN and infinite (missing) samples are rendered as; without it they
-    are an error. The value range (and so the 16-bit codes of float data) grows to hold it. Numpy sources are in
-    memory already and are always prepared densely.
+    are an error. The value range (and so the 16-bit codes of float data) grows to hold it.
     """
 
     def __init__(
@@ -526,11 +526,9 @@ class Renderer:
         self.last_stats: RenderStats | None = None
         if isinstance(source, Store):
             plan = _store_plan(source, t=t, cut=cut, spacing=spacing, origin=origin)
-            shape, sp, org, fixed, item = plan
-            # In memory the volume is read whole (as stored, or as floats at a fractional
-            # position) and then prepared as bricks with shared faces: both are held at once.
-            fractional = fixed is not None and not float(fixed[1]).is_integer()
-            read_item = max(source.dtype.itemsize, 4) if fractional else source.dtype.itemsize
+            shape, sp, org, fixed, item, read_item = plan
+            # In memory the volume is read whole and then prepared as bricks with shared faces:
+            # both are held at once.
             need = int(np.prod(shape)) * read_item + _native.NativeRenderer.prepared_bytes(
                 shape, item
             )
@@ -741,9 +739,11 @@ def _store_plan(
     cut: dict[str, float] | None,
     spacing: Sequence[float] | None,
     origin: Sequence[float] | None,
-) -> tuple[tuple[int, int, int], tuple[float, float, float], tuple[float, float, float], Any, int]:
+) -> tuple[
+    tuple[int, int, int], tuple[float, float, float], tuple[float, float, float], Any, int, int
+]:
     """Shape, spacing and origin (z, y, x) of the volume a store renders, the fixed axis and
-    position (4-D), and bytes per prepared sample."""
+    position (4-D), bytes per prepared sample and bytes per sample of the volume read whole."""
     if st.ndim == 3:
         if t is not None or cut is not None:
             raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
@@ -754,17 +754,15 @@ def _store_plan(
                 "a 4-D store needs exactly one of t= (a time step) or cut= ({'x': 100})"
             )
         if t is not None:
-            j, at = 0, float(t)
+            j, at = 0, t
         else:
             if not isinstance(cut, dict) or len(cut) != 1:
                 raise ValueError(f"cut must name one axis, e.g. {{'x': 100}}, got {cut!r}")
             ((axis, at),) = cut.items()
-            j, at = st.axis_index(axis), float(at)
-        n = st.shape[j]
-        if not (math.isfinite(at) and 0 <= at <= n - 1):
-            raise IndexError(
-                f"{st.dims[j]}={at} is outside the store, whose grid values run 0..{n - 1}"
-            )
+            j = st.axis_index(axis)
+        from .store import _position
+
+        at = _position(st.shape, st.dims, j, at, st.dims[j])
         keep, fixed = [a for a in range(4) if a != j], (j, at)
     else:
         raise ValueError(f"can only render 3-D or 4-D stores, this one is {st.ndim}-D")
@@ -775,7 +773,9 @@ def _store_plan(
         raise ValueError(f"a rendered volume needs at least 2 samples per axis, got {shape}")
     fractional = fixed is not None and not float(fixed[1]).is_integer()
     item = 1 if st.dtype == np.uint8 and not fractional else 2
-    return shape, sp, org, fixed, item  # type: ignore[return-value]
+    # What reading it whole takes per sample: as stored, or floats at a fractional position.
+    read_item = max(st.dtype.itemsize, 4) if fractional else st.dtype.itemsize
+    return shape, sp, org, fixed, item, read_item  # type: ignore[return-value]
 
 
 def _volume_of(

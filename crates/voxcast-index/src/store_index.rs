@@ -186,11 +186,6 @@ const MAGIC: &[u8; 8] = b"VXIDX001";
 /// Ranges of one (z, y) row of leaves.
 type RowRanges = ((u64, u64), Vec<(f32, f32)>);
 
-/// The store's identity (see [`Store::identity`]).
-pub fn store_identity(store: &Store) -> Result<String> {
-    store.identity()
-}
-
 /// The field shape as (t, z, y, x).
 pub fn field_shape4(store: &Store) -> Result<[u64; NDIM]> {
     let s = store.shape();
@@ -348,7 +343,7 @@ impl StoreIndex {
             kind,
             shape,
             store_ndim: store.shape().len(),
-            identity: store_identity(store)?,
+            identity: store.identity()?,
             regions,
             trees,
             build_secs: t0.elapsed().as_secs_f64(),
@@ -634,21 +629,8 @@ impl StoreIndex {
     /// path and size in bytes.
     pub fn save(&self, root: &Path) -> Result<(PathBuf, u64)> {
         let path = Self::path(root, self.kind);
-        let dir = root.join("index");
-        std::fs::create_dir_all(&dir).map_err(|e| StoreError::io(&dir, e))?;
         let bytes = self.encode();
-        let tmp = dir.join(format!(
-            ".{}.vxi.tmp-{}",
-            self.kind.name(),
-            std::process::id()
-        ));
-        {
-            use std::io::Write;
-            let mut f = std::fs::File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
-            f.write_all(&bytes).map_err(|e| StoreError::io(&tmp, e))?;
-            f.sync_all().map_err(|e| StoreError::io(&tmp, e))?;
-        }
-        std::fs::rename(&tmp, &path).map_err(|e| StoreError::io(&path, e))?;
+        voxcast_store::io::write_file_atomic(&path, &bytes)?;
         Ok((path, bytes.len() as u64))
     }
 
@@ -664,7 +646,7 @@ impl StoreIndex {
                 reason: format!("holds a {} index", index.kind.name()),
             });
         }
-        let identity = store_identity(store)?;
+        let identity = store.identity()?;
         let shape = field_shape4(store)?;
         if index.identity != identity || index.shape != shape {
             return Err(StoreError::StaleIndex {

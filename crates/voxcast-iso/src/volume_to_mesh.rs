@@ -705,11 +705,8 @@ impl<T: Sample> Extractor<'_, T> {
         let (mut yb0, mut yb1) = (vec![0u32; rows], vec![0u32; rows]);
         let mut zb = vec![0u32; rows];
         // Finiteness bits of the two planes, where samples are missing.
-        let (mut fin0, mut fin1) = if missing {
-            (vec![u64::MAX; rows * rw], vec![u64::MAX; rows * rw])
-        } else {
-            (Vec::new(), Vec::new())
-        };
+        let fin_len = if missing { rows * rw } else { 0 };
+        let (mut fin0, mut fin1) = (vec![0u64; fin_len], vec![0u64; fin_len]);
         self.block_bits(z0, rw, &mut bits0);
         if missing {
             self.block_finite(z0, rw, &mut fin0);

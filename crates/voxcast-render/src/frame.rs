@@ -193,6 +193,9 @@ struct Prepared {
     table: Table,
     occupancy: Occupancy,
     grid: LeafGrid,
+    /// Paged volumes: the bricks holding non-empty leaves, unshaded and shaded
+    /// ([`PagedVolume::bricks_for_leaves`]), made by the first frame that needs them.
+    needed_bricks: [std::sync::OnceLock<Vec<bool>>; 2],
 }
 
 #[derive(Debug)]
@@ -492,6 +495,7 @@ impl Renderer {
             table,
             occupancy,
             grid,
+            needed_bricks: Default::default(),
         });
         if let Ok(mut g) = self.prepared.lock() {
             *g = Some(Arc::clone(&p));
@@ -752,13 +756,17 @@ impl Renderer {
             // With exact refining stage 2 samples only inside non-empty leaves, so a tile needs
             // only the bricks of its frustum that hold some (1024³ foot analogue, 512², a 256 MiB
             // pool: 8,180 bricks read a frame → none, all needed ones stay resident; 788 → 46 ms).
+            // (One pass over the leaves per transfer function, kept with the classification.)
             let needed = ctx.leaf_bitmap.is_some().then(|| {
-                pv.bricks_for_leaves(
-                    self.tree.leaf_size,
-                    self.tree.level_dims[0],
-                    &occupancy.levels[0],
-                    opts.shading.is_some(),
-                )
+                let shaded = opts.shading.is_some();
+                prepared.needed_bricks[usize::from(shaded)].get_or_init(|| {
+                    pv.bricks_for_leaves(
+                        self.tree.leaf_size,
+                        self.tree.level_dims[0],
+                        &occupancy.levels[0],
+                        shaded,
+                    )
+                })
             });
             // One tile's stage 1: its lists, then the bricks they need.
             let mut make_work = |i: usize, (x0, y0): (usize, usize)| {

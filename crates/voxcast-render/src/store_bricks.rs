@@ -215,27 +215,8 @@ impl BrickSource for StoreBricks {
         }
         let crc = crc32c::crc32c(&bytes);
         bytes.extend_from_slice(&crc.to_le_bytes());
-        let path = self.leaf_ranges_path(leaf_size);
-        let Some(dir) = path.parent() else {
-            return;
-        };
-        // A name of its own per writer (renderers of one store may be built on several
-        // threads or processes at once): the last rename wins, each file whole.
-        static WRITERS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-        let tmp = dir.join(format!(
-            ".{}.{}.{}.tmp",
-            path.file_name()
-                .and_then(|n| n.to_str())
-                .unwrap_or("leaf-ranges"),
-            std::process::id(),
-            WRITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-        ));
-        let written = std::fs::create_dir_all(dir)
-            .and_then(|()| std::fs::write(&tmp, &bytes))
-            .and_then(|()| std::fs::rename(&tmp, &path));
-        if written.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
+        // Best effort: a store that cannot be written to keeps none.
+        let _ = voxcast_store::io::write_file_atomic(&self.leaf_ranges_path(leaf_size), &bytes);
     }
 
     fn kind(&self) -> SampleKind {

@@ -8,6 +8,34 @@ use std::sync::Arc;
 
 use crate::error::{Result, StoreError};
 
+/// Writes `bytes` to `path` whole or not at all: a temporary name of its own beside it (one per
+/// writer, so threads or processes writing the same file at once never share one), synced, then
+/// renamed over `path`; the parent directory is created. Readers see the old file or the new
+/// one. Files derived from a store (indexes, cached leaf ranges) are written this way.
+pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static WRITERS: AtomicU64 = AtomicU64::new(0);
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(
+        ".{name}.{}.{}.tmp",
+        std::process::id(),
+        WRITERS.fetch_add(1, Ordering::Relaxed)
+    ));
+    let written = (|| -> std::io::Result<()> {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    written.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        StoreError::io(path, e)
+    })
+}
+
 /// Zeroed memory starting on a 4 KiB boundary, its size a multiple of 4 KiB (what O_DIRECT
 /// needs), allocated exactly: no alignment slack, so a one-page read holds one page.
 struct Pages {
