@@ -338,10 +338,11 @@ impl Volume {
             f[a] = c - fl;
         }
         let g = |dx: usize, dy: usize, dz: usize| self.get(i[0] + dx, i[1] + dy, i[2] + dz);
-        let lx = |dy, dz| g(0, dy, dz) + f[0] * (g(1, dy, dz) - g(0, dy, dz));
-        let y0 = lx(0, 0) + f[1] * (lx(1, 0) - lx(0, 0));
-        let y1 = lx(0, 1) + f[1] * (lx(1, 1) - lx(0, 1));
-        y0 + f[2] * (y1 - y0)
+        let lerp = crate::kernel::scalar::lerp;
+        let lx = |dy, dz| lerp(g(0, dy, dz), g(1, dy, dz), f[0]);
+        let y0 = lerp(lx(0, 0), lx(1, 0), f[1]);
+        let y1 = lerp(lx(0, 1), lx(1, 1), f[1]);
+        lerp(y0, y1, f[2])
     }
 }
 

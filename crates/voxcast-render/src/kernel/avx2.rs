@@ -3,7 +3,8 @@
 //!
 //! Same design as [`super::avx512`] (see there) with 8 lanes, vector masks instead of mask
 //! registers and a few emulated unsigned conversions. The arithmetic is the scalar kernel's,
-//! operation for operation and without FMA contraction, so images and counters agree with
+//! operation for operation (fused multiply-adds exactly where it fuses them: the trilinear lerps
+//! and the compositing), so images and counters agree with
 //! [`super::scalar`] exactly; the tests check per-channel differences ≤ 1e-4 and equal counters.
 //! Compositing adds `w * (c & visible)`, so lanes that take no sample, or a transparent one, add
 //! `w * 0` and keep their value bit for bit.
@@ -311,11 +312,11 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             } else {
                 _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(w))
             };
-            *xr = _mm256_add_ps(s0, _mm256_mul_ps(frac[0], _mm256_sub_ps(s1, s0)));
+            *xr = _mm256_fmadd_ps(frac[0], _mm256_sub_ps(s1, s0), s0);
         }
-        let y0 = _mm256_add_ps(x[0], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[1], x[0])));
-        let y1 = _mm256_add_ps(x[2], _mm256_mul_ps(frac[1], _mm256_sub_ps(x[3], x[2])));
-        let mut s = _mm256_add_ps(y0, _mm256_mul_ps(frac[2], _mm256_sub_ps(y1, y0)));
+        let y0 = _mm256_fmadd_ps(frac[1], _mm256_sub_ps(x[1], x[0]), x[0]);
+        let y1 = _mm256_fmadd_ps(frac[1], _mm256_sub_ps(x[3], x[2]), x[2]);
+        let mut s = _mm256_fmadd_ps(frac[2], _mm256_sub_ps(y1, y0), y0);
         if PAGED {
             let missing = mask & _mm256_movemask_ps(_mm256_castsi256_ps(missing_v)) as u32;
             if missing != 0 {
@@ -738,7 +739,7 @@ impl Group {
                 // Lanes outside `visible` add w * 0 and stay as they are.
                 let w = _mm256_sub_ps(c.one, self.acc[3]);
                 for (a, v) in self.acc.iter_mut().zip(rgba) {
-                    *a = _mm256_add_ps(*a, _mm256_mul_ps(w, _mm256_and_ps(v, visible_v)));
+                    *a = _mm256_fmadd_ps(w, _mm256_and_ps(v, visible_v), *a);
                 }
                 term = visible
                     & _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(self.acc[3], c.termination))

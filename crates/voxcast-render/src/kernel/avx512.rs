@@ -3,7 +3,8 @@
 //!
 //! Per step every active lane takes its next sample index `k` (lanes are independent: each has
 //! its own origin, direction, `k` and current range end). The arithmetic is the scalar kernel's,
-//! operation for operation and without FMA contraction, so images and counters agree with
+//! operation for operation (fused multiply-adds exactly where it fuses them: the trilinear lerps
+//! and the compositing), so images and counters agree with
 //! [`super::scalar`] exactly; the tests check per-channel differences ≤ 1e-4 and equal counters.
 //!
 //! * **Refining.** Lanes whose cell has a leaf table look the sample's leaf up with one masked
@@ -298,11 +299,11 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
             } else {
                 _mm512_cvtepi32_ps(_mm512_srli_epi32::<16>(w))
             };
-            *xr = _mm512_add_ps(s0, _mm512_mul_ps(frac[0], _mm512_sub_ps(s1, s0)));
+            *xr = _mm512_fmadd_ps(frac[0], _mm512_sub_ps(s1, s0), s0);
         }
-        let y0 = _mm512_add_ps(x[0], _mm512_mul_ps(frac[1], _mm512_sub_ps(x[1], x[0])));
-        let y1 = _mm512_add_ps(x[2], _mm512_mul_ps(frac[1], _mm512_sub_ps(x[3], x[2])));
-        let mut s = _mm512_add_ps(y0, _mm512_mul_ps(frac[2], _mm512_sub_ps(y1, y0)));
+        let y0 = _mm512_fmadd_ps(frac[1], _mm512_sub_ps(x[1], x[0]), x[0]);
+        let y1 = _mm512_fmadd_ps(frac[1], _mm512_sub_ps(x[3], x[2]), x[2]);
+        let mut s = _mm512_fmadd_ps(frac[2], _mm512_sub_ps(y1, y0), y0);
         if PAGED && missing & mask != 0 {
             s = _mm512_mask_mov_ps(s, missing, c.zero);
             if let Some(pv) = c.paged {
@@ -688,7 +689,7 @@ impl Group {
             }
             let w = _mm512_sub_ps(c.one, self.acc[3]);
             for (a, v) in self.acc.iter_mut().zip(rgba) {
-                *a = _mm512_mask_add_ps(*a, visible, *a, _mm512_mul_ps(w, v));
+                *a = _mm512_mask3_fmadd_ps(w, v, *a, visible);
             }
             term = _mm512_mask_cmp_ps_mask::<_CMP_GE_OQ>(visible, self.acc[3], c.termination);
             self.k = _mm512_mask_add_epi32(self.k, take, self.k, c.one_i);

@@ -781,7 +781,7 @@ pub(super) mod test_support {
                         };
                         let o = compare(&vol, &case, kernel);
                         assert!(
-                            o.max_diff <= 1e-4,
+                            o.max_diff <= tolerance(&case),
                             "{name}: diff {} in {case:?}",
                             o.max_diff
                         );
@@ -833,10 +833,25 @@ pub(super) mod test_support {
                             shading: (termination < 1.0).then(crate::kernel::Shading::default),
                         };
                         let o = compare(&vol, &case, kernel);
-                        assert!(o.max_diff <= 1e-4, "diff {} in {case:?}", o.max_diff);
+                        assert!(
+                            o.max_diff <= tolerance(&case),
+                            "diff {} in {case:?}",
+                            o.max_diff
+                        );
                     }
                 }
             }
+        }
+    }
+
+    /// How far a SIMD kernel's pixels may be from the scalar kernel's: not at all, since they
+    /// do the same operations (fused where the scalar kernel fuses them) in the same order,
+    /// except with shading, whose vector `pow` is within about 1e-6 relative of `powf`.
+    fn tolerance(case: &Case) -> f32 {
+        if case.shading.is_some() {
+            1e-4
+        } else {
+            0.0
         }
     }
 
@@ -895,7 +910,9 @@ pub(super) mod test_support {
                     .zip(&b.rgba)
                     .flat_map(|(p, q)| (0..4).map(move |c| (p[c] - q[c]).abs()))
                     .fold(0.0f32, f32::max);
-                assert!(diff <= 1e-4, "{kind:?} view {view}: {diff}");
+                // Bit for bit unshaded; shaded, the vector `pow` is within 1e-6 relative.
+                let tol = if shading.is_some() { 1e-4 } else { 0.0 };
+                assert!(diff <= tol, "{kind:?} view {view}: {diff}");
                 assert_eq!(sb.kernel, kind.name());
                 assert_eq!(
                     (

@@ -6,7 +6,7 @@ use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMP
 use crate::segment_lists::{leaf_hash, LeafHash, TileWork};
 use crate::volume::{Samples, Volume};
 
-#[inline]
+#[inline(always)]
 fn trilinear<T: Copy + Into<f32>>(volume: &Volume, v: &[T], p: [f32; 3]) -> f32 {
     let dims = volume.dims;
     let mut i = [0usize; 3];
@@ -22,16 +22,25 @@ fn trilinear<T: Copy + Into<f32>>(volume: &Volume, v: &[T], p: [f32; 3]) -> f32 
 }
 
 /// The trilinear blend of the 8 samples at offsets {0, 1} + {0, sy} + {0, sz} from a cell's
-/// first sample (`g(offset)`), in the order every kernel rounds it.
-#[inline]
+/// first sample (`g(offset)`), in the order every kernel rounds it: each lerp
+/// `a + f · (b − a)` is one fused multiply-add ([`lerp`]).
+#[inline(always)]
 fn blend(g: impl Fn(usize) -> f32, f: [f32; 3], sy: usize, sz: usize) -> f32 {
-    let x00 = g(0) + f[0] * (g(1) - g(0));
-    let x10 = g(sy) + f[0] * (g(sy + 1) - g(sy));
-    let x01 = g(sz) + f[0] * (g(sz + 1) - g(sz));
-    let x11 = g(sz + sy) + f[0] * (g(sz + sy + 1) - g(sz + sy));
-    let y0 = x00 + f[1] * (x10 - x00);
-    let y1 = x01 + f[1] * (x11 - x01);
-    y0 + f[2] * (y1 - y0)
+    let x00 = lerp(g(0), g(1), f[0]);
+    let x10 = lerp(g(sy), g(sy + 1), f[0]);
+    let x01 = lerp(g(sz), g(sz + 1), f[0]);
+    let x11 = lerp(g(sz + sy), g(sz + sy + 1), f[0]);
+    let y0 = lerp(x00, x10, f[1]);
+    let y1 = lerp(x01, x11, f[1]);
+    lerp(y0, y1, f[2])
+}
+
+/// `a + f · (b − a)` with the product and sum fused (one rounding), as the SIMD kernels'
+/// `fmadd` computes it: FMA saves 6–9 % of an AVX2 frame on Zen 3 (docs/design), and with it
+/// in every kernel their frames still agree bit for bit.
+#[inline(always)]
+pub(crate) fn lerp(a: f32, b: f32, f: f32) -> f32 {
+    f.mul_add(b - a, a)
 }
 
 #[inline]
@@ -75,6 +84,7 @@ fn k_after_leaf(ctx: &KernelCtx<'_>, ray: &PixelRay, c: [u32; 3], k: u32) -> u32
     }
 }
 
+#[inline(always)]
 fn shade(
     ctx: &KernelCtx<'_>,
     v: &dyn Fn([f32; 3]) -> f32,
@@ -111,6 +121,7 @@ fn shade(
     ]
 }
 
+#[inline(always)]
 fn render_with<S: Fn([f32; 3]) -> f32>(
     sample_at: &S,
     ctx: &KernelCtx<'_>,
@@ -170,10 +181,10 @@ fn render_with<S: Fn([f32; 3]) -> f32>(
                             rgba = [c[0] * rgba[3], c[1] * rgba[3], c[2] * rgba[3], rgba[3]];
                         }
                         let w = 1.0 - acc[3];
-                        acc[0] += w * rgba[0];
-                        acc[1] += w * rgba[1];
-                        acc[2] += w * rgba[2];
-                        acc[3] += w * rgba[3];
+                        // Fused, as in the SIMD kernels.
+                        for (a, c) in acc.iter_mut().zip(rgba) {
+                            *a = w.mul_add(c, *a);
+                        }
                         if acc[3] >= ctx.termination {
                             n.terminated_rays += 1;
                             break 'ray;
@@ -189,21 +200,55 @@ fn render_with<S: Fn([f32; 3]) -> f32>(
 }
 
 pub fn render_tile(ctx: &KernelCtx<'_>, work: &TileWork, out: &mut [[f32; 4]]) -> TileCounters {
-    let dims = ctx.volume.dims;
-    if let Some(pv) = ctx.paged {
-        return render_with(&|p: [f32; 3]| paged_trilinear(pv, dims, p), ctx, work, out);
+    // `mul_add` is one instruction only where the code is compiled for FMA; elsewhere it is a
+    // (correctly rounded, slower) libm call, which CPUs without FMA still get.
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has FMA.
+        return unsafe { render_tile_fma(ctx, work, out) };
     }
-    let vol = ctx.volume;
-    match &vol.samples {
-        Samples::U8(v) => render_with(&|p: [f32; 3]| trilinear(vol, v, p), ctx, work, out),
-        Samples::U16(v) => render_with(&|p: [f32; 3]| trilinear(vol, v, p), ctx, work, out),
-    }
+    render_tile_any(ctx, work, out)
+}
+
+/// The tile with the sampler of its volume. A macro, not a function, so that the sampling
+/// closures are written inside each entry point and compiled with its target features.
+macro_rules! render_tile_body {
+    ($ctx:expr, $work:expr, $out:expr) => {{
+        let (ctx, work, out) = ($ctx, $work, $out);
+        let dims = ctx.volume.dims;
+        if let Some(pv) = ctx.paged {
+            return render_with(&|p: [f32; 3]| paged_trilinear(pv, dims, p), ctx, work, out);
+        }
+        let vol = ctx.volume;
+        match &vol.samples {
+            Samples::U8(v) => render_with(&|p: [f32; 3]| trilinear(vol, v, p), ctx, work, out),
+            Samples::U16(v) => render_with(&|p: [f32; 3]| trilinear(vol, v, p), ctx, work, out),
+        }
+    }};
+}
+
+/// [`render_tile_any`] compiled for FMA (the sampler and everything it calls inline).
+///
+/// # Safety
+/// The CPU supports FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "fma")]
+unsafe fn render_tile_fma(
+    ctx: &KernelCtx<'_>,
+    work: &TileWork,
+    out: &mut [[f32; 4]],
+) -> TileCounters {
+    render_tile_body!(ctx, work, out)
+}
+
+fn render_tile_any(ctx: &KernelCtx<'_>, work: &TileWork, out: &mut [[f32; 4]]) -> TileCounters {
+    render_tile_body!(ctx, work, out)
 }
 
 /// Trilinear sample from a paged volume's resident bricks. A sample whose brick is not resident
 /// (which the tile's brick list rules out) reads as 0 and is counted, so the frame can fail
 /// loudly instead of reading outside the pool.
-#[inline]
+#[inline(always)]
 fn paged_trilinear(pv: &PagedVolume, dims: [usize; 3], p: [f32; 3]) -> f32 {
     let mut c = [0usize; 3];
     let mut f = [0f32; 3];
