@@ -1069,7 +1069,7 @@ def bench_dataset(
     refs = {"ref4": ref4["images"], "ref1": ref1["images"]}
 
     # main comparison: VTK and voxcast (accelerated) interleaved view by view
-    accel_opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
+    accel_opts: dict[str, Any] = {**ACCEL_DEFAULTS, "sampling_rate": 1.0}
     per_view: list[dict[str, Any]] = []
     sheet: dict[str, Any] = {"voxcast": {}, "vtk": {}, "views": {i: views[i] for i in sheet_views}}
     vtk_first = None
@@ -1301,7 +1301,7 @@ def bench_calibration(
         backend, vtk, vol, (1.0, 1.0, 1.0), CALIBRATION_TF, threads=threads, repeats=repeats
     )
     wh = (size, size)
-    opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
+    opts: dict[str, Any] = {**ACCEL_DEFAULTS, "sampling_rate": 1.0}
     if vtk is not None:
         case.vtk_render(views[0], wh)
     case.vox(views[0], wh, **opts)
@@ -1350,7 +1350,7 @@ def bench_volume_scaling(
     out: dict[str, Any] = {"dataset": "foot", "views": list(views), "size": [size, size]}
     rows: dict[str, Any] = {}
     tf = TRANSFER_FUNCTIONS["foot"]
-    opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
+    opts: dict[str, Any] = {**ACCEL_DEFAULTS, "sampling_rate": 1.0}
     for n in edges:
         t0 = time.perf_counter()
         vol = datasets.foot(n)
@@ -1407,7 +1407,7 @@ def bench_shading(
     unshaded on the same views. Times only: VTK shades with its own encoded per-voxel normals,
     voxcast with central differences of the trilinear field at each sample."""
     out: dict[str, Any] = {"views": list(views), "size": [size, size], "datasets": {}}
-    opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
+    opts: dict[str, Any] = {**ACCEL_DEFAULTS, "sampling_rate": 1.0}
     wh = (size, size)
     for name in names:
         spec = specs[name]
@@ -1471,7 +1471,7 @@ def bench_out_of_core(
     vol = datasets.foot(n)
     tf = backend.transfer_function(TRANSFER_FUNCTIONS["foot"])
     cams = [backend.camera(vol.shape, (1.0, 1.0, 1.0), v) for v in views]
-    opts = dict(ACCEL_DEFAULTS, sampling_rate=1.0)
+    opts: dict[str, Any] = {**ACCEL_DEFAULTS, "sampling_rate": 1.0}
     out: dict[str, Any] = {
         "dataset": f"foot({n})",
         "voxels": int(vol.size),
