@@ -185,6 +185,7 @@ class NativeRenderer:
         spacing_xyz: tuple[float, float, float],
         origin_xyz: tuple[float, float, float],
         fill: float | None = None,
+        profile_json: str | None = None,
     ) -> NativeRenderer: ...
     def render(
         self, camera_json: str, tf_json: str, options_json: str, float_output: bool

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from . import _native
+from .device import load_profile
 from .imaging import _write_atomic
 
 __all__ = [
@@ -556,6 +557,8 @@ class Renderer:
                     sp[::-1],
                     org[::-1],
                     fill,
+                    # The calibrated device (or the built-in one) sets how far brick reads merge.
+                    json.dumps(load_profile()),
                 )
                 self.value_range: tuple[float, float] = _value_range_of(self._native, vr)
                 return

@@ -81,7 +81,7 @@ fn json_err(what: &str, e: serde_json::Error) -> PyErr {
     PyValueError::new_err(format!("{what}: {e}"))
 }
 
-fn parse_profile(profile_json: Option<&str>) -> PyResult<DeviceProfile> {
+pub(crate) fn parse_profile(profile_json: Option<&str>) -> PyResult<DeviceProfile> {
     match profile_json {
         None => Ok(DeviceProfile::default()),
         Some(s) => serde_json::from_str(s).map_err(|e| json_err("device profile", e)),

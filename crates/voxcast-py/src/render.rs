@@ -206,7 +206,7 @@ impl NativeRenderer {
     }
 
     #[staticmethod]
-    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None))]
+    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, profile_json=None))]
     #[allow(clippy::too_many_arguments)]
     fn from_store(
         py: Python<'_>,
@@ -219,11 +219,13 @@ impl NativeRenderer {
         spacing_xyz: [f64; 3],
         origin_xyz: [f64; 3],
         fill: Option<f64>,
+        profile_json: Option<&str>,
     ) -> PyResult<Self> {
         let wfv = WorldFromVoxel::new(spacing_xyz, origin_xyz).map_err(to_py)?;
+        let profile = crate::parse_profile(profile_json)?;
         let inner = py
             .detach(|| {
-                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill)?;
+                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill, profile)?;
                 let pv = PagedVolume::new(Box::new(src), memory_bytes)?;
                 Renderer::new_paged(pv, wfv, leaf_size)
             })

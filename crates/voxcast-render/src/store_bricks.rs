@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use voxcast_grid::AxisSelection;
-use voxcast_store::{DataType, ReadOptions, Store};
+use voxcast_store::{DataType, DeviceProfile, ReadOptions, ReadPolicy, Store};
 
 use crate::paged_volume::{BrickSource, SampleKind};
 use crate::RenderError;
@@ -35,12 +35,20 @@ impl StoreBricks {
     /// `fixed`: for a 4-D store, the axis held constant and its position (fractional positions
     /// interpolate the two neighbouring planes). `value_range` is needed for float stores and
     /// fractional positions (the store's recorded range).
+    ///
+    /// Chunk ranges of a brick read merge across gaps only up to `profile`'s break-even gap
+    /// ([`DeviceProfile::break_even_gap_bytes`], 21 KB for the default flash profile), not the
+    /// store's 64 KiB slicing default: a 33³ brick of a component store then reads 450 KB in 65
+    /// reads instead of 2.1 MB in 14 (its flat cells' planes lie a few KiB apart) and the
+    /// demo's out-of-core brain frame takes 216–225 ms instead of 592 (zorder: 114–124 instead
+    /// of 140; docs/design/volume-rendering.md).
     pub fn open(
         path: &Path,
         fixed: Option<(usize, f64)>,
         value_range: Option<(f64, f64)>,
         cache_bytes: u64,
         fill: Option<f64>,
+        profile: DeviceProfile,
     ) -> Result<Self, RenderError> {
         if fill.is_some_and(|f| !f.is_finite()) {
             return Err(RenderError::InvalidArgument(format!(
@@ -51,6 +59,11 @@ impl StoreBricks {
             path,
             ReadOptions {
                 cache_bytes,
+                policy: ReadPolicy {
+                    max_gap: profile.break_even_gap_bytes(ReadPolicy::default().max_gap),
+                    ..ReadPolicy::default()
+                },
+                profile,
                 ..Default::default()
             },
         )
@@ -398,5 +411,71 @@ impl StoreBricks {
             out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use voxcast_store::layout::{self, LayoutParams};
+    use voxcast_store::{FieldInfo, StoreWriter};
+
+    /// A component store whose flat cells' planes lie a few KiB apart, so how far a brick read
+    /// merges across gaps decides how many bytes it reads.
+    fn component_store(dir: &Path) -> std::path::PathBuf {
+        let shape = [40u64, 256, 384];
+        let plan = layout::plan(
+            &shape,
+            DataType::U8,
+            &LayoutParams::Component {
+                k: 2,
+                cell_bytes: 4096,
+            },
+            1 << 30,
+        )
+        .unwrap();
+        let info = FieldInfo {
+            shape: shape.to_vec(),
+            dtype: DataType::U8,
+            dims: ["z", "y", "x"].map(String::from).to_vec(),
+            spacing: vec![1.0; 3],
+            origin: vec![0.0; 3],
+            source: None,
+        };
+        let w = StoreWriter::create(&dir.join("c.zarr"), info, plan, 1 << 30, true).unwrap();
+        let tile = w.tile_shape().to_vec();
+        assert_eq!(tile, shape.to_vec(), "one tile holds the whole field");
+        let data: Vec<u8> = (0..40 * 256 * 384u64)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+            .collect();
+        w.write_tile(&[0, 0, 0], &data).unwrap();
+        w.finish().unwrap()
+    }
+
+    #[test]
+    fn brick_reads_merge_gaps_up_to_the_profiles_break_even_gap() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = component_store(dir.path());
+        let read = |profile: DeviceProfile| {
+            let src = StoreBricks::open(&path, None, None, 0, None, profile).unwrap();
+            let mut out = vec![0u8; 33 * 33 * 33];
+            src.read_box([100, 60, 3], [33, 33, 33], &mut out).unwrap();
+            (out, src.store.last_io().bytes_read)
+        };
+        let with_rate = |reads_per_sec: f64| DeviceProfile {
+            reads_per_sec: vec![(1, reads_per_sec)],
+            ..DeviceProfile::default()
+        };
+        // The default flash profile (21 KB), a slow-seeking disk (MBs: every gap merges) and a
+        // device whose reads cost nothing (only touching ranges merge).
+        let (flash, flash_bytes) = read(DeviceProfile::default());
+        let (seeking, seeking_bytes) = read(with_rate(100.0));
+        let (free, free_bytes) = read(with_rate(1e15));
+        assert_eq!(flash, seeking);
+        assert_eq!(flash, free);
+        assert!(
+            free_bytes < flash_bytes && flash_bytes < seeking_bytes,
+            "{free_bytes} {flash_bytes} {seeking_bytes}"
+        );
     }
 }

@@ -66,6 +66,19 @@ impl DeviceProfile {
     pub fn model_secs(&self, bytes: u64, reads: u64) -> f64 {
         bytes as f64 / self.bandwidth_bytes_per_sec + reads as f64 / self.iops_at(self.queue_depth)
     }
+
+    /// The gap below which reading two ranges as one costs less than a second read: the bytes
+    /// the device streams in one read's time (`bandwidth / iops` at the profile's queue depth;
+    /// the default flash profile: 21 KB, an HDD's: about a megabyte). At most 16 MiB; a profile
+    /// without a usable bandwidth or rate gives `fallback`.
+    pub fn break_even_gap_bytes(&self, fallback: u64) -> u64 {
+        let gap = self.bandwidth_bytes_per_sec / self.iops_at(self.queue_depth);
+        if gap.is_finite() && gap >= 0.0 {
+            (gap as u64).min(16 << 20)
+        } else {
+            fallback
+        }
+    }
 }
 
 /// The dissertation's disk: one seek per contiguous run plus transfer (8 ms, 50 MB/s by default).
@@ -102,5 +115,31 @@ mod tests {
         assert_eq!(p.iops_at(64), 103_000.0);
         let t = p.model_secs(2_200_000, 103);
         assert!((t - 0.002).abs() < 1e-9);
+    }
+
+    #[test]
+    fn break_even_gap_is_one_reads_worth_of_streaming() {
+        let p = DeviceProfile::default();
+        // 2.2 GB/s over 103,000 reads/s at queue depth 32.
+        assert_eq!(p.break_even_gap_bytes(0), 21_359);
+        let gap = p.break_even_gap_bytes(0);
+        assert!(p.model_secs(2 * 4096 + gap, 1) <= p.model_secs(2 * 4096, 2) + 1e-12);
+        assert!(p.model_secs(2 * 4096 + gap + 64, 1) > p.model_secs(2 * 4096, 2));
+        let hdd = DeviceProfile {
+            bandwidth_bytes_per_sec: 150e6,
+            reads_per_sec: vec![(1, 120.0)],
+            ..DeviceProfile::default()
+        };
+        assert_eq!(hdd.break_even_gap_bytes(0), 1_250_000);
+        let broken = DeviceProfile {
+            bandwidth_bytes_per_sec: f64::NAN,
+            ..DeviceProfile::default()
+        };
+        assert_eq!(broken.break_even_gap_bytes(65_536), 65_536);
+        let instant = DeviceProfile {
+            reads_per_sec: vec![(1, 0.0)],
+            ..DeviceProfile::default()
+        };
+        assert_eq!(instant.break_even_gap_bytes(0), 16 << 20);
     }
 }
