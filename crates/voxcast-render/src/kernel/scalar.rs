@@ -36,7 +36,7 @@ fn blend(g: impl Fn(usize) -> f32, f: [f32; 3], sy: usize, sz: usize) -> f32 {
 }
 
 /// `a + f · (b − a)` with the product and sum fused (one rounding), as the SIMD kernels'
-/// `fmadd` computes it: FMA saves 6–9 % of an AVX2 frame on Zen 3 (docs/design), and with it
+/// `fmadd` computes it: FMA saves 2–6 % of an AVX2 frame on Zen 3 (docs/design), and with it
 /// in every kernel their frames still agree bit for bit.
 #[inline(always)]
 pub(crate) fn lerp(a: f32, b: f32, f: f32) -> f32 {
