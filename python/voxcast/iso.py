@@ -59,7 +59,9 @@ def marching_cubes(
     verts, normals, faces = _native.marching_cubes(arr, float(level), [sp[2], sp[1], sp[0]])
     if any(org):
         verts = verts + np.asarray([org[2], org[1], org[0]], dtype=np.float32)
-    return _drop_unreferenced(Mesh(vertices=verts, faces=faces, normals=normals))
+    # The native whole-volume mesh has no unused vertices (it drops them where samples are
+    # missing), so no numpy pass over the faces here (10 ms of a 44 ms 256³ extraction).
+    return Mesh(vertices=verts, faces=faces, normals=normals)
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)

@@ -23,6 +23,52 @@ pub struct Mesh {
     pub edge_keys: Vec<u64>,
 }
 
+impl Mesh {
+    /// Drops the vertices no face uses (with their normals and edge keys) and renumbers the
+    /// faces; the order of the others is kept. A no-op when every vertex is used.
+    pub fn drop_unreferenced(&mut self) {
+        let n = self.vertices.len();
+        let mut new_id = vec![u32::MAX; n];
+        for f in &self.faces {
+            for &v in f {
+                new_id[v as usize] = 0;
+            }
+        }
+        let mut next = 0u32;
+        for id in new_id.iter_mut() {
+            if *id == 0 {
+                *id = next;
+                next += 1;
+            }
+        }
+        if next as usize == n {
+            return;
+        }
+        let keep = |i: usize| new_id[i] != u32::MAX;
+        let compact = |v: &mut Vec<[f32; 3]>| {
+            let mut i = 0;
+            v.retain(|_| {
+                i += 1;
+                keep(i - 1)
+            });
+        };
+        compact(&mut self.vertices);
+        compact(&mut self.normals);
+        if !self.edge_keys.is_empty() {
+            let mut i = 0;
+            self.edge_keys.retain(|_| {
+                i += 1;
+                keep(i - 1)
+            });
+        }
+        for f in &mut self.faces {
+            for v in f.iter_mut() {
+                *v = new_id[*v as usize];
+            }
+        }
+    }
+}
+
 /// Bits per coordinate in an [`edge_key`]: blocks up to 2^20 samples per axis.
 pub const EDGE_KEY_BITS: u32 = 20;
 
@@ -1201,7 +1247,8 @@ impl<T: Sample> Extractor<'_, T> {
     /// Cube layers `l0..l1` (data planes) into one mesh, in parallel, vertex ids from `id0`
     /// on. `seam`: the id of the first x/y-edge vertex of plane `l0` when an earlier call made
     /// those vertices (they are then referenced, not repeated). Returns the mesh and the id of
-    /// the first x/y-edge vertex of plane `l1`. Vertex order: the x/y-edge vertices of plane
+    /// the first x/y-edge vertex of plane `l1`, and whether the layers held missing
+    /// (non-finite) samples. Vertex order: the x/y-edge vertices of plane
     /// `l0` (without `seam`), then per layer the x/y-edge vertices of its top plane, its
     /// z-edge vertices and its centroids: the order of [`Extractor::slab`].
     fn sweep(
@@ -1210,7 +1257,7 @@ impl<T: Sample> Extractor<'_, T> {
         l1: usize,
         seam: Option<usize>,
         id0: usize,
-    ) -> Result<(Mesh, usize), String> {
+    ) -> Result<(Mesh, usize, bool), String> {
         let (ny, nx) = (self.vol.ny, self.vol.nx);
         let (np, nl) = (l1 - l0 + 1, l1 - l0);
         let rw = nx.div_ceil(64);
@@ -1416,13 +1463,14 @@ impl<T: Sample> Extractor<'_, T> {
                 debug_assert_eq!(counts.triangles, layer[li].triangles);
             }
         });
-        Ok((mesh, top))
+        Ok((mesh, top, missing))
     }
 }
 
 /// Extracts the isosurface at `level` from the C-order volume `data` of `shape = (nz, ny, nx)`,
 /// with voxel `spacing` given as (x, y, z). Runs on rayon's pool, one slab of planes per task;
-/// the output does not depend on the thread count.
+/// the output does not depend on the thread count. Every vertex is used by a face (where
+/// samples are missing, the ones left unused are dropped).
 pub fn volume_to_mesh<T: Sample>(
     data: &[T],
     shape: [usize; 3],
@@ -1431,7 +1479,11 @@ pub fn volume_to_mesh<T: Sample>(
 ) -> Result<Mesh, String> {
     let mut stream = MeshStream::new(level, spacing)?;
     let nz = shape[0];
-    stream.push(data, shape, 0, 0..nz.saturating_sub(1))
+    let mut mesh = stream.push(data, shape, 0, 0..nz.saturating_sub(1))?;
+    if stream.saw_missing() {
+        mesh.drop_unreferenced();
+    }
+    Ok(mesh)
 }
 
 /// Marching cubes over one small block on the calling thread, with [`Mesh::edge_keys`] (block
@@ -1514,6 +1566,8 @@ pub struct MeshStream {
     /// Global index of the last plane done and the id of its first x/y-edge vertex (its
     /// x/y-edge vertices are numbered in row order from there).
     seam: Option<(usize, usize)>,
+    /// Whether a slab held missing (non-finite) samples: only then can a vertex go unused.
+    saw_missing: bool,
 }
 
 impl MeshStream {
@@ -1526,7 +1580,14 @@ impl MeshStream {
             spacing,
             emitted: 0,
             seam: None,
+            saw_missing: false,
         })
+    }
+
+    /// Whether any slab so far held missing (non-finite) samples, next to which vertices may
+    /// be left that no face uses (an edge whose cubes all touch a missing sample).
+    pub fn saw_missing(&self) -> bool {
+        self.saw_missing
     }
 
     /// Vertices emitted so far.
@@ -1578,7 +1639,8 @@ impl MeshStream {
         };
         let (l0, l1) = (layers.start - first_plane, layers.end - first_plane);
         let seam = self.seam.map(|(_, id)| id);
-        let (mesh, top) = ex.sweep(l0, l1, seam, self.emitted)?;
+        let (mesh, top, missing) = ex.sweep(l0, l1, seam, self.emitted)?;
+        self.saw_missing |= missing;
         self.seam = Some((layers.end, top));
         self.emitted += mesh.vertices.len();
         Ok(mesh)
@@ -1993,6 +2055,59 @@ mod tests {
             .collect();
         out.sort_unstable();
         out
+    }
+
+    /// Next to a missing sample an edge may keep its vertex while every cube around it loses
+    /// its triangles: the whole-volume mesh drops such vertices (the streamed batches keep
+    /// them, their ids being shared), and the triangles are the same either way.
+    #[test]
+    fn whole_volume_meshes_have_no_unused_vertices() {
+        const LEVEL: f32 = 6.03;
+        let n = 20;
+        let mut v: Vec<f32> = (0..n * n * n)
+            .map(|i| {
+                let (z, y, x) = (i / (n * n), (i / n) % n, i % n);
+                let d = |c: usize| c as f32 - 10.0;
+                (d(x) * d(x) + d(y) * d(y) + d(z) * d(z)).sqrt()
+            })
+            .collect();
+        // Two missing patches a sample apart (x = 4 and 6, z and y in 7..14): the x-edges
+        // between them cross the sphere, and every cube around them touches a patch.
+        for z in 7..14 {
+            for y in 7..14 {
+                v[(z * n + y) * n + 4] = f32::NAN;
+                v[(z * n + y) * n + 6] = f32::NAN;
+            }
+        }
+        let whole = volume_to_mesh(&v, [n, n, n], LEVEL, [1.0; 3]).unwrap();
+        let mut used = vec![false; whole.vertices.len()];
+        whole
+            .faces
+            .iter()
+            .flatten()
+            .for_each(|&i| used[i as usize] = true);
+        assert!(used.iter().all(|&u| u), "an unused vertex");
+        let mut stream = MeshStream::new(LEVEL, [1.0; 3]).unwrap();
+        let mut streamed = stream.push(&v, [n, n, n], 0, 0..n - 1).unwrap();
+        assert!(stream.saw_missing());
+        assert!(
+            streamed.vertices.len() > whole.vertices.len(),
+            "the case must leave vertices unused"
+        );
+        assert_eq!(triangles_by_cube(&streamed), triangles_by_cube(&whole));
+        streamed.drop_unreferenced();
+        assert_eq!(streamed, whole);
+        // A finite field has none to drop, and says so.
+        let finite: Vec<f32> = v
+            .iter()
+            .map(|x| if x.is_nan() { 4.0 } else { *x })
+            .collect();
+        let mut s2 = MeshStream::new(LEVEL, [1.0; 3]).unwrap();
+        let m = s2.push(&finite, [n, n, n], 0, 0..n - 1).unwrap();
+        assert!(!s2.saw_missing());
+        let mut dropped = m.clone();
+        dropped.drop_unreferenced();
+        assert_eq!(dropped, m);
     }
 
     /// Non-finite samples are missing data: the mesh is the finite field's without the
