@@ -136,10 +136,15 @@ mod tests {
             ..DeviceProfile::default()
         };
         assert_eq!(broken.break_even_gap_bytes(65_536), 65_536);
-        let instant = DeviceProfile {
+        let glacial = DeviceProfile {
+            reads_per_sec: vec![(1, 1e-3)],
+            ..DeviceProfile::default()
+        };
+        assert_eq!(glacial.break_even_gap_bytes(0), 16 << 20);
+        let no_reads = DeviceProfile {
             reads_per_sec: vec![(1, 0.0)],
             ..DeviceProfile::default()
         };
-        assert_eq!(instant.break_even_gap_bytes(0), 16 << 20);
+        assert_eq!(no_reads.break_even_gap_bytes(65_536), 65_536);
     }
 }
