@@ -94,7 +94,8 @@ def _render_section(
         path = save_image(img, out / f"render-{name}.png")
         frames.append(img)
         extra = (
-            f", {st.bricks_loaded} bricks read ({format_bytes(st.bytes_loaded)}) into a "
+            f", {st.bricks_loaded} bricks read ({format_bytes(st.bytes_loaded)}, "
+            f"{format_bytes(st.store_bytes_read)} from the store) into a "
             f"{format_bytes(r.nbytes)} pool"
             if r.paged
             else ""

@@ -786,6 +786,8 @@ def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
         np.testing.assert_array_equal(img, ref)
         # The fastest kernel reads the brick pool too, bit-identical to its dense frame.
         assert st.bricks_loaded > 0 and st.evictions > 0 and st.kernel == kernels()[0]
+        # What the store read for them is counted apart (chunks, not bricks).
+        assert st.store_bytes_read > 0
         loaded[accel] = st.bricks_loaded
     # Refining samples only non-empty leaves, so only their bricks are read.
     assert loaded[True] < loaded[False]

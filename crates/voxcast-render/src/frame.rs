@@ -133,9 +133,11 @@ pub struct FrameStats {
     pub kernel: String,
     pub mode: String,
     pub step_world: f64,
-    /// Paged volumes: bricks read from the source this frame, their bytes and read time.
+    /// Paged volumes: bricks read from the source this frame, their bytes and read time, and
+    /// the bytes the source read from storage for them.
     pub bricks_loaded: u64,
     pub bytes_loaded: u64,
+    pub store_bytes_read: u64,
     pub load_secs: f64,
     pub evictions: u64,
 }
@@ -860,6 +862,7 @@ impl Renderer {
             let after = pv.stats();
             stats.bricks_loaded = after.bricks_loaded - before.bricks_loaded;
             stats.bytes_loaded = after.bytes_loaded - before.bytes_loaded;
+            stats.store_bytes_read = after.source_bytes_read - before.source_bytes_read;
             stats.load_secs = after.load_secs - before.load_secs;
             stats.evictions = after.evictions - before.evictions;
         }

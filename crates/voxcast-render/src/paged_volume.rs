@@ -69,6 +69,12 @@ pub trait BrickSource: Send + Sync + std::fmt::Debug {
     /// Keeps the leaf ranges for the next renderer of the same data; best effort (a source that
     /// cannot keep them drops them).
     fn save_leaf_ranges(&self, _leaf_size: usize, _leaves: &[(u16, u16)]) {}
+    /// Bytes read from the underlying storage so far (a store's chunk reads, merged gaps and
+    /// page alignment included): against the bricks' own bytes, the read amplification. 0 for
+    /// sources in memory.
+    fn bytes_read(&self) -> u64 {
+        0
+    }
     /// Several boxes at once (`outs[i]` for `boxes[i]` = (lo, size)); sources that can plan
     /// the reads together override it.
     fn read_boxes(
@@ -263,6 +269,8 @@ impl State {
 pub struct PoolStats {
     pub bricks_loaded: u64,
     pub bytes_loaded: u64,
+    /// [`BrickSource::bytes_read`]: what the source read from storage for them.
+    pub source_bytes_read: u64,
     pub load_secs: f64,
     pub evictions: u64,
 }
@@ -366,6 +374,7 @@ impl PagedVolume {
         PoolStats {
             bricks_loaded: self.loaded.load(Ordering::Relaxed),
             bytes_loaded: self.bytes.load(Ordering::Relaxed),
+            source_bytes_read: self.source.bytes_read(),
             load_secs: self.load_nanos.load(Ordering::Relaxed) as f64 * 1e-9,
             evictions: self.evictions.load(Ordering::Relaxed),
         }

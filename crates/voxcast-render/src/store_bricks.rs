@@ -25,6 +25,8 @@ pub struct StoreBricks {
     i16_offset: bool,
     /// The value missing (non-finite) samples are rendered as; `None`: they are an error.
     fill: Option<f64>,
+    /// Bytes the store has read for this source (each query's `IoStats::bytes_read`).
+    bytes_read: std::sync::atomic::AtomicU64,
 }
 
 fn store_err(e: voxcast_store::StoreError) -> RenderError {
@@ -32,6 +34,14 @@ fn store_err(e: voxcast_store::StoreError) -> RenderError {
 }
 
 impl StoreBricks {
+    /// Adds the last query's bytes read to [`BrickSource::bytes_read`].
+    fn note_read(&self) {
+        self.bytes_read.fetch_add(
+            self.store.last_io().bytes_read,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+    }
+
     /// `fixed`: for a 4-D store, the axis held constant and its position (fractional positions
     /// interpolate the two neighbouring planes). `value_range` is needed for float stores and
     /// fractional positions (the store's recorded range).
@@ -132,6 +142,7 @@ impl StoreBricks {
             range,
             i16_offset,
             fill,
+            bytes_read: std::sync::atomic::AtomicU64::new(0),
         })
     }
 }
@@ -232,6 +243,10 @@ impl BrickSource for StoreBricks {
         let _ = voxcast_store::io::write_file_atomic(&self.leaf_ranges_path(leaf_size), &bytes);
     }
 
+    fn bytes_read(&self) -> u64 {
+        self.bytes_read.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
     fn kind(&self) -> SampleKind {
         self.kind
     }
@@ -261,6 +276,7 @@ impl BrickSource for StoreBricks {
         let mut bytes =
             vec![0u8; size.iter().product::<usize>() * planes * self.store.dtype().size()];
         self.store.read_into(&sel, &mut bytes).map_err(store_err)?;
+        self.note_read();
         self.convert(lo, size, planes, w, &bytes, out)
     }
 
@@ -288,6 +304,7 @@ impl BrickSource for StoreBricks {
                 .map(|(p, b)| (p.0.as_slice(), b.as_mut_slice()))
                 .collect();
             self.store.read_many(&mut queries).map_err(store_err)?;
+            self.note_read();
         }
         for (((&(lo, size), p), b), out) in boxes.iter().zip(&plans).zip(&bufs).zip(outs.iter_mut())
         {
@@ -460,7 +477,8 @@ mod tests {
             let src = StoreBricks::open(&path, None, None, 0, None, profile).unwrap();
             let mut out = vec![0u8; 33 * 33 * 33];
             src.read_box([100, 60, 3], [33, 33, 33], &mut out).unwrap();
-            (out, src.store.last_io().bytes_read)
+            assert_eq!(src.bytes_read(), src.store.last_io().bytes_read);
+            (out, src.bytes_read())
         };
         let with_rate = |reads_per_sec: f64| DeviceProfile {
             reads_per_sec: vec![(1, reads_per_sec)],
