@@ -95,7 +95,7 @@ def _render_section(
         frames.append(img)
         extra = (
             f", {st.bricks_loaded} bricks read ({format_bytes(st.bytes_loaded)}, "
-            f"{format_bytes(st.store_bytes_read)} from the store) into a "
+            f"{format_bytes(st.store_bytes_read)} read from the store's files) into a "
             f"{format_bytes(r.nbytes)} pool"
             if r.paged
             else ""

@@ -444,8 +444,9 @@ class RenderStats:
     step_world: float
     bricks_loaded: int = 0
     bytes_loaded: int = 0
-    #: Bytes the store read for those bricks (chunks, merged gaps, page alignment): against
-    #: ``bytes_loaded``, the read amplification of out-of-core frames.
+    #: Bytes read from the store's files for those bricks (chunks, merged gaps, page
+    #: alignment; chunks its block cache held cost nothing): against ``bytes_loaded``, the read
+    #: amplification of out-of-core frames.
     store_bytes_read: int = 0
     load_secs: float = 0.0
     evictions: int = 0

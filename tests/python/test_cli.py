@@ -445,3 +445,24 @@ def test_positions_in_world_units(tmp_path: Path) -> None:
 
     s = voxcast.open(store)
     assert s.grid_position("lat", 45.0) == 13.5 and s.grid_position("time", 0.5) == 2.0
+
+
+def test_render_out_of_core_says_what_it_read(tmp_path: Path) -> None:
+    """A store beyond --memory renders out of core, and each frame's line says how many bricks
+    it read and how many bytes the store read for them (the read amplification)."""
+    import numpy as np
+
+    import voxcast
+
+    z, y, x = np.indices((70, 70, 70))
+    vol = (255 * np.exp(-((x - 35.0) ** 2 + (y - 30.0) ** 2 + (z - 40.0) ** 2) / 300.0)).astype(
+        np.uint8
+    )
+    store = tmp_path / "s.zarr"
+    voxcast.convert(vol, store, progress=False)
+    out = run(
+        "render", str(store), "--memory", "300K", "--size", "64x64", "-o", str(tmp_path / "r.png")
+    ).stdout
+    assert "out of core" in out, out
+    line = next(ln for ln in out.splitlines() if "r.png:" in ln)
+    assert " bricks read (" in line and " read from the store's files)" in line, line
