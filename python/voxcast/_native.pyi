@@ -27,6 +27,7 @@ __all__ = [
     "cut_isosurface",
     "cut_isosurface_mesh",
     "default_profile",
+    "drop_unreferenced",
     "lloyd_max",
     "load_index",
     "marching_cubes",
@@ -143,6 +144,9 @@ def default_profile() -> str: ...
 def marching_cubes(
     volume: np.ndarray, level: float, spacing_xyz: list[float]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+def drop_unreferenced(
+    vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None: ...
 def lloyd_max(samples: np.ndarray, states: int) -> tuple[list[float], list[float]]: ...
 def subvolume_entropies(states: np.ndarray, num_states: int) -> list[float]: ...
 def temporal_regions(

@@ -81,18 +81,13 @@ def _check_float32_range(arr: np.ndarray) -> None:
 
 def _drop_unreferenced(mesh: Mesh) -> Mesh:
     """The mesh without vertices no face uses (edges next to missing samples whose cubes all
-    touch them), faces renumbered; the same mesh when there are none."""
-    n = mesh.num_vertices
-    used = np.zeros(n, dtype=bool)
-    used[mesh.faces.reshape(-1)] = True
-    if used.all():
+    touch them), faces renumbered (natively, as whole-volume extraction does it); the same mesh
+    when there are none."""
+    out = _native.drop_unreferenced(mesh.vertices, mesh.normals, mesh.faces)
+    if out is None:
         return mesh
-    new_id = np.cumsum(used, dtype=np.int64) - 1
-    return Mesh(
-        vertices=mesh.vertices[used],
-        faces=new_id[mesh.faces].astype(np.uint32),
-        normals=mesh.normals[used],
-    )
+    verts, normals, faces = out
+    return Mesh(vertices=verts, faces=faces, normals=normals)
 
 
 def _cut_plan(store: Any, cut: dict[str, float] | None) -> tuple[int | None, float, list[int]]:

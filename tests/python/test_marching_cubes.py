@@ -169,3 +169,19 @@ def test_enclosed_volume_bounds_and_open_surfaces() -> None:
         cut.volume()
     with pytest.raises(ValueError, match="no bounds"):
         voxcast.Mesh().bounds()
+
+
+def test_unused_vertices_are_dropped_and_faces_renumbered() -> None:
+    """The store paths' clean-up of whole meshes (native): unused vertices go with their
+    normals, the rest keep their order; a mesh using all of them comes back as it is."""
+    from voxcast.iso import _drop_unreferenced
+
+    v = np.arange(15, dtype=np.float32).reshape(5, 3)
+    n = -v
+    m = voxcast.Mesh(vertices=v, faces=np.array([[4, 2, 0], [0, 2, 4]]), normals=n)
+    d = _drop_unreferenced(m)
+    np.testing.assert_array_equal(d.vertices, v[[0, 2, 4]])
+    np.testing.assert_array_equal(d.normals, n[[0, 2, 4]])
+    np.testing.assert_array_equal(d.faces, [[2, 1, 0], [0, 1, 2]])
+    full = voxcast.Mesh(vertices=v[:3], faces=np.array([[0, 1, 2]]), normals=n[:3])
+    assert _drop_unreferenced(full) is full

@@ -611,6 +611,61 @@ impl NativeMeshStream {
     }
 }
 
+/// A mesh's `(n, 3)` rows as a slice of triples (C-contiguous `(n, 3)` arrays only).
+fn triples<'a, T: Element + Copy>(
+    a: &'a PyReadonlyArrayDyn<'_, T>,
+    what: &str,
+) -> PyResult<&'a [[T; 3]]> {
+    let shape = a.shape();
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "{what} must have shape (n, 3), got {shape:?}"
+        )));
+    }
+    let flat = a
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{what} must be C-contiguous")))?;
+    Ok(flat.as_chunks::<3>().0)
+}
+
+/// The mesh without the vertices no face uses (their normals too), faces renumbered; `None`
+/// when every vertex is used, so nothing is copied. `normals` may be empty.
+#[pyfunction]
+fn drop_unreferenced<'py>(
+    py: Python<'py>,
+    vertices: PyReadonlyArrayDyn<'py, f32>,
+    normals: PyReadonlyArrayDyn<'py, f32>,
+    faces: PyReadonlyArrayDyn<'py, u32>,
+) -> PyResult<Option<MeshArrays<'py>>> {
+    let v = triples(&vertices, "vertices")?;
+    let nm = triples(&normals, "normals")?;
+    let f = triples(&faces, "faces")?;
+    if !nm.is_empty() && nm.len() != v.len() {
+        return Err(PyValueError::new_err(format!(
+            "{} normals for {} vertices",
+            nm.len(),
+            v.len()
+        )));
+    }
+    let mut used = vec![false; v.len()];
+    for &i in f.iter().flatten() {
+        *used.get_mut(i as usize).ok_or_else(|| {
+            PyValueError::new_err(format!("a face uses vertex {i} of {}", v.len()))
+        })? = true;
+    }
+    if used.iter().all(|&u| u) {
+        return Ok(None);
+    }
+    let mut mesh = voxcast_iso::Mesh {
+        vertices: v.to_vec(),
+        normals: nm.to_vec(),
+        faces: f.to_vec(),
+        edge_keys: Vec::new(),
+    };
+    py.detach(|| mesh.drop_unreferenced());
+    mesh_to_py(py, mesh).map(Some)
+}
+
 /// Marching cubes on a C-contiguous 3-D numpy volume: (vertices, normals, faces).
 #[pyfunction]
 fn marching_cubes<'py>(
@@ -947,6 +1002,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(default_profile, m)?)?;
     m.add_function(wrap_pyfunction!(marching_cubes, m)?)?;
+    m.add_function(wrap_pyfunction!(drop_unreferenced, m)?)?;
     m.add_function(wrap_pyfunction!(lloyd_max, m)?)?;
     m.add_function(wrap_pyfunction!(subvolume_entropies, m)?)?;
     m.add_function(wrap_pyfunction!(temporal_regions, m)?)?;
