@@ -708,12 +708,7 @@ def cmd_render(a: argparse.Namespace) -> int:
             save_image(img, path)
             name = str(path)
         when = f"t {times[i]:g} " if times is not None else ""
-        reads = (
-            f", {st.bricks_loaded} bricks read ({format_bytes(st.bytes_loaded)}, "
-            f"{format_bytes(st.store_bytes_read)} read from the store's files)"
-            if st.bricks_loaded
-            else ""
-        )
+        reads = f", {st.brick_reads()}" if st.bricks_loaded else ""
         print(
             f"{name}: {img.shape[1]}x{img.shape[0]} {when}azimuth {az:g} elevation {a.elevation:g} in "
             f"{st.frame_secs * 1e3:.1f} ms ({st.kernel}, {st.mode}, k={st.k}, {st.threads} threads, "

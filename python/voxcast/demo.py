@@ -93,13 +93,7 @@ def _render_section(
         _, ref = r.render(cam, tf, size=size, accel=False, return_stats=True)
         path = save_image(img, out / f"render-{name}.png")
         frames.append(img)
-        extra = (
-            f", {st.bricks_loaded} bricks read ({format_bytes(st.bytes_loaded)}, "
-            f"{format_bytes(st.store_bytes_read)} read from the store's files) into a "
-            f"{format_bytes(r.nbytes)} pool"
-            if r.paged
-            else ""
-        )
+        extra = f", {st.brick_reads()} into a {format_bytes(r.nbytes)} pool" if r.paged else ""
         rows.append(
             f"  {label:<34} {st.frame_secs * 1e3:7.1f} ms ({st.kernel}, k={st.k}, "
             f"{st.num_samples / 1e6:.2f} M samples) vs reference {ref.frame_secs * 1e3:7.1f} ms "

@@ -455,6 +455,16 @@ class RenderStats:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def brick_reads(self) -> str:
+        """What an out-of-core frame read, e.g. ``452 bricks read (15.5 MiB, 53.7 MiB read
+        from the store's files)``."""
+        from ._units import format_bytes
+
+        return (
+            f"{self.bricks_loaded} bricks read ({format_bytes(self.bytes_loaded)}, "
+            f"{format_bytes(self.store_bytes_read)} read from the store's files)"
+        )
+
 
 def _parse_size(size: Any) -> tuple[int, int]:
     if isinstance(size, int):

@@ -23,48 +23,44 @@ pub struct Mesh {
     pub edge_keys: Vec<u64>,
 }
 
+/// The new id of each of `num_vertices` vertices once those no face uses are dropped (in
+/// order; `u32::MAX` for a dropped one), or `None` when every vertex is used; `Err(v)` when a
+/// face names vertex `v`, which does not exist.
+pub fn used_vertex_ids(num_vertices: usize, faces: &[[u32; 3]]) -> Result<Option<Vec<u32>>, u32> {
+    let mut new_id = vec![u32::MAX; num_vertices];
+    for &v in faces.iter().flatten() {
+        *new_id.get_mut(v as usize).ok_or(v)? = 0;
+    }
+    let mut next = 0u32;
+    for id in new_id.iter_mut().filter(|id| **id == 0) {
+        *id = next;
+        next += 1;
+    }
+    Ok((next as usize != num_vertices).then_some(new_id))
+}
+
+/// The items whose [`used_vertex_ids`] entry is kept, in order.
+pub fn kept<T: Copy>(items: &[T], new_id: &[u32]) -> Vec<T> {
+    items
+        .iter()
+        .zip(new_id)
+        .filter(|(_, &id)| id != u32::MAX)
+        .map(|(&x, _)| x)
+        .collect()
+}
+
 impl Mesh {
     /// Drops the vertices no face uses (with their normals and edge keys) and renumbers the
     /// faces; the order of the others is kept. A no-op when every vertex is used.
     pub fn drop_unreferenced(&mut self) {
-        let n = self.vertices.len();
-        let mut new_id = vec![u32::MAX; n];
-        for f in &self.faces {
-            for &v in f {
-                new_id[v as usize] = 0;
-            }
-        }
-        let mut next = 0u32;
-        for id in new_id.iter_mut() {
-            if *id == 0 {
-                *id = next;
-                next += 1;
-            }
-        }
-        if next as usize == n {
+        let Ok(Some(new_id)) = used_vertex_ids(self.vertices.len(), &self.faces) else {
             return;
-        }
-        let keep = |i: usize| new_id[i] != u32::MAX;
-        let compact = |v: &mut Vec<[f32; 3]>| {
-            let mut i = 0;
-            v.retain(|_| {
-                i += 1;
-                keep(i - 1)
-            });
         };
-        compact(&mut self.vertices);
-        compact(&mut self.normals);
-        if !self.edge_keys.is_empty() {
-            let mut i = 0;
-            self.edge_keys.retain(|_| {
-                i += 1;
-                keep(i - 1)
-            });
-        }
-        for f in &mut self.faces {
-            for v in f.iter_mut() {
-                *v = new_id[*v as usize];
-            }
+        self.vertices = kept(&self.vertices, &new_id);
+        self.normals = kept(&self.normals, &new_id);
+        self.edge_keys = kept(&self.edge_keys, &new_id);
+        for v in self.faces.iter_mut().flatten() {
+            *v = new_id[*v as usize];
         }
     }
 }

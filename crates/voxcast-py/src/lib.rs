@@ -647,22 +647,18 @@ fn drop_unreferenced<'py>(
             v.len()
         )));
     }
-    let mut used = vec![false; v.len()];
-    for &i in f.iter().flatten() {
-        *used.get_mut(i as usize).ok_or_else(|| {
-            PyValueError::new_err(format!("a face uses vertex {i} of {}", v.len()))
-        })? = true;
-    }
-    if used.iter().all(|&u| u) {
+    let new_id = voxcast_iso::volume_to_mesh::used_vertex_ids(v.len(), f)
+        .map_err(|i| PyValueError::new_err(format!("a face uses vertex {i} of {}", v.len())))?;
+    let Some(new_id) = new_id else {
         return Ok(None);
-    }
-    let mut mesh = voxcast_iso::Mesh {
-        vertices: v.to_vec(),
-        normals: nm.to_vec(),
-        faces: f.to_vec(),
+    };
+    let kept = voxcast_iso::volume_to_mesh::kept;
+    let mesh = voxcast_iso::Mesh {
+        vertices: kept(v, &new_id),
+        normals: kept(nm, &new_id),
+        faces: f.iter().map(|t| t.map(|i| new_id[i as usize])).collect(),
         edge_keys: Vec::new(),
     };
-    py.detach(|| mesh.drop_unreferenced());
     mesh_to_py(py, mesh).map(Some)
 }
 
