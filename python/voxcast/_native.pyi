@@ -190,6 +190,7 @@ class NativeRenderer:
         origin_xyz: tuple[float, float, float],
         fill: float | None = None,
         profile_json: str | None = None,
+        step: int = 1,
     ) -> NativeRenderer: ...
     def render(
         self, camera_json: str, tf_json: str, options_json: str, float_output: bool

@@ -553,13 +553,21 @@ def cmd_iso(a: argparse.Namespace) -> int:
         # A file: the in-memory marching cubes at the file's spacing and origin.
         if a.cut is not None:
             raise ValueError(f"{a.store}: --cut applies to 4-D stores (convert the file first)")
+        if a.resolution == "half":
+            from .store import half_grid
+
+            sp = geometry.get("spacing") or (1.0,) * source.ndim
+            org = geometry.get("origin") or (0.0,) * source.ndim
+            _, sp, org = half_grid(source.shape, sp, org)
+            source, geometry = source[1::2, 1::2, 1::2], {"spacing": sp, "origin": org}
         t0 = time.perf_counter()
         mesh = voxcast.marching_cubes(source, a.level, **geometry)
         secs = time.perf_counter() - t0
         mesh.save(a.output)
+        half = ", half resolution" if a.resolution == "half" else ""
         print(
             f"{a.output}: level {a.level:g}: {mesh.num_faces} triangles, {mesh.num_vertices} "
-            f"vertices in {secs:.2f} s (the file in memory)"
+            f"vertices in {secs:.2f} s (the file in memory{half})"
         )
         print("  " + _mesh_measures(mesh))
         return 0
@@ -568,7 +576,9 @@ def cmd_iso(a: argparse.Namespace) -> int:
     cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     index: Any = "auto" if a.index is None else (None if a.index == "none" else a.index)
     t0 = time.perf_counter()
-    mesh = store.isosurface(a.level, cut=a.cut, index=index, fetch_depth=a.fetch_depth)
+    mesh = store.isosurface(
+        a.level, cut=a.cut, index=index, fetch_depth=a.fetch_depth, resolution=a.resolution
+    )
     secs = time.perf_counter() - t0
     mesh.save(a.output)
     q = store.last_query or {}
@@ -576,6 +586,8 @@ def cmd_iso(a: argparse.Namespace) -> int:
         f" via the {q['index']} index ({q.get('active_leaves', 0)} active leaves, "
         f"{format_bytes(int(q.get('bytes_read', 0)))} read)"
         if q.get("index")
+        else " (half resolution: every other sample of the cut volume read)"
+        if a.resolution == "half"
         else " (no index: the whole cut volume read)"
     )
     print(
@@ -678,7 +690,14 @@ def cmd_render(a: argparse.Namespace) -> int:
 
     def prepare(t: float | None) -> Renderer:
         return Renderer(
-            source, t=t, cut=a.cut, leaf_size=a.leaf, memory=a.memory, nan=a.nan, **geometry
+            source,
+            t=t,
+            cut=a.cut,
+            leaf_size=a.leaf,
+            memory=a.memory,
+            nan=a.nan,
+            resolution=a.resolution,
+            **geometry,
         )
 
     r = prepare(times[0] if times is not None else a.t)
@@ -718,7 +737,8 @@ def cmd_render(a: argparse.Namespace) -> int:
         save_animation(gif, out, fps=a.fps)
         print(f"wrote {out}: {frames} frames at {a.fps:g} fps")
     how = f"out of core, {format_bytes(r.nbytes)} brick pool" if r.paged else "in memory"
-    print(f"prepared {r.shape} {r.dtype} volume ({how}) in {prep:.2f} s")
+    res = ", half resolution" if a.resolution == "half" else ""
+    print(f"prepared {r.shape} {r.dtype} volume ({how}{res}) in {prep:.2f} s")
     return 0
 
 
@@ -916,6 +936,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="index to use (default: the store's, if it has one; none = read the whole cut)",
     )
     iso.add_argument("--fetch-depth", type=int, default=2, help="delayed-fetching tree level")
+    iso.add_argument(
+        "--resolution",
+        default="full",
+        choices=("full", "half"),
+        help="half: from every other sample per axis (an eighth of the data, no index; a quick "
+        "look at a large volume; default full)",
+    )
     iso.set_defaults(fn=cmd_iso)
 
     rd = sub.add_parser("render", help="ray-cast a store (or a volume file) to PNG")
@@ -950,6 +977,13 @@ def build_parser() -> argparse.ArgumentParser:
         "leaves transparent (default: they are an error)",
     )
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
+    rd.add_argument(
+        "--resolution",
+        default="full",
+        choices=("full", "half"),
+        help="half: every other sample per axis (an eighth of the data; from a component store "
+        "one component), a quick look at a large volume (default full)",
+    )
     rd.add_argument(
         "--dataset",
         help=DATASET_HELP,

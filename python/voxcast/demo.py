@@ -121,6 +121,17 @@ def _render_section(
             "brain-out-of-core",
             "MRI brain, out of core",
         )
+        # Half resolution (every other sample: one of the component store's eight
+        # components), with a pool of a quarter of those samples: the quick look at a volume
+        # too large to browse at full resolution.
+        rh = Renderer(brain, memory=max(brain.nbytes // 32, 1 << 20), resolution="half")
+        frame(
+            rh,
+            rh.camera(azimuth=30, elevation=15),
+            tf,
+            "brain-half-out-of-core",
+            "MRI brain, half res., out of core",
+        )
     t = (shape[0] - 1) / 2 + 0.25
     tf4 = TransferFunction.preset("simulation")
     r = Renderer(field, t=t)

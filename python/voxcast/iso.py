@@ -130,14 +130,33 @@ def _resolve_index(store: Any, index: Any) -> Any:
 
 
 def _plan_query(
-    store: Any, level: float, cut: dict[str, float] | None, index: Any
+    store: Any, level: float, cut: dict[str, float] | None, index: Any, resolution: str = "full"
 ) -> tuple[int | None, float, list[int], Any, bool]:
     """The checks every query starts with: (cut axis or None, position, the cut volume's axes,
     the index or None, whether ``level`` lies in the data range; if not, the query is empty and
     ``store.last_query`` says so)."""
+    from .store import RESOLUTIONS
+
     if not np.isfinite(level):
         raise ValueError(f"level must be a finite number, got {level!r}")
+    if resolution not in RESOLUTIONS:
+        raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
     j, at, axes = _cut_plan(store, cut)
+    if resolution == "half":
+        half = [store.shape[a] // 2 for a in axes]
+        if min(half) < 2:
+            raise ValueError(
+                f"the cut volume {tuple(store.shape[a] for a in axes)} has {tuple(half)} samples "
+                "at half resolution; marching cubes needs at least 2 along each axis"
+            )
+        # Indexes hold full-resolution leaves: a half-resolution query reads the half-resolution
+        # samples plane by plane (from a component store, one component).
+        if index not in ("auto", None, False):
+            raise ValueError(
+                "indexes are built at full resolution; a resolution='half' query reads the "
+                "half-resolution samples without one (leave index='auto' or pass None)"
+            )
+        index = None
     idx = _resolve_index(store, index)
     vr = store.value_range
     if vr is not None and max(abs(vr[0]), abs(vr[1])) > _FLOAT32_MAX:
@@ -242,9 +261,17 @@ def iter_isosurface(
     batch_leaves: int = 2048,
     min_batch_leaves: int = 256,
     callback: Any = None,
+    resolution: str = "full",
 ) -> Iterator[MeshBatch]:
     """Yields the isosurface ``field == level`` of a store (3-D, or a 4-D store's cut such as
     ``{"t": 12.5}``) in batches; ``callback(batch)``, if given, is called with each batch too.
+
+    ``resolution="half"`` extracts it from every other sample along the cut volume's axes
+    (samples 1, 3, 5, …, those ``Store.slice(resolution="half")`` returns; the cut axis keeps
+    its position), at twice the spacing and one voxel in, so it lies where the full surface
+    does: an eighth of the samples, about a quarter of the triangles, and from a component store
+    one component's reads. It reads plane by plane without an index (indexes hold
+    full-resolution leaves).
 
     ``index``: ``"auto"`` uses a saved index (see :meth:`voxcast.Store.build_index`) when the
     store has one, ``None`` reads the whole cut volume, a kind (``"ia"``, ``"2n"``, ``"tbon"``)
@@ -274,6 +301,7 @@ def iter_isosurface(
         fetch_depth=fetch_depth,
         batch_leaves=batch_leaves,
         min_batch_leaves=min_batch_leaves,
+        resolution=resolution,
     )
     if callback is None:
         return gen
@@ -296,8 +324,9 @@ def _iter_isosurface(
     fetch_depth: int,
     batch_leaves: int,
     min_batch_leaves: int,
+    resolution: str = "full",
 ) -> Iterator[MeshBatch]:
-    j, at, axes, idx, in_range = _plan_query(store, level, cut, index)
+    j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution)
     if not in_range:
         return
     if idx is not None:
@@ -313,11 +342,17 @@ def _iter_isosurface(
             min_batch_leaves=min_batch_leaves,
         )
         return
-    store._last_query = {"index": None}
+    half = resolution == "half"
+    store._last_query = {"index": None, "resolution": resolution}
     sp = [store.spacing[a] for a in axes]
     org = [store.origin[a] for a in axes]
+    if half:
+        from .store import half_grid
+
+        _, hsp, horg = half_grid([store.shape[a] for a in axes], sp, org)
+        sp, org = list(hsp), list(horg)
     stream = _native.NativeMeshStream(float(level), [sp[2], sp[1], sp[0]])
-    n0 = store.shape[axes[0]]
+    n0 = store.shape[axes[0]] // 2 if half else store.shape[axes[0]]
     layers = n0 - 1
     step = max(1, int(batch_planes))
     lo = int(np.floor(at))
@@ -327,7 +362,13 @@ def _iter_isosurface(
         l1 = min(l0 + step, layers)
         p0, p1 = max(l0 - 1, 0), min(l1 + 2, n0)  # one plane of halo for normals
         key: list[slice | int] = [slice(None)] * store.ndim
-        key[axes[0]] = slice(p0, p1)
+        if half:
+            # Plane i of the half-resolution volume is store plane 2 i + 1.
+            for a in axes[1:]:
+                key[a] = slice(1, None, 2)
+            key[axes[0]] = slice(2 * p0 + 1, 2 * p1, 2)
+        else:
+            key[axes[0]] = slice(p0, p1)
         if j is not None:
             key[j] = slice(lo, lo + 2) if w > 0 else lo
         block = store[tuple(key)]
@@ -372,11 +413,12 @@ def _indexed_mesh(
     fetch_depth: int = 2,
     batch_leaves: int = 2048,
     min_batch_leaves: int = 256,
+    resolution: str = "full",
 ) -> Mesh | None:
     """The whole mesh of an index-driven query, or None when the query does not use an index
     (the caller then concatenates the plane batches). Same checks as :func:`iter_isosurface`."""
     del batch_planes  # only used without an index
-    j, at, axes, idx, in_range = _plan_query(store, level, cut, index)
+    j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution)
     if idx is None:
         return None
     if not in_range:

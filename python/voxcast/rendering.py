@@ -513,6 +513,15 @@ class Renderer:
 
     ``nan``: the value NaN and infinite (missing) samples are rendered as; without it they
     are an error. The value range (and so the 16-bit codes of float data) grows to hold it.
+
+    ``resolution="half"`` renders every other sample along each of the volume's axes (samples
+    1, 3, 5, …, the ones ``Store.slice(resolution="half")`` returns; the fixed axis of a 4-D
+    store keeps its position), placed in world space where they lie (spacing doubled, origin
+    one full-resolution voxel in), so one camera frames both resolutions alike. It has an eighth
+    of the samples; from a component-layout store they are one component, so out-of-core
+    bricks read about an eighth of the data in far fewer reads — a preview of a volume too
+    large to browse at full resolution. ``spacing``/``origin`` describe the full-resolution
+    grid either way.
     """
 
     def __init__(
@@ -528,11 +537,15 @@ class Renderer:
         memory: int | str = "1G",
         paged: bool | None = None,
         nan: float | None = None,
+        resolution: str = "full",
     ) -> None:
         from ._units import parse_bytes
-        from .store import Store
+        from .store import RESOLUTIONS, Store
 
         budget = parse_bytes(memory, "memory")
+        if resolution not in RESOLUTIONS:
+            raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
+        self.resolution = resolution
         if nan is not None and (isinstance(nan, bool) or not np.isfinite(nan)):
             raise ValueError(
                 f"nan= must be a finite number (the value missing samples take), got {nan!r}"
@@ -540,7 +553,9 @@ class Renderer:
         fill = None if nan is None else float(nan)
         self.last_stats: RenderStats | None = None
         if isinstance(source, Store):
-            plan = _store_plan(source, t=t, cut=cut, spacing=spacing, origin=origin)
+            plan = _store_plan(
+                source, t=t, cut=cut, spacing=spacing, origin=origin, resolution=resolution
+            )
             shape, sp, org, fixed, item, read_item = plan
             # In memory the volume is read whole and then prepared as bricks with shared faces:
             # both are held at once.
@@ -573,12 +588,15 @@ class Renderer:
                     fill,
                     # The calibrated device (or the built-in one) sets how far brick reads merge.
                     json.dumps(load_profile()),
+                    2 if resolution == "half" else 1,
                 )
                 self.value_range: tuple[float, float] = _value_range_of(self._native, vr)
                 return
         elif paged:
             raise ValueError("paged=True needs a voxcast.Store source")
-        volume, sp, org, vr = _volume_of(source, t=t, cut=cut, spacing=spacing, origin=origin)
+        volume, sp, org, vr = _volume_of(
+            source, t=t, cut=cut, spacing=spacing, origin=origin, resolution=resolution
+        )
         if fill is not None and volume.dtype.kind == "f":
             volume = np.where(np.isfinite(volume), volume, volume.dtype.type(fill))
             vr = _with_fill(vr, fill)
@@ -609,9 +627,10 @@ class Renderer:
         self.value_range = vr
 
     def __repr__(self) -> str:
+        half = ", resolution='half'" if self.resolution == "half" else ""
         return (
             f"Renderer(shape={self.shape}, dtype={self.dtype}, spacing={self.spacing}, "
-            f"value_range={self.value_range})"
+            f"value_range={self.value_range}{half})"
         )
 
     @property
@@ -756,11 +775,13 @@ def _store_plan(
     cut: dict[str, float] | None,
     spacing: Sequence[float] | None,
     origin: Sequence[float] | None,
+    resolution: str = "full",
 ) -> tuple[
     tuple[int, int, int], tuple[float, float, float], tuple[float, float, float], Any, int, int
 ]:
-    """Shape, spacing and origin (z, y, x) of the volume a store renders, the fixed axis and
-    position (4-D), bytes per prepared sample and bytes per sample of the volume read whole."""
+    """Shape, spacing and origin (z, y, x) of the volume a store renders (at ``resolution``),
+    the fixed axis and position (4-D), bytes per prepared sample and bytes per sample of the
+    volume read whole."""
     if st.ndim == 3:
         if t is not None or cut is not None:
             raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
@@ -786,8 +807,15 @@ def _store_plan(
     shape = tuple(st.shape[a] for a in keep)
     sp = _vec3(spacing, "spacing") if spacing is not None else tuple(st.spacing[a] for a in keep)
     org = _vec3(origin, "origin") if origin is not None else tuple(st.origin[a] for a in keep)
+    if resolution == "half":
+        from .store import half_grid
+
+        shape, sp, org = half_grid(shape, sp, org)  # type: ignore[assignment]
     if any(s < 2 for s in shape):
-        raise ValueError(f"a rendered volume needs at least 2 samples per axis, got {shape}")
+        raise ValueError(
+            f"a rendered volume needs at least 2 samples per axis, got {shape}"
+            + (" at half resolution" if resolution == "half" else "")
+        )
     fractional = fixed is not None and not float(fixed[1]).is_integer()
     item = 1 if st.dtype == np.uint8 and not fractional else 2
     # What reading it whole takes per sample: as stored, or floats at a fractional position.
@@ -802,9 +830,13 @@ def _volume_of(
     cut: dict[str, float] | None,
     spacing: Sequence[float] | None,
     origin: Sequence[float] | None,
+    resolution: str = "full",
 ) -> tuple[np.ndarray, tuple[float, float, float], tuple[float, float, float], Any]:
-    """The 3-D volume to render, its (z, y, x) spacing and origin, and a known value range."""
+    """The 3-D volume to render (at ``resolution``), its (z, y, x) spacing and origin, and a
+    known value range."""
     from .store import Store
+
+    half = resolution == "half"
 
     value_range: Any = None
     if isinstance(source, Store):
@@ -813,7 +845,8 @@ def _volume_of(
         if st.ndim == 3:
             if t is not None or cut is not None:
                 raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
-            vol = st.read()
+            # Half resolution: the samples Store.slice(resolution="half") takes, 1, 3, 5, …
+            vol = st._read([(1, n, 2) for n in st.shape]) if half else st.read()
             sp, org = tuple(st.spacing), tuple(st.origin)
         elif st.ndim == 4:
             if (t is None) == (cut is None):
@@ -827,7 +860,7 @@ def _volume_of(
                     raise ValueError(f"cut must name one axis, e.g. {{'x': 100}}, got {cut!r}")
                 ((axis, at),) = cut.items()
             j = st.axis_index(axis)
-            vol = st.slice(axis, float(at))
+            vol = st.slice(axis, float(at), resolution=resolution)
             keep = [a for a in range(4) if a != j]
             sp = tuple(st.spacing[a] for a in keep)
             org = tuple(st.origin[a] for a in keep)
@@ -839,6 +872,8 @@ def _volume_of(
         vol = np.asarray(source)
         if vol.ndim != 3:
             raise ValueError(f"rendering needs a 3-D (z, y, x) volume, got shape {vol.shape}")
+        if half:
+            vol = vol[1::2, 1::2, 1::2]
         sp, org = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
     if spacing is not None:
         sp = _vec3(spacing, "spacing")
@@ -846,8 +881,16 @@ def _volume_of(
         org = _vec3(origin, "origin")
     if any(s <= 0 for s in sp):
         raise ValueError(f"spacing must be > 0, got {sp}")
+    if half:
+        # The full-resolution grid's spacing and origin, moved onto the samples kept.
+        from .store import half_grid
+
+        _, sp, org = half_grid(vol.shape, sp, org)  # type: ignore[assignment]
     if any(n < 2 for n in vol.shape):
-        raise ValueError(f"a rendered volume needs at least 2 samples per axis, got {vol.shape}")
+        raise ValueError(
+            f"a rendered volume needs at least 2 samples per axis, got {vol.shape}"
+            + (" at half resolution" if half else "")
+        )
     if vol.dtype == np.bool_:
         vol = vol.astype(np.uint8)
     elif vol.dtype == np.float16:
@@ -881,6 +924,7 @@ def render(
     return_stats: bool = False,
     memory: int | str = "1G",
     nan: float | None = None,
+    resolution: str = "full",
 ) -> Any:
     """Ray-casts ``source`` (a 3-D numpy array or a Store) into an ``(h, w, 4)`` RGBA image.
 
@@ -898,7 +942,8 @@ def render(
     :class:`Renderer`). NaN and infinite samples are an error unless ``nan=`` gives the value
     they are rendered as (pick one the transfer function leaves transparent, e.g. below the
     data: trilinear samples next to them blend toward it). ``spacing`` and ``origin`` (numpy axis order) override a Store's and
-    place a numpy array (defaults 1 and 0).
+    place a numpy array (defaults 1 and 0). ``resolution="half"`` renders every other sample
+    per axis (see :class:`Renderer`).
 
     ``shading=True`` lights each sample with Blinn–Phong and a headlight (light along the view
     ray, two-sided), its normal the gradient of the trilinear field by central differences one
@@ -906,7 +951,16 @@ def render(
     30}`` (defaults: ambient 0.1, diffuse 0.7, specular 0.2, shininess 10, VTK's). Every kernel
     shades; it costs six more samples per visible sample.
     """
-    r = Renderer(source, t=t, cut=cut, spacing=spacing, origin=origin, memory=memory, nan=nan)
+    r = Renderer(
+        source,
+        t=t,
+        cut=cut,
+        spacing=spacing,
+        origin=origin,
+        memory=memory,
+        nan=nan,
+        resolution=resolution,
+    )
     return r.render(
         camera,
         transfer_function,

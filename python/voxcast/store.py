@@ -110,6 +110,18 @@ def _position(shape: Sequence[int], dims: Sequence[str], j: int, at: Any, name: 
     return pos
 
 
+def half_grid(
+    shape: Sequence[int], spacing: Sequence[float], origin: Sequence[float]
+) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
+    """Where the half-resolution samples of a grid lie: their shape (samples 1, 3, 5, … of
+    each axis: n // 2), spacing (doubled) and origin (one voxel in), in world units."""
+    return (
+        tuple(int(n) // 2 for n in shape),
+        tuple(2.0 * float(s) for s in spacing),
+        tuple(float(o) + float(s) for o, s in zip(origin, spacing, strict=True)),
+    )
+
+
 def world_to_grid(coordinate: float, origin: float, spacing: float) -> float:
     """The grid position (fractional index) of a world coordinate along an axis whose samples
     lie at ``origin + index × spacing``."""
@@ -417,10 +429,12 @@ class Store:
         batch_leaves: int = 2048,
         min_batch_leaves: int = 256,
         callback: Any = None,
+        resolution: str = "full",
     ) -> Iterator[MeshBatch]:
         """The isosurface ``field == level`` of a 3-D store, or of a 4-D store's cut such as
         ``{"t": 12.5}`` or ``{"y": 300}``, in batches, through the store's index when it has
-        one (see :func:`voxcast.iso.iter_isosurface`)."""
+        one (see :func:`voxcast.iso.iter_isosurface`; ``resolution="half"`` extracts it from
+        every other sample, without an index)."""
         from .iso import iter_isosurface
 
         return iter_isosurface(
@@ -433,6 +447,7 @@ class Store:
             batch_leaves=batch_leaves,
             min_batch_leaves=min_batch_leaves,
             callback=callback,
+            resolution=resolution,
         )
 
     def isosurface(
@@ -444,6 +459,7 @@ class Store:
         fetch_depth: int = 2,
         batch_leaves: int = 2048,
         min_batch_leaves: int = 256,
+        resolution: str = "full",
     ) -> Mesh:
         """The whole isosurface as one welded mesh (see :meth:`iter_isosurface`). Through an
         index, welding appends each batch to the one mesh (memory: the mesh, not the mesh plus
@@ -458,6 +474,7 @@ class Store:
             fetch_depth=fetch_depth,
             batch_leaves=batch_leaves,
             min_batch_leaves=min_batch_leaves,
+            resolution=resolution,
         )
 
     @property

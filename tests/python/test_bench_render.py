@@ -228,6 +228,11 @@ def test_quick_benchmark_with_voxcast(tmp_path: Path) -> None:
     part = ooc["runs"]["paged, pool 75% of the volume / auto"]["stats_median"]
     assert fit["bricks_loaded"] == 0 and part["bricks_loaded"] > 0
     assert fit["kernel"] == voxcast.rendering.kernels()[0]
+    # Half resolution: an eighth of the samples, so the same pool keeps every brick.
+    half = ooc["runs"]["half resolution, pool 75% of the volume / auto"]
+    assert half["resolution"] == "half" and half["stats_median"]["bricks_loaded"] == 0
+    assert half["stats_median"]["num_samples"] < part["num_samples"]
+    assert ooc["layouts"]["half resolution, zorder store, pool 75% of its samples"] == "zorder"
     assert "## Out of core" in (tmp_path / "README.md").read_text()
     # Shading: every variant timed on both data sets, VTK's too when it runs.
     for row in report["shading"]["datasets"].values():

@@ -326,6 +326,18 @@ def test_iso_command(npy: Path, tmp_path: Path) -> None:
     assert area == pytest.approx(tm.area, rel=1e-4) and "closed, encloses a volume of" in closed
     enclosed = float(closed.split("encloses a volume of ")[1].split()[0])
     assert enclosed == pytest.approx(tm.volume, rel=1e-4) and enclosed > 0
+    # Half resolution, of the file and of a store of it: the odd samples' surface, closed, a
+    # quarter of the triangles or fewer, enclosing about the same volume.
+    bstore = tmp_path / "ball.zarr"
+    run("convert", str(ball), str(bstore), "--no-progress")
+    for src in (ball, bstore):
+        half = run(
+            "iso", str(src), "--level", "0", "--resolution", "half", "-o", str(tmp_path / "h.ply")
+        ).stdout
+        assert "half resolution" in half and "closed, encloses a volume of" in half, half
+        th = trimesh.load(tmp_path / "h.ply", force="mesh", process=False)
+        assert 0 < len(th.faces) < len(tm.faces) / 3
+        assert th.volume == pytest.approx(tm.volume, rel=0.08)
     bad = run("iso", str(store), "--level", "1", "--cut", "t=99", "-o", str(out), check=False)
     assert bad.returncode == 1 and "outside" in bad.stderr
     bad = run("iso", str(store), "--level", "1", "--cut", "t", "-o", str(out), check=False)
@@ -445,6 +457,47 @@ def test_positions_in_world_units(tmp_path: Path) -> None:
 
     s = voxcast.open(store)
     assert s.grid_position("lat", 45.0) == 13.5 and s.grid_position("time", 0.5) == 2.0
+
+
+def test_render_at_half_resolution(tmp_path: Path) -> None:
+    """--resolution half renders every other sample per axis (out of core too) and says so;
+    a volume too thin for it is a one-line error."""
+    import numpy as np
+
+    import voxcast
+
+    z, y, x = np.indices((70, 70, 70))
+    vol = (255 * np.exp(-((x - 35.0) ** 2 + (y - 30.0) ** 2 + (z - 40.0) ** 2) / 300.0)).astype(
+        np.uint8
+    )
+    store = tmp_path / "s.zarr"
+    voxcast.convert(vol, store, progress=False)
+    png = tmp_path / "half.png"
+    for memory in ("1G", "300K"):
+        out = run(
+            "render",
+            str(store),
+            "--resolution",
+            "half",
+            "--memory",
+            memory,
+            "--size",
+            "48x40",
+            "-o",
+            str(png),
+        ).stdout
+        assert "(35, 35, 35) uint8 volume" in out and "half resolution" in out, out
+        assert ("out of core" in out) == (memory == "300K"), out
+        from PIL import Image
+
+        img = np.asarray(Image.open(png))
+        assert img.shape == (40, 48, 4) and img[..., :3].max() > 0
+    voxcast.convert(vol[:3], tmp_path / "thin.zarr", progress=False)
+    bad = run(
+        "render", str(tmp_path / "thin.zarr"), "--resolution", "half", "-o", str(png), check=False
+    )
+    assert bad.returncode != 0 and "at half resolution" in bad.stderr, bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
 
 
 def test_render_out_of_core_says_what_it_read(tmp_path: Path) -> None:

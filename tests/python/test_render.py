@@ -834,6 +834,73 @@ def test_out_of_core_rendering_equals_in_memory(tmp_path: Path) -> None:
         Renderer(vol, memory="10K")
 
 
+def test_half_resolution_renders_the_odd_samples_where_they_lie(tmp_path: Path) -> None:
+    """``resolution="half"`` renders samples 1, 3, 5, … of each axis at twice the spacing, one
+    voxel in: the same frame as rendering that numpy subarray placed there, in memory and out of
+    core, from every layout, for 4-D steps and cuts; a component store's bricks read far less."""
+    vol = blobs(100)
+    cam = Camera.orbit(vol, azimuth=30, elevation=25, zoom=1.4)
+    opts = dict(camera=cam, transfer_function=TF, size=(96, 96), dtype="float32")
+    want = voxcast.render(vol[1::2, 1::2, 1::2], spacing=(2, 2, 2), origin=(1, 1, 1), **opts)
+    assert want[..., 3].max() > 0.5
+    np.testing.assert_array_equal(voxcast.render(vol, resolution="half", **opts), want)
+    full = voxcast.render(vol, **opts)
+    # The preview shows the same objects where the full frame does.
+    cover = (want[..., 3] > 0.2) == (full[..., 3] > 0.2)
+    assert cover.mean() > 0.97
+    read = {}
+    for layout in ("component", "zorder"):
+        store = voxcast.convert(vol, tmp_path / f"{layout}.zarr", layout=layout, progress=False)
+        dense = Renderer(store, resolution="half")
+        assert not dense.paged and dense.shape == (50, 50, 50)
+        assert dense.spacing == (2.0, 2.0, 2.0) and dense.origin == (1.0, 1.0, 1.0)
+        assert "resolution='half'" in repr(dense)
+        np.testing.assert_array_equal(voxcast.render(store, resolution="half", **opts), want)
+        # Pools that hold every brick: each is read once, so the bytes compare equal work.
+        for res in ("half", "full"):
+            r = Renderer(store, memory="4M", paged=True, resolution=res)
+            img, st = r.render(
+                cam, TF, size=(96, 96), dtype="float32", return_stats=True, threads=1
+            )
+            if res == "half":
+                np.testing.assert_array_equal(img, want, err_msg=layout)
+            read[layout, res] = st.store_bytes_read
+    # Half resolution from a component store is one of its eight components.
+    assert read["component", "half"] * 4 < read["component", "full"], read
+    # 4-D: a time step and a fractional cut at half resolution (the fixed axis keeps its
+    # position), in memory and out of core.
+    field = np.stack([blobs(40) // (1 + t % 3) for t in range(6)]).astype(np.uint8)
+    s4 = voxcast.convert(field, tmp_path / "f4.zarr", progress=False)
+    for kw, axis, at in ((dict(t=1), "t", 1), (dict(cut={"y": 12.25}), "y", 12.25)):
+        part = s4.slice(axis, at, resolution="half")
+        assert part.shape == ((20, 20, 20) if axis == "t" else (3, 20, 20))
+        r = Renderer(s4, resolution="half", **kw)
+        cam4 = r.camera(azimuth=30, elevation=20)
+        a = r.render(cam4, TF, size=(64, 64), dtype="float32")
+        assert a[..., 3].max() > 0.3
+        b = Renderer(s4, memory="2M", paged=True, resolution="half", **kw).render(
+            cam4, TF, size=(64, 64), dtype="float32"
+        )
+        np.testing.assert_array_equal(a, b, err_msg=str(kw))
+        c = Renderer(part, spacing=r.spacing, origin=r.origin, value_range=r.value_range).render(
+            cam4, TF, size=(64, 64), dtype="float32"
+        )
+        if float(at).is_integer():
+            np.testing.assert_array_equal(a, c, err_msg=str(kw))
+        else:
+            # The cut's floats are quantised over the store's value range, the array's over its
+            # own.
+            np.testing.assert_allclose(a, c, atol=2e-3, err_msg=str(kw))
+    with pytest.raises(ValueError, match="resolution must be one of"):
+        Renderer(vol, resolution="quarter")
+    thin = voxcast.convert(blobs(40)[:3], tmp_path / "thin.zarr", progress=False)
+    for paged in (None, True):
+        with pytest.raises(ValueError, match="at half resolution"):
+            Renderer(thin, resolution="half", paged=paged)
+    with pytest.raises(ValueError, match="at half resolution"):
+        voxcast.render(blobs(40)[:3], resolution="half")
+
+
 def test_list_nodes_coarsen_for_long_volumes() -> None:
     """Stage 1 walks nodes of 16 voxels, doubled until at most 32 span the longest axis; an
     explicit ``list_leaf`` wins, and the image does not depend on it."""

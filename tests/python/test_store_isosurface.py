@@ -48,6 +48,56 @@ def test_3d_store_equals_in_memory_for_any_batch(tmp_path: Path) -> None:
     _same(store.isosurface(-12.0), ref)
 
 
+def test_half_resolution_is_the_odd_samples_surface_where_it_lies(
+    tmp_path: Path, field4: tuple[np.ndarray, voxcast.Store]
+) -> None:
+    """``resolution="half"`` extracts from samples 1, 3, 5, … of each axis of the (cut)
+    volume at twice the spacing, one voxel in: marching cubes of that subarray placed there,
+    for 3-D stores of both layouts (with an index present too), time and spatial cuts."""
+    vol = -datasets.sphere((30, 34, 38))
+    sp, org = (2.0, 1.0, 0.5), (10.0, 0.0, 0.0)
+    half_sp = tuple(2 * s for s in sp)
+    half_org = tuple(o + s for o, s in zip(org, sp, strict=True))
+    ref = voxcast.marching_cubes(vol[1::2, 1::2, 1::2], -12.0, spacing=half_sp, origin=half_org)
+    full = voxcast.marching_cubes(vol, -12.0, spacing=sp, origin=org)
+    assert ref.is_watertight() and ref.num_faces < full.num_faces / 3
+    # The same surface at a coarser sampling: the same enclosed volume within a few percent.
+    assert abs(ref.volume() / full.volume() - 1) < 0.05
+    for layout in ("component", "zorder"):
+        store = voxcast.convert(
+            vol, tmp_path / f"{layout}.zarr", spacing=sp, origin=org, layout=layout, progress=False
+        )
+        for planes in (1, 5, 100):
+            batches = list(store.iter_isosurface(-12.0, batch_planes=planes, resolution="half"))
+            _same(concatenate(batches), ref)
+        _same(store.isosurface(-12.0, resolution="half"), ref)
+        assert store.last_query == {"index": None, "resolution": "half"}
+    # An index does not serve half resolution: "auto" reads without it, a named one is refused.
+    store.build_index("2n", progress=False)
+    _same(store.isosurface(-12.0, resolution="half"), ref)
+    assert store.isosurface(-12.0).num_faces == full.num_faces
+    with pytest.raises(ValueError, match="built at full resolution"):
+        store.isosurface(-12.0, resolution="half", index="2n")
+    with pytest.raises(ValueError, match="resolution must be one of"):
+        store.isosurface(-12.0, resolution="quarter")
+    arr, s4 = field4
+    level = float(np.median(arr))
+    # t = 3: (z, y, x) halved; y = 9.5: (t, z, x) halved, the two y planes interpolated.
+    _same(
+        s4.isosurface(level, cut={"t": 3}, resolution="half"),
+        voxcast.marching_cubes(
+            arr[3, 1::2, 1::2, 1::2], level, spacing=(4.0, 2.0, 2.0), origin=(7.0, 1.0, 0.0)
+        ),
+    )
+    interp = 0.5 * arr[1::2, 1::2, 9, 1::2] + 0.5 * arr[1::2, 1::2, 10, 1::2]
+    m = s4.isosurface(level, cut={"y": 9.5}, resolution="half")
+    _same(m, voxcast.marching_cubes(interp, level, spacing=(1.0, 4.0, 2.0), origin=(0.5, 7.0, 0.0)))
+    assert m.num_faces > 0
+    thin = voxcast.convert(vol[:3], tmp_path / "thin.zarr", progress=False)
+    with pytest.raises(ValueError, match="at half resolution"):
+        thin.isosurface(-12.0, resolution="half")
+
+
 def test_time_cuts_integral_and_fractional(field4: tuple[np.ndarray, voxcast.Store]) -> None:
     arr, store = field4
     level = float(np.median(arr))

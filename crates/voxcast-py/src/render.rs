@@ -193,7 +193,6 @@ impl NativeRenderer {
         Ok(Self { inner })
     }
 
-    /// A renderer over a store's bricks, loaded on demand into a pool of `memory_bytes`.
     /// Bytes of the sample grid a volume of `shape` (z, y, x) is prepared into (`sample_bytes`:
     /// 1 for uint8 data, 2 for every other dtype).
     #[staticmethod]
@@ -205,8 +204,10 @@ impl NativeRenderer {
         })
     }
 
+    /// A renderer over a store's bricks, loaded on demand into a pool of `memory_bytes`;
+    /// `step` 2 renders the store at half resolution (`StoreBricks::with_step`).
     #[staticmethod]
-    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, profile_json=None))]
+    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, profile_json=None, step=1))]
     #[allow(clippy::too_many_arguments)]
     fn from_store(
         py: Python<'_>,
@@ -220,12 +221,14 @@ impl NativeRenderer {
         origin_xyz: [f64; 3],
         fill: Option<f64>,
         profile_json: Option<&str>,
+        step: usize,
     ) -> PyResult<Self> {
         let wfv = WorldFromVoxel::new(spacing_xyz, origin_xyz).map_err(to_py)?;
         let profile = crate::parse_profile(profile_json)?;
         let inner = py
             .detach(|| {
-                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill, profile)?;
+                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill, profile)?
+                    .with_step(step)?;
                 let pv = PagedVolume::new(Box::new(src), memory_bytes)?;
                 Renderer::new_paged(pv, wfv, leaf_size)
             })

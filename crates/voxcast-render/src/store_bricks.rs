@@ -18,6 +18,9 @@ pub struct StoreBricks {
     axes: [usize; 3],
     /// The fixed store axis and position (4-D stores).
     fixed: Option<(usize, f64)>,
+    /// 1 (full resolution) or 2 (half: every other sample of the store, from the second, along
+    /// the volume's axes, as `Store.slice(resolution="half")` takes them).
+    step: usize,
     dims: [usize; 3],
     kind: SampleKind,
     /// Quantisation range (16-bit codes of floats or interpolated steps).
@@ -137,6 +140,7 @@ impl StoreBricks {
             store,
             axes,
             fixed,
+            step: 1,
             dims,
             kind,
             range,
@@ -144,6 +148,34 @@ impl StoreBricks {
             fill,
             bytes_read: std::sync::atomic::AtomicU64::new(0),
         })
+    }
+}
+
+impl StoreBricks {
+    /// The same source at half resolution (`step` 2): the volume of the store's samples 1, 3,
+    /// 5, … along each of the volume's axes (the fixed axis of a 4-D store keeps its position).
+    /// A component-layout store keeps those samples in one of its components, so bricks read
+    /// an eighth of the data in a few large reads; `step` 1 is full resolution.
+    pub fn with_step(mut self, step: usize) -> Result<Self, RenderError> {
+        if step != 1 && step != 2 {
+            return Err(RenderError::InvalidArgument(format!(
+                "the resolution step must be 1 (full) or 2 (half), got {step}"
+            )));
+        }
+        let shape = self.store.shape();
+        let dims = self
+            .axes
+            .map(|a| (shape[a] as usize).saturating_sub(step - 1).div_ceil(step));
+        if dims.iter().any(|&n| n < 2) {
+            let full = self.axes.map(|a| shape[a]);
+            return Err(RenderError::InvalidArgument(format!(
+                "a volume of (x, y, z) = {full:?} samples has {dims:?} at half resolution; \
+                 rendering needs at least 2 along each axis"
+            )));
+        }
+        self.step = step;
+        self.dims = dims;
+        Ok(self)
     }
 }
 
@@ -163,8 +195,19 @@ impl StoreBricks {
 
     fn leaf_ranges_path(&self, leaf_size: usize) -> std::path::PathBuf {
         let what = format!(
-            "{:?}|{:?}|{:?}|{:?}|{}|{:?}",
-            self.axes, self.fixed, self.range, self.kind, self.i16_offset, self.fill
+            "{:?}|{:?}|{:?}|{:?}|{}|{:?}{}",
+            self.axes,
+            self.fixed,
+            self.range,
+            self.kind,
+            self.i16_offset,
+            self.fill,
+            // Full-resolution keys stay what they were, so existing files remain valid.
+            if self.step == 1 {
+                String::new()
+            } else {
+                format!("|step {}", self.step)
+            }
         );
         let key = crc32c::crc32c(what.as_bytes());
         self.store
@@ -327,12 +370,14 @@ impl StoreBricks {
             };
             n
         ];
+        // Volume sample i is store sample (step - 1) + step · i.
+        let (first, step) = (self.step as u64 - 1, self.step as u64);
         for v in 0..3 {
             let a = self.axes[v];
             sel[a] = AxisSelection {
-                start: lo[v] as u64,
-                stop: (lo[v] + size[v]) as u64,
-                step: 1,
+                start: first + step * lo[v] as u64,
+                stop: first + step * (lo[v] + size[v] - 1) as u64 + 1,
+                step,
             };
         }
         let mut planes = 1;
@@ -467,6 +512,77 @@ mod tests {
             .collect();
         w.write_tile(&[0, 0, 0], &data).unwrap();
         w.finish().unwrap()
+    }
+
+    /// The test field's value at store position (z, y, x) (what `component_store` wrote).
+    fn field(z: usize, y: usize, x: usize) -> u8 {
+        let i = ((z * 256 + y) * 384 + x) as u64;
+        (i.wrapping_mul(2_654_435_761) >> 13) as u8
+    }
+
+    #[test]
+    fn half_resolution_bricks_are_the_odd_samples_read_from_one_component() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = component_store(dir.path());
+        let open = || StoreBricks::open(&path, None, None, 0, None, DeviceProfile::default());
+        let half = open().unwrap().with_step(2).unwrap();
+        assert_eq!(half.dims(), [192, 128, 20]);
+        let (lo, size) = ([37, 5, 2], [33, 33, 18]);
+        let mut out = vec![0u8; size.iter().product()];
+        half.read_box(lo, size, &mut out).unwrap();
+        let mut i = 0;
+        for z in 0..size[2] {
+            for y in 0..size[1] {
+                for x in 0..size[0] {
+                    let at = [lo[0] + x, lo[1] + y, lo[2] + z].map(|v| 2 * v + 1);
+                    assert_eq!(out[i], field(at[2], at[1], at[0]), "sample {x} {y} {z}");
+                    i += 1;
+                }
+            }
+        }
+        // Only the all-odd component holds them: its chunks and nothing else are read.
+        let io = half.store.last_io();
+        assert_eq!(io.per_array.len(), 1, "{:?}", io.per_array);
+        assert_eq!(io.per_array[0].name, "c111");
+        // The same box at full resolution reads every component, many times the bytes.
+        let full = open().unwrap();
+        full.read_box([74, 10, 4], [65, 65, 35], &mut vec![0u8; 65 * 65 * 35])
+            .unwrap();
+        assert!(full.bytes_read() > 4 * half.bytes_read());
+        for bad in [0, 3] {
+            assert!(open().unwrap().with_step(bad).is_err());
+        }
+    }
+
+    #[test]
+    fn half_resolution_needs_two_samples_per_axis() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("thin.zarr");
+        let shape = [3u64, 64, 64];
+        let plan = layout::plan(
+            &shape,
+            DataType::U8,
+            &LayoutParams::Zorder { cell_bytes: 4096 },
+            1 << 30,
+        )
+        .unwrap();
+        let info = FieldInfo {
+            shape: shape.to_vec(),
+            dtype: DataType::U8,
+            dims: ["z", "y", "x"].map(String::from).to_vec(),
+            spacing: vec![1.0; 3],
+            origin: vec![0.0; 3],
+            source: None,
+        };
+        let w = StoreWriter::create(&path, info, plan, 1 << 30, true).unwrap();
+        w.write_tile(&[0, 0, 0], &vec![7u8; 3 * 64 * 64]).unwrap();
+        let path = w.finish().unwrap();
+        let src = StoreBricks::open(&path, None, None, 0, None, DeviceProfile::default()).unwrap();
+        let err = src.with_step(2).unwrap_err().to_string();
+        assert!(
+            err.contains("half resolution") && err.contains("[32, 32, 1]"),
+            "{err}"
+        );
     }
 
     #[test]

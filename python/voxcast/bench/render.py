@@ -55,7 +55,8 @@ speed-up >= 1.8x (threads=1 vs threads=2, same views).  A markdown summary (``RE
 the JSON report unless ``--summary``), plots and a contact sheet of the rendered views
 (voxcast and VTK side by side) complete the report.  ``--quick`` (tiny volumes, 64^2 images,
 4 views) runs in seconds, for smoke tests; the full run takes about 13 minutes here (2 vCPUs).
-There is no store-backed (out-of-core) run yet: every volume is an in-memory array.
+The datasets' rows render in-memory arrays; the out-of-core rows read a store through the
+brick pool (full and half resolution, component and zorder layouts).
 """
 
 from __future__ import annotations
@@ -1461,8 +1462,12 @@ def bench_out_of_core(
     """ms/frame of :func:`voxcast.datasets.foot` read from a store through the brick pool
     (out of core) against the same volume in memory, with the scalar kernel and with the
     fastest one this CPU runs: a pool that holds every brick (the page table's cost) and one
-    of ``part`` of the volume's bytes (bricks reloaded every frame, from the page cache). Same views and
-    transfer function as the volume-size rows; the real renderer only (no stand-in backend)."""
+    of ``part`` of the volume's bytes (bricks reloaded every frame, read from the disk: stores
+    read with O_DIRECT). Then ``resolution="half"`` (every other sample per axis): with the
+    same pool (an eighth of the samples, so every brick stays) and with a pool of ``part`` of
+    the half-resolution samples (reloaded every frame), from the component store and from a
+    zorder one, whose chunks hold both resolutions' samples mixed. Same views and transfer
+    function as the volume-size rows; the real renderer only (no stand-in backend)."""
     import tempfile
 
     import voxcast
@@ -1483,13 +1488,34 @@ def bench_out_of_core(
     }
     with tempfile.TemporaryDirectory(prefix="voxcast-ooc-") as tmp:
         store = voxcast.convert(vol, Path(tmp) / "foot.vxc", progress=False)
+        zorder = voxcast.convert(vol, Path(tmp) / "foot-z.vxc", layout="zorder", progress=False)
+        pool = int(vol.nbytes * part)
+        # The half-resolution pool of `part` of its samples, but at least the 8 bricks a frame
+        # needs at the least.
+        half_pool = max(int(vol.nbytes / 8 * part), 8 * 33**3 + 64)
         renderers = {
             "in memory": voxcast.Renderer(vol),
             "paged, all bricks fit": voxcast.Renderer(store, memory=4 * vol.nbytes, paged=True),
             f"paged, pool {part:.0%} of the volume": voxcast.Renderer(
-                store, memory=int(vol.nbytes * part), paged=True
+                store, memory=pool, paged=True
+            ),
+            f"zorder store, pool {part:.0%} of the volume": voxcast.Renderer(
+                zorder, memory=pool, paged=True
+            ),
+            f"half resolution, pool {part:.0%} of the volume": voxcast.Renderer(
+                store, memory=pool, paged=True, resolution="half"
+            ),
+            f"half resolution, pool {part:.0%} of its samples": voxcast.Renderer(
+                store, memory=half_pool, paged=True, resolution="half"
+            ),
+            f"half resolution, zorder store, pool {part:.0%} of its samples": voxcast.Renderer(
+                zorder, memory=half_pool, paged=True, resolution="half"
             ),
         }
+        out["layouts"] = {
+            name: (zorder if "zorder" in name else store).layout for name in renderers
+        }
+        out["layouts"]["in memory"] = None
         for name, r in renderers.items():
             for kernel in out["kernels"]:
                 secs: list[float] = []
@@ -1514,6 +1540,7 @@ def bench_out_of_core(
                 row = {
                     "renderer": name,
                     "kernel": kernel,
+                    "resolution": r.resolution,
                     "pool_bytes": int(r.nbytes) if r.paged else None,
                     "secs": secs,
                     "median_secs": common.median(secs),
@@ -1848,6 +1875,10 @@ def _msf(x: Any, nd: int = 1) -> str:
     return "n/a" if x is None else f"{x * 1e3:.{nd}f}"
 
 
+def _mib(x: Any) -> str:
+    return "n/a" if x is None else f"{x / 2**20:.1f} MiB"
+
+
 def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
     L: list[str] = []
     L.append("# Volume-rendering benchmark (Kim 2008, Table 5.2, Figs 5.9-5.14)")
@@ -2112,9 +2143,9 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
         L.append("")
         L.append(
             "| renderer | pool | scalar kernel | fastest kernel | scalar / fastest "
-            "| fastest / in memory | bricks loaded per frame |"
+            "| fastest / in memory | bricks loaded per frame | read from the store per frame |"
         )
-        L.append("|---|---|---|---|---|---|---|")
+        L.append("|---|---|---|---|---|---|---|---|")
         names_ooc = list(dict.fromkeys(r["renderer"] for r in ooc["runs"].values()))
         for name in names_ooc:
             sc, au = ooc["runs"][f"{name} / scalar"], ooc["runs"][f"{name} / auto"]
@@ -2124,8 +2155,16 @@ def summary_markdown(report: dict[str, Any], plots: Sequence[Path] = ()) -> str:
                 f"| {name} | {pool} | {_msf(sc['median_secs'])} | {_msf(au['median_secs'])} "
                 f"({au['stats_median'].get('kernel')}) | {_fmt(ra['scalar_over_auto'], 2)} | "
                 f"{_fmt(ra['over_in_memory_auto'], 2)} | "
-                f"{_fmt(_num(au['stats_median'].get('bricks_loaded')), 0)} |"
+                f"{_fmt(_num(au['stats_median'].get('bricks_loaded')), 0)} | "
+                f"{_mib(_num(au['stats_median'].get('store_bytes_read')))} |"
             )
+        L.append("")
+        L.append(
+            "Stores read with O_DIRECT, so reloaded bricks come from the disk. Half resolution "
+            'renders every other sample per axis (`resolution="half"`, in world space where '
+            "they lie); the component store keeps them in one of its eight components, a zorder "
+            "store in every chunk. Ratios to in memory compare with the full-resolution frame."
+        )
         L.append("")
     L.extend(common.plots_markdown(plots))
     return "\n".join(L)
