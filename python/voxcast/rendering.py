@@ -520,8 +520,10 @@ class Renderer:
     one full-resolution voxel in), so one camera frames both resolutions alike. It has an eighth
     of the samples; from a component-layout store they are one component, so out-of-core
     bricks read about an eighth of the data in far fewer reads — a preview of a volume too
-    large to browse at full resolution. ``spacing``/``origin`` describe the full-resolution
-    grid either way.
+    large to browse at full resolution. Rays step by the doubled spacing (``sampling_rate``
+    is relative to it), so a frame takes about half the samples per ray, not an eighth;
+    ``sampling_rate=2`` samples as densely as full resolution. ``spacing``/``origin``
+    describe the full-resolution grid either way.
     """
 
     def __init__(

@@ -554,6 +554,47 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+        /// Any box of the half-resolution volume holds the store's samples 2 i + 1 (the
+        /// Python tests read zorder stores too).
+        #[test]
+        fn half_resolution_boxes_are_the_odd_samples(
+            lo in (0usize..150, 0usize..100, 0usize..16),
+            size in (1usize..34, 1usize..34, 1usize..5),
+        ) {
+            let path = HALF_STORE.with(|p| p.clone());
+            let half = StoreBricks::open(&path, None, None, 1 << 20, None, DeviceProfile::default())
+                .unwrap()
+                .with_step(2)
+                .unwrap();
+            let dims = half.dims();
+            let lo = [lo.0, lo.1, lo.2];
+            let size = [size.0, size.1, size.2];
+            let size: [usize; 3] = std::array::from_fn(|a| size[a].min(dims[a] - lo[a]));
+            let mut out = vec![0u8; size.iter().product()];
+            half.read_box(lo, size, &mut out).unwrap();
+            let mut i = 0;
+            for z in 0..size[2] {
+                for y in 0..size[1] {
+                    for x in 0..size[0] {
+                        let at = [lo[0] + x, lo[1] + y, lo[2] + z].map(|v| 2 * v + 1);
+                        proptest::prop_assert_eq!(out[i], field(at[2], at[1], at[0]));
+                        i += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    thread_local! {
+        /// One component store for every case (kept for the test process's life).
+        static HALF_STORE: std::path::PathBuf = {
+            let dir = Box::leak(Box::new(tempfile::tempdir().unwrap()));
+            component_store(dir.path())
+        };
+    }
+
     #[test]
     fn half_resolution_needs_two_samples_per_axis() {
         let dir = tempfile::tempdir().unwrap();
