@@ -586,7 +586,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
         f" via the {q['index']} index ({q.get('active_leaves', 0)} active leaves, "
         f"{format_bytes(int(q.get('bytes_read', 0)))} read)"
         if q.get("index")
-        else " (half resolution: every other sample of the cut volume read)"
+        else " (half resolution: every other sample read, without an index)"
         if a.resolution == "half"
         else " (no index: the whole cut volume read)"
     )

@@ -558,7 +558,7 @@ class Renderer:
             plan = _store_plan(
                 source, t=t, cut=cut, spacing=spacing, origin=origin, resolution=resolution
             )
-            shape, sp, org, fixed, item, read_item = plan
+            shape, sp, org, fixed, item, read_item, self._box = plan
             # In memory the volume is read whole and then prepared as bricks with shared faces:
             # both are held at once.
             need = int(np.prod(shape)) * read_item + _native.NativeRenderer.prepared_bytes(
@@ -596,7 +596,7 @@ class Renderer:
                 return
         elif paged:
             raise ValueError("paged=True needs a voxcast.Store source")
-        volume, sp, org, vr = _volume_of(
+        volume, sp, org, vr, self._box = _volume_of(
             source, t=t, cut=cut, spacing=spacing, origin=origin, resolution=resolution
         )
         if fill is not None and volume.dtype.kind == "f":
@@ -652,8 +652,10 @@ class Renderer:
 
     def camera(self, **orbit: Any) -> Camera:
         """``Camera.orbit`` around this volume, as placed in world space (its spacing and
-        origin)."""
-        return Camera.orbit(self.shape, spacing=self.spacing, origin=self.origin, **orbit)
+        origin). At half resolution it frames the full-resolution grid the samples come from,
+        so both resolutions' renderers of a volume give the same camera."""
+        shape, spacing, origin = self._box
+        return Camera.orbit(shape, spacing=spacing, origin=origin, **orbit)
 
     def render(
         self,
@@ -730,8 +732,9 @@ class Renderer:
     ) -> Iterator[np.ndarray]:
         """Renders ``n`` frames over a full turn (a generator; keyword arguments as
         :meth:`render`)."""
+        shape, spacing, origin = self._box
         for cam in orbit_cameras(
-            self.shape, n, elevation=elevation, zoom=zoom, spacing=self.spacing, origin=self.origin
+            shape, n, elevation=elevation, zoom=zoom, spacing=spacing, origin=origin
         ):
             yield self.render(cam, **kwargs)
 
@@ -779,11 +782,11 @@ def _store_plan(
     origin: Sequence[float] | None,
     resolution: str = "full",
 ) -> tuple[
-    tuple[int, int, int], tuple[float, float, float], tuple[float, float, float], Any, int, int
+    tuple[int, int, int], tuple[float, float, float], tuple[float, float, float], Any, int, int, Any
 ]:
     """Shape, spacing and origin (z, y, x) of the volume a store renders (at ``resolution``),
-    the fixed axis and position (4-D), bytes per prepared sample and bytes per sample of the
-    volume read whole."""
+    the fixed axis and position (4-D), bytes per prepared sample, bytes per sample of the
+    volume read whole, and the full-resolution grid's (shape, spacing, origin)."""
     if st.ndim == 3:
         if t is not None or cut is not None:
             raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
@@ -809,6 +812,7 @@ def _store_plan(
     shape = tuple(st.shape[a] for a in keep)
     sp = _vec3(spacing, "spacing") if spacing is not None else tuple(st.spacing[a] for a in keep)
     org = _vec3(origin, "origin") if origin is not None else tuple(st.origin[a] for a in keep)
+    box = (shape, sp, org)
     if resolution == "half":
         from .store import half_grid
 
@@ -822,7 +826,7 @@ def _store_plan(
     item = 1 if st.dtype == np.uint8 and not fractional else 2
     # What reading it whole takes per sample: as stored, or floats at a fractional position.
     read_item = max(st.dtype.itemsize, 4) if fractional else st.dtype.itemsize
-    return shape, sp, org, fixed, item, read_item  # type: ignore[return-value]
+    return shape, sp, org, fixed, item, read_item, box  # type: ignore[return-value]
 
 
 def _volume_of(
@@ -833,9 +837,9 @@ def _volume_of(
     spacing: Sequence[float] | None,
     origin: Sequence[float] | None,
     resolution: str = "full",
-) -> tuple[np.ndarray, tuple[float, float, float], tuple[float, float, float], Any]:
-    """The 3-D volume to render (at ``resolution``), its (z, y, x) spacing and origin, and a
-    known value range."""
+) -> tuple[np.ndarray, tuple[float, float, float], tuple[float, float, float], Any, Any]:
+    """The 3-D volume to render (at ``resolution``), its (z, y, x) spacing and origin, a
+    known value range, and the full-resolution grid's (shape, spacing, origin)."""
     from .store import Store
 
     half = resolution == "half"
@@ -849,6 +853,7 @@ def _volume_of(
                 raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
             # Half resolution: the samples Store.slice(resolution="half") takes, 1, 3, 5, …
             vol = st._read([(1, n, 2) for n in st.shape]) if half else st.read()
+            full_shape = tuple(st.shape)
             sp, org = tuple(st.spacing), tuple(st.origin)
         elif st.ndim == 4:
             if (t is None) == (cut is None):
@@ -864,6 +869,7 @@ def _volume_of(
             j = st.axis_index(axis)
             vol = st.slice(axis, float(at), resolution=resolution)
             keep = [a for a in range(4) if a != j]
+            full_shape = tuple(st.shape[a] for a in keep)
             sp = tuple(st.spacing[a] for a in keep)
             org = tuple(st.origin[a] for a in keep)
         else:
@@ -874,6 +880,7 @@ def _volume_of(
         vol = np.asarray(source)
         if vol.ndim != 3:
             raise ValueError(f"rendering needs a 3-D (z, y, x) volume, got shape {vol.shape}")
+        full_shape = tuple(vol.shape)
         if half:
             vol = vol[1::2, 1::2, 1::2]
         sp, org = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
@@ -883,6 +890,7 @@ def _volume_of(
         org = _vec3(origin, "origin")
     if any(s <= 0 for s in sp):
         raise ValueError(f"spacing must be > 0, got {sp}")
+    box = (full_shape, sp, org)
     if half:
         # The full-resolution grid's spacing and origin, moved onto the samples kept.
         from .store import half_grid
@@ -898,7 +906,7 @@ def _volume_of(
     elif vol.dtype == np.float16:
         vol = vol.astype(np.float32)  # exact
     vol = np.ascontiguousarray(vol)
-    return vol, sp, org, value_range  # type: ignore[return-value]
+    return vol, sp, org, value_range, box  # type: ignore[return-value]
 
 
 def render(

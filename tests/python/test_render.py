@@ -855,6 +855,8 @@ def test_half_resolution_renders_the_odd_samples_where_they_lie(tmp_path: Path) 
         assert not dense.paged and dense.shape == (50, 50, 50)
         assert dense.spacing == (2.0, 2.0, 2.0) and dense.origin == (1.0, 1.0, 1.0)
         assert "resolution='half'" in repr(dense)
+        # Both resolutions frame the same grid: one camera for either.
+        assert dense.camera(azimuth=40) == Renderer(store).camera(azimuth=40)
         np.testing.assert_array_equal(voxcast.render(store, resolution="half", **opts), want)
         # Pools that hold every brick: each is read once, so the bytes compare equal work.
         for res in ("half", "full"):
