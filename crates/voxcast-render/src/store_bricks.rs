@@ -157,10 +157,14 @@ impl StoreBricks {
     /// A component-layout store keeps those samples in one of its components, so bricks read
     /// an eighth of the data in a few large reads; `step` 1 is full resolution.
     pub fn with_step(mut self, step: usize) -> Result<Self, RenderError> {
-        if step != 1 && step != 2 {
-            return Err(RenderError::InvalidArgument(format!(
-                "the resolution step must be 1 (full) or 2 (half), got {step}"
-            )));
+        match step {
+            1 => return Ok(self),
+            2 => {}
+            _ => {
+                return Err(RenderError::InvalidArgument(format!(
+                    "the resolution step must be 1 (full) or 2 (half), got {step}"
+                )))
+            }
         }
         let shape = self.store.shape();
         let dims = self
