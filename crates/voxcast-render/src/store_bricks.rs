@@ -483,23 +483,13 @@ impl StoreBricks {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::PathBuf;
     use voxcast_store::layout::{self, LayoutParams};
     use voxcast_store::{FieldInfo, StoreWriter};
 
-    /// A component store whose flat cells' planes lie a few KiB apart, so how far a brick read
-    /// merges across gaps decides how many bytes it reads.
-    fn component_store(dir: &Path) -> std::path::PathBuf {
-        let shape = [40u64, 256, 384];
-        let plan = layout::plan(
-            &shape,
-            DataType::U8,
-            &LayoutParams::Component {
-                k: 2,
-                cell_bytes: 4096,
-            },
-            1 << 30,
-        )
-        .unwrap();
+    /// A `uint8` store of `shape` (z, y, x) in one tile, unit spacing.
+    fn write_store(path: &Path, shape: [u64; 3], layout: &LayoutParams, data: &[u8]) -> PathBuf {
+        let plan = layout::plan(&shape, DataType::U8, layout, 1 << 30).unwrap();
         let info = FieldInfo {
             shape: shape.to_vec(),
             dtype: DataType::U8,
@@ -508,14 +498,27 @@ mod tests {
             origin: vec![0.0; 3],
             source: None,
         };
-        let w = StoreWriter::create(&dir.join("c.zarr"), info, plan, 1 << 30, true).unwrap();
-        let tile = w.tile_shape().to_vec();
-        assert_eq!(tile, shape.to_vec(), "one tile holds the whole field");
+        let w = StoreWriter::create(path, info, plan, 1 << 30, true).unwrap();
+        assert_eq!(
+            w.tile_shape(),
+            shape.as_slice(),
+            "one tile holds the whole field"
+        );
+        w.write_tile(&[0, 0, 0], data).unwrap();
+        w.finish().unwrap()
+    }
+
+    /// A component store whose flat cells' planes lie a few KiB apart, so how far a brick read
+    /// merges across gaps decides how many bytes it reads.
+    fn component_store(dir: &Path) -> PathBuf {
         let data: Vec<u8> = (0..40 * 256 * 384u64)
             .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
             .collect();
-        w.write_tile(&[0, 0, 0], &data).unwrap();
-        w.finish().unwrap()
+        let layout = LayoutParams::Component {
+            k: 2,
+            cell_bytes: 4096,
+        };
+        write_store(&dir.join("c.zarr"), [40, 256, 384], &layout, &data)
     }
 
     /// The test field's value at store position (z, y, x) (what `component_store` wrote).
@@ -593,7 +596,7 @@ mod tests {
 
     thread_local! {
         /// One component store for every case (kept for the test process's life).
-        static HALF_STORE: std::path::PathBuf = {
+        static HALF_STORE: PathBuf = {
             let dir = Box::leak(Box::new(tempfile::tempdir().unwrap()));
             component_store(dir.path())
         };
@@ -602,26 +605,12 @@ mod tests {
     #[test]
     fn half_resolution_needs_two_samples_per_axis() {
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("thin.zarr");
-        let shape = [3u64, 64, 64];
-        let plan = layout::plan(
-            &shape,
-            DataType::U8,
+        let path = write_store(
+            &dir.path().join("thin.zarr"),
+            [3, 64, 64],
             &LayoutParams::Zorder { cell_bytes: 4096 },
-            1 << 30,
-        )
-        .unwrap();
-        let info = FieldInfo {
-            shape: shape.to_vec(),
-            dtype: DataType::U8,
-            dims: ["z", "y", "x"].map(String::from).to_vec(),
-            spacing: vec![1.0; 3],
-            origin: vec![0.0; 3],
-            source: None,
-        };
-        let w = StoreWriter::create(&path, info, plan, 1 << 30, true).unwrap();
-        w.write_tile(&[0, 0, 0], &vec![7u8; 3 * 64 * 64]).unwrap();
-        let path = w.finish().unwrap();
+            &[7u8; 3 * 64 * 64],
+        );
         let src = StoreBricks::open(&path, None, None, 0, None, DeviceProfile::default()).unwrap();
         let err = src.with_step(2).unwrap_err().to_string();
         assert!(
