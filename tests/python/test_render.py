@@ -1013,7 +1013,13 @@ def test_missing_samples_render_as_the_value_nan_gives(tmp_path: Path) -> None:
     np.testing.assert_array_equal(
         Renderer(filled_store).render(cam, tf, size=(64, 64), dtype="float32"), dense
     )
-    with pytest.raises(ValueError, match=r"NaN or infinite.*nan="):
-        Renderer(store, paged=True, memory="600K").render(cam, tf, size=(64, 64))
+    # Out of core the error names one missing sample's store index, at either resolution.
+    for res in ("full", "half"):
+        with pytest.raises(ValueError, match=r"NaN or infinite.*nan=") as err:
+            Renderer(store, paged=True, memory="600K", resolution=res).render(
+                cam, tf, size=(64, 64)
+            )
+        index = json.loads(str(err.value).split("index ")[1].split(" (numpy")[0])
+        assert not np.isfinite(holed[tuple(index)]), (res, index)
     with pytest.raises(ValueError, match="must be a finite number"):
         Renderer(store, nan=float("nan"))

@@ -399,6 +399,24 @@ impl StoreBricks {
         (sel, planes, w)
     }
 
+    /// The store index (numpy order) of sample `i` (x fastest) of the box at `lo` of `size`:
+    /// what an error about that sample names (the first plane of a fractional position).
+    fn store_index(&self, lo: [usize; 3], size: [usize; 3], i: usize) -> Vec<u64> {
+        let v = [
+            lo[0] + i % size[0],
+            lo[1] + (i / size[0]) % size[1],
+            lo[2] + i / (size[0] * size[1]),
+        ];
+        let mut at = vec![0u64; self.store.shape().len()];
+        for (a, &axis) in self.axes.iter().enumerate() {
+            at[axis] = (self.step - 1 + self.step * v[a]) as u64;
+        }
+        if let Some((axis, pos)) = self.fixed {
+            at[axis] = pos.floor() as u64;
+        }
+        at
+    }
+
     /// Store-order bytes of a box (times `planes`) → samples of the kernels' domain in `out`.
     fn convert(
         &self,
@@ -467,9 +485,10 @@ impl StoreBricks {
                 (false, Some(f)) => f,
                 (false, None) => {
                     return Err(RenderError::InvalidData(format!(
-                        "the store holds NaN or infinite values near (x, y, z) = {lo:?}; \
-                         rendering needs finite data: pass nan= (--nan) to render them as a \
-                         value, e.g. one the transfer function leaves transparent"
+                        "the store holds NaN or infinite values, one at index {:?} (numpy \
+                         order); rendering needs finite data: pass nan= (--nan) to render \
+                         them as a value, e.g. one the transfer function leaves transparent",
+                        self.store_index(lo, size, i)
                     )))
                 }
             };
