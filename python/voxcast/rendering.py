@@ -852,7 +852,7 @@ def _volume_of(
             if t is not None or cut is not None:
                 raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
             # Half resolution: the samples Store.slice(resolution="half") takes, 1, 3, 5, …
-            vol = st._read([(1, n, 2) for n in st.shape]) if half else st.read()
+            vol = st[1::2, 1::2, 1::2] if half else st.read()
             full_shape = tuple(st.shape)
             sp, org = tuple(st.spacing), tuple(st.origin)
         elif st.ndim == 4:

@@ -877,6 +877,7 @@ def test_half_resolution_renders_the_odd_samples_where_they_lie(tmp_path: Path) 
         part = s4.slice(axis, at, resolution="half")
         assert part.shape == ((20, 20, 20) if axis == "t" else (3, 20, 20))
         r = Renderer(s4, resolution="half", **kw)
+        assert r.shape == part.shape and r.spacing == (2.0,) * 3 and r.origin == (1.0,) * 3
         cam4 = r.camera(azimuth=30, elevation=20)
         a = r.render(cam4, TF, size=(64, 64), dtype="float32")
         assert a[..., 3].max() > 0.3
