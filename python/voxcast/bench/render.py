@@ -54,7 +54,7 @@ reference mode at the same rate PSNR >= 50 dB; (3) frame time <= 1.1x stage-2 bu
 speed-up >= 1.8x (threads=1 vs threads=2, same views).  A markdown summary (``README.md`` by
 the JSON report unless ``--summary``), plots and a contact sheet of the rendered views
 (voxcast and VTK side by side) complete the report.  ``--quick`` (tiny volumes, 64^2 images,
-4 views) runs in seconds, for smoke tests; the full run takes about 13 minutes here (2 vCPUs).
+4 views) runs in seconds, for smoke tests; the full run takes 6–7 minutes here (2 vCPUs).
 The datasets' rows render in-memory arrays; the out-of-core rows read a store through the
 brick pool (full and half resolution, component and zorder layouts).
 """
