@@ -191,6 +191,7 @@ class NativeRenderer:
         fill: float | None = None,
         profile_json: str | None = None,
         step: int = 1,
+        store: NativeStore | None = None,
     ) -> NativeRenderer: ...
     def render(
         self, camera_json: str, tf_json: str, options_json: str, float_output: bool
@@ -207,3 +208,5 @@ class NativeRenderer:
     def nbytes(self) -> int: ...
     @property
     def paged_info(self) -> tuple[int, int, int] | None: ...
+    @property
+    def io_backend(self) -> str | None: ...

@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from . import _native
-from .device import load_profile
 from .imaging import _write_atomic
 
 __all__ = [
@@ -500,8 +499,10 @@ class Renderer:
     when the volume read whole plus its prepared bricks (about 1.1× the samples, as 8- or 16-bit
     codes) fit; otherwise **out of core**: bricks of 32³ cells are read into a pool of that size as the
     frame's tiles need them (stage 1 loads a tile's bricks while stage 2 samples earlier tiles),
-    through the store's block cache, which takes a quarter of ``memory`` more (at least 1 MiB, at
-    most 64 MiB). When the pool cannot hold the whole volume, each frame is planned first and
+    through a block cache of its own, which takes a quarter of ``memory`` more (at least 1 MiB, at
+    most 64 MiB), read the way the store was opened (``voxcast.open``'s ``direct``, ``io``,
+    ``queue_depth`` and ``profile``; reads merge across gaps up to the profile's break-even
+    gap). When the pool cannot hold the whole volume, each frame is planned first and
     evicts the brick needed again furthest ahead (or never). Building the min/max tree streams
     the volume once; its leaves are then kept in ``STORE/render/`` (3-D stores, whole time steps
     and grid-plane cuts of 4-D ones; 4 bytes a leaf of 8³ cells:
@@ -588,9 +589,11 @@ class Renderer:
                     sp[::-1],
                     org[::-1],
                     fill,
-                    # The calibrated device (or the built-in one) sets how far brick reads merge.
-                    json.dumps(load_profile()),
+                    None,
                     2 if resolution == "half" else 1,
+                    # Bricks are read as the user opened the store (O_DIRECT, I/O backend,
+                    # queue depth, device profile: which also sets how far reads merge).
+                    source._native,
                 )
                 self.value_range: tuple[float, float] = _value_range_of(self._native, vr)
                 return
@@ -649,6 +652,12 @@ class Renderer:
     def paged(self) -> bool:
         """Whether frames read bricks on demand (the volume did not fit ``memory``)."""
         return self._native.paged_info is not None
+
+    @property
+    def io_backend(self) -> str | None:
+        """How out-of-core frames read bricks (``"io_uring"`` or ``"threads"``: the store's
+        choice, see :func:`voxcast.open`); None in memory."""
+        return self._native.io_backend
 
     def camera(self, **orbit: Any) -> Camera:
         """``Camera.orbit`` around this volume, as placed in world space (its spacing and

@@ -904,6 +904,25 @@ def test_half_resolution_renders_the_odd_samples_where_they_lie(tmp_path: Path) 
         voxcast.render(blobs(40)[:3], resolution="half")
 
 
+def test_out_of_core_bricks_are_read_as_the_store_was_opened(tmp_path: Path) -> None:
+    """A paged renderer reads its bricks the way the user opened the store (here the I/O
+    backend and buffered reads), with the same frame either way."""
+    vol = blobs(100)
+    voxcast.convert(vol, tmp_path / "s.zarr", progress=False)
+    cam = Camera.orbit(vol, azimuth=30, elevation=25)
+    frames = {}
+    for io, direct in (("threads", False), ("auto", True)):
+        store = voxcast.open(tmp_path / "s.zarr", io=io, direct=direct)
+        r = Renderer(store, memory="500K")
+        assert r.paged and r.io_backend == store.io_backend
+        frames[io] = r.render(cam, TF, size=(64, 64), dtype="float32")
+    assert Renderer(vol).io_backend is None
+    assert Renderer(voxcast.open(tmp_path / "s.zarr", io="threads"), memory="500K").io_backend == (
+        "threads"
+    )
+    np.testing.assert_array_equal(frames["threads"], frames["auto"])
+
+
 def test_list_nodes_coarsen_for_long_volumes() -> None:
     """Stage 1 walks nodes of 16 voxels, doubled until at most 32 span the longest axis; an
     explicit ``list_leaf`` wins, and the image does not depend on it."""

@@ -205,9 +205,11 @@ impl NativeRenderer {
     }
 
     /// A renderer over a store's bricks, loaded on demand into a pool of `memory_bytes`;
-    /// `step` 2 renders the store at half resolution (`StoreBricks::with_step`).
+    /// `step` 2 renders the store at half resolution (`StoreBricks::with_step`). The bricks are
+    /// read as `store` (the open store's handle) reads, its block cache budget and merge gap
+    /// aside; without it, with the defaults and `profile_json`'s device.
     #[staticmethod]
-    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, profile_json=None, step=1))]
+    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, profile_json=None, step=1, store=None))]
     #[allow(clippy::too_many_arguments)]
     fn from_store(
         py: Python<'_>,
@@ -222,18 +224,31 @@ impl NativeRenderer {
         fill: Option<f64>,
         profile_json: Option<&str>,
         step: usize,
+        store: Option<PyRef<'_, crate::NativeStore>>,
     ) -> PyResult<Self> {
         let wfv = WorldFromVoxel::new(spacing_xyz, origin_xyz).map_err(to_py)?;
-        let profile = crate::parse_profile(profile_json)?;
+        let options = match store {
+            Some(st) => st.inner.options().clone(),
+            None => voxcast_store::ReadOptions {
+                profile: crate::parse_profile(profile_json)?,
+                ..Default::default()
+            },
+        };
         let inner = py
             .detach(|| {
-                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill, profile)?
+                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill, options)?
                     .with_step(step)?;
                 let pv = PagedVolume::new(Box::new(src), memory_bytes)?;
                 Renderer::new_paged(pv, wfv, leaf_size)
             })
             .map_err(to_py)?;
         Ok(Self { inner })
+    }
+
+    /// How a paged renderer reads its bricks (`"io_uring"` or `"threads"`), None for dense ones.
+    #[getter]
+    fn io_backend(&self) -> Option<&'static str> {
+        self.inner.paged.as_ref().and_then(|p| p.io_backend())
     }
 
     /// (bricks, slots, pool bytes) for paged renderers, None for dense ones.

@@ -75,6 +75,11 @@ pub trait BrickSource: Send + Sync + std::fmt::Debug {
     fn bytes_read(&self) -> u64 {
         0
     }
+    /// How the source reads its storage (`"io_uring"`, `"threads"`), `None` for sources in
+    /// memory.
+    fn io_backend(&self) -> Option<&'static str> {
+        None
+    }
     /// Several boxes at once (`outs[i]` for `boxes[i]` = (lo, size)); sources that can plan
     /// the reads together override it.
     fn read_boxes(
@@ -368,6 +373,11 @@ impl PagedVolume {
 
     pub fn pool_bytes(&self) -> usize {
         self.pool.0.len()
+    }
+
+    /// [`BrickSource::io_backend`] of the bricks' source.
+    pub fn io_backend(&self) -> Option<&'static str> {
+        self.source.io_backend()
     }
 
     pub fn stats(&self) -> PoolStats {

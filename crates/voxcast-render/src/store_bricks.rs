@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use voxcast_grid::AxisSelection;
-use voxcast_store::{DataType, DeviceProfile, ReadOptions, ReadPolicy, Store};
+use voxcast_store::{DataType, ReadOptions, ReadPolicy, Store};
 
 use crate::paged_volume::{BrickSource, SampleKind};
 use crate::RenderError;
@@ -49,35 +49,39 @@ impl StoreBricks {
     /// interpolate the two neighbouring planes). `value_range` is needed for float stores and
     /// fractional positions (the store's recorded range).
     ///
-    /// Chunk ranges of a brick read merge across gaps only up to `profile`'s break-even gap
-    /// ([`DeviceProfile::break_even_gap_bytes`], 21 KB for the default flash profile), not the
-    /// store's 64 KiB slicing default: a 33³ brick of a component store then reads 450 KB in 65
-    /// reads instead of 2.1 MB in 14 (its flat cells' planes lie a few KiB apart) and the
-    /// demo's out-of-core brain frame takes 216–225 ms instead of 592 (zorder: 114–124 instead
-    /// of 140; docs/design/volume-rendering.md).
+    /// `options` are how the store is read (the user's `voxcast.open` choices: O_DIRECT, the
+    /// I/O backend, queue depth, device profile), with their block cache budget and merge gap
+    /// replaced: the cache is `cache_bytes`, and chunk ranges of a brick read merge across gaps
+    /// only up to the profile's break-even gap ([`voxcast_store::DeviceProfile::break_even_gap_bytes`], 21 KB
+    /// for the default flash profile), not the store's 64 KiB slicing default: a 33³ brick of a
+    /// component store then reads 450 KB in 65 reads instead of 2.1 MB in 14 (its flat cells'
+    /// planes lie a few KiB apart) and the demo's out-of-core brain frame takes 216–225 ms
+    /// instead of 592 (zorder: 114–124 instead of 140; docs/design/volume-rendering.md).
     pub fn open(
         path: &Path,
         fixed: Option<(usize, f64)>,
         value_range: Option<(f64, f64)>,
         cache_bytes: u64,
         fill: Option<f64>,
-        profile: DeviceProfile,
+        options: ReadOptions,
     ) -> Result<Self, RenderError> {
         if fill.is_some_and(|f| !f.is_finite()) {
             return Err(RenderError::InvalidArgument(format!(
                 "the value for missing samples must be finite, got {fill:?}"
             )));
         }
+        let max_gap = options
+            .profile
+            .break_even_gap_bytes(ReadPolicy::default().max_gap);
         let store = Store::open(
             path,
             ReadOptions {
                 cache_bytes,
                 policy: ReadPolicy {
-                    max_gap: profile.break_even_gap_bytes(ReadPolicy::default().max_gap),
-                    ..ReadPolicy::default()
+                    max_gap,
+                    ..options.policy
                 },
-                profile,
-                ..Default::default()
+                ..options
             },
         )
         .map_err(store_err)?;
@@ -294,6 +298,10 @@ impl BrickSource for StoreBricks {
         self.bytes_read.load(std::sync::atomic::Ordering::Relaxed)
     }
 
+    fn io_backend(&self) -> Option<&'static str> {
+        Some(self.store.io_backend())
+    }
+
     fn kind(&self) -> SampleKind {
         self.kind
     }
@@ -504,7 +512,7 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
     use voxcast_store::layout::{self, LayoutParams};
-    use voxcast_store::{FieldInfo, StoreWriter};
+    use voxcast_store::{DeviceProfile, FieldInfo, StoreWriter};
 
     /// A `uint8` store of `shape` (z, y, x) in one tile, unit spacing.
     fn write_store(path: &Path, shape: [u64; 3], layout: &LayoutParams, data: &[u8]) -> PathBuf {
@@ -550,7 +558,7 @@ mod tests {
     fn half_resolution_bricks_are_the_odd_samples_read_from_one_component() {
         let dir = tempfile::tempdir().unwrap();
         let path = component_store(dir.path());
-        let open = || StoreBricks::open(&path, None, None, 0, None, DeviceProfile::default());
+        let open = || StoreBricks::open(&path, None, None, 0, None, ReadOptions::default());
         let half = open().unwrap().with_step(2).unwrap();
         assert_eq!(half.dims(), [192, 128, 20]);
         let (lo, size) = ([37, 5, 2], [33, 33, 18]);
@@ -590,7 +598,7 @@ mod tests {
             size in (1usize..34, 1usize..34, 1usize..5),
         ) {
             let path = HALF_STORE.with(|p| p.clone());
-            let half = StoreBricks::open(&path, None, None, 1 << 20, None, DeviceProfile::default())
+            let half = StoreBricks::open(&path, None, None, 1 << 20, None, ReadOptions::default())
                 .unwrap()
                 .with_step(2)
                 .unwrap();
@@ -630,7 +638,7 @@ mod tests {
             &LayoutParams::Zorder { cell_bytes: 4096 },
             &[7u8; 3 * 64 * 64],
         );
-        let src = StoreBricks::open(&path, None, None, 0, None, DeviceProfile::default()).unwrap();
+        let src = StoreBricks::open(&path, None, None, 0, None, ReadOptions::default()).unwrap();
         let err = src.with_step(2).unwrap_err().to_string();
         assert!(
             err.contains("half resolution") && err.contains("[32, 32, 1]"),
@@ -643,7 +651,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = component_store(dir.path());
         let read = |profile: DeviceProfile| {
-            let src = StoreBricks::open(&path, None, None, 0, None, profile).unwrap();
+            let options = ReadOptions {
+                profile,
+                ..ReadOptions::default()
+            };
+            let src = StoreBricks::open(&path, None, None, 0, None, options).unwrap();
             let mut out = vec![0u8; 33 * 33 * 33];
             src.read_box([100, 60, 3], [33, 33, 33], &mut out).unwrap();
             assert_eq!(src.bytes_read(), src.store.last_io().bytes_read);
