@@ -707,16 +707,27 @@ impl Renderer {
         let pool_before = self.paged.as_ref().map(|p| p.stats());
         let mut traced = 0u64;
         let background = Background::new(opts.background);
+        // A pixel no sample reached, finished as every pixel is (so it is the same bits).
+        let (empty_px, empty_bytes) = {
+            let (mut px, mut bytes) = ([[0f32; 4]], [[0u8; 4]]);
+            background.finish_tile(&mut px, Some(&mut bytes));
+            (px[0], bytes[0])
+        };
         // One tile through stage 2: render, release its bricks, copy it into the image.
         let process = |st: &mut WorkerState, work: TileWork| {
             let t0 = start.elapsed().as_secs_f64();
             st.first = st.first.min(t0);
             let pixels = work.width * work.height;
-            if work.ranges.is_empty() {
+            let empty = work.ranges.is_empty();
+            if empty {
                 // Stage 1 found no range on any ray of the tile: every pixel is the background
-                // (the kernel would write transparent pixels; no ray needs setting up).
+                // (no ray needs setting up, no pixel finishing: on a sparse frame, fuel 256³
+                // at 512², finishing empty tiles pixel by pixel took 8 % of the CPU).
                 st.counters.rays += pixels as u64;
-                st.buf[..pixels].fill([0.0; 4]);
+                st.buf[..pixels].fill(empty_px);
+                if opts.rgba8 {
+                    st.bytes[..pixels].fill(empty_bytes);
+                }
             } else {
                 let c = render_tile(kernel, &ctx, &work, &mut st.buf);
                 st.counters.samples += c.samples;
@@ -729,10 +740,12 @@ impl Renderer {
             }
             // Composite over the background, un-premultiply and convert here, in parallel,
             // while the tile is in cache.
-            background.finish_tile(
-                &mut st.buf[..pixels],
-                opts.rgba8.then_some(&mut st.bytes[..pixels]),
-            );
+            if !empty {
+                background.finish_tile(
+                    &mut st.buf[..pixels],
+                    opts.rgba8.then_some(&mut st.bytes[..pixels]),
+                );
+            }
             let tile = &st.buf[..pixels];
             if let Ok(mut img) = image_slot.lock() {
                 let (img, img8) = &mut *img;
