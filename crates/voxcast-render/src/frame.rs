@@ -1024,6 +1024,54 @@ mod tests {
     }
 
     #[test]
+    fn pixels_no_sample_reached_are_the_same_background_in_every_tile() {
+        // Empty tiles are filled with one finished background pixel, other tiles' untouched
+        // pixels are finished one by one: both must give the same bits, floats and bytes.
+        let r = Renderer::new(blobs(33), WorldFromVoxel::identity(), 8).unwrap();
+        let cam = orbit(33, 40.0, 25.0, 0.7, false);
+        let opts = RenderOptions {
+            width: 150,
+            height: 110,
+            threads: 2,
+            ..Default::default()
+        };
+        let (clear, stats) = r.render(&cam, &tf(), &opts).unwrap();
+        // Tiles with no range and tiles with some, to compare their untouched pixels.
+        assert!(stats.num_tiles > 4);
+        let untouched: Vec<usize> = (0..clear.rgba.len())
+            .filter(|&i| clear.rgba[i][3] == 0.0)
+            .collect();
+        assert!(untouched.len() > 100 && untouched.len() < clear.rgba.len() - 100);
+        let background = [0.1, 0.2, 0.3, 0.8];
+        for rgba8 in [false, true] {
+            let (f, _) = r
+                .render(
+                    &cam,
+                    &tf(),
+                    &RenderOptions {
+                        background,
+                        rgba8,
+                        ..opts
+                    },
+                )
+                .unwrap();
+            let px = |i: usize| {
+                if rgba8 {
+                    f.rgba8[4 * i..4 * i + 4]
+                        .iter()
+                        .map(|&b| f32::from(b))
+                        .collect::<Vec<_>>()
+                } else {
+                    f.rgba[i].to_vec()
+                }
+            };
+            let first = px(untouched[0]);
+            assert!(untouched.iter().all(|&i| px(i) == first), "rgba8 {rgba8}");
+            assert!(first[3] > 0.0);
+        }
+    }
+
+    #[test]
     fn a_changed_transfer_function_or_step_is_not_served_from_the_last_frame() {
         // The renderer keeps the last frame's table, classification and leaf grid; frames must
         // equal those of a fresh renderer whatever the order of transfer functions and rates.
