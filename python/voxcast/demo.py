@@ -249,6 +249,23 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
             f"read) vs {1e3 * scan_secs:.1f} ms reading the whole cut ({scan.num_faces} triangles)"
             f" → {path}, {png.name}"
         )
+    # A quick look at half resolution: every other sample, one of the component store's
+    # components, against the full-resolution surface of the same store.
+    half_row = None
+    if brain is not None:
+        looks = []
+        for res in ("full", "half"):
+            comp.clear_cache()
+            t0 = time.perf_counter()
+            m = comp.isosurface(70.0, resolution=res)
+            looks.append((m, time.perf_counter() - t0))
+        (full_mesh, full_secs), (half_mesh, half_secs) = looks
+        half_row = (
+            f"  MRI brain at level 70, whole volume: {full_mesh.num_faces} triangles in "
+            f"{1e3 * full_secs:.0f} ms at full resolution, {half_mesh.num_faces} in "
+            f"{1e3 * half_secs:.0f} ms at half (one of the component store's eight components "
+            f"read; area {half_mesh.area() / full_mesh.area():.3f} of the full one)"
+        )
     render_rows = _render_section(out, comp if brain is not None else None, bricks, shape, quick)
     print()
     print(
@@ -262,10 +279,13 @@ def run_demo(out: Path, *, quick: bool = False) -> int:
         print(r)
     print()
     print(
-        f"isosurfaces of the 4-D field at level {level:.3g} (watertight, welded; glTF binary + PNG preview):"
+        f"isosurfaces (welded; the 4-D field's cuts at level {level:.3g}, watertight, as glTF "
+        "binary + PNG preview):"
     )
     for r in iso_rows:
         print(r)
+    if half_row is not None:
+        print(half_row)
     print()
     print("volume rendering (ray casting: stage-1 segment lists streamed into stage-2 sampling):")
     for r in render_rows:

@@ -297,6 +297,10 @@ def test_usage_error_exit_code() -> None:
 def test_demo_quick(tmp_path: Path) -> None:
     proc = run("demo", "--quick", "--out", str(tmp_path / "demo"))
     assert "half" in proc.stdout and "full" in proc.stdout and "triangles" in proc.stdout
+    if "MRI brain skipped" not in proc.stdout:
+        # The brain's surface and frame at half resolution, beside full resolution.
+        assert "at full resolution" in proc.stdout and "at half (one of" in proc.stdout
+        assert "MRI brain, half res., out of core" in proc.stdout
     assert len(list((tmp_path / "demo").glob("*.glb"))) == 2
     pngs = sorted((tmp_path / "demo").glob("*.png"))
     assert len(pngs) >= 6
