@@ -554,6 +554,24 @@ mod tests {
         (i.wrapping_mul(2_654_435_761) >> 13) as u8
     }
 
+    /// The first sample (x, y, z in the box) of a half-resolution box at `lo` of `size` that
+    /// is not the field's sample 2 i + 1, if any.
+    fn first_not_odd(out: &[u8], lo: [usize; 3], size: [usize; 3]) -> Option<[usize; 3]> {
+        let mut i = 0;
+        for z in 0..size[2] {
+            for y in 0..size[1] {
+                for x in 0..size[0] {
+                    let at = [lo[0] + x, lo[1] + y, lo[2] + z].map(|v| 2 * v + 1);
+                    if out[i] != field(at[2], at[1], at[0]) {
+                        return Some([x, y, z]);
+                    }
+                    i += 1;
+                }
+            }
+        }
+        None
+    }
+
     #[test]
     fn half_resolution_bricks_are_the_odd_samples_read_from_one_component() {
         let dir = tempfile::tempdir().unwrap();
@@ -564,16 +582,7 @@ mod tests {
         let (lo, size) = ([37, 5, 2], [33, 33, 18]);
         let mut out = vec![0u8; size.iter().product()];
         half.read_box(lo, size, &mut out).unwrap();
-        let mut i = 0;
-        for z in 0..size[2] {
-            for y in 0..size[1] {
-                for x in 0..size[0] {
-                    let at = [lo[0] + x, lo[1] + y, lo[2] + z].map(|v| 2 * v + 1);
-                    assert_eq!(out[i], field(at[2], at[1], at[0]), "sample {x} {y} {z}");
-                    i += 1;
-                }
-            }
-        }
+        assert_eq!(first_not_odd(&out, lo, size), None);
         // Only the all-odd component holds them: its chunks and nothing else are read.
         let io = half.store.last_io();
         assert_eq!(io.per_array.len(), 1, "{:?}", io.per_array);
@@ -608,16 +617,7 @@ mod tests {
             let size: [usize; 3] = std::array::from_fn(|a| size[a].min(dims[a] - lo[a]));
             let mut out = vec![0u8; size.iter().product()];
             half.read_box(lo, size, &mut out).unwrap();
-            let mut i = 0;
-            for z in 0..size[2] {
-                for y in 0..size[1] {
-                    for x in 0..size[0] {
-                        let at = [lo[0] + x, lo[1] + y, lo[2] + z].map(|v| 2 * v + 1);
-                        proptest::prop_assert_eq!(out[i], field(at[2], at[1], at[0]));
-                        i += 1;
-                    }
-                }
-            }
+            proptest::prop_assert_eq!(first_not_odd(&out, lo, size), None);
         }
     }
 
