@@ -479,7 +479,8 @@ class Store:
 
     @property
     def last_query(self) -> dict[str, Any] | None:
-        """Counters of the last isosurface query: ``index`` (kind or None), and with an index
+        """Counters of the last isosurface query: ``index`` (kind or None; without one,
+        ``resolution``: ``"full"`` or ``"half"``), and with an index
         ``visited_nodes``, ``active_leaves``, ``batches``, ``bytes_read``, ``requests``,
         ``block_bytes``, ``payload_bytes``, ``cache_hits``, ``traversal_secs``, ``io_secs``,
         ``mesh_secs``, ``total_secs``, ``vertices``, ``faces``, ``seam_vertices`` (vertices
