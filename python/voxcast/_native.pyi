@@ -180,7 +180,7 @@ class NativeRenderer:
     def prepared_bytes(shape: tuple[int, int, int], sample_bytes: int) -> int: ...
     @staticmethod
     def from_store(
-        path: str,
+        store: NativeStore,
         fixed: tuple[int, float] | None,
         value_range: tuple[float, float] | None,
         memory_bytes: int,
@@ -189,9 +189,7 @@ class NativeRenderer:
         spacing_xyz: tuple[float, float, float],
         origin_xyz: tuple[float, float, float],
         fill: float | None = None,
-        profile_json: str | None = None,
         step: int = 1,
-        store: NativeStore | None = None,
     ) -> NativeRenderer: ...
     def render(
         self, camera_json: str, tf_json: str, options_json: str, float_output: bool

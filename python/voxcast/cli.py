@@ -554,12 +554,12 @@ def cmd_iso(a: argparse.Namespace) -> int:
         if a.cut is not None:
             raise ValueError(f"{a.store}: --cut applies to 4-D stores (convert the file first)")
         if a.resolution == "half":
-            from .store import half_grid
+            from .store import HALF, half_grid
 
             sp = geometry.get("spacing") or (1.0,) * source.ndim
             org = geometry.get("origin") or (0.0,) * source.ndim
             _, sp, org = half_grid(source.shape, sp, org)
-            source, geometry = source[1::2, 1::2, 1::2], {"spacing": sp, "origin": org}
+            source, geometry = source[HALF, HALF, HALF], {"spacing": sp, "origin": org}
         t0 = time.perf_counter()
         mesh = voxcast.marching_cubes(source, a.level, **geometry)
         secs = time.perf_counter() - t0

@@ -135,18 +135,17 @@ def _plan_query(
     """The checks every query starts with: (cut axis or None, position, the cut volume's axes,
     the index or None, whether ``level`` lies in the data range; if not, the query is empty and
     ``store.last_query`` says so)."""
-    from .store import RESOLUTIONS
+    from .store import check_resolution
 
     if not np.isfinite(level):
         raise ValueError(f"level must be a finite number, got {level!r}")
-    if resolution not in RESOLUTIONS:
-        raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
+    half = check_resolution(resolution)
     j, at, axes = _cut_plan(store, cut)
-    if resolution == "half":
-        half = [store.shape[a] // 2 for a in axes]
-        if min(half) < 2:
+    if half:
+        counts = [store.shape[a] // 2 for a in axes]
+        if min(counts) < 2:
             raise ValueError(
-                f"the cut volume {tuple(store.shape[a] for a in axes)} has {tuple(half)} samples "
+                f"the cut volume {tuple(store.shape[a] for a in axes)} has {tuple(counts)} samples "
                 "at half resolution; marching cubes needs at least 2 along each axis"
             )
         # Indexes hold full-resolution leaves: a half-resolution query reads the half-resolution
@@ -347,7 +346,7 @@ def _iter_isosurface(
     sp = [store.spacing[a] for a in axes]
     org = [store.origin[a] for a in axes]
     if half:
-        from .store import half_grid
+        from .store import HALF, half_grid
 
         _, hsp, horg = half_grid([store.shape[a] for a in axes], sp, org)
         sp, org = list(hsp), list(horg)
@@ -363,10 +362,11 @@ def _iter_isosurface(
         p0, p1 = max(l0 - 1, 0), min(l1 + 2, n0)  # one plane of halo for normals
         key: list[slice | int] = [slice(None)] * store.ndim
         if half:
-            # Plane i of the half-resolution volume is store plane 2 i + 1.
+            # Plane i of the half-resolution volume is store plane HALF.start + HALF.step · i.
             for a in axes[1:]:
-                key[a] = slice(1, None, 2)
-            key[axes[0]] = slice(2 * p0 + 1, 2 * p1, 2)
+                key[a] = HALF
+            first, stride = HALF.start, HALF.step
+            key[axes[0]] = slice(first + stride * p0, first + stride * (p1 - 1) + 1, stride)
         else:
             key[axes[0]] = slice(p0, p1)
         if j is not None:

@@ -543,11 +543,10 @@ class Renderer:
         resolution: str = "full",
     ) -> None:
         from ._units import parse_bytes
-        from .store import RESOLUTIONS, Store
+        from .store import Store, check_resolution
 
         budget = parse_bytes(memory, "memory")
-        if resolution not in RESOLUTIONS:
-            raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
+        check_resolution(resolution)
         self.resolution = resolution
         if nan is not None and (isinstance(nan, bool) or not np.isfinite(nan)):
             raise ValueError(
@@ -579,8 +578,10 @@ class Renderer:
                 self.spacing: tuple[float, float, float] = sp
                 self.origin: tuple[float, float, float] = org
                 self.dtype = source.dtype
+                # Bricks are read as the user opened the store (O_DIRECT, I/O backend, queue
+                # depth, device profile: which also sets how far reads merge).
                 self._native = _native.NativeRenderer.from_store(
-                    str(source.path),
+                    source._native,
                     fixed,
                     None if vr is None else (float(vr[0]), float(vr[1])),
                     budget,
@@ -589,11 +590,7 @@ class Renderer:
                     sp[::-1],
                     org[::-1],
                     fill,
-                    None,
                     2 if resolution == "half" else 1,
-                    # Bricks are read as the user opened the store (O_DIRECT, I/O backend,
-                    # queue depth, device profile: which also sets how far reads merge).
-                    source._native,
                 )
                 self.value_range: tuple[float, float] = _value_range_of(self._native, vr)
                 return
@@ -849,7 +846,7 @@ def _volume_of(
 ) -> tuple[np.ndarray, tuple[float, float, float], tuple[float, float, float], Any, Any]:
     """The 3-D volume to render (at ``resolution``), its (z, y, x) spacing and origin, a
     known value range, and the full-resolution grid's (shape, spacing, origin)."""
-    from .store import Store
+    from .store import HALF, Store, half_grid
 
     half = resolution == "half"
 
@@ -861,7 +858,7 @@ def _volume_of(
             if t is not None or cut is not None:
                 raise ValueError("t= and cut= apply to 4-D stores; this store is 3-D")
             # Half resolution: the samples Store.slice(resolution="half") takes, 1, 3, 5, …
-            vol = st[1::2, 1::2, 1::2] if half else st.read()
+            vol = st[HALF, HALF, HALF] if half else st.read()
             full_shape = tuple(st.shape)
             sp, org = tuple(st.spacing), tuple(st.origin)
         elif st.ndim == 4:
@@ -891,7 +888,7 @@ def _volume_of(
             raise ValueError(f"rendering needs a 3-D (z, y, x) volume, got shape {vol.shape}")
         full_shape = tuple(vol.shape)
         if half:
-            vol = vol[1::2, 1::2, 1::2]
+            vol = vol[HALF, HALF, HALF]
         sp, org = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
     if spacing is not None:
         sp = _vec3(spacing, "spacing")
@@ -902,8 +899,6 @@ def _volume_of(
     box = (full_shape, sp, org)
     if half:
         # The full-resolution grid's spacing and origin, moved onto the samples kept.
-        from .store import half_grid
-
         _, sp, org = half_grid(vol.shape, sp, org)  # type: ignore[assignment]
     if any(n < 2 for n in vol.shape):
         raise ValueError(

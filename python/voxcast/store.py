@@ -110,6 +110,18 @@ def _position(shape: Sequence[int], dims: Sequence[str], j: int, at: Any, name: 
     return pos
 
 
+#: The half-resolution sub-lattice of an axis: samples 1, 3, 5, … (what every
+#: ``resolution="half"`` reads: slices, renders, isosurfaces).
+HALF = slice(1, None, 2)
+
+
+def check_resolution(resolution: str) -> bool:
+    """Whether ``resolution`` (one of :data:`RESOLUTIONS`, else ValueError) is ``"half"``."""
+    if resolution not in RESOLUTIONS:
+        raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
+    return resolution == "half"
+
+
 def half_grid(
     shape: Sequence[int], spacing: Sequence[float], origin: Sequence[float]
 ) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
@@ -143,8 +155,7 @@ def section(
     (``read(sel)``, ``sel`` one ``(start, stop, step)`` per axis): the slice ``axis j = at``,
     also at time ``t`` for 4-D fields, interpolated where positions are fractional."""
     ndim = len(shape)
-    if resolution not in RESOLUTIONS:
-        raise ValueError(f"resolution must be one of {RESOLUTIONS}, got {resolution!r}")
+    half = check_resolution(resolution)
     fixed = {j: _position(shape, dims, j, at, "at")}
     if t is not None:
         if ndim != 4:
@@ -160,8 +171,8 @@ def section(
         if a in fixed:
             lo = math.floor(fixed[a])
             sel.append((lo, lo + (1 if fixed[a] == lo else 2), 1))
-        elif resolution == "half":
-            sel.append((1, size, 2) if size > 1 else (0, size, 1))
+        elif half:
+            sel.append((HALF.start, size, HALF.step) if size > 1 else (0, size, 1))
         else:
             sel.append((0, size, 1))
     out = read(sel)

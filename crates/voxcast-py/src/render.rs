@@ -204,16 +204,16 @@ impl NativeRenderer {
         })
     }
 
-    /// A renderer over a store's bricks, loaded on demand into a pool of `memory_bytes`;
-    /// `step` 2 renders the store at half resolution (`StoreBricks::with_step`). The bricks are
-    /// read as `store` (the open store's handle) reads, its block cache budget and merge gap
-    /// aside; without it, with the defaults and `profile_json`'s device.
+    /// A renderer over the bricks of an open store, loaded on demand into a pool of
+    /// `memory_bytes`; `step` 2 renders it at half resolution (`StoreBricks::with_step`). The
+    /// bricks are read as `store` reads (O_DIRECT, I/O backend, queue depth, device profile),
+    /// with their own block cache of `cache_bytes` and the profile's merge gap.
     #[staticmethod]
-    #[pyo3(signature = (path, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, profile_json=None, step=1, store=None))]
+    #[pyo3(signature = (store, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, step=1))]
     #[allow(clippy::too_many_arguments)]
     fn from_store(
         py: Python<'_>,
-        path: std::path::PathBuf,
+        store: PyRef<'_, crate::NativeStore>,
         fixed: Option<(usize, f64)>,
         value_range: Option<(f64, f64)>,
         memory_bytes: usize,
@@ -222,18 +222,11 @@ impl NativeRenderer {
         spacing_xyz: [f64; 3],
         origin_xyz: [f64; 3],
         fill: Option<f64>,
-        profile_json: Option<&str>,
         step: usize,
-        store: Option<PyRef<'_, crate::NativeStore>>,
     ) -> PyResult<Self> {
         let wfv = WorldFromVoxel::new(spacing_xyz, origin_xyz).map_err(to_py)?;
-        let options = match store {
-            Some(st) => st.inner.options().clone(),
-            None => voxcast_store::ReadOptions {
-                profile: crate::parse_profile(profile_json)?,
-                ..Default::default()
-            },
-        };
+        let path = store.inner.root().to_path_buf();
+        let options = store.inner.options().clone();
         let inner = py
             .detach(|| {
                 let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill, options)?
