@@ -359,7 +359,12 @@ def _world_positions(a: argparse.Namespace, field: Any) -> None:
         else:
             a.t = _grid_position(field, 0, a.t, "--t", world)
     if getattr(a, "cut", None) is not None and field.ndim == 4:
-        a.cut = {k: _grid_position(field, k, v, "--cut", world) for k, v in a.cut.items()}
+        a.cut = {
+            k: [_grid_position(field, k, p, "--cut", world) for p in v]
+            if isinstance(v, list)
+            else _grid_position(field, k, v, "--cut", world)
+            for k, v in a.cut.items()
+        }
 
 
 def cmd_slice(a: argparse.Namespace) -> int:
@@ -489,26 +494,34 @@ def _check_times(times: list[float], steps: int) -> None:
         )
 
 
-def _t_arg(text: str) -> float | list[float]:
-    """``12.5`` → that time; ``0:79`` or ``0:79:0.5`` → the times from START to STOP (included)
-    by STEP."""
+def _positions(text: str, flag: str, what: str, shown: str | None = None) -> float | list[float]:
+    """``12.5`` → that position; ``0:79`` or ``0:79:0.5`` → the positions from START to STOP
+    (included) by STEP. ``flag``, ``what`` and ``shown`` (the whole argument, default ``text``)
+    name the option in errors."""
     parts = text.split(":")
+    text = text if shown is None else shown
     try:
         nums = [float(p) for p in parts]
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--t {text!r} is not a time or START:STOP[:STEP]"
-        ) from None
+        nums = []
+    if not 1 <= len(nums) <= 3:
+        raise argparse.ArgumentTypeError(f"{flag} {text!r} is not {what} or START:STOP[:STEP]")
     if len(nums) == 1:
         return nums[0]
-    if len(nums) > 3:
-        raise argparse.ArgumentTypeError(f"--t {text!r} is not a time or START:STOP[:STEP]")
     start, stop = nums[0], nums[1]
     step = nums[2] if len(nums) == 3 else 1.0
     if not (step > 0 and stop >= start) or not all(map(math.isfinite, nums)):
-        raise argparse.ArgumentTypeError(f"--t {text!r}: needs STOP >= START and a positive STEP")
+        raise argparse.ArgumentTypeError(
+            f"{flag} {text!r}: needs STOP >= START and a positive STEP"
+        )
     count = math.floor((stop - start) / step + 1e-9) + 1
     return [start + i * step for i in range(count)]
+
+
+def _t_arg(text: str) -> float | list[float]:
+    """``12.5`` → that time; ``0:79`` or ``0:79:0.5`` → the times from START to STOP (included)
+    by STEP."""
+    return _positions(text, "--t", "a time")
 
 
 WORLD_HELP = (
@@ -525,6 +538,16 @@ def _cut(text: str) -> dict[str, float]:
         return {name.strip(): float(value)}
     except ValueError:
         raise argparse.ArgumentTypeError(f"--cut {text!r} is not like y=300 or t=12.5") from None
+
+
+def _cut_or_series(text: str) -> dict[str, float | list[float]]:
+    """``--cut y=300`` or ``t=12.5``; also ``t=0:79[:STEP]`` for one cut per position."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip() or not value.strip():
+        raise argparse.ArgumentTypeError(
+            f"--cut {text!r} is not like y=300, t=12.5 or t=0:79[:STEP]"
+        )
+    return {name.strip(): _positions(value, "--cut", f"like {name.strip()}=300", text)}
 
 
 def _shading_arg(text: str) -> dict[str, float]:
@@ -572,29 +595,77 @@ def cmd_iso(a: argparse.Namespace) -> int:
         print("  " + _mesh_measures(mesh))
         return 0
     store = source
+    if a.cut is not None and store.ndim != 4:
+        raise ValueError(f"{a.store}: --cut applies to 4-D stores; this store is {store.ndim}-D")
     _world_positions(a, store)
-    cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     index: Any = "auto" if a.index is None else (None if a.index == "none" else a.index)
+    series = a.cut is not None and isinstance(next(iter(a.cut.values())), list)
+    if series:
+        return _iso_series(a, store, index)
+    cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     t0 = time.perf_counter()
     mesh = store.isosurface(
         a.level, cut=a.cut, index=index, fetch_depth=a.fetch_depth, resolution=a.resolution
     )
     secs = time.perf_counter() - t0
     mesh.save(a.output)
+    print(_iso_line(a.output, a.level, cut, mesh, secs, store, a.resolution))
+    print("  " + _mesh_measures(mesh))
+    return 0
+
+
+def _iso_line(
+    name: Any, level: float, cut: str, mesh: Any, secs: float, store: Any, resolution: str
+) -> str:
+    """One mesh's line: its size, its time and how the query read the store."""
     q = store.last_query or {}
     via = (
         f" via the {q['index']} index ({q.get('active_leaves', 0)} active leaves, "
         f"{format_bytes(int(q.get('bytes_read', 0)))} read)"
         if q.get("index")
         else " (half resolution: every other sample read, without an index)"
-        if a.resolution == "half"
+        if resolution == "half"
         else " (no index: the whole cut volume read)"
     )
-    print(
-        f"{a.output}: level {a.level:g}{cut}: {mesh.num_faces} triangles, {mesh.num_vertices} vertices "
+    return (
+        f"{name}: level {level:g}{cut}: {mesh.num_faces} triangles, {mesh.num_vertices} vertices "
         f"in {secs:.2f} s{via}"
     )
-    print("  " + _mesh_measures(mesh))
+
+
+def _iso_series(a: argparse.Namespace, store: Any, index: Any) -> int:
+    """``voxcast iso --cut t=0:79[:STEP]``: one mesh per position, ``NAME_000.EXT`` on. Every
+    position is checked before the first mesh is made, so a bad range writes nothing."""
+    import time
+
+    ((axis, positions),) = a.cut.items()
+    j = store.axis_index(axis)
+    last = store.shape[j] - 1
+    if positions[0] < 0 or positions[-1] > last:
+        raise ValueError(
+            f"--cut {axis}={positions[0]:g}:{positions[-1]:g} reaches outside the store's "
+            f"{store.dims[j]} range 0..{last}"
+        )
+    out = Path(a.output)
+    paths = [out.with_name(f"{out.stem}_{i:03d}{out.suffix}") for i in range(len(positions))]
+    total = 0.0
+    for path, pos in zip(paths, positions, strict=True):
+        t0 = time.perf_counter()
+        mesh = store.isosurface(
+            a.level,
+            cut={axis: pos},
+            index=index,
+            fetch_depth=a.fetch_depth,
+            resolution=a.resolution,
+        )
+        secs = time.perf_counter() - t0
+        total += secs
+        mesh.save(path)
+        print(_iso_line(path, a.level, f" cut {axis}={pos:g}", mesh, secs, store, a.resolution))
+    print(
+        f"wrote {paths[0].name} .. {paths[-1].name}: {len(paths)} meshes at level {a.level:g}, "
+        f"{axis}={positions[0]:g}..{positions[-1]:g}, in {total:.2f} s"
+    )
     return 0
 
 
@@ -927,7 +998,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--dataset",
         help=DATASET_HELP,
     )
-    iso.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5")
+    iso.add_argument(
+        "--cut",
+        type=_cut_or_series,
+        help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5; or AXIS=START:STOP[:STEP] "
+        "for one mesh per position (STOP included; default step 1), written as NAME_000.EXT on",
+    )
     iso.add_argument("--world", action="store_true", help=WORLD_HELP)
     iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj, .vtp or .stl")
     iso.add_argument(

@@ -348,6 +348,55 @@ def test_iso_command(npy: Path, tmp_path: Path) -> None:
     assert bad.returncode == 2
 
 
+def test_iso_series_over_a_cut_range(npy: Path, tmp_path: Path) -> None:
+    """`--cut t=START:STOP[:STEP]` (any axis) writes one mesh per position, each the surface
+    that position's single cut gives; a range reaching outside the axis writes nothing."""
+    import trimesh
+
+    import voxcast
+
+    store = tmp_path / "s.zarr"
+    run("convert", str(npy), str(store), "--no-progress")
+    out = tmp_path / "m.ply"
+    proc = run("iso", str(store), "--level", "20.5", "--cut", "t=1:4:1.5", "-o", str(out))
+    names = sorted(p.name for p in tmp_path.glob("m_*.ply"))
+    assert names == ["m_000.ply", "m_001.ply", "m_002.ply"], names
+    assert "wrote m_000.ply .. m_002.ply: 3 meshes" in proc.stdout
+    with voxcast.open(store) as s:
+        for name, t in zip(names, (1.0, 2.5, 4.0), strict=True):
+            want = s.isosurface(20.5, cut={"t": t})
+            got = trimesh.load(tmp_path / name, force="mesh", process=False)
+            assert len(got.faces) == want.num_faces > 0
+            np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-5)
+            assert f"{name}: level 20.5 cut t={t:g}: {want.num_faces} triangles" in proc.stdout
+        ys = run(
+            "iso", str(store), "--level", "20.5", "--cut", "y=3:4", "-o", str(tmp_path / "y.glb")
+        )
+        assert "2 meshes" in ys.stdout
+        want_y = s.isosurface(20.5, cut={"y": 4.0})
+        got_y = trimesh.load(tmp_path / "y_001.glb", force="mesh", process=False)
+        assert len(got_y.faces) == want_y.num_faces > 0
+    for bad_cut, words in (
+        ("t=4:9", "reaches outside the store's t range 0..5"),
+        ("t=3:1", "--cut 't=3:1': needs STOP >= START"),
+        ("t=1:x", "is not like t=300 or START:STOP"),
+    ):
+        bad = run(
+            "iso",
+            str(store),
+            "--level",
+            "1",
+            "--cut",
+            bad_cut,
+            "-o",
+            str(tmp_path / "b.ply"),
+            check=False,
+        )
+        assert bad.returncode != 0 and words in bad.stderr, bad.stderr
+        assert "Traceback" not in bad.stderr and "error:" in bad.stderr.splitlines()[-1]
+    assert not list(tmp_path.glob("b*.ply"))
+
+
 def test_convert_spacing_and_origin(npy: Path, tmp_path: Path) -> None:
     import voxcast
 
