@@ -486,6 +486,25 @@ def _slice_series(
     return 0
 
 
+def _cut_sweep(cut: dict[str, Any] | None) -> tuple[str, list[float]] | None:
+    """The axis and positions of ``--cut AXIS=START:STOP[:STEP]``; ``None`` for one cut."""
+    if not cut:
+        return None
+    ((axis, value),) = cut.items()
+    return (axis, value) if isinstance(value, list) else None
+
+
+def _check_sweep(store: Any, axis: str, positions: list[float]) -> None:
+    """A ``--cut AXIS=START:STOP`` range checked whole, before the first frame or mesh."""
+    j = store.axis_index(axis)
+    last = store.shape[j] - 1
+    if positions[0] < 0 or positions[-1] > last:
+        raise ValueError(
+            f"--cut {axis}={positions[0]:g}:{positions[-1]:g} reaches outside the store's "
+            f"{store.dims[j]} range 0..{last}"
+        )
+
+
 def _check_times(times: list[float], steps: int) -> None:
     """A ``--t START:STOP`` range checked whole, before the first frame is made."""
     if times[0] < 0 or times[-1] > steps - 1:
@@ -528,16 +547,6 @@ WORLD_HELP = (
     "positions (--at, --t, --cut) in world units, origin + index × spacing (the store's "
     "coordinates, e.g. degrees of latitude), instead of grid positions"
 )
-
-
-def _cut(text: str) -> dict[str, float]:
-    name, sep, value = text.partition("=")
-    try:
-        if not sep or not name:
-            raise ValueError
-        return {name.strip(): float(value)}
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--cut {text!r} is not like y=300 or t=12.5") from None
 
 
 def _cut_or_series(text: str) -> dict[str, float | list[float]]:
@@ -639,13 +648,7 @@ def _iso_series(a: argparse.Namespace, store: Any, index: Any) -> int:
     import time
 
     ((axis, positions),) = a.cut.items()
-    j = store.axis_index(axis)
-    last = store.shape[j] - 1
-    if positions[0] < 0 or positions[-1] > last:
-        raise ValueError(
-            f"--cut {axis}={positions[0]:g}:{positions[-1]:g} reaches outside the store's "
-            f"{store.dims[j]} range 0..{last}"
-        )
+    _check_sweep(store, axis, positions)
     out = Path(a.output)
     paths = [out.with_name(f"{out.stem}_{i:03d}{out.suffix}") for i in range(len(positions))]
     total = 0.0
@@ -735,7 +738,20 @@ def cmd_render(a: argparse.Namespace) -> int:
     times: list[float] | None = a.t if isinstance(a.t, list) else None
     if times is not None and a.orbit is not None:
         raise ValueError("--t START:STOP animates time with a fixed camera; leave out --orbit")
-    frames = len(times) if times is not None else 1 if a.orbit is None else a.orbit
+    sweep = _cut_sweep(a.cut)
+    if sweep is not None and a.orbit is not None:
+        raise ValueError(
+            "--cut AXIS=START:STOP sweeps the cut with a fixed camera; leave out --orbit"
+        )
+    frames = (
+        len(times)
+        if times is not None
+        else len(sweep[1])
+        if sweep is not None
+        else 1
+        if a.orbit is None
+        else a.orbit
+    )
     if frames < 1:
         raise ValueError(f"--orbit needs at least 1 frame, got {frames}")
     if not (a.fps > 0):
@@ -755,15 +771,22 @@ def cmd_render(a: argparse.Namespace) -> int:
     if getattr(source, "ndim", 0) == 4:
         _world_positions(a, source)
         times = a.t if isinstance(a.t, list) else None
+        sweep = _cut_sweep(a.cut)
     if times is not None and getattr(source, "ndim", 0) == 4:
         _check_times(times, source.shape[0])
+    if sweep is not None:
+        if getattr(source, "ndim", 0) != 4:
+            raise ValueError(f"{a.store}: --cut applies to 4-D stores")
+        _check_sweep(source, *sweep)
     t0 = time.perf_counter()
 
-    def prepare(t: float | None) -> Renderer:
+    def prepare(i: int) -> Renderer:
+        t = times[i] if times is not None else a.t
+        cut = {sweep[0]: sweep[1][i]} if sweep is not None else a.cut
         return Renderer(
             source,
             t=t,
-            cut=a.cut,
+            cut=cut,
             leaf_size=a.leaf,
             memory=a.memory,
             nan=a.nan,
@@ -771,7 +794,7 @@ def cmd_render(a: argparse.Namespace) -> int:
             **geometry,
         )
 
-    r = prepare(times[0] if times is not None else a.t)
+    r = prepare(0)
     prep = time.perf_counter() - t0
     tf = _transfer_function(a.tf) if a.tf else None
     opts: dict[str, Any] = {
@@ -784,10 +807,11 @@ def cmd_render(a: argparse.Namespace) -> int:
     }
     gif: list[Any] = []
     for i in range(frames):
-        az = a.azimuth + (360.0 * i / frames if times is None else 0.0)
-        if times is not None and i > 0:
-            # The next time step: its volume (the store's value range, so colours hold still).
-            r = prepare(times[i])
+        az = a.azimuth + (360.0 * i / frames if times is None and sweep is None else 0.0)
+        if (times is not None or sweep is not None) and i > 0:
+            # The next time step or cut: its volume (the store's value range, so colours hold
+            # still).
+            r = prepare(i)
         cam = r.camera(azimuth=az, elevation=a.elevation, zoom=a.zoom, projection=a.projection)
         img, st = r.render(cam, tf, return_stats=True, **opts)
         if animate:
@@ -797,7 +821,13 @@ def cmd_render(a: argparse.Namespace) -> int:
             path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")
             save_image(img, path)
             name = str(path)
-        when = f"t {times[i]:g} " if times is not None else ""
+        when = (
+            f"t {times[i]:g} "
+            if times is not None
+            else f"{sweep[0]}={sweep[1][i]:g} "
+            if sweep is not None
+            else ""
+        )
         reads = f", {st.brick_reads()}" if st.bricks_loaded else ""
         print(
             f"{name}: {img.shape[1]}x{img.shape[0]} {when}azimuth {az:g} elevation {a.elevation:g} in "
@@ -1043,7 +1073,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="time step of a 4-D store (fractional interpolates), or START:STOP[:STEP] for one "
         "frame per time (STOP included; default step 1) with a fixed camera",
     )
-    g.add_argument("--cut", type=_cut, help="hyperplane cut of a 4-D store, e.g. x=100")
+    g.add_argument(
+        "--cut",
+        type=_cut_or_series,
+        help="hyperplane cut of a 4-D store, e.g. x=100; or AXIS=START:STOP[:STEP] for one "
+        "frame per position (STOP included) with a fixed camera",
+    )
     rd.add_argument("--world", action="store_true", help=WORLD_HELP)
     rd.add_argument(
         "--nan",

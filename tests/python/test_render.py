@@ -687,6 +687,35 @@ def test_cli_render_time_series_animation(
         main([*base, "-o", str(gif), "--t", "2:1"])
 
 
+def test_cli_render_cut_sweep(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--cut AXIS=START:STOP[:STEP]`: one frame per cut position from a fixed camera, each the
+    frame that position's single cut gives."""
+    from PIL import Image
+
+    from voxcast.cli import main
+
+    field = np.stack([np.roll(blobs(24), 3 * t, axis=2) for t in range(4)])
+    store = voxcast.convert(field, tmp_path / "f.zarr", progress=False)
+    TF.save(tmp_path / "tf.json")
+    base = ["render", str(store.path), "--size", "32", "--tf", str(tmp_path / "tf.json")]
+    assert main([*base, "-o", str(tmp_path / "s.png"), "--cut", "x=4:12:4"]) == 0
+    out = capsys.readouterr().out
+    frames = sorted(tmp_path.glob("s_*.png"))
+    assert [f.name for f in frames] == ["s_000.png", "s_001.png", "s_002.png"]
+    assert "x=8 azimuth 30" in out
+    for f, x in zip(frames, (4, 8, 12), strict=True):
+        one = tmp_path / "one.png"
+        assert main([*base, "-o", str(one), "--cut", f"x={x}"]) == 0
+        np.testing.assert_array_equal(np.asarray(Image.open(f)), np.asarray(Image.open(one)))
+    assert not np.array_equal(np.asarray(Image.open(frames[0])), np.asarray(Image.open(frames[2])))
+    capsys.readouterr()
+    assert main([*base, "-o", str(tmp_path / "b.png"), "--cut", "x=20:30"]) == 1
+    assert "reaches outside the store's x range 0..23" in capsys.readouterr().err
+    assert main([*base, "-o", str(tmp_path / "b.png"), "--cut", "t=0:1", "--orbit", "3"]) == 1
+    assert "leave out --orbit" in capsys.readouterr().err
+    assert not list(tmp_path.glob("b*.png"))
+
+
 def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from PIL import Image
 
