@@ -175,6 +175,7 @@ class NativeRenderer:
         origin_xyz: tuple[float, float, float],
         leaf_size: int,
         value_range: tuple[float, float] | None = None,
+        absent: bool = False,
     ) -> Self: ...
     @staticmethod
     def prepared_bytes(shape: tuple[int, int, int], sample_bytes: int) -> int: ...
@@ -190,6 +191,7 @@ class NativeRenderer:
         origin_xyz: tuple[float, float, float],
         fill: float | None = None,
         step: int = 1,
+        absent: bool = False,
     ) -> NativeRenderer: ...
     def render(
         self, camera_json: str, tf_json: str, options_json: str, float_output: bool

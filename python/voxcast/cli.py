@@ -559,6 +559,19 @@ def _cut_or_series(text: str) -> dict[str, float | list[float]]:
     return {name.strip(): _positions(value, "--cut", f"like {name.strip()}=300", text)}
 
 
+def _nan_arg(text: str) -> float | str:
+    """``--nan 0`` (a finite value) or ``--nan transparent``."""
+    if text == "transparent":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"--nan {text!r} is not a finite number or 'transparent'")
+    return v
+
+
 def _shading_arg(text: str) -> dict[str, float]:
     """``--lighting specular=0.4,shininess=30`` → the coefficients (checked by the renderer)."""
     out: dict[str, float] = {}
@@ -1082,10 +1095,11 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--world", action="store_true", help=WORLD_HELP)
     rd.add_argument(
         "--nan",
-        type=float,
-        metavar="VALUE",
+        type=_nan_arg,
+        metavar="VALUE|transparent",
         help="render NaN/infinite (missing) samples as VALUE, e.g. one the transfer function "
-        "leaves transparent (default: they are an error)",
+        "leaves transparent, or as absent with 'transparent' (cells touching one add nothing; "
+        "default: they are an error)",
     )
     rd.add_argument("--size", type=_size, default=(512, 512), help="WxH or N (default 512x512)")
     rd.add_argument(

@@ -512,8 +512,14 @@ class Renderer:
     be written to keeps none. ``paged=True`` forces this path, ``False`` forbids it. Numpy
     sources are in memory already and are always prepared densely.
 
-    ``nan``: the value NaN and infinite (missing) samples are rendered as; without it they
-    are an error. The value range (and so the 16-bit codes of float data) grows to hold it.
+    ``nan``: what NaN and infinite (missing) samples of float data become. Without it they are
+    an error. A number: the value they are rendered as; the value range (and so the 16-bit
+    codes of float data) grows to hold it, and trilinear samples next to them blend toward it.
+    ``"transparent"``: they are absent — a sample whose cell has a missing corner adds nothing
+    to its ray (the cells marching cubes leaves without triangles), so a masked region (land in
+    an ocean field, voxels outside a scan) shows no fringe of blended values; shading next to
+    them takes one-sided differences. Finite values then take 65,535 16-bit codes (one is the
+    mark), and the value range is the finite values'.
 
     ``resolution="half"`` renders every other sample along each of the volume's axes (samples
     1, 3, 5, …, the ones ``Store.slice(resolution="half")`` returns; the fixed axis of a 4-D
@@ -539,7 +545,7 @@ class Renderer:
         value_range: tuple[float, float] | None = None,
         memory: int | str = "1G",
         paged: bool | None = None,
-        nan: float | None = None,
+        nan: float | str | None = None,
         resolution: str = "full",
     ) -> None:
         from ._units import parse_bytes
@@ -548,11 +554,8 @@ class Renderer:
         budget = parse_bytes(memory, "memory")
         check_resolution(resolution)
         self.resolution = resolution
-        if nan is not None and (isinstance(nan, bool) or not np.isfinite(nan)):
-            raise ValueError(
-                f"nan= must be a finite number (the value missing samples take), got {nan!r}"
-            )
-        fill = None if nan is None else float(nan)
+        absent = _check_nan(nan)
+        fill = None if nan is None or absent else float(nan)  # type: ignore[arg-type]
         self.last_stats: RenderStats | None = None
         if isinstance(source, Store):
             plan = _store_plan(
@@ -591,6 +594,7 @@ class Renderer:
                     org[::-1],
                     fill,
                     2 if resolution == "half" else 1,
+                    absent,
                 )
                 self.value_range: tuple[float, float] = _value_range_of(self._native, vr)
                 return
@@ -602,6 +606,7 @@ class Renderer:
         if fill is not None and volume.dtype.kind == "f":
             volume = np.where(np.isfinite(volume), volume, volume.dtype.type(fill))
             vr = _with_fill(vr, fill)
+        absent = absent and volume.dtype.kind == "f"
         # Bricks that store their shared faces: 1.1x the samples or more (see `nbytes`).
         prepared = (
             _native.NativeRenderer.prepared_bytes(
@@ -622,8 +627,10 @@ class Renderer:
         self.origin = org
         self.dtype = volume.dtype
         self._native = _native.NativeRenderer(
-            volume, sp[::-1], org[::-1], int(leaf_size), None if vr is None else vr
+            volume, sp[::-1], org[::-1], int(leaf_size), None if vr is None else vr, absent
         )
+        if vr is None:
+            vr = _finite_range(volume) if absent else None
         if vr is None:
             vr = (float(volume.min()), float(volume.max())) if volume.size else (0.0, 1.0)
         self.value_range = vr
@@ -763,6 +770,34 @@ def _resolve_tf(tf: TransferFunction | str | None, value_range: tuple[float, flo
     if not isinstance(tf, TransferFunction):
         raise TypeError(f"transfer_function must be a TransferFunction, got {type(tf).__name__}")
     return tf.resolve(value_range)
+
+
+def _check_nan(nan: Any) -> bool:
+    """Checks ``nan=`` (a finite number, ``"transparent"`` or None); True for ``"transparent"``."""
+    if nan is None:
+        return False
+    if isinstance(nan, str):
+        if nan != "transparent":
+            raise ValueError(f"nan= must be a finite number or 'transparent', got {nan!r}")
+        return True
+    if (
+        isinstance(nan, bool)
+        or not isinstance(nan, (int, float, np.number))
+        or not np.isfinite(nan)
+    ):
+        raise ValueError(
+            f"nan= must be a finite number (the value missing samples take) or 'transparent', "
+            f"got {nan!r}"
+        )
+    return False
+
+
+def _finite_range(volume: np.ndarray) -> tuple[float, float] | None:
+    """The finite values' (min, max), as the native side quantises them; None if there are none."""
+    finite = volume[np.isfinite(volume)]
+    if not finite.size:
+        return None
+    return (float(finite.min()), float(finite.max()))
 
 
 def _with_fill(vr: Any, fill: float | None) -> Any:
@@ -937,7 +972,7 @@ def render(
     dtype: str = "uint8",
     return_stats: bool = False,
     memory: int | str = "1G",
-    nan: float | None = None,
+    nan: float | str | None = None,
     resolution: str = "full",
 ) -> Any:
     """Ray-casts ``source`` (a 3-D numpy array or a Store) into an ``(h, w, 4)`` RGBA image.
@@ -955,7 +990,9 @@ def render(
     ``memory`` bounds the prepared volume; larger stores render out of core (see
     :class:`Renderer`). NaN and infinite samples are an error unless ``nan=`` gives the value
     they are rendered as (pick one the transfer function leaves transparent, e.g. below the
-    data: trilinear samples next to them blend toward it). ``spacing`` and ``origin`` (numpy axis order) override a Store's and
+    data: trilinear samples next to them blend toward it), or is ``"transparent"``: cells with
+    a missing corner add nothing (see :class:`Renderer`). ``spacing`` and ``origin`` (numpy
+    axis order) override a Store's and
     place a numpy array (defaults 1 and 0). ``resolution="half"`` renders every other sample
     per axis (see :class:`Renderer`).
 

@@ -1072,3 +1072,94 @@ def test_missing_samples_render_as_the_value_nan_gives(tmp_path: Path) -> None:
         assert not np.isfinite(holed[tuple(index)]), (res, index)
     with pytest.raises(ValueError, match="must be a finite number"):
         Renderer(store, nan=float("nan"))
+
+
+def test_missing_samples_are_absent_with_nan_transparent(tmp_path: Path) -> None:
+    """nan="transparent": a sample whose cell has a missing corner adds nothing. Orthographic
+    rays along +y through a constant slab with missing planes y = 10..14 lose the samples in
+    cells 9..14 (analytic opacity, every kernel, both modes); masked regions show no fringe of
+    blended values (a fill value does); out of core equals in memory, shaded too."""
+    n = 33
+    vol = np.full((n, n, n), 100.0, np.float32)
+    vol[:, 10:15, :] = np.nan
+    a0 = 0.05
+    tf = TransferFunction([(0.0, a0)], [(0.0, (1.0, 0.5, 0.25))])
+    sigma = -math.log(1 - a0)
+    cam = Camera.look_at(
+        (16, -40, 16), (16, 16, 16), (0, 0, 1), projection="orthographic", ortho_height=8
+    )
+    for kernel in kernels():
+        for accel in (False, True):
+            # Rate 1: 33 samples, those at y = 9..14 absent; rate 4: 129, those in [9, 15).
+            for rate, visible in ((1.0, 27), (4.0, 105)):
+                img = voxcast.render(
+                    vol,
+                    camera=cam,
+                    transfer_function=tf,
+                    size=(8, 8),
+                    accel=accel,
+                    sampling_rate=rate,
+                    dtype="float32",
+                    nan="transparent",
+                    kernel=kernel,
+                )
+                want = 1 - math.exp(-sigma * visible / rate)
+                np.testing.assert_allclose(img[..., 3], want, atol=1e-5, err_msg=kernel)
+                np.testing.assert_allclose(
+                    img[..., :3], np.broadcast_to([1.0, 0.5, 0.25], (8, 8, 3)), atol=1e-5
+                )
+
+    # A field of 100 with a NaN ball; the transfer function shows only values 20..80, which
+    # no sample of the field takes: filled with 0 the ball's rim blends through them and
+    # shows, absent it does not.
+    z, y, x = np.mgrid[:40, :40, :40]
+    field = np.full((40, 40, 40), 100.0, np.float32)
+    field[(x - 20) ** 2 + (y - 20) ** 2 + (z - 20) ** 2 < 100] = np.nan
+    band = TransferFunction([(0.0, 0.0), (19.0, 0.0), (20.0, 0.5), (80.0, 0.5), (81.0, 0.0)])
+    view = Camera.orbit(field.shape, azimuth=30, elevation=20)
+    fringe = voxcast.render(field, camera=view, transfer_function=band, size=(48, 48), nan=0.0)
+    clear = voxcast.render(
+        field, camera=view, transfer_function=band, size=(48, 48), nan="transparent"
+    )
+    assert fringe[..., 3].max() > 100 and clear[..., 3].max() == 0
+
+    # Out of core equals in memory (blobs with a hole and a missing slab), shaded and not;
+    # the value range is the finite values'.
+    holed = blobs(48).astype(np.float32) / 10.0
+    holed[10:30, 12:28, 5:40] = np.nan
+    holed[40:43] = np.inf
+    store = voxcast.convert(holed, tmp_path / "h.zarr", progress=False)
+    tf2 = TransferFunction(opacity=[(0.0, 0.0), (5.0, 0.0), (25.5, 0.6)])
+    dense = Renderer(store, nan="transparent")
+    paged = Renderer(store, nan="transparent", paged=True, memory="600K")
+    assert paged.paged and not dense.paged
+    finite = holed[np.isfinite(holed)]
+    assert dense.value_range == pytest.approx((finite.min(), finite.max()))
+    assert Renderer(holed, nan="transparent").value_range == pytest.approx(dense.value_range)
+    for shading in (False, True):
+        for az in (0, 70, 200):
+            c = Camera.orbit(holed.shape, azimuth=az, elevation=25)
+            want = dense.render(c, tf2, size=(40, 40), dtype="float32", shading=shading)
+            got = paged.render(c, tf2, size=(40, 40), dtype="float32", shading=shading)
+            assert want[..., 3].max() > 0.5
+            np.testing.assert_array_equal(got, want)
+            ref = dense.render(c, tf2, size=(40, 40), dtype="float32", accel=False, shading=shading)
+            assert np.abs(want - ref).max() < 0.02  # early termination at 0.99
+    with pytest.raises(ValueError, match="finite number or 'transparent'"):
+        Renderer(holed, nan="skip")
+    # The command line: --nan transparent, the same frame; a bad value is one usage error.
+    from PIL import Image
+
+    from voxcast.cli import main
+
+    png = tmp_path / "t.png"
+    assert (
+        main(["render", str(store.path), "--nan", "transparent", "--size", "40", "-o", str(png)])
+        == 0
+    )
+    ref = dense.render(
+        dense.camera(azimuth=30, elevation=20), size=(40, 40), background=(0, 0, 0, 1)
+    )
+    np.testing.assert_array_equal(np.asarray(Image.open(png)), ref)
+    with pytest.raises(SystemExit):
+        main(["render", str(store.path), "--nan", "inf", "-o", str(png)])

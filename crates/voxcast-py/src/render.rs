@@ -13,7 +13,7 @@ use voxcast_render::frame::{Refining, RenderOptions, Renderer};
 use voxcast_render::kernel::{KernelKind, Shading};
 use voxcast_render::paged_volume::PagedVolume;
 use voxcast_render::store_bricks::StoreBricks;
-use voxcast_render::volume::Volume;
+use voxcast_render::volume::{Missing, Volume};
 use voxcast_render::{RenderError, TransferFunction};
 
 fn to_py(e: RenderError) -> PyErr {
@@ -28,6 +28,7 @@ fn volume_typed<'py, T: Element + voxcast_render::volume::Element>(
     py: Python<'py>,
     volume: &Bound<'py, PyAny>,
     value_range: Option<(f64, f64)>,
+    absent: bool,
 ) -> PyResult<Volume> {
     let ro: PyReadonlyArrayDyn<'py, T> = volume.extract()?;
     let shape = ro.shape().to_vec();
@@ -39,7 +40,7 @@ fn volume_typed<'py, T: Element + voxcast_render::volume::Element>(
     let data = ro
         .as_slice()
         .map_err(|_| PyValueError::new_err("volume must be C-contiguous"))?;
-    py.detach(|| Volume::from_slice(data, [nx, ny, nz], value_range))
+    py.detach(|| Volume::from_slice_with(data, [nx, ny, nz], value_range, absent))
         .map_err(to_py)
 }
 
@@ -158,7 +159,9 @@ fn parse_options(json: &str) -> PyResult<RenderOptions> {
 #[pymethods]
 impl NativeRenderer {
     #[new]
-    #[pyo3(signature = (volume, spacing_xyz, origin_xyz, leaf_size, value_range=None))]
+    /// `absent`: NaN and infinite samples of float volumes are absent (cells touching one add
+    /// nothing) instead of an error.
+    #[pyo3(signature = (volume, spacing_xyz, origin_xyz, leaf_size, value_range=None, absent=false))]
     fn new(
         py: Python<'_>,
         volume: &Bound<'_, PyAny>,
@@ -166,20 +169,21 @@ impl NativeRenderer {
         origin_xyz: [f64; 3],
         leaf_size: usize,
         value_range: Option<(f64, f64)>,
+        absent: bool,
     ) -> PyResult<Self> {
         let arr = volume
             .cast::<PyUntypedArray>()
             .map_err(|_| PyTypeError::new_err("volume must be a numpy array"))?;
         let dtype = arr.dtype().to_string();
         let vol = match dtype.as_str() {
-            "uint8" => volume_typed::<u8>(py, volume, value_range)?,
-            "uint16" => volume_typed::<u16>(py, volume, value_range)?,
-            "int16" => volume_typed::<i16>(py, volume, value_range)?,
-            "int8" => volume_typed::<i8>(py, volume, value_range)?,
-            "uint32" => volume_typed::<u32>(py, volume, value_range)?,
-            "int32" => volume_typed::<i32>(py, volume, value_range)?,
-            "float32" => volume_typed::<f32>(py, volume, value_range)?,
-            "float64" => volume_typed::<f64>(py, volume, value_range)?,
+            "uint8" => volume_typed::<u8>(py, volume, value_range, absent)?,
+            "uint16" => volume_typed::<u16>(py, volume, value_range, absent)?,
+            "int16" => volume_typed::<i16>(py, volume, value_range, absent)?,
+            "int8" => volume_typed::<i8>(py, volume, value_range, absent)?,
+            "uint32" => volume_typed::<u32>(py, volume, value_range, absent)?,
+            "int32" => volume_typed::<i32>(py, volume, value_range, absent)?,
+            "float32" => volume_typed::<f32>(py, volume, value_range, absent)?,
+            "float64" => volume_typed::<f64>(py, volume, value_range, absent)?,
             other => {
                 return Err(PyTypeError::new_err(format!(
                     "cannot render a volume of dtype {other}; use uint8, uint16, int16, int8, uint32, int32, float32 or float64"
@@ -207,9 +211,10 @@ impl NativeRenderer {
     /// A renderer over the bricks of an open store, loaded on demand into a pool of
     /// `memory_bytes`; `step` 2 renders it at half resolution (`StoreBricks::with_step`). The
     /// bricks are read as `store` reads (O_DIRECT, I/O backend, queue depth, device profile),
-    /// with their own block cache of `cache_bytes` and the profile's merge gap.
+    /// with their own block cache of `cache_bytes` and the profile's merge gap. Missing samples
+    /// are rendered as `fill`, or absent with `absent`, or else an error.
     #[staticmethod]
-    #[pyo3(signature = (store, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, step=1))]
+    #[pyo3(signature = (store, fixed, value_range, memory_bytes, cache_bytes, leaf_size, spacing_xyz, origin_xyz, fill=None, step=1, absent=false))]
     #[allow(clippy::too_many_arguments)]
     fn from_store(
         py: Python<'_>,
@@ -223,14 +228,26 @@ impl NativeRenderer {
         origin_xyz: [f64; 3],
         fill: Option<f64>,
         step: usize,
+        absent: bool,
     ) -> PyResult<Self> {
+        let missing = match (fill, absent) {
+            (Some(_), true) => {
+                return Err(PyValueError::new_err(
+                    "missing samples are either filled or absent, not both",
+                ))
+            }
+            (Some(f), false) => Missing::Fill(f),
+            (None, true) => Missing::Absent,
+            (None, false) => Missing::Error,
+        };
         let wfv = WorldFromVoxel::new(spacing_xyz, origin_xyz).map_err(to_py)?;
         let path = store.inner.root().to_path_buf();
         let options = store.inner.options().clone();
         let inner = py
             .detach(|| {
-                let src = StoreBricks::open(&path, fixed, value_range, cache_bytes, fill, options)?
-                    .with_step(step)?;
+                let src =
+                    StoreBricks::open(&path, fixed, value_range, cache_bytes, missing, options)?
+                        .with_step(step)?;
                 let pv = PagedVolume::new(Box::new(src), memory_bytes)?;
                 Renderer::new_paged(pv, wfv, leaf_size)
             })

@@ -453,7 +453,7 @@ impl Renderer {
             )));
         }
         let tree = paged.build_tree(leaf_size)?;
-        let volume = Volume::placeholder(paged.dims, paged.kind == SampleKind::U16);
+        let volume = Volume::placeholder(paged.dims, paged.kind == SampleKind::U16, paged.absent);
         Ok(Self {
             volume,
             paged: Some(paged),

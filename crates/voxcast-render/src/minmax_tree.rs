@@ -7,7 +7,7 @@
 //! the transfer function costs one pass over the (small) leaf grid, never over the volume.
 
 use crate::transfer_function::Table;
-use crate::volume::{Samples, Volume, BRICK_CELLS, BRICK_CELLS_SHIFT};
+use crate::volume::{Samples, Volume, ABSENT, BRICK_CELLS, BRICK_CELLS_SHIFT};
 
 #[derive(Debug, Clone)]
 pub struct MinMaxTree {
@@ -57,6 +57,7 @@ fn leaf_range_of<T: Copy + Into<u16>>(
             base,
             extent,
             [volume.row_y(), volume.row_z()],
+            volume.absent,
         )
     } else {
         let mut r = (u16::MAX, 0u16);
@@ -64,7 +65,7 @@ fn leaf_range_of<T: Copy + Into<u16>>(
             for y in lo[1]..=hi[1] {
                 for x in lo[0]..=hi[0] {
                     let s: u16 = v[volume.index(x, y, z)].into();
-                    r = (r.0.min(s), r.1.max(s));
+                    r = widen(r, s, volume.absent);
                 }
             }
         }
@@ -72,22 +73,32 @@ fn leaf_range_of<T: Copy + Into<u16>>(
     }
 }
 
+/// `r` grown to hold sample `s`; with `absent`, [`ABSENT`] samples are left out (a leaf of
+/// absent samples only keeps the empty range `(u16::MAX, 0)`, which classifies as empty).
+#[inline(always)]
+fn widen(r: (u16, u16), s: u16, absent: bool) -> (u16, u16) {
+    // ABSENT is u16::MAX: it never lowers the min, and counts as 0 for the max.
+    let top = if absent && s == ABSENT { 0 } else { s };
+    (r.0.min(s), r.1.max(top))
+}
+
 /// (min, max) of the `extent` box of samples starting at element `base` of a brick whose y and
-/// z strides are `rows` (`sample(i)`: element `i`). The dense grid's leaves and the brick
-/// pool's (`PagedVolume::build_tree`) are both such boxes.
+/// z strides are `rows` (`sample(i)`: element `i`), without [`ABSENT`] samples when `absent`.
+/// The dense grid's leaves and the brick pool's (`PagedVolume::build_tree`) are both such
+/// boxes.
 pub(crate) fn strided_box_range(
     sample: impl Fn(usize) -> u16,
     base: usize,
     extent: [usize; 3],
     rows: [usize; 2],
+    absent: bool,
 ) -> (u16, u16) {
     let mut r = (u16::MAX, 0u16);
     for z in 0..extent[2] {
         for y in 0..extent[1] {
             let row = base + y * rows[0] + z * rows[1];
             for i in row..row + extent[0] {
-                let s = sample(i);
-                r = (r.0.min(s), r.1.max(s));
+                r = widen(r, sample(i), absent);
             }
         }
     }
@@ -263,6 +274,52 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn absent_samples_stay_out_of_leaf_ranges() {
+        // 9³ samples, leaves of 4: x < 4 missing, one more missing sample at (6, 6, 6).
+        let dims = [9, 9, 9];
+        let mut d = Vec::new();
+        for z in 0..9 {
+            for y in 0..9 {
+                for x in 0..9 {
+                    let missing = x < 4 || (x, y, z) == (6, 6, 6);
+                    d.push(if missing {
+                        f32::NAN
+                    } else {
+                        (x + y + z) as f32
+                    });
+                }
+            }
+        }
+        let v = Volume::from_slice_with(&d, dims, None, true).unwrap();
+        let t = MinMaxTree::build(&v, 4);
+        let code = |value: f32| ((value - 4.0) / 20.0 * f32::from(ABSENT - 1)).round() as u16;
+        for lz in 0..2 {
+            for ly in 0..2 {
+                let leaf = |lx: usize| t.ranges[0][lx + 2 * (ly + 2 * lz)];
+                // Leaves x 0..4 hold missing samples only, but their far face x = 4 is there.
+                let (lo, hi) = (4 + 4 * ly + 4 * lz, 4 + 4 * (ly + 1) + 4 * (lz + 1));
+                assert_eq!(leaf(0), (code(lo as f32), code(hi as f32)));
+                let (lo, hi) = (4 + 4 * ly + 4 * lz, 8 + 4 * (ly + 1) + 4 * (lz + 1));
+                assert_eq!(leaf(1), (code(lo as f32), code(hi as f32)));
+            }
+        }
+        // A leaf of missing samples only has the empty range and is empty whatever the table.
+        let mut all = vec![f32::NAN; 9 * 9 * 9];
+        all[0] = 1.0;
+        let v = Volume::from_slice_with(&all, dims, None, true).unwrap();
+        let t = MinMaxTree::build(&v, 4);
+        assert_eq!(t.ranges[0][7], (u16::MAX, 0));
+        let tf = TransferFunction {
+            opacity: vec![(0.0, 0.5)],
+            color: vec![(0.0, [1.0; 3])],
+            unit_distance: 1.0,
+        };
+        let table = Table::build(&tf, v.sample_max(), |s| v.value_of_sample(s), 1.0).unwrap();
+        let occ = t.classify(&table);
+        assert!(occ.levels[0][0] && !occ.levels[0][7]);
     }
 
     #[test]

@@ -80,6 +80,10 @@ pub trait BrickSource: Send + Sync + std::fmt::Debug {
     fn io_backend(&self) -> Option<&'static str> {
         None
     }
+    /// Whether `u16` codes equal to [`crate::volume::ABSENT`] are missing samples (see there).
+    fn absent(&self) -> bool {
+        false
+    }
     /// Several boxes at once (`outs[i]` for `boxes[i]` = (lo, size)); sources that can plan
     /// the reads together override it.
     fn read_boxes(
@@ -286,6 +290,8 @@ pub struct PagedVolume {
     pub kind: SampleKind,
     pub value_offset: f64,
     pub value_scale: f64,
+    /// [`BrickSource::absent`] (16-bit codes only).
+    pub absent: bool,
     pub slots: usize,
     source: Box<dyn BrickSource>,
     pool: Pool,
@@ -336,12 +342,14 @@ impl PagedVolume {
         let pool_bytes = slots * brick_bytes + 8;
         let pool = Pool((0..pool_bytes).map(|_| UnsafeCell::new(0u8)).collect());
         let (value_offset, value_scale) = source.value_map();
+        let absent = source.absent() && kind == SampleKind::U16;
         Ok(Self {
             dims,
             brick_dims,
             kind,
             value_offset,
             value_scale,
+            absent,
             slots,
             source,
             pool,
@@ -461,6 +469,7 @@ impl PagedVolume {
                                 s[0] + BRICK_EDGE * (s[1] + BRICK_EDGE * s[2]),
                                 extent,
                                 [BRICK_EDGE, BRICK_EDGE * BRICK_EDGE],
+                                self.absent,
                             );
                         }
                     }

@@ -9,6 +9,7 @@ use voxcast_grid::AxisSelection;
 use voxcast_store::{DataType, ReadOptions, ReadPolicy, Store};
 
 use crate::paged_volume::{BrickSource, SampleKind};
+use crate::volume::{Missing, ABSENT};
 use crate::RenderError;
 
 #[derive(Debug)]
@@ -26,8 +27,12 @@ pub struct StoreBricks {
     /// Quantisation range (16-bit codes of floats or interpolated steps).
     range: Option<(f64, f64)>,
     i16_offset: bool,
-    /// The value missing (non-finite) samples are rendered as; `None`: they are an error.
+    /// The value missing (non-finite) samples are rendered as; `None`: they are an error, or
+    /// absent with `absent`.
     fill: Option<f64>,
+    /// Missing samples become [`ABSENT`] codes (float data and fractional positions only: the
+    /// other kinds cannot hold a missing sample).
+    absent: bool,
     /// Bytes the store has read for this source (each query's `IoStats::bytes_read`).
     bytes_read: std::sync::atomic::AtomicU64,
 }
@@ -62,14 +67,18 @@ impl StoreBricks {
         fixed: Option<(usize, f64)>,
         value_range: Option<(f64, f64)>,
         cache_bytes: u64,
-        fill: Option<f64>,
+        missing: Missing,
         options: ReadOptions,
     ) -> Result<Self, RenderError> {
-        if fill.is_some_and(|f| !f.is_finite()) {
-            return Err(RenderError::InvalidArgument(format!(
-                "the value for missing samples must be finite, got {fill:?}"
-            )));
-        }
+        let fill = match missing {
+            Missing::Fill(f) if !f.is_finite() => {
+                return Err(RenderError::InvalidArgument(format!(
+                    "the value for missing samples must be finite, got {f}"
+                )));
+            }
+            Missing::Fill(f) => Some(f),
+            _ => None,
+        };
         let max_gap = options
             .profile
             .break_even_gap_bytes(ReadPolicy::default().max_gap);
@@ -135,6 +144,7 @@ impl StoreBricks {
                 (SampleKind::U16, Some(r), false)
             }
         };
+        let absent = missing == Missing::Absent && range.is_some();
         // The quantisation range holds the fill value too.
         let range = match (range, fill) {
             (Some((lo, hi)), Some(f)) => Some((lo.min(f), hi.max(f))),
@@ -150,6 +160,7 @@ impl StoreBricks {
             range,
             i16_offset,
             fill,
+            absent,
             bytes_read: std::sync::atomic::AtomicU64::new(0),
         })
     }
@@ -215,8 +226,8 @@ impl StoreBricks {
                 String::new()
             } else {
                 format!("|step {}", self.step)
-            }
-        );
+            },
+        ) + if self.absent { "|absent" } else { "" };
         let key = crc32c::crc32c(what.as_bytes());
         self.store
             .root()
@@ -306,16 +317,14 @@ impl BrickSource for StoreBricks {
         self.kind
     }
 
+    fn absent(&self) -> bool {
+        self.absent
+    }
+
     fn value_map(&self) -> (f64, f64) {
+        let top = self.top_code();
         match (self.range, self.i16_offset) {
-            (Some((lo, hi)), _) => (
-                lo,
-                if hi > lo {
-                    (hi - lo) / 65535.0
-                } else {
-                    1.0 / 65535.0
-                },
-            ),
+            (Some((lo, hi)), _) => (lo, if hi > lo { (hi - lo) / top } else { 1.0 / top }),
             (None, true) => (-32768.0, 1.0),
             (None, false) => (0.0, 1.0),
         }
@@ -370,6 +379,16 @@ impl BrickSource for StoreBricks {
 }
 
 impl StoreBricks {
+    /// The code of the range's top value: 65,535, or one less where [`ABSENT`] marks missing
+    /// samples (as [`crate::volume::Volume::from_slice_with`] quantises).
+    fn top_code(&self) -> f64 {
+        if self.absent {
+            f64::from(ABSENT - 1)
+        } else {
+            65535.0
+        }
+    }
+
     /// The store selection of a box, its number of planes along the fixed axis (2 for a
     /// fractional position) and the interpolation weight of the second.
     fn selection(&self, lo: [usize; 3], size: [usize; 3]) -> (Vec<AxisSelection>, usize, f64) {
@@ -479,6 +498,7 @@ impl StoreBricks {
         let mut vals: Vec<f32> = Vec::with_capacity(bytes.len() / dtype.size());
         dtype.extend_f32(bytes, &mut vals);
         let span = if vhi > vlo { vhi - vlo } else { 1.0 };
+        let top = self.top_code();
         for i in 0..count {
             let v = if planes == 2 {
                 let (e0, e1) = plane_of(i);
@@ -491,6 +511,10 @@ impl StoreBricks {
             let v = match (v.is_finite(), self.fill) {
                 (true, _) => v,
                 (false, Some(f)) => f,
+                (false, None) if self.absent => {
+                    out[2 * i..2 * i + 2].copy_from_slice(&ABSENT.to_le_bytes());
+                    continue;
+                }
                 (false, None) => {
                     return Err(RenderError::InvalidData(format!(
                         "the store holds NaN or infinite values, one at index {:?} (numpy \
@@ -500,7 +524,7 @@ impl StoreBricks {
                     )))
                 }
             };
-            let c = ((v - vlo) * (65535.0 / span)).round().clamp(0.0, 65535.0) as u16;
+            let c = ((v - vlo) * (top / span)).round().clamp(0.0, top) as u16;
             out[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
         }
         Ok(())
@@ -576,7 +600,8 @@ mod tests {
     fn half_resolution_bricks_are_the_odd_samples_read_from_one_component() {
         let dir = tempfile::tempdir().unwrap();
         let path = component_store(dir.path());
-        let open = || StoreBricks::open(&path, None, None, 0, None, ReadOptions::default());
+        let open =
+            || StoreBricks::open(&path, None, None, 0, Missing::Error, ReadOptions::default());
         let half = open().unwrap().with_step(2).unwrap();
         assert_eq!(half.dims(), [192, 128, 20]);
         let (lo, size) = ([37, 5, 2], [33, 33, 18]);
@@ -607,7 +632,7 @@ mod tests {
             size in (1usize..34, 1usize..34, 1usize..5),
         ) {
             let path = HALF_STORE.with(|p| p.clone());
-            let half = StoreBricks::open(&path, None, None, 1 << 20, None, ReadOptions::default())
+            let half = StoreBricks::open(&path, None, None, 1 << 20, Missing::Error, ReadOptions::default())
                 .unwrap()
                 .with_step(2)
                 .unwrap();
@@ -638,7 +663,8 @@ mod tests {
             &LayoutParams::Zorder { cell_bytes: 4096 },
             &[7u8; 3 * 64 * 64],
         );
-        let src = StoreBricks::open(&path, None, None, 0, None, ReadOptions::default()).unwrap();
+        let src = StoreBricks::open(&path, None, None, 0, Missing::Error, ReadOptions::default())
+            .unwrap();
         let err = src.with_step(2).unwrap_err().to_string();
         assert!(
             err.contains("half resolution") && err.contains("[32, 32, 1]"),
@@ -655,7 +681,7 @@ mod tests {
                 profile,
                 ..ReadOptions::default()
             };
-            let src = StoreBricks::open(&path, None, None, 0, None, options).unwrap();
+            let src = StoreBricks::open(&path, None, None, 0, Missing::Error, options).unwrap();
             let mut out = vec![0u8; 33 * 33 * 33];
             src.read_box([100, 60, 3], [33, 33, 33], &mut out).unwrap();
             assert_eq!(src.bytes_read(), src.store.last_io().bytes_read);

@@ -30,6 +30,23 @@ pub const BRICK_CELLS_SHIFT: u32 = BRICK_CELLS.trailing_zeros();
 /// brick, see [`Volume::brick_edge`]).
 pub const BRICK_SAMPLES_EDGE: usize = BRICK_CELLS + 1;
 
+/// The 16-bit code of a missing (NaN or infinite) sample in a volume that renders missing
+/// samples as absent ([`Volume::absent`]); finite values then take codes `0..ABSENT`. A
+/// trilinear sample with an absent corner is itself absent: every kernel leaves it out, as
+/// marching cubes leaves out cubes with a missing corner.
+pub const ABSENT: u16 = u16::MAX;
+
+/// What becomes of missing (NaN or infinite) samples of float data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Missing {
+    /// They are an error naming one.
+    Error,
+    /// They are rendered as this (finite) value.
+    Fill(f64),
+    /// They are absent: cells touching one add nothing to a ray ([`ABSENT`]).
+    Absent,
+}
+
 #[derive(Debug, Clone)]
 pub enum Samples {
     U8(Vec<u8>),
@@ -52,12 +69,17 @@ pub struct Volume {
     pub samples: Samples,
     pub value_offset: f64,
     pub value_scale: f64,
+    /// 16-bit codes equal to [`ABSENT`] are missing samples (see there); finite values are
+    /// quantised to `0..ABSENT`. Only float data has missing samples.
+    pub absent: bool,
 }
 
 /// Element types a volume can be built from.
 pub trait Element: Copy + Send + Sync {
     const NAME: &'static str;
     fn to_f64(self) -> f64;
+    /// Whether values of the type can be NaN or infinite.
+    const FLOAT: bool = false;
 }
 macro_rules! element {
     ($t:ty, $n:expr) => {
@@ -78,8 +100,22 @@ element!(u32, "uint32");
 element!(i32, "int32");
 element!(u64, "uint64");
 element!(i64, "int64");
-element!(f32, "float32");
-element!(f64, "float64");
+impl Element for f32 {
+    const NAME: &'static str = "float32";
+    const FLOAT: bool = true;
+    #[inline]
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+}
+impl Element for f64 {
+    const NAME: &'static str = "float64";
+    const FLOAT: bool = true;
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
 
 fn check_dims(dims: [usize; 3], len: usize) -> Result<(), RenderError> {
     if dims.iter().any(|&n| n < 2) {
@@ -129,7 +165,23 @@ impl Volume {
         dims: [usize; 3],
         value_range: Option<(f64, f64)>,
     ) -> Result<Self, RenderError> {
+        Self::from_slice_with(data, dims, value_range, false)
+    }
+
+    /// [`Volume::from_slice`]; with `absent`, missing samples of float data become [`ABSENT`]
+    /// codes instead of an error (the value range, when computed, is the finite values'), and
+    /// finite values are quantised to `0..ABSENT`. Data that cannot be NaN ignores `absent`.
+    pub fn from_slice_with<T: Element>(
+        data: &[T],
+        dims: [usize; 3],
+        value_range: Option<(f64, f64)>,
+        absent: bool,
+    ) -> Result<Self, RenderError> {
         check_dims(dims, data.len())?;
+        let absent = absent && T::FLOAT;
+        if absent {
+            return Self::from_floats_absent(data, dims, value_range);
+        }
         if let Some(i) = data.iter().position(|v| !v.to_f64().is_finite()) {
             let (x, y, z) = (
                 i % dims[0],
@@ -151,6 +203,7 @@ impl Volume {
             samples: Samples::U8(Vec::new()),
             value_offset: 0.0,
             value_scale: 1.0,
+            absent: false,
         };
         match T::NAME {
             "uint8" => {
@@ -185,6 +238,59 @@ impl Volume {
                 out.value_scale = span / 65535.0;
             }
         }
+        Ok(out)
+    }
+
+    /// Float data with missing samples as [`ABSENT`] codes (see [`Volume::from_slice_with`]).
+    fn from_floats_absent<T: Element>(
+        data: &[T],
+        dims: [usize; 3],
+        value_range: Option<(f64, f64)>,
+    ) -> Result<Self, RenderError> {
+        let (lo, hi) = match value_range {
+            Some(r) => r,
+            None => {
+                let r = data
+                    .iter()
+                    .map(|x| x.to_f64())
+                    .filter(|x| x.is_finite())
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                        (a.min(x), b.max(x))
+                    });
+                // No finite sample at all: any range; every sample is absent.
+                if r.0 > r.1 {
+                    (0.0, 1.0)
+                } else {
+                    r
+                }
+            }
+        };
+        if !(lo.is_finite() && hi.is_finite() && hi >= lo) {
+            return Err(RenderError::InvalidArgument(format!(
+                "bad value range ({lo}, {hi})"
+            )));
+        }
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        let top = f64::from(ABSENT - 1);
+        let k = top / span;
+        let mut out = Self {
+            dims,
+            brick_dims: brick_dims_of(dims),
+            brick_edge: brick_edge_of(dims),
+            brick_stride: brick_stride_of(dims),
+            samples: Samples::U8(Vec::new()),
+            value_offset: lo,
+            value_scale: span / top,
+            absent: true,
+        };
+        out.samples = Samples::U16(out.brick_major(data, |x| {
+            let v = x.to_f64();
+            if v.is_finite() {
+                ((v - lo) * k).round().clamp(0.0, top) as u16
+            } else {
+                ABSENT
+            }
+        }));
         Ok(out)
     }
 
@@ -237,7 +343,7 @@ impl Volume {
     }
 
     /// A volume that carries only its dims (the kernel context of paged frames).
-    pub fn placeholder(dims: [usize; 3], kind_u16: bool) -> Self {
+    pub fn placeholder(dims: [usize; 3], kind_u16: bool, absent: bool) -> Self {
         let samples = if kind_u16 {
             Samples::U16(Vec::new())
         } else {
@@ -251,6 +357,7 @@ impl Volume {
             samples,
             value_offset: 0.0,
             value_scale: 1.0,
+            absent: absent && kind_u16,
         }
     }
 
@@ -326,7 +433,7 @@ impl Volume {
     }
 
     /// Trilinear sample at a voxel-space point (clamped to the grid); the reference every kernel
-    /// must agree with.
+    /// must agree with. NaN where the cell has an [`ABSENT`] corner ([`Volume::absent`]).
     pub fn sample(&self, p: [f32; 3]) -> f32 {
         let mut i = [0usize; 3];
         let mut f = [0f32; 3];
@@ -338,6 +445,9 @@ impl Volume {
             f[a] = c - fl;
         }
         let g = |dx: usize, dy: usize, dz: usize| self.get(i[0] + dx, i[1] + dy, i[2] + dz);
+        if self.absent && (0..8).any(|c| g(c & 1, c >> 1 & 1, c >> 2 & 1) == f32::from(ABSENT)) {
+            return f32::NAN;
+        }
         let lerp = crate::kernel::scalar::lerp;
         let lx = |dy, dz| lerp(g(0, dy, dz), g(1, dy, dz), f[0]);
         let y0 = lerp(lx(0, 0), lx(1, 0), f[1]);
@@ -349,6 +459,30 @@ impl Volume {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn missing_samples_become_absent_codes() {
+        let mut d = vec![0.0f32, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, f32::NAN];
+        assert!(Volume::from_slice(&d, [2, 2, 2], None).is_err());
+        let v = Volume::from_slice_with(&d, [2, 2, 2], None, true).unwrap();
+        assert!(v.absent);
+        // The range is the finite values' (0..6), over codes 0..ABSENT - 1.
+        assert_eq!(v.get(0, 0, 0), 0.0);
+        assert_eq!(v.get(0, 1, 1), f32::from(ABSENT - 1));
+        assert_eq!(v.get(1, 1, 1), f32::from(ABSENT));
+        assert!((v.value_of_sample(f64::from(ABSENT - 1)) - 6.0).abs() < 1e-9);
+        assert!(v.sample([0.5, 0.5, 0.5]).is_nan());
+        // Data that cannot be NaN ignores `absent`; so does float data without missing samples
+        // apart from its coding.
+        let u = Volume::from_slice_with(&[7u8; 8], [2, 2, 2], None, true).unwrap();
+        assert!(!u.absent && u.get(1, 1, 1) == 7.0);
+        d[7] = 7.0;
+        let f = Volume::from_slice_with(&d, [2, 2, 2], None, true).unwrap();
+        assert!(f.absent && f.sample([0.5, 0.5, 0.5]).is_finite());
+        // Only missing samples: every sample absent, no error.
+        let n = Volume::from_slice_with(&[f64::NAN; 8], [2, 2, 2], None, true).unwrap();
+        assert!(n.sample([0.2, 0.7, 0.1]).is_nan());
+    }
 
     #[test]
     fn conversions() {

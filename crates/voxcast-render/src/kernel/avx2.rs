@@ -304,6 +304,17 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
         // slot is at most BRICK along each axis, inside the padded pool, and lanes of missing
         // bricks read sample index 0.
         let words = load_rows::<ES>(c.data, base, c.row_y, c.row_z);
+        // Volumes that mark missing samples: a lane with an ABSENT corner (either 16-bit half
+        // of any row word) samples NaN, as in the scalar kernel.
+        let absent_v = if ES == 2 && c.absent {
+            let ones = _mm256_set1_epi32(-1);
+            let hit = words.iter().fold(c.zero_i, |h, &w| {
+                _mm256_or_si256(h, _mm256_cmpeq_epi16(w, ones))
+            });
+            Some(_mm256_xor_si256(_mm256_cmpeq_epi32(hit, c.zero_i), ones))
+        } else {
+            None
+        };
         let mut x = [c.zero; 4];
         for (xr, w) in x.iter_mut().zip(words) {
             let s0 = _mm256_cvtepi32_ps(_mm256_and_si256(w, c.low_mask));
@@ -317,6 +328,9 @@ unsafe fn trilinear<const ES: i32, const PAGED: bool>(
         let y0 = _mm256_fmadd_ps(frac[1], _mm256_sub_ps(x[1], x[0]), x[0]);
         let y1 = _mm256_fmadd_ps(frac[1], _mm256_sub_ps(x[3], x[2]), x[2]);
         let mut s = _mm256_fmadd_ps(frac[2], _mm256_sub_ps(y1, y0), y0);
+        if let Some(a) = absent_v {
+            s = _mm256_or_ps(s, _mm256_castsi256_ps(a));
+        }
         if PAGED {
             let missing = mask & _mm256_movemask_ps(_mm256_castsi256_ps(missing_v)) as u32;
             if missing != 0 {
@@ -405,6 +419,7 @@ unsafe fn shade<const ES: i32, const PAGED: bool>(
     bricks: &mut BrickCache,
     sh: &ShadeConsts,
     p: [__m256; 3],
+    at: __m256,
     l: [__m256; 3],
     e: __m256i,
     rgba: [__m256; 4],
@@ -424,7 +439,18 @@ unsafe fn shade<const ES: i32, const PAGED: bool>(
             let (cl, fl) = cell_frac(c, lo);
             let vh = trilinear::<ES, PAGED>(c, bricks, ch, fh, visible);
             let vl = trilinear::<ES, PAGED>(c, bricks, cl, fl, visible);
-            g[a] = _mm256_div_ps(_mm256_sub_ps(vh, vl), sh.two_spacing[a]);
+            g[a] = if ES == 2 && c.absent {
+                // An absent neighbour (NaN): one-sided with the sample itself; both: 0 (the
+                // scalar kernel's `gradient_component`).
+                let nh = _mm256_cmp_ps::<_CMP_UNORD_Q>(vh, vh);
+                let nl = _mm256_cmp_ps::<_CMP_UNORD_Q>(vl, vl);
+                let vh = _mm256_blendv_ps(vh, at, nh);
+                let vl = _mm256_blendv_ps(vl, at, nl);
+                let den = _mm256_blendv_ps(sh.two_spacing[a], sh.spacing[a], _mm256_xor_ps(nh, nl));
+                _mm256_div_ps(_mm256_sub_ps(vh, vl), den)
+            } else {
+                _mm256_div_ps(_mm256_sub_ps(vh, vl), sh.two_spacing[a])
+            };
         }
         let norm = _mm256_sqrt_ps(_mm256_add_ps(
             _mm256_add_ps(_mm256_mul_ps(g[0], g[0]), _mm256_mul_ps(g[1], g[1])),
@@ -470,8 +496,9 @@ struct ShadeConsts {
     shininess: __m256,
     /// ambient + diffuse (where the gradient vanishes).
     flat: __m256,
-    /// 2 · spacing per axis: the central differences' denominators.
+    /// 2 · spacing per axis: the central differences' denominators (one-sided ones: spacing).
     two_spacing: [__m256; 3],
+    spacing: [__m256; 3],
     tiny: __m256,
     /// `x^0 = 1` for every x (powf's rule), which `exp2(0 · log2 0)` would get wrong.
     shininess_zero: bool,
@@ -521,6 +548,8 @@ struct Consts<'a> {
     paged: Option<&'a PagedVolume>,
     brick_samples: __m256i,
     shade: Option<ShadeConsts>,
+    /// 16-bit codes equal to ABSENT are missing samples (`Volume::absent`).
+    absent: bool,
 }
 
 /// 8 lanes, one ray each; lane masks are kept as bits and as all-ones lanes.
@@ -707,8 +736,16 @@ impl Group {
             n.samples += u64::from(take.count_ones());
             // SAFETY: `check` accepted the volume (see `trilinear`).
             let s = unsafe { trilinear::<ES, PAGED>(c, &mut self.bricks, cell, frac, take) };
-            // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
-            // range.
+            // Absent samples (NaN) add nothing; they still count as taken.
+            let show_v = if ES == 2 && c.absent {
+                _mm256_and_si256(
+                    take_v,
+                    _mm256_castps_si256(_mm256_cmp_ps::<_CMP_ORD_Q>(s, s)),
+                )
+            } else {
+                take_v
+            };
+            // Table entry; the unsigned min also maps a NaN's 0x8000_0000 into range.
             let e = _mm256_min_epu32(
                 _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(s, c.index_scale), c.half)),
                 c.last_entry,
@@ -717,14 +754,14 @@ impl Group {
             // table rows and the compositing.
             let may_show = _mm256_and_si256(
                 _mm256_cmpeq_epi32(_mm256_max_epu32(e, c.first_visible), e),
-                take_v,
+                show_v,
             );
             if _mm256_movemask_ps(_mm256_castsi256_ps(may_show)) != 0 {
                 // SAFETY: every lane's e ≤ TABLE_LEN - 1 and the table has TABLE_LEN entries.
                 let mut rgba = unsafe { lookup(c.rgba, e) };
                 let visible_v = _mm256_and_ps(
                     _mm256_cmp_ps::<_CMP_GT_OQ>(rgba[3], c.zero),
-                    _mm256_castsi256_ps(take_v),
+                    _mm256_castsi256_ps(show_v),
                 );
                 let visible = _mm256_movemask_ps(visible_v) as u32;
                 if SHADE && visible != 0 {
@@ -732,7 +769,7 @@ impl Group {
                         // SAFETY: as for the sample above; `e` is in range for the colour table too.
                         let l = self.l.map(|v| unsafe { _mm256_loadu_ps(v.as_ptr()) });
                         rgba = unsafe {
-                            shade::<ES, PAGED>(c, &mut self.bricks, sh, p, l, e, rgba, visible_v)
+                            shade::<ES, PAGED>(c, &mut self.bricks, sh, p, s, l, e, rgba, visible_v)
                         };
                     }
                 }
@@ -882,6 +919,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         rgba: table.rgba.as_ptr().cast(),
         paged: ctx.paged.filter(|_| PAGED),
         brick_samples: _mm256_set1_epi32(BRICK_SAMPLES as i32),
+        absent: ES == 2 && ctx.volume.absent,
         shade: ctx.shading.filter(|_| SHADE).map(|sh| {
             let sp = ctx.world_from_voxel.spacing;
             ShadeConsts {
@@ -891,6 +929,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
                 shininess: _mm256_set1_ps(sh.shininess),
                 flat: _mm256_set1_ps(sh.ambient + sh.diffuse),
                 two_spacing: sp.map(|s| _mm256_set1_ps(2.0 * s as f32)),
+                spacing: sp.map(|s| _mm256_set1_ps(s as f32)),
                 tiny: _mm256_set1_ps(1e-12),
                 shininess_zero: sh.shininess == 0.0,
                 color: table.color.as_ptr().cast(),

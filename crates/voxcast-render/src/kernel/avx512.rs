@@ -61,12 +61,18 @@ pub fn available() -> bool {
 
 /// Renders one tile with AVX-512, or with the scalar kernel when the CPU lacks AVX-512, when a
 /// dense volume has 2^32 - 4 samples or more (32-bit sample indices), or when the shading
-/// coefficients are not finite or the shininess is negative (see `lanes::check`).
+/// coefficients are not finite or the shininess is negative (see `lanes::check`); volumes with
+/// absent samples ([`crate::volume::ABSENT`]) go to the AVX2 kernel.
 pub fn render_tile_avx512(
     ctx: &KernelCtx<'_>,
     work: &TileWork,
     out: &mut [[f32; 4]],
 ) -> TileCounters {
+    // Volumes that mark absent samples take the AVX2 kernel (every AVX-512 CPU runs it): this
+    // one has no absent-corner test.
+    if ctx.volume.absent {
+        return super::avx2::render_tile_avx2(ctx, work, out);
+    }
     if !available() || check(ctx, true).is_err() {
         return scalar::render_tile(ctx, work, out);
     }

@@ -551,6 +551,26 @@ pub(super) mod test_support {
         }
     }
 
+    /// [`volume`]'s blobs as float data with missing samples (a ball and a slab of NaN), the
+    /// missing ones marked [`crate::volume::ABSENT`].
+    pub fn volume_with_holes(dims: [usize; 3], seed: u64) -> Volume {
+        let v = volume(dims, true, seed);
+        let mut d = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let c = [x, y, z].map(|i| i as f64);
+                    let ball = (c[0] - 12.0).powi(2) + (c[1] - 14.0).powi(2) + (c[2] - 9.0).powi(2);
+                    let hole = ball < 30.0 || (17..19).contains(&z) || x == dims[0] - 1;
+                    d.push(if hole { f32::NAN } else { v.get(x, y, z) });
+                }
+            }
+        }
+        let vol = Volume::from_slice_with(&d, dims, Some((0.0, 65535.0)), true).unwrap();
+        assert!(vol.absent);
+        vol
+    }
+
     pub fn transfer_function(sample_max: f64, dense: bool) -> TransferFunction {
         let m = sample_max;
         TransferFunction {
@@ -721,15 +741,21 @@ pub(super) mod test_support {
         let mut seed = 0x5EED_u64;
         let mut worst: f32 = 0.0;
         let (mut samples, mut skipped, mut terminated, mut cases) = (0u64, 0u64, 0u64, 0usize);
-        for (vi, (dims, u16_codes)) in [
-            ([37, 29, 35], false),
-            ([31, 40, 26], true),
-            ([24, 24, 24], false),
+        for (vi, (dims, u16_codes, holes)) in [
+            ([37, 29, 35], false, false),
+            ([31, 40, 26], true, false),
+            ([24, 24, 24], false, false),
+            // Missing samples rendered as absent (16-bit codes only).
+            ([33, 27, 30], true, true),
         ]
         .into_iter()
         .enumerate()
         {
-            let vol = volume(dims, u16_codes, 11 + vi as u64);
+            let vol = if holes {
+                volume_with_holes(dims, 11 + vi as u64)
+            } else {
+                volume(dims, u16_codes, 11 + vi as u64)
+            };
             for view in 0..10 {
                 let ortho = view % 3 == 0;
                 let az = 360.0 * lcg(&mut seed);
@@ -947,7 +973,7 @@ pub(super) mod test_support {
                 value_map: (0.0, 1.0),
             };
             let pv = PagedVolume::new(Box::new(src), 64 << 20).unwrap();
-            let vol = Volume::placeholder(dims, kind == SampleKind::U16);
+            let vol = Volume::placeholder(dims, kind == SampleKind::U16, false);
             let table = Table::build(&transfer_function(255.0, false), 255.0, |s| s, 1.0).unwrap();
             let cam = orbit(dims, [1.0; 3], 30.0, 20.0, 1.0, false);
             let ctx = KernelCtx {

@@ -4,10 +4,18 @@
 use super::{KernelCtx, PixelRay, TileCounters};
 use crate::paged_volume::{PagedVolume, SampleKind, BRICK, BRICK_EDGE, BRICK_SAMPLES};
 use crate::segment_lists::{leaf_hash, LeafHash, TileWork};
-use crate::volume::{Samples, Volume};
+use crate::volume::{Samples, Volume, ABSENT};
+
+/// NaN: the absent sample of a cell with an [`ABSENT`] corner (volumes that mark them).
+#[inline(always)]
+fn absent_corner(g: impl Fn(usize) -> u16, sy: usize, sz: usize) -> bool {
+    [0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1]
+        .iter()
+        .any(|&o| g(o) == ABSENT)
+}
 
 #[inline(always)]
-fn trilinear<T: Copy + Into<f32>>(volume: &Volume, v: &[T], p: [f32; 3]) -> f32 {
+fn trilinear<T: Copy + Into<f32> + Into<u16>>(volume: &Volume, v: &[T], p: [f32; 3]) -> f32 {
     let dims = volume.dims;
     let mut i = [0usize; 3];
     let mut f = [0f32; 3];
@@ -18,6 +26,9 @@ fn trilinear<T: Copy + Into<f32>>(volume: &Volume, v: &[T], p: [f32; 3]) -> f32 
         f[a] = c - fl as f32;
     }
     let b = volume.cell_base(i);
+    if volume.absent && absent_corner(|o| v[b + o].into(), volume.row_y(), volume.row_z()) {
+        return f32::NAN;
+    }
     blend(|o| v[b + o].into(), f, volume.row_y(), volume.row_z())
 }
 
@@ -84,11 +95,25 @@ fn k_after_leaf(ctx: &KernelCtx<'_>, ray: &PixelRay, c: [u32; 3], k: u32) -> u32
     }
 }
 
+/// The gradient's component along an axis from the samples one voxel above (`hi`) and below
+/// (`lo`) and the sample itself (`at`): a central difference, one-sided where one neighbour is
+/// absent (NaN), 0 where both are. Every kernel computes it so (the SIMD ones lane by lane).
+#[inline(always)]
+fn gradient_component(hi: f32, lo: f32, at: f32, spacing: f32) -> f32 {
+    match (hi.is_nan(), lo.is_nan()) {
+        (false, false) => (hi - lo) / (2.0 * spacing),
+        (true, false) => (at - lo) / spacing,
+        (false, true) => (hi - at) / spacing,
+        (true, true) => 0.0,
+    }
+}
+
 #[inline(always)]
 fn shade(
     ctx: &KernelCtx<'_>,
     v: &dyn Fn([f32; 3]) -> f32,
     p: [f32; 3],
+    at: f32,
     ray: &PixelRay,
     color: [f32; 3],
 ) -> [f32; 3] {
@@ -100,7 +125,7 @@ fn shade(
         let mut p0 = p;
         p1[a] += 1.0;
         p0[a] -= 1.0;
-        g[a] = (v(p1) - v(p0)) / (2.0 * sp[a] as f32);
+        g[a] = gradient_component(v(p1), v(p0), at, sp[a] as f32);
     }
     let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
     if n.is_nan() || n <= 1e-12 {
@@ -172,12 +197,17 @@ fn render_with<S: Fn([f32; 3]) -> f32>(
                     }
                     n.samples += 1;
                     let s = sample_at(p);
+                    if s.is_nan() {
+                        // Absent: a cell with a missing corner adds nothing.
+                        k += 1;
+                        continue;
+                    }
                     let e = table.entry(s);
                     let mut rgba = table.rgba[e];
                     if rgba[3] > 0.0 {
                         if ctx.shading.is_some() {
                             let [r, g, b, _] = table.color[e];
-                            let c = shade(ctx, sample_at, p, &ray, [r, g, b]);
+                            let c = shade(ctx, sample_at, p, s, &ray, [r, g, b]);
                             rgba = [c[0] * rgba[3], c[1] * rgba[3], c[2] * rgba[3], rgba[3]];
                         }
                         let w = 1.0 - acc[3];
@@ -268,6 +298,15 @@ fn paged_trilinear(pv: &PagedVolume, dims: [usize; 3], p: [f32; 3]) -> f32 {
     let l = [c[0] % BRICK, c[1] % BRICK, c[2] % BRICK];
     let base = slot as usize * BRICK_SAMPLES + l[0] + BRICK_EDGE * (l[1] + BRICK_EDGE * l[2]);
     let ptr = pv.pool_ptr();
+    if pv.absent {
+        let code = |o: usize| -> u16 {
+            // SAFETY: as for `g` below (16-bit codes: `absent` is only set for them).
+            unsafe { std::ptr::read_unaligned(ptr.add(2 * (base + o)) as *const u16) }
+        };
+        if absent_corner(code, BRICK_EDGE, BRICK_EDGE * BRICK_EDGE) {
+            return f32::NAN;
+        }
+    }
     let g = |o: usize| -> f32 {
         // SAFETY: the brick is pinned by this tile (resident, not rewritten while pinned) and
         // base + o stays inside its slot (local indices ≤ BRICK along each axis).
