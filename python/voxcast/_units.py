@@ -1,8 +1,13 @@
-"""Parsing of byte sizes given by users ("512M", "2G", 1 << 30)."""
+"""Parsing of byte sizes given by users ("512M", "2G", 1 << 30), and checks of counts and
+numbers passed to the native side (where a negative count would surface as an OverflowError
+that names nothing)."""
 
 from __future__ import annotations
 
+import math
+import numbers
 import re
+from typing import Any
 
 _UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
 
@@ -30,3 +35,28 @@ def format_bytes(n: float) -> str:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024
     return f"{n:.1f} TiB"
+
+
+def check_count(value: Any, what: str, minimum: int = 0) -> int:
+    """``value`` as an int of at least ``minimum``: TypeError for non-integers (bools and
+    floats included, which would be truncated), ValueError naming ``what`` below the minimum."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{what} must be an integer, got {value!r}")
+    n = int(value)
+    if n < minimum:
+        raise ValueError(f"{what} must be at least {minimum}, got {n}")
+    return n
+
+
+def check_number(value: Any, what: str) -> float:
+    """``value`` as a finite float: TypeError for non-numbers, ValueError naming ``what`` for
+    NaN, infinities and numbers too large for a float."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{what} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
+    if not math.isfinite(v):
+        raise ValueError(f"{what} must be a finite number, got {value!r}")
+    return v

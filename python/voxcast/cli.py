@@ -559,6 +559,17 @@ def _cut_or_series(text: str) -> dict[str, float | list[float]]:
     return {name.strip(): _positions(value, "--cut", f"like {name.strip()}=300", text)}
 
 
+def _count_arg(text: str) -> int:
+    """A non-negative integer option."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
+    return n
+
+
 def _nan_arg(text: str) -> float | str:
     """``--nan 0`` (a finite value) or ``--nan transparent``."""
     if text == "transparent":
@@ -591,9 +602,13 @@ def _shading_arg(text: str) -> dict[str, float]:
 def cmd_iso(a: argparse.Namespace) -> int:
     import time
 
+    import numpy as np
+
     import voxcast
 
-    source, geometry = _store_or_file(a.store, a.dataset)
+    from .iso import check_half_shape
+
+    source, geometry = _store_or_file(a.store, a.dataset, "iso")
     if not isinstance(source, voxcast.Store):
         # A file: the in-memory marching cubes at the file's spacing and origin.
         if a.cut is not None:
@@ -601,6 +616,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
         if a.resolution == "half":
             from .store import HALF, half_grid
 
+            check_half_shape(source.shape, "the volume")
             sp = geometry.get("spacing") or (1.0,) * source.ndim
             org = geometry.get("origin") or (0.0,) * source.ndim
             _, sp, org = half_grid(source.shape, sp, org)
@@ -614,7 +630,9 @@ def cmd_iso(a: argparse.Namespace) -> int:
             f"{a.output}: level {a.level:g}: {mesh.num_faces} triangles, {mesh.num_vertices} "
             f"vertices in {secs:.2f} s (the file in memory{half})"
         )
-        print("  " + _mesh_measures(mesh))
+        finite = source[np.isfinite(source)] if source.dtype.kind == "f" else source
+        vr = (float(finite.min()), float(finite.max())) if finite.size else None
+        print("  " + _mesh_measures(mesh, a.level, vr))
         return 0
     store = source
     if a.cut is not None and store.ndim != 4:
@@ -632,7 +650,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
     secs = time.perf_counter() - t0
     mesh.save(a.output)
     print(_iso_line(a.output, a.level, cut, mesh, secs, store, a.resolution))
-    print("  " + _mesh_measures(mesh))
+    print("  " + _mesh_measures(mesh, a.level, store.value_range))
     return 0
 
 
@@ -685,10 +703,15 @@ def _iso_series(a: argparse.Namespace, store: Any, index: Any) -> int:
     return 0
 
 
-def _mesh_measures(mesh: Any) -> str:
-    """Area, and the enclosed volume where the surface is closed (world units)."""
+def _mesh_measures(mesh: Any, level: float, value_range: Any) -> str:
+    """Area, and the enclosed volume where the surface is closed (world units); for an empty
+    mesh, why (``value_range``: the data's finite (min, max), if known)."""
     if not mesh.num_faces:
-        return "empty: the level is outside the values"
+        if value_range is not None and not (value_range[0] <= level <= value_range[1]):
+            return (
+                f"empty: the level is outside the values ({value_range[0]:g}..{value_range[1]:g})"
+            )
+        return "empty: no cube has samples on both sides of the level"
     text = f"area {mesh.area():.6g}"
     if mesh.is_watertight():
         return text + f", closed, encloses a volume of {mesh.volume():.6g}"
@@ -717,9 +740,12 @@ def _transfer_function(text: str) -> Any:
     return TransferFunction.load(text)
 
 
-def _store_or_file(path: str, dataset: str | None = None) -> tuple[Any, dict[str, Any]]:
+def _store_or_file(
+    path: str, dataset: str | None = None, what: str = "render"
+) -> tuple[Any, dict[str, Any]]:
     """A voxcast store, or any input `voxcast convert` reads (loaded into memory), with the
-    geometry the file records (spacing, origin: the store carries its own)."""
+    geometry the file records (spacing, origin: the store carries its own). ``what`` the
+    command is for (``"render"`` or ``"iso"``), in the error for files that are not 3-D."""
     import voxcast
 
     if not Path(path).exists():
@@ -728,11 +754,15 @@ def _store_or_file(path: str, dataset: str | None = None) -> tuple[Any, dict[str
     if src is None:
         return voxcast.open(path), {}
     with src:
-        if src.ndim != 3:
+        if src.ndim == 4:
+            verb, takes = ("renders", "--t / --cut") if what == "render" else ("meshes", "--cut")
             raise ValueError(
-                f"{src.name}: has shape {src.shape}; a {src.ndim}-D file renders after "
-                "`voxcast convert` (a store takes --t / --cut)"
+                f"{src.name}: has shape {src.shape}; a 4-D file {verb} after `voxcast convert` "
+                f"(a store takes {takes})"
             )
+        if src.ndim != 3:
+            needs = "rendering needs" if what == "render" else "isosurfaces need"
+            raise ValueError(f"{src.name}: has shape {src.shape}; {needs} a 3-D volume")
         geometry = {"spacing": src.spacing, "origin": src.origin}
         return src.read(), geometry
 
@@ -1054,7 +1084,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("ia", "2n", "tbon", "none"),
         help="index to use (default: the store's, if it has one; none = read the whole cut)",
     )
-    iso.add_argument("--fetch-depth", type=int, default=2, help="delayed-fetching tree level")
+    iso.add_argument(
+        "--fetch-depth", type=_count_arg, default=2, help="delayed-fetching tree level (0 on)"
+    )
     iso.add_argument(
         "--resolution",
         default="full",
@@ -1198,7 +1230,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (OSError, ValueError):  # stdout is not a file (captured, replaced)
             pass
         return 141
-    except (OSError, ValueError, TypeError, IndexError, KeyError, ImportError) as exc:
+    except (
+        OSError,
+        ValueError,
+        TypeError,
+        IndexError,
+        KeyError,
+        ImportError,
+        OverflowError,
+    ) as exc:
         print(f"voxcast: error: {exc}", file=sys.stderr)
         return 1
     except Exception as exc:

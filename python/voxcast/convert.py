@@ -301,7 +301,10 @@ def convert(
             src.close()
     store = open_store(dst)
     if index is not None:
-        store.build_index(index, progress=progress, entropy=entropy)
+        # A bricks store's leaves are its bricks (laid out with `leaf` and `max_steps`); other
+        # layouts plan the index's leaves with them now.
+        sizes = {} if layout == "bricks" else {"leaf": leaf, "max_steps": max_steps}
+        store.build_index(index, progress=progress, entropy=entropy, **sizes)  # type: ignore[arg-type]
     return store
 
 

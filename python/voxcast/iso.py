@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from . import _native
+from ._units import check_count, check_number
 from .mesh import Mesh, MeshBatch, concatenate
 
 _NATIVE_DTYPES = ("uint8", "uint16", "int16", "float32", "float64")
@@ -39,8 +40,9 @@ def marching_cubes(
     NaN and infinite samples are **missing data** (a land mask, a region outside the scan):
     cubes with a missing corner get no triangles and edges with a missing end no vertex, so the
     surface ends, open, one cube short of them; normals beside them use one-sided differences.
-    (``float64`` values too large for ``float32``, in which the kernel works, raise ValueError
-    instead of becoming missing.)
+    (The kernel works in ``float32``, about 7 significant digits: ``float64`` data far from
+    zero with a small spread, e.g. 1e7 + a few units, is rounded there, so shift it first;
+    values too large for ``float32`` raise ValueError instead of becoming missing.)
     """
     arr = np.asarray(volume)
     if arr.ndim != 3:
@@ -54,9 +56,8 @@ def marching_cubes(
     org = (0.0, 0.0, 0.0) if origin is None else tuple(float(o) for o in origin)
     if len(sp) != 3 or len(org) != 3:
         raise ValueError("spacing and origin need 3 values each, in (z, y, x) order")
-    if not np.isfinite(level):
-        raise ValueError(f"level must be a finite number, got {level!r}")
-    verts, normals, faces = _native.marching_cubes(arr, float(level), [sp[2], sp[1], sp[0]])
+    level = check_number(level, "level")
+    verts, normals, faces = _native.marching_cubes(arr, level, [sp[2], sp[1], sp[0]])
     if any(org):
         verts = verts + np.asarray([org[2], org[1], org[0]], dtype=np.float32)
     # The native whole-volume mesh has no unused vertices (it drops them where samples are
@@ -129,6 +130,27 @@ def _resolve_index(store: Any, index: Any) -> Any:
     raise TypeError(f"index must be 'auto', None, a kind name or an Index, got {index!r}")
 
 
+def check_half_shape(shape: Sequence[int], what: str) -> None:
+    """ValueError unless a volume of ``shape`` has at least 2 samples per axis at half
+    resolution (samples 1, 3, 5, …)."""
+    counts = tuple(int(n) // 2 for n in shape)
+    if min(counts) < 2:
+        raise ValueError(
+            f"{what} {tuple(int(n) for n in shape)} has {counts} samples at half resolution; "
+            "marching cubes needs at least 2 along each axis"
+        )
+
+
+def _check_batching(
+    batch_planes: Any, fetch_depth: Any, batch_leaves: Any, min_batch_leaves: Any
+) -> None:
+    """The batching options of a query: integers, batches of at least one plane or leaf."""
+    check_count(batch_planes, "batch_planes", 1)
+    check_count(fetch_depth, "fetch_depth", 0)
+    check_count(batch_leaves, "batch_leaves", 1)
+    check_count(min_batch_leaves, "min_batch_leaves", 0)
+
+
 def _plan_query(
     store: Any, level: float, cut: dict[str, float] | None, index: Any, resolution: str = "full"
 ) -> tuple[int | None, float, list[int], Any, bool]:
@@ -137,17 +159,11 @@ def _plan_query(
     ``store.last_query`` says so)."""
     from .store import check_resolution
 
-    if not np.isfinite(level):
-        raise ValueError(f"level must be a finite number, got {level!r}")
+    check_number(level, "level")
     half = check_resolution(resolution)
     j, at, axes = _cut_plan(store, cut)
     if half:
-        counts = [store.shape[a] // 2 for a in axes]
-        if min(counts) < 2:
-            raise ValueError(
-                f"the cut volume {tuple(store.shape[a] for a in axes)} has {tuple(counts)} samples "
-                "at half resolution; marching cubes needs at least 2 along each axis"
-            )
+        check_half_shape([store.shape[a] for a in axes], "the cut volume")
         # Indexes hold full-resolution leaves: a half-resolution query reads the half-resolution
         # samples plane by plane (from a component store, one component).
         if index not in ("auto", None, False):
@@ -325,6 +341,7 @@ def _iter_isosurface(
     min_batch_leaves: int,
     resolution: str = "full",
 ) -> Iterator[MeshBatch]:
+    _check_batching(batch_planes, fetch_depth, batch_leaves, min_batch_leaves)
     j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution)
     if not in_range:
         return
@@ -417,7 +434,7 @@ def _indexed_mesh(
 ) -> Mesh | None:
     """The whole mesh of an index-driven query, or None when the query does not use an index
     (the caller then concatenates the plane batches). Same checks as :func:`iter_isosurface`."""
-    del batch_planes  # only used without an index
+    _check_batching(batch_planes, fetch_depth, batch_leaves, min_batch_leaves)
     j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution)
     if idx is None:
         return None

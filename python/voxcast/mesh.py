@@ -180,7 +180,9 @@ def _stl(m: Mesh) -> bytes:
 
 def _obj(m: Mesh) -> bytes:
     lines = ["# written by voxcast"]
-    lines += [f"v {x:.7g} {y:.7g} {z:.7g}" for x, y, z in m.vertices]
+    # 9 significant digits round-trip float32 (7 lose a few hundredths of a voxel at world
+    # coordinates like 100000).
+    lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in m.vertices]
     lines += [f"vn {x:.6g} {y:.6g} {z:.6g}" for x, y, z in m.normals]
     lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in (m.faces.astype(np.int64) + 1)]
     return ("\n".join(lines) + "\n").encode()
@@ -233,8 +235,11 @@ def _glb(m: Mesh) -> bytes:
         )
         binary = pos + nrm + idx
     else:
+        # No geometry: an empty scene, with a 4-byte buffer all the same, since readers such
+        # as VTK's refuse a binary glTF without a BIN chunk.
         doc["scenes"] = [{"nodes": []}]
-        binary = b""
+        doc["buffers"] = [{"byteLength": 4}]
+        binary = b"\0" * 4
     js = json.dumps(doc, separators=(",", ":")).encode()
     js += b" " * (-len(js) % 4)
     binary += b"\0" * (-len(binary) % 4)

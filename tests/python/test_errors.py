@@ -182,3 +182,101 @@ def test_memory_budget_bounds_source_reads(tmp_path: Path) -> None:
         )
         assert 0 < Recording.biggest <= budget // 2, (layout, Recording.biggest)
         np.testing.assert_array_equal(store[...], arr)
+
+
+def test_isosurface_arguments_are_checked_by_name(tmp_path: Path) -> None:
+    """Counts and levels reach the native side checked: a negative count is a ValueError
+    naming it (not an OverflowError naming nothing), a non-number a TypeError."""
+    rng = np.random.default_rng(0)
+    field = rng.random((3, 8, 8, 8)).astype(np.float32)
+    store = voxcast.convert(
+        field, tmp_path / "b.zarr", layout="bricks", index="2n", leaf=4, progress=False
+    )
+    for name in ("fetch_depth", "batch_leaves", "min_batch_leaves", "batch_planes"):
+        if name != "batch_planes":  # plane batches belong to the streamed queries
+            with pytest.raises(ValueError, match=name):
+                store.isosurface(0.5, cut={"t": 1}, **{name: -1})
+        with pytest.raises(ValueError, match=name):
+            list(store.iter_isosurface(0.5, cut={"t": 1}, **{name: -1}))
+    with pytest.raises(TypeError, match="fetch_depth must be an integer"):
+        store.isosurface(0.5, cut={"t": 1}, fetch_depth="2")
+    for bad in ("0.5", None, [1]):
+        with pytest.raises(TypeError, match="level must be a number"):
+            voxcast.marching_cubes(field[0], bad)  # type: ignore[arg-type]
+        with pytest.raises(TypeError, match="level must be a number"):
+            store.isosurface(bad, cut={"t": 1})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="level must be a finite number"):
+        voxcast.marching_cubes(field[0], 10**400)
+    for kw, err in (
+        ({"leaf": True}, TypeError),
+        ({"leaf": 2.5}, TypeError),
+        ({"leaf": 0}, ValueError),
+        ({"max_steps": -1}, ValueError),
+    ):
+        with pytest.raises(err, match=next(iter(kw))):
+            store.build_index("ia", **kw)  # type: ignore[arg-type]
+
+
+def test_convert_builds_the_index_with_its_leaf_sizes(tmp_path: Path) -> None:
+    """convert(index=..., leaf=, max_steps=) on a layout other than bricks plans the index's
+    leaves with them (they were dropped); a max_steps that is not a power of two caps the IA
+    leaves at the power of two below it."""
+    v = np.random.default_rng(0).random((12, 8, 8, 8)).astype(np.float32)
+    s = voxcast.convert(
+        v, tmp_path / "c.zarr", layout="component", index="ia", leaf=4, max_steps=2, progress=False
+    )
+    leaves = [r["leaf"] for r in s.index("ia").regions]
+    assert all(lf[1:] == [4, 4, 4] and lf[0] <= 2 for lf in leaves), leaves
+    ix = s.build_index("ia", leaf=4, max_steps=3)
+    assert all(r["leaf"][0] in (1, 2) for r in ix.regions), ix.regions
+
+
+def test_mesh_files_keep_float32_coordinates_and_empty_glb_reads_in_vtk(tmp_path: Path) -> None:
+    import trimesh
+    import vtk
+
+    v = np.zeros((2, 2, 2), np.float32)
+    v[0, 0, 0] = 1
+    m = voxcast.marching_cubes(v, 0.96, origin=(0, 0, 100000.0))
+    assert m.vertices[:, 0].max() > 100000.0
+    for ext in ("obj", "ply", "glb", "vtp"):
+        m.save(tmp_path / f"d.{ext}")
+    got = trimesh.load(tmp_path / "d.obj", process=False)
+    np.testing.assert_array_equal(np.asarray(got.vertices, np.float32), m.vertices)
+    # An empty mesh (a level outside the data) as .glb: trimesh and VTK read it, no error.
+    voxcast.Mesh().save(tmp_path / "e.glb")
+    assert len(trimesh.load(tmp_path / "e.glb").geometry) == 0
+    errors: list[str] = []
+    r = vtk.vtkGLTFReader()
+    r.AddObserver("ErrorEvent", lambda *_: errors.append("error"))
+    r.SetFileName(str(tmp_path / "e.glb"))
+    r.Update()
+    assert not errors
+
+
+def test_cli_iso_errors_and_empty_meshes(tmp_path: Path) -> None:
+    """One-line errors (never a traceback) for bad counts and thin or 2-D files; an empty mesh
+    says whether the level is outside the values or just crosses no cube."""
+
+    def run(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "voxcast.cli", *args], capture_output=True, text=True
+        )
+
+    ar = tmp_path / "ar.npy"
+    np.save(ar, np.arange(27, dtype="f4").reshape(3, 3, 3))
+    out = str(tmp_path / "c.ply")
+    p = run("iso", str(ar), "--level", "26", "-o", out)
+    assert p.returncode == 0 and "no cube has samples on both sides of the level" in p.stdout
+    p = run("iso", str(ar), "--level", "99", "-o", out)
+    assert "empty: the level is outside the values (0..26)" in p.stdout
+    p = run("iso", str(ar), "--level", "13", "--resolution", "half", "-o", out)
+    assert p.returncode == 1 and "at half resolution; marching cubes needs at least 2" in p.stderr
+    p = run("iso", str(ar), "--level", "13", "--fetch-depth", "-1", "-o", out)
+    assert p.returncode == 2 and "not a non-negative integer" in p.stderr
+    two = tmp_path / "two.npy"
+    np.save(two, np.zeros((4, 4), "f4"))
+    p = run("iso", str(two), "--level", ".5", "-o", out)
+    assert p.returncode == 1 and "isosurfaces need a 3-D volume" in p.stderr
+    for proc in (p,):
+        assert "Traceback" not in proc.stderr

@@ -75,7 +75,8 @@ impl RegionSpec {
     }
 }
 
-/// Leaf steps of an IA region: `s · ratio` rounded to a power of two in `[1, max_steps]`.
+/// Leaf steps of an IA region: `s · ratio` rounded to a power of two in `[1, max_steps]` (the
+/// largest power of two up to `max_steps` when that is not one).
 pub fn ia_leaf_steps(spatial: u64, ratio: f64, max_steps: u64) -> u64 {
     let want = if ratio.is_finite() && ratio > 0.0 {
         spatial as f64 * ratio
@@ -85,7 +86,8 @@ pub fn ia_leaf_steps(spatial: u64, ratio: f64, max_steps: u64) -> u64 {
         1.0
     };
     let p = want.max(1.0).log2().round().clamp(0.0, 62.0) as u32;
-    (1u64 << p).clamp(1, max_steps.max(1))
+    let cap = 1u64 << max_steps.max(1).ilog2();
+    (1u64 << p).min(cap)
 }
 
 /// Regions and leaf shapes of `kind` for a field of `shape` (t, z, y, x): `ia` uses `regions`
@@ -712,6 +714,9 @@ mod tests {
         assert_eq!(ia_leaf_steps(16, 3.0, 64), 64);
         assert_eq!(ia_leaf_steps(16, 0.01, 64), 1);
         assert_eq!(ia_leaf_steps(16, f64::INFINITY, 32), 32);
+        // A max_steps that is not a power of two caps at the power of two below it.
+        assert_eq!(ia_leaf_steps(16, 1.0, 3), 2);
+        assert_eq!(ia_leaf_steps(16, 4.0, 48), 32);
         let r = plan_regions(
             IndexKind::Ia,
             &[40, 8, 8, 8],

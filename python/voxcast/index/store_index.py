@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .. import _native
-from .._units import parse_bytes
+from .._units import check_count, parse_bytes
 
 if TYPE_CHECKING:
     from ..store import Store
@@ -104,8 +104,8 @@ def plan_regions(
     check_kind(kind)
     shape = tuple(int(s) for s in source.shape)
     shape4 = _shape4(shape)
-    if int(leaf) < 1:
-        raise ValueError(f"leaf must be at least 1, got {leaf!r}")
+    leaf = check_count(leaf, "leaf", 1)
+    max_steps = check_count(max_steps, "max_steps", 1)
     regions: list[tuple[int, int, float]] = []
     if kind == "ia" and shape4[0] >= 2:
         from .entropy import entropy_profile
@@ -159,6 +159,9 @@ def build_index(
     import sys
 
     check_kind(kind)
+    if leaf is not None:
+        leaf = check_count(leaf, "leaf", 1)
+    max_steps = check_count(max_steps, "max_steps", 1)
     regions = None if leaf is not None else _layout_regions(store, kind)
     if regions is None:
         regions = plan_regions(
