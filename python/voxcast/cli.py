@@ -622,7 +622,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
             _, sp, org = half_grid(source.shape, sp, org)
             source, geometry = source[HALF, HALF, HALF], {"spacing": sp, "origin": org}
         t0 = time.perf_counter()
-        mesh = voxcast.marching_cubes(source, a.level, **geometry)
+        mesh = voxcast.marching_cubes(source, a.level, closed=a.closed, **geometry)
         secs = time.perf_counter() - t0
         mesh.save(a.output)
         half = ", half resolution" if a.resolution == "half" else ""
@@ -645,7 +645,12 @@ def cmd_iso(a: argparse.Namespace) -> int:
     cut = "" if a.cut is None else " cut " + ", ".join(f"{k}={v:g}" for k, v in a.cut.items())
     t0 = time.perf_counter()
     mesh = store.isosurface(
-        a.level, cut=a.cut, index=index, fetch_depth=a.fetch_depth, resolution=a.resolution
+        a.level,
+        cut=a.cut,
+        index=index,
+        fetch_depth=a.fetch_depth,
+        resolution=a.resolution,
+        closed=a.closed,
     )
     secs = time.perf_counter() - t0
     mesh.save(a.output)
@@ -665,6 +670,8 @@ def _iso_line(
         if q.get("index")
         else " (half resolution: every other sample read, without an index)"
         if resolution == "half"
+        else " (closed: the whole cut volume read, without an index)"
+        if q.get("closed")
         else " (no index: the whole cut volume read)"
     )
     return (
@@ -691,6 +698,7 @@ def _iso_series(a: argparse.Namespace, store: Any, index: Any) -> int:
             index=index,
             fetch_depth=a.fetch_depth,
             resolution=a.resolution,
+            closed=a.closed,
         )
         secs = time.perf_counter() - t0
         total += secs
@@ -1086,6 +1094,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     iso.add_argument(
         "--fetch-depth", type=_count_arg, default=2, help="delayed-fetching tree level (0 on)"
+    )
+    iso.add_argument(
+        "--closed",
+        action="store_true",
+        help="close the surface where the region above the level meets the volume's boundary "
+        "(a solid for 3-D printing, an enclosed volume; read without an index)",
     )
     iso.add_argument(
         "--resolution",

@@ -29,8 +29,13 @@ def marching_cubes(
     *,
     spacing: Sequence[float] | None = None,
     origin: Sequence[float] | None = None,
+    closed: bool = False,
 ) -> Mesh:
     """The isosurface ``volume == level`` of a 3-D numpy array, as a welded, watertight mesh.
+
+    ``closed=True`` also closes it where the region above the level meets the volume's
+    boundary (a CT cropped through the bone, for 3-D printing or an enclosed volume): see
+    :func:`iter_isosurface`.
 
     ``spacing`` and ``origin`` are given in numpy axis order (z, y, x), like the volume; the
     mesh's coordinates are in (x, y, z) order (see :mod:`voxcast.mesh`). A level outside the data
@@ -57,6 +62,8 @@ def marching_cubes(
     if len(sp) != 3 or len(org) != 3:
         raise ValueError("spacing and origin need 3 values each, in (z, y, x) order")
     level = check_number(level, "level")
+    if closed:
+        return _closed_mesh(arr, level, sp, org)
     verts, normals, faces = _native.marching_cubes(arr, level, [sp[2], sp[1], sp[0]])
     if any(org):
         verts = verts + np.asarray([org[2], org[1], org[0]], dtype=np.float32)
@@ -66,6 +73,70 @@ def marching_cubes(
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+#: How far below the data the virtual border of a closed surface lies, in data spans: its caps
+#: then sit within 1/100 of a voxel outside the boundary faces (see `_closed_batches`).
+_CLOSED_PAD_SPANS = 100.0
+
+
+def _closed_pad(level: float, value_range: tuple[float, float]) -> float:
+    """The value of the virtual border outside the volume for a closed surface: far below both
+    the data and the level, within float32."""
+    lo, hi = value_range
+    span = hi - lo if hi > lo else max(abs(lo), 1.0)
+    return max(min(lo, level) - _CLOSED_PAD_SPANS * span, -_FLOAT32_MAX / 2)
+
+
+def _closed_batches(
+    stream: Any,
+    read_planes: Any,
+    shape: Sequence[int],
+    pad: float,
+    dtype: Any,
+    step: int,
+    offset: np.ndarray,
+) -> Iterator[MeshBatch]:
+    """The batches of the surface of the volume of ``shape`` (its planes ``[a, b)`` from
+    ``read_planes(a, b)``) surrounded by one sample of ``pad`` on every side: where the region
+    above the level reaches the boundary, the surface closes there (the crossing on an edge out
+    to the border lies at ``(level - v) / (pad - v)`` of a voxel, under 1/100). Memory: one
+    padded slab of ``step`` planes. ``offset``: (x, y, z) world position of sample 0 of the
+    padded volume."""
+    n0, n1, n2 = (int(n) for n in shape)
+    planes = n0 + 2
+    layers = planes - 1
+    for l0 in range(0, layers, step):
+        l1 = min(l0 + step, layers)
+        p0, p1 = max(l0 - 1, 0), min(l1 + 2, planes)  # one plane of halo for normals
+        block = np.full((p1 - p0, n1 + 2, n2 + 2), pad, dtype=dtype)
+        r0, r1 = max(p0 - 1, 0), min(p1 - 1, n0)  # padded plane q is real plane q - 1
+        if r1 > r0:
+            block[r0 + 1 - p0 : r1 + 1 - p0, 1:-1, 1:-1] = read_planes(r0, r1)
+        first = stream.num_vertices
+        verts, normals, faces = stream.push(block, p0, l0, l1)
+        if len(faces) or len(verts):
+            yield MeshBatch(
+                vertices=verts + offset, faces=faces, normals=normals, first_vertex=first
+            )
+
+
+def _closed_mesh(arr: np.ndarray, level: float, sp: Sequence[float], org: Sequence[float]) -> Mesh:
+    """:func:`marching_cubes` with ``closed=True``: the padded volume streamed in slabs (no
+    padded copy of the whole array)."""
+    finite = arr[np.isfinite(arr)] if arr.dtype.kind == "f" else arr
+    if not finite.size:
+        return Mesh()
+    vr = (float(finite.min()), float(finite.max()))
+    if not vr[0] <= level <= vr[1]:
+        return Mesh()
+    stream = _native.NativeMeshStream(float(level), [sp[2], sp[1], sp[0]])
+    offset = np.asarray([org[2] - sp[2], org[1] - sp[1], org[0] - sp[0]], dtype=np.float32)
+    dtype = np.float64 if arr.dtype == np.float64 else np.float32
+    batches = _closed_batches(
+        stream, lambda a, b: arr[a:b], arr.shape, _closed_pad(level, vr), dtype, 32, offset
+    )
+    return _drop_unreferenced(concatenate(list(batches)))
 
 
 def _check_float32_range(arr: np.ndarray) -> None:
@@ -152,7 +223,12 @@ def _check_batching(
 
 
 def _plan_query(
-    store: Any, level: float, cut: dict[str, float] | None, index: Any, resolution: str = "full"
+    store: Any,
+    level: float,
+    cut: dict[str, float] | None,
+    index: Any,
+    resolution: str = "full",
+    closed: bool = False,
 ) -> tuple[int | None, float, list[int], Any, bool]:
     """The checks every query starts with: (cut axis or None, position, the cut volume's axes,
     the index or None, whether ``level`` lies in the data range; if not, the query is empty and
@@ -170,6 +246,15 @@ def _plan_query(
             raise ValueError(
                 "indexes are built at full resolution; a resolution='half' query reads the "
                 "half-resolution samples without one (leave index='auto' or pass None)"
+            )
+        index = None
+    if closed:
+        # Index queries triangulate leaves; a closed surface needs the border around the
+        # whole cut volume, which the plane-by-plane read adds.
+        if index not in ("auto", None, False):
+            raise ValueError(
+                "closed surfaces are extracted plane by plane, without an index (leave "
+                "index='auto' or pass None)"
             )
         index = None
     idx = _resolve_index(store, index)
@@ -277,6 +362,7 @@ def iter_isosurface(
     min_batch_leaves: int = 256,
     callback: Any = None,
     resolution: str = "full",
+    closed: bool = False,
 ) -> Iterator[MeshBatch]:
     """Yields the isosurface ``field == level`` of a store (3-D, or a 4-D store's cut such as
     ``{"t": 12.5}``) in batches; ``callback(batch)``, if given, is called with each batch too.
@@ -306,6 +392,14 @@ def iter_isosurface(
     NaN and infinite samples are missing data, as in :func:`marching_cubes`; batches may then
     hold vertices that no face uses (on edges whose cubes all touch missing samples), which
     :func:`isosurface` drops.
+
+    ``closed=True`` closes the surface where the region above the level meets the boundary of
+    the (cut) volume, so it encloses that region (``Mesh.is_watertight()``, ``Mesh.volume()``;
+    a CT cropped through the bone prints as a solid): the volume is surrounded by one virtual
+    sample far below the data, and the caps lie on the boundary faces, less than 1/100 of a
+    voxel outside them. Normals there point out of the volume; within a voxel of the boundary
+    the side's normals lean toward the caps'. It reads plane by plane without an index (a named
+    index is an error). Missing samples still leave the surface open beside them.
     """
     gen = _iter_isosurface(
         store,
@@ -317,6 +411,7 @@ def iter_isosurface(
         batch_leaves=batch_leaves,
         min_batch_leaves=min_batch_leaves,
         resolution=resolution,
+        closed=closed,
     )
     if callback is None:
         return gen
@@ -340,9 +435,10 @@ def _iter_isosurface(
     batch_leaves: int,
     min_batch_leaves: int,
     resolution: str = "full",
+    closed: bool = False,
 ) -> Iterator[MeshBatch]:
     _check_batching(batch_planes, fetch_depth, batch_leaves, min_batch_leaves)
-    j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution)
+    j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution, closed)
     if not in_range:
         return
     if idx is not None:
@@ -360,6 +456,8 @@ def _iter_isosurface(
         return
     half = resolution == "half"
     store._last_query = {"index": None, "resolution": resolution}
+    if closed:
+        store._last_query["closed"] = True
     sp = [store.spacing[a] for a in axes]
     org = [store.origin[a] for a in axes]
     if half:
@@ -368,15 +466,16 @@ def _iter_isosurface(
         _, hsp, horg = half_grid([store.shape[a] for a in axes], sp, org)
         sp, org = list(hsp), list(horg)
     stream = _native.NativeMeshStream(float(level), [sp[2], sp[1], sp[0]])
-    n0 = store.shape[axes[0]] // 2 if half else store.shape[axes[0]]
+    shape = [store.shape[a] // 2 if half else store.shape[a] for a in axes]
+    n0 = shape[0]
     layers = n0 - 1
     step = max(1, int(batch_planes))
     lo = int(np.floor(at))
     w = at - lo
     offset = np.asarray([org[2], org[1], org[0]], dtype=np.float32)
-    for l0 in range(0, layers, step):
-        l1 = min(l0 + step, layers)
-        p0, p1 = max(l0 - 1, 0), min(l1 + 2, n0)  # one plane of halo for normals
+
+    def read_planes(p0: int, p1: int) -> np.ndarray:
+        """Planes ``[p0, p1)`` of the cut volume (at the query's resolution), C-contiguous."""
         key: list[slice | int] = [slice(None)] * store.ndim
         if half:
             # Plane i of the half-resolution volume is store plane HALF.start + HALF.step · i.
@@ -392,7 +491,26 @@ def _iter_isosurface(
         if j is not None and w > 0:
             both = block.astype(np.float32)
             block = (1.0 - w) * np.take(both, 0, axis=j) + w * np.take(both, 1, axis=j)
-        block = np.ascontiguousarray(block)
+        return np.ascontiguousarray(block)
+
+    if closed:
+        vr = store.value_range
+        spacing_xyz = np.asarray([sp[2], sp[1], sp[0]], dtype=np.float32)
+        dtype = np.float64 if store.dtype == np.float64 else np.float32
+        yield from _closed_batches(
+            stream,
+            read_planes,
+            shape,
+            _closed_pad(level, (float(vr[0]), float(vr[1]))),
+            dtype,
+            step,
+            offset - spacing_xyz,
+        )
+        return
+    for l0 in range(0, layers, step):
+        l1 = min(l0 + step, layers)
+        p0, p1 = max(l0 - 1, 0), min(l1 + 2, n0)  # one plane of halo for normals
+        block = read_planes(p0, p1)
         if block.dtype.name not in _NATIVE_DTYPES:
             block = block.astype(np.float32)
         first = stream.num_vertices
@@ -431,11 +549,12 @@ def _indexed_mesh(
     batch_leaves: int = 2048,
     min_batch_leaves: int = 256,
     resolution: str = "full",
+    closed: bool = False,
 ) -> Mesh | None:
     """The whole mesh of an index-driven query, or None when the query does not use an index
     (the caller then concatenates the plane batches). Same checks as :func:`iter_isosurface`."""
     _check_batching(batch_planes, fetch_depth, batch_leaves, min_batch_leaves)
-    j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution)
+    j, at, axes, idx, in_range = _plan_query(store, level, cut, index, resolution, closed)
     if idx is None:
         return None
     if not in_range:

@@ -441,11 +441,13 @@ class Store:
         min_batch_leaves: int = 256,
         callback: Any = None,
         resolution: str = "full",
+        closed: bool = False,
     ) -> Iterator[MeshBatch]:
         """The isosurface ``field == level`` of a 3-D store, or of a 4-D store's cut such as
         ``{"t": 12.5}`` or ``{"y": 300}``, in batches, through the store's index when it has
         one (see :func:`voxcast.iso.iter_isosurface`; ``resolution="half"`` extracts it from
-        every other sample, without an index)."""
+        every other sample, ``closed=True`` closes it at the volume's boundary, both without
+        an index)."""
         from .iso import iter_isosurface
 
         return iter_isosurface(
@@ -459,6 +461,7 @@ class Store:
             min_batch_leaves=min_batch_leaves,
             callback=callback,
             resolution=resolution,
+            closed=closed,
         )
 
     def isosurface(
@@ -471,6 +474,7 @@ class Store:
         batch_leaves: int = 2048,
         min_batch_leaves: int = 256,
         resolution: str = "full",
+        closed: bool = False,
     ) -> Mesh:
         """The whole isosurface as one welded mesh (see :meth:`iter_isosurface`). Through an
         index, welding appends each batch to the one mesh (memory: the mesh, not the mesh plus
@@ -486,12 +490,14 @@ class Store:
             batch_leaves=batch_leaves,
             min_batch_leaves=min_batch_leaves,
             resolution=resolution,
+            closed=closed,
         )
 
     @property
     def last_query(self) -> dict[str, Any] | None:
         """Counters of the last isosurface query: ``index`` (kind or None; without one,
-        ``resolution``: ``"full"`` or ``"half"``), and with an index
+        ``resolution``: ``"full"`` or ``"half"``, and ``closed``: True for a closed surface),
+        and with an index
         ``visited_nodes``, ``active_leaves``, ``batches``, ``bytes_read``, ``requests``,
         ``block_bytes``, ``payload_bytes``, ``cache_hits``, ``traversal_secs``, ``io_secs``,
         ``mesh_secs``, ``total_secs``, ``vertices``, ``faces``, ``seam_vertices`` (vertices

@@ -320,6 +320,12 @@ def test_iso_command(npy: Path, tmp_path: Path) -> None:
     mesh = trimesh.load(out, force="mesh", process=False)
     assert len(mesh.faces) > 0
     assert "open (it meets the volume's boundary" in proc.stdout  # (t+z+y+x) % 251: planes
+    # --closed caps it at the boundary: a closed surface enclosing the region above the level.
+    shut = run(
+        "iso", str(store), "--level", "20.5", "--cut", "t=2.5", "--closed", "-o", str(out)
+    ).stdout
+    assert "closed, encloses a volume of" in shut and "(closed: the whole cut volume" in shut
+    assert trimesh.load(out, force="mesh").is_watertight
     # A closed surface: its area and the volume it encloses, against trimesh's.
     ball = tmp_path / "ball.npy"
     z, y, x = np.mgrid[:24, :24, :24]

@@ -185,3 +185,78 @@ def test_unused_vertices_are_dropped_and_faces_renumbered() -> None:
     np.testing.assert_array_equal(d.faces, [[2, 1, 0], [0, 1, 2]])
     full = voxcast.Mesh(vertices=v[:3], faces=np.array([[0, 1, 2]]), normals=n[:3])
     assert _drop_unreferenced(full) is full
+
+
+def test_closed_surfaces_cap_the_region_above_the_level_at_the_boundary(tmp_path: Path) -> None:
+    """closed=True: a ball of radius 10 whose centre lies 4 voxels inside the x = 0 face is cut
+    by it; closed, the mesh is watertight (edge-manifold, consistently wound, also through
+    trimesh and an STL round trip) and encloses the analytic volume of the ball's part inside
+    the box (area: the sphere minus its cap, plus the disk), the caps within 1/100 of a voxel
+    outside the face. Stores (3-D, a fractional cut of a 4-D one, half resolution) give the
+    same as the array; a named index is refused."""
+    import math
+
+    import trimesh
+
+    n = 32
+    z, y, x = np.mgrid[:n, :n, :n].astype(np.float32)
+    field = (100 - ((z - 16) ** 2 + (y - 16) ** 2 + (x - 4) ** 2)).astype(np.float32)
+    level = 0.5
+    r = math.sqrt(100 - level)
+    cap_h = r - 4.0  # the part of the ball beyond x = 0
+    want_volume = 4 / 3 * math.pi * r**3 - math.pi * cap_h**2 * (3 * r - cap_h) / 3
+    want_area = 4 * math.pi * r**2 - 2 * math.pi * r * cap_h + math.pi * (r**2 - 16.0)
+    opened = voxcast.marching_cubes(field, level)
+    assert not opened.is_watertight()
+    m = voxcast.marching_cubes(field, level, closed=True)
+    assert m.is_watertight()
+    assert m.volume() == pytest.approx(want_volume, rel=0.01)
+    assert m.area() == pytest.approx(want_area, rel=0.01)
+    lo, hi = m.bounds()
+    assert -0.01 < lo[0] < 0 and hi[0] == pytest.approx(4 + r, abs=0.1)
+    tm = trimesh.Trimesh(m.vertices, m.faces, process=False)
+    assert tm.is_watertight and tm.is_winding_consistent
+    assert tm.volume == pytest.approx(m.volume(), rel=1e-6) and tm.volume > 0
+    m.save(tmp_path / "ball.stl")
+    assert trimesh.load(tmp_path / "ball.stl").is_watertight
+    # Normals on the cap point out of the volume (-x), like the rest of the surface.
+    on_cap = m.vertices[:, 0] < 0
+    assert on_cap.sum() > 50 and (m.normals[on_cap, 0] < -0.9).all()
+
+    # A smooth random field reaching every face, anisotropic spacing and an origin: closed,
+    # it encloses the fraction of the box above the level.
+    rng = np.random.default_rng(0)
+    from scipy import ndimage
+
+    r3 = ndimage.gaussian_filter(rng.random((20, 24, 28)), 2).astype(np.float32)
+    lvl = float(np.median(r3)) + 1e-4
+    c = voxcast.marching_cubes(r3, lvl, closed=True, spacing=(1, 2, 0.5), origin=(3, 4, 5))
+    assert c.is_watertight()
+    box = 19 * 23 * 27 * (1 * 2 * 0.5)
+    assert c.volume() == pytest.approx(box * float((r3 > lvl).mean()), rel=0.03)
+
+    # Stores give the array's mesh; a fractional cut the interpolated array's.
+    store = voxcast.convert(field, tmp_path / "b.zarr", progress=False)
+    s = store.isosurface(level, closed=True)
+    np.testing.assert_array_equal(s.faces, m.faces)
+    np.testing.assert_allclose(s.vertices, m.vertices, atol=1e-5)
+    assert store.last_query is not None and store.last_query["closed"]
+    field4 = np.stack([field, np.roll(field, 3, axis=1)])
+    s4 = voxcast.convert(field4, tmp_path / "f.zarr", progress=False)
+    blend = (0.75 * field4[0] + 0.25 * field4[1]).astype(np.float32)
+    got = s4.isosurface(level, cut={"t": 0.25}, closed=True)
+    want = voxcast.marching_cubes(blend, level, closed=True)
+    assert got.is_watertight() and got.num_faces == want.num_faces
+    np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-4)
+    half = store.isosurface(level, closed=True, resolution="half")
+    want_half = voxcast.marching_cubes(
+        field[1::2, 1::2, 1::2], level, closed=True, spacing=(2, 2, 2), origin=(1, 1, 1)
+    )
+    assert half.is_watertight() and half.num_faces == want_half.num_faces
+    store.build_index("2n")
+    with pytest.raises(ValueError, match="closed surfaces are extracted plane by plane"):
+        store.isosurface(level, closed=True, index="2n")
+    assert store.isosurface(level, closed=True).num_faces == m.num_faces  # auto: no index
+    # A level outside the data: still empty.
+    assert voxcast.marching_cubes(field, 1e6, closed=True).num_faces == 0
+    assert store.isosurface(1e6, closed=True).num_faces == 0
