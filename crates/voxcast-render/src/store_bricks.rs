@@ -518,8 +518,8 @@ impl StoreBricks {
                 (false, None) => {
                     return Err(RenderError::InvalidData(format!(
                         "the store holds NaN or infinite values, one at index {:?} (numpy \
-                         order); rendering needs finite data: pass nan= (--nan) to render \
-                         them as a value, e.g. one the transfer function leaves transparent",
+                         order); leave them out with nan=\"transparent\" (--nan transparent) \
+                         or render them as a value with nan=VALUE",
                         self.store_index(lo, size, i)
                     )))
                 }

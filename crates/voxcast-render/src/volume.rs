@@ -191,20 +191,11 @@ impl Volume {
             let count = data.iter().filter(|v| !v.to_f64().is_finite()).count();
             return Err(RenderError::InvalidData(format!(
                 "volume has {count} NaN or infinite samples, the first at (z, y, x) = ({z}, {y}, {x}); \
-                 render them as a value with nan= (--nan), e.g. one the transfer function leaves \
-                 transparent, or replace them first (numpy.nan_to_num)"
+                 leave them out with nan=\"transparent\" (--nan transparent), render them as a \
+                 value with nan=VALUE, or replace them first (numpy.nan_to_num)"
             )));
         }
-        let mut out = Self {
-            dims,
-            brick_dims: brick_dims_of(dims),
-            brick_edge: brick_edge_of(dims),
-            brick_stride: brick_stride_of(dims),
-            samples: Samples::U8(Vec::new()),
-            value_offset: 0.0,
-            value_scale: 1.0,
-            absent: false,
-        };
+        let mut out = Self::without_samples(dims, Samples::U8(Vec::new()), 0.0, 1.0, false);
         match T::NAME {
             "uint8" => {
                 out.samples = Samples::U8(out.brick_major(data, |x| x.to_f64() as u8));
@@ -273,16 +264,7 @@ impl Volume {
         let span = if hi > lo { hi - lo } else { 1.0 };
         let top = f64::from(ABSENT - 1);
         let k = top / span;
-        let mut out = Self {
-            dims,
-            brick_dims: brick_dims_of(dims),
-            brick_edge: brick_edge_of(dims),
-            brick_stride: brick_stride_of(dims),
-            samples: Samples::U8(Vec::new()),
-            value_offset: lo,
-            value_scale: span / top,
-            absent: true,
-        };
+        let mut out = Self::without_samples(dims, Samples::U8(Vec::new()), lo, span / top, true);
         out.samples = Samples::U16(out.brick_major(data, |x| {
             let v = x.to_f64();
             if v.is_finite() {
@@ -349,15 +331,26 @@ impl Volume {
         } else {
             Samples::U8(Vec::new())
         };
+        Self::without_samples(dims, samples, 0.0, 1.0, absent && kind_u16)
+    }
+
+    /// The grid geometry of `dims` with `samples` (filled by the caller) and their value map.
+    fn without_samples(
+        dims: [usize; 3],
+        samples: Samples,
+        value_offset: f64,
+        value_scale: f64,
+        absent: bool,
+    ) -> Self {
         Self {
             dims,
             brick_dims: brick_dims_of(dims),
             brick_edge: brick_edge_of(dims),
             brick_stride: brick_stride_of(dims),
             samples,
-            value_offset: 0.0,
-            value_scale: 1.0,
-            absent: absent && kind_u16,
+            value_offset,
+            value_scale,
+            absent,
         }
     }
 
