@@ -1163,3 +1163,37 @@ def test_missing_samples_are_absent_with_nan_transparent(tmp_path: Path) -> None
     np.testing.assert_array_equal(np.asarray(Image.open(png)), ref)
     with pytest.raises(SystemExit):
         main(["render", str(store.path), "--nan", "inf", "-o", str(png)])
+
+
+def test_sixteen_bit_data_of_a_narrow_range_keeps_its_transfer_function(tmp_path: Path) -> None:
+    """The table spans the codes a 16-bit volume holds, not all 65,536: a step in the
+    transfer function between two neighbouring integers shows in uint16 and int16 data as in
+    uint8 and float32, and a label volume renders its label from numpy (int32) and from the
+    store it converts to (uint16) alike."""
+    cam = Camera.look_at(
+        (1.5, 1.5, 50), (1.5, 1.5, 1.5), (0, 1, 0), projection="orthographic", ortho_height=2
+    )
+    for value, edge in ((10, 12), (20, 22), (1000, 1002)):
+        tf = TransferFunction(opacity=[(edge, 0.0), (edge + 1, 0.5)])
+        for dtype in (np.uint8, np.uint16, np.int16, np.float32):
+            if value > 255 and dtype == np.uint8:
+                continue
+            vol = np.full((4, 4, 4), value, dtype)
+            vol[3, 3, 3] = value + 200  # a range, so codes and table are not degenerate
+            px = voxcast.render(vol, camera=cam, transfer_function=tf, size=(4, 4))[2, 2]
+            assert px[3] == 0, (value, dtype, px)
+            vol[:3] = edge + 1  # now visible
+            px = voxcast.render(vol, camera=cam, transfer_function=tf, size=(4, 4))[2, 2]
+            assert px[3] > 200, (value, dtype, px)
+    lab = np.zeros((16, 16, 16), np.int32)
+    lab[2:6, 2:14, 2:14] = 10
+    lab[10:14, 2:14, 2:14] = 13
+    lab[0, 0, 0] = 300
+    show13 = TransferFunction(opacity=[(12.5, 0.0), (12.6, 1.0), (13.4, 1.0), (13.5, 0.0)])
+    store = voxcast.convert(lab, tmp_path / "labels.zarr", progress=False)
+    assert store.dtype == np.uint16
+    side = Camera.orbit(lab.shape, azimuth=90, elevation=0, projection="orthographic")
+    a = voxcast.render(lab, camera=side, transfer_function=show13, size=(32, 32))
+    b = voxcast.render(store, camera=side, transfer_function=show13, size=(32, 32))
+    assert a[..., 3].max() > 200
+    assert np.abs(a.astype(int) - b.astype(int)).max() <= 2

@@ -485,7 +485,7 @@ impl Renderer {
                 return Ok(p);
             }
         }
-        let table = Table::build(tf, self.sample_max(), |s| self.value_of_sample(s), step)?;
+        let table = Table::build_over(tf, self.table_domain(), |s| self.value_of_sample(s), step)?;
         let occupancy = self.tree.classify(&table);
         let mut grid = LeafGrid::new(&self.tree, &occupancy, list_level);
         grid.exact = exact;
@@ -522,6 +522,23 @@ impl Renderer {
             *g = Some(Arc::clone(&t));
         }
         t
+    }
+
+    /// The samples the transfer-function table spans: `u8` values all of 0..=255; 16-bit codes
+    /// only those the volume holds (its min/max tree's root), so that data of a narrow range
+    /// keeps its detail (uint16 labels 0..300 over all 65,536 codes would get one table entry
+    /// per 16 labels).
+    fn table_domain(&self) -> (f64, f64) {
+        let max = self.sample_max();
+        if max <= 255.0 {
+            return (0.0, max);
+        }
+        match self.tree.ranges.last().and_then(|r| r.first()) {
+            Some(&(lo, hi)) if lo < hi => (f64::from(lo), f64::from(hi)),
+            // One value (or none: every sample absent): any domain holding it.
+            Some(&(lo, hi)) if lo == hi => (f64::from(lo), f64::from(lo) + 1.0),
+            _ => (0.0, max),
+        }
     }
 
     fn sample_max(&self) -> f64 {

@@ -6,7 +6,9 @@
 //! the corrected opacity `1 - (1 - a)^(step / unit_distance)`.
 //!
 //! A [`Table`] tabulates the corrected, opacity-premultiplied colour over the kernel's sample
-//! domain (raw `u8` values or `u16` codes, see [`crate::volume`]) and answers "can any value in
+//! domain (raw `u8` values or `u16` codes, see [`crate::volume`]) — over the codes the volume
+//! holds, not all 65,536, so that 16-bit data of a narrow range (labels 0..300, a CT's
+//! integers) gets its 4,096 entries there instead of one per 16 values — and answers "can any value in
 //! [lo, hi] be visible?" in O(1) with a sparse max table, which is what empty-space classification
 //! of the min/max tree asks; a new transfer function therefore needs no tree rebuild.
 
@@ -124,8 +126,11 @@ pub struct Table {
     /// Unpremultiplied colour per entry (shading needs it); the 4th float is 0, so the SIMD
     /// kernels read entries as 16-byte rows like `rgba`.
     pub color: Vec<[f32; 4]>,
-    /// entry = round(sample * index_scale); samples are raw u8 values or u16 codes.
+    /// entry = ⌊sample · index_scale + index_bias⌋, i.e. the nearest entry to
+    /// `(sample − lo) / (hi − lo) · (TABLE_LEN − 1)` over the table's sample domain [lo, hi]
+    /// (samples are raw u8 values or u16 codes); `index_bias` = 0.5 − lo · index_scale.
     pub index_scale: f32,
+    pub index_bias: f32,
     /// The first entry with a non-zero opacity (`TABLE_LEN` when there is none): samples below
     /// it are invisible, so a SIMD step whose sampling lanes all fall below it skips the table
     /// rows and the compositing (aneurism kernel-only frames about 10 % faster). Found once
@@ -136,13 +141,30 @@ pub struct Table {
 }
 
 impl Table {
-    /// `value_of_sample(s)` maps a sample-domain value (0..=`sample_max`) to data units.
+    /// The table over samples `0..=sample_max`; see [`Table::build_over`].
     pub fn build(
         tf: &TransferFunction,
         sample_max: f64,
         value_of_sample: impl Fn(f64) -> f64,
         step_world: f64,
     ) -> Result<Self, RenderError> {
+        Self::build_over(tf, (0.0, sample_max), value_of_sample, step_world)
+    }
+
+    /// The table over the sample domain `[lo, hi]` (every sample a frame can take lies there:
+    /// the volume's smallest and largest sample); `value_of_sample(s)` maps a sample-domain
+    /// value to data units.
+    pub fn build_over(
+        tf: &TransferFunction,
+        (lo, hi): (f64, f64),
+        value_of_sample: impl Fn(f64) -> f64,
+        step_world: f64,
+    ) -> Result<Self, RenderError> {
+        if !(lo.is_finite() && hi > lo && hi.is_finite()) {
+            return Err(RenderError::InvalidArgument(format!(
+                "bad sample domain ({lo}, {hi}) for the transfer-function table"
+            )));
+        }
         tf.validate()?;
         if !(step_world > 0.0 && step_world.is_finite()) {
             return Err(RenderError::InvalidArgument(format!(
@@ -150,12 +172,14 @@ impl Table {
             )));
         }
         let n = TABLE_LEN;
-        let index_scale = ((n - 1) as f64 / sample_max) as f32;
+        let scale = (n - 1) as f64 / (hi - lo);
+        let index_scale = scale as f32;
+        let index_bias = (0.5 - lo * f64::from(index_scale)) as f32;
         let exponent = step_world / tf.unit_distance;
         let mut rgba = Vec::with_capacity(n);
         let mut color = Vec::with_capacity(n);
         for i in 0..n {
-            let s = i as f64 / (n - 1) as f64 * sample_max;
+            let s = lo + i as f64 / (n - 1) as f64 * (hi - lo);
             let v = value_of_sample(s);
             let a = tf.opacity_at(v).clamp(0.0, 1.0);
             let a = if a >= 1.0 {
@@ -187,6 +211,7 @@ impl Table {
             rgba,
             color,
             index_scale,
+            index_bias,
             first_visible,
             sparse,
         })
@@ -195,7 +220,7 @@ impl Table {
     /// The entry a sample value maps to (what the kernels compute).
     #[inline]
     pub fn entry(&self, sample: f32) -> usize {
-        let e = (sample * self.index_scale + 0.5) as usize;
+        let e = (sample * self.index_scale + self.index_bias) as usize;
         e.min(TABLE_LEN - 1)
     }
 

@@ -525,7 +525,8 @@ struct Consts<'a> {
     row_y: usize,
     row_z: usize,
     index_scale: __m256,
-    half: __m256,
+    /// `Table::index_bias`: entries round to nearest over the table's sample domain.
+    index_bias: __m256,
     last_entry: __m256i,
     termination: __m256,
     /// The first table entry with a non-zero opacity (TABLE_LEN when there is none).
@@ -747,7 +748,7 @@ impl Group {
             };
             // Table entry; the unsigned min also maps a NaN's 0x8000_0000 into range.
             let e = _mm256_min_epu32(
-                _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(s, c.index_scale), c.half)),
+                _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(s, c.index_scale), c.index_bias)),
                 c.last_entry,
             );
             // Lanes below the first visible entry add nothing: when no lane can, skip the
@@ -898,7 +899,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         row_y: brick_rows[0] * ES as usize,
         row_z: brick_rows[1] * ES as usize,
         index_scale: _mm256_set1_ps(table.index_scale),
-        half: _mm256_set1_ps(0.5),
+        index_bias: _mm256_set1_ps(table.index_bias),
         last_entry: _mm256_set1_epi32((TABLE_LEN - 1) as i32),
         termination: _mm256_set1_ps(ctx.termination),
         first_visible: _mm256_set1_epi32(table.first_visible as i32),

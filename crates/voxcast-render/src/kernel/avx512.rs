@@ -471,7 +471,8 @@ struct Consts<'a> {
     row_y: usize,
     row_z: usize,
     index_scale: __m512,
-    half: __m512,
+    /// `Table::index_bias`: entries round to nearest over the table's sample domain.
+    index_bias: __m512,
     last_entry: __m512i,
     termination: __m512,
     /// The first table entry with a non-zero opacity (TABLE_LEN when there is none).
@@ -671,7 +672,7 @@ impl Group {
             // Table entry; the unsigned min also maps a (never expected) NaN's 0x8000_0000 into
             // range.
             let e = _mm512_min_epu32(
-                _mm512_cvttps_epi32(_mm512_add_ps(_mm512_mul_ps(s, c.index_scale), c.half)),
+                _mm512_cvttps_epi32(_mm512_add_ps(_mm512_mul_ps(s, c.index_scale), c.index_bias)),
                 c.last_entry,
             );
             // Lanes below the first visible entry add nothing: when no lane can, skip the
@@ -808,7 +809,7 @@ unsafe fn render<const ES: i32, const PAGED: bool, const SHADE: bool>(
         row_y: brick_rows[0] * ES as usize,
         row_z: brick_rows[1] * ES as usize,
         index_scale: _mm512_set1_ps(table.index_scale),
-        half: _mm512_set1_ps(0.5),
+        index_bias: _mm512_set1_ps(table.index_bias),
         last_entry: _mm512_set1_epi32((TABLE_LEN - 1) as i32),
         termination: _mm512_set1_ps(ctx.termination),
         first_visible: _mm512_set1_epi32(table.first_visible as i32),
