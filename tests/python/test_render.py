@@ -1197,3 +1197,31 @@ def test_sixteen_bit_data_of_a_narrow_range_keeps_its_transfer_function(tmp_path
     b = voxcast.render(store, camera=side, transfer_function=show13, size=(32, 32))
     assert a[..., 3].max() > 200
     assert np.abs(a.astype(int) - b.astype(int)).max() <= 2
+
+
+def test_threads_sharing_a_paged_renderer_finish_with_the_serial_frames(tmp_path: Path) -> None:
+    """Frames of one out-of-core renderer from several Python threads at once run one at a
+    time (each pins bricks of a pool smaller than the volume: two at once could each wait for
+    the other's slots forever) and equal the frames rendered one after another."""
+    import threading
+
+    vol = np.random.default_rng(0).integers(0, 256, (64, 64, 128)).astype(np.uint8)
+    store = voxcast.convert(vol, tmp_path / "p.zarr", layout="zorder", progress=False)
+    tf = TransferFunction(opacity=[(0, 0.01), (255, 0.05)])
+    r = Renderer(store, memory=14 * 35937)
+    assert r.paged
+    cams = [r.camera(azimuth=a, elevation=20) for a in (0, 90, 180, 270)]
+    serial = [r.render(c, tf, size=(64, 64), threads=1) for c in cams]
+    got: dict[int, np.ndarray] = {}
+
+    def one(i: int) -> None:
+        got[i] = r.render(cams[i], tf, size=(64, 64), threads=1)
+
+    ts = [threading.Thread(target=one, args=(i,), daemon=True) for i in range(4)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join(timeout=120)
+    assert not any(t.is_alive() for t in ts), "a paged frame hangs"
+    for i in range(4):
+        np.testing.assert_array_equal(got[i], serial[i])

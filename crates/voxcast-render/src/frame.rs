@@ -181,6 +181,9 @@ pub struct Renderer {
     tile_order: Mutex<Option<Arc<TileOrder>>>,
     /// Frames rendered (paged frames alternate the tile order by it).
     frames: AtomicU64,
+    /// Held through a paged frame: frames of one brick pool run one at a time (each pins
+    /// bricks and waits for slots; two at once could each hold what the other waits for).
+    paged_frame: Mutex<()>,
 }
 
 /// What a frame derives from its transfer function, sample distance and list level alone: the
@@ -436,6 +439,7 @@ impl Renderer {
             prepared: Mutex::new(None),
             tile_order: Mutex::new(None),
             frames: AtomicU64::new(0),
+            paged_frame: Mutex::new(()),
         })
     }
 
@@ -462,6 +466,7 @@ impl Renderer {
             prepared: Mutex::new(None),
             tile_order: Mutex::new(None),
             frames: AtomicU64::new(0),
+            paged_frame: Mutex::new(()),
         })
     }
 
@@ -593,6 +598,12 @@ impl Renderer {
             )));
         }
         let rays = camera.ray_gen(opts.width, opts.height)?;
+        // Paged frames of this renderer one at a time (a frame that panicked leaves the pool
+        // consistent: its pins are released as its tiles finish or the frame ends).
+        let _paged_frame = self
+            .paged
+            .is_some()
+            .then(|| self.paged_frame.lock().unwrap_or_else(|e| e.into_inner()));
         let kernel = opts.kernel.unwrap_or_else(KernelKind::detect);
         if !kernel.available() {
             return Err(RenderError::InvalidArgument(format!(
