@@ -1225,3 +1225,32 @@ def test_threads_sharing_a_paged_renderer_finish_with_the_serial_frames(tmp_path
     assert not any(t.is_alive() for t in ts), "a paged frame hangs"
     for i in range(4):
         np.testing.assert_array_equal(got[i], serial[i])
+
+
+def test_small_images_of_volumes_larger_than_the_pool_render(tmp_path: Path) -> None:
+    """A tile of a small image sees much of the volume: where its bricks do not fit the pool
+    it is rendered in pieces that do, and the frame equals the in-memory one; a pool too small
+    for one ray's bricks is a clear error."""
+    vol = np.random.default_rng(0).integers(0, 256, (64, 64, 128)).astype(np.uint8)
+    store = voxcast.convert(vol, tmp_path / "t.zarr", layout="zorder", progress=False)
+    tf = TransferFunction(opacity=[(0, 0.01), (255, 0.05)])
+    paged = Renderer(store, memory=14 * 35937)  # 14 of the 16 bricks
+    dense = Renderer(store)
+    assert paged.paged and not dense.paged
+    for az in (45, 200):
+        cam = paged.camera(azimuth=az, elevation=20)
+        for size in ((8, 8), (32, 32), (5, 3), (1, 1), (64, 64)):
+            got = paged.render(cam, tf, size=size, dtype="float32")
+            want = dense.render(cam, tf, size=size, dtype="float32")
+            np.testing.assert_array_equal(got, want, err_msg=f"{az} {size}")
+    big = voxcast.convert(
+        np.zeros((260, 40, 40), np.uint8) + 9, tmp_path / "long.zarr", progress=False
+    )
+    tight = Renderer(big, memory=8 * 35937, paged=True)  # a ray along z crosses 9 bricks
+    down = Camera.look_at(
+        (20, 20, 600), (20, 20, 130), (0, 1, 0), projection="orthographic", ortho_height=4
+    )
+    with pytest.raises(
+        ValueError, match=r"one ray crosses \d+ bricks but the memory budget holds 8"
+    ):
+        tight.render(down, TransferFunction(opacity=[(0, 0.1)]), size=(2, 2))

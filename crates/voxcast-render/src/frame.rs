@@ -17,7 +17,7 @@ use crate::camera::{Camera, WorldFromVoxel};
 use crate::kernel::{render_tile, KernelCtx, KernelKind, Shading, TileCounters};
 use crate::leaf_grid::LeafGrid;
 use crate::minmax_tree::{MinMaxTree, Occupancy};
-use crate::paged_volume::{bricks_for_tile, PagedVolume, SampleKind};
+use crate::paged_volume::{bricks_for_tile, PagedVolume, SampleKind, BRICK_SAMPLES};
 use crate::segment_lists::{
     approximation_margin, choose_k, merge_intervals, tiles_in_z_order, ListMode, Stage1, TileWork,
     TILE,
@@ -324,6 +324,47 @@ fn sample_window(
         (lo / step).floor() as u32,
         ((hi / step).ceil() + 1.0).min(u32::MAX as f64 - 1.0) as u32,
     ]
+}
+
+/// Pushes `work` to `out` if its bricks fit in a pool of `slots`, else its pieces (the tile
+/// halved at powers of two along each axis, recursively; [`TileWork::piece`]) whose bricks
+/// (`bricks_of`) fit, in pixel order. A single pixel whose ray needs more bricks than the pool
+/// holds is an error naming the budget it needs.
+fn split_to_fit(
+    work: TileWork,
+    (slots, brick_bytes): (usize, usize),
+    bricks_of: &dyn Fn(&TileWork) -> Vec<u32>,
+    out: &mut Vec<TileWork>,
+) -> Result<(), RenderError> {
+    if work.bricks.len() <= slots {
+        out.push(work);
+        return Ok(());
+    }
+    if work.width == 1 && work.height == 1 {
+        return Err(RenderError::InvalidArgument(format!(
+            "one ray crosses {} bricks but the memory budget holds {slots}; give it at least \
+             {} bytes",
+            work.bricks.len(),
+            work.bricks.len() * brick_bytes
+        )));
+    }
+    let half = |n: usize| if n > 1 { n.next_power_of_two() / 2 } else { n };
+    let (hw, hh) = (half(work.width), half(work.height));
+    for (dy, h) in [(0, hh), (hh, work.height - hh)] {
+        for (dx, w) in [(0, hw), (hw, work.width - hw)] {
+            if w == 0 || h == 0 {
+                continue;
+            }
+            let Some(mut piece) = work.piece(dx, dy, w, h) else {
+                return Err(RenderError::InvalidData(format!(
+                    "internal error: tile piece ({dx}, {dy}) {w}x{h} does not fit its cells"
+                )));
+            };
+            piece.bricks = bricks_of(&piece);
+            split_to_fit(piece, (slots, brick_bytes), bricks_of, out)?;
+        }
+    }
+    Ok(())
 }
 
 /// The most stage-2 workers a frame may ask for (each is a thread started for the frame).
@@ -811,34 +852,42 @@ impl Renderer {
                     )
                 })
             });
+            // The bricks a tile's (or a piece's) lists need.
+            let bricks_of = |work: &TileWork| {
+                let mut bricks = bricks_for_tile(pv, &rays, &wfv, step, work, window_k);
+                if let Some(needed) = &needed {
+                    bricks.retain(|&b| needed[b as usize]);
+                }
+                bricks
+            };
             // One tile's stage 1: its lists, then the bricks they need.
             let mut make_work = |i: usize, (x0, y0): (usize, usize)| {
                 let mut work = stage1.tile(i, x0, y0);
                 traced += u64::from(work.traced_rays);
-                work.bricks = bricks_for_tile(pv, &rays, &wfv, step, &work, window_k);
-                if let Some(needed) = &needed {
-                    work.bricks.retain(|&b| needed[b as usize]);
-                }
+                work.bricks = bricks_of(&work);
                 work
             };
             // A pool smaller than the volume evicts: plan the frame first (every tile's lists
             // and bricks, a few ms against the frame's reads), so that eviction knows which
             // brick is needed again furthest ahead (Belady) instead of guessing by recency.
+            // A tile whose bricks do not fit the pool (a small image of a large volume: each
+            // tile sees much of it) is split into pieces that do; the queue holds work units.
             let mut planned = Vec::new().into_iter();
+            let mut units = tiles.len();
             if pv.slots < pv.num_bricks() {
-                let works: Vec<TileWork> = tiles
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &tile)| {
-                        let t0 = start.elapsed().as_secs_f64();
-                        let work = make_work(i, tile);
-                        stage1_spans.push((t0, start.elapsed().as_secs_f64()));
-                        work
-                    })
-                    .collect();
+                let mut works: Vec<TileWork> = Vec::with_capacity(tiles.len());
+                for (i, &tile) in tiles.iter().enumerate() {
+                    let t0 = start.elapsed().as_secs_f64();
+                    let work = make_work(i, tile);
+                    let pool = (pv.slots, BRICK_SAMPLES * pv.kind.bytes());
+                    split_to_fit(work, pool, &bricks_of, &mut works)?;
+                    stage1_spans.push((t0, start.elapsed().as_secs_f64()));
+                }
                 pv.plan_frame(works.iter().map(|w| w.bricks.as_slice()));
+                units = works.len();
                 planned = works.into_iter();
             }
+            let queue = TileQueue::new(units, opts.queue_tiles);
             std::thread::scope(|s| {
                 for _ in 0..if inline { 0 } else { threads } {
                     s.spawn(|| {
@@ -851,10 +900,15 @@ impl Renderer {
                         }
                     });
                 }
-                for (i, &tile) in tiles.iter().enumerate() {
+                for i in 0..units {
                     queue.wait_for_room(i);
                     let t0 = start.elapsed().as_secs_f64();
-                    let work = planned.next().unwrap_or_else(|| make_work(i, tile));
+                    // Planned frames hand out their units; others make each tile here.
+                    let work = match (planned.next(), tiles.get(i)) {
+                        (Some(w), _) => w,
+                        (None, Some(&tile)) => make_work(i, tile),
+                        (None, None) => break,
+                    };
                     if let Err(e) = pv.acquire(&work.bricks) {
                         stage1_error = Some(e);
                         break;

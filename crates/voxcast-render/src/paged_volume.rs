@@ -691,17 +691,17 @@ pub fn bricks_for_tile(
         })
         .collect();
     let spans = crate::segment_lists::merge_intervals(&mut spans);
-    let corners = [
-        (work.x0, work.y0),
-        (work.x0 + work.width, work.y0),
-        (work.x0, work.y0 + work.height),
-        (work.x0 + work.width, work.y0 + work.height),
-    ];
+    // The rays of the tile's corner pixels (through pixel centres, as the kernels cast them):
+    // every ray of the tile lies in their convex hull, so a tile of one pixel needs only its
+    // own ray's bricks (a 1×1 image of a large volume, or a tile piece, `frame::split_to_fit`).
+    let (l, r) = (work.x0 as f64 + 0.5, (work.x0 + work.width) as f64 - 0.5);
+    let (t, b) = (work.y0 as f64 + 0.5, (work.y0 + work.height) as f64 - 0.5);
+    let corners = [(l, t), (r, t), (l, b), (r, b)];
     // Corner ray origins and un-normalised directions (world).
     let mut cr: Vec<([f64; 3], [f64; 3])> = Vec::with_capacity(4);
     for &(px, py) in &corners {
-        let u = (2.0 * px as f64 / rays.width as f64 - 1.0) * rays.half_width;
-        let v = (1.0 - 2.0 * py as f64 / rays.height as f64) * rays.half_height;
+        let u = (2.0 * px / rays.width as f64 - 1.0) * rays.half_width;
+        let v = (1.0 - 2.0 * py / rays.height as f64) * rays.half_height;
         if rays.orthographic {
             cr.push((
                 add(rays.eye, add(scale(rays.right, u), scale(rays.up, v))),

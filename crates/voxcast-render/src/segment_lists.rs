@@ -68,6 +68,53 @@ impl TileWork {
     pub fn cell_of(&self, px: usize, py: usize) -> usize {
         ((py - self.y0) / self.cell) * self.cells_per_row + (px - self.x0) / self.cell
     }
+
+    /// The work of the pixels `[dx, dx + w) × [dy, dy + h)` of this tile (tile-local): the
+    /// lists (and hash tables) of the cells they lie in, no bricks. Its pixels render exactly
+    /// as in the whole tile. The piece must start on a cell corner or lie inside one cell
+    /// (pieces from halving a tile at powers of two do, cells being powers of two); `None`
+    /// otherwise.
+    pub fn piece(&self, dx: usize, dy: usize, w: usize, h: usize) -> Option<TileWork> {
+        let c = self.cell;
+        let fits = |d: usize, n: usize| d.is_multiple_of(c) || d % c + n <= c;
+        if w == 0 || h == 0 || dx + w > self.width || dy + h > self.height {
+            return None;
+        }
+        if !fits(dx, w) || !fits(dy, h) {
+            return None;
+        }
+        let (cx0, cy0) = (dx / c, dy / c);
+        let (cols, rows) = ((dx + w - 1) / c - cx0 + 1, (dy + h - 1) / c - cy0 + 1);
+        let mut piece = TileWork {
+            index: self.index,
+            x0: self.x0 + dx,
+            y0: self.y0 + dy,
+            width: w,
+            height: h,
+            cell: c,
+            cells_per_row: cols,
+            cell_offsets: vec![0],
+            ranges: Vec::new(),
+            hashes: Vec::new(),
+            traced_rays: 0,
+            bricks: Vec::new(),
+        };
+        for cy in cy0..cy0 + rows {
+            for cx in cx0..cx0 + cols {
+                let cell = cy * self.cells_per_row + cx;
+                let (a, b) = (
+                    self.cell_offsets[cell] as usize,
+                    self.cell_offsets[cell + 1] as usize,
+                );
+                piece.ranges.extend_from_slice(&self.ranges[a..b]);
+                piece.cell_offsets.push(piece.ranges.len() as u32);
+                if let Some(h) = self.hashes.get(cell) {
+                    piece.hashes.push(*h);
+                }
+            }
+        }
+        Some(piece)
+    }
 }
 
 /// How stage 1 makes the lists.
@@ -565,6 +612,78 @@ mod tests {
         }
         // The views cull some tiles and trace others.
         assert!(culled > tiles / 20 && culled < tiles, "{culled} of {tiles}");
+    }
+
+    /// Pieces of a tile (halved at powers of two, recursively, as `frame::split_to_fit` cuts
+    /// them) give each of their pixels the lists and hash table the whole tile gives it.
+    #[test]
+    fn tile_pieces_keep_each_pixels_lists() {
+        use crate::camera::{Camera, Projection};
+        let n = 40;
+        let mut d = vec![0u8; n * n * n];
+        for (i, v) in d.iter_mut().enumerate() {
+            *v = if (i * 2_654_435_761) % 97 < 3 { 255 } else { 0 };
+        }
+        let (tree, occ) = crate::leaf_grid::test_support::bright_voxels(&d, n);
+        let wfv = WorldFromVoxel {
+            origin: [0.0; 3],
+            spacing: [1.0; 3],
+        };
+        let grid = LeafGrid::new(&tree, &occ, 0);
+        let camera = Camera {
+            eye: [-30.0, -50.0, 70.0],
+            target: [20.0; 3],
+            up: [0.0, 0.0, 1.0],
+            projection: Projection::Perspective { fov_y_deg: 40.0 },
+        };
+        let rays = camera.ray_gen(45, 37).unwrap();
+        let mut pieces_checked = 0;
+        for (mode, refining) in [
+            (ListMode::PerPixel, false),
+            (ListMode::Approximate { k: 2 }, true),
+            (ListMode::Approximate { k: 8 }, false),
+            (ListMode::Approximate { k: 16 }, true),
+            (ListMode::Whole, false),
+        ] {
+            let mut st = Stage1::new(&tree, &grid, rays, wfv, 0.9, mode, refining);
+            for (i, &(x0, y0)) in tiles_in_z_order(45, 37).iter().enumerate() {
+                let whole = st.tile(i, x0, y0);
+                // Every piece of every halving depth.
+                let mut todo = vec![(0, 0, whole.width, whole.height)];
+                while let Some((dx, dy, w, h)) = todo.pop() {
+                    let piece = whole.piece(dx, dy, w, h).expect("aligned piece");
+                    pieces_checked += 1;
+                    for py in piece.y0..piece.y0 + h {
+                        for px in piece.x0..piece.x0 + w {
+                            let (a, b) = (whole.cell_of(px, py), piece.cell_of(px, py));
+                            let lists = |t: &TileWork, c: usize| {
+                                t.ranges[t.cell_offsets[c] as usize..t.cell_offsets[c + 1] as usize]
+                                    .to_vec()
+                            };
+                            assert_eq!(lists(&whole, a), lists(&piece, b), "{mode:?} {px},{py}");
+                            assert_eq!(whole.hashes.get(a), piece.hashes.get(b));
+                        }
+                    }
+                    let half = |n: usize| if n > 1 { n.next_power_of_two() / 2 } else { n };
+                    let (hw, hh) = (half(w), half(h));
+                    if w > 1 || h > 1 {
+                        for (ey, eh) in [(0, hh), (hh, h - hh)] {
+                            for (ex, ew) in [(0, hw), (hw, w - hw)] {
+                                if ew > 0 && eh > 0 && (ew, eh) != (w, h) {
+                                    todo.push((dx + ex, dy + ey, ew, eh));
+                                }
+                            }
+                        }
+                    }
+                }
+                // Out of the tile, or across a cell corner it does not start on: refused.
+                assert!(whole.piece(0, 0, whole.width + 1, 1).is_none());
+                if whole.cell == 8 && whole.width == 16 {
+                    assert!(whole.piece(4, 0, 8, 1).is_none());
+                }
+            }
+        }
+        assert!(pieces_checked > 1000, "{pieces_checked}");
     }
 
     #[test]
