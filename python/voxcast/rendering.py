@@ -20,6 +20,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import numbers
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from . import _native
+from ._units import check_count, check_number
 from .imaging import _write_atomic
 
 __all__ = [
@@ -159,9 +161,12 @@ class Camera:
         )
         if not (math.isfinite(zoom) and zoom > 0):
             raise ValueError(f"zoom must be > 0, got {zoom}")
+        azimuth = check_number(azimuth, "azimuth")
+        elevation = check_number(elevation, "elevation")
         ext = ((nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz)
         center = (ox + ext[0] / 2, oy + ext[1] / 2, oz + ext[2] / 2)
-        radius = max(0.5 * math.sqrt(sum(e * e for e in ext)), 1e-9)
+        # A volume with no extent (one sample wide everywhere) still gets a sphere: a voxel's.
+        radius = 0.5 * math.sqrt(sum(e * e for e in ext)) or 0.5 * max(sx, sy, sz)
         az, el = math.radians(azimuth), math.radians(elevation)
         e = (math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el))
         up = (-math.sin(az) * math.sin(el), math.cos(az) * math.sin(el), math.cos(el))
@@ -356,6 +361,8 @@ class TransferFunction:
         lo, hi = float(value_range[0]), float(value_range[1])
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"value range must be finite, got {value_range}")
+        if hi < lo:
+            raise ValueError(f"value range must be (low, high), got {value_range}")
         span = hi - lo if hi > lo else 1.0
         return TransferFunction(
             [(lo + v * span, a) for v, a in self.opacity],
@@ -377,11 +384,23 @@ class TransferFunction:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TransferFunction:
+        """From ``to_dict``'s form: ``{"opacity": [[value, alpha], ...], "color": [[value,
+        [r, g, b]], ...], "unit_distance": 1.0, "relative": false}``."""
         if not isinstance(d, dict) or "opacity" not in d:
             raise ValueError("a transfer function needs an 'opacity' list")
+        opacity, color = d["opacity"], d.get("color", [[0.0, [1.0, 1.0, 1.0]]])
+        if not isinstance(opacity, list) or not all(
+            isinstance(p, list) and len(p) == 2 for p in opacity
+        ):
+            raise ValueError(f"'opacity' must be a list of [value, alpha] pairs, got {opacity!r}")
+        if not isinstance(color, list) or not all(
+            isinstance(p, list) and len(p) == 2 and isinstance(p[1], list) and len(p[1]) == 3
+            for p in color
+        ):
+            raise ValueError(f"'color' must be a list of [value, [r, g, b]] pairs, got {color!r}")
         return cls(
-            [tuple(p) for p in d["opacity"]],  # type: ignore[misc]
-            [(p[0], tuple(p[1])) for p in d.get("color", [[0.0, [1.0, 1.0, 1.0]]])],
+            [tuple(p) for p in opacity],  # type: ignore[misc]
+            [(p[0], tuple(p[1])) for p in color],
             unit_distance=float(d.get("unit_distance", 1.0)),
             relative=bool(d.get("relative", False)),
         )
@@ -394,8 +413,8 @@ class TransferFunction:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TransferFunction:
         try:
-            d = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as e:
+            d = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise ValueError(f"{path}: not a transfer-function JSON file ({e})") from None
         try:
             return cls.from_dict(d)
@@ -466,12 +485,15 @@ class RenderStats:
 
 
 def _parse_size(size: Any) -> tuple[int, int]:
-    if isinstance(size, int):
+    """``(width, height)`` or one int for a square; integers only (a string or a float would be
+    read digit by digit or truncated)."""
+    if isinstance(size, numbers.Integral) and not isinstance(size, bool):
         size = (size, size)
-    try:
-        w, h = (int(s) for s in size)
-    except (TypeError, ValueError):
-        raise TypeError(f"size must be (width, height), got {size!r}") from None
+    if isinstance(size, (str, bytes)) or not hasattr(size, "__len__") or len(size) != 2:
+        raise TypeError(f"size must be (width, height) in pixels, got {size!r}")
+    if any(isinstance(s, bool) or not isinstance(s, numbers.Integral) for s in size):
+        raise TypeError(f"size must be two integers (width, height), got {size!r}")
+    w, h = (int(s) for s in size)
     if w < 1 or h < 1:
         raise ValueError(f"image size must be positive, got {w}x{h}")
     if w > MAX_IMAGE_EDGE or h > MAX_IMAGE_EDGE:
@@ -706,12 +728,15 @@ class Renderer:
             raise ValueError(f"background must be (r, g, b[, a]) in [0, 1], got {background!r}")
         if not (math.isfinite(sampling_rate) and sampling_rate > 0):
             raise ValueError(f"sampling_rate must be > 0, got {sampling_rate}")
+        et = check_number(early_termination, "early_termination")
+        if not 0 < et <= 1:
+            raise ValueError(f"early_termination must be in (0, 1], got {early_termination}")
         opts = {
             "width": w,
             "height": h,
             "sampling_rate": float(sampling_rate),
             "accel": bool(accel),
-            "early_termination": float(early_termination),
+            "early_termination": et,
             "approximation": bool(approximation),
             "refining": _refining(refining),
             "threads": _threads(threads),
@@ -720,9 +745,15 @@ class Renderer:
             **_shading(shading),
         }
         if k is not None:
-            opts["k"] = int(k)
+            kk = check_count(k, "k", 1)
+            if kk & (kk - 1) or kk > 16:
+                raise ValueError(f"k must be a power of two up to 16, got {k}")
+            opts["k"] = kk
         if list_leaf is not None:
-            opts["list_leaf"] = int(list_leaf)
+            ll = check_count(list_leaf, "list_leaf", 1)
+            if ll & (ll - 1) or ll > 1 << 16:
+                raise ValueError(f"list_leaf must be a power of two (voxels), got {list_leaf}")
+            opts["list_leaf"] = ll
         cam_json = json.dumps(
             {
                 "eye": cam.eye,

@@ -530,7 +530,7 @@ def test_edge_cases_and_errors() -> None:
         voxcast.render(vol, spacing=(1, 0, 1))
     with pytest.raises(ValueError, match="sampling_rate"):
         voxcast.render(vol, sampling_rate=0)
-    with pytest.raises(ValueError, match="early-termination"):
+    with pytest.raises(ValueError, match="early_termination"):
         voxcast.render(vol, early_termination=0)
     with pytest.raises(ValueError, match="refining"):
         voxcast.render(vol, refining="maybe")
@@ -1254,3 +1254,51 @@ def test_small_images_of_volumes_larger_than_the_pool_render(tmp_path: Path) -> 
         ValueError, match=r"one ray crosses \d+ bricks but the memory budget holds 8"
     ):
         tight.render(down, TransferFunction(opacity=[(0, 0.1)]), size=(2, 2))
+
+
+def test_render_arguments_are_checked(tmp_path: Path) -> None:
+    """Arguments that used to be read wrongly are refused by name: a size string read digit by
+    digit, a float size truncated, k and list_leaf silently replaced, NaN early termination
+    reported as bad JSON, infinite angles as a math domain error, inverted preset ranges,
+    malformed transfer-function files; a float64 range wider than a float64 span; tiny
+    volumes are framed like any other."""
+    vol = blobs(16)
+    cam = Camera.orbit(vol, azimuth=30, elevation=20)
+    for size in ("64", (8.9, 8.9), (True, 4), (4,)):
+        with pytest.raises(TypeError, match="size must be"):
+            voxcast.render(vol, camera=cam, size=size)
+    for kw, match in (
+        ({"k": -1}, "k must be at least 1"),
+        ({"k": 3}, "k must be a power of two"),
+        ({"list_leaf": 0}, "list_leaf must be at least 1"),
+        ({"list_leaf": 12}, "list_leaf must be a power of two"),
+        ({"early_termination": float("nan")}, "early_termination must be a finite number"),
+        ({"early_termination": 1.5}, r"early_termination must be in \(0, 1\]"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            voxcast.render(vol, camera=cam, size=(8, 8), **kw)
+    for kw in ({"azimuth": math.inf}, {"elevation": math.nan}):
+        with pytest.raises(ValueError, match="must be a finite number"):
+            Camera.orbit(vol, **kw)
+    with pytest.raises(ValueError, match=r"value range must be \(low, high\)"):
+        TransferFunction.preset("ramp", value_range=(10, 5))
+    for text in ('{"opacity": [[0, 0.5]], "color": [[0]]}', '{"opacity": 5}'):
+        (tmp_path / "tf.json").write_text(text)
+        with pytest.raises(ValueError, match=r"tf\.json: '(color|opacity)' must be a list"):
+            TransferFunction.load(tmp_path / "tf.json")
+    (tmp_path / "tf.json").write_bytes(b"\xff\xfe{}")
+    with pytest.raises(ValueError, match=r"tf\.json: not a transfer-function JSON file"):
+        TransferFunction.load(tmp_path / "tf.json")
+    huge = np.zeros((4, 4, 4))
+    huge[0, 0, 0], huge[3, 3, 3] = -1.7e308, 1.7e308
+    with pytest.raises(ValueError, match="spans more than a float64 holds"):
+        voxcast.render(huge, size=(8, 8))
+    # A volume a millionth of a nanometre wide (opacity per its own voxel) is framed and
+    # rendered as a large one is.
+    tf = TransferFunction(opacity=[(0, 0.0), (200, 0.3)])
+    tf_tiny = TransferFunction(opacity=[(0, 0.0), (200, 0.3)], unit_distance=1e-15)
+    tiny = Renderer(vol, spacing=(1e-15,) * 3)
+    a = tiny.render(tiny.camera(azimuth=30, elevation=20), tf_tiny, size=(24, 24))
+    b = Renderer(vol).render(Camera.orbit(vol, azimuth=30, elevation=20), tf, size=(24, 24))
+    assert b[..., 3].max() > 100
+    assert np.abs(a.astype(int) - b.astype(int)).max() <= 2

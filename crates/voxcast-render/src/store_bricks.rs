@@ -144,6 +144,9 @@ impl StoreBricks {
                 (SampleKind::U16, Some(r), false)
             }
         };
+        if let Some((lo, hi)) = range {
+            crate::volume::check_value_range(lo, hi)?;
+        }
         let absent = missing == Missing::Absent && range.is_some();
         // The quantisation range holds the fill value too.
         let range = match (range, fill) {

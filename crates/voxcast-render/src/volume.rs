@@ -134,6 +134,22 @@ fn check_dims(dims: [usize; 3], len: usize) -> Result<(), RenderError> {
     Ok(())
 }
 
+/// A quantisation range: finite, ordered, and with a finite span (±1.7e308 data would quantise
+/// every sample to one code and render as that).
+pub fn check_value_range(lo: f64, hi: f64) -> Result<(), RenderError> {
+    if !(lo.is_finite() && hi.is_finite() && hi >= lo) {
+        return Err(RenderError::InvalidArgument(format!(
+            "bad value range ({lo}, {hi})"
+        )));
+    }
+    if !(hi - lo).is_finite() {
+        return Err(RenderError::InvalidArgument(format!(
+            "the value range ({lo:e}, {hi:e}) spans more than a float64 holds; rescale the data"
+        )));
+    }
+    Ok(())
+}
+
 fn brick_dims_of(dims: [usize; 3]) -> [usize; 3] {
     dims.map(|n| n.saturating_sub(1).div_ceil(BRICK_CELLS).max(1))
 }
@@ -215,11 +231,7 @@ impl Volume {
                             (a.min(x), b.max(x))
                         }),
                 };
-                if !(lo.is_finite() && hi.is_finite() && hi >= lo) {
-                    return Err(RenderError::InvalidArgument(format!(
-                        "bad value range ({lo}, {hi})"
-                    )));
-                }
+                check_value_range(lo, hi)?;
                 let span = if hi > lo { hi - lo } else { 1.0 };
                 let k = 65535.0 / span;
                 out.samples = Samples::U16(out.brick_major(data, |x| {
@@ -256,11 +268,7 @@ impl Volume {
                 }
             }
         };
-        if !(lo.is_finite() && hi.is_finite() && hi >= lo) {
-            return Err(RenderError::InvalidArgument(format!(
-                "bad value range ({lo}, {hi})"
-            )));
-        }
+        check_value_range(lo, hi)?;
         let span = if hi > lo { hi - lo } else { 1.0 };
         let top = f64::from(ABSENT - 1);
         let k = top / span;
