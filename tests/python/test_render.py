@@ -1302,3 +1302,25 @@ def test_render_arguments_are_checked(tmp_path: Path) -> None:
     b = Renderer(vol).render(Camera.orbit(vol, azimuth=30, elevation=20), tf, size=(24, 24))
     assert b[..., 3].max() > 100
     assert np.abs(a.astype(int) - b.astype(int)).max() <= 2
+
+
+def test_kept_leaf_ranges_follow_data_rewritten_by_another_zarr_writer(tmp_path: Path) -> None:
+    """The leaf ranges a paged renderer keeps in STORE/render/ record the data files' sizes and
+    times: data rewritten in place with zarr-python is streamed again, not trusted (a new
+    bright block was skipped as empty before)."""
+    import zarr
+
+    v = np.zeros((64, 40, 40), np.uint8)
+    v[5:15, 5:15, 5:15] = 200
+    tf = TransferFunction(opacity=[(100, 0.0), (101, 0.5)])
+    store = voxcast.convert(v, tmp_path / "s.zarr", layout="zorder", progress=False)
+    r = Renderer(store, paged=True, memory=10 * 35937)
+    cam = r.camera(azimuth=30, elevation=20)
+    r.render(cam, tf, size=(64, 64))
+    assert list((tmp_path / "s.zarr" / "render").glob("leaf-ranges-*.bin"))
+    zarr.open(str(tmp_path / "s.zarr"), mode="r+")["data"][40:60, 20:35, 20:35] = 200
+    again = voxcast.open(tmp_path / "s.zarr")
+    paged = Renderer(again, paged=True, memory=10 * 35937).render(cam, tf, size=(64, 64))
+    dense = Renderer(again).render(cam, tf, size=(64, 64))
+    assert dense[..., 3].sum() > 2 * r.render(cam, tf, size=(64, 64))[..., 3].sum()
+    np.testing.assert_array_equal(paged, dense)

@@ -201,10 +201,11 @@ impl StoreBricks {
     }
 }
 
-/// Leaf-range files: magic, then the store identity (8 hex digits), leaf size (u32), volume dims
-/// (3 × u64), leaf count (u64), the (min, max) pairs (u16 each), all little-endian, and a
-/// CRC32C of everything before it.
-const LEAF_RANGES_MAGIC: &[u8; 8] = b"VXLRG001";
+/// Leaf-range files: magic, then the store identity and its data fingerprint (8 hex digits
+/// each), leaf size (u32), volume dims (3 × u64), leaf count (u64), the (min, max) pairs (u16
+/// each), all little-endian, and a CRC32C of everything before it. The fingerprint (data files'
+/// sizes and times) makes data rewritten by another Zarr writer count as new data.
+const LEAF_RANGES_MAGIC: &[u8; 8] = b"VXLRG002";
 
 impl StoreBricks {
     /// Where the leaf ranges of this very volume (store, fixed axis and position, sample
@@ -238,8 +239,13 @@ impl StoreBricks {
             .join(format!("leaf-ranges-{leaf_size}-{key:08x}.bin"))
     }
 
+    /// The store identity and its data fingerprint, as the leaf-range files record them.
+    fn data_identity(&self) -> Option<String> {
+        Some(self.store.identity().ok()? + &self.store.data_fingerprint().ok()?)
+    }
+
     fn leaf_ranges_header(&self, identity: &str, leaf_size: usize, count: usize) -> Vec<u8> {
-        let mut h = Vec::with_capacity(8 + 8 + 4 + 24 + 8);
+        let mut h = Vec::with_capacity(8 + 16 + 4 + 24 + 8);
         h.extend_from_slice(LEAF_RANGES_MAGIC);
         h.extend_from_slice(identity.as_bytes());
         h.extend_from_slice(&(leaf_size as u32).to_le_bytes());
@@ -263,7 +269,7 @@ impl BrickSource for StoreBricks {
         if !self.keeps_leaf_ranges() {
             return None;
         }
-        let identity = self.store.identity().ok()?;
+        let identity = self.data_identity()?;
         let bytes = std::fs::read(self.leaf_ranges_path(leaf_size)).ok()?;
         let head = self.leaf_ranges_header(&identity, leaf_size, count);
         let body = head.len() + 4 * count;
@@ -293,7 +299,7 @@ impl BrickSource for StoreBricks {
         if !self.keeps_leaf_ranges() {
             return;
         }
-        let Ok(identity) = self.store.identity() else {
+        let Some(identity) = self.data_identity() else {
             return;
         };
         let mut bytes = self.leaf_ranges_header(&identity, leaf_size, leaves.len());

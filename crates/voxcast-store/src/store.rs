@@ -291,6 +291,46 @@ impl Store {
         Ok(format!("{crc:08x}"))
     }
 
+    /// A fingerprint of the stored data as the file system sees it: a CRC32C over every data
+    /// file of the arrays (path, size, modification time), as hex. Caches derived from the
+    /// samples themselves (the renderer's leaf ranges) record it beside [`Store::identity`],
+    /// so that data rewritten in place by another Zarr writer is read again instead of
+    /// trusted; copying the store without its file times only costs that re-read.
+    pub fn data_fingerprint(&self) -> Result<String> {
+        let mut entries: Vec<(String, u64, i128)> = Vec::new();
+        for a in self.arrays() {
+            let dir = self.root().join(&a.name);
+            let mut todo = vec![dir.clone()];
+            while let Some(d) = todo.pop() {
+                let rd = std::fs::read_dir(&d).map_err(|e| StoreError::io(&d, e))?;
+                for entry in rd {
+                    let entry = entry.map_err(|e| StoreError::io(&d, e))?;
+                    let path = entry.path();
+                    let meta = entry.metadata().map_err(|e| StoreError::io(&path, e))?;
+                    if meta.is_dir() {
+                        todo.push(path);
+                    } else if path.file_name().is_some_and(|n| n != "zarr.json") {
+                        let mtime = meta
+                            .modified()
+                            .ok()
+                            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                            .map_or(0, |d| d.as_nanos() as i128);
+                        let rel = path.strip_prefix(self.root()).unwrap_or(&path);
+                        entries.push((rel.to_string_lossy().into_owned(), meta.len(), mtime));
+                    }
+                }
+            }
+        }
+        entries.sort();
+        let mut crc = 0u32;
+        for (path, len, mtime) in &entries {
+            crc = crc32c::crc32c_append(crc, path.as_bytes());
+            crc = crc32c::crc32c_append(crc, &len.to_le_bytes());
+            crc = crc32c::crc32c_append(crc, &mtime.to_le_bytes());
+        }
+        Ok(format!("{crc:08x}"))
+    }
+
     pub fn root(&self) -> &Path {
         &self.root
     }
