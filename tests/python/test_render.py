@@ -1004,12 +1004,13 @@ def test_paged_renderers_keep_the_leaf_ranges_in_the_store(tmp_path: Path) -> No
     np.testing.assert_array_equal(r.render(cam, TF, size=(48, 48)), dense)
     (kept,) = (tmp_path / "a.zarr" / "render").glob("leaf-ranges-8-*.bin")
     data = kept.read_bytes()
-    assert data[:8] == b"VXLRG001" and int.from_bytes(data[-4:], "little") == _crc32c(data[:-4])
-    count = int.from_bytes(data[44:52], "little")
-    assert count == 8**3 and len(data) == 52 + 4 * count + 4  # (59 / 8 rounded up)³ leaves
+    assert data[:8] == b"VXLRG002" and int.from_bytes(data[-4:], "little") == _crc32c(data[:-4])
+    # magic, identity and data fingerprint (16 hex digits), leaf size, dims, leaf count
+    count = int.from_bytes(data[52:60], "little")
+    assert count == 8**3 and len(data) == 60 + 4 * count + 4  # (59 / 8 rounded up)³ leaves
 
     # A valid file whose leaves are all empty (min = max = 0): the next renderer believes it.
-    empty = data[:52] + bytes(4 * count)
+    empty = data[:60] + bytes(4 * count)
     kept.write_bytes(empty + _crc32c(empty).to_bytes(4, "little"))
     img = Renderer(store, paged=True, memory="600K").render(cam, TF, size=(48, 48))
     assert img[..., 3].max() == 0
