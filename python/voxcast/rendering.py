@@ -651,8 +651,9 @@ class Renderer:
         self._native = _native.NativeRenderer(
             volume, sp[::-1], org[::-1], int(leaf_size), None if vr is None else vr, absent
         )
-        if vr is None:
-            vr = _finite_range(volume) if absent else None
+        if vr is None and absent:
+            # Only missing samples: any range (the native side quantises over (0, 1) then).
+            vr = _finite_range(volume) or (0.0, 1.0)
         if vr is None:
             vr = (float(volume.min()), float(volume.max())) if volume.size else (0.0, 1.0)
         self.value_range = vr
