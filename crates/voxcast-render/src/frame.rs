@@ -639,8 +639,7 @@ impl Renderer {
             )));
         }
         let rays = camera.ray_gen(opts.width, opts.height)?;
-        // Paged frames of this renderer one at a time (a frame that panicked leaves the pool
-        // consistent: its pins are released as its tiles finish or the frame ends).
+        // Paged frames of this renderer one at a time (see `paged_frame`).
         let _paged_frame = self
             .paged
             .is_some()
