@@ -533,8 +533,22 @@ def _positions(text: str, flag: str, what: str, shown: str | None = None) -> flo
         raise argparse.ArgumentTypeError(
             f"{flag} {text!r}: needs STOP >= START and a positive STEP"
         )
-    count = math.floor((stop - start) / step + 1e-9) + 1
-    return [start + i * step for i in range(count)]
+    span = (stop - start) / step
+    if not span < MAX_POSITIONS:
+        raise argparse.ArgumentTypeError(
+            f"{flag} {text!r} gives more than {MAX_POSITIONS} positions; take a larger STEP"
+        )
+    count = math.floor(span + 1e-9) + 1
+    # The last position is STOP itself when the steps reach it (start + n · step rounds past
+    # it: 0 + 3 × 0.1 = 0.30000000000000004, beyond a grid whose last world position is 0.3).
+    out = [start + i * step for i in range(count)]
+    if abs(out[-1] - stop) <= 1e-9 * max(abs(step), abs(stop)):
+        out[-1] = stop
+    return out
+
+
+#: The most positions a START:STOP[:STEP] range may give (each is a frame or a mesh).
+MAX_POSITIONS = 100_000
 
 
 def _t_arg(text: str) -> float | list[float]:

@@ -75,44 +75,49 @@ def marching_cubes(
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
-#: How far below the data the virtual border of a closed surface lies, in data spans: its caps
-#: then sit within 1/100 of a voxel outside the boundary faces (see `_closed_batches`).
+#: How far below the level the virtual border of a closed surface lies, in multiples of the
+#: level's distance to the data's top: its caps then sit within 1/100 of a voxel outside the
+#: boundary faces (see `_closed_batches`).
 _CLOSED_PAD_SPANS = 100.0
 
 
-def _closed_pad(level: float, value_range: tuple[float, float]) -> float:
-    """The value of the virtual border outside the volume for a closed surface: far below both
-    the data and the level, within float32."""
-    lo, hi = value_range
-    span = hi - lo if hi > lo else max(abs(lo), 1.0)
-    return max(min(lo, level) - _CLOSED_PAD_SPANS * span, -_FLOAT32_MAX / 2)
-
-
 def _closed_batches(
-    stream: Any,
+    level: float,
+    value_range: tuple[float, float],
+    spacing_xyz: Sequence[float],
     read_planes: Any,
     shape: Sequence[int],
-    pad: float,
-    dtype: Any,
     step: int,
     offset: np.ndarray,
 ) -> Iterator[MeshBatch]:
-    """The batches of the surface of the volume of ``shape`` (its planes ``[a, b)`` from
-    ``read_planes(a, b)``) surrounded by one sample of ``pad`` on every side: where the region
-    above the level reaches the boundary, the surface closes there (the crossing on an edge out
-    to the border lies at ``(level - v) / (pad - v)`` of a voxel, under 1/100). Memory: one
-    padded slab of ``step`` planes. ``offset``: (x, y, z) world position of sample 0 of the
-    padded volume."""
+    """The batches of the closed surface of the volume of ``shape`` (its planes ``[a, b)`` from
+    ``read_planes(a, b)``), whose finite values lie in ``value_range``: the volume surrounded by
+    one sample far below the data on every side, so that where the region above the level
+    reaches the boundary the surface closes there. The samples are mapped to
+    ``(v - lo) / span`` first (marching cubes does not change under it) so that the border
+    stays far inside float32 whatever the data's scale; it lies 100 times the level's distance
+    to the data's top below the level, so the crossing on an edge out to it,
+    ``(level - v) / (pad - v)`` of a voxel out, is under 1/100.
+    Memory: one padded slab of ``step`` planes. ``offset``: (x, y, z) world position of sample
+    0 of the padded volume."""
+    lo, hi = value_range
+    span = hi - lo if hi > lo else max(abs(lo), 1.0)
+    level_n = (level - lo) / span
+    # 100 times the distance from the level to the data's top below the level: every crossing
+    # out to the border then lies within 1/101 of a voxel, whatever the level.
+    pad = level_n - _CLOSED_PAD_SPANS * max(1.0 - level_n, 1.0)
+    stream = _native.NativeMeshStream(float(level_n), list(spacing_xyz))
     n0, n1, n2 = (int(n) for n in shape)
     planes = n0 + 2
     layers = planes - 1
     for l0 in range(0, layers, step):
         l1 = min(l0 + step, layers)
         p0, p1 = max(l0 - 1, 0), min(l1 + 2, planes)  # one plane of halo for normals
-        block = np.full((p1 - p0, n1 + 2, n2 + 2), pad, dtype=dtype)
+        block = np.full((p1 - p0, n1 + 2, n2 + 2), pad, dtype=np.float32)
         r0, r1 = max(p0 - 1, 0), min(p1 - 1, n0)  # padded plane q is real plane q - 1
         if r1 > r0:
-            block[r0 + 1 - p0 : r1 + 1 - p0, 1:-1, 1:-1] = read_planes(r0, r1)
+            real = np.asarray(read_planes(r0, r1), dtype=np.float64)
+            block[r0 + 1 - p0 : r1 + 1 - p0, 1:-1, 1:-1] = (real - lo) / span
         first = stream.num_vertices
         verts, normals, faces = stream.push(block, p0, l0, l1)
         if len(faces) or len(verts):
@@ -123,18 +128,17 @@ def _closed_batches(
 
 def _closed_mesh(arr: np.ndarray, level: float, sp: Sequence[float], org: Sequence[float]) -> Mesh:
     """:func:`marching_cubes` with ``closed=True``: the padded volume streamed in slabs (no
-    padded copy of the whole array)."""
+    padded copy of the whole array). Empty when the level is above every value; below every
+    value the surface is the volume's box."""
     finite = arr[np.isfinite(arr)] if arr.dtype.kind == "f" else arr
     if not finite.size:
         return Mesh()
     vr = (float(finite.min()), float(finite.max()))
-    if not vr[0] <= level <= vr[1]:
+    if level > vr[1]:
         return Mesh()
-    stream = _native.NativeMeshStream(float(level), [sp[2], sp[1], sp[0]])
     offset = np.asarray([org[2] - sp[2], org[1] - sp[1], org[0] - sp[0]], dtype=np.float32)
-    dtype = np.float64 if arr.dtype == np.float64 else np.float32
     batches = _closed_batches(
-        stream, lambda a, b: arr[a:b], arr.shape, _closed_pad(level, vr), dtype, 32, offset
+        level, vr, [sp[2], sp[1], sp[0]], lambda a, b: arr[a:b], arr.shape, 32, offset
     )
     return _drop_unreferenced(concatenate(list(batches)))
 
@@ -264,7 +268,8 @@ def _plan_query(
             f"the store's values reach {max(abs(vr[0]), abs(vr[1])):g}, beyond float32's range, "
             "in which marching cubes works; convert a rescaled copy"
         )
-    in_range = vr is not None and vr[0] <= level <= vr[1]
+    # A closed surface of a level below every value is the volume's box.
+    in_range = vr is not None and (vr[0] <= level or closed) and level <= vr[1]
     if not in_range:
         store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
     return j, at, axes, idx, in_range
@@ -395,9 +400,9 @@ def iter_isosurface(
 
     ``closed=True`` closes the surface where the region above the level meets the boundary of
     the (cut) volume, so it encloses that region (``Mesh.is_watertight()``, ``Mesh.volume()``;
-    a CT cropped through the bone prints as a solid): the volume is surrounded by one virtual
-    sample far below the data, and the caps lie on the boundary faces, less than 1/100 of a
-    voxel outside them. Normals there point out of the volume; within a voxel of the boundary
+    a CT cropped through the bone prints as a solid; a level below every value gives the
+    volume's box): the volume is surrounded by one virtual sample far below the data, and the
+    caps lie on the boundary faces, less than 1/100 of a voxel outside them. Normals there point out of the volume; within a voxel of the boundary
     the side's normals lean toward the caps'. It reads plane by plane without an index (a named
     index is an error). Missing samples still leave the surface open beside them.
     """
@@ -465,7 +470,6 @@ def _iter_isosurface(
 
         _, hsp, horg = half_grid([store.shape[a] for a in axes], sp, org)
         sp, org = list(hsp), list(horg)
-    stream = _native.NativeMeshStream(float(level), [sp[2], sp[1], sp[0]])
     shape = [store.shape[a] // 2 if half else store.shape[a] for a in axes]
     n0 = shape[0]
     layers = n0 - 1
@@ -496,17 +500,17 @@ def _iter_isosurface(
     if closed:
         vr = store.value_range
         spacing_xyz = np.asarray([sp[2], sp[1], sp[0]], dtype=np.float32)
-        dtype = np.float64 if store.dtype == np.float64 else np.float32
         yield from _closed_batches(
-            stream,
+            level,
+            (float(vr[0]), float(vr[1])),
+            [sp[2], sp[1], sp[0]],
             read_planes,
             shape,
-            _closed_pad(level, (float(vr[0]), float(vr[1]))),
-            dtype,
             step,
             offset - spacing_xyz,
         )
         return
+    stream = _native.NativeMeshStream(float(level), [sp[2], sp[1], sp[0]])
     for l0 in range(0, layers, step):
         l1 = min(l0 + step, layers)
         p0, p1 = max(l0 - 1, 0), min(l1 + 2, n0)  # one plane of halo for normals

@@ -599,6 +599,10 @@ class Renderer:
                 )
             if paged:
                 vr = _with_fill(source.value_range if value_range is None else value_range, fill)
+                if vr is None and source.dtype.kind == "f" and (absent or fill is not None):
+                    # A float store of missing samples only has no recorded range: any range
+                    # holds them, as in memory.
+                    vr = (fill, fill) if fill is not None else (0.0, 1.0)
                 self.shape: tuple[int, int, int] = shape
                 self.spacing: tuple[float, float, float] = sp
                 self.origin: tuple[float, float, float] = org

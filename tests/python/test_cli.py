@@ -401,6 +401,27 @@ def test_iso_series_over_a_cut_range(npy: Path, tmp_path: Path) -> None:
         assert bad.returncode != 0 and words in bad.stderr, bad.stderr
         assert "Traceback" not in bad.stderr and "error:" in bad.stderr.splitlines()[-1]
     assert not list(tmp_path.glob("b*.ply"))
+    # Ranges of more positions than anyone renders are refused before they are listed.
+    huge = run(
+        "iso", str(store), "--level", "1", "--cut", "t=0:1e308:1e-300", "-o", "h.glb", check=False
+    )
+    assert huge.returncode == 2 and "gives more than 100000 positions" in huge.stderr
+    # World ranges ending on the last sample reach it (0 + 3 × 0.1 rounds past 0.3).
+    w = tmp_path / "w.zarr"
+    np.save(tmp_path / "w.npy", np.random.default_rng(0).random((3, 5, 6, 4)).astype("f4"))
+    run("convert", str(tmp_path / "w.npy"), str(w), "--spacing", "1,1,1,0.1", "--no-progress")
+    ok = run(
+        "iso",
+        str(w),
+        "--level",
+        "0.5",
+        "--cut",
+        "x=0:0.3:0.1",
+        "--world",
+        "-o",
+        str(tmp_path / "wx.ply"),
+    )
+    assert "4 meshes" in ok.stdout, ok.stdout
 
 
 def test_convert_spacing_and_origin(npy: Path, tmp_path: Path) -> None:

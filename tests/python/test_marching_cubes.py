@@ -257,6 +257,17 @@ def test_closed_surfaces_cap_the_region_above_the_level_at_the_boundary(tmp_path
     with pytest.raises(ValueError, match="closed surfaces are extracted plane by plane"):
         store.isosurface(level, closed=True, index="2n")
     assert store.isosurface(level, closed=True).num_faces == m.num_faces  # auto: no index
-    # A level outside the data: still empty.
+    # A level above the data: empty; below every value: the volume's box.
     assert voxcast.marching_cubes(field, 1e6, closed=True).num_faces == 0
     assert store.isosurface(1e6, closed=True).num_faces == 0
+    box = voxcast.marching_cubes(field, -1e6, closed=True)
+    assert box.is_watertight() and box.volume() == pytest.approx(31**3, rel=0.01)
+    assert store.isosurface(-1e6, closed=True).num_faces == box.num_faces
+    # Any scale of the data: the same surface, unit normals (the border was 100 spans below
+    # the data in data units, so caps drifted out and gradients overflowed near 1e37).
+    ramp = np.mgrid[0:8, 0:9, 0:10][2].astype(np.float32)
+    unit_scale = voxcast.marching_cubes(ramp, 4.5, closed=True)
+    for scale in (1e-30, 1e18, 1e37):
+        big = voxcast.marching_cubes(ramp * np.float32(scale), 4.5 * scale, closed=True)
+        assert big.volume() == pytest.approx(unit_scale.volume(), rel=1e-4), scale
+        np.testing.assert_allclose(np.linalg.norm(big.normals, axis=1), 1.0, atol=1e-5)

@@ -1148,6 +1148,14 @@ def test_missing_samples_are_absent_with_nan_transparent(tmp_path: Path) -> None
             assert np.abs(want - ref).max() < 0.02  # early termination at 0.99
     with pytest.raises(ValueError, match="finite number or 'transparent'"):
         Renderer(holed, nan="skip")
+    # A store of missing samples only renders out of core as in memory: nothing.
+    void = voxcast.convert(
+        np.full((8, 8, 8), np.nan, np.float32), tmp_path / "void.zarr", progress=False
+    )
+    for nan in ("transparent", 0.0):
+        a = Renderer(void, nan=nan).render(size=(4, 4))
+        b = Renderer(void, nan=nan, paged=True, memory="600K").render(size=(4, 4))
+        assert a.max() == 0 and np.array_equal(a, b)
     # The command line: --nan transparent, the same frame; a bad value is one usage error.
     from PIL import Image
 
@@ -1251,9 +1259,7 @@ def test_small_images_of_volumes_larger_than_the_pool_render(tmp_path: Path) -> 
     down = Camera.look_at(
         (20, 20, 600), (20, 20, 130), (0, 1, 0), projection="orthographic", ortho_height=4
     )
-    with pytest.raises(
-        ValueError, match=r"one ray crosses \d+ bricks but the memory budget holds 8"
-    ):
+    with pytest.raises(ValueError, match=r"one pixel.s ray needs \d+ bricks .* holds 8"):
         tight.render(down, TransferFunction(opacity=[(0, 0.1)]), size=(2, 2))
 
 

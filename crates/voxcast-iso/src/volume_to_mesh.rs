@@ -194,6 +194,26 @@ impl<T: Sample> Volume<'_, T> {
     }
 }
 
+/// `n` scaled to unit length (zero stays zero). Where its squared length overflows or
+/// underflows `f32` (gradients of data around 1e20, or 1e-20), it is scaled by its largest
+/// component first: normals of such data came out zero.
+#[inline]
+pub(crate) fn unit(mut n: [f32; 3]) -> [f32; 3] {
+    let len2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+    if !(len2.is_finite() && len2 >= f32::MIN_POSITIVE) {
+        let m = n.iter().fold(0f32, |a, c| a.max(c.abs()));
+        if !(m > 0.0 && m.is_finite()) {
+            return if m > 0.0 { [0.0; 3] } else { n };
+        }
+        n.iter_mut().for_each(|c| *c /= m);
+    }
+    let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    if len > 0.0 {
+        n.iter_mut().for_each(|c| *c /= len);
+    }
+    n
+}
+
 /// A cube-private vertex at the centroid of `ids` (normal: their normals' mean).
 fn centroid(mesh: &mut Mesh, ids: &[u32], record_keys: bool) -> u32 {
     let mut p = [0f32; 3];
@@ -206,10 +226,7 @@ fn centroid(mesh: &mut Mesh, ids: &[u32], record_keys: bool) -> u32 {
     }
     let inv = 1.0 / ids.len() as f32;
     p.iter_mut().for_each(|c| *c *= inv);
-    let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
-    if len > 0.0 {
-        nrm.iter_mut().for_each(|c| *c /= len);
-    }
+    let nrm = unit(nrm);
     mesh.vertices.push(p);
     mesh.normals.push(nrm);
     if record_keys {
@@ -304,10 +321,7 @@ impl<T: Sample> Extractor<'_, T> {
             // Gradients in world units, then pointing toward lower values.
             n[i] = -((1.0 - t) * g0[i] + t * g1[i]) / self.spacing[i];
         }
-        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-        if len > 0.0 {
-            n.iter_mut().for_each(|c| *c /= len);
-        }
+        let n = unit(n);
         (
             [
                 pos[0] * self.spacing[0],
@@ -1231,11 +1245,7 @@ impl<T: Sample> Sweep<'_, '_, T> {
         }
         let inv = 1.0 / edges.len() as f32;
         p.iter_mut().for_each(|c| *c *= inv);
-        let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
-        if len > 0.0 {
-            nrm.iter_mut().for_each(|c| *c /= len);
-        }
-        (p, nrm)
+        (p, unit(nrm))
     }
 }
 
@@ -1734,6 +1744,27 @@ mod tests {
                     > 0.9 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
             );
         }
+    }
+
+    /// Normals are unit vectors whatever the data's scale: gradients of values around 1e20
+    /// (or 1e-20) have squared lengths beyond f32, and came out zero.
+    #[test]
+    fn normals_are_unit_at_any_scale() {
+        let n = 10;
+        for scale in [1e-20f32, 1.0, 1e20, 1e35] {
+            let v: Vec<f32> = (0..n * n * n)
+                .map(|i| ((i % n) as f32 + 0.3 * ((i / n) % n) as f32) * scale)
+                .collect();
+            let m = volume_to_mesh(&v, [n, n, n], 4.5 * scale, [1.0; 3]).unwrap();
+            assert!(!m.normals.is_empty());
+            for nrm in &m.normals {
+                let len = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
+                assert!((len - 1.0).abs() < 1e-5, "scale {scale}: |n| = {len}");
+            }
+        }
+        assert_eq!(unit([0.0; 3]), [0.0; 3]);
+        let u = unit([3e30, 0.0, -4e30]);
+        assert!((u[0] - 0.6).abs() < 1e-6 && u[1] == 0.0 && (u[2] + 0.8).abs() < 1e-6);
     }
 
     #[test]

@@ -342,8 +342,8 @@ fn split_to_fit(
     }
     if work.width == 1 && work.height == 1 {
         return Err(RenderError::InvalidArgument(format!(
-            "one ray crosses {} bricks but the memory budget holds {slots}; give it at least \
-             {} bytes",
+            "one pixel's ray needs {} bricks (those it passes and their neighbours within a \
+             voxel) but the memory budget holds {slots}; give it at least {} bytes",
             work.bricks.len(),
             work.bricks.len() * brick_bytes
         )));

@@ -334,7 +334,8 @@ impl PagedVolume {
         if slots < 8.min(num_bricks) {
             return Err(RenderError::InvalidArgument(format!(
                 "memory budget {memory_bytes} bytes holds {slots} bricks of {brick_bytes} bytes; \
-                 rendering needs at least 8 (give it {} bytes or more)",
+                 rendering needs at least 8, and a frame as many as one pixel's ray passes (give \
+                 it {} bytes or more)",
                 8 * brick_bytes
             )));
         }
@@ -715,7 +716,15 @@ pub fn bricks_for_tile(
         }
     }
     let max_len = cr.iter().map(|c| norm(c.1)).fold(1.0, f64::max);
-    let chunk = BRICK as f64 * wfv.min_spacing() * 0.5;
+    // Stretches of half a brick: their boxes stay a few bricks wide for a tile's frustum;
+    // a single pixel's ray (a piece of a split tile) goes in steps of 2 voxels, so that its
+    // bricks are about the ones the ray passes (a diagonal ray's half-brick boxes hold up to 8).
+    let chunk_voxels = if work.width * work.height == 1 {
+        2.0
+    } else {
+        BRICK as f64 * 0.5
+    };
+    let chunk = chunk_voxels * wfv.min_spacing();
     let bd = pv.brick_dims;
     let mut out: Vec<u32> = Vec::new();
     for (t0, t1) in spans {
