@@ -60,3 +60,20 @@ def check_number(value: Any, what: str) -> float:
     if not math.isfinite(v):
         raise ValueError(f"{what} must be a finite number, got {value!r}")
     return v
+
+
+def finite_range(arr: Any, planes: int = 16) -> tuple[float, float] | None:
+    """The (min, max) of an array's finite values, None if it has none; read ``planes`` planes
+    of the first axis at a time, so that the finite values are never copied whole."""
+    import numpy as np
+
+    a = np.atleast_1d(np.asarray(arr))
+    if a.dtype.kind != "f":
+        return (float(a.min()), float(a.max())) if a.size else None
+    lo, hi = math.inf, -math.inf
+    for i in range(0, a.shape[0], planes):
+        part = a[i : i + planes]
+        f = part[np.isfinite(part)]
+        if f.size:
+            lo, hi = min(lo, float(f.min())), max(hi, float(f.max()))
+    return (lo, hi) if lo <= hi else None

@@ -616,10 +616,9 @@ def _shading_arg(text: str) -> dict[str, float]:
 def cmd_iso(a: argparse.Namespace) -> int:
     import time
 
-    import numpy as np
-
     import voxcast
 
+    from ._units import finite_range
     from .iso import check_half_shape
 
     source, geometry = _store_or_file(a.store, a.dataset, "iso")
@@ -644,9 +643,7 @@ def cmd_iso(a: argparse.Namespace) -> int:
             f"{a.output}: level {a.level:g}: {mesh.num_faces} triangles, {mesh.num_vertices} "
             f"vertices in {secs:.2f} s (the file in memory{half})"
         )
-        finite = source[np.isfinite(source)] if source.dtype.kind == "f" else source
-        vr = (float(finite.min()), float(finite.max())) if finite.size else None
-        print("  " + _mesh_measures(mesh, a.level, vr))
+        print("  " + _mesh_measures(mesh, a.level, finite_range(source)))
         return 0
     store = source
     if a.cut is not None and store.ndim != 4:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from . import _native
-from ._units import check_count, check_number
+from ._units import check_count, check_number, finite_range
 from .mesh import Mesh, MeshBatch, concatenate
 
 _NATIVE_DTYPES = ("uint8", "uint16", "int16", "float32", "float64")
@@ -130,11 +130,8 @@ def _closed_mesh(arr: np.ndarray, level: float, sp: Sequence[float], org: Sequen
     """:func:`marching_cubes` with ``closed=True``: the padded volume streamed in slabs (no
     padded copy of the whole array). Empty when the level is above every value; below every
     value the surface is the volume's box."""
-    finite = arr[np.isfinite(arr)] if arr.dtype.kind == "f" else arr
-    if not finite.size:
-        return Mesh()
-    vr = (float(finite.min()), float(finite.max()))
-    if level > vr[1]:
+    vr = finite_range(arr)
+    if vr is None or level > vr[1]:
         return Mesh()
     offset = np.asarray([org[2] - sp[2], org[1] - sp[1], org[0] - sp[0]], dtype=np.float32)
     batches = _closed_batches(

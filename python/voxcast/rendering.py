@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from . import _native
-from ._units import check_count, check_number
+from ._units import check_count, check_number, finite_range
 from .imaging import _write_atomic
 
 __all__ = [
@@ -657,7 +657,7 @@ class Renderer:
         )
         if vr is None and absent:
             # Only missing samples: any range (the native side quantises over (0, 1) then).
-            vr = _finite_range(volume) or (0.0, 1.0)
+            vr = finite_range(volume) or (0.0, 1.0)
         if vr is None:
             vr = (float(volume.min()), float(volume.max())) if volume.size else (0.0, 1.0)
         self.value_range = vr
@@ -826,14 +826,6 @@ def _check_nan(nan: Any) -> bool:
             f"got {nan!r}"
         )
     return False
-
-
-def _finite_range(volume: np.ndarray) -> tuple[float, float] | None:
-    """The finite values' (min, max), as the native side quantises them; None if there are none."""
-    finite = volume[np.isfinite(volume)]
-    if not finite.size:
-        return None
-    return (float(finite.min()), float(finite.max()))
 
 
 def _with_fill(vr: Any, fill: float | None) -> Any:
