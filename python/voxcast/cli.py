@@ -494,23 +494,35 @@ def _cut_sweep(cut: dict[str, Any] | None) -> tuple[str, list[float]] | None:
     return (axis, value) if isinstance(value, list) else None
 
 
-def _check_sweep(store: Any, axis: str, positions: list[float]) -> None:
-    """A ``--cut AXIS=START:STOP`` range checked whole, before the first frame or mesh."""
-    j = store.axis_index(axis)
-    last = store.shape[j] - 1
+def _frame_series(a: argparse.Namespace) -> list[tuple[str, Any, Any]] | None:
+    """Per frame of a ``--t`` or ``--cut`` START:STOP range: (label, t, cut); None without one."""
+    if isinstance(a.t, list):
+        return [(f"t {t:g} ", t, a.cut) for t in a.t]
+    sweep = _cut_sweep(a.cut)
+    if sweep is None:
+        return None
+    axis, positions = sweep
+    return [(f"{axis}={p:g} ", a.t, {axis: p}) for p in positions]
+
+
+def _check_range(positions: list[float], last: int, flag: str, what: str) -> None:
+    """A START:STOP range (``flag`` as given, e.g. ``--t `` or ``--cut x=``) checked whole
+    against positions 0..``last`` of ``what``, before the first frame or mesh is made."""
     if positions[0] < 0 or positions[-1] > last:
         raise ValueError(
-            f"--cut {axis}={positions[0]:g}:{positions[-1]:g} reaches outside the store's "
-            f"{store.dims[j]} range 0..{last}"
+            f"{flag}{positions[0]:g}:{positions[-1]:g} reaches outside the store's {what} 0..{last}"
         )
+
+
+def _check_sweep(store: Any, axis: str, positions: list[float]) -> None:
+    """A ``--cut AXIS=START:STOP`` range checked whole."""
+    j = store.axis_index(axis)
+    _check_range(positions, store.shape[j] - 1, f"--cut {axis}=", f"{store.dims[j]} range")
 
 
 def _check_times(times: list[float], steps: int) -> None:
-    """A ``--t START:STOP`` range checked whole, before the first frame is made."""
-    if times[0] < 0 or times[-1] > steps - 1:
-        raise ValueError(
-            f"--t {times[0]:g}:{times[-1]:g} reaches outside the store's time steps 0..{steps - 1}"
-        )
+    """A ``--t START:STOP`` range checked whole."""
+    _check_range(times, steps - 1, "--t ", "time steps")
 
 
 def _positions(text: str, flag: str, what: str, shown: str | None = None) -> float | list[float]:
@@ -797,23 +809,10 @@ def cmd_render(a: argparse.Namespace) -> int:
     from .rendering import Renderer
 
     out = Path(a.output)
-    times: list[float] | None = a.t if isinstance(a.t, list) else None
-    if times is not None and a.orbit is not None:
-        raise ValueError("--t START:STOP animates time with a fixed camera; leave out --orbit")
-    sweep = _cut_sweep(a.cut)
-    if sweep is not None and a.orbit is not None:
-        raise ValueError(
-            "--cut AXIS=START:STOP sweeps the cut with a fixed camera; leave out --orbit"
-        )
-    frames = (
-        len(times)
-        if times is not None
-        else len(sweep[1])
-        if sweep is not None
-        else 1
-        if a.orbit is None
-        else a.orbit
-    )
+    series = _frame_series(a)
+    if series is not None and a.orbit is not None:
+        raise ValueError("--t or --cut START:STOP animates with a fixed camera; leave out --orbit")
+    frames = len(series) if series is not None else 1 if a.orbit is None else a.orbit
     if frames < 1:
         raise ValueError(f"--orbit needs at least 1 frame, got {frames}")
     if not (a.fps > 0):
@@ -832,19 +831,17 @@ def cmd_render(a: argparse.Namespace) -> int:
     source, geometry = _store_or_file(a.store, a.dataset)
     if getattr(source, "ndim", 0) == 4:
         _world_positions(a, source)
-        times = a.t if isinstance(a.t, list) else None
-        sweep = _cut_sweep(a.cut)
-    if times is not None and getattr(source, "ndim", 0) == 4:
-        _check_times(times, source.shape[0])
-    if sweep is not None:
-        if getattr(source, "ndim", 0) != 4:
-            raise ValueError(f"{a.store}: --cut applies to 4-D stores")
-        _check_sweep(source, *sweep)
+        series = _frame_series(a)  # in grid positions now
+        if isinstance(a.t, list):
+            _check_times(a.t, source.shape[0])
+        elif (sweep := _cut_sweep(a.cut)) is not None:
+            _check_sweep(source, *sweep)
+    elif _cut_sweep(a.cut) is not None:
+        raise ValueError(f"{a.store}: --cut applies to 4-D stores")
     t0 = time.perf_counter()
 
     def prepare(i: int) -> Renderer:
-        t = times[i] if times is not None else a.t
-        cut = {sweep[0]: sweep[1][i]} if sweep is not None else a.cut
+        _, t, cut = series[i] if series is not None else ("", a.t, a.cut)
         return Renderer(
             source,
             t=t,
@@ -869,8 +866,8 @@ def cmd_render(a: argparse.Namespace) -> int:
     }
     gif: list[Any] = []
     for i in range(frames):
-        az = a.azimuth + (360.0 * i / frames if times is None and sweep is None else 0.0)
-        if (times is not None or sweep is not None) and i > 0:
+        az = a.azimuth + (360.0 * i / frames if series is None else 0.0)
+        if series is not None and i > 0:
             # The next time step or cut: its volume (the store's value range, so colours hold
             # still).
             r = prepare(i)
@@ -883,13 +880,7 @@ def cmd_render(a: argparse.Namespace) -> int:
             path = out if frames == 1 else out.with_name(f"{out.stem}_{i:03d}{out.suffix}")
             save_image(img, path)
             name = str(path)
-        when = (
-            f"t {times[i]:g} "
-            if times is not None
-            else f"{sweep[0]}={sweep[1][i]:g} "
-            if sweep is not None
-            else ""
-        )
+        when = series[i][0] if series is not None else ""
         reads = f", {st.brick_reads()}" if st.bricks_loaded else ""
         print(
             f"{name}: {img.shape[1]}x{img.shape[0]} {when}azimuth {az:g} elevation {a.elevation:g} in "

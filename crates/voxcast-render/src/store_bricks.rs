@@ -35,6 +35,10 @@ pub struct StoreBricks {
     absent: bool,
     /// Bytes the store has read for this source (each query's `IoStats::bytes_read`).
     bytes_read: std::sync::atomic::AtomicU64,
+    /// [`StoreBricks::data_identity`], found once: the leaf ranges that a missing or stale
+    /// file makes the tree stream are saved under the fingerprint of the data they were read
+    /// from, and the data files are walked once.
+    data_identity: std::sync::OnceLock<Option<String>>,
 }
 
 fn store_err(e: voxcast_store::StoreError) -> RenderError {
@@ -165,6 +169,7 @@ impl StoreBricks {
             fill,
             absent,
             bytes_read: std::sync::atomic::AtomicU64::new(0),
+            data_identity: std::sync::OnceLock::new(),
         })
     }
 }
@@ -241,7 +246,11 @@ impl StoreBricks {
 
     /// The store identity and its data fingerprint, as the leaf-range files record them.
     fn data_identity(&self) -> Option<String> {
-        Some(self.store.identity().ok()? + &self.store.data_fingerprint().ok()?)
+        self.data_identity
+            .get_or_init(|| {
+                Some(self.store.identity().ok()? + &self.store.data_fingerprint().ok()?)
+            })
+            .clone()
     }
 
     fn leaf_ranges_header(&self, identity: &str, leaf_size: usize, count: usize) -> Vec<u8> {
