@@ -37,8 +37,9 @@ reversed / transposed):
 * xarray / NetCDF axes with evenly spaced *descending* coordinates (latitude 90 to -90) are
   presented ascending, their origin the smallest value.
 * An oblique affine (voxel axes rotated against the world axes, as scanners often tilt
-  slices) is placed along the closest world axes like ``as_closest_canonical``, from the first
-  voxel's position, with a warning giving the angle: the rotation itself is dropped.
+  slices) is placed along the closest world axes like ``as_closest_canonical``, from the world
+  position of the voxel it presents first (the file's last along each reversed axis), with a
+  warning giving the angle: the rotation itself is dropped.
 
 Copy rules
 ----------
@@ -51,7 +52,12 @@ a new, writeable, C-contiguous array of exactly :attr:`Source.dtype` in native b
 it never aliases the source (in-memory NumPy inputs are copied box by box).
 
 Supported sample types are ``uint8``, ``uint16``, ``int16``, ``float32`` and ``float64``
-(any byte order on disk); anything else raises :class:`TypeError`.
+(any byte order on disk); anything else raises :class:`TypeError`. NIfTI images scaled by
+``scl_slope`` / ``scl_inter`` read as ``float64`` where the file holds 32/64-bit integers or
+``float64`` (``float32`` cannot hold their scaled values exactly), else as ``float32``.
+
+Data that a reader library cannot decode (truncated or corrupt files) raise :class:`OSError`
+naming the source, the library's error chained; inconsistent headers raise ValueError.
 """
 
 from __future__ import annotations
@@ -59,10 +65,12 @@ from __future__ import annotations
 import abc
 import importlib
 import math
+import numbers
 import os
 import re
 import sys
 import threading
+import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import ModuleType, TracebackType
@@ -183,13 +191,36 @@ def _check_exact(out: np.ndarray, box: Box, name: str) -> None:
 
 
 def _as_shape(shape: Any, name: str) -> tuple[int, ...]:
+    error = ValueError(f"{name}: shape must be a sequence of integers, got {shape!r}")
     try:
-        out = tuple(int(n) for n in shape)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: shape must be a sequence of integers, got {shape!r}") from exc
+        values = list(shape)
+    except TypeError as exc:
+        raise error from exc
+    # int() would truncate 3.5 to 3 (a wrong grid, read silently): integral values only.
+    if not all(
+        not isinstance(n, bool)
+        and (
+            isinstance(n, numbers.Integral)
+            or (isinstance(n, numbers.Real) and float(n).is_integer())
+        )
+        for n in values
+    ):
+        raise error
+    out = tuple(int(n) for n in values)
     if any(n < 0 for n in out):
         raise ValueError(f"{name}: invalid shape {shape!r}")
     return out
+
+
+def _damaged(name: str, exc: BaseException) -> OSError:
+    """The error for data that a reader library cannot decode (``raise ... from exc``)."""
+    detail = " ".join(str(exc).split()) or "no details"
+    kind = type(exc).__qualname__
+    if type(exc).__module__ != "builtins":
+        kind = f"{type(exc).__module__}.{kind}"
+    return OSError(
+        f"{name}: its data cannot be read (damaged or truncated file?): {kind}: {detail}"
+    )
 
 
 def _floats(values: Sequence[Any] | None) -> tuple[float, ...] | None:
@@ -198,12 +229,30 @@ def _floats(values: Sequence[Any] | None) -> tuple[float, ...] | None:
     return tuple(float(v) for v in values)
 
 
-def _positive_or_one(values: Sequence[Any]) -> tuple[float, ...]:
-    """Replace NaN, zero, negative or infinite spacings by 1.0 (unknown spacing)."""
-    out = []
+def _positive_or_one(values: Sequence[Any], name: str) -> tuple[float, ...]:
+    """Step lengths (absolute values) with NaN, zero or infinite ones replaced by 1.0 (unknown
+    spacing), with a warning naming ``name``; a ``None`` entry (an axis the header gives no
+    step for, e.g. an NRRD ``none`` direction) becomes 1.0 without one."""
+    import warnings
+
+    out: list[float] = []
+    bad: list[str] = []
     for v in values:
-        f = abs(float(v)) if v is not None else math.nan
-        out.append(f if math.isfinite(f) and f > 0 else 1.0)
+        if v is None:
+            out.append(1.0)
+            continue
+        f = abs(float(v))
+        if math.isfinite(f) and f > 0:
+            out.append(f)
+        else:
+            out.append(1.0)
+            bad.append(str(float(v)))
+    if bad:
+        warnings.warn(
+            f"{name}: the header's voxel spacing has unusable steps ({', '.join(bad)}: not "
+            "finite and positive); voxcast reads those axes with spacing 1.0 (unknown)",
+            stacklevel=3,
+        )
     return tuple(out)
 
 
@@ -289,6 +338,13 @@ def _world_frame(
         obliquity = max(obliquity, math.degrees(math.acos(cos)))
     if len(set(world_of.values())) != len(world_of):
         return None
+    # The first presented voxel is the last one along every reversed axis: its position, by
+    # the full step vectors (an oblique reversed axis moves it along other world axes too), is
+    # the corner every presented axis starts from, as in nibabel's as_closest_canonical.
+    corner = np.array(world_origin, dtype=np.float64)
+    for a in spatial:
+        if steps[a] < 0:
+            corner = corner + (sizes[a] - 1) * rows[a]
     # Spatial positions (fastest first) filled in world-axis order.
     by_world = sorted(spatial, key=lambda a: world_of[a])
     src_of = list(range(nd))  # fastest-first position q reads voxel axis src_of[q]
@@ -305,8 +361,7 @@ def _world_frame(
             step = steps[a]
             flip_ff.append(step < 0)
             spacing_ff.append(abs(step))
-            first = float(world_origin[b])
-            origin_ff.append(first + (sizes[a] - 1) * step if step < 0 else first)
+            origin_ff.append(float(corner[b]))
             world_ff.append(b)
         else:
             flip_ff.append(False)
@@ -616,24 +671,35 @@ def _placement(
             "zero step); voxcast keeps the voxel axes with their spacing and no origin",
             stacklevel=4,
         )
-        return None, None if spacing is None else tuple(spacing), None
+        return None, None if spacing is None else _positive_or_one(spacing, name), None
     if frame.obliquity_deg > 0.01:
         warnings.warn(
             f"{name}: the voxel axes are up to {frame.obliquity_deg:.2f}° off the world axes "
             "(an oblique grid); voxcast places them along the closest world axes from the "
-            "first voxel's position and drops the rotation (resample the file first where "
-            "world positions must be exact)",
+            "first presented voxel's position and drops the rotation (resample the file first "
+            "where world positions must be exact)",
             stacklevel=4,
         )
     sp = list(spacing) if spacing is not None else [1.0] * nd
     org = [0.0] * nd
+    unplaced: list[str] = []
     for p in range(nd):
         fs, fo = frame.spacing[p], frame.origin[p]
         if fs is not None and fo is not None:
-            sp[p], org[p] = fs, fo
+            sp[p] = fs
+            if math.isfinite(fo):
+                org[p] = fo
+            else:
+                unplaced.append("xyz"[frame.world_axes[p] or 0])
         elif origin is not None:
             org[p] = float(origin[p])
-    return (None if frame.is_identity else frame), _positive_or_one(sp), tuple(org)
+    if unplaced:
+        warnings.warn(
+            f"{name}: the header's origin is not finite along {', '.join(sorted(unplaced))}; "
+            "voxcast places the grid at 0 there",
+            stacklevel=4,
+        )
+    return (None if frame.is_identity else frame), _positive_or_one(sp, name), tuple(org)
 
 
 def _oriented(
@@ -693,7 +759,12 @@ class ArraySource(Source):
         self._closer = closer
 
     def _read(self, box: Box) -> np.ndarray:
-        return np.asarray(self._array[box])
+        try:
+            return np.asarray(self._array[box])
+        except MemoryError:
+            raise
+        except Exception as exc:  # codecs raise what they like (RuntimeError, ValueError...)
+            raise _damaged(self.name, exc) from exc
 
     def close(self) -> None:
         if not self._closed and self._closer is not None:
@@ -736,15 +807,17 @@ def _xarray_geometry(
             values = np.asarray(coord.values, dtype=np.float64)
             if values.size == 1 and math.isfinite(values[0]):
                 first, found = float(values[0]), True
-            elif values.size >= 2:
+            elif values.size >= 2 and np.all(np.isfinite(values)):
                 diffs = np.diff(values)
-                if (
-                    np.all(np.isfinite(diffs))
-                    and diffs[0] != 0
-                    and np.allclose(diffs, diffs[0], rtol=1e-6, atol=0.0)
-                ):
-                    down = bool(diffs[0] < 0)
-                    step, found = float(abs(diffs[0])), True
+                mean = float(values[-1] - values[0]) / (values.size - 1)
+                # Coordinates stored in float32 (as NetCDF files often do) are each rounded
+                # to an ulp of their magnitude, so their steps vary by about one such ulp
+                # (16: margin); below half a step the test still implies monotonic values.
+                eps = float(np.finfo(coord.dtype).eps) if coord.dtype.kind == "f" else 0.0
+                tol = 1e-6 * abs(mean) + 16 * eps * float(np.max(np.abs(values)))
+                if mean != 0 and tol < 0.5 * abs(mean) and np.all(np.abs(diffs - mean) <= tol):
+                    down = mean < 0
+                    step, found = abs(mean), True
                     first = float(values[-1] if down else values[0])
         spacing.append(step)
         origin.append(first)
@@ -804,8 +877,8 @@ class _NiftiSource(Source):
     ``(k, j, i)`` / ``(t, k, j, i)``.  ``read`` slices the proxy (only the box is read
     from an uncompressed file; a ``.nii.gz`` stream is decompressed sequentially up to
     the box) and transposes.  When ``scl_slope``/``scl_inter`` are not the identity, the
-    proxy returns scaled values (float64) and the source's dtype is ``float32``: values are
-    cast to float32.
+    proxy returns scaled values (float64), read as ``float64`` where the file holds 32/64-bit
+    integers or float64 (float32 cannot hold their scaled values exactly), else as ``float32``.
     """
 
     def __init__(self, path: str) -> None:
@@ -822,18 +895,23 @@ class _NiftiSource(Source):
         scaled = not (
             (slope is None or float(slope) == 1.0) and (inter is None or float(inter) == 0.0)
         )
+        if raw.fields is not None:
+            raise TypeError(
+                f"{name}: unsupported dtype {raw} (structured/RGB); supported: {_supported_list()}"
+            )
         if scaled:
-            dtype = np.dtype(np.float32)
+            # float32's 24-bit significand holds every scaled 8/16-bit integer or float32
+            # value to its own precision, not those of 32/64-bit integers or float64.
+            wide = (raw.kind in "iu" and raw.itemsize >= 4) or (
+                raw.kind == "f" and raw.itemsize > 4
+            )
+            dtype = np.dtype(np.float64 if wide else np.float32)
         else:
-            if raw.fields is not None:
-                raise TypeError(
-                    f"{name}: unsupported dtype {raw} (structured/RGB); "
-                    f"supported: {_supported_list()}"
-                )
             dtype = raw
         nshape = tuple(int(n) for n in img.shape)
         ndim = len(nshape)
-        zooms = _positive_or_one(img.header.get_zooms()[:ndim])
+        # Checked where used: the affine gives the spatial steps (`_placement`).
+        zooms = tuple(float(z) for z in img.header.get_zooms()[:ndim])
         dims: tuple[str, ...] | None = {3: ("z", "y", "x"), 4: ("t", "z", "y", "x")}.get(ndim)
         spacing: tuple[float, ...] | None = zooms[::-1]
         origin: tuple[float, ...] | None = None
@@ -847,6 +925,8 @@ class _NiftiSource(Source):
             self.frame, spacing, origin = _placement(
                 rows, np.asarray(affine)[:3, 3], nshape[::-1], spacing, None, name
             )
+        else:
+            spacing = _positive_or_one(zooms[::-1], name)
         self.geometry: dict[str, Any] = {"dims": dims, "spacing": spacing, "origin": origin}
         super().__init__(
             nshape[::-1], dtype, name=name, **_geometry_unless(self.frame, self.geometry)
@@ -855,7 +935,10 @@ class _NiftiSource(Source):
         self._proxy = proxy
 
     def _read(self, box: Box) -> np.ndarray:
-        return np.asarray(self._proxy[box[::-1]]).T
+        try:
+            return np.asarray(self._proxy[box[::-1]]).T
+        except (OSError, EOFError, ValueError, zlib.error) as exc:  # short or corrupt data
+            raise _damaged(self.name, exc) from exc
 
     def close(self) -> None:
         self._img = None
@@ -878,15 +961,21 @@ class _TiffZarrSource(Source):
             arr.dtype,
             name=f"TIFF file {path}",
             spacing=None if self._expand else _tiff_spacing(tif, series, len(shape)),
+            dims=None if self._expand else _tiff_dims(series, f"TIFF file {path}"),
         )
         self._tif = tif
         self._store = store
         self._arr = arr
 
     def _read(self, box: Box) -> np.ndarray:
-        if self._expand:
-            return np.asarray(self._arr[box[1:]])[None]
-        return np.asarray(self._arr[box])
+        try:
+            if self._expand:
+                return np.asarray(self._arr[box[1:]])[None]
+            return np.asarray(self._arr[box])
+        except MemoryError:
+            raise
+        except Exception as exc:  # tifffile / codec errors on short or corrupt strips
+            raise _damaged(self.name, exc) from exc
 
     def close(self) -> None:
         if not self._closed:
@@ -1008,6 +1097,33 @@ for _names, _np in (
         _NRRD_TYPES[_n] = _np
 
 
+def _nrrd_dims4(header: dict[str, Any]) -> tuple[str, ...] | None:
+    """Default names (fastest axis first) for the axes of a 4-D NRRD: ``x, y, z, t`` when the
+    first three are spatial; when three others are (a DWI's fastest ``list`` axis, by its
+    ``kinds`` or its ``none`` direction), those get ``x, y, z`` in order and the fourth ``t``
+    (kind ``time``) or ``c``; ``None`` otherwise."""
+    kinds = header.get("kinds")
+    directions = header.get("space directions")
+    if kinds is not None and len(kinds) == 4:
+        kind = [str(k).strip().lower() for k in kinds]
+        spatial = [k in ("domain", "space") for k in kind]
+    elif kinds is None and directions is not None and len(directions) == 4:
+        kind = [""] * 4
+        spatial = [bool(np.all(np.isfinite(np.asarray(r, dtype=np.float64)))) for r in directions]
+    else:
+        old = kinds is None or all(str(k).lower() in ("domain", "space") for k in kinds[:3])
+        return ("x", "y", "z", "t") if old else None
+    if all(spatial[:3]):
+        return ("x", "y", "z", "t")
+    if sum(spatial) != 3:
+        return None
+    names = iter("xyz")
+    return tuple(
+        next(names) if s else ("t" if k == "time" else "c")
+        for s, k in zip(spatial, kind, strict=True)
+    )
+
+
 def _nrrd_geometry(
     header: dict[str, Any], sizes: Sequence[int], name: str
 ) -> tuple[
@@ -1021,31 +1137,42 @@ def _nrrd_geometry(
     ndim = len(sizes)
     dims: tuple[str, ...] | None = None
     labels = header.get("labels")
-    kinds = header.get("kinds")
     labelled = labels is not None and len(labels) == ndim and all(str(x).strip() for x in labels)
     if labelled and labels is not None:
         dims = tuple(str(x) for x in labels)
     elif ndim == 3:
         dims = ("x", "y", "z")
     elif ndim == 4:
-        spatial = ("domain", "space")
-        if kinds is None or all(str(k).lower() in spatial for k in kinds[:3]):
-            dims = ("x", "y", "z", "t")
+        dims = _nrrd_dims4(header)
     spacing: tuple[float, ...] | None = None
     origin: tuple[float, ...] | None = None
     directions = header.get("space directions")
     if header.get("spacings") is not None:
-        spacing = _positive_or_one(list(header["spacings"]))
+        spacing = _positive_or_one(list(header["spacings"]), name)
     elif directions is not None:
         dirs = np.asarray(directions, dtype=np.float64)
+        # A "none" direction (all NaN) is a non-spatial axis: no step, and no warning.
         norms = [
-            float(np.linalg.norm(row)) if np.all(np.isfinite(row)) else math.nan for row in dirs
+            None
+            if np.all(np.isnan(row))
+            else float(np.linalg.norm(row))
+            if np.all(np.isfinite(row))
+            else math.nan
+            for row in dirs
         ]
-        spacing = _positive_or_one(norms)
+        spacing = _positive_or_one(norms, name)
     if header.get("axis mins") is not None and (
         directions is None or header.get("space origin") is None
     ):
         mins = [float(v) for v in header["axis mins"]]
+        if not all(math.isfinite(v) for v in mins):
+            import warnings
+
+            warnings.warn(
+                f"{name}: the header's axis mins {mins} are not all finite; voxcast places "
+                "those axes at 0",
+                stacklevel=3,
+            )
         origin = tuple(v if math.isfinite(v) else 0.0 for v in mins)
     for v in (spacing, origin):
         if v is not None and len(v) != ndim:
@@ -1070,6 +1197,28 @@ def _nrrd_geometry(
     return frame, dims_np, spacing_np, origin_np
 
 
+#: The NRRD encodings pynrrd decodes (not ``hex``).
+_NRRD_ENCODINGS = ("raw", "gzip", "gz", "bzip2", "bz2", "ascii", "text", "txt")
+
+
+def _nrrd_sizes(header: dict[str, Any], name: str) -> list[int]:
+    """The header's ``sizes`` (fastest first), checked: one positive integer per dimension."""
+    if header.get("sizes") is None:
+        raise ValueError(f"{name}: the NRRD header has no 'sizes' field")
+    try:
+        sizes = [int(n) for n in header["sizes"]]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: invalid NRRD sizes {header['sizes']!r}") from exc
+    if not sizes or any(n < 1 for n in sizes):
+        raise ValueError(f"{name}: NRRD sizes {sizes} must be positive integers")
+    dimension = header.get("dimension")
+    if dimension is not None and int(dimension) != len(sizes):
+        raise ValueError(
+            f"{name}: the NRRD header says dimension {dimension} but lists {len(sizes)} sizes"
+        )
+    return sizes
+
+
 def _open_nrrd(path: str) -> Source:
     nrrd = _import("nrrd", "pynrrd", "NRRD files")
     name = f"NRRD file {path}"
@@ -1079,7 +1228,7 @@ def _open_nrrd(path: str) -> Source:
         except Exception as exc:
             raise ValueError(f"{name}: invalid NRRD header: {exc}") from exc
         header_end = fh.tell()
-        sizes = [int(n) for n in header["sizes"]]
+        sizes = _nrrd_sizes(header, name)
         type_name = str(header.get("type", "")).strip().lower()
         if type_name not in _NRRD_TYPES:
             raise TypeError(
@@ -1097,8 +1246,18 @@ def _open_nrrd(path: str) -> Source:
         geometry: dict[str, Any] = {"dims": dims, "spacing": spacing, "origin": origin}
         shape = tuple(sizes[::-1])
 
+        if encoding not in _NRRD_ENCODINGS:
+            raise ValueError(
+                f"{name}: unsupported NRRD encoding {encoding or '(none)'} (supported: "
+                f"{', '.join(_NRRD_ENCODINGS)})"
+            )
         if encoding != "raw":
-            data = nrrd.read(path, index_order="C")[0]
+            try:
+                data = nrrd.read(path, index_order="C")[0]
+            except MemoryError:
+                raise
+            except Exception as exc:  # NRRDError, zlib.error, EOFError, OSError, ValueError
+                raise _damaged(name, exc) from exc
             arr = ArraySource(
                 np.ascontiguousarray(data), name=name, **_geometry_unless(frame, geometry)
             )
@@ -1153,7 +1312,8 @@ def _hdf5_datasets(h5py: ModuleType, group: Any) -> list[tuple[str, Any]]:
     found: list[tuple[str, Any]] = []
 
     def visit(name: str, obj: Any) -> None:
-        if isinstance(obj, h5py.Dataset):
+        # A null dataspace (h5py.Empty: an attribute-like placeholder) has no shape: no volume.
+        if isinstance(obj, h5py.Dataset) and obj.shape is not None:
             found.append(("/" + name, obj))
 
     group.visititems(visit)
@@ -1246,6 +1406,11 @@ def _open_hdf5_group(obj: Any, dataset: str | None, name: str, closer: Any) -> S
             ds, ds_name = target, dataset
         else:
             ds_name, ds = _pick(_hdf5_datasets(h5py, obj), "dataset", name, "dataset")
+        if ds.shape is None:
+            raise ValueError(
+                f"{name}: dataset {ds_name} holds no data (a null dataspace, h5py.Empty) "
+                f"(available: {_describe(_hdf5_datasets(h5py, ds.file))})"
+            )
         spacing, origin = _attr_geometry(ds.attrs, ds.ndim)
         return ArraySource(
             ds,
@@ -1285,7 +1450,7 @@ def _open_zarr_object(obj: Any, dataset: str | None, name: str) -> Source:
                 raise ValueError(f"{name}: {dataset!r} {what} (available: {_describe(arrays)})")
             key, arr = dataset.strip("/"), target
         else:
-            ome = _ome_level0(obj)
+            ome = _ome_level0(obj, name)
             if ome is not None:
                 key, scale, translation = ome
                 arr = obj[key]
@@ -1299,29 +1464,78 @@ def _open_zarr_object(obj: Any, dataset: str | None, name: str) -> Source:
 
 
 def _ome_level0(
-    group: Any,
+    group: Any, name: str
 ) -> tuple[str, tuple[float, ...] | None, tuple[float, ...] | None] | None:
     """An OME-Zarr (NGFF 0.4 or 0.5) image group's full-resolution array: its path and the
-    scale and translation of its coordinate transformations (NumPy axis order); ``None`` for
-    other groups."""
+    scale and translation (NumPy axis order) of its coordinate transformations followed by the
+    multiscale's own (NGFF: those apply after the level's); ``None`` for other groups.
+    Transformations that are not lists of scale / translation / identity entries with one
+    finite number per axis warn (naming ``name``) and are ignored: spacing and origin unknown."""
+    import warnings
+
     attrs = dict(group.attrs)
-    ms = attrs.get("multiscales") or (attrs.get("ome") or {}).get("multiscales")
+    ome = attrs.get("ome")
+    ms = attrs.get("multiscales") or (ome.get("multiscales") if isinstance(ome, dict) else None)
     if not ms:
         return None
     try:
-        level = ms[0]["datasets"][0]
+        multiscale = ms[0]
+        level = multiscale["datasets"][0]
         key = str(level["path"])
         if key not in group:
             return None
-    except (TypeError, KeyError, IndexError):
+        ndim = int(group[key].ndim)
+    except (TypeError, KeyError, IndexError, AttributeError):
         return None
-    scale = translation = None
-    for t in level.get("coordinateTransformations", []) or []:
-        if t.get("type") == "scale" and "scale" in t:
-            scale = tuple(float(v) for v in t["scale"])
-        elif t.get("type") == "translation" and "translation" in t:
-            translation = tuple(float(v) for v in t["translation"])
-    return key, scale, translation
+    scale = [1.0] * ndim
+    translation = [0.0] * ndim
+    seen: set[str] = set()
+    where = ""
+    try:
+        for whose, items in (
+            ("the level's", level.get("coordinateTransformations")),
+            ("the multiscale's", multiscale.get("coordinateTransformations")),
+        ):
+            where = whose
+            if items is None:
+                continue
+            if not isinstance(items, list):
+                raise ValueError(f"not a list: {items!r}")
+            for t in items:
+                kind = t.get("type") if isinstance(t, dict) else None
+                if kind == "identity":
+                    continue
+                if kind not in ("scale", "translation"):
+                    raise ValueError(f"unsupported entry {t!r}")
+                values = t.get(kind)
+                if (
+                    not isinstance(values, list)
+                    or len(values) != ndim
+                    or not all(
+                        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                        for v in values
+                    )
+                ):
+                    raise ValueError(f"{kind} {values!r} is not {ndim} finite numbers")
+                seen.add(kind)
+                # x -> scale * x then + translation: a later scale scales both.
+                if kind == "scale":
+                    scale = [a * float(v) for a, v in zip(scale, values, strict=True)]
+                    translation = [a * float(v) for a, v in zip(translation, values, strict=True)]
+                else:
+                    translation = [a + float(v) for a, v in zip(translation, values, strict=True)]
+    except ValueError as exc:
+        warnings.warn(
+            f"{name}: ignoring the OME-Zarr coordinateTransformations ({where}: {exc}); the "
+            "spacing and origin are unknown",
+            stacklevel=4,
+        )
+        return key, None, None
+    return (
+        key,
+        tuple(scale) if "scale" in seen else None,
+        tuple(translation) if "translation" in seen else None,
+    )
 
 
 def _with_attr_geometry(
@@ -1432,6 +1646,63 @@ def _tiff_spacing(tif: Any, series: Any, ndim: int) -> tuple[float, ...] | None:
     return out if all(math.isfinite(v) and v > 0 for v in out) else None
 
 
+#: tifffile's series axis letters that name voxcast axes (others: default names).
+_TIFF_DIMS = {"T": "t", "Z": "z", "Y": "y", "X": "x"}
+
+
+def _tiff_dims(series: Any, name: str) -> tuple[str, ...] | None:
+    """The dims of a TIFF image series from its axes (ImageJ ``TZYX``: ``t, z, y, x``), or
+    ``None`` where an axis has no voxcast name (``Q``, ``I``: a plain stack). Colour samples
+    (``S``) and channels (``C``) are refused: they are no spatial axis (tifffile drops a
+    length-1 one)."""
+    axes = str(getattr(series, "axes", "")).upper()
+    shape = tuple(int(n) for n in series.shape)
+    for letter, what in (("S", "colour samples per pixel"), ("C", "channels")):
+        if letter in axes and len(axes) == len(shape) and shape[axes.index(letter)] > 1:
+            raise ValueError(
+                f"{name}: its images have {shape[axes.index(letter)]} {what} (axes {axes}, "
+                f"shape {shape}); voxcast reads scalar images only (split the channels first)"
+            )
+    dims = tuple(_TIFF_DIMS.get(a, "") for a in axes)
+    if len(dims) != len(shape) or not all(dims) or len(set(dims)) != len(dims):
+        return None
+    return dims
+
+
+def _tiff_check_count(tif: Any, series: list[Any], path: str) -> None:
+    """Refuse an ImageJ file holding fewer images than its metadata declare (a truncated file:
+    tifffile reads the pages it finds, with only a logged warning)."""
+    meta = tif.imagej_metadata if getattr(tif, "is_imagej", False) else None
+    if not meta:
+        return
+    declared = meta.get("images")
+    if declared is None:
+        declared = math.prod(int(meta.get(k, 1) or 1) for k in ("channels", "slices", "frames"))
+    held = 0
+    for s in series:
+        axes = str(getattr(s, "axes", "")).upper()
+        held += math.prod(int(n) for a, n in zip(axes, s.shape, strict=False) if a not in "YXS")
+    if held < int(declared):
+        raise OSError(
+            f"TIFF file {path}: its ImageJ metadata declare {int(declared)} images but it holds "
+            f"{held} (a truncated file?)"
+        )
+
+
+def _tiff_loader(name: str, load: Any) -> Any:
+    """``load`` with tifffile's errors on short or corrupt data reported as damage of ``name``."""
+
+    def wrapped() -> Any:
+        try:
+            return load()
+        except MemoryError:
+            raise
+        except Exception as exc:
+            raise _damaged(name, exc) from exc
+
+    return wrapped
+
+
 def _open_tiff_file(path: str) -> Source:
     tifffile = _import("tifffile", "tifffile", "TIFF files")
     try:
@@ -1442,6 +1713,9 @@ def _open_tiff_file(path: str) -> Source:
         series = list(tif.series)
         if not series:
             raise ValueError(f"TIFF file {path}: holds no images")
+        for s in series:
+            _tiff_dims(s, f"TIFF file {path}")
+        _tiff_check_count(tif, series, path)
         if len(series) == 1:
             try:
                 return _TiffZarrSource(path, tif, series[0])
@@ -1459,14 +1733,26 @@ def _open_tiff_file(path: str) -> Source:
             ):
                 items = list(enumerate(pages))
             else:
-                arr = first.asarray()
-                sp = _tiff_spacing(tif, first, arr.ndim) if arr.ndim >= 3 else None
+                arr = _tiff_loader(f"TIFF file {path}", first.asarray)()
+                big = arr.ndim >= 3
                 src = ArraySource(
-                    arr if arr.ndim >= 3 else arr[None], name=f"TIFF file {path}", spacing=sp
+                    arr if big else arr[None],
+                    name=f"TIFF file {path}",
+                    spacing=_tiff_spacing(tif, first, arr.ndim) if big else None,
+                    dims=_tiff_dims(first, f"TIFF file {path}") if big else None,
                 )
                 tif.close()
                 return src
         else:
+            if any(len(s.shape) != 2 for s in series):
+                # tifffile splits pages of several sizes into series: name the odd page.
+                shapes = [tuple(p.shape) for p in tif.pages]
+                odd = next((i for i, sh in enumerate(shapes) if sh != shapes[0]), None)
+                if odd is not None:
+                    raise ValueError(
+                        f"TIFF file {path}: page {odd} has shape {shapes[odd]}, unlike page 0 "
+                        f"{shapes[0]}; the pages of a file must have one size"
+                    )
             items = list(enumerate(series))
         page_shape, dtype = tuple(items[0][1].shape), np.dtype(items[0][1].dtype)
         if len(page_shape) != 2:
@@ -1480,10 +1766,16 @@ def _open_tiff_file(path: str) -> Source:
                     f"TIFF file {path}: page {i} has shape {tuple(it.shape)} and dtype "
                     f"{np.dtype(it.dtype)}, expected {page_shape} and {dtype} like page 0"
                 )
-        loaders = [it.asarray for _, it in items]
-        spacing = _tiff_spacing(tif, first, 3) if len(series) == 1 and first.ndim == 3 else None
+        loaders = [_tiff_loader(f"TIFF file {path}", it.asarray) for _, it in items]
+        stack = len(series) == 1 and first.ndim == 3
         return _PagesSource(
-            f"TIFF file {path}", (len(items), *page_shape), dtype, loaders, tif.close, spacing
+            f"TIFF file {path}",
+            (len(items), *page_shape),
+            dtype,
+            loaders,
+            tif.close,
+            _tiff_spacing(tif, first, 3) if stack else None,
+            dims=_tiff_dims(first, f"TIFF file {path}") if stack else None,
         )
     except BaseException:
         tif.close()
@@ -1502,6 +1794,7 @@ def _open_tiff_dir(path: str, files: list[str]) -> Source:
                 fshape, fdtype, nser = tuple(s.shape), np.dtype(s.dtype), len(tif.series)
         except Exception as exc:
             raise ValueError(f"{name}: file {f} cannot be read by tifffile: {exc}") from exc
+        _tiff_dims(s, f"{name}: file {f}")
         while len(fshape) > 2 and fshape[0] == 1:
             fshape = fshape[1:]
         if shape is None:
@@ -1520,7 +1813,7 @@ def _open_tiff_dir(path: str, files: list[str]) -> Source:
     assert shape is not None and dtype is not None
 
     def loader(f: str) -> Any:
-        return lambda: tifffile.imread(f).reshape(shape)
+        return _tiff_loader(f"{name} file {f}", lambda: tifffile.imread(f).reshape(shape))
 
     return _PagesSource(name, (len(files), *shape), dtype, [loader(f) for f in files], None)
 
@@ -1581,8 +1874,16 @@ class _DicomSlice:
         self.slope, self.intercept = rescale
         g = geometry if geometry is not None else _plane_of(ds)
         ipp, iop, ps, gap = g["position"], g["orientation"], g["pixel_spacing"], g["thickness"]
-        #: Whether the image says where it lies (position, orientation and pixel spacing).
-        self.geometric = ipp is not None and iop is not None and ps is not None
+        #: The placement attributes the image lacks.
+        self.missing = tuple(
+            attr
+            for attr, v in (
+                ("ImagePositionPatient", ipp),
+                ("ImageOrientationPatient", iop),
+                ("PixelSpacing", ps),
+            )
+            if v is None
+        )
         self.position = np.asarray([float(v) for v in ipp] if ipp is not None else [0.0] * 3)
         self.orientation = np.asarray(
             [float(v) for v in iop] if iop is not None else [1.0, 0, 0, 0, 1, 0]
@@ -1702,6 +2003,26 @@ def _main_stack(group: list[_DicomSlice], name: str) -> list[_DicomSlice]:
     return [sl for sl in group if plane(sl) == main]
 
 
+def _check_dicom_placement(group: list[_DicomSlice], name: str) -> None:
+    """Refuse a series whose images cannot all be placed alike: some lacking a placement
+    attribute the others have (sorting the rest by position would misplace them), or a
+    non-finite position or orientation (which would sort anywhere)."""
+    for attr in ("ImagePositionPatient", "ImageOrientationPatient", "PixelSpacing"):
+        lacking = [sl for sl in group if attr in sl.missing]
+        if 0 < len(lacking) < len(group):
+            raise ValueError(
+                f"{name}: {lacking[0].label} has no {attr}, unlike {len(group) - len(lacking)} "
+                "other images of the series: where it lies among them is unknown"
+            )
+    for sl in group:
+        for attr, value in (
+            ("ImagePositionPatient", sl.position),
+            ("ImageOrientationPatient", sl.orientation),
+        ):
+            if attr not in sl.missing and not np.all(np.isfinite(value)):
+                raise ValueError(f"{name}: {sl.label} has a non-finite {attr} {value.tolist()}")
+
+
 def _dicom_series_label(sl: _DicomSlice, count: int) -> str:
     desc = f" {sl.description!r}" if sl.description else ""
     return f"series {sl.number}{desc} ({count} images, UID {sl.series})"
@@ -1716,6 +2037,8 @@ def _open_dicom(path: str, series: str | None) -> Source:
     units); integers stay integers (``int16`` for CT) where the rescale keeps them exact, else
     ``float32``. ``path`` is a directory (searched recursively) or one file of the series;
     ``series`` picks one of several series by ``SeriesNumber`` or ``SeriesInstanceUID``."""
+    import warnings
+
     pydicom = _import("pydicom", "pydicom", "DICOM series")
     pixels = _import("pydicom.pixels", "pydicom", "DICOM series")
     where = os.path.dirname(os.path.abspath(path)) if os.path.isfile(path) else path
@@ -1761,6 +2084,7 @@ def _open_dicom(path: str, series: str | None) -> Source:
     else:
         group = next(iter(by_series.values()))
     name = f"DICOM {_dicom_series_label(group[0], len(group))} in {where}"
+    _check_dicom_placement(group, name)
     group = _main_stack(group, name)
     first = group[0]
     if first.samples != 1:
@@ -1785,15 +2109,38 @@ def _open_dicom(path: str, series: str | None) -> Source:
             f"{name}: {first.bits}-bit {'signed' if first.signed else 'unsigned'} pixels are not "
             f"supported (8-bit unsigned, 16- and 32-bit images are)"
         )
-    # Geometry: every image of the stack (one plane, `_main_stack`) says where it lies.
+    # Geometry: every image of the stack (one plane, `_main_stack`) says where it lies, or
+    # none does (`_check_dicom_placement`).
     rows = None
     world_origin = None
-    if all(sl.geometric for sl in group):
+    missing = set(first.missing)
+    if "PixelSpacing" in missing and len(missing) == 1:
+        warnings.warn(
+            f"{name}: its images have no PixelSpacing; voxcast reads rows and columns with "
+            "spacing 1.0 (unknown)",
+            stacklevel=3,
+        )
+    if "ImagePositionPatient" in missing or "ImageOrientationPatient" in missing:
+        warnings.warn(
+            f"{name}: its images have no {' or '.join(sorted(missing))}; voxcast stacks them "
+            "in file-name order with spacing 1.0 (unknown) and no origin",
+            stacklevel=3,
+        )
+    else:
         iop = first.orientation
-        if any(sl.pixel_spacing != first.pixel_spacing for sl in group):
+        if any(
+            not np.array_equal(sl.pixel_spacing, first.pixel_spacing, equal_nan=True)
+            for sl in group
+        ):
             raise ValueError(f"{name}: its images have different pixel spacings")
         row_dir, col_dir = iop[:3], iop[3:]
         normal = np.cross(row_dir, col_dir)
+        lengths = float(np.linalg.norm(row_dir)) * float(np.linalg.norm(col_dir))
+        if not lengths > 0 or float(np.linalg.norm(normal)) < 1e-3 * lengths:
+            raise ValueError(
+                f"{name}: {first.label} has a degenerate ImageOrientationPatient "
+                f"{iop.tolist()} (its row and column directions are parallel or zero)"
+            )
         along = np.array([float(np.dot(sl.position, normal)) for sl in group])
         order = np.argsort(along, kind="stable")
         group = [group[k] for k in order]
@@ -1813,12 +2160,13 @@ def _open_dicom(path: str, series: str | None) -> Source:
                 )
             step = (group[-1].position - group[0].position) / (len(group) - 1)
         else:
-            step = normal * (group[0].thickness or 1.0)
-        dr, dc = first.pixel_spacing  # between rows, between columns
+            step = normal * _positive_or_one([group[0].thickness], name)[0]
+        # Between rows, between columns.
+        dr, dc = _positive_or_one(first.pixel_spacing, name)
         # World steps along the voxel axes, fastest first: column i, row j, slice k.
         rows = np.stack([row_dir * dc, col_dir * dr, step])
         world_origin = group[0].position
-    else:
+    if rows is None:
         # No patient geometry (secondary captures, old exports): the file order, spacing 1.
         group = sorted(group, key=lambda sl: _natural_key(os.path.basename(sl.path)))
     slopes = {sl.slope for sl in group}

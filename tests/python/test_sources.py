@@ -6,6 +6,7 @@ import gzip
 import os
 import shutil
 import sys
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -343,13 +344,15 @@ def test_nifti_ras_stays_as_stored_and_oblique_warns(tmp_path: Path) -> None:
     nib.save(nib.Nifti1Image(data, oblique), str(tmp_path / "obl.nii"))
     with pytest.warns(UserWarning, match=r"5\.00° off the world axes"):
         src = open_source(tmp_path / "obl.nii")
-    canon = np.asarray(nib.as_closest_canonical(nib.load(str(tmp_path / "obl.nii"))).dataobj)
+    canon_img = nib.as_closest_canonical(nib.load(str(tmp_path / "obl.nii")))
+    canon = np.asarray(canon_img.dataobj)
     with src:
         np.testing.assert_array_equal(src.read(), canon.T)
         np.testing.assert_allclose(src.spacing, (1.5, 3.0, 2.0))
-        # y reversed, steps of 3 from the first voxel's y = 2: the presented first row (the
-        # file's last, index 2) sits at 2 - 3 · 2.
-        np.testing.assert_allclose(src.origin, (3.0, 2.0 - 3.0 * 2, 1.0))
+        # y reversed: the presented first row is the file's last (index 2), at the affine's
+        # position of voxel (0, 2, 0), which the tilt moves along x too.
+        np.testing.assert_allclose(src.origin, (oblique @ [0, 2, 0, 1])[:3][::-1])
+        np.testing.assert_allclose(src.origin, canon_img.affine[:3, 3][::-1])
     # Two voxel axes along one world axis: no placement at all.
     degenerate = np.array([[1.0, 1.0, 0, 0], [0.1, 0.1, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1]])
     nib.save(nib.Nifti1Image(data, degenerate), str(tmp_path / "deg.nii"))
@@ -958,3 +961,553 @@ def test_ome_zarr_opens_at_full_resolution_with_its_scale(tmp_path: Path) -> Non
     # Another level on request, as any array of the group.
     with open_source(tmp_path / "img.ome.zarr", dataset="1") as src:
         assert src.shape == (3, 4, 5)
+
+
+# --------------------------------------------------------------------------------------
+# reader robustness: geometry edge cases, damaged files (each against its library's reading)
+# --------------------------------------------------------------------------------------
+
+
+def _dicom_slice(
+    path: Path,
+    pixels: np.ndarray,
+    position: Any,
+    *,
+    orientation: Any = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+    pixel_spacing: Any = (0.5, 0.7),
+) -> None:
+    """One single-frame CT image of series 1.2.3 (``None``: the attribute left out)."""
+    import pydicom
+    from pydicom.dataset import FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = CTImageStorage
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = pydicom.Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = CTImageStorage
+    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds.Modality = "CT"
+    ds.SeriesInstanceUID = "1.2.3"
+    ds.SeriesNumber = 1
+    ds.Rows, ds.Columns = pixels.shape
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = ds.BitsStored = 16
+    ds.HighBit = 15
+    ds.PixelRepresentation = 1
+    for attr, value in (
+        ("ImagePositionPatient", position),
+        ("ImageOrientationPatient", orientation),
+        ("PixelSpacing", pixel_spacing),
+    ):
+        if value is not None:
+            setattr(ds, attr, [str(v) if isinstance(v, str) else float(v) for v in value])
+    ds.PixelData = np.ascontiguousarray(pixels, dtype="<i2").tobytes()
+    ds.save_as(path, enforce_file_format=True)
+
+
+def _dicom_reference(folder: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """pydicom + nibabel: the series sorted along its normal as an affine image (LPS), then
+    as_closest_canonical: its samples (z, y, x), spacing and origin (z, y, x)."""
+    import nibabel as nib
+    import pydicom
+
+    items = []
+    for f in sorted(folder.iterdir()):
+        ds = pydicom.dcmread(f)
+        iop = np.array(ds.ImageOrientationPatient, float)
+        normal = np.cross(iop[:3], iop[3:])
+        items.append((float(np.dot(np.array(ds.ImagePositionPatient, float), normal)), ds))
+    items.sort(key=lambda t: t[0])
+    first, last = items[0][1], items[-1][1]
+    iop = np.array(first.ImageOrientationPatient, float)
+    dr, dc = (float(v) for v in first.PixelSpacing)
+    p0 = np.array(first.ImagePositionPatient, float)
+    affine = np.eye(4)
+    affine[:3, 0], affine[:3, 1] = iop[:3] * dc, iop[3:] * dr
+    affine[:3, 2] = (np.array(last.ImagePositionPatient, float) - p0) / (len(items) - 1)
+    affine[:3, 3] = p0
+    stack = np.stack([ds.pixel_array for _, ds in items])  # k, j, i
+    canon = nib.as_closest_canonical(nib.Nifti1Image(stack.T, affine))
+    return (
+        np.asarray(canon.dataobj).T,
+        np.asarray(canon.header.get_zooms()[:3])[::-1],
+        canon.affine[:3, 3][::-1],
+    )
+
+
+@pytest.mark.parametrize("tilt", [15.0, -7.0])
+@pytest.mark.parametrize("flip", [(-1, 1, 1), (1, -1, -1), (-1, -1, -1)])
+def test_oblique_reversed_axes_start_at_the_canonical_corner(
+    tmp_path: Path, tilt: float, flip: tuple[int, int, int]
+) -> None:
+    """An oblique grid with reversed voxel axes: the presented first voxel is the file's last
+    along each reversed axis, and the origin is its world position (what nibabel's
+    as_closest_canonical gives), not the first voxel's shifted along one world axis."""
+    import nibabel as nib
+
+    th = np.radians(tilt)
+    rot = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    affine = np.eye(4)
+    affine[:3, :3] = rot @ np.diag(np.array(flip) * [1.0, 2.0, 3.0])
+    affine[:3, 3] = (100.0, -50.0, 20.0)
+    data = RNG.integers(0, 255, size=(6, 5, 4), dtype=np.uint8)
+    nib.save(nib.Nifti1Image(data, affine), str(tmp_path / "obl.nii"))
+    canon = nib.as_closest_canonical(nib.load(str(tmp_path / "obl.nii")))
+    with pytest.warns(UserWarning, match="off the world axes"):
+        src = open_source(tmp_path / "obl.nii")
+    with src:
+        np.testing.assert_array_equal(src.read(), np.asarray(canon.dataobj).T)
+        np.testing.assert_allclose(src.origin, canon.affine[:3, 3][::-1], atol=1e-9)
+        np.testing.assert_allclose(src.spacing, np.asarray(canon.header.get_zooms())[::-1])
+
+
+def test_oblique_dicom_with_reversed_rows_starts_at_the_canonical_corner(tmp_path: Path) -> None:
+    c, s_ = np.cos(np.radians(10)), np.sin(np.radians(10))
+    vol = RNG.integers(0, 2000, size=(4, 6, 5)).astype(np.int16)
+    iop = (-c, -s_, 0.0, -s_, c, 0.0)  # rows run along -x, tilted 10°
+    normal = np.cross(iop[:3], iop[3:])
+    for k in range(len(vol)):
+        _dicom_slice(tmp_path / f"im{k}.dcm", vol[k], 5 + 2.0 * k * normal, orientation=iop)
+    want, spacing, origin = _dicom_reference(tmp_path)
+    with pytest.warns(UserWarning, match="off the world axes"):
+        src = open_source(tmp_path)
+    with src:
+        np.testing.assert_array_equal(src.read(), want)
+        np.testing.assert_allclose(src.spacing, spacing)
+        np.testing.assert_allclose(src.origin, origin, atol=1e-9)
+
+
+def test_non_finite_header_origin_warns_and_places_at_zero(tmp_path: Path) -> None:
+    import nibabel as nib
+    import nrrd
+
+    data = RNG.integers(0, 255, size=(2, 3, 4), dtype=np.uint8)  # z, y, x
+    header = {
+        "space": "right-anterior-superior",
+        "space directions": np.diag([1.0, 2.0, 3.0]),
+        "space origin": np.array([np.nan, 5.0, 6.0]),
+    }
+    nrrd.write(str(tmp_path / "o.nrrd"), data, header, index_order="C")
+    read, head = nrrd.read(str(tmp_path / "o.nrrd"), index_order="C")
+    assert np.isnan(head["space origin"][0])  # the file does say NaN
+    with pytest.warns(UserWarning, match=r"o\.nrrd: the header's origin is not finite along x"):
+        src = open_source(tmp_path / "o.nrrd")
+    with src:
+        assert src.origin == (6.0, 5.0, 0.0)
+        assert src.spacing == (3.0, 2.0, 1.0)
+        np.testing.assert_array_equal(src.read(), read)
+    # The same from a NIfTI affine.
+    affine = np.diag([1.0, 1.0, 1.0, 1.0])
+    affine[:3, 3] = (1.0, np.inf, 2.0)
+    nib.save(nib.Nifti1Image(data.T, affine), str(tmp_path / "o.nii"))
+    assert not np.isfinite(nib.load(str(tmp_path / "o.nii")).affine[1, 3])
+    with pytest.warns(UserWarning, match=r"o\.nii: the header's origin is not finite along y"):
+        src = open_source(tmp_path / "o.nii")
+    assert src.origin == (2.0, 0.0, 1.0)
+
+
+@pytest.mark.filterwarnings("ignore:Invalid value for VR DS")  # pydicom, on "nan"
+def test_non_finite_header_spacing_is_unknown_with_a_warning(tmp_path: Path) -> None:
+    import nibabel as nib
+    import nrrd
+
+    data = RNG.integers(0, 255, size=(2, 3, 4), dtype=np.uint8)
+    nrrd.write(str(tmp_path / "s.nrrd"), data, {"spacings": [np.nan, 2.0, 0.5]}, index_order="C")
+    assert np.isnan(nrrd.read_header(str(tmp_path / "s.nrrd"))["spacings"][0])
+    with pytest.warns(UserWarning, match=r"s\.nrrd: .*spacing has unusable steps \(nan"):
+        src = open_source(tmp_path / "s.nrrd")
+    assert src.spacing == (0.5, 2.0, 1.0)
+    # A 4-D NIfTI whose time step is NaN.
+    img = nib.Nifti1Image(RNG.random((4, 3, 2, 2), dtype=np.float32), np.eye(4))
+    img.header["pixdim"][4] = np.nan
+    nib.save(img, str(tmp_path / "t.nii"))
+    assert np.isnan(nib.load(str(tmp_path / "t.nii")).header.get_zooms()[3])
+    with pytest.warns(UserWarning, match=r"t\.nii: .*unusable steps \(nan"):
+        src = open_source(tmp_path / "t.nii")
+    assert src.spacing == (1.0, 1.0, 1.0, 1.0)
+    # A DICOM series whose PixelSpacing is NaN.
+    folder = tmp_path / "dcm"
+    folder.mkdir()
+    vol = RNG.integers(0, 2000, size=(3, 4, 5)).astype(np.int16)
+    for k in range(3):
+        _dicom_slice(folder / f"im{k}.dcm", vol[k], (0.0, 0.0, 2.0 * k), pixel_spacing=("nan", 0.7))
+    with pytest.warns(UserWarning, match="unusable steps"):
+        src = open_source(folder)
+    with src:
+        assert src.spacing == (2.0, 1.0, 0.7)
+        assert all(np.isfinite(src.origin))
+        np.testing.assert_array_equal(src.read(), vol)
+
+
+def test_float32_coordinates_are_read_as_evenly_spaced() -> None:
+    """0.1° float32 latitudes (as NetCDF files store them) are evenly spaced to float32
+    precision: the descending axis is presented ascending at its coordinates."""
+    import xarray as xr
+
+    lat = np.linspace(60, -60, 1201).astype("f4")
+    lon = np.linspace(0, 9.9, 100).astype("f4")
+    data = RNG.random((2, 1201, 100), dtype=np.float32)
+    da = xr.DataArray(
+        data, dims=("time", "lat", "lon"), coords={"time": [0.0, 1.0], "lat": lat, "lon": lon}
+    )
+    assert not np.allclose(np.diff(lat.astype("f8")), -0.1, rtol=1e-6, atol=0)  # the premise
+    want = da.sortby("lat")
+    with open_source(da) as src:
+        np.testing.assert_array_equal(src.read(), want.values)
+        assert src.origin == (0.0, float(want.lat[0]), float(want.lon[0]))
+        np.testing.assert_allclose(src.spacing, (1.0, 0.1, 0.1), rtol=1e-6)
+        # Every sample sits at its coordinate: origin + index · spacing.
+        np.testing.assert_allclose(
+            src.origin[1] + np.arange(1201) * src.spacing[1], want.lat.values, atol=1e-5
+        )
+    # Unevenly spaced float32 coordinates stay unplaced.
+    uneven = lat.copy()
+    uneven[600] += np.float32(0.01)
+    src = open_source(da.assign_coords(lat=uneven))
+    assert src.spacing is not None and src.spacing[1] == 1.0 and "descending" not in src.name
+
+
+def test_truncated_imagej_tiff_is_refused(tmp_path: Path) -> None:
+    import tifffile
+
+    data = RNG.integers(0, 60000, size=(5, 6, 7), dtype=np.uint16)
+    whole = tmp_path / "ij.tif"
+    tifffile.imwrite(whole, data, imagej=True, metadata={"spacing": 2.0, "axes": "ZYX"})
+    raw = whole.read_bytes()
+    cut = tmp_path / "cut.tif"
+    cut.write_bytes(raw[: len(raw) // 2])
+    with tifffile.TiffFile(cut) as tif:  # tifffile reads one image and logs a warning
+        assert tif.imagej_metadata["images"] == 5 and tif.series[0].shape == (6, 7)
+    with pytest.raises(
+        OSError, match=r"cut\.tif: its ImageJ metadata declare 5 images but it holds 1"
+    ):
+        open_source(cut)
+    with open_source(whole) as src:
+        np.testing.assert_array_equal(src.read(), tifffile.imread(whole))
+
+
+def test_colour_tiffs_are_refused_and_hyperstack_axes_are_named(tmp_path: Path) -> None:
+    import tifffile
+
+    rgb = RNG.integers(0, 255, size=(4, 6, 7, 3), dtype=np.uint8)
+    tifffile.imwrite(tmp_path / "rgb.tif", rgb, photometric="rgb")
+    tifffile.imwrite(tmp_path / "rgb1.tif", rgb[0], photometric="rgb")
+    channels = RNG.integers(0, 255, size=(3, 2, 6, 7), dtype=np.uint8)
+    tifffile.imwrite(tmp_path / "zc.tif", channels, imagej=True, metadata={"axes": "ZCYX"})
+    for name, axes in (("rgb", "QYXS"), ("rgb1", "YXS"), ("zc", "ZCYX")):
+        with tifffile.TiffFile(tmp_path / f"{name}.tif") as tif:
+            assert tif.series[0].axes == axes
+        with pytest.raises(ValueError, match=rf"{name}\.tif: .*\(axes {axes}, shape"):
+            open_source(tmp_path / f"{name}.tif")
+    stack = tmp_path / "stack"
+    stack.mkdir()
+    tifffile.imwrite(stack / "a.tif", rgb[0, :, :, 0])
+    tifffile.imwrite(stack / "b.tif", rgb[1], photometric="rgb")
+    with pytest.raises(ValueError, match=r"file .*b\.tif: its images have 3 colour samples"):
+        open_source(stack)
+    # An ImageJ hyperstack: T -> t, Z -> z (a single channel is no axis).
+    hyper = RNG.integers(0, 255, size=(2, 3, 1, 6, 7), dtype=np.uint8)
+    tifffile.imwrite(tmp_path / "tz.tif", hyper, imagej=True, metadata={"axes": "TZCYX"})
+    frames = hyper[:, 0, 0]
+    tifffile.imwrite(tmp_path / "t.tif", frames, imagej=True, metadata={"axes": "TYX"})
+    for name, dims in (("tz", ("t", "z", "y", "x")), ("t", ("t", "y", "x"))):
+        with open_source(tmp_path / f"{name}.tif") as src:
+            assert src.dims == dims
+            np.testing.assert_array_equal(src.read(), tifffile.imread(tmp_path / f"{name}.tif"))
+
+
+def _ngff_matrix(transforms: list[dict[str, Any]], ndim: int) -> np.ndarray:
+    """The homogeneous matrix of an NGFF transformation list (applied first to last)."""
+    m = np.eye(ndim + 1)
+    for t in transforms:
+        step = np.eye(ndim + 1)
+        if t["type"] == "scale":
+            step[:ndim, :ndim] = np.diag(t["scale"])
+        elif t["type"] == "translation":
+            step[:ndim, ndim] = t["translation"]
+        m = step @ m
+    return m
+
+
+def test_ome_zarr_multiscale_transformations_apply_after_the_level(tmp_path: Path) -> None:
+    import zarr
+
+    data = RNG.integers(0, 255, size=(5, 6, 7), dtype=np.uint8)
+    level = [
+        {"type": "scale", "scale": [2.0, 0.5, 0.25]},
+        {"type": "translation", "translation": [1.0, -2.0, 3.0]},
+    ]
+    overall = [
+        {"type": "scale", "scale": [10.0, 10.0, 4.0]},
+        {"type": "translation", "translation": [0.5, 0.0, -1.0]},
+    ]
+    g = zarr.open_group(tmp_path / "img.zarr", mode="w", zarr_format=2)
+    g.create_array("0", data=data)
+    g.attrs["multiscales"] = [
+        {
+            "version": "0.4",
+            "axes": [{"name": n, "type": "space"} for n in "zyx"],
+            "datasets": [{"path": "0", "coordinateTransformations": level}],
+            "coordinateTransformations": overall,
+        }
+    ]
+    m = _ngff_matrix(level + overall, 3)
+    with open_source(tmp_path / "img.zarr") as src:
+        np.testing.assert_allclose(src.spacing, np.diag(m)[:3])
+        np.testing.assert_allclose(src.origin, m[:3, 3])
+        np.testing.assert_array_equal(src.read(), data)
+
+
+@pytest.mark.parametrize(
+    "transforms",
+    [
+        ["scale"],
+        [{"type": "scale", "scale": [1.0, 2.0]}],
+        [{"type": "scale", "scale": "1 2 3"}],
+        [{"type": "translation", "translation": [0.0, float("nan"), 1.0]}],
+        {"type": "scale", "scale": [1.0, 1.0, 1.0]},
+    ],
+)
+def test_malformed_ome_zarr_transformations_warn_and_are_ignored(
+    tmp_path: Path, transforms: Any
+) -> None:
+    import zarr
+
+    data = RNG.integers(0, 255, size=(3, 4, 5), dtype=np.uint8)
+    g = zarr.open_group(tmp_path / "bad.zarr", mode="w")
+    g.create_array("0", data=data)
+    g.attrs["multiscales"] = [
+        {"datasets": [{"path": "0", "coordinateTransformations": transforms}]}
+    ]
+    with pytest.warns(UserWarning, match=r"bad\.zarr.*ignoring the OME-Zarr coordinateTransf"):
+        src = open_source(tmp_path / "bad.zarr")
+    with src:
+        assert src.spacing is None and src.origin is None
+        np.testing.assert_array_equal(src.read(), zarr.open_array(tmp_path / "bad.zarr/0")[:])
+
+
+@pytest.mark.parametrize(("kind", "name"), [("list", "c"), ("time", "t")])
+def test_nrrd_4d_with_a_non_spatial_fastest_axis_names_its_spatial_axes(
+    tmp_path: Path, kind: str, name: str
+) -> None:
+    import nrrd
+
+    data = RNG.random((3, 5, 6, 7), dtype=np.float32)  # fastest first: list, i, j, k
+    header = {
+        "space": "right-anterior-superior",
+        "space directions": np.array([[np.nan] * 3, [1.0, 0, 0], [0, 1.5, 0], [0, 0, 2.0]]),
+        "space origin": np.array([1.0, 2.0, 3.0]),
+        "kinds": [kind, "domain", "domain", "domain"],
+    }
+    nrrd.write(str(tmp_path / "dwi.nrrd"), data, header, index_order="F")
+    read, _ = nrrd.read(str(tmp_path / "dwi.nrrd"), index_order="C")  # k, j, i, list
+    with open_source(tmp_path / "dwi.nrrd") as src:
+        assert src.dims == ("z", "y", "x", name)
+        assert src.spacing == (2.0, 1.5, 1.0, 1.0)
+        assert src.origin == (3.0, 2.0, 1.0, 0.0)
+        np.testing.assert_array_equal(src.read(), read)
+
+
+@pytest.mark.filterwarnings("ignore:Invalid value for VR DS")  # pydicom, on "nan"
+def test_dicom_positions_must_be_finite_and_all_given(tmp_path: Path) -> None:
+    vol = RNG.integers(0, 2000, size=(3, 4, 5)).astype(np.int16)
+    nan = tmp_path / "nan"
+    nan.mkdir()
+    for k in range(3):
+        _dicom_slice(nan / f"im{k}.dcm", vol[k], ("nan", 0, 0) if k == 0 else (0, 0, float(k)))
+    with pytest.raises(ValueError, match=r"im0\.dcm has a non-finite ImagePositionPatient"):
+        open_source(nan)
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    for k, z in enumerate([2, 0, 3, 1]):
+        _dicom_slice(partial / f"f{k}.dcm", vol[0] + z, None if k == 2 else (0, 0, float(z)))
+    with pytest.raises(ValueError, match=r"f2\.dcm has no ImagePositionPatient, unlike 3 other"):
+        open_source(partial)
+    none = tmp_path / "none"
+    none.mkdir()
+    for k, z in enumerate([2, 0, 3]):
+        _dicom_slice(none / f"f{k}.dcm", vol[0] + z, None)
+    with pytest.warns(UserWarning, match="no ImagePositionPatient; voxcast stacks them in file"):
+        src = open_source(none)
+    with src:  # file-name order, as pydicom reads the files
+        import pydicom
+
+        want = np.stack([pydicom.dcmread(none / f"f{k}.dcm").pixel_array for k in range(3)])
+        np.testing.assert_array_equal(src.read(), want)
+        assert src.spacing is None and src.origin is None
+
+
+def test_dicom_degenerate_orientation_is_named(tmp_path: Path) -> None:
+    vol = RNG.integers(0, 2000, size=(2, 4, 5)).astype(np.int16)
+    for k in range(2):
+        _dicom_slice(tmp_path / f"im{k}.dcm", vol[k], (0, 0, float(k)), orientation=(1, 0, 0) * 2)
+    with pytest.raises(ValueError, match=r"im0\.dcm has a degenerate ImageOrientationPatient"):
+        open_source(tmp_path)
+
+
+def _damaged_inputs(root: Path) -> dict[str, tuple[Path, type[BaseException], Callable[[], Any]]]:
+    """name -> (input, the error its reader library raises, reading it with that library)."""
+    import nibabel as nib
+    import nrrd
+    import tifffile
+    import zarr
+
+    out: dict[str, tuple[Path, type[BaseException], Callable[[], Any]]] = {}
+    nib.save(
+        nib.Nifti1Image(np.arange(720, dtype=np.uint8).reshape(8, 9, 10), np.eye(4)), root / "a.nii"
+    )
+    raw = (root / "a.nii").read_bytes()
+    (root / "cut.nii.gz").write_bytes(gzip.compress(raw)[:-20])
+    lie = bytearray(raw)
+    lie[46:48] = np.int16(20).tobytes()  # dim[3] = 20: the data hold 10
+    (root / "lie.nii.gz").write_bytes(gzip.compress(bytes(lie)))
+    for n in ("cut.nii.gz", "lie.nii.gz"):
+        p = root / n
+        out[n] = (p, (EOFError, OSError)[n == "lie.nii.gz"], lambda p=p: nib.load(p).get_fdata())
+    a = np.arange(120, dtype="<u2").tobytes()
+    hdr = "NRRD0004\ntype: uint16\ndimension: 3\nsizes: 6 5 {}\nendian: little\nencoding: {}\n\n"
+    nrrds = {
+        "sizes.nrrd": (hdr.format(8, "gzip").encode() + gzip.compress(a), nrrd.NRRDError),
+        "garbage.nrrd": (hdr.format(4, "gzip").encode() + b"garbage" * 10, zlib.error),
+        "short.nrrd": (hdr.format(4, "gzip").encode() + gzip.compress(a)[:-12], nrrd.NRRDError),
+        "hex.nrrd": (hdr.format(4, "hex").encode() + a.hex().encode(), nrrd.NRRDError),
+        "nosizes.nrrd": (
+            b"NRRD0004\ntype: uint16\ndimension: 3\nendian: little\nencoding: raw\n\n" + a,
+            nrrd.NRRDError,
+        ),
+        "negative.nrrd": (hdr.format(-4, "raw").encode() + a, nrrd.NRRDError),
+    }
+    for n, (content, error) in nrrds.items():
+        p = root / n
+        p.write_bytes(content)
+        out[n] = (p, error, lambda p=p: nrrd.read(str(p)))
+    z = zarr.create_array(
+        root / "corrupt.zarr",
+        shape=(5, 6, 7),
+        chunks=(5, 6, 7),
+        dtype="u2",
+        compressors=zarr.codecs.ZstdCodec(),
+    )
+    z[:] = 1
+    (root / "corrupt.zarr/c/0/0/0").write_bytes(b"garbage")
+    out["corrupt.zarr"] = (
+        root / "corrupt.zarr",
+        RuntimeError,
+        lambda: zarr.open_array(root / "corrupt.zarr")[:],
+    )
+    stack = root / "stack"
+    stack.mkdir()
+    for k in range(3):
+        tifffile.imwrite(stack / f"s{k}.tif", np.ones((6, 7), np.uint16))
+    (stack / "s1.tif").write_bytes((stack / "s1.tif").read_bytes()[:-40])
+    out["stack"] = (stack, ValueError, lambda: tifffile.imread(stack / "s1.tif"))
+    return out
+
+
+DAMAGED = [
+    ("cut.nii.gz", OSError, r"cut\.nii\.gz: its data cannot be read .*EOFError"),
+    ("lie.nii.gz", OSError, r"lie\.nii\.gz: its data cannot be read .*Expected \d+ bytes, got \d+"),
+    ("sizes.nrrd", OSError, r"sizes\.nrrd: its data cannot be read .*NRRDError: Size"),
+    ("garbage.nrrd", OSError, r"garbage\.nrrd: its data cannot be read .*zlib\.error"),
+    ("short.nrrd", OSError, r"short\.nrrd: its data cannot be read"),
+    ("hex.nrrd", ValueError, r"hex\.nrrd: unsupported NRRD encoding hex"),
+    ("nosizes.nrrd", ValueError, r"nosizes\.nrrd: the NRRD header has no 'sizes' field"),
+    ("negative.nrrd", ValueError, r"negative\.nrrd: NRRD sizes \[6, 5, -4\] must be positive"),
+    ("corrupt.zarr", OSError, r"corrupt\.zarr: its data cannot be read .*RuntimeError: Zstd"),
+    ("stack", OSError, r"stack file .*s1\.tif: its data cannot be read"),
+]
+
+
+@pytest.mark.parametrize(("name", "error", "message"), DAMAGED)
+def test_damaged_files_raise_errors_naming_them(
+    tmp_path: Path, name: str, error: type[Exception], message: str
+) -> None:
+    """Each library raises its own exception (the reference); voxcast reports OSError
+    (damaged data) or ValueError (bad header) naming the file, the library's error chained."""
+    path, raised, read = _damaged_inputs(tmp_path)[name]
+    with pytest.raises(raised):
+        read()
+    with pytest.raises(error, match=message) as info:
+        with open_source(path) as src:
+            src.read()
+    assert str(path) in str(info.value).split(": ")[0]  # the message starts with it
+    if error is OSError:
+        assert info.value.__cause__ is not None
+
+
+def test_hdf5_null_dataspace_datasets_are_left_out(tmp_path: Path) -> None:
+    import h5py
+
+    with h5py.File(tmp_path / "n.h5", "w") as f:
+        f.create_dataset("vol", data=A3_U8)
+        f.create_dataset("meta", data=h5py.Empty("f4"))
+    with h5py.File(tmp_path / "n.h5", "r") as f:
+        assert f["meta"].shape is None
+        want = f["vol"][()]
+    with open_source(tmp_path / "n.h5") as src:
+        np.testing.assert_array_equal(src.read(), want)
+    with pytest.raises(
+        ValueError, match=r"'volume' does not exist \(available: /vol \(4, 9, 5\)\)"
+    ):
+        open_source(tmp_path / "n.h5", dataset="volume")
+    with pytest.raises(ValueError, match=r"dataset meta holds no data \(a null dataspace"):
+        open_source(tmp_path / "n.h5", dataset="meta")
+
+
+@pytest.mark.parametrize("shape", [(2, 3.5, 4), (2, "3", 4), (2, float("nan"), 4), (True, 3, 8)])
+def test_raw_shape_must_be_integers(tmp_path: Path, shape: tuple[Any, ...]) -> None:
+    np.ones(24, np.uint8).tofile(tmp_path / "v.raw")
+    with pytest.raises(ValueError, match="shape must be a sequence of integers"):
+        open_source(tmp_path / "v.raw", shape=shape, dtype="u1")
+    assert open_source(tmp_path / "v.raw", shape=(2, 3.0, np.int64(4)), dtype="u1").shape == (
+        2,
+        3,
+        4,
+    )
+
+
+def test_tiff_pages_of_another_size_are_named(tmp_path: Path) -> None:
+    import tifffile
+
+    a = np.ones((3, 6, 7), np.uint16)
+    with tifffile.TiffWriter(tmp_path / "mixed.tif") as w:
+        w.write(a[0], metadata=None)
+        w.write(a[1, :5], metadata=None)
+        w.write(a[2], metadata=None)
+    with tifffile.TiffFile(tmp_path / "mixed.tif") as tif:
+        assert [p.shape for p in tif.pages] == [(6, 7), (5, 7), (6, 7)]
+    with pytest.raises(ValueError, match=r"mixed\.tif: page 1 has shape \(5, 7\), unlike page 0"):
+        open_source(tmp_path / "mixed.tif")
+
+
+@pytest.mark.parametrize(
+    ("raw", "slope", "inter", "dtype"),
+    [
+        (np.int32, 1.0, 0.5, np.float64),
+        (np.float64, 3.0, 0.0, np.float64),
+        (np.uint32, 2.0, 1.0, np.float64),
+        (np.int16, 0.5, -3.25, np.float32),
+        (np.float32, 3.0, 0.0, np.float32),
+    ],
+)
+def test_scaled_nifti_is_read_at_the_precision_its_values_need(
+    tmp_path: Path, raw: Any, slope: float, inter: float, dtype: Any
+) -> None:
+    import nibabel as nib
+
+    values = {np.int32: 16777217, np.uint32: 4000000001, np.int16: 30001}.get(raw, 0.1)
+    data = np.full((4, 3, 2), values, dtype=raw)
+    data[0, 0, 0] = 7
+    img = nib.Nifti1Image(data, np.eye(4))
+    img.header.set_slope_inter(slope, inter)
+    nib.save(img, str(tmp_path / "s.nii"))
+    want = np.asarray(nib.load(str(tmp_path / "s.nii")).dataobj).T  # float64, scaled
+    with open_source(tmp_path / "s.nii") as src:
+        assert src.dtype == dtype
+        np.testing.assert_array_equal(src.read(), want.astype(dtype))
+        if dtype == np.float64:
+            np.testing.assert_array_equal(src.read(), want)  # exactly nibabel's values
