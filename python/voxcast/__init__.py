@@ -16,6 +16,7 @@ from .errors import (
     CorruptStoreError,
     StaleIndexError,
     StoreFormatError,
+    StoreReplacedError,
     VoxcastError,
 )
 from .iso import marching_cubes
@@ -38,6 +39,7 @@ __all__ = [
     "StaleIndexError",
     "Store",
     "StoreFormatError",
+    "StoreReplacedError",
     "TransferFunction",
     "VoxcastError",
     "__version__",

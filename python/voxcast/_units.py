@@ -37,14 +37,21 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
+#: The largest count the native layer takes (a signed 64-bit integer).
+MAX_COUNT = 2**63 - 1
+
+
 def check_count(value: Any, what: str, minimum: int = 0) -> int:
     """``value`` as an int of at least ``minimum``: TypeError for non-integers (bools and
-    floats included, which would be truncated), ValueError naming ``what`` below the minimum."""
+    floats included, which would be truncated), ValueError naming ``what`` below the minimum
+    or above :data:`MAX_COUNT`."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{what} must be an integer, got {value!r}")
     n = int(value)
     if n < minimum:
         raise ValueError(f"{what} must be at least {minimum}, got {n}")
+    if n > MAX_COUNT:
+        raise ValueError(f"{what} must be at most {MAX_COUNT}, got {n}")
     return n
 
 

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ._units import format_bytes
+from ._units import MAX_COUNT, format_bytes
 
 
 def _shape(text: str) -> tuple[int, ...]:
@@ -335,7 +335,17 @@ def _grid_position(field: Any, axis: str | int, value: float, option: str, world
     j = field.axis_index(axis)
     n = field.shape[j]
     if world:
-        return world_to_grid(value, field.origin[j], field.spacing[j])
+        g = world_to_grid(value, field.origin[j], field.spacing[j])
+        # World ends computed in floating point land within rounding of the end samples.
+        eps = 1e-9 * max(1, n)
+        g = 0.0 if -eps <= g < 0 else (float(n - 1) if n - 1 < g <= n - 1 + eps else g)
+        if not 0 <= g <= n - 1:
+            lo, hi = sorted((field.origin[j], field.origin[j] + (n - 1) * field.spacing[j]))
+            raise IndexError(
+                f"{option} {field.dims[j]}={value:g} (world units) is outside axis "
+                f"{field.dims[j]!r}, which runs {lo:g}..{hi:g} in world units"
+            )
+        return g
     if not 0 <= value <= n - 1:
         lo, hi = sorted((field.origin[j], field.origin[j] + (n - 1) * field.spacing[j]))
         if lo <= value <= hi and (lo, hi) != (0.0, float(n - 1)):
@@ -593,6 +603,8 @@ def _count_arg(text: str) -> int:
         n = -1
     if n < 0:
         raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
+    if n > MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"{text!r} is too large (at most {MAX_COUNT})")
     return n
 
 
@@ -678,7 +690,10 @@ def cmd_iso(a: argparse.Namespace) -> int:
     secs = time.perf_counter() - t0
     mesh.save(a.output)
     print(_iso_line(a.output, a.level, cut, mesh, secs, store, a.resolution))
-    print("  " + _mesh_measures(mesh, a.level, store.value_range))
+    # An empty mesh is explained by the range the query trusted: its index's, if it used one.
+    used = (store.last_query or {}).get("index")
+    rng = store.index(used).value_range if used else store.value_range
+    print("  " + _mesh_measures(mesh, a.level, rng))
     return 0
 
 
@@ -1254,6 +1269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         KeyError,
         ImportError,
         OverflowError,
+        EOFError,
     ) as exc:
         print(f"voxcast: error: {exc}", file=sys.stderr)
         return 1
@@ -1263,7 +1279,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(exc, VoxcastError):
             print(f"voxcast: error: {exc}", file=sys.stderr)
             return 1
-        raise
+        if os.environ.get("VOXCAST_TRACEBACK"):
+            raise
+        # Anything else is a voxcast bug or a library's own error type: still one line, which
+        # says how to get the traceback for a report.
+        print(
+            f"voxcast: error: {type(exc).__name__}: {exc} (unexpected: set VOXCAST_TRACEBACK=1 "
+            "to see where it came from)",
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":

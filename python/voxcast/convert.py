@@ -235,6 +235,7 @@ def convert(
         org = tuple(float(o) for o in (origin or src.origin or (0.0,) * ndim))
         if len(sp) != ndim or len(org) != ndim:
             raise ValueError(f"spacing and origin need {ndim} values each")
+        _check_geometry(sp, org, src.name, given=(spacing is not None, origin is not None))
         mem = DEFAULT_MEMORY if memory is None else parse_bytes(memory, "memory")
         show = sys.stderr.isatty() if progress is None else progress
         # What the store holds: the samples as read, or wide integers narrowed (exactly).
@@ -306,6 +307,24 @@ def convert(
         sizes = {} if layout == "bricks" else {"leaf": leaf, "max_steps": max_steps}
         store.build_index(index, progress=progress, entropy=entropy, **sizes)  # type: ignore[arg-type]
     return store
+
+
+def _check_geometry(
+    spacing: tuple[float, ...], origin: tuple[float, ...], name: str, *, given: tuple[bool, bool]
+) -> None:
+    """Refuse a grid the store cannot describe (spacing finite and > 0, origin finite) before
+    anything is written, naming whether the value was passed or came from the source."""
+    for what, values, ok, rule, passed in (
+        ("spacing", spacing, lambda v: math.isfinite(v) and v > 0, "finite and > 0", given[0]),
+        ("origin", origin, math.isfinite, "finite", given[1]),
+    ):
+        for a, v in enumerate(values):
+            if not ok(v):
+                where = f"{what}=" if passed else f"{name}: its {what}"
+                raise ValueError(
+                    f"{where} {list(values)}: {what}[{a}] = {v} must be {rule}"
+                    + ("" if passed else f" (pass {what}= to set it)")
+                )
 
 
 class _CastSource(Source):

@@ -13,6 +13,7 @@ from ._native import (
     CorruptStoreError,
     StaleIndexError,
     StoreFormatError,
+    StoreReplacedError,
     VoxcastError,
 )
 
@@ -21,5 +22,6 @@ __all__ = [
     "CorruptStoreError",
     "StaleIndexError",
     "StoreFormatError",
+    "StoreReplacedError",
     "VoxcastError",
 ]

@@ -265,8 +265,14 @@ def _plan_query(
             f"the store's values reach {max(abs(vr[0]), abs(vr[1])):g}, beyond float32's range, "
             "in which marching cubes works; convert a rescaled copy"
         )
+    # The early-out trusts an index's own range (built from the data it indexes, so rebuilding
+    # it after another tool rewrote the data refreshes it), never the store's recorded range:
+    # that one does not follow such writes, and a query without an index reads the cut anyway.
     # A closed surface of a level below every value is the volume's box.
-    in_range = vr is not None and (vr[0] <= level or closed) and level <= vr[1]
+    # (Both in float32, as the query compares them.)
+    rng = idx.value_range if idx is not None else None
+    lv = float(np.float32(level))
+    in_range = idx is None or (rng is not None and (rng[0] <= lv or closed) and lv <= rng[1])
     if not in_range:
         store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
     return j, at, axes, idx, in_range
@@ -491,7 +497,9 @@ def _iter_isosurface(
         block = store[tuple(key)]
         if j is not None and w > 0:
             both = block.astype(np.float32)
-            block = (1.0 - w) * np.take(both, 0, axis=j) + w * np.take(both, 1, axis=j)
+            # inf - inf is NaN here, as marching cubes treats any non-finite sample: no warning.
+            with np.errstate(invalid="ignore", over="ignore"):
+                block = (1.0 - w) * np.take(both, 0, axis=j) + w * np.take(both, 1, axis=j)
         return np.ascontiguousarray(block)
 
     if closed:

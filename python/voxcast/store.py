@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _native
-from ._units import parse_bytes
+from ._units import check_count, parse_bytes
 from .device import load_profile
 
 if TYPE_CHECKING:
@@ -77,12 +77,15 @@ def _default_dims(ndim: int) -> tuple[str, ...]:
 
 
 def axis_index(dims: Sequence[str], axis: str | int) -> int:
-    """Position of ``axis`` among ``dims``: a name, an integer (negative allowed) or a role
-    name (see :meth:`Store.axis_index`)."""
+    """Position of ``axis`` among ``dims``: a name, an integer (negative allowed; also as a
+    string such as ``"1"``, as the command line passes it, unless a dim has that name) or a
+    role name (see :meth:`Store.axis_index`)."""
     ndim = len(dims)
     if isinstance(axis, str):
         if axis in dims:
             return list(dims).index(axis)
+        if axis.strip().lstrip("+-").isdigit():
+            return axis_index(dims, int(axis))
         roles = ("t", "z", "y", "x")[-ndim:] if ndim <= 4 else ()
         if axis in roles:
             j = roles.index(axis)
@@ -137,6 +140,10 @@ def half_grid(
 def world_to_grid(coordinate: float, origin: float, spacing: float) -> float:
     """The grid position (fractional index) of a world coordinate along an axis whose samples
     lie at ``origin + index × spacing``."""
+    if not (math.isfinite(float(spacing)) and float(spacing) > 0):
+        raise ValueError(
+            f"the axis's spacing is {spacing}: world coordinates need a finite spacing > 0"
+        )
     return (float(coordinate) - float(origin)) / float(spacing)
 
 
@@ -382,8 +389,9 @@ class Store:
             key = (key,)
         if sum(k is Ellipsis for k in key) > 1:
             raise IndexError("an index can only have a single ellipsis ('...')")
-        if Ellipsis in key:
-            i = key.index(Ellipsis)
+        # `is`, not `in`: `in` compares with ==, which numpy index arrays answer elementwise.
+        if any(k is Ellipsis for k in key):
+            i = next(n for n, k in enumerate(key) if k is Ellipsis)
             fill = self.ndim - (len(key) - 1)
             key = key[:i] + (slice(None),) * fill + key[i + 1 :]
         if len(key) > self.ndim:
@@ -405,8 +413,12 @@ class Store:
             elif isinstance(k, slice):
                 start, stop, step = k.indices(n)
                 idx = range(start, stop, step)
+                # One sample is read with step 1: a step beyond the axis (any |step| >= n)
+                # would overflow the native selection's 64-bit positions.
                 if len(idx) == 0:
                     sel.append((0, 0, 1))
+                elif len(idx) == 1:
+                    sel.append((idx[0], idx[0] + 1, 1))
                 elif step > 0:
                     sel.append((idx[0], idx[-1] + 1, step))
                 else:
@@ -415,8 +427,14 @@ class Store:
             elif k is None:
                 raise TypeError("np.newaxis is not supported in store indexing; index the result")
             else:
+                what = (
+                    f"an index array ({type(k).__name__})"
+                    if isinstance(k, (np.ndarray, list))
+                    else repr(k)
+                )
                 raise TypeError(
-                    f"unsupported index {k!r} for axis {self.dims[a]!r}: use integers, slices or ..."
+                    f"unsupported index {what} for axis {self.dims[a]!r}: use integers, slices "
+                    "or ... (index the result for fancy indexing)"
                 )
         out = self._read(sel)
         if flip:
@@ -601,7 +619,7 @@ def open(
         p,
         cache_bytes=0 if cache_bytes in (0, "0") else parse_bytes(cache_bytes, "cache_bytes"),
         direct=bool(direct),
-        queue_depth=int(queue_depth),
+        queue_depth=check_count(queue_depth, "queue_depth", 1),
         max_gap=0 if max_gap in (0, "0") else parse_bytes(max_gap, "max_gap"),
         max_read=parse_bytes(max_read, "max_read"),
         profile_json=json.dumps(profile if profile is not None else load_profile()),

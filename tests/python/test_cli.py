@@ -289,6 +289,25 @@ def test_errors_are_one_line(npy: Path, tmp_path: Path, args: list[str], needle:
     )
 
 
+def test_an_unexpected_error_is_one_line_too(
+    npy: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from voxcast import cli
+
+    def broken(a: object) -> int:
+        raise RuntimeError("a library's own error")
+
+    monkeypatch.setattr(cli, "cmd_info", broken)
+    monkeypatch.delenv("VOXCAST_TRACEBACK", raising=False)
+    assert cli.main(["info", str(npy)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("voxcast: error: RuntimeError: a library's"), err
+    assert "VOXCAST_TRACEBACK=1" in err[0]
+    monkeypatch.setenv("VOXCAST_TRACEBACK", "1")
+    with pytest.raises(RuntimeError):
+        cli.main(["info", str(npy)])
+
+
 def test_usage_error_exit_code() -> None:
     proc = run("slice", check=False)
     assert proc.returncode == 2
@@ -537,6 +556,26 @@ def test_positions_in_world_units(tmp_path: Path) -> None:
 
     s = voxcast.open(store)
     assert s.grid_position("lat", 45.0) == 13.5 and s.grid_position("time", 0.5) == 2.0
+    # Outside in world units: the message gives the value typed and the world range.
+    far = run(
+        "slice",
+        str(store),
+        "--axis",
+        "lat",
+        "--at",
+        "95",
+        "--world",
+        "--t",
+        "0",
+        "-o",
+        "x.npy",
+        check=False,
+    )
+    assert far.returncode == 1 and len(far.stderr.splitlines()) == 1, far.stderr
+    assert "lat=95 (world units) is outside axis 'lat', which runs -90..90" in far.stderr
+    # The axis by its index, as the help says (lat is axis 2).
+    run("slice", str(store), "--axis", "2", "--at", "13", "--t", "2", "-o", str(sec))
+    np.testing.assert_array_equal(np.load(sec), ascending[2, :, 13, :])
 
 
 def test_render_at_half_resolution(tmp_path: Path) -> None:

@@ -123,6 +123,31 @@ class _Failing(sources.Source):
         return np.zeros(tuple(s.stop - s.start for s in box), np.uint8)
 
 
+def test_a_grid_json_cannot_hold_is_refused_and_the_old_store_kept(
+    tmp_path: Path, small: voxcast.Store
+) -> None:
+    before = small.read()
+    arr = np.zeros((3, 4, 5), np.uint8)
+    for kw, needle in (
+        ({"origin": (float("nan"), 0, 0)}, r"origin\[0\] = nan must be finite"),
+        ({"spacing": (1, float("inf"), 1)}, r"spacing\[1\] = inf must be finite and > 0"),
+        ({"spacing": (1, 1, 0)}, r"spacing\[2\] = 0.0 must be finite and > 0"),
+        ({"spacing": (-1, 1, 1)}, r"spacing\[0\] = -1.0"),
+    ):
+        with pytest.raises(ValueError, match=needle):
+            voxcast.convert(arr, small.path, overwrite=True, progress=False, **kw)
+        np.testing.assert_array_equal(voxcast.open(small.path).read(), before)
+    # From a source: named as the source's, with what to pass instead.
+    import xarray as xr
+
+    da = xr.DataArray(arr, dims=("z", "y", "x"))
+    src = sources.open_source(da)
+    src.spacing = (1.0, float("nan"), 1.0)  # as a header with a NaN step would give
+    with pytest.raises(ValueError, match=r"its spacing .*pass spacing="):
+        voxcast.convert(src, tmp_path / "n.zarr", progress=False)
+    assert not (tmp_path / "n.zarr").exists()
+
+
 def test_failed_conversion_leaves_nothing_valid(tmp_path: Path) -> None:
     src = _Failing()
     dst = tmp_path / "f.zarr"

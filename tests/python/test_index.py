@@ -303,6 +303,66 @@ def test_stale_and_corrupted_indexes_are_reported(
     assert sorted(p.name for p in (other.path / "index").iterdir()) == ["ia.vxi"]
 
 
+def test_an_index_object_of_another_store_or_version_is_refused(
+    field: np.ndarray, tmp_path: Path
+) -> None:
+    path = tmp_path / "s.zarr"
+    first = voxcast.convert(field, path, layout="bricks", index="2n", leaf=8, progress=False)
+    old = first.index("2n")
+    other = voxcast.convert(
+        field[:, ::-1].copy(),
+        tmp_path / "o.zarr",
+        layout="bricks",
+        index="2n",
+        leaf=8,
+        progress=False,
+    )
+    new = voxcast.convert(
+        field[::-1].copy(),
+        path,
+        layout="bricks",
+        index="2n",
+        leaf=8,
+        overwrite=True,
+        progress=False,
+    )
+    # Used as is, either would address the wrong blocks (wrong meshes, no error).
+    for ix in (old, other.index("2n")):
+        with pytest.raises(voxcast.StaleIndexError, match="another store or another version"):
+            new.isosurface(100, cut={"t": 2}, index=ix)
+        with pytest.raises(voxcast.StaleIndexError):
+            list(new.iter_isosurface(100, cut={"t": 2}, index=ix))
+    ref = voxcast.marching_cubes(np.ascontiguousarray(field[::-1][2]), 100)
+    same_mesh(new.isosurface(100, cut={"t": 2}, index=new.index("2n")), ref)
+
+
+def test_a_handle_opened_before_a_reconversion_never_mixes_versions(
+    field: np.ndarray, tmp_path: Path
+) -> None:
+    path = tmp_path / "s.zarr"
+    voxcast.convert(field, path, layout="bricks", index="2n", leaf=8, progress=False)
+    before = voxcast.open(path)
+    first_step = before[0]  # opens some shards of the first version
+    voxcast.convert(
+        field[::-1].copy(),
+        path,
+        layout="bricks",
+        index="2n",
+        leaf=8,
+        overwrite=True,
+        progress=False,
+    )
+    # Shards it had open still read the first version; any other read says what happened.
+    np.testing.assert_array_equal(before[0], first_step)
+    with pytest.raises(voxcast.StoreReplacedError, match="replaced"):
+        before.read()
+    assert issubclass(voxcast.StoreReplacedError, voxcast.StoreFormatError)
+    # The new index on disk is not this handle's.
+    with pytest.raises(voxcast.StaleIndexError):
+        before.index("2n")
+    np.testing.assert_array_equal(voxcast.open(path).read(), field[::-1])
+
+
 def test_three_d_store_full_volume_through_the_index(tmp_path: Path) -> None:
     vol = np.ascontiguousarray(datasets.marschner_lobb_uint8(45)[:41, 3:40, :])
     store = voxcast.convert(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -79,3 +81,28 @@ def test_other_k_and_4d_interop(tmp_path_factory: pytest.TempPathFactory, k: int
             read=True,
         ).result()
         np.testing.assert_array_equal(t.read().result(), want)
+
+
+def test_isosurfaces_follow_data_another_writer_wrote_once_the_index_is_rebuilt(
+    tmp_path: Path,
+) -> None:
+    import zarr
+
+    a = np.zeros((10, 12, 14), np.float32)
+    a[3:7, 3:7, 3:7] = 1.0
+    path = tmp_path / "s.zarr"
+    voxcast.convert(a, path, layout="lexicographic", index="2n", leaf=4, progress=False)
+    b = a.copy()
+    b[2:8, 2:8, 2:8] = 5.0
+    zarr.open_array(path / "data", mode="r+")[...] = b
+    store = voxcast.open(path)
+    assert store.value_range == (0.0, 1.0)  # recorded at conversion: it does not follow
+    truth = voxcast.marching_cubes(b, 3.0).num_faces
+    assert truth > 0
+    # Without an index the cut is read whatever the recorded range says.
+    assert store.isosurface(3.0, index=None).num_faces == truth
+    # A rebuilt index trusts its own range (the stale one would give an empty mesh).
+    ix = store.build_index("2n", leaf=4, progress=False)
+    assert ix.value_range == (0.0, 5.0)
+    assert store.isosurface(3.0, index="2n").num_faces == truth
+    assert store.isosurface(5.5, index="2n").num_faces == 0

@@ -71,7 +71,7 @@ def test_random_fields_and_hyperslabs(
             elif kind == "slice":
                 start = data.draw(st.one_of(st.none(), st.integers(-n - 2, n + 2)))
                 stop = data.draw(st.one_of(st.none(), st.integers(-n - 2, n + 2)))
-                step = data.draw(st.sampled_from([None, 1, 2, 3, -1, -2]))
+                step = data.draw(st.sampled_from([None, 1, 2, 3, -1, -2, 2**64, -(2**64 - 1)]))
                 key.append(slice(start, stop, step))
             else:
                 key.append(slice(None))
@@ -79,6 +79,13 @@ def test_random_fields_and_hyperslabs(
     axis = data.draw(st.integers(0, ndim - 1))
     at = data.draw(st.integers(0, shape[axis] - 1))
     np.testing.assert_array_equal(store.slice(axis, at), np.take(arr, at, axis=axis))
+
+
+def test_index_arrays_are_refused_by_name(stores3: dict[str, voxcast.Store]) -> None:
+    store = next(iter(stores3.values()))
+    for key in (np.array([0, 2]), np.array([True, False] * 2), (slice(None), [1, 3])):
+        with pytest.raises(TypeError, match="index array"):
+            store[key]
 
 
 def test_fractional_slice_interpolates(

@@ -610,8 +610,36 @@ impl StoreIndex {
                 tree.validate().map_err(bad)?;
                 rt.push(tree);
             }
+            // The trees must cover the region's leaf grid as a build lays it out, or queries
+            // would address blocks that are not the leaves' (a header edited consistently
+            // with its checksum still passes the checks above).
+            let want = spec.grid(&shape);
+            let fits = if kind == IndexKind::Tbon {
+                rt.len() == want[0] as usize
+                    && rt.iter().all(|t| t.grid == [1, want[1], want[2], want[3]])
+            } else {
+                rt.len() == 1 && rt[0].grid == want
+            };
+            if !fits {
+                return Err(bad(format!(
+                    "region {}..{} with leaves {:?} needs a leaf grid of {want:?}, its trees do not cover it",
+                    spec.start, spec.end, spec.leaf
+                )));
+            }
+            if spec.start != regions.last().map_or(0, |r: &RegionSpec| r.end) {
+                return Err(bad(format!(
+                    "regions do not tile the time axis: one starts at step {}",
+                    spec.start
+                )));
+            }
             regions.push(spec);
             trees.push(rt);
+        }
+        if regions.last().map(|r| r.end) != Some(shape[0]) {
+            return Err(bad(format!(
+                "regions do not tile the time axis: they end before its {} steps",
+                shape[0]
+            )));
         }
         if nodes_at != body.len() {
             return Err(bad("trailing bytes after the nodes".into()));
@@ -648,18 +676,26 @@ impl StoreIndex {
                 reason: format!("holds a {} index", index.kind.name()),
             });
         }
+        index.check_store(store)?;
+        Ok(index)
+    }
+
+    /// Errs with [`StoreError::StaleIndex`] unless this index was built for `store` as its
+    /// handle opened it (the identity and shape it recorded). Queries check it too: an index
+    /// loaded earlier may be handed to another store, or to this path re-converted since.
+    pub fn check_store(&self, store: &Store) -> Result<()> {
         let identity = store.identity()?;
         let shape = field_shape4(store)?;
-        if index.identity != identity || index.shape != shape {
+        if self.identity != identity || self.shape != shape {
             return Err(StoreError::StaleIndex {
-                path,
+                path: store.root().to_path_buf(),
                 reason: format!(
-                    "built for another version of the store (identity {} shape {:?}, the store is {identity} {shape:?}): rebuild it with build_index",
-                    index.identity, index.shape
+                    "this {} index was built for another store or another version of it (identity {} shape {:?}, the store is {identity} {shape:?}): rebuild it with build_index",
+                    self.kind.name(), self.identity, self.shape
                 ),
             });
         }
-        Ok(index)
+        Ok(())
     }
 }
 
@@ -705,6 +741,31 @@ mod tests {
         }
         assert!(StoreIndex::decode(&bytes[..bytes.len() - 5], p).is_err());
         assert!(StoreIndex::decode(b"", p).is_err());
+    }
+
+    #[test]
+    fn headers_edited_consistently_with_the_checksum_are_refused() {
+        let p = Path::new("ia.vxi");
+        let reason = |ix: &StoreIndex| match StoreIndex::decode(&ix.encode(), p) {
+            Err(StoreError::CorruptIndex { reason, .. }) => reason,
+            other => panic!("accepted: {other:?}"),
+        };
+        let mut leaf = sample();
+        leaf.regions[0].leaf = [4, 4, 8, 8];
+        assert!(reason(&leaf).contains("do not cover"), "{}", reason(&leaf));
+        let mut short = sample();
+        short.regions[0].end = 4;
+        assert!(reason(&short).contains("do not cover"));
+        let mut grid = sample();
+        grid.shape = [8, 32, 24, 16];
+        assert!(reason(&grid).contains("do not cover"));
+        let mut gap = sample();
+        gap.regions[0].start = 4;
+        gap.regions[0].leaf[0] = 2;
+        assert!(reason(&gap).contains("tile the time axis"));
+        let mut early = sample();
+        early.shape[0] = 9;
+        assert!(reason(&early).contains("tile the time axis"));
     }
 
     #[test]

@@ -433,6 +433,8 @@ fn run(
 ) -> Result<CutStats> {
     let t0 = Instant::now();
     let (spacing, origin) = (options.spacing, options.origin);
+    // The index's leaves address this store's blocks only if it was built for this store.
+    index.check_store(store)?;
     let cut = check_cut(index, cut)?;
     if spacing.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         return Err(StoreError::invalid(format!(

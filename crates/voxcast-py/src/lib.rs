@@ -55,6 +55,12 @@ pyo3::create_exception!(
 );
 pyo3::create_exception!(
     _native,
+    StoreReplacedError,
+    StoreFormatError,
+    "The store at a path was replaced (re-converted) after this handle opened it."
+);
+pyo3::create_exception!(
+    _native,
     StaleIndexError,
     StoreFormatError,
     "An index was built for another version of its store."
@@ -71,6 +77,7 @@ fn to_py(e: StoreError) -> PyErr {
         StoreError::Corrupt { .. } => CorruptStoreError::new_err(msg),
         StoreError::CorruptIndex { .. } => CorruptIndexError::new_err(msg),
         StoreError::StaleIndex { .. } => StaleIndexError::new_err(msg),
+        StoreError::Replaced { .. } => StoreReplacedError::new_err(msg),
         StoreError::InvalidArgument(_) => PyValueError::new_err(msg),
         StoreError::OutOfRange(_) => PyIndexError::new_err(msg),
         StoreError::Dtype(_) => PyTypeError::new_err(msg),
@@ -754,7 +761,31 @@ impl NativeIndex {
                 })
             })
             .collect();
+        // The indexed values' range: the roots' (min, max) (none for an index of no values).
+        let (lo, hi) = i
+            .trees
+            .iter()
+            .flatten()
+            .filter_map(|t| t.nodes.first())
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), n| {
+                (lo.min(n.min), hi.max(n.max))
+            });
+        // JSON has no infinities (serde writes null): they travel as "inf" / "-inf" strings,
+        // which Python's float() reads.
+        let bound = |v: f32| {
+            if v.is_finite() {
+                serde_json::json!(v)
+            } else {
+                serde_json::json!(if v > 0.0 { "inf" } else { "-inf" })
+            }
+        };
+        let value_range = if lo <= hi {
+            serde_json::json!([bound(lo), bound(hi)])
+        } else {
+            serde_json::Value::Null
+        };
         serde_json::json!({
+            "value_range": value_range,
             "kind": i.kind.name(), "path": self.path, "size_bytes": self.size_bytes,
             "num_nodes": i.num_nodes(), "num_leaves": i.num_leaves(), "shape": i.shape,
             "build_secs": i.build_secs, "regions": regions,
@@ -1008,6 +1039,10 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("CorruptStoreError", m.py().get_type::<CorruptStoreError>())?;
     m.add("CorruptIndexError", m.py().get_type::<CorruptIndexError>())?;
     m.add("StaleIndexError", m.py().get_type::<StaleIndexError>())?;
+    m.add(
+        "StoreReplacedError",
+        m.py().get_type::<StoreReplacedError>(),
+    )?;
     m.add_class::<NativeIndex>()?;
     m.add_function(wrap_pyfunction!(plan_index_regions, m)?)?;
     m.add_function(wrap_pyfunction!(build_index, m)?)?;

@@ -21,6 +21,8 @@ pub enum StoreError {
     CorruptIndex { path: PathBuf, reason: String },
     #[error("{path}: stale index: {reason}")]
     StaleIndex { path: PathBuf, reason: String },
+    #[error("{path}: the store was replaced (re-converted) after it was opened; open it again")]
+    Replaced { path: PathBuf },
     #[error("{0}")]
     InvalidArgument(String),
     #[error("{0}")]
@@ -30,6 +32,10 @@ pub enum StoreError {
 }
 
 impl StoreError {
+    pub fn replaced(path: impl Into<PathBuf>) -> Self {
+        StoreError::Replaced { path: path.into() }
+    }
+
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         let path = path.into();
         if source.kind() == std::io::ErrorKind::NotFound {

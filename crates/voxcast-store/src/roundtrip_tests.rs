@@ -218,6 +218,35 @@ fn existing_destination_needs_overwrite() {
 }
 
 #[test]
+fn geometry_that_json_cannot_hold_is_refused_before_an_existing_store_is_touched() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let shape = [4u64, 4];
+    let p = params("zorder", 2, 2);
+    let path = convert(dir.path(), &shape, &p, 1 << 20);
+    let before = std::fs::read(path.join("zarr.json")).expect("metadata");
+    let bad: [(Vec<f64>, Vec<f64>, &str); 4] = [
+        (vec![f64::NAN, 1.0], vec![0.0; 2], "spacing[0]"),
+        (vec![1.0, 0.0], vec![0.0; 2], "spacing[1]"),
+        (vec![1.0, -2.0], vec![0.0; 2], "spacing[1]"),
+        (vec![1.0; 2], vec![0.0, f64::INFINITY], "origin[1]"),
+    ];
+    for (spacing, origin, what) in bad {
+        let plan = layout::plan(&shape, DataType::U16, &p, 1 << 20).expect("plan");
+        let info = FieldInfo {
+            shape: shape.to_vec(),
+            dtype: DataType::U16,
+            dims: vec!["y".into(), "x".into()],
+            spacing,
+            origin,
+            source: None,
+        };
+        let e = StoreWriter::create(&path, info, plan, 1 << 20, true).expect_err(what);
+        assert!(e.to_string().contains(what), "{e}");
+        assert_eq!(std::fs::read(path.join("zarr.json")).expect("kept"), before);
+    }
+}
+
+#[test]
 fn unfinished_conversion_leaves_no_store() {
     let dir = tempfile::tempdir().expect("tmp");
     let shape = [8u64, 8];

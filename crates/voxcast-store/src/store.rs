@@ -70,6 +70,11 @@ pub struct Store {
     buffers: Arc<BufferPool>,
     options: ReadOptions,
     last_io: Mutex<IoStats>,
+    /// [`Store::identity`] as opened: what this handle's metadata and files belong to.
+    identity: String,
+    /// The root directory's (device, inode) as opened. A conversion renames a whole new store
+    /// into place, so a shard opened later from another directory is detected (see `shard`).
+    root_id: (u64, u64),
 }
 
 /// Most axes a store may have (fixed-size per-chunk bookkeeping in queries).
@@ -201,6 +206,28 @@ fn check_partition(path: &Path, meta: &StoreMeta, arrays: &[ArraySpec]) -> Resul
 const PARALLEL_SCATTER_BYTES: u64 = if cfg!(test) { 1 } else { 128 << 20 };
 const PARALLEL_SCATTER_CHUNKS: usize = if cfg!(test) { 2 } else { 16 };
 
+/// (device, inode) of a directory.
+fn dir_id(path: &Path) -> Result<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt;
+    let m = std::fs::metadata(path).map_err(|e| StoreError::io(path, e))?;
+    Ok((m.dev(), m.ino()))
+}
+
+/// CRC32C over the group and array `zarr.json` files, as hex (see [`Store::identity`]).
+fn metadata_identity(root: &Path, arrays: &[ArraySpec]) -> Result<String> {
+    let mut crc = 0u32;
+    let mut add = |path: PathBuf| -> Result<()> {
+        let bytes = std::fs::read(&path).map_err(|e| StoreError::io(&path, e))?;
+        crc = crc32c::crc32c_append(crc, &bytes);
+        Ok(())
+    };
+    add(root.join("zarr.json"))?;
+    for a in arrays {
+        add(root.join(&a.name).join("zarr.json"))?;
+    }
+    Ok(format!("{crc:08x}"))
+}
+
 impl Store {
     pub fn open(root: &Path, options: ReadOptions) -> Result<Store> {
         if cfg!(target_endian = "big") {
@@ -257,6 +284,13 @@ impl Store {
         }
         check_partition(&gpath, &meta, &arrays)?;
         let shards = arrays.iter().map(|_| Mutex::new(HashMap::new())).collect();
+        let root_id = dir_id(root)?;
+        let identity = metadata_identity(root, &arrays)?;
+        // Opened from one version: a store renamed into place while its metadata was read
+        // would pair the old group with new arrays.
+        if dir_id(root)? != root_id {
+            return Err(StoreError::replaced(root));
+        }
         Ok(Store {
             root: root.to_path_buf(),
             dtype,
@@ -271,24 +305,17 @@ impl Store {
             meta,
             options,
             last_io: Mutex::new(IoStats::default()),
+            identity,
+            root_id,
         })
     }
 
     /// The store's identity: a CRC32C over its group and array metadata (which include the id
-    /// each conversion writes), as hex. Files derived from a store (isosurface indexes, cached
-    /// min/max trees) record it, so that a re-converted store at the same path is detected.
+    /// each conversion writes), as hex, as they were when this handle opened the store. Files
+    /// derived from a store (isosurface indexes, cached min/max trees) record it, so that a
+    /// re-converted store at the same path is detected, also by a handle opened before.
     pub fn identity(&self) -> Result<String> {
-        let mut crc = 0u32;
-        let mut add = |path: PathBuf| -> Result<()> {
-            let bytes = std::fs::read(&path).map_err(|e| StoreError::io(&path, e))?;
-            crc = crc32c::crc32c_append(crc, &bytes);
-            Ok(())
-        };
-        add(self.root().join("zarr.json"))?;
-        for a in self.arrays() {
-            add(self.root().join(&a.name).join("zarr.json"))?;
-        }
-        Ok(format!("{crc:08x}"))
+        Ok(self.identity.clone())
     }
 
     /// A fingerprint of the stored data as the file system sees it: a CRC32C over every data
@@ -378,6 +405,12 @@ impl Store {
         let spec = &self.arrays[array];
         let path = spec.shard_path(&self.root, shard);
         let file = ReadFile::open(&path, self.options.direct)?;
+        // Shards open lazily: one opened after the store was re-converted at this path would
+        // mix the new data into this handle's reads. Checked after the open, so a file from the
+        // new directory is always caught (one from the old, opened just before, errs safely).
+        if dir_id(&self.root)? != self.root_id {
+            return Err(StoreError::replaced(&self.root));
+        }
         let cps = spec.chunks_per_shard();
         let ilen = shard_index::encoded_len(cps);
         if file.len < ilen {

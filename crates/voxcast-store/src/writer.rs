@@ -85,6 +85,22 @@ impl StoreWriter {
                 info.shape
             )));
         }
+        // Metadata must round-trip through JSON (NaN would become null) and describe a grid.
+        if let Some((a, s)) = info
+            .spacing
+            .iter()
+            .enumerate()
+            .find(|(_, s)| !(s.is_finite() && **s > 0.0))
+        {
+            return Err(StoreError::invalid(format!(
+                "spacing[{a}] = {s}: a spacing must be finite and > 0"
+            )));
+        }
+        if let Some((a, o)) = info.origin.iter().enumerate().find(|(_, o)| !o.is_finite()) {
+            return Err(StoreError::invalid(format!(
+                "origin[{a}] = {o}: an origin must be finite"
+            )));
+        }
         let mut seen = std::collections::HashSet::new();
         if !info
             .dims

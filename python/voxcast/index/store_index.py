@@ -37,7 +37,9 @@ DEFAULT_MAX_STEPS = 64
 class Index:
     """An index of a store. ``size_bytes`` is its on-disk size; ``regions`` lists, per temporal
     region, ``start``/``end`` steps, the ``leaf`` shape ``(s_t, s_z, s_y, s_x)``, the entropy
-    ``ratio`` that chose it, and the region's tree count, node count and depth."""
+    ``ratio`` that chose it, and the region's tree count, node count and depth.
+    ``value_range`` is the (min, max) of the values it indexes, as they were when it was built
+    (``None`` if it indexes none); queries through it trust it, not the store's recorded range."""
 
     kind: str
     size_bytes: int
@@ -46,6 +48,7 @@ class Index:
     regions: list[dict[str, Any]]
     path: Path
     build_secs: float
+    value_range: tuple[float, float] | None
     _native: Any = field(repr=False, compare=False)
 
     @classmethod
@@ -61,6 +64,9 @@ class Index:
             regions=info["regions"],
             path=Path(info["path"]),
             build_secs=float(info["build_secs"]),
+            value_range=None
+            if info["value_range"] is None
+            else (float(info["value_range"][0]), float(info["value_range"][1])),
             _native=native,
         )
 
