@@ -140,6 +140,10 @@ def _open_input(path: str, dataset: str | None = None) -> Any | None:
 
     p = Path(path)
     if not p.exists():
+        # `file.h5:/group/array`, as convert reads it: a path inside an existing file.
+        head, sep, _ = str(path).partition(":/")
+        if sep and Path(head).is_file():
+            return open_source(path, dataset=dataset)
         return None
     node = zarr_node_kind(p)
     if node == "voxcast":

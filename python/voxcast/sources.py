@@ -1038,7 +1038,9 @@ def _open_npy(path: str) -> Source:
 def _open_raw(path: str, shape: Any, dtype: Any, order: str, offset: int) -> Source:
     name = f"raw file {path}"
     if shape is None or dtype is None:
-        raise ValueError(f"raw file {path} needs shape= and dtype=")
+        raise ValueError(
+            f"raw file {path} needs shape= and dtype= (`voxcast convert`: --shape and --dtype)"
+        )
     shp = _as_shape(shape, name)
     if not shp or any(n < 1 for n in shp):
         raise ValueError(f"{name}: every extent of shape must be >= 1, got {shp!r}")

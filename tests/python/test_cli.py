@@ -638,3 +638,18 @@ def test_render_out_of_core_says_what_it_read(tmp_path: Path) -> None:
     assert "out of core" in out, out
     line = next(ln for ln in out.splitlines() if "r.png:" in ln)
     assert " bricks read (" in line and " read from the store's files)" in line, line
+
+
+def test_a_path_inside_a_file_reads_in_every_command(tmp_path: Path) -> None:
+    import h5py
+
+    arr = np.arange(3 * 6 * 7, dtype=np.uint16).reshape(3, 6, 7)
+    with h5py.File(tmp_path / "v.h5", "w") as f:
+        f.create_dataset("group/vol", data=arr)
+    inner = f"{tmp_path / 'v.h5'}:/group/vol"
+    assert "uint16" in run("info", inner).stdout
+    out = tmp_path / "z1.npy"
+    run("slice", inner, "--axis", "z", "--at", "1", "-o", str(out))
+    np.testing.assert_array_equal(np.load(out), arr[1])
+    bad = run("info", f"{tmp_path / 'v.h5'}:/nope", check=False)
+    assert bad.returncode == 1 and "'/nope' does not exist" in bad.stderr
