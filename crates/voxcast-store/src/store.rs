@@ -241,6 +241,7 @@ impl Store {
                 what: "voxcast store directory".into(),
             });
         }
+        let root_id = dir_id(root)?;
         let gpath = root.join("zarr.json");
         if !gpath.is_file() {
             return Err(StoreError::metadata(
@@ -284,7 +285,6 @@ impl Store {
         }
         check_partition(&gpath, &meta, &arrays)?;
         let shards = arrays.iter().map(|_| Mutex::new(HashMap::new())).collect();
-        let root_id = dir_id(root)?;
         let identity = metadata_identity(root, &arrays)?;
         // Opened from one version: a store renamed into place while its metadata was read
         // would pair the old group with new arrays.
