@@ -583,10 +583,12 @@ def _t_arg(text: str) -> float | list[float]:
     return _positions(text, "--t", "a time")
 
 
-WORLD_HELP = (
-    "positions (--at, --t, --cut) in world units, origin + index × spacing (the store's "
-    "coordinates, e.g. degrees of latitude), instead of grid positions"
-)
+def world_help(options: str) -> str:
+    """--world's help for a command whose positions are ``options``."""
+    return (
+        f"positions ({options}) in world units, origin + index × spacing (the store's "
+        "coordinates, e.g. degrees of latitude), instead of grid positions"
+    )
 
 
 def _cut_or_series(text: str) -> dict[str, float | list[float]]:
@@ -610,6 +612,17 @@ def _count_arg(text: str) -> int:
     if n > MAX_COUNT:
         raise argparse.ArgumentTypeError(f"{text!r} is too large (at most {MAX_COUNT})")
     return n
+
+
+def _value_range_arg(text: str) -> tuple[float, float]:
+    """``--value-range 0,255``: two finite numbers, low first."""
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        lo = hi = math.nan
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise argparse.ArgumentTypeError(f"--value-range {text!r} is not LO,HI with LO < HI")
+    return lo, hi
 
 
 def _nan_arg(text: str) -> float | str:
@@ -869,6 +882,7 @@ def cmd_render(a: argparse.Namespace) -> int:
             memory=a.memory,
             nan=a.nan,
             resolution=a.resolution,
+            value_range=a.value_range,
             **geometry,
         )
 
@@ -1056,7 +1070,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--world",
         action="store_true",
-        help=WORLD_HELP,
+        help=world_help("--at, --t"),
     )
     s.add_argument(
         "--t",
@@ -1104,9 +1118,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--cut",
         type=_cut_or_series,
         help="hyperplane cut of a 4-D store, e.g. y=300 or t=12.5; or AXIS=START:STOP[:STEP] "
-        "for one mesh per position (STOP included; default step 1), written as NAME_000.EXT on",
+        "for one mesh per position (STOP included; default step 1), written as NAME_000.EXT, "
+        "NAME_001.EXT, …",
     )
-    iso.add_argument("--world", action="store_true", help=WORLD_HELP)
+    iso.add_argument("--world", action="store_true", help=world_help("--cut"))
     iso.add_argument("-o", "--output", required=True, help="mesh.glb, .ply, .obj, .vtp or .stl")
     iso.add_argument(
         "--index",
@@ -1114,7 +1129,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="index to use (default: the store's, if it has one; none = read the whole cut)",
     )
     iso.add_argument(
-        "--fetch-depth", type=_count_arg, default=2, help="delayed-fetching tree level (0 on)"
+        "--fetch-depth",
+        type=_count_arg,
+        default=2,
+        help="delayed-fetching tree level: the active leaves of each subtree this deep are "
+        "read in one storage-ordered plan (default 2)",
     )
     iso.add_argument(
         "--closed",
@@ -1159,7 +1178,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="hyperplane cut of a 4-D store, e.g. x=100; or AXIS=START:STOP[:STEP] for one "
         "frame per position (STOP included) with a fixed camera",
     )
-    rd.add_argument("--world", action="store_true", help=WORLD_HELP)
+    rd.add_argument("--world", action="store_true", help=world_help("--t, --cut"))
+    rd.add_argument(
+        "--value-range",
+        type=_value_range_arg,
+        metavar="LO,HI",
+        help="the data's value range, for transfer functions given relative to it (default: the "
+        "range the store recorded when converted; another Zarr writer leaves that stale)",
+    )
     rd.add_argument(
         "--nan",
         type=_nan_arg,
@@ -1214,7 +1240,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ix = sub.add_parser("index", help="build an isosurface index inside a store")
     ix.add_argument("store")
-    ix.add_argument("--kind", default="ia", choices=("ia", "2n", "tbon", "all"))
+    ix.add_argument("--kind", default="ia", choices=("ia", "2n", "tbon", "all"), help="default: ia")
     ix.add_argument(
         "--leaf", type=int, help="spatial leaf size (default: the store's bricks, or 16)"
     )
@@ -1237,7 +1263,12 @@ def build_parser() -> argparse.ArgumentParser:
     ds = sub.add_parser("datasets", help="list the embedded datasets")
     ds.set_defaults(fn=cmd_datasets)
 
-    b = sub.add_parser("bench", help="benchmarks (`voxcast bench slicing|iso|index|render --help`)")
+    # No help option of its own: `voxcast bench slicing --help` reaches the benchmark's parser.
+    b = sub.add_parser(
+        "bench",
+        help="benchmarks (`voxcast bench slicing|iso|index|render --help`)",
+        add_help=False,
+    )
     b.add_argument("which", choices=("slicing", "iso", "index", "render"))
     b.add_argument("--json", help="write results as JSON here")
     b.set_defaults(fn=None)

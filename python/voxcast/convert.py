@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from . import _native
-from ._units import parse_bytes
+from ._units import format_bytes, parse_bytes
 from .device import load_profile
 from .sources import Source, _wide_int, iter_boxes, open_source
 from .store import Store, _default_dims
@@ -300,6 +300,7 @@ def convert(
         # Close only what was opened here: a Source passed in belongs to the caller.
         if src is not source:
             src.close()
+    _warn_leftovers(dst)
     store = open_store(dst)
     if index is not None:
         # A bricks store's leaves are its bricks (laid out with `leaf` and `max_steps`); other
@@ -307,6 +308,37 @@ def convert(
         sizes = {} if layout == "bricks" else {"leaf": leaf, "max_steps": max_steps}
         store.build_index(index, progress=progress, entropy=entropy, **sizes)  # type: ignore[arg-type]
     return store
+
+
+def _warn_leftovers(dst: Path) -> None:
+    """Warn about the temporary directories of killed conversions to ``dst``
+    (``.NAME.voxcast-tmp-PID-NANOS``, whose process no longer runs): they never open as a
+    store, but hold its size on disk. Not removed here: on a shared filesystem the process may
+    run on another machine."""
+    import re
+    import warnings
+
+    found = []
+    for p in dst.parent.glob(f".{dst.name}.voxcast-tmp-*"):
+        m = re.fullmatch(r"\.(.+)\.voxcast-tmp-(\d+)-\d+", p.name)
+        if m is None or m.group(1) != dst.name or not p.is_dir():
+            continue
+        try:
+            os.kill(int(m.group(2)), 0)
+            continue  # that process still runs (here)
+        except ProcessLookupError:
+            found.append(p)
+        except (PermissionError, OverflowError):
+            continue
+    if found:
+        size = sum(f.stat().st_size for p in found for f in p.rglob("*") if f.is_file())
+        warnings.warn(
+            f"{dst}: {len(found)} temporary director{'y' if len(found) == 1 else 'ies'} of "
+            f"interrupted conversions ({format_bytes(size)}) beside it, whose process is gone: "
+            + ", ".join(str(p) for p in found)
+            + " (remove them if no other machine is converting to this path)",
+            stacklevel=3,
+        )
 
 
 def _check_geometry(

@@ -59,7 +59,9 @@ class Mesh:
         positive where the enclosed region lies above the level (an organ, a bone), negative
         where it lies below (a cavity, a void). Only a closed surface encloses a volume: an
         open one (a surface reaching the volume's boundary, see :meth:`is_watertight`) raises
-        ValueError."""
+        ValueError; an empty mesh encloses nothing (0.0)."""
+        if not len(self.faces):
+            return 0.0
         if not self.is_watertight():
             raise ValueError(
                 "the mesh is not closed (some edge is not shared by exactly two faces, e.g. "

@@ -125,6 +125,10 @@ class Camera:
         projection: str = "perspective",
         ortho_height: float | None = None,
     ) -> Camera:
+        """A camera at ``eye`` looking at ``target``, ``up`` pointing up in the image, all in
+        world units ((x, y, z) = origin + voxel index × spacing, as the source places its
+        samples). ``fov_deg`` is the vertical field of view of a perspective camera;
+        ``projection="orthographic"`` takes ``ortho_height``, the world height the image spans."""
         return cls(
             tuple(eye),  # type: ignore[arg-type]
             tuple(target),  # type: ignore[arg-type]
@@ -412,6 +416,8 @@ class TransferFunction:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TransferFunction:
+        """The transfer function :meth:`save` wrote (JSON); a malformed file is a ValueError
+        naming the file and the field."""
         try:
             d = json.loads(Path(path).read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -1002,6 +1008,7 @@ def render(
     memory: int | str = "1G",
     nan: float | str | None = None,
     resolution: str = "full",
+    value_range: tuple[float, float] | None = None,
 ) -> Any:
     """Ray-casts ``source`` (a 3-D numpy array or a Store) into an ``(h, w, 4)`` RGBA image.
 
@@ -1022,7 +1029,8 @@ def render(
     a missing corner add nothing (see :class:`Renderer`). ``spacing`` and ``origin`` (numpy
     axis order) override a Store's and
     place a numpy array (defaults 1 and 0). ``resolution="half"`` renders every other sample
-    per axis (see :class:`Renderer`).
+    per axis (see :class:`Renderer`). ``value_range`` replaces the range a Store recorded when
+    it was converted (another Zarr writer leaves that range stale; see :class:`Renderer`).
 
     ``shading=True`` lights each sample with Blinn–Phong and a headlight (light along the view
     ray, two-sided), its normal the gradient of the trilinear field by central differences one
@@ -1039,6 +1047,7 @@ def render(
         memory=memory,
         nan=nan,
         resolution=resolution,
+        value_range=value_range,
     )
     return r.render(
         camera,

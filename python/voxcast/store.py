@@ -308,7 +308,8 @@ class Store:
         return int(np.prod(self.shape)) * self.dtype.itemsize
 
     def files(self) -> list[Path]:
-        """Every shard file (for cache control in benchmarks)."""
+        """Every shard file that exists (for cache control in benchmarks; a shard another
+        writer left out, holding the fill value, has none)."""
         return [Path(p) for p in self._native.files()]
 
     def clear_cache(self) -> None:

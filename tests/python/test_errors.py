@@ -183,6 +183,11 @@ voxcast.convert(S(), {str(tmp_path / "k.zarr")!r}, layout='zorder', memory=64 * 
     for p in leftovers:
         with pytest.raises(voxcast.StoreFormatError):
             voxcast.open(p)
+    # The next conversion to that path says they are there (and leaves them: on a shared
+    # filesystem the process might run elsewhere).
+    with pytest.warns(UserWarning, match=r"1 temporary directory of interrupted conversions"):
+        voxcast.convert(np.ones((4, 4, 4), np.uint8), tmp_path / "k.zarr", progress=False)
+    assert all(p.exists() for p in leftovers)
 
 
 def test_memory_budget_bounds_source_reads(tmp_path: Path) -> None:

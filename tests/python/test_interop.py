@@ -106,3 +106,27 @@ def test_isosurfaces_follow_data_another_writer_wrote_once_the_index_is_rebuilt(
     assert ix.value_range == (0.0, 5.0)
     assert store.isosurface(3.0, index="2n").num_faces == truth
     assert store.isosurface(5.5, index="2n").num_faces == 0
+
+
+@pytest.mark.parametrize("layout", ["zorder", "component"])
+def test_shards_another_writer_left_out_read_as_the_fill_value(tmp_path: Path, layout: str) -> None:
+    import zarr
+
+    vol = np.random.default_rng(0).integers(1, 255, (40, 36, 34), dtype=np.uint8)
+    path = tmp_path / "s.zarr"
+    written = voxcast.convert(vol, path, layout=layout, progress=False).files()
+    assert written
+    group = zarr.open_group(path, mode="r+")
+    # zarr-python deletes every shard it writes only the fill value to.
+    for name in group.array_keys():
+        group[name][...] = 0
+    assert voxcast.open(path).files() == []
+    np.testing.assert_array_equal(voxcast.open(path).read(), np.zeros_like(vol))
+    if layout == "zorder":  # one array, the field itself: zarr-python reads what we must
+        group["data"][3:9, 4:30, 2:20] = vol[3:9, 4:30, 2:20]
+        fresh = voxcast.open(path)
+        assert fresh.files()  # recreated, with only the written chunks in it
+        want = np.asarray(group["data"][...])
+        assert want[3:9, 4:30, 2:20].all() and not want[20:].any()
+        np.testing.assert_array_equal(fresh.read(), want)
+        np.testing.assert_array_equal(fresh.slice("x", 7), want[:, :, 7])

@@ -1331,3 +1331,51 @@ def test_kept_leaf_ranges_follow_data_rewritten_by_another_zarr_writer(tmp_path:
     dense = Renderer(again).render(cam, tf, size=(64, 64))
     assert dense[..., 3].sum() > 2 * r.render(cam, tf, size=(64, 64))[..., 3].sum()
     np.testing.assert_array_equal(paged, dense)
+
+
+def test_render_takes_the_value_range_the_renderer_does(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    vol = np.zeros((24, 24, 24), np.uint8)
+    vol[6:18, 6:18, 6:18] = 100
+    store = voxcast.convert(vol, tmp_path / "s.zarr", layout="zorder", progress=False)
+    cam = Camera.orbit(vol.shape, azimuth=20, elevation=10)
+    # A preset relative to the range: over 0..100 the cube is its top, over 0..255 far below.
+    narrow = voxcast.render(store, camera=cam, size=(32, 32), value_range=(0.0, 100.0))
+    np.testing.assert_array_equal(
+        narrow,
+        Renderer(store, value_range=(0.0, 100.0)).render(cam, None, size=(32, 32)),
+    )
+    wide = voxcast.render(store, camera=cam, size=(32, 32), value_range=(0.0, 255.0))
+    assert narrow[..., 3].sum() > wide[..., 3].sum()
+    png = tmp_path / "r.png"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "voxcast.cli",
+            "render",
+            str(tmp_path / "s.zarr"),
+            "-o",
+            str(png),
+            "--size",
+            "32x32",
+            "--azimuth",
+            "20",
+            "--elevation",
+            "10",
+            "--value-range",
+            "0,100",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert proc.returncode == 0
+    from PIL import Image
+
+    over_black = voxcast.render(
+        store, camera=cam, size=(32, 32), value_range=(0.0, 100.0), background=(0, 0, 0, 1)
+    )
+    np.testing.assert_array_equal(np.asarray(Image.open(png)), over_black)

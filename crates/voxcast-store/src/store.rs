@@ -52,10 +52,25 @@ impl Default for ReadOptions {
 
 #[derive(Debug)]
 struct Shard {
-    file: ReadFile,
+    /// `None` for a shard file that does not exist: Zarr reads it as the fill value (its
+    /// index is all empty, so no read ever addresses the file).
+    file: Option<ReadFile>,
     path: PathBuf,
     index: Vec<(u64, u64)>,
     data_end: u64,
+}
+
+impl Shard {
+    /// The open file; reads address only chunks the shard's index holds, which a missing
+    /// shard has none of.
+    fn read_file(&self) -> Result<&ReadFile> {
+        self.file.as_ref().ok_or_else(|| {
+            StoreError::corrupt(
+                &self.path,
+                "internal: a read of a shard that does not exist",
+            )
+        })
+    }
 }
 
 #[derive(Debug)]
@@ -386,12 +401,16 @@ impl Store {
             .clone()
     }
 
-    /// Every shard file of the store (for cache control in benchmarks).
+    /// Every shard file of the store (for cache control in benchmarks); shards another writer
+    /// left out (fill value) have none.
     pub fn files(&self) -> Vec<PathBuf> {
         let mut out = Vec::new();
         for spec in &self.arrays {
             for_each_coord(&spec.shard_grid(), |s| {
-                out.push(spec.shard_path(&self.root, s))
+                let path = spec.shard_path(&self.root, s);
+                if path.exists() {
+                    out.push(path)
+                }
             });
         }
         out
@@ -404,7 +423,7 @@ impl Store {
         }
         let spec = &self.arrays[array];
         let path = spec.shard_path(&self.root, shard);
-        let file = ReadFile::open(&path, self.options.direct)?;
+        let opened = ReadFile::open(&path, self.options.direct);
         // Shards open lazily: one opened after the store was re-converted at this path would
         // mix the new data into this handle's reads. Checked after the open, so a file from the
         // new directory is always caught (one from the old, opened just before, errs safely).
@@ -412,6 +431,22 @@ impl Store {
             return Err(StoreError::replaced(&self.root));
         }
         let cps = spec.chunks_per_shard();
+        let file = match opened {
+            Ok(f) => f,
+            // Zarr v3: a missing shard holds the fill value (zarr-python deletes a shard it
+            // writes only fill values to).
+            Err(StoreError::NotFound { .. }) => {
+                let s = Arc::new(Shard {
+                    file: None,
+                    path,
+                    index: vec![(EMPTY, EMPTY); cps as usize],
+                    data_end: 0,
+                });
+                map.insert(shard.to_vec(), s.clone());
+                return Ok(s);
+            }
+            Err(e) => return Err(e),
+        };
         let ilen = shard_index::encoded_len(cps);
         if file.len < ilen {
             return Err(StoreError::corrupt(
@@ -450,7 +485,7 @@ impl Store {
             }
         }
         let s = Arc::new(Shard {
-            file,
+            file: Some(file),
             path,
             index,
             data_end,
@@ -517,13 +552,15 @@ impl Store {
             };
             let ring_reads: Vec<crate::io_ring::RingRead<'_>> = reads
                 .iter()
-                .map(|r| crate::io_ring::RingRead {
-                    file: &files[r.file].file,
-                    path: &files[r.file].path,
-                    offset: r.offset,
-                    len: r.len as usize,
+                .map(|r| {
+                    Ok(crate::io_ring::RingRead {
+                        file: files[r.file].read_file()?,
+                        path: &files[r.file].path,
+                        offset: r.offset,
+                        len: r.len as usize,
+                    })
                 })
-                .collect();
+                .collect::<Result<_>>()?;
             let (read, cached) = self.io.pool.join(
                 || {
                     lease.read_all(
@@ -702,7 +739,9 @@ impl Store {
             })
             .collect();
         stats.runs = count_runs(&ranges);
-        let direct_all = files.iter().all(|f| f.file.direct);
+        let direct_all = files
+            .iter()
+            .all(|f| f.file.as_ref().is_none_or(|r| r.direct));
         let mut policy = self.options.policy;
         if !direct_all {
             policy.align = 1;
@@ -813,10 +852,11 @@ impl Store {
         };
         let read_one = |r: &crate::plan::Read| -> Result<()> {
             let shard = &files[r.file];
-            let buf =
-                shard
-                    .file
-                    .read_into(self.buffers.take(r.len as usize), r.offset, &shard.path)?;
+            let buf = shard.read_file()?.read_into(
+                self.buffers.take(r.len as usize),
+                r.offset,
+                &shard.path,
+            )?;
             finish(r, buf)
         };
         let scatter_one = |(q, a, g, b): &(_, _, _, Block)| scatter(*q, *a, g, b.bytes());
