@@ -308,6 +308,12 @@ def test_an_unexpected_error_is_one_line_too(
         cli.main(["info", str(npy)])
 
 
+def test_each_benchmark_has_its_own_help() -> None:
+    for which, option in (("slicing", "--cold"), ("render", "--datasets"), ("index", "--workdir")):
+        proc = run("bench", which, "--help")
+        assert f"voxcast.bench.{which}" in proc.stdout and option in proc.stdout, proc.stdout
+
+
 def test_usage_error_exit_code() -> None:
     proc = run("slice", check=False)
     assert proc.returncode == 2
