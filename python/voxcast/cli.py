@@ -165,7 +165,7 @@ def _open_input(path: str, dataset: str | None = None) -> Any | None:
     return open_source(path, dataset=dataset)
 
 
-def _open_store(path: str, command: str) -> Any:
+def _open_store(path: str, command: str, **options: Any) -> Any:
     """The voxcast store at ``path``; for any other input `voxcast convert` reads, a one-line
     error that says so and how to convert it (instead of the store reader's complaint about
     missing store metadata)."""
@@ -179,7 +179,7 @@ def _open_store(path: str, command: str) -> Any:
             f"{path}: not a voxcast store but {what}; `voxcast {command}` reads stores: "
             f"convert it first (voxcast convert {path} STORE.zarr)"
         )
-    return voxcast.open(path)
+    return voxcast.open(path, **options)
 
 
 def _source_info(path: str, dataset: str | None = None) -> dict[str, Any] | None:
@@ -941,7 +941,8 @@ def _regions_text(regions: list[dict[str, Any]]) -> str:
 def cmd_index(a: argparse.Namespace) -> int:
     from .index.store_index import KINDS
 
-    store = _open_store(a.store, "index")
+    # Builds read each block about once: a block cache would only add to --memory.
+    store = _open_store(a.store, "index", cache_bytes=0)
     for kind in KINDS if a.kind == "all" else (a.kind,):
         ix = store.build_index(kind, leaf=a.leaf, memory=a.memory, progress=not a.no_progress)
         print(

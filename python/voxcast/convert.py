@@ -277,7 +277,9 @@ def convert(
         )
         try:
             tile = [int(t) for t in writer.tile_shape]
-            boxes = list(iter_boxes(src.shape, tile))
+            # Lazily: a small budget means many tiles (boxes listed up front took 200 MB for
+            # 512,000 of them).
+            boxes = iter_boxes(src.shape, tile)
             bar = None
             if show:
                 from tqdm.auto import tqdm
@@ -301,13 +303,19 @@ def convert(
         if src is not source:
             src.close()
     _warn_leftovers(dst)
-    store = open_store(dst)
     if index is not None:
         # A bricks store's leaves are its bricks (laid out with `leaf` and `max_steps`); other
-        # layouts plan the index's leaves with them now.
+        # layouts plan the index's leaves with them now. Within the conversion's budget, and
+        # without a block cache (the build reads each block about once).
         sizes = {} if layout == "bricks" else {"leaf": leaf, "max_steps": max_steps}
-        store.build_index(index, progress=progress, entropy=entropy, **sizes)  # type: ignore[arg-type]
-    return store
+        open_store(dst, cache_bytes=0).build_index(
+            index,
+            progress=progress,
+            entropy=entropy,
+            memory=mem,
+            **sizes,  # type: ignore[arg-type]
+        )
+    return open_store(dst)
 
 
 def _warn_leftovers(dst: Path) -> None:

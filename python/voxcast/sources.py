@@ -65,6 +65,7 @@ from __future__ import annotations
 import abc
 import importlib
 import math
+import mmap as mmap_module
 import numbers
 import os
 import re
@@ -1032,7 +1033,24 @@ def _open_npy(path: str) -> Source:
         arr = np.load(path, mmap_mode="r", allow_pickle=False)
     except ValueError as exc:
         raise TypeError(f"{name}: cannot be memory-mapped ({exc})") from exc
-    return ArraySource(arr, name=name)
+    return _NpySource(arr, name=name)
+
+
+class _NpySource(ArraySource):
+    """A memory-mapped ``.npy`` file. Each box read drops the mapping's pages from the process
+    (they stay in the page cache): else a conversion's resident size grows to the whole file,
+    which schedulers and RSS-based limits count although the kernel could reclaim it."""
+
+    def _read(self, box: Box) -> np.ndarray:
+        # Copied out first (the copy `read` would make), so dropping the pages costs no re-read.
+        out = np.array(super()._read(box), dtype=self.dtype, order="C")
+        mm = getattr(self._array, "_mmap", None)
+        if mm is not None and hasattr(mmap_module, "MADV_DONTNEED"):
+            try:
+                mm.madvise(mmap_module.MADV_DONTNEED)
+            except (OSError, ValueError):
+                pass  # advice only
+        return out
 
 
 def _open_raw(path: str, shape: Any, dtype: Any, order: str, offset: int) -> Source:
@@ -2390,7 +2408,8 @@ def _open_path(
     if kind == "voxcast":
         from .store import open as open_store
 
-        return _VoxcastSource(open_store(path), owned=True), kind
+        # Read box by box once (a conversion): a block cache would only hold memory.
+        return _VoxcastSource(open_store(path, cache_bytes=0), owned=True), kind
     if kind == "zarr":
         return _open_zarr(path, dataset), kind
     if kind == "netcdf":

@@ -363,6 +363,22 @@ def test_a_handle_opened_before_a_reconversion_never_mixes_versions(
     np.testing.assert_array_equal(voxcast.open(path).read(), field[::-1])
 
 
+@pytest.mark.parametrize("kind", ["2n", "tbon", "ia"])
+def test_a_small_index_build_budget_reads_bands_of_rows_not_more(
+    field: np.ndarray, tmp_path: Path, kind: str
+) -> None:
+    store = voxcast.convert(field, tmp_path / "s.zarr", layout="zorder", progress=False)
+    roomy = store.build_index(kind, leaf=8, progress=False)
+    # 1 KiB: less than one z-row of leaves, so bands of y-rows (the floor: one row of leaves).
+    tight = store.build_index(kind, leaf=8, memory="1K", progress=False)
+    assert tight.num_nodes == roomy.num_nodes and tight.value_range == roomy.value_range
+    for cut in ({"t": 3}, {"y": 5.5}):
+        same_mesh(
+            store.isosurface(100, cut=cut, index=kind),
+            store.isosurface(100, cut=cut, index=None),
+        )
+
+
 def test_three_d_store_full_volume_through_the_index(tmp_path: Path) -> None:
     vol = np.ascontiguousarray(datasets.marschner_lobb_uint8(45)[:41, 3:40, :])
     store = voxcast.convert(

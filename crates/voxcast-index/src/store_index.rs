@@ -227,8 +227,23 @@ fn leaf_ranges(
     let item = store.dtype().size() as u64;
     let mut ranges =
         vec![(f32::INFINITY, f32::NEG_INFINITY); grid.iter().map(|&g| g as usize).product()];
-    let per_row_bytes = (st + 1) * (sz + 1) * ny * nx * (item + 4);
-    let band = (memory_bytes / per_row_bytes.max(1)).clamp(1, u64::from(grid[1]));
+    // A band of leaf rows is read at once (as stored and as f32). Whole z-rows of leaves where
+    // one fits the budget; else one z-row split into bands of y-rows (a row of leaves along x,
+    // (s_t+1)·(s_z+1)·(s_y+1)·nx samples, is the floor).
+    let sample_bytes = (st + 1) * (sz + 1) * (item + 4);
+    let per_z_row = sample_bytes * ny * nx;
+    let (band_z, band_y) = if memory_bytes >= per_z_row {
+        (
+            (memory_bytes / per_z_row).min(u64::from(grid[1])),
+            u64::from(grid[2]),
+        )
+    } else {
+        let per_y_row = sample_bytes * (sy + 1) * nx;
+        (
+            1,
+            (memory_bytes / per_y_row.max(1)).clamp(1, u64::from(grid[2])),
+        )
+    };
     let store_ndim = store.shape().len();
     for lt in 0..u64::from(grid[0]) {
         let t_lo = region.start + lt * st;
@@ -236,54 +251,65 @@ fn leaf_ranges(
         let t_hi = t_hi.max(t_lo + 1);
         let mut lz0 = 0u64;
         while lz0 < u64::from(grid[1]) {
-            let lz1 = (lz0 + band).min(u64::from(grid[1]));
+            let lz1 = (lz0 + band_z).min(u64::from(grid[1]));
             let z_lo = lz0 * sz;
             let z_hi = (lz1 * sz).min(shape[1] - 1) + 1;
-            let lo = [t_lo, z_lo, 0, 0];
-            let hi = [t_hi, z_hi, ny, nx];
-            let sel = selection(store_ndim, &lo, &hi);
-            let (bytes, _) = store.read(&sel)?;
-            let mut vals = Vec::with_capacity(bytes.len() / item as usize);
-            store.dtype().extend_f32(&bytes, &mut vals);
-            drop(bytes);
-            let (bt, bz) = ((t_hi - t_lo) as usize, (z_hi - z_lo) as usize);
-            let (ny_, nx_) = (ny as usize, nx as usize);
-            let rows: Vec<(u64, u64)> = (lz0..lz1)
-                .flat_map(|lz| (0..u64::from(grid[2])).map(move |ly| (lz, ly)))
-                .collect();
-            let computed: Vec<RowRanges> = rows
-                .par_iter()
-                .map(|&(lz, ly)| {
-                    let mut out = vec![(f32::INFINITY, f32::NEG_INFINITY); grid[3] as usize];
-                    let z0 = (lz * sz - z_lo) as usize;
-                    let z1 = (((lz + 1) * sz).min(shape[1] - 1) - z_lo) as usize;
-                    let y0 = (ly * sy) as usize;
-                    let y1 = ((ly + 1) * sy).min(ny - 1) as usize;
-                    for t in 0..bt {
-                        for z in z0..=z1.min(bz - 1) {
-                            for y in y0..=y1 {
-                                let row = &vals[((t * bz + z) * ny_ + y) * nx_..][..nx_];
-                                for (lx, o) in out.iter_mut().enumerate() {
-                                    let x0 = lx * sx as usize;
-                                    let x1 = ((lx + 1) * sx as usize).min(nx_ - 1);
-                                    // f32::min/max ignore NaN.
-                                    let (mn, mx) = row[x0..=x1]
-                                        .iter()
-                                        .fold((o.0, o.1), |(a, b), &v| (a.min(v), b.max(v)));
-                                    *o = (mn, mx);
+            let mut ly0 = 0u64;
+            while ly0 < u64::from(grid[2]) {
+                let ly1 = (ly0 + band_y).min(u64::from(grid[2]));
+                let y_lo = ly0 * sy;
+                let y_hi = (ly1 * sy).min(ny - 1) + 1;
+                let lo = [t_lo, z_lo, y_lo, 0];
+                let hi = [t_hi, z_hi, y_hi, nx];
+                let sel = selection(store_ndim, &lo, &hi);
+                let (bytes, _) = store.read(&sel)?;
+                let mut vals = Vec::with_capacity(bytes.len() / item as usize);
+                store.dtype().extend_f32(&bytes, &mut vals);
+                drop(bytes);
+                let (bt, bz, by) = (
+                    (t_hi - t_lo) as usize,
+                    (z_hi - z_lo) as usize,
+                    (y_hi - y_lo) as usize,
+                );
+                let nx_ = nx as usize;
+                let rows: Vec<(u64, u64)> = (lz0..lz1)
+                    .flat_map(|lz| (ly0..ly1).map(move |ly| (lz, ly)))
+                    .collect();
+                let computed: Vec<RowRanges> = rows
+                    .par_iter()
+                    .map(|&(lz, ly)| {
+                        let mut out = vec![(f32::INFINITY, f32::NEG_INFINITY); grid[3] as usize];
+                        let z0 = (lz * sz - z_lo) as usize;
+                        let z1 = (((lz + 1) * sz).min(shape[1] - 1) - z_lo) as usize;
+                        let y0 = (ly * sy - y_lo) as usize;
+                        let y1 = (((ly + 1) * sy).min(ny - 1) - y_lo) as usize;
+                        for t in 0..bt {
+                            for z in z0..=z1.min(bz - 1) {
+                                for y in y0..=y1.min(by - 1) {
+                                    let row = &vals[((t * bz + z) * by + y) * nx_..][..nx_];
+                                    for (lx, o) in out.iter_mut().enumerate() {
+                                        let x0 = lx * sx as usize;
+                                        let x1 = ((lx + 1) * sx as usize).min(nx_ - 1);
+                                        // f32::min/max ignore NaN.
+                                        let (mn, mx) = row[x0..=x1]
+                                            .iter()
+                                            .fold((o.0, o.1), |(a, b), &v| (a.min(v), b.max(v)));
+                                        *o = (mn, mx);
+                                    }
                                 }
                             }
                         }
-                    }
-                    ((lz, ly), out)
-                })
-                .collect();
-            for ((lz, ly), out) in computed {
-                let base =
-                    ((lt * u64::from(grid[1]) + lz) * u64::from(grid[2]) + ly) * u64::from(grid[3]);
-                ranges[base as usize..base as usize + out.len()].copy_from_slice(&out);
+                        ((lz, ly), out)
+                    })
+                    .collect();
+                for ((lz, ly), out) in computed {
+                    let base = ((lt * u64::from(grid[1]) + lz) * u64::from(grid[2]) + ly)
+                        * u64::from(grid[3]);
+                    ranges[base as usize..base as usize + out.len()].copy_from_slice(&out);
+                }
+                progress((lz1 - lz0) * (ly1 - ly0) * u64::from(grid[3]));
+                ly0 = ly1;
             }
-            progress((lz1 - lz0) * u64::from(grid[2]) * u64::from(grid[3]));
             lz0 = lz1;
         }
     }

@@ -13,9 +13,8 @@ pub struct Block {
     pub buf: Arc<AlignedBuf>,
     pub offset: usize,
     pub len: usize,
-    /// Bytes of memory the cache charges for this block: its share of the buffer it lives in
-    /// (the chunks of one read share a buffer, rounded up to whole pages), so the budget
-    /// bounds real memory, not just payload.
+    /// Bytes of memory the cache charges for this block: all of the buffer it keeps alive
+    /// (whole pages), so the budget bounds real memory, not just payload.
     pub charge: usize,
 }
 

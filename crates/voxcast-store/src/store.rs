@@ -819,19 +819,32 @@ impl Store {
                     scatter(*q, j.array, g, bytes)?;
                     more = *next;
                 }
-                Ok(use_cache.then(|| {
-                    (
-                        (j.array as u32, j.chunk_key),
-                        Block {
-                            buf: buf.clone(),
-                            offset: start,
-                            len: j.len as usize,
-                            // Its share of the buffer, rounded up (over-charging is safe).
-                            charge: (buf.footprint() as u64 * j.len).div_ceil(r.len.max(1))
-                                as usize,
-                        },
-                    )
-                }))
+                if !use_cache {
+                    return Ok(None);
+                }
+                // The cache must charge what a block keeps alive. A block sharing the read's
+                // buffer keeps all of it (gap bytes merged into the read, and chunks evicted
+                // before it): only the chunk that is most of its read shares it, charged the
+                // whole buffer; the others get buffers of their own (a copy, charged exactly).
+                let block = if 2 * j.len > r.len {
+                    Block {
+                        buf: buf.clone(),
+                        offset: start,
+                        len: j.len as usize,
+                        charge: buf.footprint(),
+                    }
+                } else {
+                    let mut own = self.buffers.take(bytes.len());
+                    own.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
+                    let charge = own.footprint();
+                    Block {
+                        buf: Arc::new(own),
+                        offset: 0,
+                        len: bytes.len(),
+                        charge,
+                    }
+                };
+                Ok(Some(((j.array as u32, j.chunk_key), block)))
             };
             let chunks = &jobs[r.first..r.last];
             // The ring reaps completions on one thread: in large plans a read's chunks are

@@ -6,7 +6,10 @@ quantized with a Lloyd–Max quantizer of ``states`` levels trained on all sampl
 entropies along t, z, y and x (eqs. 4.1–4.6) are averaged, and the ratio of mean spatial entropy
 to temporal entropy gives the series. Temporal regions are found automatically from that series
 (:func:`voxcast._native.temporal_regions`). Only the sampled boxes are read (``Store[...]`` or
-array slicing), so memory is ``subvolumes × subvolume³ × window`` samples per step.
+array slicing), held in their dtype, plus one float64 copy of them that trains the quantizer
+and the quantizer's sorted copy: ``reference_steps × subvolumes × subvolume³ × window`` samples
+(16.8 M by default: 2 × 134 MB as float64; 343 MB peak over an open store, measured), whatever
+the field's size.
 """
 
 from __future__ import annotations
@@ -38,7 +41,8 @@ class EntropyProfile:
 
 
 def _read(source: Any, box: tuple[slice, ...]) -> np.ndarray:
-    return np.asarray(source[box], dtype=np.float64)
+    """A box as stored (float64 only where the quantizer needs it: 8 bytes a sample)."""
+    return np.asarray(source[box])
 
 
 def entropy_profile(
@@ -72,7 +76,6 @@ def entropy_profile(
         {round(i * last_start / max(reference_steps - 1, 1)) for i in range(reference_steps)}
     )
     boxes: list[list[tuple[slice, ...]]] = []
-    samples: list[np.ndarray] = []
     for t in times:
         row = []
         for _ in range(subvolumes):
@@ -83,9 +86,16 @@ def entropy_profile(
             )
             row.append(box)
         boxes.append(row)
-    data = [[_read(source, b) for b in row] for row in boxes]
-    samples = [d.ravel() for row in data for d in row]
-    thresholds, levels = _native.lloyd_max(np.ascontiguousarray(np.concatenate(samples)), states)
+    data: list[list[np.ndarray]] = [[_read(source, b) for b in bs] for bs in boxes]
+    # One float64 training array, filled box by box (no list of copies to concatenate).
+    train = np.empty(sum(arr.size for arrays in data for arr in arrays), dtype=np.float64)
+    pos = 0
+    for arrays in data:
+        for arr in arrays:
+            train[pos : pos + arr.size] = arr.ravel()
+            pos += arr.size
+    thresholds, levels = _native.lloyd_max(train, states)
+    del train
     cuts = np.asarray(thresholds, dtype=np.float64)
     entropies: list[list[float]] = []
     ratios: list[float] = []
@@ -93,7 +103,10 @@ def entropy_profile(
         e = np.zeros(4)
         for d in data_row:
             q = np.ascontiguousarray(
-                np.searchsorted(cuts, np.nan_to_num(d, nan=-np.inf), side="right"), dtype=np.uint16
+                np.searchsorted(
+                    cuts, np.nan_to_num(d.astype(np.float64), nan=-np.inf), side="right"
+                ),
+                dtype=np.uint16,
             )
             e += np.asarray(_native.subvolume_entropies(q, len(levels)))
         e /= len(data_row)
