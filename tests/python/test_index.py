@@ -303,29 +303,26 @@ def test_stale_and_corrupted_indexes_are_reported(
     assert sorted(p.name for p in (other.path / "index").iterdir()) == ["ia.vxi"]
 
 
-def test_an_index_object_of_another_store_or_version_is_refused(
-    field: np.ndarray, tmp_path: Path
-) -> None:
-    path = tmp_path / "s.zarr"
-    first = voxcast.convert(field, path, layout="bricks", index="2n", leaf=8, progress=False)
-    old = first.index("2n")
-    other = voxcast.convert(
-        field[:, ::-1].copy(),
-        tmp_path / "o.zarr",
-        layout="bricks",
-        index="2n",
-        leaf=8,
-        progress=False,
-    )
-    new = voxcast.convert(
-        field[::-1].copy(),
+def _bricks_2n(arr: np.ndarray, path: Path, *, overwrite: bool = False) -> voxcast.Store:
+    """``arr`` as a bricks store with a 2^n index of 8³ leaves."""
+    return voxcast.convert(
+        np.ascontiguousarray(arr),
         path,
         layout="bricks",
         index="2n",
         leaf=8,
-        overwrite=True,
+        overwrite=overwrite,
         progress=False,
     )
+
+
+def test_an_index_object_of_another_store_or_version_is_refused(
+    field: np.ndarray, tmp_path: Path
+) -> None:
+    path = tmp_path / "s.zarr"
+    old = _bricks_2n(field, path).index("2n")
+    other = _bricks_2n(field[:, ::-1], tmp_path / "o.zarr")
+    new = _bricks_2n(field[::-1], path, overwrite=True)
     # Used as is, either would address the wrong blocks (wrong meshes, no error).
     for ix in (old, other.index("2n")):
         with pytest.raises(voxcast.StaleIndexError, match="another store or another version"):
@@ -340,18 +337,10 @@ def test_a_handle_opened_before_a_reconversion_never_mixes_versions(
     field: np.ndarray, tmp_path: Path
 ) -> None:
     path = tmp_path / "s.zarr"
-    voxcast.convert(field, path, layout="bricks", index="2n", leaf=8, progress=False)
+    _bricks_2n(field, path)
     before = voxcast.open(path)
     first_step = before[0]  # opens some shards of the first version
-    voxcast.convert(
-        field[::-1].copy(),
-        path,
-        layout="bricks",
-        index="2n",
-        leaf=8,
-        overwrite=True,
-        progress=False,
-    )
+    _bricks_2n(field[::-1], path, overwrite=True)
     # Shards it had open still read the first version; any other read says what happened.
     np.testing.assert_array_equal(before[0], first_step)
     with pytest.raises(voxcast.StoreReplacedError, match="replaced"):
