@@ -708,8 +708,8 @@ def cmd_iso(a: argparse.Namespace) -> int:
     mesh.save(a.output)
     print(_iso_line(a.output, a.level, cut, mesh, secs, store, a.resolution))
     # An empty mesh is explained by the range the query trusted: its index's, if it used one.
-    used = (store.last_query or {}).get("index")
-    rng = store.index(used).value_range if used else store.value_range
+    q = store.last_query or {}
+    rng = q.get("index_value_range") if q.get("index") else store.value_range
     print("  " + _mesh_measures(mesh, a.level, rng))
     return 0
 

@@ -275,6 +275,8 @@ def _plan_query(
     in_range = idx is None or (rng is not None and (rng[0] <= lv or closed) and lv <= rng[1])
     if not in_range:
         store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
+        if idx is not None:
+            store._last_query["index_value_range"] = idx.value_range
     return j, at, axes, idx, in_range
 
 
@@ -355,7 +357,9 @@ def _iter_indexed(
         worker.join()
     if "error" in result:
         raise result["error"]
-    store._last_query = dict(result.get("stats", {}), index=idx.kind)
+    store._last_query = dict(
+        result.get("stats", {}), index=idx.kind, index_value_range=idx.value_range
+    )
 
 
 def iter_isosurface(
@@ -580,5 +584,5 @@ def _indexed_mesh(
         min_batch_leaves=int(min_batch_leaves),
         max_batch_leaves=int(batch_leaves),
     )
-    store._last_query = dict(stats, index=idx.kind)
+    store._last_query = dict(stats, index=idx.kind, index_value_range=idx.value_range)
     return Mesh(vertices=verts, faces=faces, normals=normals)

@@ -516,7 +516,7 @@ class Store:
     def last_query(self) -> dict[str, Any] | None:
         """Counters of the last isosurface query: ``index`` (kind or None; without one,
         ``resolution``: ``"full"`` or ``"half"``, and ``closed``: True for a closed surface),
-        and with an index
+        and with an index ``index_value_range`` (the range it trusted, :attr:`Index.value_range`),
         ``visited_nodes``, ``active_leaves``, ``batches``, ``bytes_read``, ``requests``,
         ``block_bytes``, ``payload_bytes``, ``cache_hits``, ``traversal_secs``, ``io_secs``,
         ``mesh_secs``, ``total_secs``, ``vertices``, ``faces``, ``seam_vertices`` (vertices

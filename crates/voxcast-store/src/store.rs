@@ -18,7 +18,7 @@ use crate::error::{Result, StoreError};
 use crate::io::{AlignedBuf, BufferPool, IoBackend, IoPool, ReadFile};
 use crate::plan::{coalesce, count_runs, ArrayIo, ByteRange, IoStats, ReadPolicy};
 use crate::strided::{copy_into_shared, AxisOffsets, SharedOut};
-use crate::zarr::metadata::{parse_array, parse_group, read_json, StoreMeta};
+use crate::zarr::metadata::{parse_array, parse_group, StoreMeta};
 use crate::zarr::shard_index::{self, EMPTY};
 
 /// How a store is read.
@@ -228,19 +228,13 @@ fn dir_id(path: &Path) -> Result<(u64, u64)> {
     Ok((m.dev(), m.ino()))
 }
 
-/// CRC32C over the group and array `zarr.json` files, as hex (see [`Store::identity`]).
-fn metadata_identity(root: &Path, arrays: &[ArraySpec]) -> Result<String> {
-    let mut crc = 0u32;
-    let mut add = |path: PathBuf| -> Result<()> {
-        let bytes = std::fs::read(&path).map_err(|e| StoreError::io(&path, e))?;
-        crc = crc32c::crc32c_append(crc, &bytes);
-        Ok(())
-    };
-    add(root.join("zarr.json"))?;
-    for a in arrays {
-        add(root.join(&a.name).join("zarr.json"))?;
-    }
-    Ok(format!("{crc:08x}"))
+/// A `zarr.json` parsed, its bytes appended to `crc` (the store's identity: the group's, then
+/// each array's in the group's order; see [`Store::identity`]).
+fn read_metadata(path: &Path, crc: &mut u32) -> Result<serde_json::Value> {
+    let bytes = std::fs::read(path).map_err(|e| StoreError::io(path, e))?;
+    *crc = crc32c::crc32c_append(*crc, &bytes);
+    serde_json::from_slice(&bytes)
+        .map_err(|e| StoreError::metadata(path, format!("not valid JSON: {e}")))
 }
 
 impl Store {
@@ -264,7 +258,8 @@ impl Store {
                 "no zarr.json: not a Zarr v3 group (an interrupted conversion leaves none)",
             ));
         }
-        let meta = parse_group(&gpath, &read_json(&gpath)?)?;
+        let mut crc = 0u32;
+        let meta = parse_group(&gpath, &read_metadata(&gpath, &mut crc)?)?;
         let dtype = DataType::parse(&meta.dtype)
             .map_err(|e| StoreError::metadata(&gpath, e.to_string()))?;
         let mut arrays = Vec::new();
@@ -276,7 +271,7 @@ impl Store {
                 ));
             }
             let apath = root.join(name).join("zarr.json");
-            let spec = parse_array(&apath, name, &read_json(&apath)?)?;
+            let spec = parse_array(&apath, name, &read_metadata(&apath, &mut crc)?)?;
             if spec.dtype != dtype {
                 return Err(StoreError::metadata(
                     &apath,
@@ -300,7 +295,7 @@ impl Store {
         }
         check_partition(&gpath, &meta, &arrays)?;
         let shards = arrays.iter().map(|_| Mutex::new(HashMap::new())).collect();
-        let identity = metadata_identity(root, &arrays)?;
+        let identity = format!("{crc:08x}");
         // Opened from one version: a store renamed into place while its metadata was read
         // would pair the old group with new arrays.
         if dir_id(root)? != root_id {

@@ -111,12 +111,6 @@ pub fn group_json(meta: &StoreMeta) -> Value {
     json!({"zarr_format": 3, "node_type": "group", "attributes": {"voxcast": meta}})
 }
 
-pub fn read_json(path: &Path) -> Result<Value> {
-    let text = std::fs::read_to_string(path).map_err(|e| StoreError::io(path, e))?;
-    serde_json::from_str(&text)
-        .map_err(|e| StoreError::metadata(path, format!("not valid JSON: {e}")))
-}
-
 /// Parses the group `zarr.json` at `path`.
 pub fn parse_group(path: &Path, doc: &Value) -> Result<StoreMeta> {
     let bad = |r: &str| StoreError::metadata(path, r.to_string());
