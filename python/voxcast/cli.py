@@ -1276,7 +1276,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that cleanup runs (temporary files and stores are
+    removed) instead of Python's default of dying on the spot."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise _Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
+    try:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (main() called from a thread): keep the default
+        pass
     parser = build_parser()
     args, rest = parser.parse_known_args(argv)
     if args.command != "bench" and rest:
@@ -1288,6 +1303,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("voxcast: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        print("voxcast: terminated", file=sys.stderr)
+        return 143
     except BrokenPipeError:
         # The reader went away (`voxcast info STORE | head`): stop quietly like other Unix
         # tools, and keep Python from reporting the flush of the closed pipe at exit.

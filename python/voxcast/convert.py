@@ -328,7 +328,7 @@ def _warn_leftovers(dst: Path) -> None:
 
     found = []
     for p in dst.parent.glob(f".{dst.name}.voxcast-tmp-*"):
-        m = re.fullmatch(r"\.(.+)\.voxcast-tmp-(\d+)-\d+", p.name)
+        m = re.fullmatch(r"\.(.+)\.voxcast-tmp-(\d+)-\d+(\.old)?", p.name)
         if m is None or m.group(1) != dst.name or not p.is_dir():
             continue
         try:

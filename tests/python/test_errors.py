@@ -190,6 +190,53 @@ voxcast.convert(S(), {str(tmp_path / "k.zarr")!r}, layout='zorder', memory=64 * 
     assert all(p.exists() for p in leftovers)
 
 
+def test_overwriting_leaves_nothing_beside_the_store_and_ignores_old_leftovers(
+    tmp_path: Path,
+) -> None:
+    dst = tmp_path / "b.zarr"
+    # A folder a killed conversion of an older version left under the old fixed trash name.
+    (tmp_path / ".b.zarr.old").mkdir()
+    (tmp_path / ".b.zarr.old" / "zarr.json").write_text("{}")  # not empty: a rename onto it fails
+    for value in (1, 2, 3):
+        arr = np.full((4, 5, 6), value, np.uint8)
+        voxcast.convert(arr, dst, overwrite=True, progress=False)
+        np.testing.assert_array_equal(voxcast.open(dst).read(), arr)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".b.zarr.old", "b.zarr"]
+
+
+def test_a_terminated_conversion_cleans_up(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    np.save(tmp_path / "v.npy", np.zeros((64, 256, 256), np.uint8))
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "voxcast.cli",
+            "convert",
+            str(tmp_path / "v.npy"),
+            str(tmp_path / "o.zarr"),
+            "--layout",
+            "lexicographic",
+            "--memory",
+            "64K",
+            "--no-progress",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".o.zarr.voxcast-tmp-*")) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert proc.poll() is None, "the conversion ended before it could be terminated"
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=60)[1]
+    # Python's default would die on the spot, leaving the temporary store behind.
+    assert proc.returncode == 143 and err.strip().splitlines()[-1] == "voxcast: terminated", err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v.npy"]
+
+
 def test_memory_budget_bounds_source_reads(tmp_path: Path) -> None:
     class Recording(sources.ArraySource):
         biggest = 0

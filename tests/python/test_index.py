@@ -340,15 +340,22 @@ def test_a_handle_opened_before_a_reconversion_never_mixes_versions(
     _bricks_2n(field, path)
     before = voxcast.open(path)
     first_step = before[0]  # opens some shards of the first version
+    every = voxcast.open(path)
+    every.read()  # opens all of them: it can still read the first version whole
     _bricks_2n(field[::-1], path, overwrite=True)
     # Shards it had open still read the first version; any other read says what happened.
     np.testing.assert_array_equal(before[0], first_step)
     with pytest.raises(voxcast.StoreReplacedError, match="replaced"):
         before.read()
     assert issubclass(voxcast.StoreReplacedError, voxcast.StoreFormatError)
-    # The new index on disk is not this handle's.
+    # The new index on disk is not this handle's, and this handle's never lands there.
     with pytest.raises(voxcast.StaleIndexError):
         before.index("2n")
+    saved = (path / "index" / "2n.vxi").read_bytes()
+    for handle in (before, every):  # fails reading, or (every) when saving
+        with pytest.raises(voxcast.StoreReplacedError):
+            handle.build_index("2n", leaf=8, progress=False)
+    assert (path / "index" / "2n.vxi").read_bytes() == saved
     np.testing.assert_array_equal(voxcast.open(path).read(), field[::-1])
 
 

@@ -681,10 +681,12 @@ impl StoreIndex {
         })
     }
 
-    /// Writes the index into the store directory (temporary name, then rename). Returns its
-    /// path and size in bytes.
-    pub fn save(&self, root: &Path) -> Result<(PathBuf, u64)> {
-        let path = Self::path(root, self.kind);
+    /// Writes the index into the directory of `store` (temporary name, then rename), unless
+    /// the store was replaced since that handle opened it (the index describes the old data).
+    /// Returns its path and size in bytes.
+    pub fn save(&self, store: &Store) -> Result<(PathBuf, u64)> {
+        store.check_not_replaced()?;
+        let path = Self::path(store.root(), self.kind);
         let bytes = self.encode();
         voxcast_store::io::write_file_atomic(&path, &bytes)?;
         Ok((path, bytes.len() as u64))

@@ -853,7 +853,7 @@ fn build_index(
             }
         };
         let index = StoreIndex::build(s, kind, regions, memory, &mut report)?;
-        let (path, size) = index.save(s.root())?;
+        let (path, size) = index.save(s)?;
         Ok::<_, StoreError>((index, path, size))
     });
     if let Some(e) = callback_error {

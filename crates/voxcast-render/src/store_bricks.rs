@@ -305,7 +305,8 @@ impl BrickSource for StoreBricks {
     /// Written beside the store's data under a temporary name and renamed; a store that cannot
     /// be written to (read-only media, permissions) just keeps none.
     fn save_leaf_ranges(&self, leaf_size: usize, leaves: &[(u16, u16)]) {
-        if !self.keeps_leaf_ranges() {
+        // Not into a store renamed into place since this handle opened its path.
+        if !self.keeps_leaf_ranges() || self.store.check_not_replaced().is_err() {
             return;
         }
         let Some(identity) = self.data_identity() else {

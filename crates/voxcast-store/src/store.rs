@@ -328,6 +328,16 @@ impl Store {
         Ok(self.identity.clone())
     }
 
+    /// Errs with [`StoreError::Replaced`] if the store at this handle's path is no longer the
+    /// one it opened (a conversion renamed another into place): files derived from this
+    /// handle's data must not be written into the new store.
+    pub fn check_not_replaced(&self) -> Result<()> {
+        if dir_id(&self.root)? != self.root_id {
+            return Err(StoreError::replaced(&self.root));
+        }
+        Ok(())
+    }
+
     /// A fingerprint of the stored data as the file system sees it: a CRC32C over every data
     /// file of the arrays (path, size, modification time), as hex. Caches derived from the
     /// samples themselves (the renderer's leaf ranges) record it beside [`Store::identity`],
@@ -422,9 +432,7 @@ impl Store {
         // Shards open lazily: one opened after the store was re-converted at this path would
         // mix the new data into this handle's reads. Checked after the open, so a file from the
         // new directory is always caught (one from the old, opened just before, errs safely).
-        if dir_id(&self.root)? != self.root_id {
-            return Err(StoreError::replaced(&self.root));
-        }
+        self.check_not_replaced()?;
         let cps = spec.chunks_per_shard();
         let file = match opened {
             Ok(f) => f,

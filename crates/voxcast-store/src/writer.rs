@@ -50,6 +50,37 @@ pub struct StoreWriter {
 }
 
 /// A store id unique in practice: time, process and address entropy through SipHash.
+/// Swaps the directory entries `a` and `b` in one step (Linux `renameat2(RENAME_EXCHANGE)`);
+/// false where the system or filesystem does not offer it (the caller renames twice).
+fn exchange(a: &Path, b: &Path) -> bool {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::ffi::OsStrExt;
+        let (Ok(ca), Ok(cb)) = (
+            std::ffi::CString::new(a.as_os_str().as_bytes()),
+            std::ffi::CString::new(b.as_os_str().as_bytes()),
+        ) else {
+            return false;
+        };
+        // SAFETY: two valid NUL-terminated paths, relative to the working directory.
+        let rc = unsafe {
+            libc::renameat2(
+                libc::AT_FDCWD,
+                ca.as_ptr(),
+                libc::AT_FDCWD,
+                cb.as_ptr(),
+                libc::RENAME_EXCHANGE,
+            )
+        };
+        rc == 0
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = (a, b);
+        false
+    }
+}
+
 fn new_store_id() -> String {
     use std::hash::{BuildHasher, Hasher};
     let mut h = std::collections::hash_map::RandomState::new().build_hasher();
@@ -438,13 +469,24 @@ impl StoreWriter {
                     path: self.final_path.clone(),
                 });
             }
-            let t = self.tmp_path.with_extension("old");
-            std::fs::rename(&self.final_path, &t)
-                .map_err(|e| StoreError::io(&self.final_path, e))?;
-            trash = Some(t);
+            // One atomic exchange where the filesystem has it: readers never find the path
+            // missing, and a kill leaves the old store or the new one in place. The old one then
+            // sits at the temporary name (unique to this conversion) and is removed.
+            if exchange(&self.tmp_path, &self.final_path) {
+                trash = Some(self.tmp_path.clone());
+            } else {
+                let mut name = self.tmp_path.clone().into_os_string();
+                name.push(".old");
+                let t = PathBuf::from(name);
+                std::fs::rename(&self.final_path, &t)
+                    .map_err(|e| StoreError::io(&self.final_path, e))?;
+                trash = Some(t);
+            }
         }
-        std::fs::rename(&self.tmp_path, &self.final_path)
-            .map_err(|e| StoreError::io(&self.final_path, e))?;
+        if trash.as_deref() != Some(self.tmp_path.as_path()) {
+            std::fs::rename(&self.tmp_path, &self.final_path)
+                .map_err(|e| StoreError::io(&self.final_path, e))?;
+        }
         self.finished = true;
         if let Some(t) = trash {
             let _ = if t.is_dir() {
