@@ -267,12 +267,11 @@ def _plan_query(
         )
     # The early-out trusts an index's own range (built from the data it indexes, so rebuilding
     # it after another tool rewrote the data refreshes it), never the store's recorded range:
-    # that one does not follow such writes, and a query without an index reads the cut anyway.
-    # A closed surface of a level below every value is the volume's box.
-    # (Both in float32, as the query compares them.)
+    # that one does not follow such writes, and a query without an index (closed surfaces
+    # included) reads the cut anyway. Compared in float32, as the query compares them.
     rng = idx.value_range if idx is not None else None
     lv = float(np.float32(level))
-    in_range = idx is None or (rng is not None and (rng[0] <= lv or closed) and lv <= rng[1])
+    in_range = idx is None or (rng is not None and rng[0] <= lv <= rng[1])
     if not in_range:
         store._last_query = {"index": None if idx is None else idx.kind, "faces": 0}
         if idx is not None:

@@ -371,7 +371,7 @@ impl StoreIndex {
             kind,
             shape,
             store_ndim: store.shape().len(),
-            identity: store.identity()?,
+            identity: store.identity().to_string(),
             regions,
             trees,
             build_secs: t0.elapsed().as_secs_f64(),
@@ -712,7 +712,7 @@ impl StoreIndex {
     /// handle opened it (the identity and shape it recorded). Queries check it too: an index
     /// loaded earlier may be handed to another store, or to this path re-converted since.
     pub fn check_store(&self, store: &Store) -> Result<()> {
-        let identity = store.identity()?;
+        let identity = store.identity();
         let shape = field_shape4(store)?;
         if self.identity != identity || self.shape != shape {
             return Err(StoreError::StaleIndex {

@@ -248,7 +248,7 @@ impl StoreBricks {
     fn data_identity(&self) -> Option<String> {
         self.data_identity
             .get_or_init(|| {
-                Some(self.store.identity().ok()? + &self.store.data_fingerprint().ok()?)
+                Some(self.store.identity().to_string() + &self.store.data_fingerprint().ok()?)
             })
             .clone()
     }

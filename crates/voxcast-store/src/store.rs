@@ -324,8 +324,8 @@ impl Store {
     /// each conversion writes), as hex, as they were when this handle opened the store. Files
     /// derived from a store (isosurface indexes, cached min/max trees) record it, so that a
     /// re-converted store at the same path is detected, also by a handle opened before.
-    pub fn identity(&self) -> Result<String> {
-        Ok(self.identity.clone())
+    pub fn identity(&self) -> &str {
+        &self.identity
     }
 
     /// Errs with [`StoreError::Replaced`] if the store at this handle's path is no longer the
@@ -434,22 +434,26 @@ impl Store {
         // new directory is always caught (one from the old, opened just before, errs safely).
         self.check_not_replaced()?;
         let cps = spec.chunks_per_shard();
-        let file = match opened {
-            Ok(f) => f,
+        let s = match opened {
+            Ok(file) => self.open_shard(spec, file, path)?,
             // Zarr v3: a missing shard holds the fill value (zarr-python deletes a shard it
             // writes only fill values to).
-            Err(StoreError::NotFound { .. }) => {
-                let s = Arc::new(Shard {
-                    file: None,
-                    path,
-                    index: vec![(EMPTY, EMPTY); cps as usize],
-                    data_end: 0,
-                });
-                map.insert(shard.to_vec(), s.clone());
-                return Ok(s);
-            }
+            Err(StoreError::NotFound { .. }) => Shard {
+                file: None,
+                path,
+                index: vec![(EMPTY, EMPTY); cps as usize],
+                data_end: 0,
+            },
             Err(e) => return Err(e),
         };
+        let s = Arc::new(s);
+        map.insert(shard.to_vec(), s.clone());
+        Ok(s)
+    }
+
+    /// A present shard: its index read and checked against the file.
+    fn open_shard(&self, spec: &ArraySpec, file: ReadFile, path: PathBuf) -> Result<Shard> {
+        let cps = spec.chunks_per_shard();
         let ilen = shard_index::encoded_len(cps);
         if file.len < ilen {
             return Err(StoreError::corrupt(
@@ -487,14 +491,12 @@ impl Store {
                 ));
             }
         }
-        let s = Arc::new(Shard {
+        Ok(Shard {
             file: Some(file),
             path,
             index,
             data_end,
-        });
-        map.insert(shard.to_vec(), s.clone());
-        Ok(s)
+        })
     }
 
     /// Reads the hyperslab `sel` (one selection per field axis) into a C-order buffer of shape

@@ -49,7 +49,6 @@ pub struct StoreWriter {
     finished: bool,
 }
 
-/// A store id unique in practice: time, process and address entropy through SipHash.
 /// Swaps the directory entries `a` and `b` in one step (Linux `renameat2(RENAME_EXCHANGE)`);
 /// false where the system or filesystem does not offer it (the caller renames twice).
 fn exchange(a: &Path, b: &Path) -> bool {
@@ -81,6 +80,7 @@ fn exchange(a: &Path, b: &Path) -> bool {
     }
 }
 
+/// A store id unique in practice: time, process and address entropy through SipHash.
 fn new_store_id() -> String {
     use std::hash::{BuildHasher, Hasher};
     let mut h = std::collections::hash_map::RandomState::new().build_hasher();
@@ -462,7 +462,7 @@ impl StoreWriter {
                 .unwrap_or_default()
                 .as_bytes(),
         )?;
-        let mut trash = None;
+        let (mut trash, mut exchanged) = (None, false);
         if self.final_path.exists() {
             if !self.overwrite {
                 return Err(StoreError::Exists {
@@ -474,6 +474,7 @@ impl StoreWriter {
             // sits at the temporary name (unique to this conversion) and is removed.
             if exchange(&self.tmp_path, &self.final_path) {
                 trash = Some(self.tmp_path.clone());
+                exchanged = true;
             } else {
                 let mut name = self.tmp_path.clone().into_os_string();
                 name.push(".old");
@@ -483,7 +484,7 @@ impl StoreWriter {
                 trash = Some(t);
             }
         }
-        if trash.as_deref() != Some(self.tmp_path.as_path()) {
+        if !exchanged {
             std::fs::rename(&self.tmp_path, &self.final_path)
                 .map_err(|e| StoreError::io(&self.final_path, e))?;
         }
